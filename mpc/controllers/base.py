@@ -1,0 +1,109 @@
+"""The one interface every controller implements, and the shared fallback rule.
+
+A controller is built for a scenario (``Controller(scenario, **options)``),
+then called once per step with the step index and the measured state.  It
+returns a :class:`Decision`: the control to apply, whether its solver trusted
+the answer, and, for MPCs, the predicted plan.  Solver failures are reported
+in the decision, never raised: the controller applies :meth:`Controller.fallback`
+(the next control of its last trusted plan, else the safest bounded control)
+and says so.
+"""
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..cost import TrackingCost
+from ..scenario import Scenario
+
+
+@dataclass
+class Decision:
+    """What a controller decided at one step."""
+
+    u: np.ndarray
+    status: str = "ok"            # the solver's own status word
+    ok: bool = True               # False: the solver's answer was not trusted, ``u`` is a fallback
+    fallback: str | None = None   # what was applied instead, when ``ok`` is False
+    iterations: int | None = None
+    plan: np.ndarray | None = None  # predicted world-frame states (T+1, 3), for plots and animation
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+class OptionError(ValueError):
+    """A controller option is invalid; the message names the option."""
+
+
+class Controller(ABC):
+    """Base class.  Subclasses set ``name`` and implement :meth:`solve`."""
+
+    name: ClassVar[str] = "controller"
+    #: options a user may pass (CLI ``--option`` or keyword), with defaults
+    options: ClassVar[dict[str, Any]] = {}
+
+    def __init__(self, scenario: Scenario, **options: Any):
+        unknown = set(options) - set(self.options)
+        if unknown:
+            raise OptionError(f"{self.name}: unknown option(s) {', '.join(sorted(unknown))}; "
+                              f"known: {', '.join(self.options) or 'none'}")
+        self.scenario = scenario
+        self.settings = {**self.options, **options}
+        self.cost = TrackingCost.from_weights(scenario.cost)
+        self.u_min = scenario.limits.u_min
+        self.u_max = scenario.limits.u_max
+        self._plan_u: np.ndarray | None = None   # last trusted control plan
+        self._plan_age = 0
+
+    # ------------------------------------------------------------------ interface
+    def reset(self) -> None:
+        """Forget warm starts and plans (called by the simulator before a run)."""
+        self._plan_u = None
+        self._plan_age = 0
+
+    @abstractmethod
+    def solve(self, k: int, x: np.ndarray) -> Decision:
+        """Compute the control for state ``x`` at step ``k``."""
+
+    def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Decision:
+        """:meth:`solve`, with exceptions, non-finite or out-of-bounds controls and (with
+        ``max_step_ms``) overruns turned into fallbacks."""
+        saved = (self._plan_u, self._plan_age)
+        t0 = time.perf_counter()
+        try:
+            d = self.solve(k, np.asarray(x, dtype=float))
+        except Exception as exc:  # a solver that raises must not end the run
+            return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
+        elapsed_ms = 1e3 * (time.perf_counter() - t0)
+        if max_step_ms is not None and elapsed_ms > max_step_ms:
+            # A real-time loop could not have used this answer: act as if it never came.
+            self._plan_u, self._plan_age = saved
+            return self.fallback_decision(f"time limit: {elapsed_ms:.2f} ms > {max_step_ms:g} ms")
+        u = np.asarray(d.u, dtype=float)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            return self.fallback_decision(f"non-finite control {u.tolist()}")
+        if np.any(u < self.u_min - 1e-6) or np.any(u > self.u_max + 1e-6):
+            return self.fallback_decision(f"control {u.round(4).tolist()} outside its bounds")
+        d.u = np.clip(u, self.u_min, self.u_max)
+        return d
+
+    # ------------------------------------------------------------------ plans and fallbacks
+    def remember_plan(self, U: np.ndarray) -> None:
+        """Record a trusted control plan ``(T, 2)``; its first row is applied now."""
+        self._plan_u = np.array(U, dtype=float)
+        self._plan_age = 0
+
+    def fallback(self) -> tuple[np.ndarray, str]:
+        """The next control of the last trusted plan, else stop (``v = v_min``, ``w = 0`` clipped)."""
+        if self._plan_u is not None and self._plan_age + 1 < len(self._plan_u):
+            self._plan_age += 1
+            return self._plan_u[self._plan_age].copy(), f"previous plan, step +{self._plan_age}"
+        safe = np.clip(np.zeros(2), self.u_min, self.u_max)
+        return safe, "safe stop"
+
+    def fallback_decision(self, status: str, **kw: Any) -> Decision:
+        u, how = self.fallback()
+        return Decision(u=u, status=status, ok=False, fallback=how, **kw)

@@ -1,0 +1,54 @@
+"""Discrete unicycle kinematics and the tracking-error dynamics derived from them.
+
+    x[k+1] = x[k] + dt (cos(theta) v, sin(theta) v, w) + w[k]
+
+The error ``e = x - r`` (angle wrapped) evolves, with the noise at its mean, as
+
+    e[k+1] = f(e[k] + r[k], u[k]) - r[k+1]
+
+which is PROBLEM.md's error dynamics written through the same ``f``.  Both
+functions accept numpy arrays (last axis = components, any leading batch
+shape) and CasADi symbols (column vectors), so IPOPT, the QP linearisation,
+GPI and the simulator all use this single definition.  Angles are *not*
+wrapped here: inside an optimiser a wrap is a discontinuity, and the cost only
+sees the heading through ``cos``.  Callers that need ``[-pi, pi)`` apply
+:func:`mpc.geometry.wrap_angle`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .symbolic import components, math_for, stack
+
+
+def unicycle_step(x, u, dt: float):
+    """``x + dt (cos(theta) v, sin(theta) v, w)``."""
+    m = math_for(x, u)
+    px, py, th = components(x, 3)
+    v, w = components(u, 2)
+    return stack([px + dt * m.cos(th) * v, py + dt * m.sin(th) * v, th + dt * w], like=x)
+
+
+def error_step(e, u, ref_now, ref_next, dt: float):
+    """Mean next error ``f(e + r_k, u) - r_{k+1}`` (reference rows ``(rx, ry, alpha)``)."""
+    return unicycle_step(e + ref_now, u, dt) - ref_next
+
+
+def unicycle_jacobians(x: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``A = df/dx`` (``(..., 3, 3)``) and ``B = df/du`` (``(..., 3, 2)``) for numpy batches.
+
+    The error dynamics have the same Jacobians, evaluated at ``x = e + r_k``.
+    """
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    th, v = x[..., 2], u[..., 0]
+    c, s = np.cos(th), np.sin(th)
+    batch = th.shape
+    A = np.broadcast_to(np.eye(3), batch + (3, 3)).copy()
+    A[..., 0, 2] = -dt * s * v
+    A[..., 1, 2] = dt * c * v
+    B = np.zeros(batch + (3, 2))
+    B[..., 0, 0] = dt * c
+    B[..., 1, 0] = dt * s
+    B[..., 2, 1] = dt
+    return A, B

@@ -1,0 +1,65 @@
+"""Angles, free space and the convex pieces of it.
+
+The free space is a box (the workspace) minus a set of discs.  Its signed
+distance is the minimum of the distances to each box face and to each disc
+boundary, positive in free space:
+
+    d(p) = min( p_x - x_min, x_max - p_x, p_y - y_min, y_max - p_y,
+                min_i ||p - c_i|| - r_i )
+
+:func:`tangent_halfspaces` gives the convex inner approximation the QP uses:
+the half-space tangent to each (inflated) disc at the projection of a nominal
+point onto its circle.  Because a disc lies entirely on one side of any of its
+tangent lines, every point of the half-space is outside the disc.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(a):
+    """Wrap angles to ``[-pi, pi)`` (numpy arrays or scalars).
+
+    This is the only angle wrap in the toolkit; every module calls it.
+    """
+    return np.mod(np.asarray(a, dtype=float) + np.pi, TWO_PI) - np.pi
+
+
+def box_distance(points: np.ndarray, workspace) -> np.ndarray:
+    """Signed distance to the workspace boundary (positive inside), shape ``points.shape[:-1]``."""
+    p = np.asarray(points, dtype=float)
+    xmin, xmax, ymin, ymax = workspace
+    faces = np.stack([p[..., 0] - xmin, xmax - p[..., 0], p[..., 1] - ymin, ymax - p[..., 1]], axis=-1)
+    return faces.min(axis=-1)
+
+
+def disc_distances(points: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Signed distance from each point to each disc boundary, shape ``(..., n_discs)``."""
+    p = np.asarray(points, dtype=float)[..., None, :]
+    return np.linalg.norm(p - centers, axis=-1) - radii
+
+
+def tangent_halfspaces(points: np.ndarray, centers: np.ndarray, radii: np.ndarray,
+                       fallback_directions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Half-spaces ``a . p >= b`` tangent to each disc at the nominal points' projections.
+
+    ``points`` has shape ``(N, 2)``; returns ``a`` of shape ``(N, n_discs, 2)``
+    (unit outward normals) and ``b`` of shape ``(N, n_discs)``.  A nominal point
+    at (or numerically at) a centre has no projection; there the normal is
+    ``fallback_directions`` (``(N, 2)``, e.g. the heading), or +x when absent.
+    """
+    p = np.asarray(points, dtype=float)
+    d = p[:, None, :] - centers[None, :, :]
+    norm = np.linalg.norm(d, axis=-1, keepdims=True)
+    if fallback_directions is None:
+        fallback = np.broadcast_to(np.array([1.0, 0.0]), d.shape)
+    else:
+        fd = np.asarray(fallback_directions, dtype=float)
+        fd = fd / np.maximum(np.linalg.norm(fd, axis=-1, keepdims=True), 1e-12)
+        fallback = np.broadcast_to(fd[:, None, :], d.shape)
+    degenerate = norm < 1e-9
+    a = np.where(degenerate, fallback, d / np.where(degenerate, 1.0, norm))
+    b = np.einsum("nok,ok->no", a, centers) + radii[None, :]
+    return a, b

@@ -1,0 +1,94 @@
+"""The one registry of controllers: everything ``--solver`` accepts comes from here.
+
+An entry names its class by import path, so listing solvers imports nothing
+heavy, and it is *available* only if the modules it needs import.  A family
+(``qpsolvers:NAME``) expands into one entry per installed backend.
+"""
+from __future__ import annotations
+
+import difflib
+import importlib
+import importlib.util
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from .scenario import Scenario
+
+
+class UnknownSolverError(KeyError):
+    def __str__(self) -> str:  # KeyError quotes its message; we want it plain
+        return str(self.args[0])
+
+
+@dataclass(frozen=True)
+class SolverEntry:
+    name: str
+    target: str                      # "module:Class", imported on first use
+    description: str
+    requires: tuple[str, ...] = ()   # modules that must import for the entry to be available
+    defaults: tuple[tuple[str, Any], ...] = ()   # options this entry fixes (e.g. a backend name)
+
+    def missing(self) -> list[str]:
+        return [m for m in self.requires if importlib.util.find_spec(m) is None]
+
+    @property
+    def available(self) -> bool:
+        return not self.missing()
+
+    def load(self) -> type:
+        module, attr = self.target.split(":")
+        return getattr(importlib.import_module(module), attr)
+
+    def build(self, scenario: Scenario, **options: Any):
+        if not self.available:
+            raise UnknownSolverError(f"solver '{self.name}' needs {', '.join(self.missing())}; "
+                                     f"install it with pip install {' '.join(self.missing())}")
+        return self.load()(scenario, **{**dict(self.defaults), **options})
+
+
+_ENTRIES: dict[str, SolverEntry] = {}
+_FAMILIES: dict[str, Callable[[], list[SolverEntry]]] = {}
+
+
+def register(entry: SolverEntry) -> SolverEntry:
+    _ENTRIES[entry.name] = entry
+    return entry
+
+
+def register_family(prefix: str, expand: Callable[[], list[SolverEntry]]) -> None:
+    """``expand()`` lists the family's entries (named ``prefix:NAME``) when asked."""
+    _FAMILIES[prefix] = expand
+
+
+def entries() -> list[SolverEntry]:
+    """All registered solvers, families expanded."""
+    out = list(_ENTRIES.values())
+    for expand in _FAMILIES.values():
+        out.extend(expand())
+    return out
+
+
+def get(name: str) -> SolverEntry:
+    if name in _ENTRIES:
+        return _ENTRIES[name]
+    prefix = name.split(":", 1)[0]
+    if prefix in _FAMILIES:
+        for e in _FAMILIES[prefix]():
+            if e.name == name:
+                return e
+    names = [e.name for e in entries()]
+    hint = difflib.get_close_matches(name, names, n=1)
+    raise UnknownSolverError(f"unknown solver '{name}'" + (f" (did you mean '{hint[0]}'?)" if hint else "")
+                             + f"; registered: {', '.join(names)}")
+
+
+def make_controller(name: str, scenario: Scenario, **options: Any):
+    """Build the controller registered as ``name`` for ``scenario``."""
+    return get(name).build(scenario, **options)
+
+
+# ----------------------------------------------------------------------------- the entries
+register(SolverEntry("baseline", "mpc.controllers.baseline:ProportionalController",
+                     "the course's proportional controller (no obstacle handling)"))
+register(SolverEntry("ipopt", "mpc.controllers.nlp:NonlinearMPC",
+                     "exact CEC: nonlinear MPC solved by IPOPT through CasADi", requires=("casadi",)))

@@ -1,0 +1,140 @@
+"""The closed loop: seeded noise, one controller, every step recorded.
+
+The noise sequence of a run is drawn once, up front, from
+``numpy.random.default_rng(seed)`` as standard normals scaled by the
+scenario's standard deviations; so every controller run with the same seed
+meets exactly the same disturbances (and doubling the noise doubles the very
+same sequence).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .controllers.base import Controller
+from .dynamics import unicycle_step
+from .geometry import wrap_angle
+from .metrics import compute_metrics, step_time_stats
+from .scenario import Scenario
+
+
+def draw_noise(scenario: Scenario, seed: int | None = None, steps: int | None = None) -> np.ndarray:
+    """The run's motion noise, ``(steps, 3)``: ``default_rng(seed).standard_normal * std``."""
+    steps = scenario.steps if steps is None else steps
+    seed = scenario.noise.seed if seed is None else seed
+    return np.random.default_rng(seed).standard_normal((steps, 3)) * np.asarray(scenario.noise.std)
+
+
+@dataclass
+class RunResult:
+    """Everything one closed-loop run recorded."""
+
+    scenario: Scenario
+    solver: str
+    seed: int
+    noise: bool
+    states: np.ndarray        # (N+1, 3)
+    references: np.ndarray    # (N+1, 3)
+    controls: np.ndarray      # (N, 2)
+    step_ms: np.ndarray       # (N,) wall time of each control computation
+    ok: np.ndarray            # (N,) the solver's answer was trusted
+    status: list[str]         # (N,) the solver's status word
+    fallback: list[str | None]  # (N,) what was applied instead, where not ok
+    iterations: np.ndarray    # (N,) solver iterations (-1 where not reported)
+    plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
+    total_time_s: float = 0.0
+
+    @property
+    def steps(self) -> int:
+        return len(self.controls)
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        return compute_metrics(self.scenario, self.states, self.references, self.controls)
+
+    def summary(self) -> dict[str, Any]:
+        """The ``summary.json`` object."""
+        failures = [k for k in range(self.steps) if not self.ok[k]]
+        kinds: dict[str, int] = {}
+        for k in failures:
+            word = self.status[k].split(":")[0]
+            kinds[word] = kinds.get(word, 0) + 1
+        return {
+            "solver": self.solver,
+            "scenario": self.scenario.name,
+            "scenario_fingerprint": self.scenario.fingerprint(),
+            "seed": self.seed,
+            "steps": self.steps,
+            "noise": self.noise,
+            "noise_std": list(self.scenario.noise.std) if self.noise else [0.0, 0.0, 0.0],
+            "horizon": self.scenario.cost.horizon,
+            "cost_weights": {"Q": self.scenario.cost.Q, "q": self.scenario.cost.q, "R": self.scenario.cost.R},
+            "safety_margin": self.scenario.safety_margin,
+            **self.metrics,
+            "step_time_ms": step_time_stats(self.step_ms),
+            "solver_failures": len(failures),
+            "solver_failure_kinds": kinds,
+            "fallbacks_applied": sorted({f for f in self.fallback if f}),
+            "total_time_s": self.total_time_s,
+        }
+
+
+def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = None, noise: bool = True,
+             steps: int | None = None, max_step_ms: float | None = None, record_plans: bool = False,
+             progress: bool = False) -> RunResult:
+    """Run ``controller`` in closed loop on ``scenario`` and record everything.
+
+    ``x[k+1] = f(x[k], u[k]) + noise[k]`` with ``theta`` wrapped to ``[-pi, pi)``.
+    ``max_step_ms`` makes a step that overruns it fall back (see :class:`Controller`).
+    """
+    steps = scenario.steps if steps is None else int(steps)
+    seed = scenario.noise.seed if seed is None else int(seed)
+    w = draw_noise(scenario, seed, steps) if noise else np.zeros((steps, 3))
+    refs = scenario.reference_at(np.arange(steps + 1))
+    X = np.empty((steps + 1, 3))
+    X[0] = scenario.start
+    X[0, 2] = wrap_angle(X[0, 2])
+    U = np.empty((steps, 2))
+    step_ms = np.empty(steps)
+    ok = np.ones(steps, dtype=bool)
+    iters = np.full(steps, -1, dtype=int)
+    status: list[str] = []
+    fallback: list[str | None] = []
+    plans: list[np.ndarray | None] = []
+    controller.reset()
+    bar = _progress(steps, f"{controller.name}", progress)
+    t_run = time.perf_counter()
+    for k in range(steps):
+        t0 = time.perf_counter()
+        d = controller(k, X[k], max_step_ms=max_step_ms)
+        step_ms[k] = 1e3 * (time.perf_counter() - t0)
+        U[k] = d.u
+        ok[k] = d.ok
+        status.append(d.status)
+        fallback.append(d.fallback)
+        iters[k] = -1 if d.iterations is None else d.iterations
+        if record_plans:
+            plans.append(None if d.plan is None else np.array(d.plan))
+        x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
+        x_next[2] = wrap_angle(x_next[2])
+        X[k + 1] = x_next
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
+                     references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
+                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run)
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency, but a bar is never essential
+        return None
+    return tqdm(total=total, desc=desc, unit="step", leave=False)
