@@ -43,7 +43,9 @@ class SolverEntry:
         if not self.available:
             raise UnknownSolverError(f"solver '{self.name}' needs {', '.join(self.missing())}; "
                                      f"install it with pip install {' '.join(self.missing())}")
-        return self.load()(scenario, **{**dict(self.defaults), **options})
+        controller = self.load()(scenario, **{**dict(self.defaults), **options})
+        controller.name = self.name  # runs are labelled by the registered name
+        return controller
 
 
 _ENTRIES: dict[str, SolverEntry] = {}
@@ -92,3 +94,26 @@ register(SolverEntry("baseline", "mpc.controllers.baseline:ProportionalControlle
                      "the course's proportional controller (no obstacle handling)"))
 register(SolverEntry("ipopt", "mpc.controllers.nlp:NonlinearMPC",
                      "exact CEC: nonlinear MPC solved by IPOPT through CasADi", requires=("casadi",)))
+register(SolverEntry("osqp", "mpc.controllers.qp:ConvexMPC",
+                     "convex CEC: linearised QP, one OSQP solve per step (real-time iteration)",
+                     requires=("osqp", "scipy")))
+register(SolverEntry("osqp-sqp", "mpc.controllers.qp:ConvexMPC",
+                     "convex CEC iterated to convergence (SQP with step damping), OSQP",
+                     requires=("osqp", "scipy"), defaults=(("sqp_iters", 10),)))
+register(SolverEntry("gpi", "dp.controller:GPIController",
+                     "generalised policy iteration on a grid of the error state (stochastic, infinite horizon)",
+                     requires=("scipy",)))
+
+
+def _qpsolvers_entries() -> list[SolverEntry]:
+    """One ``qpsolvers:NAME`` entry per backend that qpsolvers finds installed."""
+    if importlib.util.find_spec("qpsolvers") is None:
+        return []
+    import qpsolvers
+    return [SolverEntry(f"qpsolvers:{b}", "mpc.controllers.qp:ConvexMPC",
+                        f"convex CEC (RTI), the same sparse QP solved by {b} through qpsolvers",
+                        requires=("qpsolvers",), defaults=(("backend", b),))
+            for b in sorted(qpsolvers.available_solvers)]
+
+
+register_family("qpsolvers", _qpsolvers_entries)
