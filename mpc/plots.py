@@ -1,0 +1,77 @@
+"""Figures of runs: the path over the obstacles (with their margin), headings, the reference."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never needs a display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle, Rectangle  # noqa: E402
+
+from .scenario import Scenario  # noqa: E402
+from .simulate import RunResult  # noqa: E402
+
+
+def draw_scene(ax, scenario: Scenario, reference_steps: int | None = None) -> None:
+    """Workspace box, obstacles (solid) with their safety margin (dashed), and the reference path."""
+    xmin, xmax, ymin, ymax = scenario.limits.workspace
+    ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, lw=1.5, ec="k"))
+    for o in scenario.obstacles:
+        ax.add_patch(Circle(o.center, o.radius, color="tab:red", alpha=0.35, lw=0))
+        if scenario.safety_margin > 0:
+            ax.add_patch(Circle(o.center, o.radius + scenario.safety_margin, fill=False, ls="--", ec="tab:red", lw=1))
+    n = reference_steps if reference_steps is not None else scenario.steps
+    r = scenario.reference_at(np.arange(n + 1))
+    ax.plot(r[:, 0], r[:, 1], color="0.5", lw=1, ls=":", label="reference")
+    pad = 0.1
+    ax.set_xlim(xmin - pad, xmax + pad)
+    ax.set_ylim(ymin - pad, ymax + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def draw_run(ax, result: RunResult, color=None, label: str | None = None, headings: bool = True) -> None:
+    X = result.states
+    line, = ax.plot(X[:, 0], X[:, 1], lw=1.4, color=color, label=label or result.solver)
+    if headings:
+        idx = np.arange(0, len(X), max(1, len(X) // 60))
+        ax.quiver(X[idx, 0], X[idx, 1], np.cos(X[idx, 2]), np.sin(X[idx, 2]), color=line.get_color(),
+                  angles="xy", scale=30, width=0.003, alpha=0.8)
+    bad = ~result.ok
+    if bad.any():
+        ax.plot(X[:-1][bad, 0], X[:-1][bad, 1], "x", color="k", ms=5, label=f"{result.solver}: fallback")
+    hits = result.scenario.clearance(X[1:, :2]) < 0
+    if hits.any():
+        ax.plot(X[1:][hits, 0], X[1:][hits, 1], "o", mfc="none", mec="red", ms=7, label=f"{result.solver}: collision")
+
+
+def plot_trajectory(result: RunResult, path: str | Path, format: str | None = None) -> None:
+    """One run over its scene, with a metrics caption."""
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    draw_scene(ax, result.scenario, result.steps)
+    draw_run(ax, result)
+    m = result.metrics
+    ax.set_title(f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}: "
+                 f"final_error {m['final_error']:.1f}, RMS {m['rms_position_error']:.3f} m, "
+                 f"collisions {m['collisions']}", fontsize=9)
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, format=format, dpi=110)
+    plt.close(fig)
+
+
+def plot_runs(results: Sequence[RunResult], path: str | Path, title: str = "") -> None:
+    """Several runs over one scene (e.g. one per solver)."""
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    draw_scene(ax, results[0].scenario, results[0].steps)
+    for res in results:
+        draw_run(ax, res, headings=False)
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
