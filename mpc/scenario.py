@@ -102,7 +102,7 @@ class LissajousReference:
     """
 
     amplitude: tuple[float, float] = (2.0, 2.0)
-    frequency: tuple[float, float] = (2 * math.pi / 50, 3 * 2 * math.pi / 50)
+    frequency: tuple[float, float] = (2 * math.pi / 50, 3 * (2 * math.pi / 50))  # a, b = 3a
     phase: tuple[float, float] = (math.pi / 2, 0.0)
     center: tuple[float, float] = (0.0, 0.0)
     period_steps: int = 100
@@ -181,8 +181,9 @@ class Limits:
         object.__setattr__(self, "v", _interval("limits.v", self.v))
         object.__setattr__(self, "w", _interval("limits.w", self.w))
         ws = _vector("limits.workspace", self.workspace, 4)
-        _interval("limits.workspace[0:2] (xmin, xmax)", ws[:2])
-        _interval("limits.workspace[2:4] (ymin, ymax)", ws[2:])
+        if not (ws[0] < ws[1] and ws[2] < ws[3]):
+            raise ScenarioError("limits.workspace", f"must be [xmin, xmax, ymin, ymax] with xmin < xmax and "
+                                                    f"ymin < ymax, got {list(ws)}")
         object.__setattr__(self, "workspace", ws)
 
     @property
