@@ -121,7 +121,7 @@ class NonlinearMPC(Controller):
     """Receding-horizon CEC with the exact NLP (IPOPT), warm-started from the shifted plan."""
 
     name = "ipopt"
-    options = {"max_iter": 100, "tol": 1e-6, "slack_penalty": 1e3, "plugin": "ipopt"}
+    options = {"max_iter": 100, "tol": 1e-6, "slack_penalty": 1e3}
 
     def __init__(self, scenario: Scenario, **options):
         super().__init__(scenario, **options)
@@ -131,7 +131,12 @@ class NonlinearMPC(Controller):
                 "ipopt": {"print_level": 0, "sb": "yes", "max_iter": int(self.settings["max_iter"]),
                           "tol": float(self.settings["tol"]), "acceptable_tol": 1e-4,
                           "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
-                          "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3}}
+                          "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3,
+                          # measured on the default scenario: these cut the median step by ~10 %
+                          # (adaptive barrier: fewer iterations from a warm start; the problem is
+                          # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing)
+                          "mu_strategy": "adaptive", "nlp_scaling_method": "none",
+                          "mumps_permuting_scaling": 0, "mumps_scaling": 0}}
         self.solver = ca.nlpsol("cec", "ipopt", self.problem.nlp(), opts)
         self.reset()
 
