@@ -114,7 +114,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .simulate import simulate
     sc = scenario_from_args(args)
     options = controller_options(args)
-    if args.max_step_ms is not None and args.max_step_ms <= 0:
+    if args.max_step_ms is not None and not args.max_step_ms > 0:  # also refuses nan
         raise UsageError(f"--max-step-ms: must be > 0, got {args.max_step_ms:g}")
     out = Path(args.out) if args.out else None
     if out is not None and out.exists() and not out.is_dir():
@@ -215,7 +215,10 @@ def known_errors() -> tuple[type[BaseException], ...]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse's own errors (exit 2) and --help (exit 0)
+        return int(exc.code or 0)
     try:
         return int(args.func(args) or 0)
     except known_errors() as exc:

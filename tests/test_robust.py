@@ -1,0 +1,203 @@
+"""Reliability: many noisy runs, held-out scenarios, injected faults, malformed input.
+
+The long parts carry the ``robust`` marker (``pytest -m robust``); a short subset runs by default.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mpc import registry
+from mpc.cli import main
+from mpc.registry import make_controller
+from mpc.scenario import Scenario, load_scenario
+from mpc.simulate import simulate
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def _importable(name: str) -> bool:
+    try:
+        registry.get(name).load()
+        return True
+    except Exception:
+        return False
+
+
+MPC_SOLVERS = [n for n in ("ipopt", "osqp") if _importable(n)]
+
+
+# ----------------------------------------------------------------------------- Monte Carlo
+def _monte_carlo(solver: str, seeds, noise_scale: float = 1.0):
+    sc = Scenario.default()
+    if noise_scale != 1.0:
+        sc = sc.replace(noise={"std": tuple(noise_scale * s for s in sc.noise.std)})
+    ctl = make_controller(solver, sc)
+    out = []
+    for seed in seeds:
+        r = simulate(sc, ctl, seed=seed)
+        out.append(r.summary())
+    return out
+
+
+@pytest.mark.parametrize("solver", MPC_SOLVERS)
+def test_monte_carlo_short(solver):
+    for s in _monte_carlo(solver, range(3)):
+        assert s["collisions"] == 0, s
+        assert s["steps"] == 240
+
+
+@pytest.mark.robust
+@pytest.mark.parametrize("solver", MPC_SOLVERS + (["gpi"] if _importable("gpi") else []))
+def test_monte_carlo_100_seeds(solver):
+    runs = _monte_carlo(solver, range(100))
+    assert sum(s["collisions"] for s in runs) == 0
+    assert all(s["steps"] == 240 for s in runs)  # no crash: every run completed
+
+
+@pytest.mark.robust
+@pytest.mark.parametrize("scale", [2.0, 3.0])
+@pytest.mark.parametrize("solver", MPC_SOLVERS)
+def test_higher_noise_never_crashes(solver, scale):
+    runs = _monte_carlo(solver, range(20), scale)
+    assert all(s["steps"] == 240 and np.isfinite(s["final_error"]) for s in runs)
+
+
+# ----------------------------------------------------------------------------- held-out scenarios
+HELD_OUT = ["circle", "figure8", "corner", "open_field", "far_start", "long_horizon"]
+
+
+@pytest.mark.parametrize("name", HELD_OUT)
+@pytest.mark.parametrize("solver", MPC_SOLVERS)
+def test_held_out_scenarios_collision_free(solver, name):
+    sc = load_scenario(SCENARIOS / f"{name}.toml")
+    r = simulate(sc, make_controller(solver, sc))
+    m = r.metrics
+    assert m["collisions"] == 0, (solver, name, m)
+    assert np.all(np.isfinite(r.states))
+
+
+# ----------------------------------------------------------------------------- faults in real solvers
+def _broken_solver(mode: str):
+    def call(**kwargs):
+        if mode == "raise":
+            raise RuntimeError("injected failure")
+        n = kwargs["x0"].shape[0]
+        return {"x": np.full(n, np.nan), "lam_x": np.zeros(n), "lam_g": np.zeros_like(kwargs["lbg"]), "f": np.nan}
+    return call
+
+
+@pytest.mark.parametrize("mode", ["raise", "nan"])
+def test_ipopt_faults_survived(default_scenario, mode):
+    sc = default_scenario.replace(steps=30)
+    ctl = make_controller("ipopt", sc)
+    real = ctl.solver
+
+    class Flaky:
+        def __init__(self):
+            self.calls = 0
+
+        def __call__(self, **kw):
+            self.calls += 1
+            return _broken_solver(mode)(**kw) if self.calls % 4 == 0 else real(**kw)
+
+        def stats(self):
+            return real.stats() if self.calls % 4 else {"return_status": "Solve_Succeeded", "iter_count": 1}
+
+    ctl.solver = Flaky()
+    r = simulate(sc, ctl)
+    bad = ~r.ok
+    assert bad.sum() == 7 and r.metrics["collisions"] == 0
+    assert all(f and f.startswith("previous plan") for f, ok in zip(r.fallback, r.ok) if not ok)
+
+
+def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--solver", "ipopt", "--steps", "15", "--opt", "max_iter=1", "--out", str(out), "--no-plot"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["solver_failures"] > 0 and "Maximum_Iterations_Exceeded" in s["solver_failure_kinds"]
+    rows = (out / "trajectory.csv").read_text().splitlines()[1:-1]
+    assert sum(r.split(",")[11] == "0" for r in rows) == s["solver_failures"]
+
+
+def test_max_step_ms_marks_steps(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--solver", "ipopt", "--steps", "10", "--max-step-ms", "0.001", "--out", str(out), "--no-plot"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["solver_failures"] == 10 and "time limit" in s["solver_failure_kinds"]
+
+
+# ----------------------------------------------------------------------------- malformed input
+VALID = Scenario.default().to_dict()
+BAD_VALUES = st.sampled_from(["'text'", "nan", "inf", "-inf", "-1", "0", "[]", "[1]", "[1, 2, 3, 4, 5]",
+                              "true", "{}", "[[1, 2], [3, 4]]", "-1e300"])
+SCALAR_KEYS = [("", "dt"), ("", "steps"), ("", "safety_margin"), ("cost", "q"), ("cost", "gamma"),
+               ("cost", "horizon"), ("cost", "Q"), ("cost", "R"), ("noise", "seed")]
+VECTOR_KEYS = [("", "start"), ("limits", "v"), ("limits", "w"), ("limits", "workspace"), ("noise", "std"),
+               ("reference", "amplitude"), ("reference", "frequency")]
+
+
+def _refused(tmp_path: Path, text: str, key: str, capsys) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    out = tmp_path / "out"
+    code = main(["run", "--solver", "baseline", "--steps", "2", "--scenario", str(f), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2, (text, err)
+    assert key in err and "Traceback" not in err, (text, err)
+    assert not out.exists()
+
+
+def _is_valid(section: str, key: str, value: str) -> bool:
+    import tomllib
+    from mpc.scenario import ScenarioError, scenario_from_dict
+    try:
+        data = tomllib.loads(f"[{section}]\n{key} = {value}\n" if section else f"{key} = {value}\n")
+        scenario_from_dict(data)
+        return True
+    except (ScenarioError, tomllib.TOMLDecodeError):
+        return False
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(where=st.sampled_from(SCALAR_KEYS + VECTOR_KEYS), value=BAD_VALUES)
+def test_malformed_values_refused(tmp_path, capsys, where, value):
+    section, key = where
+    if _is_valid(section, key, value):  # e.g. steps = 1e300 is no integer, but "-1" for gamma... skip valid ones
+        return
+    text = f"[{section}]\n{key} = {value}\n" if section else f"{key} = {value}\n"
+    _refused(tmp_path, text, f"{section + '.' if section else ''}{key}", capsys)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(section=st.sampled_from(["", "cost", "limits", "noise", "reference"]),
+       key=st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12))
+def test_unknown_keys_refused(tmp_path, capsys, section, key):
+    allowed = set(VALID) if not section else set(VALID[section]) | ({"kind"} if section == "reference" else set())
+    if key in allowed:
+        return
+    text = f"[{section}]\n{key} = 1\n" if section else f"{key} = 1\n"
+    _refused(tmp_path, text, key, capsys)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(flag=st.sampled_from(["--steps", "--horizon", "--seed", "--Q", "--q", "--R", "--margin", "--max-step-ms",
+                             "--sqp-iters"]),
+       value=st.sampled_from(["abc", "-1", "0", "nan", "1e999", "", "-inf", "0x10"]))
+def test_malformed_cli_values_exit_2(capsys, flag, value):
+    if flag in ("--margin", "--seed") and value == "0":
+        return  # zero margin and seed 0 are valid
+    code = main(["run", "--solver", "baseline", "--steps", "2", flag, value] if flag != "--steps"
+                else ["run", "--solver", "baseline", flag, value])
+    err = capsys.readouterr().err
+    if flag == "--max-step-ms" and value == "1e999":
+        assert code == 0  # an infinite time limit is no limit
+        return
+    assert code == 2, (flag, value, err)
+    assert "Traceback" not in err and err.strip()
