@@ -94,6 +94,9 @@ register(SolverEntry("baseline", "mpc.controllers.baseline:ProportionalControlle
                      "the course's proportional controller (no obstacle handling)"))
 register(SolverEntry("ipopt", "mpc.controllers.nlp:NonlinearMPC",
                      "exact CEC: nonlinear MPC solved by IPOPT through CasADi", requires=("casadi",)))
+register(SolverEntry("fatrop", "mpc.controllers.nlp:NonlinearMPC",
+                     "exact CEC: the same NLP solved by fatrop (structure-exploiting interior point)",
+                     requires=("casadi",), defaults=(("plugin", "fatrop"),)))
 register(SolverEntry("osqp", "mpc.controllers.qp:ConvexMPC",
                      "convex CEC: linearised QP, one OSQP solve per step (real-time iteration)",
                      requires=("osqp", "scipy")))

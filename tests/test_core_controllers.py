@@ -131,3 +131,27 @@ def test_cli_solvers_lists_registry(capsys):
     out = capsys.readouterr().out
     for name in ("baseline", "ipopt", "osqp", "gpi"):
         assert name in out
+
+
+@pytest.mark.parametrize("ocp_layout", [False, True])
+def test_nlp_pack_unpack_round_trip(default_scenario, ocp_layout):
+    from mpc.controllers.nlp import TrackingNLP
+    P = TrackingNLP(default_scenario, 6, ocp_layout=ocp_layout)
+    rng = np.random.default_rng(0)
+    E, U, S = rng.normal(size=(7, 3)), rng.normal(size=(6, 2)), rng.uniform(size=(6, P.n_slack))
+    x = P.pack(E, U, S)
+    assert x.shape == (P.x.shape[0],)
+    for a, b in zip(P.unpack(x), (E, U, S)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_fatrop_gives_ipopts_plans(default_scenario, ipopt_run):
+    sc = default_scenario
+    for k in (0, 37, 81, 150, 203):
+        plans = []
+        for plugin in ("ipopt", "fatrop"):
+            ctl = make_controller("ipopt", sc, plugin=plugin, tol=1e-8)
+            d = ctl(k, ipopt_run.states[k])
+            assert d.ok, (plugin, d.status)
+            plans.append(ctl._plan_u)
+        np.testing.assert_allclose(plans[0], plans[1], atol=1e-3)

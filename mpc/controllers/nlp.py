@@ -1,4 +1,4 @@
-"""Exact CEC: the finite-horizon tracking problem as one CasADi NLP, solved by IPOPT.
+"""Exact CEC: the finite-horizon tracking problem as one CasADi NLP, solved by IPOPT (or fatrop).
 
 Decision variables, stage-wise: errors ``E = (e_0..e_T)``, controls
 ``U = (u_0..u_{T-1})`` and obstacle slacks ``S >= 0``.  Parameters: the
@@ -15,6 +15,16 @@ only changes parameter values and the warm start.
 The slacks make an exact (L1) penalty: for ``rho`` above the constraints'
 multipliers the solution is the hard-constrained one whenever that exists,
 and the NLP stays feasible when noise pushes the robot inside the margin.
+
+Layout.  The vector is ordered stage-wise, ``[x_0, v_0, x_1, v_1, ..., x_T]``
+with stage control ``v_t = (u_t, s_t)`` (``s_t``: the slacks of step ``t + 1``),
+and the constraints follow the same order: each stage's dynamics ("gap
+closing") rows, then its path rows.  With ``ocp_layout=True`` (what fatrop
+needs to detect the structure and solve it by a Riccati recursion) the stage
+state is ``x_t = (e_t, sigma_t)`` with ``sigma_{t+1} = s_t``, so that the
+constraints of every stage, the last included, depend on that stage's
+variables only; otherwise ``x_t = e_t`` and the path rows of step ``t`` use
+``s_{t-1}`` directly, which saves IPOPT ~10 % per step (measured).
 """
 from __future__ import annotations
 
@@ -27,7 +37,7 @@ from ..cost import TrackingCost
 from ..dynamics import error_step
 from ..geometry import wrap_angle
 from ..scenario import Scenario
-from .base import Controller, Decision
+from .base import Controller, Decision, OptionError
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 
@@ -40,61 +50,81 @@ class TrackingNLP:
     T: int
     terminal: bool = True
     slack_penalty: float = 1e3
+    ocp_layout: bool = False
 
     def __post_init__(self):
         sc, T = self.scenario, self.T
         cost = TrackingCost.from_weights(sc.cost)
         n_obs = len(sc.obstacles)
-        self.n_slack = n_obs + 1  # one per obstacle plus one for the box, per step t = 1..T
-        E = ca.SX.sym("E", 3, T + 1)
-        U = ca.SX.sym("U", 2, T)
-        S = ca.SX.sym("S", self.n_slack, T)
+        ns = self.n_slack = n_obs + 1  # one per obstacle plus one for the box, per step t = 1..T
+        self.nx, self.nv = 3 + (ns if self.ocp_layout else 0), 2 + ns
+        X = [ca.SX.sym(f"x{t}", self.nx) for t in range(T + 1)]
+        V = [ca.SX.sym(f"v{t}", self.nv) for t in range(T)]
         e0 = ca.SX.sym("e0", 3)
         Rw = ca.SX.sym("R", 3, T + 1)
         m = sc.safety_margin
-        J = 0
-        g = [E[:, 0] - e0]
-        lbg, ubg = [np.zeros(3)], [np.zeros(3)]
         xmin, xmax, ymin, ymax = sc.limits.workspace
+        g, lbg, ubg, equality = [], [], [], []
+
+        def rows(expr, lo, hi):
+            n = expr.shape[0]
+            g.append(expr); lbg.append(np.broadcast_to(lo, n)); ubg.append(np.broadcast_to(hi, n))
+            equality.extend([lo == hi] * n)
+
+        def path(t):  # obstacle and box rows of stage t >= 1, softened by that stage's slack state
+            px, py = X[t][0] + Rw[0, t], X[t][1] + Rw[1, t]
+            sig = X[t][3:] if self.ocp_layout else V[t - 1][2:]
+            obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + sig[i]
+                   for i, o in enumerate(sc.obstacles)]
+            sb = sig[n_obs]
+            box = [px - (xmin + m) + sb, (xmax - m) - px + sb, py - (ymin + m) + sb, (ymax - m) - py + sb]
+            rows(ca.vertcat(*obs, *box), 0.0, np.inf)
+
+        J = 0
         for t in range(T):  # graph construction, once per build: not a hot path
-            J += sc.cost.gamma ** t * cost.stage(E[:, t], U[:, t])
-            g.append(E[:, t + 1] - error_step(E[:, t], U[:, t], Rw[:, t], Rw[:, t + 1], sc.dt))
-            lbg.append(np.zeros(3)); ubg.append(np.zeros(3))
-            px = E[0, t + 1] + Rw[0, t + 1]
-            py = E[1, t + 1] + Rw[1, t + 1]
-            for i, o in enumerate(sc.obstacles):
-                g.append((px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + S[i, t])
-                lbg.append([0.0]); ubg.append([np.inf])
-            sb = S[n_obs, t]
-            g.append(ca.vertcat(px - (xmin + m) + sb, (xmax - m) - px + sb, py - (ymin + m) + sb, (ymax - m) - py + sb))
-            lbg.append(np.zeros(4)); ubg.append(np.full(4, np.inf))
+            e, u, s = X[t][:3], V[t][:2], V[t][2:]
+            J += sc.cost.gamma ** t * cost.stage(e, u) + self.slack_penalty * ca.sum1(s)
+            e_next = error_step(e, u, Rw[:, t], Rw[:, t + 1], sc.dt)
+            rows(X[t + 1] - (ca.vertcat(e_next, s) if self.ocp_layout else e_next), 0.0, 0.0)
+            if t == 0:
+                rows(ca.vertcat(e - e0, X[0][3:]), 0.0, 0.0)  # X[0][3:] is empty without the OCP layout
+            else:
+                path(t)
+        path(T)
         if self.terminal:
-            J += sc.cost.gamma ** T * cost.terminal(E[:, T])
-        J += self.slack_penalty * ca.sum1(ca.sum2(S))
-        self.x = ca.vertcat(ca.vec(E), ca.vec(U), ca.vec(S))
+            J += sc.cost.gamma ** T * cost.terminal(X[T][:3])
+        self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T])
         self.p = ca.vertcat(e0, ca.vec(Rw))
         self.f = J
         self.g = ca.vertcat(*g)
-        self.lbg = np.concatenate([np.ravel(a) for a in lbg])
-        self.ubg = np.concatenate([np.ravel(a) for a in ubg])
-        nE, nU = 3 * (T + 1), 2 * T
-        self.slices = {"E": slice(0, nE), "U": slice(nE, nE + nU), "S": slice(nE + nU, nE + nU + self.n_slack * T)}
+        self.lbg = np.concatenate(lbg).astype(float)
+        self.ubg = np.concatenate(ubg).astype(float)
+        self.equality = equality
         lim = sc.limits
-        self.lbx = np.concatenate([np.full(nE, -np.inf), np.tile(lim.u_min, T), np.zeros(self.n_slack * T)])
-        self.ubx = np.concatenate([np.full(nE, np.inf), np.tile(lim.u_max, T), np.full(self.n_slack * T, np.inf)])
+        lo_x, hi_x = np.r_[np.full(3, -np.inf), np.zeros(self.nx - 3)], np.full(self.nx, np.inf)
+        lo_v, hi_v = np.r_[lim.u_min, np.zeros(ns)], np.r_[lim.u_max, np.full(ns, np.inf)]
+        self.lbx = np.r_[np.tile(np.r_[lo_x, lo_v], T), lo_x]
+        self.ubx = np.r_[np.tile(np.r_[hi_x, hi_v], T), hi_x]
 
     def nlp(self) -> dict:
         return {"x": self.x, "p": self.p, "f": self.f, "g": self.g}
 
     def pack(self, E: np.ndarray, U: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
-        """Flatten ``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` into the decision vector."""
-        S = np.zeros((self.T, self.n_slack)) if S is None else S
-        return np.concatenate([np.ravel(E), np.ravel(U), np.ravel(S)])
+        """Flatten ``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` (slacks of steps 1..T) into the vector."""
+        T, ns = self.T, self.n_slack
+        S = np.zeros((T, ns)) if S is None else np.asarray(S, dtype=float)
+        sigma = np.vstack([np.zeros((1, ns)), S])[:, : self.nx - 3]
+        stages = np.hstack([E[:T], sigma[:T], U, S])
+        return np.concatenate([stages.ravel(), E[T], sigma[T]])
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = np.asarray(x).ravel()
-        return (x[self.slices["E"]].reshape(self.T + 1, 3), x[self.slices["U"]].reshape(self.T, 2),
-                x[self.slices["S"]].reshape(self.T, self.n_slack))
+        """``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` of a decision vector."""
+        x = np.asarray(x, dtype=float).ravel()
+        T, nx = self.T, self.nx
+        stages = x[: T * (nx + self.nv)].reshape(T, nx + self.nv)
+        last = x[T * (nx + self.nv):]
+        E = np.vstack([stages[:, :3], last[:3]])
+        return E, stages[:, nx:nx + 2], stages[:, nx + 2:]
 
     @staticmethod
     def params(e0: np.ndarray, window: np.ndarray) -> np.ndarray:
@@ -109,6 +139,18 @@ def feedforward_guess(scenario: Scenario, e0: np.ndarray, window: np.ndarray) ->
     return rollout(scenario, e0, u, window), u
 
 
+def reanchor_plan(E: np.ndarray, e0: np.ndarray) -> np.ndarray:
+    """Anchor a plan shifted by one step at the measured error ``e0``, in place.
+
+    The new reference window's heading is unwrapped from a new origin, so the
+    plan's ``e_theta`` is moved by the multiple of ``2 pi`` that keeps it
+    continuous with ``e0``; then ``E[0] = e0``.
+    """
+    E[:, 2] -= 2 * np.pi * np.round((E[0, 2] - e0[2]) / (2 * np.pi))
+    E[0] = e0
+    return E
+
+
 def rollout(scenario: Scenario, e0: np.ndarray, U: np.ndarray, window: np.ndarray) -> np.ndarray:
     E = np.empty((len(U) + 1, 3))
     E[0] = e0
@@ -117,27 +159,49 @@ def rollout(scenario: Scenario, e0: np.ndarray, U: np.ndarray, window: np.ndarra
     return E
 
 
+def solver_status(stats: dict) -> str:
+    """IPOPT's status word; fatrop's integer code mapped onto the same words where it succeeded."""
+    status = stats.get("return_status", "unknown")
+    if isinstance(status, str):
+        return status
+    return "Solve_Succeeded" if stats.get("success") else f"fatrop_status_{status}"
+
+
 class NonlinearMPC(Controller):
-    """Receding-horizon CEC with the exact NLP (IPOPT), warm-started from the shifted plan."""
+    """Receding-horizon CEC with the exact NLP, warm-started from the shifted plan.
+
+    ``plugin="ipopt"`` (interior point, general sparse KKT via MUMPS) or
+    ``plugin="fatrop"`` (interior point exploiting the stage structure); both
+    solve the very same :class:`TrackingNLP`.
+    """
 
     name = "ipopt"
-    options = {"max_iter": 100, "tol": 1e-6, "slack_penalty": 1e3}
+    options = {"max_iter": 100, "tol": 1e-6, "slack_penalty": 1e3, "plugin": "ipopt"}
 
     def __init__(self, scenario: Scenario, **options):
         super().__init__(scenario, **options)
         self.T = scenario.cost.horizon
-        self.problem = TrackingNLP(scenario, self.T, slack_penalty=float(self.settings["slack_penalty"]))
-        opts = {"print_time": False, "expand": True, "error_on_fail": False,
-                "ipopt": {"print_level": 0, "sb": "yes", "max_iter": int(self.settings["max_iter"]),
-                          "tol": float(self.settings["tol"]), "acceptable_tol": 1e-4,
-                          "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
-                          "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3,
-                          # measured on the default scenario: these cut the median step by ~10 %
-                          # (adaptive barrier: fewer iterations from a warm start; the problem is
-                          # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing)
-                          "mu_strategy": "adaptive", "nlp_scaling_method": "none",
-                          "mumps_permuting_scaling": 0, "mumps_scaling": 0}}
-        self.solver = ca.nlpsol("cec", "ipopt", self.problem.nlp(), opts)
+        self.plugin = self.settings["plugin"]
+        self.problem = TrackingNLP(scenario, self.T, slack_penalty=float(self.settings["slack_penalty"]),
+                                   ocp_layout=self.plugin == "fatrop")
+        max_iter, tol = int(self.settings["max_iter"]), float(self.settings["tol"])
+        common = {"print_time": False, "expand": True, "error_on_fail": False}
+        if self.plugin == "ipopt":
+            opts = {**common,
+                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol, "acceptable_tol": 1e-4,
+                              "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                              "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3,
+                              # measured on the default scenario: these cut the median step by ~10 %
+                              # (adaptive barrier: fewer iterations from a warm start; the problem is
+                              # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing)
+                              "mu_strategy": "adaptive", "nlp_scaling_method": "none",
+                              "mumps_permuting_scaling": 0, "mumps_scaling": 0}}
+        elif self.plugin == "fatrop":
+            opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
+                    "fatrop": {"print_level": 0, "max_iter": max_iter, "tol": tol, "mu_init": 1e-3}}
+        else:
+            raise OptionError(f"{self.name}: option plugin must be 'ipopt' or 'fatrop', got {self.plugin!r}")
+        self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
         self.reset()
 
     def reset(self) -> None:
@@ -154,9 +218,7 @@ class NonlinearMPC(Controller):
         E = np.vstack([E[1:], E[-1:]])
         U = np.vstack([U[1:], U[-1:]])
         S = np.vstack([S[1:], S[-1:]])
-        # the new window's heading is unwrapped from a new origin: keep the plan's e_theta continuous
-        E[:, 2] -= 2 * np.pi * np.round((E[0, 2] - e0[2]) / (2 * np.pi))
-        E[0] = e0
+        reanchor_plan(E, e0)
         E[-1] = error_step(E[-2], U[-1], window[-2], window[-1], self.scenario.dt)
         return P.pack(E, U, S), lam_x, lam_g
 
@@ -171,7 +233,7 @@ class NonlinearMPC(Controller):
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         sol = self.solver(**args)
         stats = self.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
+        status = solver_status(stats)
         iters = int(stats.get("iter_count", -1))
         xs = np.asarray(sol["x"]).ravel()
         E, U, S = P.unpack(xs)
