@@ -1,0 +1,117 @@
+"""Animate a run as a GIF (matplotlib's Pillow writer; no ffmpeg).
+
+Each frame shows the scene (workspace, obstacles with their safety margin, the
+reference path), the robot's trail and pose, the current reference point and,
+for MPC solvers (runs simulated with ``record_plans=True``), the predicted plan.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never needs a display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.animation import PillowWriter  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+from PIL import Image  # noqa: E402
+
+from .io import atomic_write  # noqa: E402
+from .plots import draw_scene  # noqa: E402
+from .simulate import RunResult  # noqa: E402
+
+MAX_FRAMES = 120
+
+
+@dataclass(frozen=True)
+class AnimationSettings:
+    fps: int = 10
+    every: int | None = None   # draw every n-th step; None: enough to stay within MAX_FRAMES frames
+    dpi: int = 80
+    robot_size: float = 0.18   # m, length of the robot triangle
+
+
+def _robot_triangle(x: np.ndarray, size: float) -> np.ndarray:
+    """Vertices of a triangle at ``(px, py)`` pointing along ``theta``."""
+    c, s = np.cos(x[2]), np.sin(x[2])
+    local = size * np.array([[0.6, 0.0], [-0.4, 0.35], [-0.4, -0.35]])
+    return x[:2] + local @ np.array([[c, s], [-s, c]])
+
+
+def animate_run(result: RunResult, path: str | Path, settings: AnimationSettings = AnimationSettings(), *,
+                fps: int | None = None, every: int | None = None) -> Path:
+    """Write ``result`` as an animated GIF to ``path`` (atomically); returns the path.
+
+    ``fps`` and ``every`` override ``settings`` (frames per second; draw every n-th step).
+    The static scene is drawn once; each frame blits only the moving artists into
+    the canvas, and a :class:`~matplotlib.animation.PillowWriter` collects the
+    canvas (a full redraw per frame would be ~20x slower).
+    """
+    fps = fps or settings.fps
+    every = every or settings.every or max(1, -(-result.steps // MAX_FRAMES))
+    if fps < 1 or every < 1:
+        raise ValueError(f"fps and every must be >= 1, got fps={fps}, every={every}")
+    frames = np.unique(np.append(np.arange(0, result.steps + 1, every), result.steps))
+    X, R, sc = result.states, result.references, result.scenario
+    plans = result.plans if len(result.plans) == result.steps else []
+    has_plans = any(p is not None for p in plans)
+
+    fig, ax = plt.subplots(figsize=(5.5, 5.5), dpi=settings.dpi)
+    draw_scene(ax, sc, result.steps)
+    trail, = ax.plot([], [], color="tab:blue", lw=1.2, label=result.solver, animated=True)
+    plan_line, = ax.plot([], [], color="tab:green", lw=1.5, marker=".", ms=3, animated=True,
+                         label="predicted plan" if has_plans else "_")
+    ref_dot, = ax.plot([], [], "o", color="0.3", ms=5, label="reference now", animated=True)
+    robot = ax.add_patch(Polygon(_robot_triangle(X[0], settings.robot_size), closed=True, color="tab:blue",
+                                 animated=True))
+    status = ax.text(0.02, 0.98, "", transform=ax.transAxes, ha="left", va="top", fontsize=8, animated=True,
+                     bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+    ax.set_title(f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}", fontsize=9)
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+    moving = (trail, plan_line, ref_dot, robot, status)
+
+    def draw(k: int) -> None:
+        trail.set_data(X[: k + 1, 0], X[: k + 1, 1])
+        robot.set_xy(_robot_triangle(X[k], settings.robot_size))
+        ref_dot.set_data([R[k, 0]], [R[k, 1]])
+        plan = plans[k] if k < len(plans) else None
+        plan_line.set_data(*(plan[:, :2].T if plan is not None else ([], [])))
+        bad = k < result.steps and not result.ok[k]
+        status.set_text(f"t = {k * sc.dt:5.1f} s, ||p - r|| = {np.linalg.norm(X[k, :2] - R[k, :2]):.3f} m"
+                        + ("  [fallback]" if bad else ""))
+        fig.canvas.restore_region(background)
+        for artist in moving:
+            ax.draw_artist(artist)
+
+    def write(tmp: Path) -> None:
+        gif = tmp.with_name(tmp.name + ".gif")  # Pillow picks the format from the suffix
+        writer = _CanvasPillowWriter(fps=fps)
+        try:
+            with writer.saving(fig, gif, dpi=settings.dpi):
+                for k in frames:
+                    draw(int(k))
+                    writer.grab_frame()
+            os.replace(gif, tmp)
+        finally:
+            gif.unlink(missing_ok=True)
+
+    try:
+        return atomic_write(Path(path), write)
+    finally:
+        plt.close(fig)
+
+
+class _CanvasPillowWriter(PillowWriter):
+    """A PillowWriter that takes the canvas as drawn (blitted) instead of redrawing the figure."""
+
+    def grab_frame(self, **savefig_kwargs):
+        canvas = self.fig.canvas
+        w, h = canvas.get_width_height(physical=True)
+        self._frames.append(Image.frombuffer("RGBA", (w, h), bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1)
+                            .convert("RGB"))
