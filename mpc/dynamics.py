@@ -34,6 +34,9 @@ def error_step(e, u, ref_now, ref_next, dt: float):
     return unicycle_step(e + ref_now, u, dt) - ref_next
 
 
+_EYE3 = np.eye(3)
+
+
 def unicycle_jacobians(x: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """``A = df/dx`` (``(..., 3, 3)``) and ``B = df/du`` (``(..., 3, 2)``) for numpy batches.
 
@@ -44,7 +47,8 @@ def unicycle_jacobians(x: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndar
     th, v = x[..., 2], u[..., 0]
     c, s = np.cos(th), np.sin(th)
     batch = th.shape
-    A = np.broadcast_to(np.eye(3), batch + (3, 3)).copy()
+    A = np.empty(batch + (3, 3))
+    A[...] = _EYE3
     A[..., 0, 2] = -dt * s * v
     A[..., 1, 2] = dt * c * v
     B = np.zeros(batch + (3, 2))

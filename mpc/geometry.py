@@ -52,14 +52,17 @@ def tangent_halfspaces(points: np.ndarray, centers: np.ndarray, radii: np.ndarra
     """
     p = np.asarray(points, dtype=float)
     d = p[:, None, :] - centers[None, :, :]
-    norm = np.linalg.norm(d, axis=-1, keepdims=True)
+    norm = np.sqrt((d * d).sum(axis=-1, keepdims=True))
+    degenerate = norm < 1e-9
+    if not degenerate.any():  # the common case, without building the fallback (this runs per QP step)
+        a = d / norm
+        return a, (a * centers).sum(axis=-1) + radii[None, :]
     if fallback_directions is None:
         fallback = np.broadcast_to(np.array([1.0, 0.0]), d.shape)
     else:
         fd = np.asarray(fallback_directions, dtype=float)
         fd = fd / np.maximum(np.linalg.norm(fd, axis=-1, keepdims=True), 1e-12)
         fallback = np.broadcast_to(fd[:, None, :], d.shape)
-    degenerate = norm < 1e-9
     a = np.where(degenerate, fallback, d / np.where(degenerate, 1.0, norm))
     b = np.einsum("nok,ok->no", a, centers) + radii[None, :]
     return a, b

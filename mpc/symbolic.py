@@ -42,4 +42,10 @@ def stack(parts, like):
     """Inverse of :func:`components`."""
     if is_symbolic(like, *parts):
         return ca.vertcat(*parts)
-    return np.stack(np.broadcast_arrays(*parts), axis=-1)
+    # np.stack(np.broadcast_arrays(*parts), axis=-1), without its overhead (this runs per QP step)
+    shapes = [np.shape(q) for q in parts]
+    shape = shapes[0] if all(s == shapes[0] for s in shapes) else np.broadcast_shapes(*shapes)
+    out = np.empty(shape + (len(parts),), dtype=np.result_type(*parts))
+    for i, q in enumerate(parts):
+        out[..., i] = q
+    return out

@@ -146,7 +146,9 @@ def reanchor_plan(E: np.ndarray, e0: np.ndarray) -> np.ndarray:
     plan's ``e_theta`` is moved by the multiple of ``2 pi`` that keeps it
     continuous with ``e0``; then ``E[0] = e0``.
     """
-    E[:, 2] -= 2 * np.pi * np.round((E[0, 2] - e0[2]) / (2 * np.pi))
+    turns = round(float(E[0, 2] - e0[2]) / (2 * np.pi))
+    if turns:
+        E[:, 2] -= 2 * np.pi * turns
     E[0] = e0
     return E
 
