@@ -1,0 +1,210 @@
+"""Solved policies: build-and-solve, save/load as ``.npz`` (no pickle), and a cache of solves.
+
+File format (``FORMAT_VERSION`` 1), every entry a plain numpy array (strings as 0-d unicode):
+
+    kind              "mpc-track-gpi-policy"
+    format_version    1
+    fingerprint       Scenario.fingerprint() of the scenario it was solved for
+    scenario          the scenario as JSON (for information; the fingerprint decides)
+    grid              GridSpec as JSON
+    model             ModelOptions as JSON (gamma, penalties, noise cutoff)
+    solve             the solve's summary as JSON (method, iterations, residuals, ...)
+    value             float32 (P, n_theta, n_x, n_y)
+    policy            uint16  (P, n_theta, n_x, n_y), control index (w fastest)
+
+:func:`load_policy` reads it with ``allow_pickle=False`` and raises :class:`PolicyFileError`
+(a ``ValueError``) for a missing, truncated or foreign file, another format version, arrays
+that do not match the grid, or, when a scenario is given, another scenario's fingerprint.
+
+Cache
+-----
+``cached_solve`` keeps solves under ``$MPC_TRACK_CACHE`` (default ``$XDG_CACHE_HOME/mpc-track``
+or ``~/.cache/mpc-track``) in ``gpi-<fingerprint>-<key>.npz``, the key hashing the grid, the
+model options, the tolerance and the format version, so ``run --solver gpi`` without a policy
+solves once per scenario and grid and reuses the file afterwards.  Writes are atomic
+(temporary file, then rename); an unreadable cache entry is solved again and replaced.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import resource
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mpc.scenario import Scenario
+
+from .grid import GridSpec
+from .solvers import SolveResult, solve
+from .transitions import GridMDP, ModelOptions, period_of
+
+FORMAT_VERSION = 1
+KIND = "mpc-track-gpi-policy"
+_KEYS = ("kind", "format_version", "fingerprint", "scenario", "grid", "model", "solve", "value", "policy")
+
+
+class PolicyFileError(ValueError):
+    """A policy file cannot be used: missing, truncated, foreign, another version or another scenario."""
+
+
+@dataclass
+class Policy:
+    """A solved policy and what it was solved for."""
+
+    fingerprint: str
+    grid: GridSpec
+    model: ModelOptions
+    value: np.ndarray                 # (P, n_theta, n_x, n_y)
+    policy: np.ndarray                # (P, n_theta, n_x, n_y) control indices
+    info: dict[str, Any] = field(default_factory=dict)   # solve summary, build/solve times, memory
+    scenario_json: str = ""
+
+    @property
+    def gamma(self) -> float:
+        return self.model.gamma
+
+    def check_scenario(self, scenario: Scenario, source: str = "policy") -> None:
+        fp = scenario.fingerprint()
+        if fp != self.fingerprint:
+            raise PolicyFileError(f"{source} was solved for another scenario (fingerprint {self.fingerprint}, "
+                                  f"this scenario is {fp}); solve it for this scenario with "
+                                  f"'mpc-track gpi solve --scenario ... --out FILE.npz'")
+
+
+def peak_memory_mb() -> float:
+    """Peak resident memory of this process so far (MiB; ``ru_maxrss`` is KiB on Linux)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def solve_policy(scenario: Scenario, grid: GridSpec, model: ModelOptions | None = None, *,
+                 method: str = "gpi", tol: float = 1e-2, max_iter: int = 200, eval_sweeps: int = 5,
+                 progress: bool = False) -> tuple[Policy, SolveResult]:
+    """Build the grid MDP and solve it; returns the policy and the solver's result."""
+    model = model or ModelOptions()
+    t0 = time.perf_counter()
+    mdp = GridMDP(scenario, grid, model)
+    mdp._interp  # noqa: B018 - build the interpolation operators now, so build_s counts them
+    build_s = time.perf_counter() - t0
+    res = solve(mdp, method, tol=tol, max_iter=max_iter, eval_sweeps=eval_sweeps, progress=progress)
+    info = {**res.summary(), "states": mdp.n_states, "controls": mdp.n_controls, "build_s": build_s,
+            "peak_memory_mb": peak_memory_mb()}
+    pol = Policy(fingerprint=scenario.fingerprint(), grid=grid, model=model, value=res.value.astype(np.float32),
+                 policy=res.policy.astype(np.uint16), info=info,
+                 scenario_json=json.dumps(scenario.to_dict(), sort_keys=True))
+    return pol, res
+
+
+# ----------------------------------------------------------------------------- files
+def save_policy(policy: Policy, path: str | Path) -> Path:
+    """Write ``policy`` to ``path`` (``.npz``), atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {
+        "kind": np.array(KIND), "format_version": np.array(FORMAT_VERSION),
+        "fingerprint": np.array(policy.fingerprint), "scenario": np.array(policy.scenario_json),
+        "grid": np.array(json.dumps(policy.grid.to_dict(), sort_keys=True)),
+        "model": np.array(json.dumps(policy.model.to_dict(), sort_keys=True)),
+        "solve": np.array(json.dumps(policy.info, sort_keys=True, default=float)),
+        "value": np.asarray(policy.value, dtype=np.float32), "policy": np.asarray(policy.policy, dtype=np.uint16),
+    }
+    fd, tmp = tempfile.mkstemp(prefix=".gpi-", suffix=".npz", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
+    """Read a policy file; with ``scenario``, refuse one solved for another scenario."""
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"policy file {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in _KEYS if k not in z.files]
+            if missing:
+                raise PolicyFileError(f"{path} is not a GPI policy file (missing {', '.join(missing)})")
+            d = {k: z[k] for k in _KEYS}
+    except PolicyFileError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise PolicyFileError(f"{path} is truncated or not a GPI policy file ({type(exc).__name__}: {exc}); "
+                              f"solve it again with 'mpc-track gpi solve'") from None
+    if str(d["kind"]) != KIND:
+        raise PolicyFileError(f"{path} is not a GPI policy file (kind {str(d['kind'])!r})")
+    version = int(d["format_version"])
+    if version != FORMAT_VERSION:
+        raise PolicyFileError(f"{path} has policy format version {version}; this version reads {FORMAT_VERSION}. "
+                              f"Solve it again with 'mpc-track gpi solve'")
+    try:
+        grid = GridSpec.from_dict(json.loads(str(d["grid"])))
+        model = ModelOptions(**json.loads(str(d["model"])))
+        info = json.loads(str(d["solve"]))
+    except (ValueError, TypeError) as exc:
+        raise PolicyFileError(f"{path}: unreadable grid or model description ({exc})") from None
+    value, pol = d["value"], d["policy"]
+    P = value.shape[0] if value.ndim == 4 else -1
+    shape = (P,) + grid.stage_shape
+    if value.ndim != 4 or value.shape != shape or pol.shape != shape:
+        raise PolicyFileError(f"{path}: arrays {value.shape} / {pol.shape} do not match the grid {grid.stage_shape}")
+    if pol.size and int(pol.max()) >= grid.n_controls:
+        raise PolicyFileError(f"{path}: control indices exceed the grid's {grid.n_controls} controls")
+    if not np.all(np.isfinite(value)):
+        raise PolicyFileError(f"{path}: the value array holds non-finite numbers")
+    policy = Policy(fingerprint=str(d["fingerprint"]), grid=grid, model=model, value=value, policy=pol,
+                    info=info, scenario_json=str(d["scenario"]))
+    if scenario is not None:
+        policy.check_scenario(scenario, source=str(path))
+        if period_of(scenario) != P:
+            raise PolicyFileError(f"{path}: {P} stages, but the scenario's reference has period {period_of(scenario)}")
+    return policy
+
+
+# ----------------------------------------------------------------------------- the cache
+def cache_dir() -> Path:
+    env = os.environ.get("MPC_TRACK_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mpc-track"
+
+
+def cache_path(scenario: Scenario, grid: GridSpec, model: ModelOptions, tol: float) -> Path:
+    key = json.dumps({"grid": grid.to_dict(), "model": model.to_dict(), "tol": float(tol),
+                      "format_version": FORMAT_VERSION}, sort_keys=True)
+    h = hashlib.sha256(key.encode()).hexdigest()[:12]
+    return cache_dir() / f"gpi-{scenario.fingerprint()}-{h}.npz"
+
+
+def cached_solve(scenario: Scenario, grid: GridSpec, model: ModelOptions | None = None, *,
+                 method: str = "gpi", tol: float = 1e-2, progress: bool = False,
+                 use_cache: bool = True) -> tuple[Policy, bool]:
+    """A solved policy for this scenario and grid, from the cache if there; ``(policy, from_cache)``."""
+    model = model or ModelOptions()
+    path = cache_path(scenario, grid, model, tol)
+    if use_cache and path.is_file():
+        try:
+            return load_policy(path, scenario), True
+        except PolicyFileError:
+            pass  # a broken entry is solved again and replaced
+    policy, _ = solve_policy(scenario, grid, model, method=method, tol=tol, progress=progress)
+    if use_cache:
+        try:
+            save_policy(policy, path)
+        except OSError:
+            pass  # a read-only cache is not an error; the solve is still used
+    return policy, False

@@ -1,0 +1,294 @@
+r"""Value iteration, policy iteration and generalised (modified) policy iteration, for cost-minimising MDPs.
+
+A model is solved stage by stage.  It has ``n_stages`` stages of shape ``stage_shape``;
+stage ``t``'s values depend only on stage ``next_stage(t)``'s (a cycle of length
+``n_stages``), through
+
+    (T V)_t = min_a  c_t(., a) + gamma P_t(a) V_{t+1}           (``model.backup(t, V_next)``)
+    (T_pi V)_t =     c_t(., pi) + gamma P_t(pi) V_{t+1}          (``model.evaluator(pi).evaluate``)
+
+A plain tabular MDP (:class:`SparseMDP`, like QuantEcon's ``DiscreteDP``) is one stage that
+leads to itself; the tracking MDP (:class:`dp.transitions.GridMDP`) is ``P = 100`` stages in a
+cycle (``t = k mod P``).
+
+Sweeps
+------
+A *sweep* updates every stage once.  ``order="backward"`` (default) visits ``t = P-1, ..., 0``
+and uses each new stage at once (Gauss-Seidel over ``t``): stage ``P-1`` is computed from the old
+stage ``0``, stage ``P-2`` from the new stage ``P-1``, ..., so after one sweep stage 0 has been
+pushed through all ``P`` backups and the sweep contracts by ``beta = gamma^P`` on the cycle
+(``0.95^100 = 0.006``).  ``order="jacobi"`` computes every stage from the previous sweep's
+values: the textbook operator, contracting by ``beta = gamma``.  For one stage both are the same.
+
+Stopping rule (the accuracy guarantee)
+--------------------------------------
+Let ``S`` be the sweep operator and ``d = ||S V - V||_inf`` the sweep's residual.  ``S`` is a
+``beta``-contraction on stage 0 and stage ``t``'s new value is ``gamma^(P-t)``-Lipschitz in stage
+0's old one, which gives, for *any* ``V``,
+
+    ||S V - V*||_inf  <=  gamma d / (1 - beta)        (beta = gamma^P backward, gamma Jacobi)
+
+(for Jacobi/one stage this is the standard ``gamma/(1-gamma)`` bound).  Every method stops after
+an optimal-operator sweep with ``d <= tol (1 - beta) / gamma``, so the returned value satisfies
+``||V - V*||_inf <= tol``, where ``V*`` is the fixed point of the *discretised* Bellman equation;
+the greedy policy is then ``2 gamma tol / (1 - gamma)``-optimal (Puterman, Thm 6.3.1).  The result
+records the bound actually achieved (``error_bound``).  ``max_iter`` caps the number of
+improvement sweeps; hitting it returns ``converged=False`` with the bound reached so far.
+
+Methods
+-------
+- ``vi``: repeat optimal sweeps.
+- ``pi``: improvement sweep (greedy policy), then evaluate that policy to convergence
+  (``spsolve`` for a one-stage tabular MDP, else fixed-policy sweeps until their residual is
+  ``1e-3`` of the stopping threshold); stop on the rule above or when the policy repeats.
+- ``gpi`` (modified policy iteration): improvement sweep, then ``eval_sweeps`` fixed-policy
+  sweeps (cheap: one control per state), repeat.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ._blas import single_threaded_blas
+
+METHODS = ("vi", "pi", "gpi")
+
+
+class StagedModel(Protocol):
+    n_stages: int
+    stage_shape: tuple[int, ...]
+    gamma: float
+
+    def next_stage(self, t: int) -> int: ...
+    def backup(self, t: int, V_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def evaluator(self, policy: np.ndarray) -> Any: ...
+    def initial_value(self) -> np.ndarray: ...
+
+
+@dataclass
+class SolveResult:
+    """What a solver returns.  ``value`` and ``policy`` are ``(n_stages, *stage_shape)``."""
+
+    value: np.ndarray
+    policy: np.ndarray
+    method: str
+    gamma: float
+    tol: float
+    iterations: int                       # improvement (optimal-operator) sweeps
+    eval_sweeps: int                      # fixed-policy sweeps (pi / gpi)
+    residuals: list[float] = field(default_factory=list)   # d of each improvement sweep
+    converged: bool = False
+    error_bound: float = float("inf")     # guaranteed ||value - V*||_inf
+    time_s: float = 0.0
+    order: str = "backward"
+
+    @property
+    def residual(self) -> float:
+        return self.residuals[-1] if self.residuals else float("inf")
+
+    def summary(self) -> dict[str, Any]:
+        return {"method": self.method, "gamma": self.gamma, "tol": self.tol, "iterations": self.iterations,
+                "eval_sweeps": self.eval_sweeps, "residual": self.residual, "residuals": list(self.residuals),
+                "converged": self.converged, "error_bound": self.error_bound, "solve_s": self.time_s,
+                "order": self.order}
+
+
+# ----------------------------------------------------------------------------- a tabular MDP
+@dataclass
+class SparseMDP:
+    """A tabular cost-minimising MDP in state-action form: row ``s * n_controls + a`` of ``P``
+    (CSR, ``(n_states * n_controls, n_states)``) is the distribution of the next state, ``costs``
+    the matching stage costs.  One stage leading to itself."""
+
+    costs: np.ndarray
+    P: sp.csr_matrix
+    n_states: int
+    n_controls: int
+    gamma: float
+    n_stages: int = 1
+    cyclic: bool = True
+
+    @classmethod
+    def from_dense(cls, costs, P, gamma: float) -> "SparseMDP":
+        """From ``costs`` ``(n, m)`` and ``P`` ``(n, m, n)``."""
+        costs = np.asarray(costs, float)
+        P = np.asarray(P, float)
+        n, m = costs.shape
+        return cls(costs=costs.reshape(-1), P=sp.csr_matrix(P.reshape(n * m, n)), n_states=n, n_controls=m,
+                   gamma=float(gamma))
+
+    @property
+    def stage_shape(self) -> tuple[int]:
+        return (self.n_states,)
+
+    def next_stage(self, t: int) -> int:
+        return 0
+
+    def initial_value(self) -> np.ndarray:
+        return np.zeros((1, self.n_states))
+
+    def q_values(self, V: np.ndarray) -> np.ndarray:
+        return (self.costs + self.gamma * (self.P @ np.ravel(V))).reshape(self.n_states, self.n_controls)
+
+    def backup(self, t: int, V_next: np.ndarray):
+        Q = self.q_values(V_next)
+        a = Q.argmin(axis=1)
+        return Q[np.arange(self.n_states), a], a.astype(np.int32)
+
+    def evaluator(self, policy: np.ndarray) -> "_SparseEvaluator":
+        return _SparseEvaluator(self, np.ravel(policy))
+
+    def to_quantecon(self):
+        """``(R, Q, beta, s_indices, a_indices)`` for ``quantecon.markov.DiscreteDP`` (rewards = -costs)."""
+        s = np.repeat(np.arange(self.n_states), self.n_controls)
+        a = np.tile(np.arange(self.n_controls), self.n_states)
+        return -self.costs, self.P, self.gamma, s, a
+
+
+class _SparseEvaluator:
+    def __init__(self, mdp: SparseMDP, policy: np.ndarray):
+        rows = np.arange(mdp.n_states) * mdp.n_controls + policy
+        self.mdp = mdp
+        self.P = mdp.P[rows]
+        self.c = mdp.costs[rows]
+
+    def evaluate(self, t: int, V_next: np.ndarray) -> np.ndarray:
+        return self.c + self.mdp.gamma * (self.P @ np.ravel(V_next))
+
+    def solve_exact(self) -> np.ndarray:
+        A = sp.identity(self.mdp.n_states, format="csc") - self.mdp.gamma * self.P.tocsc()
+        return spla.spsolve(A, self.c)[None]
+
+
+# ----------------------------------------------------------------------------- sweeps
+def _contraction(model: StagedModel, order: str) -> float:
+    if order == "backward" and getattr(model, "cyclic", True):
+        return model.gamma ** model.n_stages
+    return model.gamma
+
+
+def _stage_order(model: StagedModel, order: str) -> range:
+    return range(model.n_stages - 1, -1, -1)
+
+
+def optimal_sweep(model: StagedModel, V: np.ndarray, order: str = "backward") -> tuple[np.ndarray, np.ndarray, float]:
+    """One sweep of the optimal operator; returns ``(new V, greedy policy, residual d)``."""
+    old = V if order == "jacobi" else None
+    V = V.copy()
+    pol = np.empty(V.shape, dtype=np.int32)
+    d = 0.0
+    for t in _stage_order(model, order):   # a loop over stages (100), each vectorised
+        src = old if old is not None else V
+        new, pol[t] = model.backup(t, src[model.next_stage(t)])
+        d = max(d, float(np.max(np.abs(new - V[t]))))
+        V[t] = new
+    return V, pol, d
+
+
+def policy_sweep(model: StagedModel, evaluator, V: np.ndarray, order: str = "backward") -> tuple[np.ndarray, float]:
+    """One sweep of a fixed policy's operator ``T_pi``; returns ``(new V, residual)``."""
+    old = V if order == "jacobi" else None
+    V = V.copy()
+    d = 0.0
+    for t in _stage_order(model, order):
+        src = old if old is not None else V
+        new = evaluator.evaluate(t, src[model.next_stage(t)])
+        d = max(d, float(np.max(np.abs(new - V[t]))))
+        V[t] = new
+    return V, d
+
+
+# ----------------------------------------------------------------------------- the solvers
+def solve(model: StagedModel, method: str = "gpi", *, tol: float = 1e-2, max_iter: int = 200,
+          eval_sweeps: int = 5, order: str = "backward", V0: np.ndarray | None = None,
+          progress: bool = False) -> SolveResult:
+    """Solve ``model`` so that ``||V - V*||_inf <= tol`` (see the module docstring).
+
+    ``method``: ``vi``, ``pi`` or ``gpi``; ``max_iter`` caps improvement sweeps; ``eval_sweeps``
+    is GPI's number of fixed-policy sweeps per improvement; ``order``: ``backward`` or ``jacobi``.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
+    if order not in ("backward", "jacobi"):
+        raise ValueError(f"unknown order {order!r}; use 'backward' or 'jacobi'")
+    if not tol > 0:
+        raise ValueError(f"tol must be > 0, got {tol!r}")
+    if int(max_iter) < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
+    t0 = time.perf_counter()
+    with single_threaded_blas():
+        return _solve(model, method, tol, int(max_iter), int(eval_sweeps), order, V0, progress, t0)
+
+
+def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -> SolveResult:
+    gamma = model.gamma
+    beta = _contraction(model, order)
+    threshold = tol * (1.0 - beta) / gamma
+    V = (model.initial_value() if V0 is None else np.array(V0)).astype(getattr(model, "dtype", float), copy=True)
+    bar = _bar(progress, max_iter, method)
+    residuals: list[float] = []
+    n_eval = 0
+    converged = False
+    pol = None
+    it = 0
+    for it in range(1, int(max_iter) + 1):
+        V, pol, d = optimal_sweep(model, V, order)
+        residuals.append(d)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(residual=f"{d:.3g}", bound=f"{gamma * d / (1 - beta):.3g}")
+        if d <= threshold:
+            converged = True
+            break
+        if method == "vi":
+            continue
+        ev = model.evaluator(pol)
+        if method == "pi":
+            if hasattr(ev, "solve_exact") and model.n_stages == 1:
+                V = ev.solve_exact().astype(V.dtype)
+                n_eval += 1
+            else:
+                # to convergence: 1e-3 of the stopping threshold, or the dtype's rounding level
+                floor = 16 * np.finfo(V.dtype).eps * float(np.max(np.abs(V)))
+                for _ in range(200):
+                    V, de = policy_sweep(model, ev, V, order)
+                    n_eval += 1
+                    if de <= max(1e-3 * threshold, floor):
+                        break
+        else:
+            for _ in range(int(eval_sweeps)):
+                V, _ = policy_sweep(model, ev, V, order)
+                n_eval += 1
+    if bar is not None:
+        bar.close()
+    d = residuals[-1]
+    return SolveResult(value=V, policy=pol, method=method, gamma=gamma, tol=tol, iterations=it, eval_sweeps=n_eval,
+                       residuals=residuals, converged=converged, error_bound=gamma * d / (1.0 - beta),
+                       time_s=time.perf_counter() - t0, order=order)
+
+
+def value_iteration(model: StagedModel, **kw) -> SolveResult:
+    return solve(model, "vi", **kw)
+
+
+def policy_iteration(model: StagedModel, **kw) -> SolveResult:
+    return solve(model, "pi", **kw)
+
+
+def modified_policy_iteration(model: StagedModel, **kw) -> SolveResult:
+    return solve(model, "gpi", **kw)
+
+
+def _bar(enabled: bool, total: int, desc: str):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm(total=total, desc=f"gpi solve ({desc})", unit="sweep", leave=False)

@@ -1,0 +1,403 @@
+r"""The tracking problem as a discounted MDP on the grid of :mod:`dp.grid`, with structured transitions.
+
+States and stages
+-----------------
+A state is ``(t, e)`` with ``t = k mod P`` (``P`` = the reference's period) and the error
+``e = (e_x, e_y, e_theta)`` on the grid of stage ``t``.  Stage ``t`` leads to stage
+``t + 1 mod P``, so the chain over stages is a cycle.
+
+Bellman equation
+----------------
+With controls ``u`` on the control grid and discount ``gamma < 1``,
+
+    V(t, e) = min_u  c(t, e, u) + gamma * E[ V(t+1, m(t, e, u) + w) ],     w ~ N(0, diag(sigma^2))
+
+where ``m`` is the noise-free next error from :func:`mpc.dynamics.error_step` (angle wrapped with
+:func:`mpc.geometry.wrap_angle`) and the stage cost is
+
+    c(t, e, u) = l(e, u)                                   (mpc.cost.TrackingCost.stage)
+               + C_coll * [clearance(p~ + r_t) < safety_margin]   (Scenario.clearance)
+               + C_exit * (excess_x(m) + excess_y(m))          (mean leaves the grid, metres)
+
+``C_coll`` (``collision_penalty``) charges a grid state whose position is within the safety
+margin of an obstacle or of the (shrunk) workspace box.
+
+Transitions
+-----------
+The expectation is approximated in two exact-moment steps:
+
+1. *Noise on the nodes.*  ``W_{t+1} = B V_{t+1}`` with ``B = B_theta (x) B_x (x) B_y`` the
+   separable node-to-node kernel of :meth:`dp.grid.Axis.noise_kernel`: each row is
+   non-negative, sums to one and has mean ``x_i`` and variance ``sigma^2`` on its axis.
+   An axis whose noise moves less than ``noise_cutoff`` of the probability to a neighbour
+   is treated as noise-free (the grid cannot resolve it; the interpolation's own spread is
+   larger).  With the default scenario and grid this drops the heading noise (0.004 rad
+   against a spacing of 0.37 rad) and keeps the position noise.
+2. *Mean between nodes.*  ``E[V(t+1, m + w)] ~= I[W_{t+1}](m)``, multilinear interpolation
+   at the mean.  Its weights reproduce linear functions, so the row's mean is exactly ``m``.
+
+So the transition row of ``(t, e, u)`` is ``p(t+1, j) = sum_i phi_i(m) B[i, j]``: non-negative,
+summing to one, with mean ``m`` (for ``m`` inside the grid and at least one cell from its
+edge; at the edge ``B``'s clamping biases it inward by under ``sigma^2 / (2h)``).
+
+*Leaving the grid.*  A mean outside the position range is clamped onto the boundary for the
+interpolation (the robot is treated as being at the boundary) and the stage cost is charged
+``C_exit`` per metre outside.  The heading axis is the full circle, so it cannot be left.
+
+Structure
+---------
+``m_xy - e_xy = dt v (cos(e_theta + alpha_t), sin(e_theta + alpha_t)) + r_t - r_{t+1}``
+depends on ``(t, e_theta, v)`` only and ``m_theta`` on ``(t, e_theta, w)`` only.  So for a fixed
+stage, heading node and control the interpolation is one *fixed* 1-D interpolation matrix
+per position axis, applied to a whole ``(n_x, n_y)`` slab: the Bellman backup of a stage is
+
+    Q[i_th, v, w] = gamma * M_x[i_th, v] (W_theta[i_th, w]) M_y[i_th, v]'  + costs
+
+with ``W_theta[i_th, w]`` the heading-interpolated slab of ``W_{t+1}``: two batched matrix
+products (BLAS) per stage instead of ``states x controls x 8`` gathers, and no transition
+matrix is ever stored.  :meth:`GridMDP.to_sparse` materialises the same rows as a scipy
+sparse matrix (for tests and for QuantEcon) on small grids.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from mpc.cost import TrackingCost
+from mpc.dynamics import error_step
+from mpc.geometry import wrap_angle
+from mpc.scenario import Scenario
+
+from .grid import Axis, GridError, GridSpec
+
+DEFAULT_COLLISION_PENALTY = 100.0
+DEFAULT_EXIT_PENALTY = 100.0
+DEFAULT_NOISE_CUTOFF = 1e-2
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """Everything besides the scenario and grid that changes the MDP."""
+
+    gamma: float = 0.95
+    collision_penalty: float = DEFAULT_COLLISION_PENALTY
+    exit_penalty: float = DEFAULT_EXIT_PENALTY
+    noise_cutoff: float = DEFAULT_NOISE_CUTOFF
+
+    def __post_init__(self):
+        g = float(self.gamma)
+        if not 0.0 < g < 1.0:
+            raise GridError(f"gamma must be in (0, 1) for the infinite-horizon problem, got {self.gamma!r}")
+        object.__setattr__(self, "gamma", g)
+        for name in ("collision_penalty", "exit_penalty", "noise_cutoff"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0):
+                raise GridError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+
+    def to_dict(self) -> dict[str, float]:
+        return {"gamma": self.gamma, "collision_penalty": self.collision_penalty,
+                "exit_penalty": self.exit_penalty, "noise_cutoff": self.noise_cutoff}
+
+
+def period_of(scenario: Scenario) -> int:
+    P = int(getattr(scenario.reference, "period_steps", 0) or 0)
+    if P <= 0:
+        raise GridError("GPI needs a periodic reference (reference.period_steps > 0): its time axis is k mod period")
+    return P
+
+
+@dataclass
+class StageCosts:
+    """The parts of ``c(t, e, u)``; their sum broadcasts to ``(P, n_th, n_v, n_x, n_w, n_y)``."""
+
+    state: np.ndarray      # (n_th, n_x, n_y)    l(e, 0)
+    collision: np.ndarray  # (P, n_x, n_y)       C_coll where the position is not clear
+    control: np.ndarray    # (n_v, n_w)          l(0, u)
+    exit_x: np.ndarray     # (P, n_th, n_v, n_x) C_exit * excess of m_x
+    exit_y: np.ndarray     # (P, n_th, n_v, n_y)
+
+
+class GridMDP:
+    """The discretised tracking MDP of one scenario, grid and set of :class:`ModelOptions`.
+
+    Solver interface (see :mod:`dp.solvers`): ``n_stages``, ``stage_shape``, ``gamma``,
+    ``next_stage(t)``, ``backup(t, V_next)``, ``evaluator(policy)``.
+    Value arrays are ``(P, n_theta, n_x, n_y)``; a policy holds control indices (``w`` fastest).
+    """
+
+    cyclic = True
+
+    def __init__(self, scenario: Scenario, grid: GridSpec, options: ModelOptions | None = None,
+                 dtype=np.float32):
+        t0 = time.perf_counter()
+        self.scenario = scenario
+        self.grid = grid
+        self.options = options or ModelOptions()
+        self.gamma = self.options.gamma
+        self.dtype = np.dtype(dtype)
+        self.P = period_of(scenario)
+        self.n_stages = self.P
+        self.cost = TrackingCost.from_weights(scenario.cost)
+        ax_th, ax_x, ax_y = grid.theta_axis, grid.x_axis, grid.y_axis
+        self.axes = (ax_th, ax_x, ax_y)
+        self.stage_shape = grid.stage_shape
+        self.controls = grid.controls(scenario)
+        nv, nw = grid.n_v, grid.n_w
+        self.n_controls = nv * nw
+        th, xs, ys = ax_th.nodes, ax_x.nodes, ax_y.nodes
+        dt = scenario.dt
+        P = self.P
+        # references r_0..r_P (r_P = r_0 for a periodic reference)
+        refs = scenario.reference_at(np.arange(P + 1))
+        self.refs = refs
+
+        # -- mean next error, via the shared error dynamics (batched over (t, theta, v, w)) ----
+        E = np.zeros((1, th.size, 1, 1, 3))
+        E[..., 2] = th[None, :, None, None]
+        U = self.controls.reshape(1, 1, nv, nw, 2)
+        r0 = refs[:P].reshape(P, 1, 1, 1, 3)
+        r1 = refs[1:].reshape(P, 1, 1, 1, 3)
+        m = error_step(E, U, r0, r1, dt)                       # (P, n_th, n_v, n_w, 3), e_xy = 0
+        dxy = m[:, :, :, 0, :2]                                # (P, n_th, n_v, 2): independent of w
+        mth = wrap_angle(m[:, :, 0, :, 2])                     # (P, n_th, n_w):  independent of v
+        if not (np.allclose(m[..., :2], dxy[:, :, :, None, :]) and
+                np.allclose(wrap_angle(m[..., 2] - mth[:, :, None, :]), 0.0)):
+            raise GridError("the error dynamics do not have the assumed structure (displacement in "
+                            "(t, e_theta, v), heading in (t, e_theta, w))")
+        self.dxy = dxy
+        self.mth = mth
+        self.th_lo, self.th_hi, self.th_f = ax_th.locate(mth)  # (P, n_th, n_w)
+        mx = xs[None, None, None, :] + dxy[..., 0, None]        # (P, n_th, n_v, n_x)
+        my = ys[None, None, None, :] + dxy[..., 1, None]
+        self.x_lo, self.x_hi, self.x_f = ax_x.locate(mx)
+        self.y_lo, self.y_hi, self.y_f = ax_y.locate(my)
+
+        # -- costs ----------------------------------------------------------------------------
+        Eg = np.zeros(self.stage_shape + (3,))
+        Eg[..., 0] = xs[None, :, None]
+        Eg[..., 1] = ys[None, None, :]
+        Eg[..., 2] = th[:, None, None]
+        state = self.cost.stage(Eg, np.zeros(2))
+        pos = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)          # (n_x, n_y, 2)
+        clear = scenario.clearance(pos[None] + refs[:P, None, None, :2])      # (P, n_x, n_y)
+        collision = np.where(clear < scenario.safety_margin, self.options.collision_penalty, 0.0)
+        control = self.cost.stage(np.zeros(3), self.controls).reshape(nv, nw)
+        ce = self.options.exit_penalty
+        self.costs = StageCosts(state=state, collision=collision, control=control,
+                                exit_x=ce * ax_x.excess(mx), exit_y=ce * ax_y.excess(my))
+
+        # -- noise kernels on the nodes -----------------------------------------------------------
+        self.kernels = noise_kernels(scenario, grid, self.options.noise_cutoff)
+        self.build_s = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n_states(self) -> int:
+        return self.P * int(np.prod(self.stage_shape))
+
+    def next_stage(self, t: int) -> int:
+        return (t + 1) % self.P
+
+    def initial_value(self) -> np.ndarray:
+        """A starting guess: every stage's cheapest immediate cost, as if repeated forever."""
+        c = self.costs
+        v0 = (c.state[None] + c.collision[:, None] + c.control.min()) / (1.0 - self.gamma)
+        return v0.astype(self.dtype)
+
+    # ------------------------------------------------------------------ operators
+    def blur(self, V_next: np.ndarray) -> np.ndarray:
+        """``W = B V`` for one stage ``(n_th, n_x, n_y)`` (the noise on the nodes)."""
+        return apply_kernels(self.kernels, V_next)
+
+    @cached_property
+    def _interp(self) -> tuple[np.ndarray, np.ndarray]:
+        """Dense 1-D interpolation matrices of every stage, ``gamma M_x`` ``(P, n_th, n_v, x_out, x_in)``
+        and ``M_y'`` ``(P, n_th, n_v, y_in, y_out)`` (built once; ~100 MB in float32 on the default grid)."""
+        nth, nx, ny = self.stage_shape
+        P, nv, g = self.P, self.grid.n_v, self.gamma
+        Mx = np.zeros((P, nth, nv, nx, nx), dtype=self.dtype)
+        t, i, v, o = np.ogrid[:P, :nth, :nv, :nx]
+        Mx[t, i, v, o, self.x_lo] = g * (1.0 - self.x_f)
+        Mx[t, i, v, o, self.x_hi] += g * self.x_f
+        MyT = np.zeros((P, nth, nv, ny, ny), dtype=self.dtype)
+        t, i, v, o = np.ogrid[:P, :nth, :nv, :ny]
+        MyT[t, i, v, self.y_lo, o] = 1.0 - self.y_f
+        MyT[t, i, v, self.y_hi, o] += self.y_f
+        return Mx, MyT
+
+    def q_values(self, t: int, V_next: np.ndarray) -> np.ndarray:
+        """``Q[i_th, v, x, w, y]`` of stage ``t`` given the next stage's values ``(n_th, n_x, n_y)``,
+        without the control-independent part :meth:`stage_cost_const`."""
+        nth, nx, ny = self.stage_shape
+        nv, nw = self.grid.n_v, self.grid.n_w
+        W = self.blur(np.asarray(V_next, dtype=self.dtype))
+        f = self.th_f[t].astype(self.dtype)[..., None, None]                  # (n_th, n_w, 1, 1)
+        Wth = W[self.th_lo[t]]
+        Wth += f * (W[self.th_hi[t]] - Wth)                                  # (n_th, n_w, n_x, n_y)
+        Mx, MyT = self._interp
+        # x: (n_th, n_v*n_x, n_x) @ (n_th, n_x, n_w*n_y)  ->  (n_th, n_v, n_x, n_w, n_y)
+        A = np.matmul(Mx[t].reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
+        # y: (n_th, n_v, n_x*n_w, n_y) @ (n_th, n_v, n_y, n_y)
+        A = np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT[t]).reshape(nth, nv, nx, nw, ny)
+        A += self._cx[t]
+        ey = self.costs.exit_y[t]
+        if ey.any():
+            A += ey[:, :, None, None, :].astype(self.dtype)
+        return A
+
+    @cached_property
+    def _cx(self) -> np.ndarray:
+        c = self.costs
+        return (c.control[None, None, :, None, :, None] + c.exit_x[:, :, :, :, None, None]).astype(self.dtype)
+
+    def stage_cost_const(self, t: int) -> np.ndarray:
+        """The control-independent part of ``c``: ``l(e, 0) + C_coll [not clear]``, ``(n_th, n_x, n_y)``."""
+        return self.costs.state + self.costs.collision[t][None]
+
+    def backup(self, t: int, V_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bellman backup of stage ``t``: ``(V_t, greedy control index)``, each ``(n_th, n_x, n_y)``."""
+        nth, nx, ny = self.stage_shape
+        A = self.q_values(t, V_next)                                  # (th, v, x, w, y)
+        Q = np.ascontiguousarray(A.transpose(0, 2, 4, 1, 3)).reshape(nth, nx, ny, self.n_controls)
+        pol = Q.argmin(axis=-1)
+        val = np.take_along_axis(Q, pol[..., None], axis=-1)[..., 0]
+        return val + self.stage_cost_const(t).astype(self.dtype), pol.astype(np.int32)
+
+    # ------------------------------------------------------------------ fixed-policy rows
+    def policy_rows(self, t: int, pol: np.ndarray):
+        """For policy ``pol`` of stage ``t`` ``(n_th, n_x, n_y)``: the 8 interpolation corners
+        (flat indices into the next stage, weights) ``(n, 8)`` each, and the stage cost ``(n,)``."""
+        nth, nx, ny = self.stage_shape
+        nw = self.grid.n_w
+        iv, iw = np.divmod(pol, nw)
+        I, X, Y = np.meshgrid(np.arange(nth), np.arange(nx), np.arange(ny), indexing="ij")
+        tl, th_, tf = self.th_lo[t][I, iw], self.th_hi[t][I, iw], self.th_f[t][I, iw]
+        xl, xh, xf = self.x_lo[t][I, iv, X], self.x_hi[t][I, iv, X], self.x_f[t][I, iv, X]
+        yl, yh, yf = self.y_lo[t][I, iv, Y], self.y_hi[t][I, iv, Y], self.y_f[t][I, iv, Y]
+        idx = np.empty(pol.shape + (8,), dtype=np.int64)
+        wts = np.empty(pol.shape + (8,))
+        for c in range(8):  # the 8 corners of a cell
+            a, b, d = (c >> 2) & 1, (c >> 1) & 1, c & 1
+            idx[..., c] = (np.where(a, th_, tl) * nx + np.where(b, xh, xl)) * ny + np.where(d, yh, yl)
+            wts[..., c] = (tf if a else 1 - tf) * (xf if b else 1 - xf) * (yf if d else 1 - yf)
+        c = self.costs
+        cost = (self.stage_cost_const(t) + c.control[iv, iw] + c.exit_x[t][I, iv, X] + c.exit_y[t][I, iv, Y])
+        return idx.reshape(-1, 8), wts.reshape(-1, 8), cost.reshape(-1)
+
+    def evaluator(self, policy: np.ndarray) -> "PolicyEvaluator":
+        return PolicyEvaluator(self, policy)
+
+    # ------------------------------------------------------------------ materialised rows
+    def _axis_rows(self):
+        """Per-axis transition weights (interpolation then node kernel), dense over the next nodes."""
+        ax_th, ax_x, ax_y = self.axes
+        Bth, Bx, By = self.kernels
+
+        def rows(ax, lo, hi, f, B):
+            R = np.zeros(lo.shape + (ax.n,))
+            np.put_along_axis(R, lo[..., None], (1.0 - f)[..., None], axis=-1)
+            np.put_along_axis(R, hi[..., None], np.take_along_axis(R, hi[..., None], axis=-1) + f[..., None], axis=-1)
+            return R if B is None else R @ B
+
+        return (rows(ax_th, self.th_lo, self.th_hi, self.th_f, Bth),   # (P, th, w, th')
+                rows(ax_x, self.x_lo, self.x_hi, self.x_f, Bx),        # (P, th, v, x, x')
+                rows(ax_y, self.y_lo, self.y_hi, self.y_f, By))        # (P, th, v, y, y')
+
+    def to_sparse(self, max_nnz: float = 5e8) -> "SparseMDP":
+        """The same MDP as explicit state-action rows (QuantEcon's ``s_indices``/``a_indices`` form).
+
+        Rows are ordered state-major (state = ``((t n_th + i_th) n_x + i_x) n_y + i_y``), control
+        fastest; ``P`` is CSR ``(n_states * n_controls, n_states)``.
+        """
+        from .solvers import SparseMDP
+
+        Rth, Rx, Ry = self._axis_rows()
+
+        def compact(R):
+            k = int((R > 0).sum(-1).max())
+            idx = np.argsort(-R, axis=-1, kind="stable")[..., :k]
+            return idx, np.take_along_axis(R, idx, axis=-1)
+
+        (jth, pth), (jx, px), (jy, py) = compact(Rth), compact(Rx), compact(Ry)
+        kth, kx, ky = jth.shape[-1], jx.shape[-1], jy.shape[-1]
+        nth, nx, ny = self.stage_shape
+        nv, nw = self.grid.n_v, self.grid.n_w
+        ns = nth * nx * ny
+        K = kth * kx * ky
+        L = self.n_states * self.n_controls
+        if L * K > max_nnz:
+            raise GridError(f"to_sparse: {L:,} rows x {K} entries is too large to materialise; use a smaller grid")
+        data = np.empty((self.P, nth, nx, ny, nv, nw, kth, kx, ky))
+        cols = np.empty(data.shape, dtype=np.int32)
+        costs = np.empty((self.P, nth, nx, ny, nv, nw))
+        c = self.costs
+        for t in range(self.P):   # one stage at a time keeps the temporaries small
+            base = self.next_stage(t) * ns
+            # dims: th, x, y, v, w, kth, kx, ky
+            a_th = pth[t][:, None, None, None, :, :, None, None]         # (th,1,1,1,w,kth,1,1)
+            a_x = px[t].transpose(0, 2, 1, 3)[:, :, None, :, None, None, :, None]  # (th,x,1,v,1,1,kx,1)
+            a_y = py[t].transpose(0, 2, 1, 3)[:, None, :, :, None, None, None, :]  # (th,1,y,v,1,1,1,ky)
+            data[t] = a_th * a_x * a_y
+            j_th = jth[t][:, None, None, None, :, :, None, None]
+            j_x = jx[t].transpose(0, 2, 1, 3)[:, :, None, :, None, None, :, None]
+            j_y = jy[t].transpose(0, 2, 1, 3)[:, None, :, :, None, None, None, :]
+            cols[t] = base + (j_th * nx + j_x) * ny + j_y
+            costs[t] = (self.stage_cost_const(t)[..., None, None] + c.control[None, None, None]
+                        + c.exit_x[t].transpose(0, 2, 1)[:, :, None, :, None]
+                        + c.exit_y[t].transpose(0, 2, 1)[:, None, :, :, None])
+        indptr = np.arange(0, L * K + 1, K, dtype=np.int64)
+        Pm = sp.csr_matrix((data.reshape(-1), cols.reshape(-1), indptr), shape=(L, self.n_states))
+        Pm.eliminate_zeros()
+        return SparseMDP(costs=costs.reshape(-1), P=Pm, n_states=self.n_states, n_controls=self.n_controls,
+                         gamma=self.gamma)
+
+    # ------------------------------------------------------------------ continuous queries
+    def next_mean(self, k: int, e: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Mean next error from continuous ``e`` ``(3,)`` at step ``k`` under controls ``U`` ``(m, 2)``."""
+        r = self.scenario.reference_at(np.array([k, k + 1]))
+        m = error_step(np.asarray(e, float)[None], U, r[0], r[1], self.scenario.dt)
+        m[:, 2] = wrap_angle(m[:, 2])
+        return m
+
+
+def noise_kernels(scenario: Scenario, grid: GridSpec, cutoff: float = DEFAULT_NOISE_CUTOFF):
+    """``(B_theta, B_x, B_y)`` of :meth:`dp.grid.Axis.noise_kernel` (``None``: noise-free axis)."""
+    sx, sy, sth = scenario.noise.std
+    return (grid.theta_axis.noise_kernel(sth, cutoff), grid.x_axis.noise_kernel(sx, cutoff),
+            grid.y_axis.noise_kernel(sy, cutoff))
+
+
+def apply_kernels(kernels, V: np.ndarray) -> np.ndarray:
+    """``(B_theta (x) B_x (x) B_y) V`` for one stage's values ``(n_th, n_x, n_y)``."""
+    Bth, Bx, By = kernels
+    W = V
+    if By is not None:
+        W = W @ By.T.astype(W.dtype)
+    if Bx is not None:
+        W = np.matmul(Bx.astype(W.dtype), W)
+    if Bth is not None:
+        W = (Bth.astype(W.dtype) @ W.reshape(W.shape[0], -1)).reshape(W.shape)
+    return W
+
+
+class PolicyEvaluator:
+    """``V_t = c_pi(t) + gamma * P_pi(t) (B V_{t+1})`` for a fixed policy, one stage at a time."""
+
+    def __init__(self, mdp: GridMDP, policy: np.ndarray):
+        self.mdp = mdp
+        rows = [mdp.policy_rows(t, policy[t]) for t in range(mdp.P)]
+        self.idx = np.stack([r[0] for r in rows])
+        self.wts = np.stack([r[1] for r in rows]).astype(mdp.dtype) * mdp.gamma
+        self.cost = np.stack([r[2] for r in rows]).astype(mdp.dtype)
+
+    def evaluate(self, t: int, V_next: np.ndarray) -> np.ndarray:
+        W = self.mdp.blur(V_next).reshape(-1)
+        v = self.cost[t] + np.einsum("ij,ij->i", W[self.idx[t]], self.wts[t])
+        return v.reshape(self.mdp.stage_shape)
