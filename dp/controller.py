@@ -11,7 +11,9 @@ the same Bellman right-hand side the solver used (noise kernel ``B``, multilinea
 interpolation ``I``), with ``m`` from :func:`mpc.dynamics.error_step` at the continuous error;
 the control-independent part of the stage cost is dropped.  ``mode="lookup"`` applies the
 stored greedy control of the nearest grid node.  Look-ahead tracks better (it is not limited
-to the coarse control grid and does not snap the error to a node), so it is the default.
+to the coarse control grid and does not snap the error to a node), so it is the default:
+on the default scenario, seed 10, default preset, it scores final_error 101.7, RMS 0.216 m,
+cost 673 against lookup's 101.6 / 0.223 m / 694, at 0.3 ms a step against 0.05 ms.
 
 The policy comes from ``policy=FILE.npz`` (refused if solved for another scenario), else from
 the cache of solves (:func:`dp.policy.cached_solve`), solving once if needed with ``preset``

@@ -19,8 +19,11 @@ where ``m`` is the noise-free next error from :func:`mpc.dynamics.error_step` (a
                + C_coll * [clearance(p~ + r_t) < safety_margin]   (Scenario.clearance)
                + C_exit * (excess_x(m) + excess_y(m))          (mean leaves the grid, metres)
 
-``C_coll`` (``collision_penalty``) charges a grid state whose position is within the safety
-margin of an obstacle or of the (shrunk) workspace box.
+``C_coll`` (``collision_penalty``, default 100, i.e. ten steps of a 1 m error) charges a grid state
+whose position is within the safety margin of an obstacle or of the (shrunk) workspace box.
+Because the value is interpolated, the penalty reaches about one cell beyond the margin; a
+larger ``C_coll`` widens that halo (1000 kept the default run 0.24 m from the obstacles instead
+of 0.17 m and raised its RMS error from 0.216 to 0.225 m) without being safer.
 
 Transitions
 -----------
@@ -32,7 +35,9 @@ The expectation is approximated in two exact-moment steps:
    An axis whose noise moves less than ``noise_cutoff`` of the probability to a neighbour
    is treated as noise-free (the grid cannot resolve it; the interpolation's own spread is
    larger).  With the default scenario and grid this drops the heading noise (0.004 rad
-   against a spacing of 0.37 rad) and keeps the position noise.
+   against a spacing of at least 0.18 rad) and keeps the position noise (0.04 m against
+   0.04-0.21 m).  On the course preset (0.75 m spacing) it drops all noise: there the
+   interpolation's spread, up to h^2/4 = 0.14 m^2, dwarfs sigma^2 = 0.0016 m^2.
 2. *Mean between nodes.*  ``E[V(t+1, m + w)] ~= I[W_{t+1}](m)``, multilinear interpolation
    at the mean.  Its weights reproduce linear functions, so the row's mean is exactly ``m``.
 
@@ -77,7 +82,7 @@ from mpc.scenario import Scenario
 from .grid import Axis, GridError, GridSpec
 
 DEFAULT_COLLISION_PENALTY = 100.0
-DEFAULT_EXIT_PENALTY = 100.0
+DEFAULT_EXIT_PENALTY = 100.0     # per metre the mean lies outside the position grid
 DEFAULT_NOISE_CUTOFF = 1e-2
 
 
