@@ -206,8 +206,8 @@ def _add_commands_from(module: str, sub) -> None:
 def known_errors() -> tuple[type[BaseException], ...]:
     errors: list[type[BaseException]] = [ScenarioError, OptionError, UsageError, registry.UnknownSolverError]
     try:
-        from dp.policy import PolicyError  # GPI policy files that do not fit
-        errors.append(PolicyError)
+        from dp.policy import PolicyFileError  # GPI policy files that do not fit
+        errors.append(PolicyFileError)
     except ImportError:
         pass
     return tuple(errors)
