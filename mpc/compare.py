@@ -38,11 +38,12 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from . import registry
+from .controllers.base import Controller, OptionError
 from .cli import (UsageError, add_scenario_options, add_solver_options, controller_options, print_table,
                   scenario_from_args)
 from .io import atomic_write, atomic_write_text, to_json
 from .metrics import position_errors, step_time_stats
-from .scenario import Scenario
+from .scenario import Scenario, ScenarioError
 from .simulate import RunResult, simulate
 
 #: per-run metrics aggregated over seeds (mean, std)
@@ -68,10 +69,23 @@ class RunSettings:
     max_step_ms: float | None = None
 
 
+def build(variant: Variant) -> Controller:
+    """The variant's controller; a failure to build names the variant and its options."""
+    try:
+        return registry.make_controller(variant.solver, variant.scenario, **dict(variant.options))
+    except (OptionError, ScenarioError, registry.UnknownSolverError):
+        raise
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else ""
+        raise OptionError(f"{variant.label}: building '{variant.solver}' with options {dict(variant.options)} "
+                          f"failed: {type(exc).__name__}: {first}") from exc
+
+
 def run_variant(variant: Variant, seeds: Sequence[int], settings: RunSettings = RunSettings(),
-                on_run: Callable[[RunResult], None] | None = None) -> list[RunResult]:
-    """Build the controller once and run it for each seed."""
-    controller = registry.make_controller(variant.solver, variant.scenario, **dict(variant.options))
+                on_run: Callable[[RunResult], None] | None = None,
+                controller: Controller | None = None) -> list[RunResult]:
+    """Build the controller once (unless given) and run it for each seed."""
+    controller = controller or build(variant)
     runs = []
     for seed in seeds:
         run = simulate(variant.scenario, controller, seed=int(seed), noise=settings.noise,
@@ -100,7 +114,8 @@ def execute(variants: Sequence[Variant], seeds: Sequence[int], settings: RunSett
     """Run every variant on every seed; runs by label, in seed order.
 
     ``workers > 1``: that many local processes (``spawn``; CasADi is not
-    fork-safe once used).  ``dask``: a scheduler address (its workers need
+    fork-safe once used); serially, every controller is built before the first
+    run, so a bad option value fails before anything runs.  ``dask``: a scheduler address (its workers need
     ``mpc-track`` installed), or ``"local"`` for a ``distributed.LocalCluster``
     of ``workers`` processes.  The numbers do not
     depend on how the runs are spread (only the step times do).
@@ -127,8 +142,10 @@ def execute(variants: Sequence[Variant], seeds: Sequence[int], settings: RunSett
                     done[futures[fut]] = fut.result()
                     bar.update(len(done[futures[fut]]))
         else:
+            controllers = [build(v) for v in variants]  # every option value is checked before any run
             for j, (i, chunk) in enumerate(jobs):
-                done[j] = run_variant(variants[i], chunk, settings, on_run=lambda _: bar.update(1))
+                done[j] = run_variant(variants[i], chunk, settings, on_run=lambda _: bar.update(1),
+                                      controller=controllers[i])
     runs: dict[str, list[RunResult]] = {v.label: [] for v in variants}
     for j, (i, _) in enumerate(jobs):
         runs[variants[i].label].extend(done[j])
