@@ -3,6 +3,7 @@
 Each frame shows the scene (workspace, obstacles with their safety margin, the
 reference path), the robot's trail and pose, the current reference point and,
 for MPC solvers (runs simulated with ``record_plans=True``), the predicted plan.
+:func:`still_frame` writes one such frame as a PNG.
 """
 from __future__ import annotations
 
@@ -55,6 +56,47 @@ def animate_run(result: RunResult, path: str | Path, settings: AnimationSettings
     if fps < 1 or every < 1:
         raise ValueError(f"fps and every must be >= 1, got fps={fps}, every={every}")
     frames = np.unique(np.append(np.arange(0, result.steps + 1, every), result.steps))
+    fig, draw = _frame_drawer(result, settings)
+
+    def write(tmp: Path) -> None:
+        gif = tmp.with_name(tmp.name + ".gif")  # Pillow picks the format from the suffix
+        writer = _CanvasPillowWriter(fps=fps)
+        try:
+            with writer.saving(fig, gif, dpi=settings.dpi):
+                for k in frames:
+                    draw(int(k))
+                    writer.grab_frame()
+            os.replace(gif, tmp)
+        finally:
+            gif.unlink(missing_ok=True)
+
+    try:
+        return atomic_write(Path(path), write)
+    finally:
+        plt.close(fig)
+
+
+def still_frame(result: RunResult, path: str | Path, step: int | None = None,
+                settings: AnimationSettings = AnimationSettings(dpi=110)) -> Path:
+    """One frame of the animation (default: the middle step) as a PNG, e.g. for a README."""
+    step = result.steps // 2 if step is None else int(step)
+    if not 0 <= step <= result.steps:
+        raise ValueError(f"step must be in 0..{result.steps}, got {step}")
+    fig, draw = _frame_drawer(result, settings)
+    try:
+        draw(step)
+        return atomic_write(Path(path), lambda p: _canvas_image(fig).save(p, format="PNG"))
+    finally:
+        plt.close(fig)
+
+
+def _canvas_image(fig) -> Image.Image:
+    w, h = fig.canvas.get_width_height(physical=True)
+    return Image.frombuffer("RGBA", (w, h), bytes(fig.canvas.buffer_rgba()), "raw", "RGBA", 0, 1).convert("RGB")
+
+
+def _frame_drawer(result: RunResult, settings: AnimationSettings):
+    """The figure with its static scene drawn once, and ``draw(k)`` that blits step ``k``'s moving artists."""
     X, R, sc = result.states, result.references, result.scenario
     plans = result.plans if len(result.plans) == result.steps else []
     has_plans = any(p is not None for p in plans)
@@ -89,29 +131,11 @@ def animate_run(result: RunResult, path: str | Path, settings: AnimationSettings
         for artist in moving:
             ax.draw_artist(artist)
 
-    def write(tmp: Path) -> None:
-        gif = tmp.with_name(tmp.name + ".gif")  # Pillow picks the format from the suffix
-        writer = _CanvasPillowWriter(fps=fps)
-        try:
-            with writer.saving(fig, gif, dpi=settings.dpi):
-                for k in frames:
-                    draw(int(k))
-                    writer.grab_frame()
-            os.replace(gif, tmp)
-        finally:
-            gif.unlink(missing_ok=True)
-
-    try:
-        return atomic_write(Path(path), write)
-    finally:
-        plt.close(fig)
+    return fig, draw
 
 
 class _CanvasPillowWriter(PillowWriter):
     """A PillowWriter that takes the canvas as drawn (blitted) instead of redrawing the figure."""
 
     def grab_frame(self, **savefig_kwargs):
-        canvas = self.fig.canvas
-        w, h = canvas.get_width_height(physical=True)
-        self._frames.append(Image.frombuffer("RGBA", (w, h), bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1)
-                            .convert("RGB"))
+        self._frames.append(_canvas_image(self.fig))

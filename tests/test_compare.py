@@ -182,9 +182,11 @@ def test_animation_writes_a_gif(short, tmp_path):
     from PIL import Image
 
     from mpc import make_controller, simulate
-    from mpc.animate import animate_run
+    from mpc.animate import animate_run, still_frame
     run = simulate(short, make_controller("ipopt", short), record_plans=True)
     path = animate_run(run, tmp_path / "run.gif", every=3, fps=5)
     with Image.open(path) as im:
         assert im.n_frames == 11  # steps 0, 3, ..., 30
+    with Image.open(still_frame(run, tmp_path / "frame.png", step=12)) as im:
+        assert im.format == "PNG"
     assert not list(tmp_path.glob(".*"))
