@@ -1,8 +1,8 @@
 """Convex CEC: the tracking problem linearised around a nominal plan, as one sparse QP.
 
-Variables (the same layout as :class:`mpc.controllers.nlp.TrackingNLP`):
-errors ``E = (e_0..e_T)``, controls ``U = (u_0..u_{T-1})`` and slacks
-``S = (s_1..s_T)`` (one per obstacle plus one for the box, per step).  Around a
+Variables, in three blocks ``z = (E, U, S)``: errors ``E = (e_0..e_T)``, controls
+``U = (u_0..u_{T-1})`` and slacks ``S = (s_1..s_T)`` (one per obstacle plus one
+for the box, per step, as in :mod:`mpc.controllers.nlp`).  Around a
 nominal plan ``(E^, U^)`` (the previous plan shifted by one step; at a cold
 start the rollout of :func:`~mpc.controllers.nlp.feedforward_guess`):
 
@@ -15,12 +15,14 @@ start the rollout of :func:`~mpc.controllers.nlp.feedforward_guess`):
 * cost, Gauss-Newton: with the residuals ``rho`` of :class:`mpc.cost.TrackingCost`
   (``l = ||rho||^2``) and their Jacobians ``J`` at the nominal,
   ``l(z) ~ ||rho^ + J (z - z^)||^2``, i.e. ``1/2 z' P z + q' z`` with
-  ``P = 2 gamma^t J'J`` and ``q = 2 gamma^t J'(rho^ - J z^)``.  The heading
+  ``P = 2 gamma^t J'J`` and ``q = 2 gamma^t J'(rho^ - J z^)``, the
+  terminal stage alike.  The heading
   residual ``sqrt(q) (1 - cos e_theta)`` has Jacobian ``sqrt(q) sin e_theta``,
   which vanishes at zero error, so ``P`` alone is singular in the headings.  A
   proximal term ``heading_reg (e_theta,t - e^_theta,t)^2`` (every ``t``) makes it
-  positive definite there; it is zero at a fixed point, so converged SQP solves
-  the NLP itself, not a regularised one.
+  positive definite there (``P += 2 heading_reg``, ``q -= 2 heading_reg e^_theta``);
+  it is zero at a fixed point, so converged SQP solves the NLP itself, not a
+  regularised one.
 * obstacles: disc ``i`` (radius plus ``safety_margin``) becomes the half-space
   tangent to it at the nominal position's projection onto its circle
   (:func:`mpc.geometry.tangent_halfspaces`), ``a . (p~_t + r_t) + s_{t,i} >= a . c_i + R_i``.
@@ -50,6 +52,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from ..cost import TrackingCost
 from ..dynamics import error_step, unicycle_jacobians
 from ..geometry import tangent_halfspaces, wrap_angle
 from ..scenario import Scenario
@@ -131,8 +134,6 @@ class LinearisedQP:
     """
 
     def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e3, heading_reg: float = 1e-3):
-        from ..cost import TrackingCost
-
         self.scenario, self.T = scenario, T
         self.cost = TrackingCost.from_weights(scenario.cost)
         self.dt = scenario.dt
@@ -164,7 +165,6 @@ class LinearisedQP:
         self._mHS, self._mHT = np.nonzero(np.triu(HS)), np.nonzero(np.triu(HT))
 
         # ---- rows: costate (e_0 = e0, then the dynamics), obstacles, box, u bounds, s >= 0
-        self.r_dyn = 0
         self.r_obs = nE
         self.r_box = self.r_obs + T * n_obs
         self.r_u = self.r_box + 4 * T
@@ -174,11 +174,11 @@ class LinearisedQP:
         dyn_rows = np.arange(nE).reshape(T + 1, 3)
         A.add(dyn_rows, iE, 1.0)                                    # e_{t+1} (and e_0)
         ar, ac = self._mA
-        self._idA = A.add(dyn_rows[1:][:, ar], iE[:-1][:, ac])       # -A_t e_t
+        idA = A.add(dyn_rows[1:][:, ar], iE[:-1][:, ac])             # -A_t e_t
         br, bc = self._mB
-        self._idB = A.add(dyn_rows[1:][:, br], iU[:, bc])            # -B_t u_t
+        idB = A.add(dyn_rows[1:][:, br], iU[:, bc])                  # -B_t u_t
         obs_rows = self.r_obs + np.arange(T * n_obs).reshape(T, n_obs)
-        self._idObs = A.add(obs_rows[:, :, None], iE[1:, None, :2])  # a . p~_{t+1}
+        idObs = A.add(obs_rows[:, :, None], iE[1:, None, :2])        # a . p~_{t+1}
         A.add(obs_rows, iS[:, :n_obs], 1.0)                          # + s_{t,i}
         box_rows = self.r_box + np.arange(4 * T).reshape(T, 4)
         A.add(box_rows, iE[1:][:, [0, 0, 1, 1]], 1.0)
@@ -187,10 +187,10 @@ class LinearisedQP:
         A.add(self.r_s + np.arange(nS), iS.ravel(), 1.0)
         self.A, posA = A.build()
         # [A_t B_t] as one (T, 3, 5) block: flat positions of its structural entries, and their slots in A.data
-        self._dAB = np.concatenate([posA[self._idA], posA[self._idB]], axis=1)
+        self._dAB = np.concatenate([posA[idA], posA[idB]], axis=1)
         self._fAB = np.concatenate([t[:, None] * 15 + ar[None] * 5 + ac[None],
                                     t[:, None] * 15 + br[None] * 5 + 3 + bc[None]], axis=1)
-        self._dObs = posA[self._idObs]
+        self._dObs = posA[idObs]
         self._AB = np.zeros((T, 3, 5))
 
         P = _Pattern((n, n))
@@ -200,9 +200,9 @@ class LinearisedQP:
         tr, tc = self._mHT
         idHT = P.add(iE[T][tr], iE[T][tc])
         self.P, posP = P.build()
-        self._dHS, self._dHT = posP[idHS], posP[idHT]
-        self._fHS = t[:, None] * 25 + hr[None] * 5 + hc[None]
-        self._fHT = tr * 3 + tc
+        # stage and terminal Hessian blocks live in one (T+1, 5, 5) batch (the terminal one in its 3x3 corner)
+        self._dH = np.concatenate([posP[idHS].ravel(), posP[idHT]])
+        self._fH = np.concatenate([(t[:, None] * 25 + hr[None] * 5 + hc[None]).ravel(), T * 25 + tr * 5 + tc])
 
         # ---- vectors: constant parts once
         self.q = np.zeros(n)
@@ -210,7 +210,6 @@ class LinearisedQP:
         self.l = np.zeros(m)
         self.u = np.zeros(m)
         lim = scenario.limits
-        self.l[self.r_obs:self.r_box] = 0.0
         self.u[self.r_obs:self.r_box] = INF
         xmin, xmax, ymin, ymax = lim.workspace
         mg = scenario.safety_margin
@@ -223,13 +222,9 @@ class LinearisedQP:
         self.l[self.r_s:] = 0.0
         self.u[self.r_s:] = INF
         self.u_min, self.u_max = lim.u_min, lim.u_max
-        self._disc2 = (2.0 * scenario.cost.gamma ** t)[:, None, None]
-        self._disc2T = 2.0 * scenario.cost.gamma ** T
-        self._reg2 = 2.0 * self.heading_reg
-        self._reg_stage = np.zeros((1, 5, 5))
-        self._reg_stage[0, 2, 2] = self._reg2
-        self._reg_terminal = np.zeros((3, 3))
-        self._reg_terminal[2, 2] = self._reg2
+        self._disc2 = (2.0 * scenario.cost.gamma ** np.arange(T + 1))[:, None, None]   # 2 gamma^t, t = 0..T
+        self._reg = np.zeros((1, 5, 5))
+        self._reg[0, 2, 2] = 2.0 * self.heading_reg
         self.Px, self.Ax = self.P.data, self.A.data  # the arrays OSQP is fed (same memory)
 
         # ---- views the hot path writes through
@@ -240,7 +235,9 @@ class LinearisedQP:
         self._l_obs = self.l[self.r_obs:self.r_box].reshape(T, n_obs)
         self._l_box = self.l[self.r_box:self.r_u]
         self._u_box = self.u[self.r_box:self.r_u]
-        self._zbar = np.empty((T, 5))
+        self._zbar = np.zeros((T + 1, 5, 1))     # (e^_t, u^_t), t = 0..T (u^_T = 0)
+        self._J = np.zeros((T + 1, 5, 5))        # residual Jacobians, the terminal one in its 3x3 corner
+        self._res = np.zeros((T + 1, 5, 1))
 
         # ---- warm-start shifts: stage s -> s + 1 (the last stage keeps its own)
         def shifted(index: np.ndarray) -> np.ndarray:
@@ -249,7 +246,6 @@ class LinearisedQP:
         self.shift_y = np.concatenate([shifted(dyn_rows), shifted(obs_rows), shifted(box_rows),
                                        shifted(self.r_u + np.arange(nU).reshape(T, 2)),
                                        shifted(self.r_s + np.arange(nS).reshape(T, ns))])
-        self.eq_rows = np.arange(nE)
 
     # ------------------------------------------------------------------ layout
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -285,39 +281,32 @@ class LinearisedQP:
             E[-1] = F[-1]
         Aj, Bj = unicycle_jacobians(Et + win.now, U, self.dt)
         zbar, AB = self._zbar, self._AB
-        zbar[:, :3] = Et
-        zbar[:, 3:] = U
+        zbar[:, :3, 0] = E
+        zbar[:-1, 3:, 0] = U
         AB[:, :, :3] = Aj
         AB[:, :, 3:] = Bj
         l_dyn = self._l_dyn
         l_dyn[0] = e0
-        np.subtract(F, (AB @ zbar[:, :, None])[:, :, 0], out=l_dyn[1:])
+        np.subtract(F, (AB @ zbar[:-1])[:, :, 0], out=l_dyn[1:])
         self._u_dyn[:] = l_dyn
         Ax[self._dAB] = np.negative(AB.take(self._fAB))
-        # cost, Gauss-Newton: H = 2 gamma^t J'J (+ heading proximal term), g = 2 gamma^t J'(rho - J z^)
-        J = cost.stage_residual_jacobian(Et)
+        # cost, Gauss-Newton, stages t = 0..T in one batch (the terminal residual has 3 rows):
+        #   H = 2 gamma^t J'J + heading proximal term,  g = 2 gamma^t J' rho - H z^
+        J, res = self._J, self._res
+        J[:-1] = cost.stage_residual_jacobian(Et)
+        J[-1, :3, :3] = cost.terminal_residual_jacobian(E[-1])
+        res[:-1, :, 0] = cost.stage_residual(Et, U)
+        res[-1, :3, 0] = cost.terminal_residual(E[-1])
         JT = J.transpose(0, 2, 1)
         H = JT @ J
         H *= self._disc2
-        H += self._reg_stage
-        Px[self._dHS] = H.take(self._fHS)
-        res = cost.stage_residual(Et, U)
-        res -= (J @ zbar[:, :, None])[:, :, 0]
-        g = (JT @ res[:, :, None])[:, :, 0]
-        g *= self._disc2[:, :, 0]
-        eT = E[-1]
-        JTT = cost.terminal_residual_jacobian(eT)
-        HT = JTT.T @ JTT
-        HT *= self._disc2T
-        HT += self._reg_terminal
-        Px[self._dHT] = HT.take(self._fHT)
-        resT = cost.terminal_residual(eT)
-        resT -= JTT @ eT
-        q_E = self._q_E
-        q_E[:-1] = g[:, :3]
-        np.multiply(JTT.T @ resT, self._disc2T, out=q_E[-1])
-        self._q_U[:] = g[:, 3:]
-        q_E[:, 2] -= self._reg2 * E[:, 2]   # gradient of the proximal term at z^ ... about z^: -2 reg e^
+        H += self._reg
+        Px[self._dH] = H.take(self._fH)
+        g = JT @ res
+        g *= self._disc2[:, :, :1]
+        g -= H @ zbar
+        self._q_E[:] = g[:, :3, 0]
+        self._q_U[:] = g[:-1, 3:, 0]
         # obstacles: tangent half-spaces at the nominal positions p^_t = e^_t + r_t, t = 1..T
         if self.n_obs:
             a, b = tangent_halfspaces(E[1:, :2] + win.next_xy, self.centers, self.radii, win.directions)
@@ -545,6 +534,7 @@ class ConvexMPC(Controller):
         try:
             return self.solve(k, np.asarray(x, dtype=float))
         except Exception as exc:  # a solver that raises must not end the run
+            self._z = self._y = None
             return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
 
     def solve(self, k: int, x: np.ndarray) -> Decision:
