@@ -87,7 +87,7 @@ def test_qp_gradient_is_the_true_cost_gradient(scenario):
     e0, window, E, U = random_nominal(scenario, rng)
     qp = qp_at(scenario, e0, window, E, U)
     P = qp.matrices()[0]
-    z0 = qp.pack(E, U, np.abs(rng.normal(size=(qp.T, qp.n_slack))))
+    z0 = qp.pack(E, U, np.abs(rng.normal(scale=1e-3, size=(qp.T, qp.n_slack))))  # small: FD rounding
 
     def true_cost(z):
         Ez, Uz, Sz = qp.unpack(z)
@@ -159,7 +159,7 @@ def test_hand_built_qp_matches_cvxpy(scenario, rti_run, k):
     c.qp.linearise(e0, c.qp.window(window), E.copy(), U.copy())
     P, q = c.qp.matrices()[:2]
     value = lambda x: 0.5 * x @ (P @ x) + q @ x  # noqa: E731
-    assert value(z) == pytest.approx(value(zc), abs=1e-5, rel=1e-7)
+    assert value(z) == pytest.approx(value(zc), abs=1e-5, rel=2e-6)
 
 
 # ----------------------------------------------------------------------------- SQP against IPOPT

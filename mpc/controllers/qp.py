@@ -133,7 +133,7 @@ class LinearisedQP:
     arrays (``Px``, ``Ax``, ``q``, ``l``, ``u``) that :meth:`linearise` rewrites in place.
     """
 
-    def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e3, heading_reg: float = 1e-3):
+    def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3):
         self.scenario, self.T = scenario, T
         self.cost = TrackingCost.from_weights(scenario.cost)
         self.dt = scenario.dt
@@ -325,8 +325,8 @@ class LinearisedQP:
         return P_full, self.q.copy(), self.A.copy(), l, u
 
     # ------------------------------------------------------------------ merit (SQP line search)
-    def merit(self, e0: np.ndarray, win: "ReferenceWindow", z: np.ndarray, mu: float) -> float:
-        """L1 merit of a plan: its cost, penalised distance/box violations and dynamics defects."""
+    def merit(self, e0: np.ndarray, win: "ReferenceWindow", z: np.ndarray, mu: float, nu: float) -> float:
+        """L1 merit of a plan: its cost, ``nu`` times distance/box violations, ``mu`` times dynamics defects."""
         E, U, _ = self.unpack(z)
         F = error_step(E[:-1], U, win.now, win.next, self.dt)
         defect = np.abs(E[1:] - F).sum() + np.abs(E[0] - e0).sum()
@@ -337,7 +337,7 @@ class LinearisedQP:
             viol += np.maximum(self.radii - d, 0.0).sum()
         box = np.maximum(np.maximum(self._box_lo - p, p - self._box_hi).max(axis=1), 0.0)
         viol += box.sum()
-        return self.cost.plan_cost(E, U) + self.slack_penalty * viol + mu * defect
+        return self.cost.plan_cost(E, U) + nu * viol + mu * defect
 
 
 # ----------------------------------------------------------------------------- solvers
@@ -436,7 +436,8 @@ class ConvexMPC(Controller):
         "sqp_iters": 1,          # QPs per step; 1 = real-time iteration
         "sqp_tol": 1e-6,         # SQP stops when the damped step's max |entry| is below this
         "backend": "osqp",       # "osqp": the direct OSQP path; else a qpsolvers solver name
-        "slack_penalty": 1e3,    # exact-penalty weight per metre of constraint violation
+        "slack_penalty": 1e4,    # exact-penalty weight per metre of violation (1e3 let a robot far behind
+                                 # its reference buy a shortcut through an obstacle's margin: figure8.toml)
         "heading_reg": 1e-3,     # proximal weight on each heading (makes P positive definite)
         "eps_abs": None,         # OSQP tolerances; None: 1e-3 for RTI, 1e-6 for SQP
         "eps_rel": None,
@@ -547,18 +548,24 @@ class ConvexMPC(Controller):
             return self.fallback_decision(f"non-finite state {x.tolist()}")
         z, y, shifted = self._guess(e0, win)
         E, U, _ = qp.unpack(z)
-        total_iters, mu = 0, qp.slack_penalty
+        total_iters, mu, nu, status = 0, 1.0, 1.0, ""
         for it in range(self.sqp_iters):
             self.last_qp = (e0, win.ref, E, U)
             # a shifted plan repeats its last state: extend it by one nonlinear step instead
             qp.linearise(e0, win, E, U, extend_last=(it == 0 and shifted))
             code, zq, yq, iters = self.backend.solve(z, y)
             total_iters += iters
-            status = self.backend.status_words.get(code, str(code))
+            word = self.backend.status_words.get(code, str(code))
+            usable = code in self._trusted and self._usable(zq, yq)
+            if not usable and it > 0:
+                # a later SQP iteration failed: keep the last accepted iterate (it came from trusted QPs)
+                status = f"{status}; stopped at QP {it + 1}: {word}"
+                break
+            status = word
             if code not in self._trusted:
                 self._z = self._y = None  # never warm-start from a rejected iterate
                 return self.fallback_decision(status, iterations=total_iters)
-            if not self._usable(zq, yq):
+            if not usable:
                 self._z = self._y = None
                 return self.fallback_decision(f"{status}: rejected iterate (non-finite or out of bounds)",
                                               iterations=total_iters)
@@ -566,11 +573,14 @@ class ConvexMPC(Controller):
                 z, y = zq, yq
                 break
             # SQP: damp the step by backtracking on the L1 merit function
+            # penalty weights just above the QP's multipliers (a weight far above them, e.g. slack_penalty,
+            # makes the merit reject good steps: the Maratos effect)
             d = zq - z
             mu = max(mu, 2.0 * float(np.abs(yq[:qp.nE]).max()))
-            phi0 = qp.merit(e0, win, z, mu)
+            nu = min(qp.slack_penalty, max(nu, 2.0 * float(np.abs(yq[qp.nE:qp.r_u]).max())))
+            phi0 = qp.merit(e0, win, z, mu, nu)
             alpha = 1.0
-            while alpha > 1.0 / 64 and qp.merit(e0, win, z + alpha * d, mu) > phi0:
+            while alpha > 1.0 / 64 and qp.merit(e0, win, z + alpha * d, mu, nu) > phi0:
                 alpha *= 0.5
             z = z + alpha * d
             y = yq

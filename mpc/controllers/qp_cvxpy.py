@@ -26,7 +26,7 @@ from ..scenario import Scenario
 
 
 def linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray, U_nom: np.ndarray,
-                  *, slack_penalty: float = 1e3, heading_reg: float = 1e-3
+                  *, slack_penalty: float = 1e4, heading_reg: float = 1e-3
                   ) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable]:
     """The QP around the nominal ``(E_nom (T+1, 3), U_nom (T, 2))``; returns ``(problem, E, U, S)``."""
     T = len(U_nom)
@@ -72,7 +72,7 @@ def linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom:
 
 
 def solve_linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray,
-                        U_nom: np.ndarray, *, slack_penalty: float = 1e3, heading_reg: float = 1e-3,
+                        U_nom: np.ndarray, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3,
                         solver: str = "CLARABEL") -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Solve :func:`linearised_qp`; returns ``(E, U, S, objective)`` (objective includes constants)."""
     problem, E, U, S = linearised_qp(scenario, e0, window, E_nom, U_nom,
