@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Sequence
 
 from .grid import PRESETS, GridError, GridSpec, preset
-from .policy import PolicyFileError, load_policy, save_policy, solve_policy
+from .policy import PolicyFileError, load_policy, policy_fingerprint, save_policy, solve_policy
 from .solvers import METHODS
 from .transitions import ModelOptions
 
@@ -130,7 +130,7 @@ def solve_command(args: argparse.Namespace) -> int:
         "build_s": info["build_s"], "solve_s": res.time_s, "total_s": time.perf_counter() - t0,
         "peak_memory_mb": info["peak_memory_mb"], "residuals": res.residuals,
         "grid": grid.to_dict(), "model": model.to_dict(), "scenario": scenario.name,
-        "scenario_fingerprint": scenario.fingerprint(), "policy_file": str(out),
+        "scenario_fingerprint": policy_fingerprint(scenario), "policy_file": str(out),
     }
     js = out.with_suffix(".json")
     try:

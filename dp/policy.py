@@ -4,7 +4,7 @@ File format (``FORMAT_VERSION`` 1), every entry a plain numpy array (strings as 
 
     kind              "mpc-track-gpi-policy"
     format_version    1
-    fingerprint       Scenario.fingerprint() of the scenario it was solved for
+    fingerprint       policy_fingerprint() of the scenario it was solved for
     scenario          the scenario as JSON (for information; the fingerprint decides)
     grid              GridSpec as JSON
     model             ModelOptions as JSON (gamma, penalties, noise cutoff)
@@ -50,6 +50,16 @@ KIND = "mpc-track-gpi-policy"
 _KEYS = ("kind", "format_version", "fingerprint", "scenario", "grid", "model", "solve", "value", "policy")
 
 
+#: scenario keys an infinite-horizon grid policy does not depend on (the run's length, start and
+#: name, and the MPC's horizon and discount: GPI has its own gamma in ModelOptions)
+POLICY_INDEPENDENT_KEYS = ("name", "steps", "start", "cost.horizon", "cost.gamma")
+
+
+def policy_fingerprint(scenario: Scenario) -> str:
+    """The fingerprint a policy file is checked against."""
+    return scenario.fingerprint(exclude=POLICY_INDEPENDENT_KEYS)
+
+
 class PolicyFileError(ValueError):
     """A policy file cannot be used: missing, truncated, foreign, another version or another scenario."""
 
@@ -71,7 +81,7 @@ class Policy:
         return self.model.gamma
 
     def check_scenario(self, scenario: Scenario, source: str = "policy") -> None:
-        fp = scenario.fingerprint()
+        fp = policy_fingerprint(scenario)
         if fp != self.fingerprint:
             raise PolicyFileError(f"{source} was solved for another scenario (fingerprint {self.fingerprint}, "
                                   f"this scenario is {fp}); solve it for this scenario with "
@@ -95,7 +105,7 @@ def solve_policy(scenario: Scenario, grid: GridSpec, model: ModelOptions | None 
     res = solve(mdp, method, tol=tol, max_iter=max_iter, eval_sweeps=eval_sweeps, progress=progress)
     info = {**res.summary(), "states": mdp.n_states, "controls": mdp.n_controls, "build_s": build_s,
             "peak_memory_mb": peak_memory_mb()}
-    pol = Policy(fingerprint=scenario.fingerprint(), grid=grid, model=model, value=res.value.astype(np.float32),
+    pol = Policy(fingerprint=policy_fingerprint(scenario), grid=grid, model=model, value=res.value.astype(np.float32),
                  policy=res.policy.astype(np.uint16), info=info,
                  scenario_json=json.dumps(scenario.to_dict(), sort_keys=True))
     return pol, res
@@ -187,7 +197,7 @@ def cache_path(scenario: Scenario, grid: GridSpec, model: ModelOptions, tol: flo
     key = json.dumps({"grid": grid.to_dict(), "model": model.to_dict(), "tol": float(tol),
                       "format_version": FORMAT_VERSION}, sort_keys=True)
     h = hashlib.sha256(key.encode()).hexdigest()[:12]
-    return cache_dir() / f"gpi-{scenario.fingerprint()}-{h}.npz"
+    return cache_dir() / f"gpi-{policy_fingerprint(scenario)}-{h}.npz"
 
 
 def cached_solve(scenario: Scenario, grid: GridSpec, model: ModelOptions | None = None, *,

@@ -323,10 +323,16 @@ class Scenario:
         e[..., 2] = wrap_angle(e[..., 2])
         return e
 
-    def fingerprint(self) -> str:
-        """A short hash of everything that defines the problem except the noise seed."""
+    def fingerprint(self, exclude: Sequence[str] = ()) -> str:
+        """A short hash of everything that defines the problem except the noise seed.
+
+        ``exclude`` names further (dotted) keys that do not matter to the caller,
+        e.g. a GPI policy does not depend on ``steps`` or ``cost.horizon``.
+        """
         d = self.to_dict()
-        d["noise"].pop("seed", None)
+        for key in ("noise.seed", *exclude):
+            section, _, name = key.rpartition(".")
+            (d[section] if section else d).pop(name, None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def replace(self, **changes) -> "Scenario":

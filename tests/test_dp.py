@@ -309,3 +309,12 @@ def test_add_gpi_parser_plugs_into_another_program():
     add_gpi_parser(sub)
     args = p.parse_args(["gpi", "solve", "--preset", "course", "--out", "x.npz"])
     assert callable(args.func) and args.preset == "course" and args.method == "gpi"
+
+
+def test_policy_fingerprint_ignores_run_length_and_mpc_settings():
+    from dp.policy import policy_fingerprint
+    sc = Scenario.default()
+    assert policy_fingerprint(sc.replace(steps=30, start=(0.0, 1.0, 0.0), cost={"horizon": 3, "gamma": 0.9})) \
+        == policy_fingerprint(sc)
+    assert policy_fingerprint(sc.replace(cost={"Q": 20.0})) != policy_fingerprint(sc)
+    assert policy_fingerprint(sc.replace(safety_margin=0.3)) != policy_fingerprint(sc)

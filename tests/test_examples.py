@@ -9,13 +9,14 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("0*.py"))
 # keep the test's own runtime bounded: solvers that may need minutes of set-up (a GPI policy) are left out
-EXTRA_ARGS = {"03_compare_solvers.py": ["--solvers", "baseline,ipopt", "--seeds", "2"]}
+EXTRA_ARGS = {"03_compare_solvers.py": ["--solvers", "baseline,ipopt", "--seeds", "2"],
+              "07_margin_study.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2"]}
 
 
 def test_examples_exist():
     assert {p.name for p in EXAMPLES} >= {"01_track_default.py", "02_custom_scenario_waypoints.py",
                                           "03_compare_solvers.py", "04_report_tables.py",
-                                          "05_qpsolvers_backend.py"}
+                                          "05_qpsolvers_backend.py", "06_gpi_policy.py", "07_margin_study.py"}
 
 
 @pytest.mark.parametrize("example", EXAMPLES, ids=[p.stem for p in EXAMPLES])
