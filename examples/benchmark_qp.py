@@ -2,7 +2,10 @@
 
 For each horizon T the default scenario (seed 10) is run in closed loop once to
 warm up (build, first factorisations, caches), then once timed; a step is the
-controller call alone, as ``mpc.simulate`` records it.  Prints median and 95th
+controller call alone, as ``mpc.simulate`` records it.  (The timed run repeats a
+fresh controller's run: a cold start restarts what OSQP adapted before.)  The
+first step is a cold start, iterated to convergence even for RTI, so the p95 and
+maximum include it.  Prints median and 95th
 percentile step time (ms) per solver and horizon, the speed-up over IPOPT, and
 closed-loop cost and collisions; optionally saves a log-log plot.
 
@@ -21,7 +24,7 @@ from mpc.registry import entries, make_controller
 from mpc.scenario import Scenario
 from mpc.simulate import simulate
 
-QPSOLVERS = ("daqp", "piqp", "clarabel")   # add others with --solvers (proxqp takes minutes at T = 80)
+QPSOLVERS = ("daqp", "piqp", "clarabel", "proxqp")   # add others with --solvers
 
 
 def default_solvers() -> list[str]:

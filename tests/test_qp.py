@@ -2,6 +2,8 @@
 closed loop, failures and warm starts, other QP backends."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -148,15 +150,15 @@ def test_tangent_halfspace_at_the_centre_uses_the_fallback():
 # ----------------------------------------------------------------------------- the QP against cvxpy
 @pytest.mark.parametrize("k", STATES[1:4])
 def test_hand_built_qp_matches_cvxpy(scenario, rti_run, k):
-    c = ConvexMPC(scenario, **TIGHT)
+    c = ConvexMPC(scenario, **TIGHT, cold_iters=0, rti_step_limit=0)   # one plain QP per step: _z is its solution
     for j in range(k + 1):
         c(j, rti_run.states[j])
-    e0, window, E, U = (np.array(a) for a in c.last_qp)
-    Ec, Uc, Sc, _ = solve_linearised_qp(scenario, e0, window, E, U)
+    e0, window, E, U, y = (None if a is None else np.array(a) for a in c.last_qp)
+    Ec, Uc, Sc, _ = solve_linearised_qp(scenario, e0, window, E, U, y=y)
     z, zc = c._z, c.qp.pack(Ec, Uc, Sc)
     np.testing.assert_allclose(z[:c.qp.nE + c.qp.nU], zc[:c.qp.nE + c.qp.nU], atol=2e-5)
     # same optimal value of the hand-built objective
-    c.qp.linearise(e0, c.qp.window(window), E.copy(), U.copy())
+    c.qp.linearise(e0, c.qp.window(window), E.copy(), U.copy(), y=y)
     P, q = c.qp.matrices()[:2]
     value = lambda x: 0.5 * x @ (P @ x) + q @ x  # noqa: E731
     assert value(z) == pytest.approx(value(zc), abs=1e-5, rel=2e-6)
@@ -167,7 +169,9 @@ def test_hand_built_qp_matches_cvxpy(scenario, rti_run, k):
 def test_converged_sqp_matches_ipopt(scenario, rti_run, k):
     x = rti_run.states[k]
     ipopt = make_controller("ipopt", scenario, tol=1e-9)
-    sqp = make_controller("osqp-sqp", scenario, sqp_iters=60, sqp_tol=1e-9)
+    # from IPOPT's own cold start (the feed-forward rollout), not the two-phase one (which may find another
+    # local optimum, e.g. at k = 56); k = 56's optimum stops (v = 0): the v_floor model keeps the fixed point
+    sqp = make_controller("osqp-sqp", scenario, sqp_iters=60, sqp_tol=1e-9, cold_iters=0)
     a, b = ipopt(k, x), sqp(k, x)
     assert a.ok and b.ok, (a.status, b.status)
     np.testing.assert_allclose(b.u, a.u, atol=1e-3)
@@ -189,7 +193,8 @@ def test_decision_plan_is_world_frame(scenario, rti_run):
     assert d.plan.shape == (T + 1, 3)
     assert np.allclose(d.plan[0, :2], rti_run.states[0, :2])
     assert abs(wrap_angle(d.plan[0, 2] - rti_run.states[0, 2])) < 1e-12
-    assert d.extras["qp_solves"] == 1
+    assert d.extras["qp_solves"] > 1                 # a cold start iterates
+    assert c(1, rti_run.states[1]).extras["qp_solves"] == 1   # then one QP per step
 
 
 @pytest.mark.robust   # two more full closed-loop runs (IPOPT, SQP): a few seconds
@@ -225,14 +230,15 @@ def test_rejected_iterate_is_never_a_warm_start(scenario, rti_run):
     c = make_controller("osqp", scenario)
     for k in range(5):
         c(k, X[k])
-    good = c.backend.solve
-    c.backend.solve = lambda x0, y0: (1, np.full_like(x0, np.nan), np.zeros(c.qp.m), 3)
+    good, good_tight = c.backend.solve, c._tight.solve   # the RTI solver, and the cold starts' accurate one
+    c.backend.solve = c._tight.solve = lambda x0, y0: (1, np.full_like(x0, np.nan), np.zeros(c.qp.m), 3)
     d = c(5, X[5])
     assert not d.ok and "rejected" in d.status and c._z is None
-    c.backend.solve = lambda x0, y0: (1, np.where(np.arange(len(x0)) == c.qp.nE, 5.0, x0), np.zeros(c.qp.m), 3)
+    c.backend.solve = c._tight.solve = lambda x0, y0: (1, np.where(np.arange(len(x0)) == c.qp.nE, 5.0, x0),
+                                                       np.zeros(c.qp.m), 3)
     d = c(6, X[6])
     assert not d.ok and "rejected" in d.status and np.all(d.u <= c.u_max)
-    c.backend.solve = good
+    c.backend.solve, c._tight.solve = good, good_tight
     assert c(7, X[7]).ok and c._z is not None
 
 
@@ -270,9 +276,128 @@ def _installed(*names):
 
 @pytest.mark.parametrize("backend", _installed("daqp", "piqp", "clarabel", "proxqp"))
 def test_qpsolvers_backends_give_the_same_plan(scenario, rti_run, backend):
-    for k in (0, 56):   # cold starts: every controller linearises around the same feed-forward plan
-        ref = ConvexMPC(scenario, **TIGHT)(k, rti_run.states[k])
-        d = make_controller(f"qpsolvers:{backend}", scenario)(k, rti_run.states[k])
+    for k in (0, 56):   # plain cold starts: every controller solves the QP around the same feed-forward plan
+        ref = ConvexMPC(scenario, **TIGHT, cold_iters=0)(k, rti_run.states[k])
+        d = make_controller(f"qpsolvers:{backend}", scenario, cold_iters=0)(k, rti_run.states[k])
         assert d.ok, d.status
         np.testing.assert_allclose(d.plan, ref.plan, atol=1e-4)
         np.testing.assert_allclose(d.u, ref.u, atol=1e-4)
+
+
+# ----------------------------------------------------------------------------- cold starts, stalls, solver robustness
+def with_horizon(scenario: Scenario, T: int) -> Scenario:
+    return scenario.replace(cost={"horizon": T})
+
+
+def plan_cost(scenario: Scenario, c, d) -> float:
+    """The true (nonlinear) cost of a decision's plan."""
+    window = scenario.reference_window(0, scenario.cost.horizon + 1)
+    E = d.plan - window
+    E[:, 2] = wrap_angle(E[:, 2])
+    return c.cost.plan_cost(E, c._plan_u)
+
+
+def test_cold_start_does_not_take_the_feedforward_side(scenario):
+    """T = 20, first step: the feed-forward rollout runs through the centre of the disc at (1, 2), and
+    half-spaces at its points used to send the plan over the disc's top (plan cost ~233, IPOPT's 61.2;
+    closed loop ~770 against ~643).  The two-phase cold start finds IPOPT's plan, below the disc."""
+    sc = with_horizon(scenario, 20)
+    x0 = np.array(sc.start)
+    ipopt = make_controller("ipopt", sc, tol=1e-9)
+    a = ipopt(0, x0)
+    plain = make_controller("osqp", sc, cold_iters=0)
+    p = plain(0, x0)
+    assert p.plan[:, 1].max() > 2.5                                     # the old first plan: over the top
+    for name in ("osqp", "osqp-sqp"):
+        c = make_controller(name, sc)
+        d = c(0, x0)
+        assert d.ok and d.extras["qp_solves"] > 1
+        assert d.plan[:, 1].max() < 1.9
+        assert plan_cost(sc, c, d) == pytest.approx(plan_cost(sc, ipopt, a), rel=1e-3)
+        np.testing.assert_allclose(d.u, a.u, atol=5e-3)
+
+
+def test_closed_loop_long_horizon_rti(scenario):
+    sc = with_horizon(scenario, 20)
+    s = simulate(sc, make_controller("osqp", sc)).summary()
+    assert s["collisions"] == 0 and s["solver_failures"] == 0
+    assert s["closed_loop_cost"] < 1.02 * 643.3   # IPOPT's (seed 10); 774 before the cold-start fix
+
+
+def test_reused_controller_repeats_its_run(scenario, rti_run):
+    """A cold start restarts OSQP's adapted step size: a controller run before behaves as a fresh one."""
+    c = make_controller("osqp", scenario)
+    simulate(scenario, c, steps=60)
+    again = simulate(scenario, c)
+    # to OSQP's tolerance (restarting rho does not restore every internal iterate); it used to differ by
+    # O(0.1) and the closed-loop cost by ~10 (645 fresh, 654 reused)
+    np.testing.assert_allclose(again.controls, rti_run.controls, atol=1e-4)
+    assert again.summary()["closed_loop_cost"] == pytest.approx(rti_run.summary()["closed_loop_cost"], abs=1e-3)
+
+
+def test_stopped_stages_match_cvxpy(scenario):
+    """Stages with v^ < v_floor: heading column of A_t at v_floor, gradient corrected by the duals."""
+    import osqp
+    rng = np.random.default_rng(6)
+    e0, window, E, U = random_nominal(scenario, rng)
+    U[::2, 0] = 0.0
+    qp = LinearisedQP(scenario, len(U))
+    y = rng.normal(scale=3.0, size=qp.m)
+    qp.linearise(e0, qp.window(window), E.copy(), U.copy(), y=y)
+    th = E[:-1, 2] + window[:-1, 2]
+    A = -qp.A.tocsr()[3:qp.nE, :qp.nE].toarray()        # rows of e_{t+1}: -A_t on e_t
+    heading = np.array([A[3 * t:3 * t + 2, 3 * t + 2] for t in range(qp.T)])
+    v = np.maximum(U[:, 0], qp.v_floor)
+    np.testing.assert_allclose(heading, scenario.dt * v[:, None] * np.column_stack([-np.sin(th), np.cos(th)]),
+                               atol=1e-12)
+    prob = osqp.OSQP()
+    prob.setup(qp.P, qp.q, qp.A, qp.l, qp.u, verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=True,
+               max_iter=200000)
+    z = prob.solve(raise_error=True).x
+    Ec, Uc, Sc, _ = solve_linearised_qp(scenario, e0, window, E, U, y=y)
+    np.testing.assert_allclose(z[:qp.nE + qp.nU], qp.pack(Ec, Uc, Sc)[:qp.nE + qp.nU], atol=2e-5)
+
+
+def test_figure8_rti_does_not_stall_into_the_small_obstacle():
+    """figure8.toml: with the exact Jacobian a stopped plan cannot steer (position does not depend on heading
+    at v = 0), so RTI and SQP sat behind the small obstacle while the noise pushed them into it."""
+    from mpc.scenario import load_scenario
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "figure8.toml")
+    s = simulate(sc, make_controller("osqp", sc)).summary()
+    assert s["collisions"] == 0 and s["solver_failures"] == 0
+    assert s["closed_loop_cost"] < 900       # IPOPT's: 780; before: 1127 (and 2365 with 3 collisions)
+
+
+@pytest.mark.robust   # IPOPT and SQP closed loops at T = 20 and 40: ~20 s
+@pytest.mark.parametrize("T", [20, 40])
+def test_quality_against_ipopt_long_horizons(scenario, T):
+    sc = with_horizon(scenario, T)
+    ipopt = simulate(sc, make_controller("ipopt", sc)).summary()["closed_loop_cost"]
+    for name, tol in (("osqp", 0.02), ("osqp-sqp", 0.005)):
+        s = simulate(sc, make_controller(name, sc)).summary()
+        assert s["collisions"] == 0 and s["solver_failures"] == 0, (name, s["solver_failure_kinds"])
+        assert abs(s["closed_loop_cost"] - ipopt) <= tol * ipopt, (name, s["closed_loop_cost"], ipopt)
+
+
+@pytest.mark.robust   # every scenario file, and five more seeds on the default: ~15 s
+def test_rti_and_sqp_are_collision_free_everywhere(scenario):
+    from mpc.scenario import load_scenario
+    files = sorted((Path(__file__).resolve().parents[1] / "scenarios").glob("*.toml"))
+    cases = [(load_scenario(f), None) for f in files]
+    cases += [(scenario, seed) for seed in range(5)]
+    for sc, seed in cases:
+        for name in ("osqp", "osqp-sqp"):
+            s = simulate(sc, make_controller(name, sc), seed=seed).summary()
+            assert s["collisions"] == 0, (sc.name, seed, name)
+            assert s["solver_failures"] == 0, (sc.name, seed, name, s["solver_failure_kinds"])
+
+
+@pytest.mark.robust   # ~3 s
+def test_proxqp_solves_every_step_at_long_horizon(scenario):
+    """ProxQP reported PROXQP_PRIMAL_INFEASIBLE on these (feasible) QPs at their natural scale (slack penalty
+    1e4 in q); the qpsolvers path normalises the objective."""
+    if not _installed("proxqp"):
+        pytest.skip("proxqp is not installed")
+    sc = with_horizon(scenario, 20)
+    s = simulate(sc, make_controller("qpsolvers:proxqp", sc)).summary()
+    assert s["solver_failures"] == 0 and s["collisions"] == 0

@@ -50,7 +50,7 @@ def test_step_time_scaling(benchmark, solver, horizon, states):
     _bench(benchmark, solver, states, horizon)
 
 
-@pytest.mark.parametrize("backend", ["daqp", "piqp", "clarabel"])
+@pytest.mark.parametrize("backend", ["daqp", "piqp", "clarabel", "proxqp"])
 def test_step_time_qpsolvers(benchmark, backend, states):
     import qpsolvers
     if backend not in qpsolvers.available_solvers:

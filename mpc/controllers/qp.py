@@ -37,11 +37,52 @@ controller is built; a step rewrites their values through index arrays computed
 once (:class:`LinearisedQP`), updates OSQP's ``q, l, u, Px, Ax`` and warm-starts
 primal and dual from the shifted previous solution.
 
+* stopped stages: at ``v^_t = 0`` the position does not depend on the heading to first
+  order, so a QP around a stopped plan cannot plan "turn, then drive" and the stopped
+  plan is a fixed point of Gauss-Newton SQP (IPOPT's exact Hessian keeps that coupling,
+  through the term ``v cos(theta)``).  Stages with ``v^_t < v_floor`` get the heading
+  column of ``A_t`` at ``v = v_floor`` (the dynamics' values stay exact), and the gradient
+  gets the adjoint correction ``q += (A_exact - A_model)' y^`` (``y^``: the warm-start
+  duals; OSQP's convention ``P z + q + A' y = 0``), so the QP's
+  KKT conditions at the nominal are the NLP's and converged SQP still solves the NLP.
+  Without it figure8.toml's robot stopped behind the small obstacle, facing it, while
+  the noise pushed it in (RTI: cost 2365, 3 collisions; SQP: 2601, 4).
+
 **RTI / SQP.**  ``sqp_iters = 1`` solves one QP per step (real-time iteration).
 With more, the linearisation is repeated around the new iterate, each step
 ``d = z_QP - z^`` damped by a backtracking line search on the L1 merit function
 ``plan cost + slack_penalty * (distance violations) + mu * ||dynamics defects||_1``
 (``mu`` above the QP's dynamics multipliers), until ``max |alpha d| <= sqp_tol``.
+
+**Cold starts** (the first step, and the first after a failure) iterate to convergence in
+RTI mode too, in two phases (:meth:`ConvexMPC._cold_start`): SQP without the obstacle rows
+from the feed-forward rollout, then SQP with the half-spaces at that plan.  The rollout
+ignores the obstacles, and half-spaces at its points inside a disc pick their sides by
+accident: on the default scenario at T >= 20 it crosses the centre of the disc at (1, 2)
+and the single QP sent the plan over the disc's top, a local optimum 3-4x as costly as
+IPOPT's that the closed loop followed for ~20 steps (closed-loop cost ~770 against ~643).
+An RTI step whose QP moves ``u_0`` by more than ``rti_step_limit`` from the nominal (a jump
+the linearisation cannot vouch for, e.g. from "stop and turn" to full speed beside the disc
+at (-2, -2)) is iterated to convergence the same way.  These solves use a second OSQP
+object on the same arrays, set up for accuracy (``cold_eps``); a cold start also restarts
+OSQP's adapted step size ``rho``, so a controller that ran before repeats a fresh one's run.
+
+**OSQP step size.**  At OSQP's default ``adaptive_rho_tolerance = 5``, warm starts whose duals
+are of the size of ``slack_penalty`` (an active slack) could make ``rho`` oscillate (hundreds
+of updates) until ``max_iter``, at the tight tolerances of SQP: figure8.toml's ``osqp-sqp``
+failed twice so; on the default scenario, seeds 0-9, 9 failures in all at T = 10, 27 at
+T = 20.  The tight solves use 20; a QP OSQP still does not finish from a warm start is solved
+once more from the primal guess alone, ``rho`` restarted.  RTI keeps OSQP's 5: its loose QPs
+did not fail so, and 20 changed only which local optimum the closed loop happened to follow.
+
+**qpsolvers backends** get the objective scaled by ``10 / slack_penalty`` (a constant factor:
+same minimiser; duals rescaled).  At its natural scale ProxQP declared feasible QPs
+``PROXQP_PRIMAL_INFEASIBLE`` (its infeasibility test is not scale invariant; neither infinite
+bounds nor warm starts mattered): default scenario, seed 10, 4 failures at T = 20, 2 at T = 10
+and at T = 40; none scaled, and each solve faster (T = 40: 257 -> 9 ms).  Other backends
+give the same plans either way.  ProxQP's default ``eps_abs = 1e-3`` (laxer than the others')
+is then relative to the scaled objective, so its plans are less accurate than daqp's, piqp's
+or clarabel's.
 """
 from __future__ import annotations
 
@@ -133,12 +174,16 @@ class LinearisedQP:
     arrays (``Px``, ``Ax``, ``q``, ``l``, ``u``) that :meth:`linearise` rewrites in place.
     """
 
-    def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3):
+    def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3,
+                 v_floor: float = 0.05):
         self.scenario, self.T = scenario, T
         self.cost = TrackingCost.from_weights(scenario.cost)
         self.dt = scenario.dt
         self.slack_penalty = float(slack_penalty)
         self.heading_reg = float(heading_reg)
+        self.v_floor = float(v_floor)
+        if self.v_floor < 0:
+            raise ValueError("v_floor must be >= 0")
         if self.heading_reg <= 0:
             raise ValueError("heading_reg must be > 0 (it makes P positive definite in the headings)")
         self.n_obs = n_obs = len(scenario.obstacles)
@@ -267,11 +312,14 @@ class LinearisedQP:
         return ReferenceWindow(window, self._box_lo, self._box_hi)
 
     def linearise(self, e0: np.ndarray, win: "ReferenceWindow", E: np.ndarray, U: np.ndarray,
-                  extend_last: bool = False) -> None:
+                  extend_last: bool = False, obstacles: bool = True, y: np.ndarray | None = None) -> None:
         """Rewrite ``Px, Ax, q, l, u`` for the QP around the nominal ``(E, U)`` (``E[0]`` is ``e0``).
 
         ``extend_last`` first replaces ``E[-1]`` (in place) by the nonlinear step from
-        ``(E[-2], U[-1])``, as a plan shifted by one step needs.
+        ``(E[-2], U[-1])``, as a plan shifted by one step needs.  ``obstacles=False``
+        leaves the obstacle rows out (lower bounds ``-inf``, same pattern): the
+        obstacle-free QP of a cold start's first phase.  ``y``: the current dual estimate
+        (OSQP's convention), for the gradient correction at stopped stages (see ``v_floor``).
         """
         cost, Px, Ax = self.cost, self.Px, self.Ax
         Et = E[:-1]
@@ -280,6 +328,16 @@ class LinearisedQP:
         if extend_last:
             E[-1] = F[-1]
         Aj, Bj = unicycle_jacobians(Et + win.now, U, self.dt)
+        lift = None
+        if self.v_floor and U[:, 0].min() < self.v_floor:
+            # a (nearly) stopped stage: position does not depend on heading to first order, so a QP there
+            # cannot plan "turn, then drive" and a stopped plan is a fixed point; model that coupling at
+            # v_floor instead (dynamics values stay exact; the gradient correction below keeps the fixed points)
+            lift = np.maximum(self.v_floor - U[:, 0], 0.0) * self.dt
+            th = Et[:, 2] + win.now[:, 2]
+            lift = (-np.sin(th) * lift, np.cos(th) * lift)    # inexact minus exact A_t[0:2, 2]
+            Aj[:, 0, 2] += lift[0]
+            Aj[:, 1, 2] += lift[1]
         zbar, AB = self._zbar, self._AB
         zbar[:, :3, 0] = E
         zbar[:-1, 3:, 0] = U
@@ -307,11 +365,19 @@ class LinearisedQP:
         g -= H @ zbar
         self._q_E[:] = g[:, :3, 0]
         self._q_U[:] = g[:-1, 3:, 0]
+        if lift is not None and y is not None:
+            # adjoint correction q += (A_exact - A_model)' y: the QP's KKT conditions at the nominal are the
+            # NLP's, so converged SQP still solves the NLP (y: the dual estimate, OSQP's sign convention)
+            y_dyn = y[3:self.nE].reshape(self.T, 3)
+            self._q_E[:-1, 2] += lift[0] * y_dyn[:, 0] + lift[1] * y_dyn[:, 1]
         # obstacles: tangent half-spaces at the nominal positions p^_t = e^_t + r_t, t = 1..T
         if self.n_obs:
-            a, b = tangent_halfspaces(E[1:, :2] + win.next_xy, self.centers, self.radii, win.directions)
-            Ax[self._dObs] = a
-            np.subtract(b, (a @ win.next_xy_col)[:, :, 0], out=self._l_obs)
+            if obstacles:
+                a, b = tangent_halfspaces(E[1:, :2] + win.next_xy, self.centers, self.radii, win.directions)
+                Ax[self._dObs] = a
+                np.subtract(b, (a @ win.next_xy_col)[:, :, 0], out=self._l_obs)
+            else:
+                self._l_obs[:] = -INF
         # workspace (shrunk by the margin) around the reference: depends on the window only
         self._l_box[:] = win.box_l
         self._u_box[:] = win.box_u
@@ -325,14 +391,16 @@ class LinearisedQP:
         return P_full, self.q.copy(), self.A.copy(), l, u
 
     # ------------------------------------------------------------------ merit (SQP line search)
-    def merit(self, e0: np.ndarray, win: "ReferenceWindow", z: np.ndarray, mu: float, nu: float) -> float:
-        """L1 merit of a plan: its cost, ``nu`` times distance/box violations, ``mu`` times dynamics defects."""
+    def merit(self, e0: np.ndarray, win: "ReferenceWindow", z: np.ndarray, mu: float, nu: float,
+              obstacles: bool = True) -> float:
+        """L1 merit of a plan: its cost, ``nu`` times distance/box violations, ``mu`` times dynamics defects
+        (``obstacles=False``: without the obstacles, as in :meth:`linearise`)."""
         E, U, _ = self.unpack(z)
         F = error_step(E[:-1], U, win.now, win.next, self.dt)
         defect = np.abs(E[1:] - F).sum() + np.abs(E[0] - e0).sum()
         p = E[1:, :2] + win.next_xy
         viol = 0.0
-        if self.n_obs:
+        if self.n_obs and obstacles:
             d = np.linalg.norm(p[:, None, :] - self.centers[None], axis=-1)
             viol += np.maximum(self.radii - d, 0.0).sum()
         box = np.maximum(np.maximum(self._box_lo - p, p - self._box_hi).max(axis=1), 0.0)
@@ -351,12 +419,15 @@ class _OSQPBackend:
     the Python wrapper's per-call copies; the public API is the fallback.
     """
 
+    dual_warm_start = True
+
     def __init__(self, qp: LinearisedQP, settings: dict[str, Any]):
         import osqp
 
         self.qp = qp
         self.prob = osqp.OSQP()
         self.prob.setup(qp.P, qp.q, qp.A, qp.l, qp.u, **settings)
+        self.rho0 = float(self.prob.settings.rho)
         raw = getattr(self.prob, "_solver", None)
         needed = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
         self._raw = raw if raw is not None and all(hasattr(raw, a) for a in needed) else None
@@ -381,9 +452,16 @@ class _OSQPBackend:
     def set_max_iter(self, n: int) -> None:
         self.prob.update_settings(max_iter=int(n))
 
+    def restart(self) -> None:
+        """Forget what OSQP adapted during earlier solves (its step size ``rho``), so that a cold
+        start solves the same QPs whatever ran before (one refactorisation; cold starts only)."""
+        self.prob.update_settings(rho=self.rho0)
+
 
 class _QpsolversBackend:
     """The same QP through :func:`qpsolvers.solve_problem` (rebuilt per solve; primal warm start)."""
+
+    dual_warm_start = False
 
     def __init__(self, qp: LinearisedQP, solver: str, settings: dict[str, Any]):
         import qpsolvers
@@ -396,16 +474,18 @@ class _QpsolversBackend:
         self._qpsolvers = qpsolvers
         # rows as qpsolvers wants them: equalities, then inequalities G z <= h; bounds on variables
         self.eq = np.arange(qp.r_obs)
-        self.lower = np.nonzero(qp.l[qp.r_obs:qp.r_u] > -INF)[0] + qp.r_obs
-        self.upper = np.nonzero(qp.u[qp.r_obs:qp.r_u] < INF)[0] + qp.r_obs
         self.status_words = {True: "solved", False: "not solved"}
+        self.objective_scale = 10.0 / qp.slack_penalty
 
     def solve(self, x0: np.ndarray, y0: np.ndarray | None) -> tuple[bool, np.ndarray, np.ndarray, int]:
         qp, qps = self.qp, self._qpsolvers
         P, q, A, l, u = qp.matrices()
         A = A.tocsr()
-        G = sp.vstack([-A[self.lower], A[self.upper]]).tocsc()
-        h = np.concatenate([-l[self.lower], u[self.upper]])
+        # the rows' finite sides only (which are finite changes: a cold start's first phase drops the obstacles)
+        rows = np.arange(qp.r_obs, qp.r_u)
+        lower, upper = rows[np.isfinite(l[rows])], rows[np.isfinite(u[rows])]
+        G = sp.vstack([-A[lower], A[upper]]).tocsc()
+        h = np.concatenate([-l[lower], u[upper]])
         lb = np.full(qp.n, -np.inf)
         ub = np.full(qp.n, np.inf)
         lb[qp.slices["U"]], ub[qp.slices["U"]] = np.tile(qp.u_min, qp.T), np.tile(qp.u_max, qp.T)
@@ -413,18 +493,24 @@ class _QpsolversBackend:
         Aeq, beq = A[self.eq].tocsc(), l[self.eq]
         if self.dense:
             P, G, Aeq = P.toarray(), G.toarray(), Aeq.toarray()
-        problem = qps.Problem(P, q, G, h, Aeq, beq, lb, ub)
+        # the objective normalised so that the slack penalty is 10 (a constant factor: same minimiser, duals
+        # rescaled below); see the module docstring on ProxQP
+        c = self.objective_scale
+        problem = qps.Problem(P * c, q * c, G, h, Aeq, beq, lb, ub)
         with warnings.catch_warnings():  # e.g. "warm-start values are not available for this solver"
             warnings.simplefilter("ignore")
             sol = qps.solve_problem(problem, solver=self.solver, initvals=x0, verbose=False, **self.settings)
         x = np.array(sol.x, dtype=float) if sol.x is not None else np.full(qp.n, np.nan)  # a copy we may write
         y = np.zeros(qp.m)   # only |y| of the dynamics rows is used (SQP's merit weight); no dual warm start
         if sol.y is not None and len(sol.y) == len(self.eq):
-            y[self.eq] = sol.y
+            y[self.eq] = np.asarray(sol.y, dtype=float) / c
         return bool(sol.found), x, y, -1
 
     def set_max_iter(self, n: int) -> None:  # pragma: no cover - used by tests on OSQP only
         raise NotImplementedError
+
+    def restart(self) -> None:
+        """Nothing persists between solves."""
 
 
 # ----------------------------------------------------------------------------- controller
@@ -439,14 +525,26 @@ class ConvexMPC(Controller):
         "slack_penalty": 1e4,    # exact-penalty weight per metre of violation (1e3 let a robot far behind
                                  # its reference buy a shortcut through an obstacle's margin: figure8.toml)
         "heading_reg": 1e-3,     # proximal weight on each heading (makes P positive definite)
+        "v_floor": 0.05,         # stages with v^ below this get the heading->position Jacobian of v = v_floor
+                                 # (0: exact); without it a stopped plan cannot steer (figure8.toml stalled)
         "eps_abs": None,         # OSQP tolerances; None: 1e-3 for RTI, 1e-6 for SQP
         "eps_rel": None,
         "max_iter": 4000,
         "polish": False,
         "check_termination": 5,
+        "adaptive_rho_interval": 25,     # OSQP iterations between step-size updates (0: time-based, not reproducible)
+        "adaptive_rho_tolerance": None,  # update rho when its estimate is this factor off; None: OSQP's 5 for
+                                         # RTI, 20 for the tight solves (at 5, warm-started duals of the size of
+                                         # slack_penalty made rho oscillate and OSQP hit max_iter, e.g. figure8)
         "scaling": 0,            # OSQP Ruiz passes; each matrix update redoes them (~30 us), no fewer iterations here
         "accept_inaccurate": True,   # trust OSQP's "solved inaccurate" (still range-checked)
         "bound_tol": 1e-2,       # controls/slacks further than this outside their bounds: rejected
+        "cold_iters": 30,        # at most this many QPs per phase of a cold start (see _cold_start) and per
+                                 # converged RTI step (see rti_step_limit); 0: a cold start is one plain QP
+        "cold_tol": 1e-4,        # those stop when the damped step's max |entry| is below this (SQP: sqp_tol)
+        "cold_eps": 1e-5,        # OSQP tolerances of those solves (RTI mode; SQP uses its own eps)
+        "rti_step_limit": 0.4,   # RTI: a QP moving u_0 further than this from its nominal (beyond the
+                                 # linearisation's reach) makes the step iterate to convergence; 0: never
     }
 
     def __init__(self, scenario: Scenario, **options: Any):
@@ -458,7 +556,7 @@ class ConvexMPC(Controller):
             raise OptionError(f"{self.name}: sqp_iters must be >= 1, got {self.sqp_iters}")
         self.sqp_tol = float(s["sqp_tol"])
         self.qp = qp = LinearisedQP(scenario, T, slack_penalty=float(s["slack_penalty"]),
-                                    heading_reg=float(s["heading_reg"]))
+                                    heading_reg=float(s["heading_reg"]), v_floor=float(s["v_floor"]))
         self._windows: dict[int, ReferenceWindow] = {}
         self._period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         for k in range(self._period or min(scenario.steps + 1, 2000)):
@@ -472,18 +570,34 @@ class ConvexMPC(Controller):
         default_eps = 1e-3 if self.sqp_iters == 1 else 1e-6
         eps_abs = default_eps if s["eps_abs"] is None else float(s["eps_abs"])
         eps_rel = default_eps if s["eps_rel"] is None else float(s["eps_rel"])
+        self.cold_iters = int(s["cold_iters"])
+        if self.cold_iters < 0:
+            raise OptionError(f"{self.name}: cold_iters must be >= 0, got {self.cold_iters}")
+        self.cold_tol = float(s["cold_tol"])
+        self._rti_step_limit = float(s["rti_step_limit"])
         backend = str(s["backend"])
         if backend == "osqp":
-            self.backend: _OSQPBackend | _QpsolversBackend = _OSQPBackend(qp, {
-                "verbose": False, "warm_starting": True, "polishing": bool(s["polish"]),
-                "eps_abs": eps_abs, "eps_rel": eps_rel, "max_iter": int(s["max_iter"]),
-                "check_termination": int(s["check_termination"]), "scaling": int(s["scaling"]),
-                "check_dualgap": False,        # primal and dual residuals decide, as in OSQP 0.6
-                "adaptive_rho_interval": 25,   # fixed (0 = time-based, which is not reproducible)
-            })
+            def osqp_backend(eps: float, rho_tolerance: float) -> _OSQPBackend:
+                return _OSQPBackend(qp, {
+                    "verbose": False, "warm_starting": True, "polishing": bool(s["polish"]),
+                    "eps_abs": min(eps_abs, eps), "eps_rel": min(eps_rel, eps), "max_iter": int(s["max_iter"]),
+                    "check_termination": int(s["check_termination"]), "scaling": int(s["scaling"]),
+                    "check_dualgap": False,        # primal and dual residuals decide, as in OSQP 0.6
+                    "adaptive_rho_interval": int(s["adaptive_rho_interval"]),
+                    "adaptive_rho_tolerance": rho_tolerance,
+                })
+            rho_tol = s["adaptive_rho_tolerance"]
+            tight_rho_tol = 20.0 if rho_tol is None else float(rho_tol)
+            if self.sqp_iters > 1:
+                self.backend: _OSQPBackend | _QpsolversBackend = osqp_backend(np.inf, tight_rho_tol)
+                self._tight = self.backend
+            else:
+                self.backend = osqp_backend(np.inf, 5.0 if rho_tol is None else float(rho_tol))
+                # cold starts and converged RTI steps: their own OSQP object (same arrays), set up for accuracy
+                self._tight = osqp_backend(float(s["cold_eps"]), tight_rho_tol)
             self._trusted: set = {1, 2} if s["accept_inaccurate"] else {1}
         else:
-            self.backend = _QpsolversBackend(qp, backend, {})
+            self.backend = self._tight = _QpsolversBackend(qp, backend, {})
             self._trusted = {True}
         tol = float(s["bound_tol"])
         self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
@@ -496,7 +610,7 @@ class ConvexMPC(Controller):
         super().reset()
         self._z: np.ndarray | None = None   # last trusted primal solution (the next nominal, shifted)
         self._y: np.ndarray | None = None   # and its duals
-        self.last_qp: tuple | None = None   # (e0, window, E^, U^) of the last QP built, for tests
+        self.last_qp: tuple | None = None   # (e0, window, E^, U^, y^) of the last QP built, for tests
 
     def _window(self, k: int) -> ReferenceWindow:
         """``Scenario.reference_window(k, T+1)`` and its derived data, computed once per step index.
@@ -547,51 +661,114 @@ class ConvexMPC(Controller):
             self._z = self._y = None
             return self.fallback_decision(f"non-finite state {x.tolist()}")
         z, y, shifted = self._guess(e0, win)
-        E, U, _ = qp.unpack(z)
-        total_iters, mu, nu, status = 0, 1.0, 1.0, ""
-        for it in range(self.sqp_iters):
-            self.last_qp = (e0, win.ref, E, U)
-            # a shifted plan repeats its last state: extend it by one nonlinear step instead
-            qp.linearise(e0, win, E, U, extend_last=(it == 0 and shifted))
-            code, zq, yq, iters = self.backend.solve(z, y)
-            total_iters += iters
-            word = self.backend.status_words.get(code, str(code))
-            usable = code in self._trusted and self._usable(zq, yq)
-            if not usable and it > 0:
-                # a later SQP iteration failed: keep the last accepted iterate (it came from trusted QPs)
-                status = f"{status}; stopped at QP {it + 1}: {word}"
-                break
-            status = word
-            if code not in self._trusted:
-                self._z = self._y = None  # never warm-start from a rejected iterate
-                return self.fallback_decision(status, iterations=total_iters)
-            if not usable:
-                self._z = self._y = None
-                return self.fallback_decision(f"{status}: rejected iterate (non-finite or out of bounds)",
-                                              iterations=total_iters)
-            if self.sqp_iters == 1:
-                z, y = zq, yq
-                break
-            # SQP: damp the step by backtracking on the L1 merit function
-            # penalty weights just above the QP's multipliers (a weight far above them, e.g. slack_penalty,
-            # makes the merit reject good steps: the Maratos effect)
-            d = zq - z
-            mu = max(mu, 2.0 * float(np.abs(yq[:qp.nE]).max()))
-            nu = min(qp.slack_penalty, max(nu, 2.0 * float(np.abs(yq[qp.nE:qp.r_u]).max())))
-            phi0 = qp.merit(e0, win, z, mu, nu)
-            alpha = 1.0
-            while alpha > 1.0 / 64 and qp.merit(e0, win, z + alpha * d, mu, nu) > phi0:
-                alpha *= 0.5
-            z = z + alpha * d
-            y = yq
-            E, U, _ = qp.unpack(z)
-            if alpha * float(np.abs(d[:qp.nE + qp.nU]).max()) <= self.sqp_tol:
-                break
+        if shifted:
+            z1, y1, status, iters, n_qp, failure = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True,
+                                                             self.backend)
+            i = qp.nE   # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
+            if (self.sqp_iters == 1 and failure is None and self._rti_step_limit
+                    and max(abs(z1[i] - z[i]), abs(z1[i + 1] - z[i + 1])) > self._rti_step_limit):
+                # the QP moved the control to apply far from the nominal, beyond where its linearisation
+                # holds: iterate this step to convergence (from the same nominal, damped), as a cold start
+                z2, y2, status2, it2, n2, fail2 = self._converge(e0, win, z, y, True)
+                iters, n_qp = iters + it2, n_qp + n2
+                if fail2 is None:
+                    z1, y1, status = z2, y2, status2
+            z, y = z1, y1
+        else:
+            z, y, status, iters, n_qp, failure = self._cold_start(e0, win, z)
+        if failure is not None:
+            self._z = self._y = None  # never warm-start from a rejected iterate
+            return self.fallback_decision(failure, iterations=iters)
         E, U, S = qp.unpack(z)
         E[0] = e0                          # exact, where the solver met e_0 = e0 only to its tolerance
         np.minimum(U, self.u_max, out=U)   # within bound_tol already; make it exact
         np.maximum(U, self.u_min, out=U)
         self._z, self._y = z, y
         self._plan_u, self._plan_age = U, 0   # remember_plan, without its copy: U is ours alone
-        return Decision(u=U[0].copy(), status=status, iterations=total_iters, plan=E + win.ref,
-                        extras={"slack": float(S.sum()), "qp_solves": it + 1})
+        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + win.ref,
+                        extras={"slack": float(S.sum()), "qp_solves": n_qp})
+
+    def _sqp(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None, max_qps: int,
+             tol: float, extend: bool, backend, obstacles: bool = True) -> tuple:
+        """Up to ``max_qps`` QPs from the nominal ``z`` (one: RTI), each SQP step damped by the merit.
+
+        ``extend``: ``z`` is a shifted plan, whose last state the first linearisation extends.
+        Returns ``(z, y, status, OSQP iterations, QPs solved, failure)``; ``failure`` is the
+        status to report when the first QP gave nothing usable, else ``None``.
+        """
+        qp = self.qp
+        E, U, _ = qp.unpack(z)
+        total_iters, mu, nu, status = 0, 1.0, 1.0, ""
+        for it in range(max_qps):
+            self.last_qp = (e0, win.ref, E, U, y)
+            # a shifted plan repeats its last state: extend it by one nonlinear step instead
+            qp.linearise(e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y)
+            code, zq, yq, iters = backend.solve(z, y)
+            total_iters += iters
+            if code not in self._trusted and y is not None and backend.dual_warm_start:
+                # a warm start can leave OSQP's adaptive step size oscillating (duals of the size of
+                # slack_penalty); the same QP once more from the primal guess alone, rho restarted
+                backend.restart()
+                code, zq, yq, iters = backend.solve(z, None)
+                total_iters += iters
+            word = backend.status_words.get(code, str(code))
+            if code not in self._trusted or not self._usable(zq, yq):
+                if it > 0:
+                    # a later SQP iteration failed: keep the last accepted iterate (it came from trusted QPs)
+                    return z, y, f"{status}; stopped at QP {it + 1}: {word}", total_iters, it, None
+                if code not in self._trusted:
+                    return z, y, word, total_iters, 1, word
+                return z, y, word, total_iters, 1, f"{word}: rejected iterate (non-finite or out of bounds)"
+            status = word
+            if max_qps == 1:
+                return zq, yq, status, total_iters, 1, None
+            # SQP: damp the step by backtracking on the L1 merit function
+            # penalty weights just above the QP's multipliers (a weight far above them, e.g. slack_penalty,
+            # makes the merit reject good steps: the Maratos effect)
+            d = zq - z
+            mu = max(mu, 2.0 * float(np.abs(yq[:qp.nE]).max()))
+            nu = min(qp.slack_penalty, max(nu, 2.0 * float(np.abs(yq[qp.nE:qp.r_u]).max())))
+            phi0 = qp.merit(e0, win, z, mu, nu, obstacles)
+            alpha = 1.0
+            while alpha > 1.0 / 64 and qp.merit(e0, win, z + alpha * d, mu, nu, obstacles) > phi0:
+                alpha *= 0.5
+            z = z + alpha * d
+            y = yq
+            E, U, _ = qp.unpack(z)
+            if alpha * float(np.abs(d[:qp.nE + qp.nU]).max()) <= tol:
+                break
+        return z, y, status, total_iters, it + 1, None
+
+    def _cold_start(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray) -> tuple:
+        """The first step, or the first after a failure: SQP from the feed-forward rollout, in two phases.
+
+        The rollout (:func:`~mpc.controllers.nlp.feedforward_guess`) ignores the obstacles and
+        may run through one; tangent half-spaces at nominal points deep inside a disc then pick
+        their sides by accident (default scenario, T >= 20: it passes the centre of the disc at
+        (1, 2) and the half-spaces send the plan over its top, a local optimum 3-4x as costly as
+        IPOPT's, which the closed loop then follows for ~20 steps).  So: (1) SQP on the QP without
+        its obstacle rows, so that the cost, not the guess, decides where the plan goes; (2) SQP
+        with the half-spaces at that plan, to convergence even in RTI mode.  Each phase stops at
+        ``cold_tol`` or after ``cold_iters`` QPs, solved by the accurate OSQP object (its ``rho``
+        restarted, so a cold start does not depend on what ran before).  Should phase 2 give
+        nothing, the plain QP at the rollout is the answer, as with ``cold_iters = 0``.
+        """
+        for backend in {id(self.backend): self.backend, id(self._tight): self._tight}.values():
+            backend.restart()
+        if self.cold_iters:
+            zc, yc, iters, n_qp = z, None, 0, 0
+            if self.qp.n_obs:
+                z1, y1, _, iters, n_qp, failure = self._converge(e0, win, z, None, False, obstacles=False)
+                if failure is None:
+                    zc, yc = z1, y1
+            zc, yc, status, it2, n2, failure = self._converge(e0, win, zc, yc, False)
+            if failure is None:
+                return zc, yc, status, iters + it2, n_qp + n2, None
+        return self._sqp(e0, win, z, None, self.sqp_iters, self.sqp_tol, False, self.backend)
+
+    def _converge(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None,
+                  extend: bool, obstacles: bool = True) -> tuple:
+        """SQP to ``cold_tol`` (at most ``cold_iters`` QPs, or ``sqp_iters`` if more) on the accurate solver."""
+        n = max(self.cold_iters, self.sqp_iters)
+        tol = min(self.cold_tol, self.sqp_tol) if self.sqp_iters > 1 else self.cold_tol
+        return self._sqp(e0, win, z, y, n, tol, extend, self._tight, obstacles)
