@@ -29,7 +29,7 @@ QPSOLVERS = ("daqp", "piqp", "clarabel", "proxqp")   # add others with --solvers
 
 def default_solvers() -> list[str]:
     installed = {e.name for e in entries() if e.available}
-    return ["osqp", "ipopt"] + [f"qpsolvers:{b}" for b in QPSOLVERS if f"qpsolvers:{b}" in installed]
+    return ["osqp", "ipopt", "fatrop"] + [f"qpsolvers:{b}" for b in QPSOLVERS if f"qpsolvers:{b}" in installed]
 
 
 def measure(solver: str, T: int, steps: int, seed: int) -> dict:

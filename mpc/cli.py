@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     run = sub.add_parser("run", help="run one controller in closed loop and report its metrics")
-    run.add_argument("--solver", default="ipopt", help="a registered solver (see 'mpc-track solvers'); default ipopt")
+    run.add_argument("--solver", default="osqp", help="a registered solver (see 'mpc-track solvers'); default osqp")
     add_scenario_options(run)
     add_solver_options(run)
     run.add_argument("--out", metavar="DIR", help="write summary.json, trajectory.csv and trajectory.png here")
