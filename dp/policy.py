@@ -30,7 +30,6 @@ import hashlib
 import json
 import os
 import resource
-import tempfile
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc.io import atomic_write
 from mpc.scenario import Scenario
 
 from .grid import GridSpec
@@ -124,17 +124,11 @@ def save_policy(policy: Policy, path: str | Path) -> Path:
         "solve": np.array(json.dumps(policy.info, sort_keys=True, default=float)),
         "value": np.asarray(policy.value, dtype=np.float32), "policy": np.asarray(policy.policy, dtype=np.uint16),
     }
-    fd, tmp = tempfile.mkstemp(prefix=".gpi-", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    atomic_write(path, write)
     return path
 
 

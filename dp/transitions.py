@@ -67,9 +67,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -79,7 +78,8 @@ from mpc.dynamics import error_step
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
 
-from .grid import Axis, GridError, GridSpec
+from .grid import GridError, GridSpec
+from .solvers import SparseMDP
 
 DEFAULT_COLLISION_PENALTY = 100.0
 DEFAULT_EXIT_PENALTY = 100.0     # per metre the mean lies outside the position grid
@@ -321,7 +321,6 @@ class GridMDP:
         Rows are ordered state-major (state = ``((t n_th + i_th) n_x + i_x) n_y + i_y``), control
         fastest; ``P`` is CSR ``(n_states * n_controls, n_states)``.
         """
-        from .solvers import SparseMDP
 
         Rth, Rx, Ry = self._axis_rows()
 

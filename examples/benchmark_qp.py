@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"cost {r['cost']:8.2f}  collisions {r['collisions']}  failures {r['failures']}",
                   file=sys.stderr, flush=True)
 
-    head = f"| T | " + " | ".join(f"{s} median / p95 (ms)" for s in solvers)
+    head = "| T | " + " | ".join(f"{s} median / p95 (ms)" for s in solvers)
     has_ratio = "osqp" in solvers and "ipopt" in solvers
     print(head + (" | ipopt / osqp (median) |" if has_ratio else " |"))
     print("|---" * (len(solvers) + 1 + has_ratio) + "|")

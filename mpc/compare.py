@@ -261,7 +261,7 @@ class ComparisonResult:
                         f"{a['step_time_ms']['median']:.3f}", f"{a['step_time_ms']['p95']:.3f}"])
             lines.append("| " + " | ".join(cells) + " |")
         seeds = f"{len(self.seeds)} seed{'s' if len(self.seeds) > 1 else ''} ({_seed_text(self.seeds)})"
-        note = [f"", f"{'no noise' if not self.noise else seeds}; mean ± std over seeds; collisions and failures "
+        note = ["", f"{'no noise' if not self.noise else seeds}; mean ± std over seeds; collisions and failures "
                      f"are totals over all runs; step times pooled over all steps."]
         if self.oracle is not None:
             o = self.oracle

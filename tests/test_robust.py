@@ -5,7 +5,6 @@ The long parts carry the ``robust`` marker (``pytest -m robust``); a short subse
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
