@@ -79,6 +79,11 @@ def get(name: str) -> SolverEntry:
             if e.name == name:
                 return e
     names = [e.name for e in entries()]
+    if prefix == "qpsolvers" and ":" in name:
+        backend = name.split(":", 1)[1]
+        raise UnknownSolverError(f"qpsolvers backend '{backend}' is not installed (installed: "
+                                 f"{', '.join(n.split(':', 1)[1] for n in names if n.startswith('qpsolvers:')) or 'none'}); "
+                                 f"install it with pip install {backend} (or, in the mpc-track checkout, pip install '.[backends]')")
     hint = difflib.get_close_matches(name, names, n=1)
     raise UnknownSolverError(f"unknown solver '{name}'" + (f" (did you mean '{hint[0]}'?)" if hint else "")
                              + f"; registered: {', '.join(names)}")

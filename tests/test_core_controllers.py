@@ -155,3 +155,9 @@ def test_fatrop_gives_ipopts_plans(default_scenario, ipopt_run):
             assert d.ok, (plugin, d.status)
             plans.append(ctl._plan_u)
         np.testing.assert_allclose(plans[0], plans[1], atol=1e-3)
+
+
+def test_missing_qpsolvers_backend_says_how_to_install(capsys):
+    assert main(["run", "--solver", "qpsolvers:no_such_backend"]) == 2
+    err = capsys.readouterr().err
+    assert "not installed" in err and "pip install" in err and "Traceback" not in err
