@@ -31,7 +31,7 @@ import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, partial
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -122,25 +122,24 @@ def execute(variants: Sequence[Variant], seeds: Sequence[int], settings: RunSett
     """
     if workers < 1:
         raise ValueError(f"workers: must be >= 1, got {workers}")
-    jobs = _jobs(len(variants), seeds, workers if (workers > 1 or dask) else 1)
+    jobs = _jobs(len(variants), seeds, workers)
     done: dict[int, list[RunResult]] = {}
+
+    def gather(submit: Callable, completed: Callable) -> None:
+        futures = {submit(run_variant, variants[i], chunk, settings): j for j, (i, chunk) in enumerate(jobs)}
+        for fut in completed(futures):
+            done[futures[fut]] = fut.result()
+            bar.update(len(done[futures[fut]]))
+
     with _progress_bar(len(variants) * len(seeds), progress, desc) as bar:
         if dask is not None:
             with dask_client(dask, workers) as client:
                 from distributed import as_completed as dask_completed
-                futures = {client.submit(run_variant, variants[i], chunk, settings, pure=False): j
-                           for j, (i, chunk) in enumerate(jobs)}
-                for fut in dask_completed(futures):
-                    done[futures[fut]] = fut.result()
-                    bar.update(len(done[futures[fut]]))
+                gather(partial(client.submit, pure=False), dask_completed)
         elif workers > 1 and len(jobs) > 1:
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
-                futures = {pool.submit(run_variant, variants[i], chunk, settings): j
-                           for j, (i, chunk) in enumerate(jobs)}
-                for fut in as_completed(futures):
-                    done[futures[fut]] = fut.result()
-                    bar.update(len(done[futures[fut]]))
+                gather(pool.submit, as_completed)
         else:
             controllers = [build(v) for v in variants]  # every option value is checked before any run
             for j, (i, chunk) in enumerate(jobs):
@@ -192,8 +191,7 @@ def aggregate(runs: Sequence[RunResult], oracle_cost: float | None = None) -> di
     agg.update({key: _mean_std([s[key] for s in summaries]) for key in METRICS})
     agg["collisions"]["total"] = int(sum(s["collisions"] for s in summaries))
     agg["solver_failures"]["total"] = int(sum(s["solver_failures"] for s in summaries))
-    t = step_time_stats(np.concatenate([r.step_ms for r in runs]))
-    agg["step_time_ms"] = {"median": t["median"], "p95": t["p95"], "mean": t["mean"], "max": t["max"]}
+    agg["step_time_ms"] = step_time_stats(np.concatenate([r.step_ms for r in runs]))
     agg["min_clearance"] = float(min(s["min_clearance"] for s in summaries))
     agg["oracle_ratio"] = agg["closed_loop_cost"]["mean"] / oracle_cost if oracle_cost else None
     return agg
@@ -227,8 +225,9 @@ class ComparisonResult:
         if self.oracle_costs:
             d["oracle_costs"] = self.oracle_costs
         if self.oracle is not None:
-            d["oracle"] = {k: self.oracle.summary()[k] for k in ("ipopt_status", "iterations", "closed_loop_cost",
-                                                                  "rms_position_error", "final_error", "slack")}
+            s = self.oracle.summary()
+            d["oracle"] = {k: s[k] for k in ("ipopt_status", "iterations", "closed_loop_cost", "rms_position_error",
+                                             "final_error", "slack")}
         return d
 
     # -- tables ---------------------------------------------------------------
@@ -443,9 +442,7 @@ def compare(scenario: Scenario, solvers: str | Sequence[str], seeds: int | Seque
     for name in options:
         if name not in names:
             raise UsageError(f"options given for '{name}', which is not among the solvers {', '.join(names)}")
-    seed_list = seed_range(scenario, seeds)
-    if not noise:
-        seed_list = seed_list[:1]  # every seed is the same noise-free run
+    seed_list = seed_range(scenario, seeds, noise)
     variants = [Variant(n, n, scenario, tuple(sorted(dict(options.get(n, {})).items()))) for n in names]
     runs = execute(variants, seed_list, RunSettings(noise=noise, max_step_ms=max_step_ms),
                    workers=workers, dask=dask, progress=progress, desc="compare")
@@ -453,19 +450,21 @@ def compare(scenario: Scenario, solvers: str | Sequence[str], seeds: int | Seque
     if oracle if oracle is not None else not noise:
         from .oracle import solve_oracle
         result.oracle = solve_oracle(scenario)
-        result.oracle_costs = {v.label: result.oracle.cost for v in variants}
+        result.oracle_costs = dict.fromkeys((v.label for v in variants), result.oracle.cost)
     return result
 
 
-def seed_range(scenario: Scenario, seeds: int | Sequence[int]) -> list[int]:
+def seed_range(scenario: Scenario, seeds: int | Sequence[int], noise: bool = True) -> list[int]:
+    """A count (from the scenario's seed up) or a list, validated; without noise only the first seed."""
     if isinstance(seeds, (int, np.integer)):
         if seeds < 1:
             raise UsageError(f"--seeds: must be >= 1, got {seeds}")
-        return list(range(scenario.noise.seed, scenario.noise.seed + int(seeds)))
-    out = [int(s) for s in seeds]
-    if not out or min(out) < 0:
-        raise UsageError(f"seeds: need at least one seed, all >= 0, got {out}")
-    return out
+        out = list(range(scenario.noise.seed, scenario.noise.seed + int(seeds)))
+    else:
+        out = [int(s) for s in seeds]
+        if not out or min(out) < 0:
+            raise UsageError(f"seeds: need at least one seed, all >= 0, got {out}")
+    return out if noise else out[:1]  # every seed is the same noise-free run
 
 
 # ----------------------------------------------------------------------------- command line
@@ -497,15 +496,23 @@ def run_options_from_args(args: argparse.Namespace, scenario: Scenario) -> dict[
     seeds = seed_range(scenario, seeds)
     if args.workers < 1:
         raise UsageError(f"--workers: must be >= 1, got {args.workers}")
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder; give a folder path")
+    out = _out_dir(args.out)
     if args.max_step_ms is not None and args.max_step_ms <= 0:
         raise UsageError(f"--max-step-ms: must be > 0, got {args.max_step_ms:g}")
     if args.dask is not None and importlib.util.find_spec("distributed") is None:
         raise UsageError("--dask needs Dask's distributed scheduler: pip install 'mpc-track[dask]'")
     return {"seeds": seeds, "workers": args.workers, "dask": args.dask, "out": out,
             "progress": False if args.no_progress else None}
+
+
+def _out_dir(path: str | None) -> Path | None:
+    """``--out`` as a path (None when not given); refused if it exists and is not a folder."""
+    if not path:
+        return None
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder; give a folder path")
+    return out
 
 
 def _finish(result: ComparisonResult, out: Path | None, plot: bool) -> None:
@@ -544,9 +551,7 @@ def add_compare_parser(sub) -> None:
 def cmd_oracle(args: argparse.Namespace) -> int:
     from .oracle import OracleSettings, solve_oracle
     sc = scenario_from_args(args)
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder; give a folder path")
+    out = _out_dir(args.out)
     o = solve_oracle(sc, OracleSettings(terminal=args.terminal, heading=args.heading))
     m = o.result.metrics
     print(f"oracle on '{sc.name}': {sc.steps} controls in one NLP, no noise, "

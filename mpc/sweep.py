@@ -99,7 +99,7 @@ class SweepResult(ComparisonResult):
 
     def table(self, metric: str = "final_error", stat: str = "mean") -> np.ndarray:
         """A two-axis grid's aggregate as a matrix: rows the first axis's values, columns the second's."""
-        (ka, va), (kb, vb) = self.grid.items()
+        va, vb = self.grid.values()
         by_params = {tuple(a["params"].values()): a for a in self.solvers.values()}
         return np.array([[_stat(by_params[(x, y)], metric, stat) for y in vb] for x in va])
 
@@ -159,9 +159,7 @@ def sweep(scenario: Scenario, solver: str, grid: Mapping[str, Sequence[Any]],
         resolve_solvers([solver])
     variants = [point_variant(scenario, solver, options or {}, dict(zip(grid, values)))
                 for values in itertools.product(*grid.values())]
-    seed_list = seed_range(scenario, seeds)
-    if not noise:
-        seed_list = seed_list[:1]
+    seed_list = seed_range(scenario, seeds, noise)
     runs = execute(variants, seed_list, RunSettings(noise=noise, max_step_ms=max_step_ms),
                    workers=workers, dask=dask, progress=progress, desc="sweep")
     result = SweepResult(variants=variants, seeds=seed_list, noise=noise, runs=runs, grid=grid)
