@@ -103,6 +103,23 @@ def controller_options(args: argparse.Namespace) -> dict[str, Any]:
     return opts
 
 
+def out_dir(path: str | None) -> Path | None:
+    """``--out`` as a path (None when not given); refused if it exists and is not a folder."""
+    if not path:
+        return None
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder; give a folder path")
+    return out
+
+
+def max_step_ms(args: argparse.Namespace) -> float | None:
+    """``--max-step-ms``, refused unless > 0 (nan included)."""
+    if args.max_step_ms is not None and not args.max_step_ms > 0:
+        raise UsageError(f"--max-step-ms: must be > 0, got {args.max_step_ms:g}")
+    return args.max_step_ms
+
+
 def print_table(rows: Sequence[tuple[str, str]]) -> None:
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
@@ -114,13 +131,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .simulate import simulate
     sc = scenario_from_args(args)
     options = controller_options(args)
-    if args.max_step_ms is not None and not args.max_step_ms > 0:  # also refuses nan
-        raise UsageError(f"--max-step-ms: must be > 0, got {args.max_step_ms:g}")
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder; give a folder path")
+    limit_ms = max_step_ms(args)
+    out = out_dir(args.out)
     controller = registry.make_controller(args.solver, sc, **options)
-    result = simulate(sc, controller, noise=not args.no_noise, max_step_ms=args.max_step_ms,
+    result = simulate(sc, controller, noise=not args.no_noise, max_step_ms=limit_ms,
                       record_plans=bool(args.animate), progress=args.progress)
     s = result.summary()
     t = s["step_time_ms"]

@@ -39,8 +39,8 @@ import numpy as np
 
 from . import registry
 from .controllers.base import Controller, OptionError
-from .cli import (UsageError, add_scenario_options, add_solver_options, controller_options, print_table,
-                  scenario_from_args)
+from .cli import (UsageError, add_scenario_options, add_solver_options, controller_options, max_step_ms,
+                  out_dir, print_table, scenario_from_args)
 from .io import atomic_write, atomic_write_text, to_json
 from .metrics import position_errors, step_time_stats
 from .scenario import Scenario, ScenarioError
@@ -496,23 +496,13 @@ def run_options_from_args(args: argparse.Namespace, scenario: Scenario) -> dict[
     seeds = seed_range(scenario, seeds)
     if args.workers < 1:
         raise UsageError(f"--workers: must be >= 1, got {args.workers}")
-    out = _out_dir(args.out)
-    if args.max_step_ms is not None and args.max_step_ms <= 0:
-        raise UsageError(f"--max-step-ms: must be > 0, got {args.max_step_ms:g}")
+    out = out_dir(args.out)
+    max_step_ms(args)  # validated here, read from args by the callers
     if args.dask is not None and importlib.util.find_spec("distributed") is None:
-        raise UsageError("--dask needs Dask's distributed scheduler: pip install 'mpc-track[dask]'")
+        raise UsageError("--dask needs Dask's distributed scheduler: pip install 'dask[distributed]' "
+                         "(or, in the mpc-track checkout, pip install '.[dask]')")
     return {"seeds": seeds, "workers": args.workers, "dask": args.dask, "out": out,
             "progress": False if args.no_progress else None}
-
-
-def _out_dir(path: str | None) -> Path | None:
-    """``--out`` as a path (None when not given); refused if it exists and is not a folder."""
-    if not path:
-        return None
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder; give a folder path")
-    return out
 
 
 def _finish(result: ComparisonResult, out: Path | None, plot: bool) -> None:
@@ -551,7 +541,7 @@ def add_compare_parser(sub) -> None:
 def cmd_oracle(args: argparse.Namespace) -> int:
     from .oracle import OracleSettings, solve_oracle
     sc = scenario_from_args(args)
-    out = _out_dir(args.out)
+    out = out_dir(args.out)
     o = solve_oracle(sc, OracleSettings(terminal=args.terminal, heading=args.heading))
     m = o.result.metrics
     print(f"oracle on '{sc.name}': {sc.steps} controls in one NLP, no noise, "
