@@ -158,8 +158,8 @@ class dask_client:
         try:
             from distributed import Client, LocalCluster
         except ImportError:
-            raise ImportError("Dask is an optional extra: pip install 'mpc-track[dask]' "
-                              "(or pip install 'dask[distributed]')") from None
+            raise ImportError("Dask is an optional extra: pip install 'dask[distributed]' "
+                              "(or, in the mpc-track checkout, pip install '.[dask]')") from None
         self._cluster = None
         if address == "local":
             self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
@@ -478,7 +478,7 @@ def add_run_options(p: argparse.ArgumentParser, default_workers: int) -> None:
     g.add_argument("--workers", type=int, default=default_workers, metavar="N",
                    help=f"local worker processes (default {default_workers}); with --dask local, the cluster's size")
     g.add_argument("--dask", metavar="ADDRESS", help="run on a Dask cluster: tcp://host:port, or 'local' to start one "
-                                                     "(needs pip install 'mpc-track[dask]')")
+                                                     "(needs pip install '.[dask]')")
     g.add_argument("--out", metavar="DIR", help="write the JSON, markdown and CSV tables and the figures here")
     g.add_argument("--no-plot", action="store_true", help="with --out: skip the figures")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
