@@ -23,10 +23,13 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from mpc.io import atomic_write_text
+from mpc.scenario import ScenarioError, load_scenario
+
 from .grid import PRESETS, GridError, GridSpec, preset
 from .policy import PolicyFileError, load_policy, policy_fingerprint, save_policy, solve_policy
 from .solvers import METHODS
-from .transitions import ModelOptions
+from .transitions import ModelOptions, period_of
 
 _GRID_OPTS = (("n_x", int, "position-error nodes along x"), ("n_y", int, "position-error nodes along y"),
               ("n_theta", int, "heading-error nodes (periodic, full circle)"),
@@ -85,15 +88,9 @@ def _error(msg: str) -> int:
     return 2
 
 
-def _load_scenario(path):
-    from mpc.scenario import load_scenario
-    return load_scenario(path)
-
-
 def solve_command(args: argparse.Namespace) -> int:
-    from mpc.scenario import ScenarioError
     try:
-        scenario = _load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         return _error(str(exc))
     out = Path(args.out)
@@ -110,7 +107,6 @@ def solve_command(args: argparse.Namespace) -> int:
             raise GridError(f"--tol must be > 0, got {args.tol}")
         if args.max_iter < 1 or args.eval_sweeps < 0:
             raise GridError("--max-iter must be >= 1 and --eval-sweeps >= 0")
-        from .transitions import period_of
         period_of(scenario)
     except GridError as exc:
         return _error(str(exc))
@@ -134,7 +130,7 @@ def solve_command(args: argparse.Namespace) -> int:
     }
     js = out.with_suffix(".json")
     try:
-        js.write_text(json.dumps(summary, indent=2) + "\n")
+        atomic_write_text(js, json.dumps(summary, indent=2) + "\n")
     except OSError as exc:
         return _error(f"cannot write {js}: {exc.strerror or exc}")
     state = "converged" if res.converged else f"NOT converged after --max-iter {res.iterations}"
@@ -146,9 +142,8 @@ def solve_command(args: argparse.Namespace) -> int:
 
 
 def info_command(args: argparse.Namespace) -> int:
-    from mpc.scenario import ScenarioError
     try:
-        scenario = _load_scenario(args.scenario) if args.scenario else None
+        scenario = load_scenario(args.scenario) if args.scenario else None
         pol = load_policy(args.file, scenario)
     except (ScenarioError, PolicyFileError) as exc:
         return _error(str(exc))

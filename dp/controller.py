@@ -28,7 +28,6 @@ from typing import Any
 import numpy as np
 
 from mpc.controllers.base import Controller, Decision, OptionError
-from mpc.dynamics import error_step
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
 
@@ -36,7 +35,7 @@ from ._blas import single_threaded_blas
 from .grid import GridError, GridSpec, control_grid, interpolate, preset
 from .policy import Policy, PolicyFileError, cached_solve, load_policy
 from .solvers import METHODS
-from .transitions import ModelOptions, apply_kernels, noise_kernels, period_of
+from .transitions import ModelOptions, apply_kernels, next_mean, noise_kernels, period_of
 
 MODES = ("lookahead", "lookup")
 
@@ -125,22 +124,16 @@ class GPIController(Controller):
         e = self.scenario.error(x, k)
         t = k % self.P
         if self.mode == "lookup":
-            node = tuple(int(np.argmin(np.abs(_circ(ax.nodes - v) if ax.periodic else ax.nodes - v)))
+            node = tuple(int(np.argmin(np.abs(wrap_angle(ax.nodes - v) if ax.periodic else ax.nodes - v)))
                          for ax, v in zip(self.axes, (e[2], e[0], e[1])))
             a = int(self.policy.policy[(t,) + node])
             return Decision(u=self.controls[a].copy(), status="lookup", extras={"t": t, "node": node})
         U = self.fine_controls
-        r = self.scenario.reference_at(np.array([k, k + 1]))
-        m = error_step(e[None], U, r[0], r[1], self.scenario.dt)
-        m[:, 2] = wrap_angle(m[:, 2])
+        m = next_mean(self.scenario, k, e, U)
         ax_th, ax_x, ax_y = self.axes
         exit_cost = self.policy.model.exit_penalty * (ax_x.excess(m[:, 0]) + ax_y.excess(m[:, 1]))
         future = interpolate(self.W[(t + 1) % self.P], self.axes, m[:, [2, 0, 1]])
         q = self.fine_control_cost + exit_cost + self.gamma * future
         i = int(np.argmin(q))
         return Decision(u=U[i].copy(), status="lookahead", extras={"t": t, "q": float(q[i])})
-
-
-def _circ(d: np.ndarray) -> np.ndarray:
-    return wrap_angle(d)
 

@@ -38,8 +38,6 @@ ordered with ``w`` fastest: control ``a = i_v n_w + i_w``.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -128,16 +126,6 @@ class Axis:
         if self.periodic:
             return np.zeros_like(x)
         return np.maximum(x - self.hi, 0.0) + np.maximum(self.lo - x, 0.0)
-
-    def weights_matrix(self, x) -> np.ndarray:
-        """Dense interpolation matrix ``(len(x), n)`` (rows: hat-function weights at ``x``)."""
-        x = np.asarray(x, dtype=float).ravel()
-        lo, hi, f = self.locate(x)
-        M = np.zeros((x.size, self.n))
-        r = np.arange(x.size)
-        np.add.at(M, (r, lo), 1.0 - f)
-        np.add.at(M, (r, hi), f)
-        return M
 
     def noise_kernel(self, sigma: float, cutoff: float = 0.0) -> np.ndarray | None:
         """Node-to-node Gaussian noise kernel ``B`` (``n x n``, rows sum to one), or ``None`` for none.
@@ -252,9 +240,6 @@ class GridSpec:
         if unknown:
             raise GridError(f"unknown grid key(s) {', '.join(sorted(unknown))}; known: {', '.join(sorted(names))}")
         return cls(**d)
-
-    def key(self) -> str:
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:12]
 
     def replace(self, **changes) -> "GridSpec":
         return dataclasses.replace(self, **changes)

@@ -114,8 +114,6 @@ def solve_policy(scenario: Scenario, grid: GridSpec, model: ModelOptions | None 
 # ----------------------------------------------------------------------------- files
 def save_policy(policy: Policy, path: str | Path) -> Path:
     """Write ``policy`` to ``path`` (``.npz``), atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {
         "kind": np.array(KIND), "format_version": np.array(FORMAT_VERSION),
         "fingerprint": np.array(policy.fingerprint), "scenario": np.array(policy.scenario_json),
@@ -124,12 +122,12 @@ def save_policy(policy: Policy, path: str | Path) -> Path:
         "solve": np.array(json.dumps(policy.info, sort_keys=True, default=float)),
         "value": np.asarray(policy.value, dtype=np.float32), "policy": np.asarray(policy.policy, dtype=np.uint16),
     }
+
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
 
-    atomic_write(path, write)
-    return path
+    return atomic_write(path, write)   # makes the folder, writes a temporary file, renames it
 
 
 def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:

@@ -172,35 +172,37 @@ def _contraction(model: StagedModel, order: str) -> float:
     return model.gamma
 
 
-def _stage_order(model: StagedModel, order: str) -> range:
-    return range(model.n_stages - 1, -1, -1)
+def _sweep(model: StagedModel, V: np.ndarray, order: str, update) -> tuple[np.ndarray, float]:
+    """Stages ``t = P-1, ..., 0``, each ``V[t] = update(t, V_next)``; returns ``(new V, residual d)``.
+
+    ``V_next`` is the next stage's value from this sweep (``backward``) or from the previous one
+    (``jacobi``)."""
+    old = V if order == "jacobi" else None
+    V = V.copy()
+    d = 0.0
+    for t in range(model.n_stages - 1, -1, -1):   # a loop over stages (100), each vectorised
+        src = old if old is not None else V
+        new = update(t, src[model.next_stage(t)])
+        d = max(d, float(np.max(np.abs(new - V[t]))))
+        V[t] = new
+    return V, d
 
 
 def optimal_sweep(model: StagedModel, V: np.ndarray, order: str = "backward") -> tuple[np.ndarray, np.ndarray, float]:
     """One sweep of the optimal operator; returns ``(new V, greedy policy, residual d)``."""
-    old = V if order == "jacobi" else None
-    V = V.copy()
     pol = np.empty(V.shape, dtype=np.int32)
-    d = 0.0
-    for t in _stage_order(model, order):   # a loop over stages (100), each vectorised
-        src = old if old is not None else V
-        new, pol[t] = model.backup(t, src[model.next_stage(t)])
-        d = max(d, float(np.max(np.abs(new - V[t]))))
-        V[t] = new
+
+    def update(t, V_next):
+        new, pol[t] = model.backup(t, V_next)
+        return new
+
+    V, d = _sweep(model, V, order, update)
     return V, pol, d
 
 
 def policy_sweep(model: StagedModel, evaluator, V: np.ndarray, order: str = "backward") -> tuple[np.ndarray, float]:
     """One sweep of a fixed policy's operator ``T_pi``; returns ``(new V, residual)``."""
-    old = V if order == "jacobi" else None
-    V = V.copy()
-    d = 0.0
-    for t in _stage_order(model, order):
-        src = old if old is not None else V
-        new = evaluator.evaluate(t, src[model.next_stage(t)])
-        d = max(d, float(np.max(np.abs(new - V[t]))))
-        V[t] = new
-    return V, d
+    return _sweep(model, V, order, evaluator.evaluate)
 
 
 # ----------------------------------------------------------------------------- the solvers
@@ -270,18 +272,6 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
     return SolveResult(value=V, policy=pol, method=method, gamma=gamma, tol=tol, iterations=it, eval_sweeps=n_eval,
                        residuals=residuals, converged=converged, error_bound=gamma * d / (1.0 - beta),
                        time_s=time.perf_counter() - t0, order=order)
-
-
-def value_iteration(model: StagedModel, **kw) -> SolveResult:
-    return solve(model, "vi", **kw)
-
-
-def policy_iteration(model: StagedModel, **kw) -> SolveResult:
-    return solve(model, "pi", **kw)
-
-
-def modified_policy_iteration(model: StagedModel, **kw) -> SolveResult:
-    return solve(model, "gpi", **kw)
 
 
 def _bar(enabled: bool, total: int, desc: str):

@@ -176,8 +176,6 @@ class GridMDP:
                 np.allclose(wrap_angle(m[..., 2] - mth[:, :, None, :]), 0.0)):
             raise GridError("the error dynamics do not have the assumed structure (displacement in "
                             "(t, e_theta, v), heading in (t, e_theta, w))")
-        self.dxy = dxy
-        self.mth = mth
         self.th_lo, self.th_hi, self.th_f = ax_th.locate(mth)  # (P, n_th, n_w)
         mx = xs[None, None, None, :] + dxy[..., 0, None]        # (P, n_th, n_v, n_x)
         my = ys[None, None, None, :] + dxy[..., 1, None]
@@ -362,13 +360,14 @@ class GridMDP:
         return SparseMDP(costs=costs.reshape(-1), P=Pm, n_states=self.n_states, n_controls=self.n_controls,
                          gamma=self.gamma)
 
-    # ------------------------------------------------------------------ continuous queries
-    def next_mean(self, k: int, e: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """Mean next error from continuous ``e`` ``(3,)`` at step ``k`` under controls ``U`` ``(m, 2)``."""
-        r = self.scenario.reference_at(np.array([k, k + 1]))
-        m = error_step(np.asarray(e, float)[None], U, r[0], r[1], self.scenario.dt)
-        m[:, 2] = wrap_angle(m[:, 2])
-        return m
+
+def next_mean(scenario: Scenario, k: int, e: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Mean next error (heading wrapped) from a continuous error ``e`` ``(3,)`` at step ``k`` under
+    controls ``U`` ``(m, 2)``: the ``m`` of the Bellman equation, off the grid."""
+    r = scenario.reference_at(np.array([k, k + 1]))
+    m = error_step(np.asarray(e, float)[None], U, r[0], r[1], scenario.dt)
+    m[:, 2] = wrap_angle(m[:, 2])
+    return m
 
 
 def noise_kernels(scenario: Scenario, grid: GridSpec, cutoff: float = DEFAULT_NOISE_CUTOFF):
