@@ -95,7 +95,7 @@ import scipy.sparse as sp
 
 from ..cost import TrackingCost
 from ..dynamics import error_step, unicycle_jacobians
-from ..geometry import tangent_halfspaces, wrap_angle
+from ..geometry import box_distance, disc_distances, tangent_halfspaces, wrap_angle
 from ..scenario import Scenario
 from .base import Controller, Decision, OptionError
 from .nlp import feedforward_guess, reanchor_plan
@@ -260,8 +260,7 @@ class LinearisedQP:
         mg = scenario.safety_margin
         self._box_lo = np.array([xmin + mg, ymin + mg])
         self._box_hi = np.array([xmax - mg, ymax - mg])
-        lb, ub = self.l[self.r_box:self.r_u].reshape(T, 4), self.u[self.r_box:self.r_u].reshape(T, 4)
-        lb[:, [1, 3]], ub[:, [0, 2]] = -INF, INF
+        self._workspace = (xmin + mg, xmax - mg, ymin + mg, ymax - mg)   # box rows: set per window (linearise)
         self.l[self.r_u:self.r_s] = np.tile(lim.u_min, T)
         self.u[self.r_u:self.r_s] = np.tile(lim.u_max, T)
         self.l[self.r_s:] = 0.0
@@ -399,12 +398,9 @@ class LinearisedQP:
         F = error_step(E[:-1], U, win.now, win.next, self.dt)
         defect = np.abs(E[1:] - F).sum() + np.abs(E[0] - e0).sum()
         p = E[1:, :2] + win.next_xy
-        viol = 0.0
+        viol = np.maximum(-box_distance(p, self._workspace), 0.0).sum()
         if self.n_obs and obstacles:
-            d = np.linalg.norm(p[:, None, :] - self.centers[None], axis=-1)
-            viol += np.maximum(self.radii - d, 0.0).sum()
-        box = np.maximum(np.maximum(self._box_lo - p, p - self._box_hi).max(axis=1), 0.0)
-        viol += box.sum()
+            viol += np.maximum(-disc_distances(p, self.centers, self.radii), 0.0).sum()
         return self.cost.plan_cost(E, U) + nu * viol + mu * defect
 
 
@@ -476,6 +472,10 @@ class _QpsolversBackend:
         self.eq = np.arange(qp.r_obs)
         self.status_words = {True: "solved", False: "not solved"}
         self.objective_scale = 10.0 / qp.slack_penalty
+        self.lb = np.full(qp.n, -np.inf)   # variable bounds: controls and slacks (constant)
+        self.ub = np.full(qp.n, np.inf)
+        self.lb[qp.slices["U"]], self.ub[qp.slices["U"]] = np.tile(qp.u_min, qp.T), np.tile(qp.u_max, qp.T)
+        self.lb[qp.slices["S"]] = 0.0
 
     def solve(self, x0: np.ndarray, y0: np.ndarray | None) -> tuple[bool, np.ndarray, np.ndarray, int]:
         qp, qps = self.qp, self._qpsolvers
@@ -486,17 +486,13 @@ class _QpsolversBackend:
         lower, upper = rows[np.isfinite(l[rows])], rows[np.isfinite(u[rows])]
         G = sp.vstack([-A[lower], A[upper]]).tocsc()
         h = np.concatenate([-l[lower], u[upper]])
-        lb = np.full(qp.n, -np.inf)
-        ub = np.full(qp.n, np.inf)
-        lb[qp.slices["U"]], ub[qp.slices["U"]] = np.tile(qp.u_min, qp.T), np.tile(qp.u_max, qp.T)
-        lb[qp.slices["S"]] = 0.0
         Aeq, beq = A[self.eq].tocsc(), l[self.eq]
         if self.dense:
             P, G, Aeq = P.toarray(), G.toarray(), Aeq.toarray()
         # the objective normalised so that the slack penalty is 10 (a constant factor: same minimiser, duals
         # rescaled below); see the module docstring on ProxQP
         c = self.objective_scale
-        problem = qps.Problem(P * c, q * c, G, h, Aeq, beq, lb, ub)
+        problem = qps.Problem(P * c, q * c, G, h, Aeq, beq, self.lb, self.ub)
         with warnings.catch_warnings():  # e.g. "warm-start values are not available for this solver"
             warnings.simplefilter("ignore")
             sol = qps.solve_problem(problem, solver=self.solver, initvals=x0, verbose=False, **self.settings)
@@ -563,8 +559,7 @@ class ConvexMPC(Controller):
             self._window(k)
         # a first linearisation, so the solver is set up with realistic values (the pattern is fixed anyway)
         w0 = self._window(0)
-        e0 = np.asarray(scenario.start, float) - w0.ref[0]
-        e0[2] = wrap_angle(e0[2])
+        e0 = scenario.error(scenario.start, 0)
         E, U = feedforward_guess(scenario, e0, w0.ref)
         qp.linearise(e0, w0, E, U)
         default_eps = 1e-3 if self.sqp_iters == 1 else 1e-6
