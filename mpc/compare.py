@@ -404,14 +404,7 @@ def resolve_solvers(spec: str | Sequence[str]) -> list[str]:
 
 def controller_class(name: str) -> type:
     """The class behind a registered solver; a clear error when it cannot be built here."""
-    entry = registry.get(name)
-    if not entry.available:
-        raise registry.UnknownSolverError(f"solver '{name}' needs {', '.join(entry.missing())}; "
-                                          f"install it with pip install {' '.join(entry.missing())}")
-    try:
-        return entry.load()
-    except (ImportError, AttributeError) as exc:
-        raise registry.UnknownSolverError(f"solver '{name}' is registered but cannot be loaded ({exc})") from None
+    return registry.get(name).controller_class()
 
 
 def route_options(solvers: Sequence[str], options: Mapping[str, Any]) -> dict[str, dict[str, Any]]:

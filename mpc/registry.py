@@ -39,11 +39,18 @@ class SolverEntry:
         module, attr = self.target.split(":")
         return getattr(importlib.import_module(module), attr)
 
-    def build(self, scenario: Scenario, **options: Any):
+    def controller_class(self) -> type:
+        """The class behind the entry; a clear error when it cannot be built here."""
         if not self.available:
             raise UnknownSolverError(f"solver '{self.name}' needs {', '.join(self.missing())}; "
                                      f"install it with pip install {' '.join(self.missing())}")
-        controller = self.load()(scenario, **{**dict(self.defaults), **options})
+        try:
+            return self.load()
+        except (ImportError, AttributeError) as exc:
+            raise UnknownSolverError(f"solver '{self.name}' is registered but cannot be loaded ({exc})") from None
+
+    def build(self, scenario: Scenario, **options: Any):
+        controller = self.controller_class()(scenario, **{**dict(self.defaults), **options})
         controller.name = self.name  # runs are labelled by the registered name
         return controller
 

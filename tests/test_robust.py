@@ -12,7 +12,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mpc import registry
 from mpc.cli import main
 from mpc.registry import make_controller
 from mpc.scenario import Scenario, load_scenario
@@ -21,15 +20,7 @@ from mpc.simulate import simulate
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
-def _importable(name: str) -> bool:
-    try:
-        registry.get(name).load()
-        return True
-    except Exception:
-        return False
-
-
-MPC_SOLVERS = [n for n in ("ipopt", "osqp") if _importable(n)]
+MPC_SOLVERS = ["ipopt", "osqp"]  # runtime dependencies: a failure to import them must fail, not skip
 
 
 # ----------------------------------------------------------------------------- Monte Carlo
@@ -53,7 +44,7 @@ def test_monte_carlo_short(solver):
 
 
 @pytest.mark.robust
-@pytest.mark.parametrize("solver", MPC_SOLVERS + (["gpi"] if _importable("gpi") else []))
+@pytest.mark.parametrize("solver", MPC_SOLVERS + ["gpi"])
 def test_monte_carlo_100_seeds(solver):
     runs = _monte_carlo(solver, range(100))
     assert sum(s["collisions"] for s in runs) == 0
