@@ -45,12 +45,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from mpc.errors import GridError
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
-
-
-class GridError(ValueError):
-    """A grid setting is invalid; the message names it."""
 
 
 # ----------------------------------------------------------------------------- one axis

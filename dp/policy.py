@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc.errors import PolicyFileError
 from mpc.io import atomic_write
 from mpc.scenario import Scenario
 
@@ -58,10 +59,6 @@ POLICY_INDEPENDENT_KEYS = ("name", "steps", "start", "cost.horizon", "cost.gamma
 def policy_fingerprint(scenario: Scenario) -> str:
     """The fingerprint a policy file is checked against."""
     return scenario.fingerprint(exclude=POLICY_INDEPENDENT_KEYS)
-
-
-class PolicyFileError(ValueError):
-    """A policy file cannot be used: missing, truncated, foreign, another version or another scenario."""
 
 
 @dataclass

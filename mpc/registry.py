@@ -12,12 +12,8 @@ import importlib.util
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from .errors import UnknownSolverError
 from .scenario import Scenario
-
-
-class UnknownSolverError(KeyError):
-    def __str__(self) -> str:  # KeyError quotes its message; we want it plain
-        return str(self.args[0])
 
 
 @dataclass(frozen=True)

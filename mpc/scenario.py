@@ -23,15 +23,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .errors import ScenarioError
 from .geometry import box_distance, disc_distances, wrap_angle
 
 
-class ScenarioError(ValueError):
-    """A scenario value is invalid.  ``key`` is the dotted path of the offending key."""
-
-    def __init__(self, key: str, message: str):
-        self.key = key
-        super().__init__(f"{key}: {message}" if key else message)
 
 
 # ----------------------------------------------------------------------------- checks

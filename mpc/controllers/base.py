@@ -18,6 +18,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..cost import TrackingCost
+from ..errors import OptionError
+from ..options import Options
 from ..scenario import Scenario
 
 
@@ -34,24 +36,24 @@ class Decision:
     extras: dict[str, Any] = field(default_factory=dict)
 
 
-class OptionError(ValueError):
-    """A controller option is invalid; the message names the option."""
-
-
 class Controller(ABC):
     """Base class.  Subclasses set ``name`` and implement :meth:`solve`."""
 
     name: ClassVar[str] = "controller"
-    #: options a user may pass (CLI ``--option`` or keyword), with defaults
-    options: ClassVar[dict[str, Any]] = {}
+    #: the options a user may pass (CLI ``--opt KEY=VALUE`` or keyword): a frozen dataclass
+    Options: ClassVar[type[Options]] = Options
 
     def __init__(self, scenario: Scenario, **options: Any):
-        unknown = set(options) - set(self.options)
-        if unknown:
-            raise OptionError(f"{self.name}: unknown option(s) {', '.join(sorted(unknown))}; "
-                              f"known: {', '.join(self.options) or 'none'}")
+        legacy = getattr(type(self), "options", None)
+        if isinstance(legacy, dict):  # transitional: options still declared as a dict of defaults
+            unknown = set(options) - set(legacy)
+            if unknown:
+                raise OptionError(f"{self.name}: unknown option(s) {', '.join(sorted(unknown))}; "
+                                  f"known: {', '.join(legacy) or 'none'}")
+            self.settings = {**legacy, **options}
+        else:
+            self.options = self.Options.build(self.name, options)
         self.scenario = scenario
-        self.settings = {**self.options, **options}
         self.cost = TrackingCost.from_weights(scenario.cost)
         self.u_min = scenario.limits.u_min
         self.u_max = scenario.limits.u_max
