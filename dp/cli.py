@@ -29,7 +29,7 @@ from mpc.scenario import ScenarioError, load_scenario
 from .grid import PRESETS, GridError, GridSpec, preset
 from .policy import PolicyFileError, load_policy, policy_fingerprint, save_policy, solve_policy
 from .solvers import METHODS
-from .transitions import ModelOptions, period_of
+from .model import ModelOptions, period_of
 
 _GRID_OPTS = (("n_x", int, "position-error nodes along x"), ("n_y", int, "position-error nodes along y"),
               ("n_theta", int, "heading-error nodes (periodic, full circle)"),

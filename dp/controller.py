@@ -10,100 +10,103 @@ control set ``U_f`` (``lookahead_v x lookahead_w``, default 21 x 21, uniform ove
 the same Bellman right-hand side the solver used (noise kernel ``B``, multilinear
 interpolation ``I``), with ``m`` from :func:`mpc.dynamics.error_step` at the continuous error;
 the control-independent part of the stage cost is dropped.  ``mode="lookup"`` applies the
-stored greedy control of the nearest grid node.  Look-ahead tracks better (it is not limited
-to the coarse control grid and does not snap the error to a node), so it is the default:
-on the default scenario, seed 10, default preset, it scores final_error 101.7, RMS 0.216 m,
-cost 673 against lookup's 101.6 / 0.223 m / 694, at 0.3 ms a step against 0.05 ms.
+stored greedy control of the nearest grid node.  Look-ahead is the default: it is not limited
+to the coarse control grid and does not snap the error to a node.
 
 The policy comes from ``policy=FILE.npz`` (refused if solved for another scenario), else from
 the cache of solves (:func:`dp.policy.cached_solve`), solving once if needed with ``preset``
 (or the grid given by ``grid``, a dict of :class:`dp.grid.GridSpec` fields), ``gamma``,
-``method`` and ``tol``.
+``method`` and ``tol``.  The options are :class:`GPIOptions`.
 """
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mpc.controllers.base import Controller, Decision, OptionError
+from mpc.controllers.base import Controller, Decision
+from mpc.errors import GridError, OptionError, PolicyFileError
 from mpc.geometry import wrap_angle
+from mpc.options import Options, option
 from mpc.scenario import Scenario
 
 from ._blas import single_threaded_blas
-from .grid import GridError, GridSpec, control_grid, interpolate, preset
-from .policy import Policy, PolicyFileError, cached_solve, load_policy
+from .grid import GridSpec, control_grid, interpolate, preset
+from .model import DEFAULT_COLLISION_PENALTY, DEFAULT_EXIT_PENALTY, ModelOptions, apply_kernels, next_mean, \
+    noise_kernels, period_of
+from .policy import Policy, cached_solve, load_policy
 from .solvers import METHODS
-from .transitions import ModelOptions, apply_kernels, next_mean, noise_kernels, period_of
 
 MODES = ("lookahead", "lookup")
 
 
-def _as_bool(name: str, v: Any) -> bool:
-    if isinstance(v, bool):
-        return v
-    if isinstance(v, str) and v.lower() in ("1", "true", "yes", "on", "0", "false", "no", "off"):
-        return v.lower() in ("1", "true", "yes", "on")
-    if isinstance(v, (int, np.integer)) and v in (0, 1):
-        return bool(v)
-    raise OptionError(f"gpi: option {name} must be true or false, got {v!r}")
+@dataclass(frozen=True)
+class GPIOptions(Options):
+    """The gpi controller's options (``--opt KEY=VALUE``)."""
+
+    policy: str | None = option(None, "policy file (.npz) to use; none: solve, or reuse the cache")
+    mode: str = option("lookahead", "lookahead: one-step look-ahead through the value; lookup: stored control",
+                       choices=MODES)
+    preset: str = option("default", "grid preset when solving (dp.grid.PRESETS)")
+    grid: Any = option(None, "GridSpec fields overriding the preset: a dict or its JSON text")
+    gamma: float = option(0.95, "discount of the infinite-horizon problem", minimum=0.0, maximum=1.0,
+                          exclusive=True)
+    method: str = option("gpi", "solver: vi, pi or gpi", choices=METHODS)
+    tol: float = option(1e-2, "guaranteed sup-norm accuracy ||V - V*|| of the solve", minimum=0.0, exclusive=True)
+    collision_penalty: float = option(DEFAULT_COLLISION_PENALTY, "cost of a grid state within the safety margin",
+                                      minimum=0.0)
+    exit_penalty: float = option(DEFAULT_EXIT_PENALTY, "cost per metre the mean next error leaves the grid",
+                                 minimum=0.0)
+    lookahead_v: int = option(21, "speeds in the look-ahead's control set", minimum=2)
+    lookahead_w: int = option(21, "turn rates in the look-ahead's control set", minimum=2)
+    cache: bool = option(True, "reuse and store solves in the cache ($MPC_TRACK_CACHE)")
+    progress: bool = option(False, "progress bar while solving")
+
+    def grid_spec(self) -> GridSpec:
+        """The preset with ``grid``'s overrides (raises GridError naming a bad field)."""
+        grid = preset(self.preset)
+        over = self.grid
+        if isinstance(over, str):
+            try:
+                over = json.loads(over)
+            except json.JSONDecodeError as exc:
+                raise OptionError(f"gpi: grid: not JSON ({exc})") from None
+        if over:
+            if not isinstance(over, dict):
+                raise OptionError(f"gpi: grid: must be a dict of GridSpec fields, got {over!r}")
+            grid = GridSpec.from_dict({**grid.to_dict(), **over})
+        return grid
+
+    def model_options(self) -> ModelOptions:
+        return ModelOptions(gamma=self.gamma, collision_penalty=self.collision_penalty,
+                            exit_penalty=self.exit_penalty)
 
 
 class GPIController(Controller):
     """Generalised policy iteration on a grid of the error state, applied by look-ahead or lookup."""
 
     name = "gpi"
-    options = {
-        "policy": None,           # path to a policy .npz; None: solve or reuse the cache
-        "mode": "lookahead",      # "lookahead" | "lookup"
-        "preset": "default",      # grid preset when solving (see dp.grid.PRESETS)
-        "grid": None,             # dict (or JSON string) of GridSpec fields overriding the preset
-        "gamma": 0.95,
-        "method": "gpi",          # "vi" | "pi" | "gpi"
-        "tol": 1e-2,              # guaranteed ||V - V*||_inf of the solve
-        "collision_penalty": 100.0,
-        "exit_penalty": 100.0,
-        "lookahead_v": 21,        # finer control set of the look-ahead
-        "lookahead_w": 21,
-        "cache": True,            # reuse / store solves in the cache
-        "progress": False,
-    }
+    Options = GPIOptions
+    options: GPIOptions
 
     def __init__(self, scenario: Scenario, **options: Any):
         super().__init__(scenario, **options)
-        s = self.settings
-        mode = str(s["mode"])
-        if mode not in MODES:
-            raise OptionError(f"gpi: mode must be one of {', '.join(MODES)}, got {mode!r}")
-        method = str(s["method"])
-        if method not in METHODS:
-            raise OptionError(f"gpi: method must be one of {', '.join(METHODS)}, got {method!r}")
-        self.mode = mode
+        o = self.options
+        self.mode = o.mode
         try:
             self.P = period_of(scenario)
-            if s["policy"]:
-                pol = load_policy(s["policy"], scenario)
+            if o.policy:
+                pol = load_policy(o.policy, scenario)
                 self.from_cache = False
             else:
-                grid = preset(str(s["preset"]))
-                over = s["grid"]
-                if isinstance(over, str):
-                    over = json.loads(over)
-                if over:
-                    grid = GridSpec.from_dict({**grid.to_dict(), **dict(over)})
-                model = ModelOptions(gamma=float(s["gamma"]), collision_penalty=float(s["collision_penalty"]),
-                                     exit_penalty=float(s["exit_penalty"]))
-                pol, self.from_cache = cached_solve(scenario, grid, model, method=method, tol=float(s["tol"]),
-                                                    progress=_as_bool("progress", s["progress"]),
-                                                    use_cache=_as_bool("cache", s["cache"]))
-        except (GridError, PolicyFileError, json.JSONDecodeError, TypeError) as exc:
+                pol, self.from_cache = cached_solve(scenario, o.grid_spec(), o.model_options(), method=o.method,
+                                                    tol=o.tol, progress=o.progress, use_cache=o.cache)
+        except (GridError, PolicyFileError, TypeError) as exc:
             raise OptionError(f"gpi: {exc}") from exc
         self.load(pol)
-        nv, nw = int(s["lookahead_v"]), int(s["lookahead_w"])
-        if nv < 2 or nw < 2:
-            raise OptionError("gpi: lookahead_v and lookahead_w must be >= 2")
-        self.fine_controls = control_grid(scenario, nv, nw)
+        self.fine_controls = control_grid(scenario, o.lookahead_v, o.lookahead_w)
         self.fine_control_cost = self.cost.stage(np.zeros(3), self.fine_controls)
 
     def load(self, policy: Policy) -> None:

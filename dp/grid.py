@@ -215,10 +215,6 @@ class GridSpec:
         return (self.n_theta, self.n_x, self.n_y)
 
     @property
-    def n_stage_states(self) -> int:
-        return self.n_theta * self.n_x * self.n_y
-
-    @property
     def n_controls(self) -> int:
         return self.n_v * self.n_w
 

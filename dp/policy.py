@@ -44,7 +44,7 @@ from mpc.scenario import Scenario
 
 from .grid import GridSpec
 from .solvers import SolveResult, solve
-from .transitions import GridMDP, ModelOptions, period_of
+from .model import GridMDP, ModelOptions, period_of
 
 FORMAT_VERSION = 1
 KIND = "mpc-track-gpi-policy"

@@ -8,7 +8,7 @@ stage ``t``'s values depend only on stage ``next_stage(t)``'s (a cycle of length
     (T_pi V)_t =     c_t(., pi) + gamma P_t(pi) V_{t+1}          (``model.evaluator(pi).evaluate``)
 
 A plain tabular MDP (:class:`SparseMDP`, like QuantEcon's ``DiscreteDP``) is one stage that
-leads to itself; the tracking MDP (:class:`dp.transitions.GridMDP`) is ``P = 100`` stages in a
+leads to itself; the tracking MDP (:class:`dp.model.GridMDP`) is ``P = 100`` stages in a
 cycle (``t = k mod P``).
 
 Sweeps

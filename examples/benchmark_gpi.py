@@ -4,7 +4,7 @@
     python examples/benchmark_gpi.py --qe-pi         # also QuantEcon's policy iteration (minutes)
     python examples/benchmark_gpi.py --default       # also build + solve the default preset (no QuantEcon)
 
-The course-preset MDP (:class:`dp.transitions.GridMDP`) is solved by our backward Gauss-Seidel
+The course-preset MDP (:class:`dp.model.GridMDP`) is solved by our backward Gauss-Seidel
 VI and GPI, then exported row by row (:meth:`GridMDP.to_sparse`, QuantEcon's state-action
 form, rewards = -costs) and solved by ``quantecon.markov.DiscreteDP`` with modified policy
 iteration and value iteration.  Both sides are asked for the same accuracy of V: ours
@@ -28,7 +28,7 @@ from mpc import Scenario  # noqa: E402
 from dp.grid import preset  # noqa: E402
 from dp.policy import peak_memory_mb  # noqa: E402
 from dp.solvers import solve  # noqa: E402
-from dp.transitions import GridMDP, ModelOptions  # noqa: E402
+from dp.model import GridMDP, ModelOptions  # noqa: E402
 
 
 def main(argv=None) -> int:

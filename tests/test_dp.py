@@ -16,7 +16,7 @@ from dp.cli import add_gpi_parser, main as cli_main
 from dp.grid import Axis, GridError, GridSpec, interpolate, preset
 from dp.policy import PolicyFileError, cache_path, cached_solve, load_policy, save_policy, solve_policy
 from dp.solvers import SparseMDP, optimal_sweep, solve
-from dp.transitions import GridMDP, ModelOptions
+from dp.model import GridMDP, ModelOptions
 
 TINY = GridSpec(n_x=7, n_y=7, n_theta=8, xy_max=1.2, cluster_xy=0.3, cluster_theta=0.2, n_v=3, n_w=3)
 
@@ -140,7 +140,7 @@ def test_noise_kernel_moments():
     assert Axis(8, periodic=True).noise_kernel(0.004, cutoff=1e-2) is None
 
 
-# ----------------------------------------------------------------------------- transitions
+# ----------------------------------------------------------------------------- the model (transitions)
 def test_transition_rows_sum_sign_and_mean(scenario, tiny, tiny_sparse):
     S = tiny_sparse
     assert S.P.shape == (tiny.n_states * tiny.n_controls, tiny.n_states)

@@ -12,7 +12,7 @@ from mpc import Scenario, make_controller, simulate
 
 from dp.grid import preset
 from dp.solvers import solve
-from dp.transitions import GridMDP
+from dp.model import GridMDP
 
 IPOPT_SEED10 = {"final_error": 106.76, "rms_position_error": 0.1825}   # measured: ipopt, default scenario, seed 10
 WHOLE_RUN_OPTIMUM = 593.0                                            # issue 4, 10/10/5, noise-free

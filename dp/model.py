@@ -21,9 +21,9 @@ where ``m`` is the noise-free next error from :func:`mpc.dynamics.error_step` (a
 
 ``C_coll`` (``collision_penalty``, default 100, i.e. ten steps of a 1 m error) charges a grid state
 whose position is within the safety margin of an obstacle or of the (shrunk) workspace box.
-Because the value is interpolated, the penalty reaches about one cell beyond the margin; a
-larger ``C_coll`` widens that halo (1000 kept the default run 0.24 m from the obstacles instead
-of 0.17 m and raised its RMS error from 0.216 to 0.225 m) without being safer.
+Because the value is interpolated, the penalty reaches about one cell beyond the margin.  The
+control-dependent part ``l(0, u) + C_exit (...)`` is :meth:`StageCosts.add_control_cost`, the one
+place it is written for every array layout.
 
 Transitions
 -----------
@@ -33,11 +33,8 @@ The expectation is approximated in two exact-moment steps:
    separable node-to-node kernel of :meth:`dp.grid.Axis.noise_kernel`: each row is
    non-negative, sums to one and has mean ``x_i`` and variance ``sigma^2`` on its axis.
    An axis whose noise moves less than ``noise_cutoff`` of the probability to a neighbour
-   is treated as noise-free (the grid cannot resolve it; the interpolation's own spread is
-   larger).  With the default scenario and grid this drops the heading noise (0.004 rad
-   against a spacing of at least 0.18 rad) and keeps the position noise (0.04 m against
-   0.04-0.21 m).  On the course preset (0.75 m spacing) it drops all noise: there the
-   interpolation's spread, up to h^2/4 = 0.14 m^2, dwarfs sigma^2 = 0.0016 m^2.
+   is treated as noise-free: the grid cannot resolve it, and the interpolation's own spread,
+   up to ``h^2 / 4`` on a cell of width ``h``, is larger than ``sigma^2``.
 2. *Mean between nodes.*  ``E[V(t+1, m + w)] ~= I[W_{t+1}](m)``, multilinear interpolation
    at the mean.  Its weights reproduce linear functions, so the row's mean is exactly ``m``.
 
@@ -127,6 +124,17 @@ class StageCosts:
     control: np.ndarray    # (n_v, n_w)          l(0, u)
     exit_x: np.ndarray     # (P, n_th, n_v, n_x) C_exit * excess of m_x
     exit_y: np.ndarray     # (P, n_th, n_v, n_y)
+
+    def add_control_cost(self, out: np.ndarray, t: int, th, v, w, x, y) -> np.ndarray:
+        """``out += l(0, u) + C_exit (excess_x(m) + excess_y(m))``, the control-dependent part of ``c``.
+
+        ``th, v, w, x, y`` are node and control indices that broadcast to ``out``'s shape: open
+        grids (``np.ix_``-style) for a whole stage in any axis order, or full index arrays for one
+        control per state.  Each term is cast to ``out``'s dtype before it is added.
+        """
+        out += (self.control[v, w] + self.exit_x[t][th, v, x]).astype(out.dtype, copy=False)
+        out += self.exit_y[t][th, v, y].astype(out.dtype, copy=False)
+        return out
 
 
 class GridMDP:
@@ -249,16 +257,8 @@ class GridMDP:
         A = np.matmul(Mx[t].reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
         # y: (n_th, n_v, n_x*n_w, n_y) @ (n_th, n_v, n_y, n_y)
         A = np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT[t]).reshape(nth, nv, nx, nw, ny)
-        A += self._cx[t]
-        ey = self.costs.exit_y[t]
-        if ey.any():
-            A += ey[:, :, None, None, :].astype(self.dtype)
-        return A
-
-    @cached_property
-    def _cx(self) -> np.ndarray:
-        c = self.costs
-        return (c.control[None, None, :, None, :, None] + c.exit_x[:, :, :, :, None, None]).astype(self.dtype)
+        i_th, i_v, i_x, i_w, i_y = np.ix_(*map(np.arange, (nth, nv, nx, nw, ny)))
+        return self.costs.add_control_cost(A, t, i_th, i_v, i_w, i_x, i_y)
 
     def stage_cost_const(self, t: int) -> np.ndarray:
         """The control-independent part of ``c``: ``l(e, 0) + C_coll [not clear]``, ``(n_th, n_x, n_y)``."""
@@ -290,8 +290,7 @@ class GridMDP:
             a, b, d = (c >> 2) & 1, (c >> 1) & 1, c & 1
             idx[..., c] = (np.where(a, th_, tl) * nx + np.where(b, xh, xl)) * ny + np.where(d, yh, yl)
             wts[..., c] = (tf if a else 1 - tf) * (xf if b else 1 - xf) * (yf if d else 1 - yf)
-        c = self.costs
-        cost = (self.stage_cost_const(t) + c.control[iv, iw] + c.exit_x[t][I, iv, X] + c.exit_y[t][I, iv, Y])
+        cost = self.costs.add_control_cost(self.stage_cost_const(t), t, I, iv, iw, X, Y)
         return idx.reshape(-1, 8), wts.reshape(-1, 8), cost.reshape(-1)
 
     def evaluator(self, policy: np.ndarray) -> "PolicyEvaluator":
@@ -339,7 +338,7 @@ class GridMDP:
         data = np.empty((self.P, nth, nx, ny, nv, nw, kth, kx, ky))
         cols = np.empty(data.shape, dtype=np.int32)
         costs = np.empty((self.P, nth, nx, ny, nv, nw))
-        c = self.costs
+        i_th, i_x, i_y, i_v, i_w = np.ix_(*map(np.arange, (nth, nx, ny, nv, nw)))
         for t in range(self.P):   # one stage at a time keeps the temporaries small
             base = self.next_stage(t) * ns
             # dims: th, x, y, v, w, kth, kx, ky
@@ -351,9 +350,8 @@ class GridMDP:
             j_x = jx[t].transpose(0, 2, 1, 3)[:, :, None, :, None, None, :, None]
             j_y = jy[t].transpose(0, 2, 1, 3)[:, None, :, :, None, None, None, :]
             cols[t] = base + (j_th * nx + j_x) * ny + j_y
-            costs[t] = (self.stage_cost_const(t)[..., None, None] + c.control[None, None, None]
-                        + c.exit_x[t].transpose(0, 2, 1)[:, :, None, :, None]
-                        + c.exit_y[t].transpose(0, 2, 1)[:, None, :, :, None])
+            costs[t] = self.stage_cost_const(t)[..., None, None]
+            self.costs.add_control_cost(costs[t], t, i_th, i_v, i_w, i_x, i_y)
         indptr = np.arange(0, L * K + 1, K, dtype=np.int64)
         Pm = sp.csr_matrix((data.reshape(-1), cols.reshape(-1), indptr), shape=(L, self.n_states))
         Pm.eliminate_zeros()
