@@ -29,7 +29,7 @@ from mpc.scenario import ScenarioError, load_scenario
 from .grid import PRESETS, GridError, GridSpec, preset
 from .policy import PolicyFileError, load_policy, policy_fingerprint, save_policy, solve_policy
 from .solvers import METHODS
-from .model import ModelOptions, period_of
+from .model import ModelOptions, check_model
 
 _GRID_OPTS = (("n_x", int, "position-error nodes along x"), ("n_y", int, "position-error nodes along y"),
               ("n_theta", int, "heading-error nodes (periodic, full circle)"),
@@ -107,7 +107,7 @@ def solve_command(args: argparse.Namespace) -> int:
             raise GridError(f"--tol must be > 0, got {args.tol}")
         if args.max_iter < 1 or args.eval_sweeps < 0:
             raise GridError("--max-iter must be >= 1 and --eval-sweeps >= 0")
-        period_of(scenario)
+        check_model(scenario, grid, model)
     except GridError as exc:
         return _error(str(exc))
     progress = sys.stderr.isatty() if args.progress is None else args.progress

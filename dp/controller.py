@@ -34,8 +34,8 @@ from mpc.scenario import Scenario
 
 from ._blas import single_threaded_blas
 from .grid import GridSpec, control_grid, interpolate, preset
-from .model import DEFAULT_COLLISION_PENALTY, DEFAULT_EXIT_PENALTY, ModelOptions, apply_kernels, next_mean, \
-    noise_kernels, period_of
+from .model import DEFAULT_COLLISION_PENALTY, DEFAULT_EXIT_PENALTY, ModelOptions, apply_kernels, check_model, \
+    next_mean, noise_kernels
 from .policy import Policy, cached_solve, load_policy
 from .solvers import METHODS
 
@@ -51,8 +51,7 @@ class GPIOptions(Options):
                        choices=MODES)
     preset: str = option("default", "grid preset when solving (dp.grid.PRESETS)")
     grid: Any = option(None, "GridSpec fields overriding the preset: a dict or its JSON text")
-    gamma: float = option(0.95, "discount of the infinite-horizon problem", minimum=0.0, maximum=1.0,
-                          exclusive=True)
+    gamma: float = option(0.95, "discount in (0, 1]; 1 only on a finite horizon (non-periodic reference)")
     method: str = option("gpi", "solver: vi, pi or gpi", choices=METHODS)
     tol: float = option(1e-2, "guaranteed sup-norm accuracy ||V - V*|| of the solve", minimum=0.0, exclusive=True)
     collision_penalty: float = option(DEFAULT_COLLISION_PENALTY, "cost of a grid state within the safety margin",
@@ -96,13 +95,14 @@ class GPIController(Controller):
         o = self.options
         self.mode = o.mode
         try:
-            self.P = period_of(scenario)
             if o.policy:
                 pol = load_policy(o.policy, scenario)
                 self.from_cache = False
             else:
-                pol, self.from_cache = cached_solve(scenario, o.grid_spec(), o.model_options(), method=o.method,
-                                                    tol=o.tol, progress=o.progress, use_cache=o.cache)
+                grid, model = o.grid_spec(), o.model_options()
+                check_model(scenario, grid, model)
+                pol, self.from_cache = cached_solve(scenario, grid, model, method=o.method, tol=o.tol,
+                                                    progress=o.progress, use_cache=o.cache)
         except (GridError, PolicyFileError, TypeError) as exc:
             raise OptionError(f"gpi: {exc}") from exc
         self.load(pol)
@@ -113,6 +113,7 @@ class GPIController(Controller):
         """Use ``policy`` (checked against this controller's scenario)."""
         policy.check_scenario(self.scenario)
         self.policy = policy
+        self.horizon = policy.horizon
         self.grid = policy.grid
         self.gamma = policy.gamma
         self.axes = (self.grid.theta_axis, self.grid.x_axis, self.grid.y_axis)
@@ -120,23 +121,35 @@ class GPIController(Controller):
         # W_t = B V_t for every stage, once: the look-ahead interpolates it
         kernels = noise_kernels(self.scenario, self.grid, policy.model.noise_cutoff)
         with single_threaded_blas():
-            self.W = np.stack([apply_kernels(kernels, policy.value[t].astype(np.float64)) for t in range(self.P)])
+            self.W = np.stack([apply_kernels(kernels, v.astype(np.float64)) for v in policy.value])
+
+    def stages(self, k: int) -> tuple[int, int]:
+        """``(t, t_next)``: the policy stage of step ``k`` and the value stage after it.  Periodic:
+        ``k mod P``; finite: ``k``, and past the horizon the last stage (the terminal value next)."""
+        S = self.horizon.stages
+        if self.horizon.periodic:
+            return k % S, (k + 1) % S
+        t = min(k, S - 1)
+        return t, t + 1
 
     # ------------------------------------------------------------------ the control law
     def solve(self, k: int, x: np.ndarray) -> Decision:
         e = self.scenario.error(x, k)
-        t = k % self.P
+        t, t_next = self.stages(k)
+        ax_th, ax_x, ax_y = self.axes
+        off_grid = float(ax_x.excess(e[0]) + ax_y.excess(e[1]))
+        extras = {"t": t, "off_grid": off_grid > 0.0, "off_grid_m": off_grid}
+        if not self.horizon.periodic and k >= self.horizon.stages:
+            extras["past_horizon"] = True
         if self.mode == "lookup":
             node = tuple(int(np.argmin(np.abs(wrap_angle(ax.nodes - v) if ax.periodic else ax.nodes - v)))
                          for ax, v in zip(self.axes, (e[2], e[0], e[1])))
             a = int(self.policy.policy[(t,) + node])
-            return Decision(u=self.controls[a].copy(), status="lookup", extras={"t": t, "node": node})
+            return Decision(u=self.controls[a].copy(), status="lookup", extras={**extras, "node": node})
         U = self.fine_controls
         m = next_mean(self.scenario, k, e, U)
-        ax_th, ax_x, ax_y = self.axes
         exit_cost = self.policy.model.exit_penalty * (ax_x.excess(m[:, 0]) + ax_y.excess(m[:, 1]))
-        future = interpolate(self.W[(t + 1) % self.P], self.axes, m[:, [2, 0, 1]])
+        future = interpolate(self.W[t_next], self.axes, m[:, [2, 0, 1]])
         q = self.fine_control_cost + exit_cost + self.gamma * future
         i = int(np.argmin(q))
-        return Decision(u=U[i].copy(), status="lookahead", extras={"t": t, "q": float(q[i])})
-
+        return Decision(u=U[i].copy(), status="lookahead", extras={**extras, "q": float(q[i])})

@@ -49,16 +49,21 @@ from mpc.errors import GridError
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
 
+#: the most nodes or controls along one axis (a larger grid would not fit in memory anyway)
+MAX_NODES = 201
+
 
 # ----------------------------------------------------------------------------- one axis
 @dataclass(frozen=True)
 class Axis:
     """Nodes on ``[-half_width, half_width]`` (or the periodic circle ``[-pi, pi)``)."""
 
-    n: int
+    n: int                  # nodes in all, the outer ones included
     half_width: float = math.pi
     cluster: float = 0.0
     periodic: bool = False
+    n_far: int = 0          # of the n, how many lie beyond half_width on each side
+    far_width: float = 0.0  # where the outer nodes end (> half_width when n_far > 0)
 
     def __post_init__(self):
         if not isinstance(self.n, (int, np.integer)) or self.n < 2:
@@ -67,13 +72,21 @@ class Axis:
             raise GridError(f"cluster must be in [0, 1), got {self.cluster!r}")
         if not self.periodic and not (self.half_width > 0 and math.isfinite(self.half_width)):
             raise GridError(f"half_width must be > 0, got {self.half_width!r}")
+        if self.n_far and (self.periodic or self.n - 2 * self.n_far < 2 or not self.far_width > self.half_width):
+            raise GridError(f"outer nodes need an open axis with >= 2 inner nodes and far_width > half_width, "
+                            f"got n={self.n}, n_far={self.n_far}, far_width={self.far_width!r}")
 
     @cached_property
     def nodes(self) -> np.ndarray:
         if self.periodic:
             s = -1.0 + 2.0 * np.arange(self.n) / self.n
             return math.pi * self._warp(s)
-        return self.half_width * self._warp(np.linspace(-1.0, 1.0, self.n))
+        inner = self.half_width * self._warp(np.linspace(-1.0, 1.0, self.n - 2 * self.n_far))
+        if not self.n_far:
+            return inner
+        outer = self.half_width + geometric_offsets(inner[-1] - inner[-2], self.n_far,
+                                                    self.far_width - self.half_width)
+        return np.concatenate([-outer[::-1], inner, outer])
 
     def _warp(self, s: np.ndarray) -> np.ndarray:
         c = self.cluster
@@ -168,6 +181,25 @@ class Axis:
         return np.linalg.matrix_power(B1, m)
 
 
+def geometric_offsets(h: float, n: int, length: float) -> np.ndarray:
+    """``n`` offsets ``h r, h (r + r^2), ...`` whose last is ``length``: cells growing by the factor ``r``
+    from the width ``h`` of the cell before them (``r`` found by bisection; it may be below 1)."""
+    powers = np.arange(1, n + 1)
+
+    def end(r: float) -> float:
+        return float(h * np.sum(r ** powers))
+
+    lo, hi = 1e-6, 2.0
+    while end(hi) < length:
+        hi *= 2.0
+    for _ in range(200):  # bisection on an increasing function: 200 halvings reach float precision
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if end(mid) < length else (lo, mid)
+    offsets = h * np.cumsum(hi ** powers)
+    offsets[-1] = length
+    return offsets
+
+
 # ----------------------------------------------------------------------------- the grid specification
 @dataclass(frozen=True)
 class GridSpec:
@@ -181,16 +213,32 @@ class GridSpec:
     cluster_theta: float = 0.0
     n_v: int = 11
     n_w: int = 11
+    n_far: int = 0               # more position nodes on each side, beyond xy_max out to far_xy
+    far_xy: float = 0.0          # outer half width (m) of the position axes; 0 without outer nodes
 
     def __post_init__(self):
         for name in ("n_x", "n_y", "n_theta", "n_v", "n_w"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
                 raise GridError(f"{name} must be an integer >= 2, got {v!r}")
+            if v > MAX_NODES:
+                raise GridError(f"{name} must be at most {MAX_NODES}, got {v!r}")
             object.__setattr__(self, name, int(v))
-        if not (isinstance(self.xy_max, (int, float)) and math.isfinite(self.xy_max) and self.xy_max > 0):
-            raise GridError(f"xy_max must be a positive number of metres, got {self.xy_max!r}")
-        object.__setattr__(self, "xy_max", float(self.xy_max))
+        for name in ("xy_max", "far_xy"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise GridError(f"{name} must be a number of metres >= 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if not self.xy_max > 0:
+            raise GridError(f"xy_max must be > 0 metres, got {self.xy_max!r}")
+        n_far = self.n_far
+        if isinstance(n_far, bool) or not isinstance(n_far, (int, np.integer)) or not 0 <= n_far <= MAX_NODES:
+            raise GridError(f"n_far must be an integer in [0, {MAX_NODES}], got {n_far!r}")
+        object.__setattr__(self, "n_far", int(n_far))
+        if self.n_far and not self.far_xy > self.xy_max:
+            raise GridError(f"far_xy must exceed xy_max ({self.xy_max:g} m) when n_far > 0, got {self.far_xy:g}")
+        if self.far_xy and not self.n_far:
+            raise GridError(f"far_xy = {self.far_xy:g} m needs n_far >= 1 outer nodes per side")
         for name in ("cluster_xy", "cluster_theta"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
@@ -200,11 +248,11 @@ class GridSpec:
     # -- axes --------------------------------------------------------------------
     @cached_property
     def x_axis(self) -> Axis:
-        return Axis(self.n_x, self.xy_max, self.cluster_xy)
+        return Axis(self.n_x + 2 * self.n_far, self.xy_max, self.cluster_xy, n_far=self.n_far, far_width=self.far_xy)
 
     @cached_property
     def y_axis(self) -> Axis:
-        return Axis(self.n_y, self.xy_max, self.cluster_xy)
+        return Axis(self.n_y + 2 * self.n_far, self.xy_max, self.cluster_xy, n_far=self.n_far, far_width=self.far_xy)
 
     @cached_property
     def theta_axis(self) -> Axis:
@@ -212,7 +260,7 @@ class GridSpec:
 
     @property
     def stage_shape(self) -> tuple[int, int, int]:
-        return (self.n_theta, self.n_x, self.n_y)
+        return (self.n_theta, self.n_x + 2 * self.n_far, self.n_y + 2 * self.n_far)
 
     @property
     def n_controls(self) -> int:

@@ -1,23 +1,34 @@
-r"""The tracking problem as a discounted MDP on the grid of :mod:`dp.grid`, with structured transitions.
+"""The tracking problem as an MDP on the grid of :mod:`dp.grid`, with structured transitions.
 
 States and stages
 -----------------
-A state is ``(t, e)`` with ``t = k mod P`` (``P`` = the reference's period) and the error
-``e = (e_x, e_y, e_theta)`` on the grid of stage ``t``.  Stage ``t`` leads to stage
-``t + 1 mod P``, so the chain over stages is a cycle.
+A state is ``(t, e)``: a stage ``t`` and the error ``e = (e_x, e_y, e_theta)`` on the grid of
+:mod:`dp.grid`.  How stages chain is the :class:`Horizon` (:func:`horizon_of` picks it):
+
+- *periodic* (the reference repeats every ``P = period_steps`` steps and the run lasts at least
+  one period): ``t = k mod P`` and stage ``t`` leads to ``t + 1 mod P``, a cycle of ``P`` stages;
+  the discounted infinite-horizon problem (``gamma < 1``).
+- *finite* (``period_steps = 0``, or a run of ``N < P`` steps): ``t = k``, stages ``0..N`` with
+  ``N`` the run's length, decisions at ``0..N-1`` and the terminal cost at ``N``.
 
 Bellman equation
 ----------------
-With controls ``u`` on the control grid and discount ``gamma < 1``,
+With controls ``u`` on the control grid and discount ``gamma``,
 
     V(t, e) = min_u  c(t, e, u) + gamma * E[ V(t+1, m(t, e, u) + w) ],     w ~ N(0, diag(sigma^2))
+    V(N, e) = l_T(e) + C_coll * [clearance(p~ + r_N) < safety_margin]      (finite horizon only)
 
 where ``m`` is the noise-free next error from :func:`mpc.dynamics.error_step` (angle wrapped with
-:func:`mpc.geometry.wrap_angle`) and the stage cost is
+:func:`mpc.geometry.wrap_angle`), ``l_T`` is :meth:`mpc.cost.TrackingCost.terminal` and the stage
+cost is
 
     c(t, e, u) = l(e, u)                                   (mpc.cost.TrackingCost.stage)
                + C_coll * [clearance(p~ + r_t) < safety_margin]   (Scenario.clearance)
                + C_exit * (excess_x(m) + excess_y(m))          (mean leaves the grid, metres)
+
+The periodic problem is a fixed point (solved by the iterations of :mod:`dp.solvers`); the
+finite one is solved exactly by one backward sweep ``t = N-1, ..., 0`` (backward induction),
+and ``gamma = 1`` is allowed there.
 
 ``C_coll`` (``collision_penalty``, default 100, i.e. ten steps of a 1 m error) charges a grid state
 whose position is within the safety margin of an obstacle or of the (shrunk) workspace box.
@@ -66,6 +77,7 @@ import math
 import time
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -81,21 +93,22 @@ from .solvers import SparseMDP
 DEFAULT_COLLISION_PENALTY = 100.0
 DEFAULT_EXIT_PENALTY = 100.0     # per metre the mean lies outside the position grid
 DEFAULT_NOISE_CUTOFF = 1e-2
+MAX_MODEL_BYTES = 8 * 2**30      # refuse grids whose arrays would need more memory than this
 
 
 @dataclass(frozen=True)
 class ModelOptions:
-    """Everything besides the scenario and grid that changes the MDP."""
+    """Everything besides the scenario, grid and horizon that changes the MDP."""
 
-    gamma: float = 0.95
-    collision_penalty: float = DEFAULT_COLLISION_PENALTY
-    exit_penalty: float = DEFAULT_EXIT_PENALTY
-    noise_cutoff: float = DEFAULT_NOISE_CUTOFF
+    gamma: float = 0.95                                  # discount; 1 only on a finite horizon
+    collision_penalty: float = DEFAULT_COLLISION_PENALTY  # C_coll, per stage within the safety margin
+    exit_penalty: float = DEFAULT_EXIT_PENALTY            # C_exit, per metre the mean leaves the grid
+    noise_cutoff: float = DEFAULT_NOISE_CUTOFF            # below this neighbour probability an axis is noise-free
 
     def __post_init__(self):
         g = float(self.gamma)
-        if not 0.0 < g < 1.0:
-            raise GridError(f"gamma must be in (0, 1) for the infinite-horizon problem, got {self.gamma!r}")
+        if not 0.0 < g <= 1.0:
+            raise GridError(f"gamma must be in (0, 1], got {self.gamma!r}")
         object.__setattr__(self, "gamma", g)
         for name in ("collision_penalty", "exit_penalty", "noise_cutoff"):
             v = float(getattr(self, name))
@@ -108,22 +121,67 @@ class ModelOptions:
                 "exit_penalty": self.exit_penalty, "noise_cutoff": self.noise_cutoff}
 
 
-def period_of(scenario: Scenario) -> int:
+@dataclass(frozen=True)
+class Horizon:
+    """How the stages chain: a cycle of ``stages`` (periodic), or ``stages`` decisions and a terminal stage."""
+
+    stages: int        # P (periodic) or N (finite)
+    periodic: bool
+
+    def __post_init__(self):
+        if isinstance(self.stages, bool) or not isinstance(self.stages, (int, np.integer)) or self.stages < 1:
+            raise GridError(f"a horizon needs at least one stage, got {self.stages!r}")
+        object.__setattr__(self, "stages", int(self.stages))
+        object.__setattr__(self, "periodic", bool(self.periodic))
+
+    @property
+    def n_values(self) -> int:
+        """Rows of a value array: ``P``, or ``N + 1`` with the terminal stage."""
+        return self.stages if self.periodic else self.stages + 1
+
+    def describe(self) -> str:
+        return (f"the periodic problem (period {self.stages} steps)" if self.periodic
+                else f"a finite horizon of {self.stages} steps")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"stages": self.stages, "periodic": self.periodic}
+
+
+def horizon_of(scenario: Scenario) -> Horizon:
+    """Periodic if the reference repeats and the run lasts at least one period, else the run's finite horizon."""
     P = int(getattr(scenario.reference, "period_steps", 0) or 0)
-    if P <= 0:
-        raise GridError("GPI needs a periodic reference (reference.period_steps > 0): its time axis is k mod period")
-    return P
+    if P > 0 and scenario.steps >= P:
+        return Horizon(P, periodic=True)
+    return Horizon(scenario.steps, periodic=False)
+
+
+def check_model(scenario: Scenario, grid: GridSpec, options: ModelOptions, horizon: Horizon | None = None) -> Horizon:
+    """Raise :class:`GridError` if this scenario, grid and options cannot make an MDP; return its horizon."""
+    horizon = horizon or horizon_of(scenario)
+    if horizon.periodic and not options.gamma < 1.0:
+        raise GridError(f"gamma must be < 1 for the periodic (infinite-horizon) problem, got {options.gamma:g}")
+    nth, nx, ny = grid.stage_shape
+    # the largest arrays: one stage's Q values (float32 and its float64 temporaries) and the
+    # periodic problem's interpolation operators
+    stage_bytes = 12 * nth * nx * ny * grid.n_controls
+    ops_bytes = 4 * horizon.stages * nth * grid.n_v * (nx * nx + ny * ny) if horizon.periodic else 0
+    if stage_bytes + ops_bytes > MAX_MODEL_BYTES:
+        raise GridError(f"the grid is too large: {nth} x {nx} x {ny} states x {grid.n_controls} controls x "
+                        f"{horizon.stages} stages needs about {(stage_bytes + ops_bytes) / 2**30:.1f} GiB; "
+                        f"lower n_x, n_y, n_theta, n_far, n_v or n_w")
+    return horizon
 
 
 @dataclass
 class StageCosts:
-    """The parts of ``c(t, e, u)``; their sum broadcasts to ``(P, n_th, n_v, n_x, n_w, n_y)``."""
+    """The parts of ``c(t, e, u)`` (and of ``V(N, .)``); they broadcast to ``(t, n_th, n_v, n_x, n_w, n_y)``."""
 
-    state: np.ndarray      # (n_th, n_x, n_y)    l(e, 0)
-    collision: np.ndarray  # (P, n_x, n_y)       C_coll where the position is not clear
-    control: np.ndarray    # (n_v, n_w)          l(0, u)
-    exit_x: np.ndarray     # (P, n_th, n_v, n_x) C_exit * excess of m_x
-    exit_y: np.ndarray     # (P, n_th, n_v, n_y)
+    state: np.ndarray      # (n_th, n_x, n_y)          l(e, 0)
+    collision: np.ndarray  # (n_values, n_x, n_y)      C_coll where the position is not clear
+    control: np.ndarray    # (n_v, n_w)                l(0, u)
+    exit_x: np.ndarray     # (stages, n_th, n_v, n_x)  C_exit * excess of m_x
+    exit_y: np.ndarray     # (stages, n_th, n_v, n_y)
+    terminal: np.ndarray   # (n_th, n_x, n_y)          l_T(e)
 
     def add_control_cost(self, out: np.ndarray, t: int, th, v, w, x, y) -> np.ndarray:
         """``out += l(0, u) + C_exit (excess_x(m) + excess_y(m))``, the control-dependent part of ``c``.
@@ -138,25 +196,26 @@ class StageCosts:
 
 
 class GridMDP:
-    """The discretised tracking MDP of one scenario, grid and set of :class:`ModelOptions`.
+    """The discretised tracking MDP of one scenario, grid, :class:`ModelOptions` and :class:`Horizon`.
 
-    Solver interface (see :mod:`dp.solvers`): ``n_stages``, ``stage_shape``, ``gamma``,
-    ``next_stage(t)``, ``backup(t, V_next)``, ``evaluator(policy)``.
-    Value arrays are ``(P, n_theta, n_x, n_y)``; a policy holds control indices (``w`` fastest).
+    Solver interface (see :mod:`dp.solvers`): ``n_stages``, ``cyclic``, ``stage_shape``, ``gamma``,
+    ``next_stage(t)``, ``backup(t, V_next)``, ``evaluator(policy)``, ``initial_value()``.
+    Value arrays are ``(n_values, n_theta, n_x, n_y)`` (``n_values`` = ``P``, or ``N + 1`` with the
+    terminal stage); a policy is ``(n_stages, n_theta, n_x, n_y)`` control indices (``w`` fastest).
     """
 
-    cyclic = True
-
     def __init__(self, scenario: Scenario, grid: GridSpec, options: ModelOptions | None = None,
-                 dtype=np.float32):
+                 dtype=np.float32, horizon: Horizon | None = None):
         t0 = time.perf_counter()
         self.scenario = scenario
         self.grid = grid
         self.options = options or ModelOptions()
+        self.horizon = check_model(scenario, grid, self.options, horizon)
+        self.cyclic = self.horizon.periodic
         self.gamma = self.options.gamma
         self.dtype = np.dtype(dtype)
-        self.P = period_of(scenario)
-        self.n_stages = self.P
+        S = self.n_stages = self.horizon.stages
+        self.n_values = self.horizon.n_values
         self.cost = TrackingCost.from_weights(scenario.cost)
         ax_th, ax_x, ax_y = grid.theta_axis, grid.x_axis, grid.y_axis
         self.axes = (ax_th, ax_x, ax_y)
@@ -166,26 +225,25 @@ class GridMDP:
         self.n_controls = nv * nw
         th, xs, ys = ax_th.nodes, ax_x.nodes, ax_y.nodes
         dt = scenario.dt
-        P = self.P
-        # references r_0..r_P (r_P = r_0 for a periodic reference)
-        refs = scenario.reference_at(np.arange(P + 1))
+        # references r_0..r_S (periodic: r_P = r_0)
+        refs = scenario.reference_at(np.arange(S + 1))
         self.refs = refs
 
         # -- mean next error, via the shared error dynamics (batched over (t, theta, v, w)) ----
         E = np.zeros((1, th.size, 1, 1, 3))
         E[..., 2] = th[None, :, None, None]
         U = self.controls.reshape(1, 1, nv, nw, 2)
-        r0 = refs[:P].reshape(P, 1, 1, 1, 3)
-        r1 = refs[1:].reshape(P, 1, 1, 1, 3)
-        m = error_step(E, U, r0, r1, dt)                       # (P, n_th, n_v, n_w, 3), e_xy = 0
-        dxy = m[:, :, :, 0, :2]                                # (P, n_th, n_v, 2): independent of w
-        mth = wrap_angle(m[:, :, 0, :, 2])                     # (P, n_th, n_w):  independent of v
+        r0 = refs[:S].reshape(S, 1, 1, 1, 3)
+        r1 = refs[1:].reshape(S, 1, 1, 1, 3)
+        m = error_step(E, U, r0, r1, dt)                       # (S, n_th, n_v, n_w, 3), e_xy = 0
+        dxy = m[:, :, :, 0, :2]                                # (S, n_th, n_v, 2): independent of w
+        mth = wrap_angle(m[:, :, 0, :, 2])                     # (S, n_th, n_w):  independent of v
         if not (np.allclose(m[..., :2], dxy[:, :, :, None, :]) and
                 np.allclose(wrap_angle(m[..., 2] - mth[:, :, None, :]), 0.0)):
             raise GridError("the error dynamics do not have the assumed structure (displacement in "
                             "(t, e_theta, v), heading in (t, e_theta, w))")
-        self.th_lo, self.th_hi, self.th_f = ax_th.locate(mth)  # (P, n_th, n_w)
-        mx = xs[None, None, None, :] + dxy[..., 0, None]        # (P, n_th, n_v, n_x)
+        self.th_lo, self.th_hi, self.th_f = ax_th.locate(mth)  # (S, n_th, n_w)
+        mx = xs[None, None, None, :] + dxy[..., 0, None]        # (S, n_th, n_v, n_x)
         my = ys[None, None, None, :] + dxy[..., 1, None]
         self.x_lo, self.x_hi, self.x_f = ax_x.locate(mx)
         self.y_lo, self.y_hi, self.y_f = ax_y.locate(my)
@@ -197,12 +255,13 @@ class GridMDP:
         Eg[..., 2] = th[:, None, None]
         state = self.cost.stage(Eg, np.zeros(2))
         pos = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)          # (n_x, n_y, 2)
-        clear = scenario.clearance(pos[None] + refs[:P, None, None, :2])      # (P, n_x, n_y)
+        clear = scenario.clearance(pos[None] + refs[:self.n_values, None, None, :2])   # (n_values, n_x, n_y)
         collision = np.where(clear < scenario.safety_margin, self.options.collision_penalty, 0.0)
         control = self.cost.stage(np.zeros(3), self.controls).reshape(nv, nw)
         ce = self.options.exit_penalty
         self.costs = StageCosts(state=state, collision=collision, control=control,
-                                exit_x=ce * ax_x.excess(mx), exit_y=ce * ax_y.excess(my))
+                                exit_x=ce * ax_x.excess(mx), exit_y=ce * ax_y.excess(my),
+                                terminal=self.cost.terminal(Eg))
 
         # -- noise kernels on the nodes -----------------------------------------------------------
         self.kernels = noise_kernels(scenario, grid, self.options.noise_cutoff)
@@ -211,14 +270,24 @@ class GridMDP:
     # ------------------------------------------------------------------ sizes
     @property
     def n_states(self) -> int:
-        return self.P * int(np.prod(self.stage_shape))
+        """Grid states of every value stage (the terminal one included)."""
+        return self.n_values * int(np.prod(self.stage_shape))
 
     def next_stage(self, t: int) -> int:
-        return (t + 1) % self.P
+        return (t + 1) % self.n_stages if self.cyclic else t + 1
+
+    def terminal_value(self) -> np.ndarray:
+        """``V(N, .) = l_T + C_coll [not clear]`` of a finite horizon, ``(n_th, n_x, n_y)``."""
+        return (self.costs.terminal + self.costs.collision[self.n_stages][None]).astype(self.dtype)
 
     def initial_value(self) -> np.ndarray:
-        """A starting guess: every stage's cheapest immediate cost, as if repeated forever."""
+        """Periodic: every stage's cheapest immediate cost, as if repeated forever (a starting guess).
+        Finite: zeros, with the terminal value at stage ``N`` (one backward sweep makes it exact)."""
         c = self.costs
+        if not self.cyclic:
+            V = np.zeros((self.n_values,) + self.stage_shape, dtype=self.dtype)
+            V[-1] = self.terminal_value()
+            return V
         v0 = (c.state[None] + c.collision[:, None] + c.control.min()) / (1.0 - self.gamma)
         return v0.astype(self.dtype)
 
@@ -227,21 +296,36 @@ class GridMDP:
         """``W = B V`` for one stage ``(n_th, n_x, n_y)`` (the noise on the nodes)."""
         return apply_kernels(self.kernels, V_next)
 
+    def interpolation(self, stages) -> tuple[np.ndarray, np.ndarray]:
+        """Dense 1-D interpolation matrices of ``stages`` (a slice or index array): ``gamma M_x``
+        ``(., n_th, n_v, x_out, x_in)`` and ``M_y'`` ``(., n_th, n_v, y_in, y_out)``."""
+        nth, nx, ny = self.stage_shape
+        nv, g = self.grid.n_v, self.gamma
+        x_lo, x_hi, x_f = self.x_lo[stages], self.x_hi[stages], self.x_f[stages]
+        y_lo, y_hi, y_f = self.y_lo[stages], self.y_hi[stages], self.y_f[stages]
+        S = x_lo.shape[0]
+        Mx = np.zeros((S, nth, nv, nx, nx), dtype=self.dtype)
+        t, i, v, o = np.ogrid[:S, :nth, :nv, :nx]
+        Mx[t, i, v, o, x_lo] = g * (1.0 - x_f)
+        Mx[t, i, v, o, x_hi] += g * x_f
+        MyT = np.zeros((S, nth, nv, ny, ny), dtype=self.dtype)
+        t, i, v, o = np.ogrid[:S, :nth, :nv, :ny]
+        MyT[t, i, v, y_lo, o] = 1.0 - y_f
+        MyT[t, i, v, y_hi, o] += y_f
+        return Mx, MyT
+
     @cached_property
     def _interp(self) -> tuple[np.ndarray, np.ndarray]:
-        """Dense 1-D interpolation matrices of every stage, ``gamma M_x`` ``(P, n_th, n_v, x_out, x_in)``
-        and ``M_y'`` ``(P, n_th, n_v, y_in, y_out)`` (built once; ~100 MB in float32 on the default grid)."""
-        nth, nx, ny = self.stage_shape
-        P, nv, g = self.P, self.grid.n_v, self.gamma
-        Mx = np.zeros((P, nth, nv, nx, nx), dtype=self.dtype)
-        t, i, v, o = np.ogrid[:P, :nth, :nv, :nx]
-        Mx[t, i, v, o, self.x_lo] = g * (1.0 - self.x_f)
-        Mx[t, i, v, o, self.x_hi] += g * self.x_f
-        MyT = np.zeros((P, nth, nv, ny, ny), dtype=self.dtype)
-        t, i, v, o = np.ogrid[:P, :nth, :nv, :ny]
-        MyT[t, i, v, self.y_lo, o] = 1.0 - self.y_f
-        MyT[t, i, v, self.y_hi, o] += self.y_f
-        return Mx, MyT
+        """:meth:`interpolation` of every stage, built once (the periodic problem sweeps many times;
+        ~100 MB in float32 on the default grid)."""
+        return self.interpolation(slice(None))
+
+    def _stage_interp(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.cyclic:
+            Mx, MyT = self._interp
+            return Mx[t], MyT[t]
+        Mx, MyT = self.interpolation(slice(t, t + 1))   # a finite horizon uses each stage once
+        return Mx[0], MyT[0]
 
     def q_values(self, t: int, V_next: np.ndarray) -> np.ndarray:
         """``Q[i_th, v, x, w, y]`` of stage ``t`` given the next stage's values ``(n_th, n_x, n_y)``,
@@ -252,11 +336,11 @@ class GridMDP:
         f = self.th_f[t].astype(self.dtype)[..., None, None]                  # (n_th, n_w, 1, 1)
         Wth = W[self.th_lo[t]]
         Wth += f * (W[self.th_hi[t]] - Wth)                                  # (n_th, n_w, n_x, n_y)
-        Mx, MyT = self._interp
+        Mx, MyT = self._stage_interp(t)
         # x: (n_th, n_v*n_x, n_x) @ (n_th, n_x, n_w*n_y)  ->  (n_th, n_v, n_x, n_w, n_y)
-        A = np.matmul(Mx[t].reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
+        A = np.matmul(Mx.reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
         # y: (n_th, n_v, n_x*n_w, n_y) @ (n_th, n_v, n_y, n_y)
-        A = np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT[t]).reshape(nth, nv, nx, nw, ny)
+        A = np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT).reshape(nth, nv, nx, nw, ny)
         i_th, i_v, i_x, i_w, i_y = np.ix_(*map(np.arange, (nth, nv, nx, nw, ny)))
         return self.costs.add_control_cost(A, t, i_th, i_v, i_w, i_x, i_y)
 
@@ -308,17 +392,21 @@ class GridMDP:
             np.put_along_axis(R, hi[..., None], np.take_along_axis(R, hi[..., None], axis=-1) + f[..., None], axis=-1)
             return R if B is None else R @ B
 
-        return (rows(ax_th, self.th_lo, self.th_hi, self.th_f, Bth),   # (P, th, w, th')
-                rows(ax_x, self.x_lo, self.x_hi, self.x_f, Bx),        # (P, th, v, x, x')
-                rows(ax_y, self.y_lo, self.y_hi, self.y_f, By))        # (P, th, v, y, y')
+        return (rows(ax_th, self.th_lo, self.th_hi, self.th_f, Bth),   # (S, th, w, th')
+                rows(ax_x, self.x_lo, self.x_hi, self.x_f, Bx),        # (S, th, v, x, x')
+                rows(ax_y, self.y_lo, self.y_hi, self.y_f, By))        # (S, th, v, y, y')
 
     def to_sparse(self, max_nnz: float = 5e8) -> "SparseMDP":
         """The same MDP as explicit state-action rows (QuantEcon's ``s_indices``/``a_indices`` form).
 
         Rows are ordered state-major (state = ``((t n_th + i_th) n_x + i_x) n_y + i_y``), control
-        fastest; ``P`` is CSR ``(n_states * n_controls, n_states)``.
+        fastest; ``P`` is CSR ``(n_states * n_controls, n_states)``.  A finite horizon's terminal
+        stage ``N`` becomes absorbing states that cost ``(1 - gamma) V(N, .)`` a step under every
+        control, so the one-stage tabular MDP's fixed point is the finite-horizon value (``gamma < 1``).
         """
-
+        if not self.cyclic and not self.gamma < 1.0:
+            raise GridError("to_sparse: a finite horizon is exported with an absorbing terminal stage, "
+                            "which needs gamma < 1")
         Rth, Rx, Ry = self._axis_rows()
 
         def compact(R):
@@ -335,11 +423,12 @@ class GridMDP:
         L = self.n_states * self.n_controls
         if L * K > max_nnz:
             raise GridError(f"to_sparse: {L:,} rows x {K} entries is too large to materialise; use a smaller grid")
-        data = np.empty((self.P, nth, nx, ny, nv, nw, kth, kx, ky))
-        cols = np.empty(data.shape, dtype=np.int32)
-        costs = np.empty((self.P, nth, nx, ny, nv, nw))
+        S = self.n_stages
+        data = np.zeros((self.n_values, nth, nx, ny, nv, nw, kth, kx, ky))
+        cols = np.zeros(data.shape, dtype=np.int32)
+        costs = np.empty((self.n_values, nth, nx, ny, nv, nw))
         i_th, i_x, i_y, i_v, i_w = np.ix_(*map(np.arange, (nth, nx, ny, nv, nw)))
-        for t in range(self.P):   # one stage at a time keeps the temporaries small
+        for t in range(S):   # one stage at a time keeps the temporaries small
             base = self.next_stage(t) * ns
             # dims: th, x, y, v, w, kth, kx, ky
             a_th = pth[t][:, None, None, None, :, :, None, None]         # (th,1,1,1,w,kth,1,1)
@@ -352,6 +441,10 @@ class GridMDP:
             cols[t] = base + (j_th * nx + j_x) * ny + j_y
             costs[t] = self.stage_cost_const(t)[..., None, None]
             self.costs.add_control_cost(costs[t], t, i_th, i_v, i_w, i_x, i_y)
+        if not self.cyclic:   # the terminal stage: each state stays put
+            data[S, ..., 0, 0, 0] = 1.0
+            cols[S] = (S * ns + np.arange(ns)).reshape(nth, nx, ny, 1, 1, 1, 1, 1)
+            costs[S] = (1.0 - self.gamma) * self.terminal_value().astype(float)[..., None, None]
         indptr = np.arange(0, L * K + 1, K, dtype=np.int64)
         Pm = sp.csr_matrix((data.reshape(-1), cols.reshape(-1), indptr), shape=(L, self.n_states))
         Pm.eliminate_zeros()
@@ -393,7 +486,7 @@ class PolicyEvaluator:
 
     def __init__(self, mdp: GridMDP, policy: np.ndarray):
         self.mdp = mdp
-        rows = [mdp.policy_rows(t, policy[t]) for t in range(mdp.P)]
+        rows = [mdp.policy_rows(t, policy[t]) for t in range(mdp.n_stages)]
         self.idx = np.stack([r[0] for r in rows])
         self.wts = np.stack([r[1] for r in rows]).astype(mdp.dtype) * mdp.gamma
         self.cost = np.stack([r[2] for r in rows]).astype(mdp.dtype)

@@ -1,20 +1,22 @@
 """Solved policies: build-and-solve, save/load as ``.npz`` (no pickle), and a cache of solves.
 
-File format (``FORMAT_VERSION`` 1), every entry a plain numpy array (strings as 0-d unicode):
+File format (``FORMAT_VERSION`` 2), every entry a plain numpy array (strings as 0-d unicode):
 
     kind              "mpc-track-gpi-policy"
-    format_version    1
-    fingerprint       policy_fingerprint() of the scenario it was solved for
+    format_version    2
+    fingerprint       policy_fingerprint() of the scenario (and horizon) it was solved for
     scenario          the scenario as JSON (for information; the fingerprint decides)
+    horizon           Horizon as JSON: {"stages": P or N, "periodic": true | false}
     grid              GridSpec as JSON
     model             ModelOptions as JSON (gamma, penalties, noise cutoff)
     solve             the solve's summary as JSON (method, iterations, residuals, ...)
-    value             float32 (P, n_theta, n_x, n_y)
-    policy            uint16  (P, n_theta, n_x, n_y), control index (w fastest)
+    value             float32 (P, n_theta, n_x, n_y), or (N + 1, ...) on a finite horizon
+    policy            uint16  (P, n_theta, n_x, n_y), or (N, ...); control index (w fastest)
 
-:func:`load_policy` reads it with ``allow_pickle=False`` and raises :class:`PolicyFileError`
-(a ``ValueError``) for a missing, truncated or foreign file, another format version, arrays
-that do not match the grid, or, when a scenario is given, another scenario's fingerprint.
+Version 1 (periodic only, no ``horizon``) is refused with a message to solve again.
+:func:`load_policy` reads a file with ``allow_pickle=False`` and raises :class:`PolicyFileError`
+for a missing, truncated or foreign file, another format version, arrays that do not match the
+grid and horizon, or, when a scenario is given, another horizon or another scenario's fingerprint.
 
 Cache
 -----
@@ -44,21 +46,25 @@ from mpc.scenario import Scenario
 
 from .grid import GridSpec
 from .solvers import SolveResult, solve
-from .model import GridMDP, ModelOptions, period_of
+from .model import GridMDP, Horizon, ModelOptions, horizon_of
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 KIND = "mpc-track-gpi-policy"
-_KEYS = ("kind", "format_version", "fingerprint", "scenario", "grid", "model", "solve", "value", "policy")
+_KEYS = ("kind", "format_version", "fingerprint", "scenario", "horizon", "grid", "model", "solve", "value",
+         "policy")
 
 
-#: scenario keys an infinite-horizon grid policy does not depend on (the run's length, start and
-#: name, and the MPC's horizon and discount: GPI has its own gamma in ModelOptions)
+#: scenario keys a grid policy does not depend on (the run's start and name, and the MPC's
+#: horizon and discount: GPI has its own gamma in ModelOptions); the run's length matters only
+#: through the horizon, which the fingerprint adds
 POLICY_INDEPENDENT_KEYS = ("name", "steps", "start", "cost.horizon", "cost.gamma")
 
 
-def policy_fingerprint(scenario: Scenario) -> str:
-    """The fingerprint a policy file is checked against."""
-    return scenario.fingerprint(exclude=POLICY_INDEPENDENT_KEYS)
+def policy_fingerprint(scenario: Scenario, horizon: Horizon | None = None) -> str:
+    """The fingerprint a policy file is checked against: the scenario's problem and the horizon."""
+    horizon = horizon or horizon_of(scenario)
+    key = scenario.fingerprint(exclude=POLICY_INDEPENDENT_KEYS) + json.dumps(horizon.to_dict(), sort_keys=True)
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
 @dataclass
@@ -68,8 +74,9 @@ class Policy:
     fingerprint: str
     grid: GridSpec
     model: ModelOptions
-    value: np.ndarray                 # (P, n_theta, n_x, n_y)
-    policy: np.ndarray                # (P, n_theta, n_x, n_y) control indices
+    value: np.ndarray                 # (n_values, n_theta, n_x, n_y)
+    policy: np.ndarray                # (n_stages, n_theta, n_x, n_y) control indices
+    horizon: Horizon
     info: dict[str, Any] = field(default_factory=dict)   # solve summary, build/solve times, memory
     scenario_json: str = ""
 
@@ -78,7 +85,18 @@ class Policy:
         return self.model.gamma
 
     def check_scenario(self, scenario: Scenario, source: str = "policy") -> None:
-        fp = policy_fingerprint(scenario)
+        """Refuse a scenario that needs another horizon, or whose problem differs.
+
+        A periodic policy serves a run of any length on its reference (it is the infinite-horizon
+        policy); a finite-horizon policy serves runs of exactly its ``N`` steps.
+        """
+        needed = horizon_of(scenario)
+        period = int(getattr(scenario.reference, "period_steps", 0) or 0)
+        if needed != self.horizon and not (self.horizon.periodic and period == self.horizon.stages):
+            raise PolicyFileError(f"{source} was solved for {self.horizon.describe()}, but this scenario "
+                                  f"({scenario.steps} steps) needs {needed.describe()}; solve it for this scenario "
+                                  f"with 'mpc-track gpi solve --scenario ... --out FILE.npz'")
+        fp = policy_fingerprint(scenario, self.horizon)
         if fp != self.fingerprint:
             raise PolicyFileError(f"{source} was solved for another scenario (fingerprint {self.fingerprint}, "
                                   f"this scenario is {fp}); solve it for this scenario with "
@@ -93,18 +111,19 @@ def peak_memory_mb() -> float:
 def solve_policy(scenario: Scenario, grid: GridSpec, model: ModelOptions | None = None, *,
                  method: str = "gpi", tol: float = 1e-2, max_iter: int = 200, eval_sweeps: int = 5,
                  progress: bool = False) -> tuple[Policy, SolveResult]:
-    """Build the grid MDP and solve it; returns the policy and the solver's result."""
+    """Build the grid MDP of the scenario's horizon and solve it; returns the policy and the solver's result."""
     model = model or ModelOptions()
     t0 = time.perf_counter()
     mdp = GridMDP(scenario, grid, model)
-    mdp._interp  # noqa: B018 - build the interpolation operators now, so build_s counts them
+    if mdp.cyclic:
+        mdp._interp  # noqa: B018 - build the interpolation operators now, so build_s counts them
     build_s = time.perf_counter() - t0
     res = solve(mdp, method, tol=tol, max_iter=max_iter, eval_sweeps=eval_sweeps, progress=progress)
     info = {**res.summary(), "states": mdp.n_states, "controls": mdp.n_controls, "build_s": build_s,
-            "peak_memory_mb": peak_memory_mb()}
-    pol = Policy(fingerprint=policy_fingerprint(scenario), grid=grid, model=model, value=res.value.astype(np.float32),
-                 policy=res.policy.astype(np.uint16), info=info,
-                 scenario_json=json.dumps(scenario.to_dict(), sort_keys=True))
+            "peak_memory_mb": peak_memory_mb(), "horizon": mdp.horizon.to_dict()}
+    pol = Policy(fingerprint=policy_fingerprint(scenario, mdp.horizon), grid=grid, model=model,
+                 value=res.value.astype(np.float32), policy=res.policy.astype(np.uint16), horizon=mdp.horizon,
+                 info=info, scenario_json=json.dumps(scenario.to_dict(), sort_keys=True))
     return pol, res
 
 
@@ -114,6 +133,7 @@ def save_policy(policy: Policy, path: str | Path) -> Path:
     arrays = {
         "kind": np.array(KIND), "format_version": np.array(FORMAT_VERSION),
         "fingerprint": np.array(policy.fingerprint), "scenario": np.array(policy.scenario_json),
+        "horizon": np.array(json.dumps(policy.horizon.to_dict(), sort_keys=True)),
         "grid": np.array(json.dumps(policy.grid.to_dict(), sort_keys=True)),
         "model": np.array(json.dumps(policy.model.to_dict(), sort_keys=True)),
         "solve": np.array(json.dumps(policy.info, sort_keys=True, default=float)),
@@ -134,6 +154,14 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
         raise PolicyFileError(f"policy file {path} does not exist")
     try:
         with np.load(path, allow_pickle=False) as z:
+            if "kind" not in z.files or str(z["kind"]) != KIND:
+                raise PolicyFileError(f"{path} is not a GPI policy file"
+                                      + (f" (kind {str(z['kind'])!r})" if "kind" in z.files else ""))
+            version = int(z["format_version"]) if "format_version" in z.files else -1
+            if version != FORMAT_VERSION:
+                raise PolicyFileError(f"{path} has policy format version {version}; this version reads "
+                                      f"{FORMAT_VERSION} (finite horizons, outer grid nodes). Solve it again with "
+                                      f"'mpc-track gpi solve'")
             missing = [k for k in _KEYS if k not in z.files]
             if missing:
                 raise PolicyFileError(f"{path} is not a GPI policy file (missing {', '.join(missing)})")
@@ -143,33 +171,25 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
         raise PolicyFileError(f"{path} is truncated or not a GPI policy file ({type(exc).__name__}: {exc}); "
                               f"solve it again with 'mpc-track gpi solve'") from None
-    if str(d["kind"]) != KIND:
-        raise PolicyFileError(f"{path} is not a GPI policy file (kind {str(d['kind'])!r})")
-    version = int(d["format_version"])
-    if version != FORMAT_VERSION:
-        raise PolicyFileError(f"{path} has policy format version {version}; this version reads {FORMAT_VERSION}. "
-                              f"Solve it again with 'mpc-track gpi solve'")
     try:
         grid = GridSpec.from_dict(json.loads(str(d["grid"])))
         model = ModelOptions(**json.loads(str(d["model"])))
+        horizon = Horizon(**json.loads(str(d["horizon"])))
         info = json.loads(str(d["solve"]))
     except (ValueError, TypeError) as exc:
-        raise PolicyFileError(f"{path}: unreadable grid or model description ({exc})") from None
+        raise PolicyFileError(f"{path}: unreadable grid, model or horizon description ({exc})") from None
     value, pol = d["value"], d["policy"]
-    P = value.shape[0] if value.ndim == 4 else -1
-    shape = (P,) + grid.stage_shape
-    if value.ndim != 4 or value.shape != shape or pol.shape != shape:
-        raise PolicyFileError(f"{path}: arrays {value.shape} / {pol.shape} do not match the grid {grid.stage_shape}")
+    if value.shape != (horizon.n_values,) + grid.stage_shape or pol.shape != (horizon.stages,) + grid.stage_shape:
+        raise PolicyFileError(f"{path}: arrays {value.shape} / {pol.shape} do not match the grid {grid.stage_shape} "
+                              f"and {horizon.describe()}")
     if pol.size and int(pol.max()) >= grid.n_controls:
         raise PolicyFileError(f"{path}: control indices exceed the grid's {grid.n_controls} controls")
     if not np.all(np.isfinite(value)):
         raise PolicyFileError(f"{path}: the value array holds non-finite numbers")
     policy = Policy(fingerprint=str(d["fingerprint"]), grid=grid, model=model, value=value, policy=pol,
-                    info=info, scenario_json=str(d["scenario"]))
+                    horizon=horizon, info=info, scenario_json=str(d["scenario"]))
     if scenario is not None:
         policy.check_scenario(scenario, source=str(path))
-        if period_of(scenario) != P:
-            raise PolicyFileError(f"{path}: {P} stages, but the scenario's reference has period {period_of(scenario)}")
     return policy
 
 

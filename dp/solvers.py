@@ -8,8 +8,15 @@ stage ``t``'s values depend only on stage ``next_stage(t)``'s (a cycle of length
     (T_pi V)_t =     c_t(., pi) + gamma P_t(pi) V_{t+1}          (``model.evaluator(pi).evaluate``)
 
 A plain tabular MDP (:class:`SparseMDP`, like QuantEcon's ``DiscreteDP``) is one stage that
-leads to itself; the tracking MDP (:class:`dp.model.GridMDP`) is ``P = 100`` stages in a
-cycle (``t = k mod P``).
+leads to itself; the tracking MDP (:class:`dp.model.GridMDP`) of a periodic reference is
+``P = 100`` stages in a cycle (``t = k mod P``).
+
+Finite horizons
+---------------
+A model with ``cyclic = False`` has stages ``0..N-1`` leading to ``t + 1`` and a terminal
+stage ``N`` whose value ``model.initial_value()[N]`` is given.  Its Bellman equation is solved
+exactly by one backward sweep ``t = N-1, ..., 0`` (backward induction), whatever the method;
+the result has ``method = "backward"``, ``error_bound = 0`` and a policy of ``N`` stages.
 
 Sweeps
 ------
@@ -224,7 +231,19 @@ def solve(model: StagedModel, method: str = "gpi", *, tol: float = 1e-2, max_ite
         raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
     t0 = time.perf_counter()
     with single_threaded_blas():
+        if not getattr(model, "cyclic", True):
+            return backward_induction(model, t0)
         return _solve(model, method, tol, int(max_iter), int(eval_sweeps), order, V0, progress, t0)
+
+
+def backward_induction(model: StagedModel, t0: float | None = None) -> SolveResult:
+    """The exact solution of a finite-horizon model: one optimal sweep ``t = N-1, ..., 0`` from the
+    terminal value (see the module docstring)."""
+    t0 = time.perf_counter() if t0 is None else t0
+    V, pol, _ = optimal_sweep(model, model.initial_value(), "backward")   # leaves the terminal stage as given
+    return SolveResult(value=V, policy=pol[:model.n_stages], method="backward", gamma=model.gamma, tol=0.0,
+                       iterations=1, eval_sweeps=0, residuals=[], converged=True, error_bound=0.0,
+                       time_s=time.perf_counter() - t0, order="backward")
 
 
 def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -> SolveResult:

@@ -18,7 +18,7 @@ import numpy as np
 from .simulate import RunResult
 
 TRAJECTORY_COLUMNS = ["k", "t", "px", "py", "theta", "rx", "ry", "alpha", "v", "w", "step_ms", "ok",
-                      "status", "fallback", "iterations", "clearance"]
+                      "status", "fallback", "iterations", "clearance", "off_grid"]
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
@@ -74,6 +74,7 @@ def trajectory_csv(result: RunResult) -> str:
         else:
             row += ["", "", "", "", "", "", ""]
         row.append(f"{clearance[k]:.6f}")
+        row.append(int(result.off_grid[k]) if result.off_grid is not None and k < result.steps else "")
         w.writerow(row)
     return buf.getvalue()
 

@@ -46,6 +46,7 @@ class RunResult:
     iterations: np.ndarray    # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
     total_time_s: float = 0.0
+    off_grid: np.ndarray | None = None  # (N,) the controller's error grid did not cover the error (gpi)
 
     @property
     def steps(self) -> int:
@@ -101,6 +102,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     step_ms = np.empty(steps)
     ok = np.ones(steps, dtype=bool)
     iters = np.full(steps, -1, dtype=int)
+    off_grid = np.zeros(steps, dtype=bool)
     status: list[str] = []
     fallback: list[str | None] = []
     plans: list[np.ndarray | None] = []
@@ -116,6 +118,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         status.append(d.status)
         fallback.append(d.fallback)
         iters[k] = -1 if d.iterations is None else d.iterations
+        off_grid[k] = bool(d.extras.get("off_grid", False))
         if record_plans:
             plans.append(None if d.plan is None else np.array(d.plan))
         x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
@@ -127,7 +130,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         bar.close()
     return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
                      references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
-                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run)
+                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run, off_grid=off_grid)
 
 
 def _progress(total: int, desc: str, enabled: bool):

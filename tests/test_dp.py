@@ -92,7 +92,7 @@ def test_backward_sweeps_contract_by_gamma_to_the_period(tiny):
     res = solve(tiny, "vi", tol=1e-6, max_iter=50)
     r = np.array(res.residuals)
     assert res.converged and res.iterations <= 8
-    beta = tiny.gamma ** tiny.P
+    beta = tiny.gamma ** tiny.n_stages
     # after the first sweeps, each sweep's residual is at most gamma times stage 0's change: tiny
     assert r[-1] <= 1e-6 * (1 - beta) / tiny.gamma
     jac = solve(tiny, "vi", tol=1e-3, max_iter=1000, order="jacobi")
@@ -164,7 +164,7 @@ def test_transition_rows_sum_sign_and_mean(scenario, tiny, tiny_sparse):
             continue
         p = S.P.getrow(row)
         tt, loc = np.divmod(p.indices, nth * nx * ny)
-        assert np.all(tt == (t + 1) % tiny.P)
+        assert np.all(tt == (t + 1) % tiny.n_stages)
         c = coords[loc]
         mean_xy = p.data @ c[:, 1:]
         np.testing.assert_allclose(mean_xy, m[:2], atol=1e-9)
@@ -176,7 +176,7 @@ def test_transition_rows_sum_sign_and_mean(scenario, tiny, tiny_sparse):
 
 def test_structured_backup_equals_sparse_rows(tiny, tiny_sparse):
     rng = np.random.default_rng(0)
-    V = rng.random((tiny.P,) + tiny.stage_shape) * 50
+    V = rng.random((tiny.n_stages,) + tiny.stage_shape) * 50
     Vj, pol, _ = optimal_sweep(tiny, V, order="jacobi")
     Q = tiny_sparse.q_values(V.reshape(-1))
     np.testing.assert_allclose(Q.min(1), Vj.reshape(-1), rtol=1e-12, atol=1e-9)
@@ -184,7 +184,7 @@ def test_structured_backup_equals_sparse_rows(tiny, tiny_sparse):
     for t in (0, 57, 99):
         rows = (np.arange(t * pol[t].size, (t + 1) * pol[t].size)) * tiny.n_controls + pol[t].ravel()
         expect = tiny_sparse.costs[rows] + tiny.gamma * (tiny_sparse.P[rows] @ V.reshape(-1))
-        np.testing.assert_allclose(ev.evaluate(t, V[(t + 1) % tiny.P]).ravel(), expect, rtol=1e-12)
+        np.testing.assert_allclose(ev.evaluate(t, V[(t + 1) % tiny.n_stages]).ravel(), expect, rtol=1e-12)
 
 
 def test_grid_solver_matches_a_solve_of_the_exported_mdp(tiny, tiny_sparse):
@@ -197,15 +197,17 @@ def test_grid_solver_matches_a_solve_of_the_exported_mdp(tiny, tiny_sparse):
 def test_collision_penalty_where_not_clear(scenario, tiny):
     c = tiny.costs.collision
     pos = np.stack(np.meshgrid(TINY.x_axis.nodes, TINY.y_axis.nodes, indexing="ij"), -1)
-    clear = scenario.clearance(pos[None] + tiny.refs[:tiny.P, None, None, :2])
+    clear = scenario.clearance(pos[None] + tiny.refs[:tiny.n_stages, None, None, :2])
     assert np.all((c > 0) == (clear < scenario.safety_margin)) and (c > 0).any()
 
 
-def test_non_periodic_reference_is_refused():
+def test_non_periodic_reference_gets_a_finite_horizon():
     from mpc.scenario import WaypointReference
-    sc = Scenario.default().replace(reference=WaypointReference(points=((0, 0), (1, 0), (1, 1))))
-    with pytest.raises(GridError, match="periodic"):
-        GridMDP(sc, TINY)
+    sc = Scenario.default().replace(reference=WaypointReference(points=((0, 0), (1, 0), (1, 1))), steps=12)
+    mdp = GridMDP(sc, TINY)
+    assert not mdp.cyclic and mdp.n_stages == 12 and mdp.n_values == 13
+    short = GridMDP(Scenario.default().replace(steps=40), TINY)   # a run shorter than the period
+    assert not short.cyclic and short.n_stages == 40
 
 
 # ----------------------------------------------------------------------------- policies, cache, controller
@@ -312,7 +314,8 @@ def test_add_gpi_parser_plugs_into_another_program():
 def test_policy_fingerprint_ignores_run_length_and_mpc_settings():
     from dp.policy import policy_fingerprint
     sc = Scenario.default()
-    assert policy_fingerprint(sc.replace(steps=30, start=(0.0, 1.0, 0.0), cost={"horizon": 3, "gamma": 0.9})) \
+    assert policy_fingerprint(sc.replace(steps=300, start=(0.0, 1.0, 0.0), cost={"horizon": 3, "gamma": 0.9})) \
         == policy_fingerprint(sc)
+    assert policy_fingerprint(sc.replace(steps=30)) != policy_fingerprint(sc)   # a finite horizon
     assert policy_fingerprint(sc.replace(cost={"Q": 20.0})) != policy_fingerprint(sc)
     assert policy_fingerprint(sc.replace(safety_margin=0.3)) != policy_fingerprint(sc)
