@@ -56,7 +56,7 @@ def add_gpi_parser(subparsers) -> argparse.ArgumentParser:
         g.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, metavar="N" if typ is int else "X",
                        help=help_)
     s.add_argument("--method", default="gpi", choices=METHODS, help="solver (default: %(default)s)")
-    s.add_argument("--gamma", type=float, default=0.95, help="discount in (0, 1) (default: %(default)s)")
+    s.add_argument("--gamma", type=float, default=ModelOptions.gamma, help="discount in (0, 1] (default: %(default)s)")
     s.add_argument("--tol", type=float, default=1e-2,
                    help="guaranteed sup-norm accuracy of the value (default: %(default)s)")
     s.add_argument("--max-iter", type=int, default=200, help="most improvement sweeps (default: %(default)s)")

@@ -33,9 +33,11 @@ from mpc.options import Options, option
 from mpc.scenario import Scenario
 
 from ._blas import single_threaded_blas
+from .collision import CollisionField
 from .grid import GridSpec, control_grid, interpolate, preset
-from .model import DEFAULT_COLLISION_PENALTY, DEFAULT_EXIT_PENALTY, ModelOptions, apply_kernels, check_model, \
-    next_mean, noise_kernels
+from .model import (COLLISION_MODELS, DEFAULT_COLLISION_PENALTY, DEFAULT_CONTACT_PENALTY, DEFAULT_EXIT_PENALTY,
+                    DEFAULT_GAMMA,
+                    ModelOptions, apply_kernels, check_model, next_mean, noise_kernels)
 from .policy import Policy, cached_solve, load_policy
 from .solvers import METHODS
 
@@ -51,13 +53,17 @@ class GPIOptions(Options):
                        choices=MODES)
     preset: str = option("default", "grid preset when solving (dp.grid.PRESETS)")
     grid: Any = option(None, "GridSpec fields overriding the preset: a dict or its JSON text")
-    gamma: float = option(0.95, "discount in (0, 1]; 1 only on a finite horizon (non-periodic reference)")
+    gamma: float = option(DEFAULT_GAMMA, "discount in (0, 1]; 1 only on a finite horizon (non-periodic reference)")
     method: str = option("gpi", "solver: vi, pi or gpi", choices=METHODS)
     tol: float = option(1e-2, "guaranteed sup-norm accuracy ||V - V*|| of the solve", minimum=0.0, exclusive=True)
     collision_penalty: float = option(DEFAULT_COLLISION_PENALTY, "cost of a grid state within the safety margin",
                                       minimum=0.0)
     exit_penalty: float = option(DEFAULT_EXIT_PENALTY, "cost per metre the mean next error leaves the grid",
                                  minimum=0.0)
+    contact_penalty: float = option(DEFAULT_CONTACT_PENALTY, "expected cost of leaving the free space (collision_model "
+                                    "next)", minimum=0.0)
+    collision_model: str = option("next", "next: expected penalty at the mean next position; node: at grid nodes",
+                                  choices=COLLISION_MODELS)
     lookahead_v: int = option(21, "speeds in the look-ahead's control set", minimum=2)
     lookahead_w: int = option(21, "turn rates in the look-ahead's control set", minimum=2)
     cache: bool = option(True, "reuse and store solves in the cache ($MPC_TRACK_CACHE)")
@@ -80,7 +86,8 @@ class GPIOptions(Options):
 
     def model_options(self) -> ModelOptions:
         return ModelOptions(gamma=self.gamma, collision_penalty=self.collision_penalty,
-                            exit_penalty=self.exit_penalty)
+                            exit_penalty=self.exit_penalty, collision_model=self.collision_model,
+                            contact_penalty=self.contact_penalty)
 
 
 class GPIController(Controller):
@@ -119,7 +126,10 @@ class GPIController(Controller):
         self.axes = (self.grid.theta_axis, self.grid.x_axis, self.grid.y_axis)
         self.controls = self.grid.controls(self.scenario)
         # W_t = B V_t for every stage, once: the look-ahead interpolates it
-        kernels = noise_kernels(self.scenario, self.grid, policy.model.noise_cutoff)
+        model = policy.model
+        self.collision_field = (CollisionField(self.scenario, model.collision_penalty, model.contact_penalty)
+                                if model.collision_model == "next" else None)
+        kernels = noise_kernels(self.scenario, self.grid, model.noise_cutoff)
         with single_threaded_blas():
             self.W = np.stack([apply_kernels(kernels, v.astype(np.float64)) for v in policy.value])
 
@@ -151,5 +161,8 @@ class GPIController(Controller):
         exit_cost = self.policy.model.exit_penalty * (ax_x.excess(m[:, 0]) + ax_y.excess(m[:, 1]))
         future = interpolate(self.W[t_next], self.axes, m[:, [2, 0, 1]])
         q = self.fine_control_cost + exit_cost + self.gamma * future
+        if self.collision_field is not None:
+            r_next = self.scenario.reference_at(k + 1)
+            q += self.collision_field(m[:, 0] + r_next[0], m[:, 1] + r_next[1])
         i = int(np.argmin(q))
         return Decision(u=U[i].copy(), status="lookahead", extras={**extras, "q": float(q[i])})

@@ -295,13 +295,18 @@ def control_grid(scenario: Scenario, n_v: int, n_w: int) -> np.ndarray:
     return np.column_stack([V.ravel(), W.ravel()])
 
 
-#: Named grids.  ``default`` (100 x 17 x 25 x 25 = 1,062,500 states, 121 controls, nodes
-#: concentrated near zero error: spacing 0.04 m / 0.18 rad at zero, 0.22 m / 0.6 rad at the
-#: ends) tracks well and solves in seconds; ``course`` is the course
-#: report's size (100 x 9 x 9 x 9 states, 10 x 10 controls: spacing 0.75 m over +-3 m);
-#: ``small`` is for tests.
+#: Named grids.  ``default``: 21 x 31 x 31 nodes a stage (2,018,100 states over 100 stages), 121
+#: controls; the position axes are 25 nodes on +-1.2 m concentrated near zero error (spacing
+#: 0.04 m at zero, 0.2 m at 1.2 m) and 3 outer nodes a side out to +-6 m, the default
+#: workspace's size (so no error there is off the grid); heading spacing 0.15 rad at zero.
+#: ``compact`` is the previous default (17 x 25 x 25, no outer nodes): with ``gamma = 0.95`` and
+#: ``collision_model = "node"`` it reproduces the earlier policies.  ``course`` is the course
+#: report's size (100 x 9 x 9 x 9 states, 10 x 10 controls: spacing 0.75 m over +-3 m); ``small``
+#: is for tests.
 PRESETS: dict[str, GridSpec] = {
-    "default": GridSpec(n_x=25, n_y=25, n_theta=17, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=11, n_w=11),
+    "default": GridSpec(n_x=25, n_y=25, n_theta=21, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=11, n_w=11,
+                        n_far=3, far_xy=6.0),
+    "compact": GridSpec(n_x=25, n_y=25, n_theta=17, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=11, n_w=11),
     "course": GridSpec(n_x=9, n_y=9, n_theta=9, xy_max=3.0, n_v=10, n_w=10),
     "small": GridSpec(n_x=15, n_y=15, n_theta=12, xy_max=1.2, cluster_xy=0.5, cluster_theta=0.4, n_v=6, n_w=7),
 }

@@ -33,7 +33,7 @@ and ``gamma = 1`` is allowed there.
 ``C_coll`` (``collision_penalty``, default 100, i.e. ten steps of a 1 m error) charges a grid state
 whose position is within the safety margin of an obstacle or of the (shrunk) workspace box.
 Because the value is interpolated, the penalty reaches about one cell beyond the margin.  The
-control-dependent part ``l(0, u) + C_exit (...)`` is :meth:`StageCosts.add_control_cost`, the one
+control-dependent part ``l(0, u) + C_exit (...)`` is :meth:`GridMDP.add_control_cost`, the one
 place it is written for every array layout.
 
 Transitions
@@ -87,12 +87,16 @@ from mpc.dynamics import error_step
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
 
+from .collision import CollisionField
 from .grid import GridError, GridSpec
 from .solvers import SparseMDP
 
+DEFAULT_GAMMA = 0.99
 DEFAULT_COLLISION_PENALTY = 100.0
 DEFAULT_EXIT_PENALTY = 100.0     # per metre the mean lies outside the position grid
 DEFAULT_NOISE_CUTOFF = 1e-2
+DEFAULT_CONTACT_PENALTY = 1000.0  # expected cost of a step that leaves the free space
+COLLISION_MODELS = ("next", "node")
 MAX_MODEL_BYTES = 8 * 2**30      # refuse grids whose arrays would need more memory than this
 
 
@@ -100,17 +104,22 @@ MAX_MODEL_BYTES = 8 * 2**30      # refuse grids whose arrays would need more mem
 class ModelOptions:
     """Everything besides the scenario, grid and horizon that changes the MDP."""
 
-    gamma: float = 0.95                                  # discount; 1 only on a finite horizon
+    gamma: float = DEFAULT_GAMMA                         # discount; 1 only on a finite horizon
     collision_penalty: float = DEFAULT_COLLISION_PENALTY  # C_coll, per stage within the safety margin
     exit_penalty: float = DEFAULT_EXIT_PENALTY            # C_exit, per metre the mean leaves the grid
     noise_cutoff: float = DEFAULT_NOISE_CUTOFF            # below this neighbour probability an axis is noise-free
+    collision_model: str = "next"                         # "next": at the mean next position (dp.collision); "node"
+    contact_penalty: float = DEFAULT_CONTACT_PENALTY      # C_contact, expected, of leaving the free space ("next")
 
     def __post_init__(self):
+        if self.collision_model not in COLLISION_MODELS:
+            raise GridError(f"collision_model must be one of {', '.join(COLLISION_MODELS)}, "
+                            f"got {self.collision_model!r}")
         g = float(self.gamma)
         if not 0.0 < g <= 1.0:
             raise GridError(f"gamma must be in (0, 1], got {self.gamma!r}")
         object.__setattr__(self, "gamma", g)
-        for name in ("collision_penalty", "exit_penalty", "noise_cutoff"):
+        for name in ("collision_penalty", "exit_penalty", "noise_cutoff", "contact_penalty"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0):
                 raise GridError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
@@ -118,7 +127,8 @@ class ModelOptions:
 
     def to_dict(self) -> dict[str, float]:
         return {"gamma": self.gamma, "collision_penalty": self.collision_penalty,
-                "exit_penalty": self.exit_penalty, "noise_cutoff": self.noise_cutoff}
+                "exit_penalty": self.exit_penalty, "noise_cutoff": self.noise_cutoff,
+                "collision_model": self.collision_model, "contact_penalty": self.contact_penalty}
 
 
 @dataclass(frozen=True)
@@ -183,18 +193,6 @@ class StageCosts:
     exit_y: np.ndarray     # (stages, n_th, n_v, n_y)
     terminal: np.ndarray   # (n_th, n_x, n_y)          l_T(e)
 
-    def add_control_cost(self, out: np.ndarray, t: int, th, v, w, x, y) -> np.ndarray:
-        """``out += l(0, u) + C_exit (excess_x(m) + excess_y(m))``, the control-dependent part of ``c``.
-
-        ``th, v, w, x, y`` are node and control indices that broadcast to ``out``'s shape: open
-        grids (``np.ix_``-style) for a whole stage in any axis order, or full index arrays for one
-        control per state.  Each term is cast to ``out``'s dtype before it is added.
-        """
-        out += (self.control[v, w] + self.exit_x[t][th, v, x]).astype(out.dtype, copy=False)
-        out += self.exit_y[t][th, v, y].astype(out.dtype, copy=False)
-        return out
-
-
 class GridMDP:
     """The discretised tracking MDP of one scenario, grid, :class:`ModelOptions` and :class:`Horizon`.
 
@@ -255,8 +253,15 @@ class GridMDP:
         Eg[..., 2] = th[:, None, None]
         state = self.cost.stage(Eg, np.zeros(2))
         pos = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)          # (n_x, n_y, 2)
-        clear = scenario.clearance(pos[None] + refs[:self.n_values, None, None, :2])   # (n_values, n_x, n_y)
-        collision = np.where(clear < scenario.safety_margin, self.options.collision_penalty, 0.0)
+        C = self.options.collision_penalty
+        if self.options.collision_model == "node":
+            clear = scenario.clearance(pos[None] + refs[:self.n_values, None, None, :2])  # (n_values, n_x, n_y)
+            collision = np.where(clear < scenario.safety_margin, C, 0.0)
+            self.collision_field = None
+        else:   # charged on the transition instead: next_collision(t)
+            collision = np.zeros((self.n_values,) + pos.shape[:2])
+            self.collision_field = CollisionField(scenario, C, self.options.contact_penalty)
+            self._next_xy = (dxy + refs[1:, None, None, :2]).astype(np.float32)   # (S, n_th, n_v, 2)
         control = self.cost.stage(np.zeros(3), self.controls).reshape(nv, nw)
         ce = self.options.exit_penalty
         self.costs = StageCosts(state=state, collision=collision, control=control,
@@ -320,12 +325,54 @@ class GridMDP:
         ~100 MB in float32 on the default grid)."""
         return self.interpolation(slice(None))
 
+    def prepare(self) -> "GridMDP":
+        """Build now what the periodic problem keeps for every stage (so a build time counts it)."""
+        if self.cyclic:
+            self._interp  # noqa: B018
+            if self.collision_field is not None:
+                self._next_collision_all  # noqa: B018
+        return self
+
     def _stage_interp(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         if self.cyclic:
             Mx, MyT = self._interp
             return Mx[t], MyT[t]
         Mx, MyT = self.interpolation(slice(t, t + 1))   # a finite horizon uses each stage once
         return Mx[0], MyT[0]
+
+    def next_collision(self, t: int) -> np.ndarray | None:
+        """``C_coll P(collision at m + r_{t+1} + w)`` of stage ``t`` (:mod:`dp.collision`), ``(n_th, n_v, n_x, n_y)``
+        float32; ``None`` with the ``node`` model.  Kept for every stage when the stages cycle."""
+        if self.collision_field is None:
+            return None
+        if self.cyclic:
+            return self._next_collision_all[t]
+        return self._next_collision_of(t)
+
+    def _next_collision_of(self, t: int) -> np.ndarray:
+        shift = self._next_xy[t]
+        xs, ys = self.axes[1].nodes, self.axes[2].nodes
+        return self.collision_field.on_grid(xs + shift[..., 0, None], ys + shift[..., 1, None])
+
+    @cached_property
+    def _next_collision_all(self) -> np.ndarray:
+        return np.stack([self._next_collision_of(t) for t in range(self.n_stages)])
+
+    def add_control_cost(self, out: np.ndarray, t: int, th, v, w, x, y) -> np.ndarray:
+        """``out += l(0, u) + C_exit (excess_x(m) + excess_y(m)) [+ next_collision]``, the control-dependent
+        part of ``c`` at stage ``t``.
+
+        ``th, v, w, x, y`` are node and control indices that broadcast to ``out``'s shape: open
+        grids (``np.ix_``-style) for a whole stage in any axis order, or full index arrays for one
+        control per state.  Each term is cast to ``out``'s dtype before it is added.
+        """
+        c = self.costs
+        out += (c.control[v, w] + c.exit_x[t][th, v, x]).astype(out.dtype, copy=False)
+        out += c.exit_y[t][th, v, y].astype(out.dtype, copy=False)
+        nc = self.next_collision(t)
+        if nc is not None:
+            out += nc[th, v, x, y].astype(out.dtype, copy=False)
+        return out
 
     def q_values(self, t: int, V_next: np.ndarray) -> np.ndarray:
         """``Q[i_th, v, x, w, y]`` of stage ``t`` given the next stage's values ``(n_th, n_x, n_y)``,
@@ -342,7 +389,7 @@ class GridMDP:
         # y: (n_th, n_v, n_x*n_w, n_y) @ (n_th, n_v, n_y, n_y)
         A = np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT).reshape(nth, nv, nx, nw, ny)
         i_th, i_v, i_x, i_w, i_y = np.ix_(*map(np.arange, (nth, nv, nx, nw, ny)))
-        return self.costs.add_control_cost(A, t, i_th, i_v, i_w, i_x, i_y)
+        return self.add_control_cost(A, t, i_th, i_v, i_w, i_x, i_y)
 
     def stage_cost_const(self, t: int) -> np.ndarray:
         """The control-independent part of ``c``: ``l(e, 0) + C_coll [not clear]``, ``(n_th, n_x, n_y)``."""
@@ -374,7 +421,7 @@ class GridMDP:
             a, b, d = (c >> 2) & 1, (c >> 1) & 1, c & 1
             idx[..., c] = (np.where(a, th_, tl) * nx + np.where(b, xh, xl)) * ny + np.where(d, yh, yl)
             wts[..., c] = (tf if a else 1 - tf) * (xf if b else 1 - xf) * (yf if d else 1 - yf)
-        cost = self.costs.add_control_cost(self.stage_cost_const(t), t, I, iv, iw, X, Y)
+        cost = self.add_control_cost(self.stage_cost_const(t), t, I, iv, iw, X, Y)
         return idx.reshape(-1, 8), wts.reshape(-1, 8), cost.reshape(-1)
 
     def evaluator(self, policy: np.ndarray) -> "PolicyEvaluator":
@@ -440,7 +487,7 @@ class GridMDP:
             j_y = jy[t].transpose(0, 2, 1, 3)[:, None, :, :, None, None, None, :]
             cols[t] = base + (j_th * nx + j_x) * ny + j_y
             costs[t] = self.stage_cost_const(t)[..., None, None]
-            self.costs.add_control_cost(costs[t], t, i_th, i_v, i_w, i_x, i_y)
+            self.add_control_cost(costs[t], t, i_th, i_v, i_w, i_x, i_y)
         if not self.cyclic:   # the terminal stage: each state stays put
             data[S, ..., 0, 0, 0] = 1.0
             cols[S] = (S * ns + np.arange(ns)).reshape(nth, nx, ny, 1, 1, 1, 1, 1)
@@ -486,10 +533,12 @@ class PolicyEvaluator:
 
     def __init__(self, mdp: GridMDP, policy: np.ndarray):
         self.mdp = mdp
-        rows = [mdp.policy_rows(t, policy[t]) for t in range(mdp.n_stages)]
-        self.idx = np.stack([r[0] for r in rows])
-        self.wts = np.stack([r[1] for r in rows]).astype(mdp.dtype) * mdp.gamma
-        self.cost = np.stack([r[2] for r in rows]).astype(mdp.dtype)
+        self.idx, self.wts, self.cost = [], [], []   # per stage: no copy into one large block
+        for t in range(mdp.n_stages):
+            idx, wts, cost = mdp.policy_rows(t, policy[t])
+            self.idx.append(idx.astype(np.int32))       # indices into one stage's states
+            self.wts.append(wts.astype(mdp.dtype) * mdp.gamma)
+            self.cost.append(cost.astype(mdp.dtype))
 
     def evaluate(self, t: int, V_next: np.ndarray) -> np.ndarray:
         W = self.mdp.blur(V_next).reshape(-1)

@@ -114,9 +114,7 @@ def solve_policy(scenario: Scenario, grid: GridSpec, model: ModelOptions | None 
     """Build the grid MDP of the scenario's horizon and solve it; returns the policy and the solver's result."""
     model = model or ModelOptions()
     t0 = time.perf_counter()
-    mdp = GridMDP(scenario, grid, model)
-    if mdp.cyclic:
-        mdp._interp  # noqa: B018 - build the interpolation operators now, so build_s counts them
+    mdp = GridMDP(scenario, grid, model).prepare()
     build_s = time.perf_counter() - t0
     res = solve(mdp, method, tol=tol, max_iter=max_iter, eval_sweeps=eval_sweeps, progress=progress)
     info = {**res.summary(), "states": mdp.n_states, "controls": mdp.n_controls, "build_s": build_s,

@@ -37,7 +37,9 @@ Let ``S`` be the sweep operator and ``d = ||S V - V||_inf`` the sweep's residual
 
 (for Jacobi/one stage this is the standard ``gamma/(1-gamma)`` bound).  Every method stops after
 an optimal-operator sweep with ``d <= tol (1 - beta) / gamma``, so the returned value satisfies
-``||V - V*||_inf <= tol``, where ``V*`` is the fixed point of the *discretised* Bellman equation;
+``||V - V*||_inf <= tol``, where ``V*`` is the fixed point of the *discretised* Bellman equation,
+unless that ``d`` is below what the value's dtype resolves (:func:`rounding_floor`, 16 ulps of
+``max |V|``: large values in float32), where it stops at the floor and ``error_bound`` says what was reached;
 the greedy policy is then ``2 gamma tol / (1 - gamma)``-optimal (Puterman, Thm 6.3.1).  The result
 records the bound actually achieved (``error_bound``).  ``max_iter`` caps the number of
 improvement sweeps; hitting it returns ``converged=False`` with the bound reached so far.
@@ -263,7 +265,7 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
         if bar is not None:
             bar.update(1)
             bar.set_postfix(residual=f"{d:.3g}", bound=f"{gamma * d / (1 - beta):.3g}")
-        if d <= threshold:
+        if d <= max(threshold, rounding_floor(V)):
             converged = True
             break
         if method == "vi":
@@ -275,7 +277,7 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
                 n_eval += 1
             else:
                 # to convergence: 1e-3 of the stopping threshold, or the dtype's rounding level
-                floor = 16 * np.finfo(V.dtype).eps * float(np.max(np.abs(V)))
+                floor = rounding_floor(V)
                 for _ in range(200):
                     V, de = policy_sweep(model, ev, V, order)
                     n_eval += 1
@@ -291,6 +293,11 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
     return SolveResult(value=V, policy=pol, method=method, gamma=gamma, tol=tol, iterations=it, eval_sweeps=n_eval,
                        residuals=residuals, converged=converged, error_bound=gamma * d / (1.0 - beta),
                        time_s=time.perf_counter() - t0, order=order)
+
+
+def rounding_floor(V: np.ndarray) -> float:
+    """The smallest residual a sweep in ``V``'s dtype can resolve: 16 ulps of its largest value."""
+    return 16 * float(np.finfo(V.dtype).eps) * float(np.max(np.abs(V)))
 
 
 def _bar(enabled: bool, total: int, desc: str):

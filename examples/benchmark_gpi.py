@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     print(f"course preset, gamma {args.gamma}, tol {tol} (sup-norm accuracy of V)")
     t0 = time.perf_counter()
     mdp = GridMDP(sc, preset("course"), model)
-    mdp._interp  # noqa: B018 - part of the build
+    mdp.prepare()  # part of the build
     build = time.perf_counter() - t0
     print(f"  states {mdp.n_states:,} x controls {mdp.n_controls}; build {build:.3f} s")
     ours = {}
@@ -95,7 +95,7 @@ def main(argv=None) -> int:
         print("default preset")
         t0 = time.perf_counter()
         d = GridMDP(sc, preset("default"), model)
-        d._interp  # noqa: B018
+        d.prepare()
         b = time.perf_counter() - t0
         r = solve(d, "gpi", tol=tol)
         print(f"  states {d.n_states:,} x controls {d.n_controls}: build {b:.2f} s, solve {r.time_s:.2f} s "

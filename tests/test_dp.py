@@ -28,7 +28,7 @@ def scenario():
 
 @pytest.fixture(scope="module")
 def tiny(scenario):
-    return GridMDP(scenario, TINY, dtype=np.float64)
+    return GridMDP(scenario, TINY, ModelOptions(gamma=0.95), dtype=np.float64)
 
 
 @pytest.fixture(scope="module")
@@ -194,7 +194,8 @@ def test_grid_solver_matches_a_solve_of_the_exported_mdp(tiny, tiny_sparse):
     np.testing.assert_allclose(ours.value.reshape(-1), flat.value[0], atol=2e-6)
 
 
-def test_collision_penalty_where_not_clear(scenario, tiny):
+def test_collision_penalty_where_not_clear(scenario):
+    tiny = GridMDP(scenario, TINY, ModelOptions(collision_model="node"))
     c = tiny.costs.collision
     pos = np.stack(np.meshgrid(TINY.x_axis.nodes, TINY.y_axis.nodes, indexing="ij"), -1)
     clear = scenario.clearance(pos[None] + tiny.refs[:tiny.n_stages, None, None, :2])
@@ -279,7 +280,7 @@ def test_controller_options_are_checked(scenario):
 # ----------------------------------------------------------------------------- the CLI
 def test_cli_solve_writes_policy_and_json(tmp_path, scenario):
     out = tmp_path / "pol.npz"
-    rc = cli_main(["gpi", "solve", "--n-x", "7", "--n-y", "7", "--n-theta", "8", "--n-v", "3", "--n-w", "3",
+    rc = cli_main(["gpi", "solve", "--preset", "compact", "--n-x", "7", "--n-y", "7", "--n-theta", "8", "--n-v", "3", "--n-w", "3",
                    "--method", "vi", "--gamma", "0.9", "--out", str(out)])
     assert rc == 0
     info = json.loads(out.with_suffix(".json").read_text())
