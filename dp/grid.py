@@ -295,7 +295,7 @@ def control_grid(scenario: Scenario, n_v: int, n_w: int) -> np.ndarray:
     return np.column_stack([V.ravel(), W.ravel()])
 
 
-#: Named grids.  ``default``: 21 x 31 x 31 nodes a stage (2,018,100 states over 100 stages), 121
+#: Named grids.  ``default``: 21 x 31 x 31 nodes a stage (2,018,100 states over 100 stages), 81
 #: controls; the position axes are 25 nodes on +-1.2 m concentrated near zero error (spacing
 #: 0.04 m at zero, 0.2 m at 1.2 m) and 3 outer nodes a side out to +-6 m, the default
 #: workspace's size (so no error there is off the grid); heading spacing 0.15 rad at zero.
@@ -304,7 +304,7 @@ def control_grid(scenario: Scenario, n_v: int, n_w: int) -> np.ndarray:
 #: report's size (100 x 9 x 9 x 9 states, 10 x 10 controls: spacing 0.75 m over +-3 m); ``small``
 #: is for tests.
 PRESETS: dict[str, GridSpec] = {
-    "default": GridSpec(n_x=25, n_y=25, n_theta=21, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=11, n_w=11,
+    "default": GridSpec(n_x=25, n_y=25, n_theta=21, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=9, n_w=9,
                         n_far=3, far_xy=6.0),
     "compact": GridSpec(n_x=25, n_y=25, n_theta=17, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=11, n_w=11),
     "course": GridSpec(n_x=9, n_y=9, n_theta=9, xy_max=3.0, n_v=10, n_w=10),

@@ -95,7 +95,7 @@ DEFAULT_GAMMA = 0.99
 DEFAULT_COLLISION_PENALTY = 100.0
 DEFAULT_EXIT_PENALTY = 100.0     # per metre the mean lies outside the position grid
 DEFAULT_NOISE_CUTOFF = 1e-2
-DEFAULT_CONTACT_PENALTY = 1000.0  # expected cost of a step that leaves the free space
+DEFAULT_CONTACT_PENALTY = 3000.0  # expected cost of a step that leaves the free space
 COLLISION_MODELS = ("next", "node")
 MAX_MODEL_BYTES = 8 * 2**30      # refuse grids whose arrays would need more memory than this
 
@@ -368,10 +368,11 @@ class GridMDP:
         """
         c = self.costs
         out += (c.control[v, w] + c.exit_x[t][th, v, x]).astype(out.dtype, copy=False)
-        out += c.exit_y[t][th, v, y].astype(out.dtype, copy=False)
+        rest = c.exit_y[t][th, v, y].astype(out.dtype, copy=False)
         nc = self.next_collision(t)
-        if nc is not None:
-            out += nc[th, v, x, y].astype(out.dtype, copy=False)
+        if nc is not None:   # summed first: one pass over ``out`` instead of two
+            rest = rest + nc[th, v, x, y].astype(out.dtype, copy=False)
+        out += rest
         return out
 
     def q_values(self, t: int, V_next: np.ndarray) -> np.ndarray:
