@@ -59,7 +59,7 @@ class CollisionField:
         self.table = table.astype(np.float32)
 
     def __call__(self, x, y) -> np.ndarray:
-        """The expected penalty at ``(x, y)`` (arrays that broadcast), float32."""
+        """The penalty at ``(x, y)`` (arrays that broadcast), float32."""
         nx, ny = self.table.shape
         gx = np.clip((np.asarray(x, dtype=float) - self.x0) / self.h, 0.0, nx - 1.000001)
         gy = np.clip((np.asarray(y, dtype=float) - self.y0) / self.h, 0.0, ny - 1.000001)

@@ -1,22 +1,29 @@
 """The GPI controller: a solved grid policy used from the continuous error.
 
-At step ``k`` with state ``x`` the controller forms ``e = Scenario.error(x, k)`` and ``t = k mod P``.
+At step ``k`` with state ``x`` the controller forms ``e = Scenario.error(x, k)`` and the policy
+stage ``t`` (:meth:`GPIController.stages`: ``k mod P`` on a periodic reference, ``k`` on a
+finite horizon, where steps past ``N`` reuse the last stage and say so in ``extras``).
 
 ``mode="lookahead"`` (default) takes the best control of a one-step look-ahead over a finer
 control set ``U_f`` (``lookahead_v x lookahead_w``, default 21 x 21, uniform over the bounds):
 
-    u = argmin_{u in U_f}  l(0, u) + C_exit * excess(m) + gamma * I[B V_{t+1}](m),   m = m(t, e, u)
+    u = argmin_{u in U_f}  l(0, u) + C_exit * excess(m) + F(m_xy + r_{k+1}) + gamma * I[B V_{t+1}](m)
 
-the same Bellman right-hand side the solver used (noise kernel ``B``, multilinear
-interpolation ``I``), with ``m`` from :func:`mpc.dynamics.error_step` at the continuous error;
+with ``m = m(t, e, u)`` from :func:`mpc.dynamics.error_step` at the continuous error: the same
+Bellman right-hand side the solver used (noise kernel ``B``, multilinear interpolation ``I``,
+collision field ``F`` of :mod:`dp.collision` with the default ``collision_model = "next"``);
 the control-independent part of the stage cost is dropped.  ``mode="lookup"`` applies the
 stored greedy control of the nearest grid node.  Look-ahead is the default: it is not limited
 to the coarse control grid and does not snap the error to a node.
 
-The policy comes from ``policy=FILE.npz`` (refused if solved for another scenario), else from
-the cache of solves (:func:`dp.policy.cached_solve`), solving once if needed with ``preset``
-(or the grid given by ``grid``, a dict of :class:`dp.grid.GridSpec` fields), ``gamma``,
-``method`` and ``tol``.  The options are :class:`GPIOptions`.
+Every decision's ``extras`` holds ``off_grid`` (the error lies beyond the position axes) and
+``off_grid_m`` (by how far, metres); the simulator records ``off_grid`` per step.
+
+The policy comes from ``policy=FILE.npz`` (refused if solved for another scenario or horizon),
+else from the cache of solves (:func:`dp.policy.cached_solve`), solving once if needed for the
+scenario's horizon (:func:`dp.model.horizon_of`) with ``preset`` (or the grid given by ``grid``,
+a dict of :class:`dp.grid.GridSpec` fields), the model options and ``method``/``tol``.  The
+options are :class:`GPIOptions`.
 """
 from __future__ import annotations
 

@@ -2,10 +2,10 @@
 
 State grid
 ----------
-The reference is periodic with period ``P`` steps, so the time index is ``t = k mod P``
-(``P`` stages).  Each stage holds a tensor grid of the error ``e = (e_x, e_y, e_theta)``;
-arrays are laid out ``(P, n_theta, n_x, n_y)`` (heading first, then position), so that
-one stage's value is a ``(n_theta, n_x, n_y)`` block.
+The stages (``t = k mod P`` on a periodic reference, ``t = k`` on a finite horizon: see
+:mod:`dp.model`) each hold a tensor grid of the error ``e = (e_x, e_y, e_theta)``; arrays are
+laid out ``(stages, n_theta, n_x, n_y)`` (heading first, then position), so that one stage's
+value is a ``(n_theta, n_x, n_y)`` block.
 
 A position axis has ``n`` nodes on ``[-L, L]``, placed as ``x_j = L w(s_j)`` with
 ``s_j`` uniform on ``[-1, 1]`` and the warp
@@ -14,7 +14,11 @@ A position axis has ``n`` nodes on ``[-L, L]``, placed as ``x_j = L w(s_j)`` wit
 
 which is monotone, keeps the end points and makes the spacing near zero ``1 - c``
 times the uniform one (``(1 + 2c)`` times it at the ends): ``c = 0`` is uniform,
-``c > 0`` concentrates nodes near zero error.  The heading axis is periodic on
+``c > 0`` concentrates nodes near zero error.  ``n_far`` outer nodes a side continue the
+axis from ``L`` to ``L_far`` (``far_xy``) with cells growing geometrically from the last
+inner cell ``h``: offsets ``h r, h (r + r^2), ..., h (r + ... + r^n_far) = L_far - L``
+(:func:`geometric_offsets` finds ``r``), so that errors as large as the workspace are on the
+grid while the nodes stay concentrated near zero.  The heading axis is periodic on
 ``[-pi, pi)`` (``n`` nodes, ``s_j = -1 + 2j/n``, the same warp; the cell between the
 last node and ``-pi + 2 pi`` closes the circle).
 
@@ -27,8 +31,9 @@ Values between nodes are multilinear (tensor-product hat functions ``phi_j``):
 On each axis the two nodes around ``x`` get weights ``1 - f`` and ``f`` with
 ``f = (x - x_lo) / (x_hi - x_lo)``; the weights are non-negative, sum to one and
 reproduce linear functions exactly (``sum_j phi_j(x) x_j = x``).  Outside a
-non-periodic axis the point is clamped to the end node (constant extrapolation);
-:meth:`Axis.excess` reports by how much, so the model can charge for it.
+non-periodic axis the point is held at the end node (constant extrapolation);
+:meth:`Axis.excess` reports by how much, so the model can charge for it and the controller
+can report it.
 
 Control grid
 ------------

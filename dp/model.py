@@ -16,25 +16,35 @@ Bellman equation
 With controls ``u`` on the control grid and discount ``gamma``,
 
     V(t, e) = min_u  c(t, e, u) + gamma * E[ V(t+1, m(t, e, u) + w) ],     w ~ N(0, diag(sigma^2))
-    V(N, e) = l_T(e) + C_coll * [clearance(p~ + r_N) < safety_margin]      (finite horizon only)
+    V(N, e) = l_T(e)  [+ K(N, e) with the node model]                     (finite horizon only)
 
 where ``m`` is the noise-free next error from :func:`mpc.dynamics.error_step` (angle wrapped with
 :func:`mpc.geometry.wrap_angle`), ``l_T`` is :meth:`mpc.cost.TrackingCost.terminal` and the stage
 cost is
 
-    c(t, e, u) = l(e, u)                                   (mpc.cost.TrackingCost.stage)
-               + C_coll * [clearance(p~ + r_t) < safety_margin]   (Scenario.clearance)
-               + C_exit * (excess_x(m) + excess_y(m))          (mean leaves the grid, metres)
+    c(t, e, u) = l(e, u)                                    (mpc.cost.TrackingCost.stage)
+               + C_exit * (excess_x(m) + excess_y(m))           (mean leaves the grid, metres)
+               + F(m_xy + r_{t+1})        collision_model "next" (default, dp.collision)
+               | K(t, e) = C_coll * [clearance(p~ + r_t) < safety_margin]       "node"
 
 The periodic problem is a fixed point (solved by the iterations of :mod:`dp.solvers`); the
 finite one is solved exactly by one backward sweep ``t = N-1, ..., 0`` (backward induction),
 and ``gamma = 1`` is allowed there.
 
-``C_coll`` (``collision_penalty``, default 100, i.e. ten steps of a 1 m error) charges a grid state
-whose position is within the safety margin of an obstacle or of the (shrunk) workspace box.
-Because the value is interpolated, the penalty reaches about one cell beyond the margin.  The
-control-dependent part ``l(0, u) + C_exit (...)`` is :meth:`GridMDP.add_control_cost`, the one
-place it is written for every array layout.
+Collisions.  ``F`` (:class:`dp.collision.CollisionField`) charges the transition for where it
+leads: ``C_coll`` (``collision_penalty``, 100) if the mean next position is within the safety
+margin, plus ``C_contact`` (``contact_penalty``, 3000) times the probability that the noisy
+next position leaves the free space.  It is evaluated at the continuous mean, so an obstacle is
+as sharp on the coarse outer nodes as near zero error.  The ``node`` model (the earlier one)
+charges grid states within the margin; interpolation then spreads that penalty about one cell
+beyond the margin.  The control-dependent part ``l(0, u) + C_exit (...) + F`` is
+:meth:`GridMDP.add_control_cost`, the one place it is written for every array layout.
+
+Far from the reference.  The default grid's position axes extend to the workspace's size
+(outer nodes, :mod:`dp.grid`), so every error of a robot inside the default workspace is on
+the grid.  An error beyond the axes (a larger workspace) is not clamped silently: its
+interpolation point is held at the boundary, ``C_exit`` is charged per metre outside (which
+pulls the mean back toward the grid), and the controller reports the step (``off_grid``).
 
 Transitions
 -----------
@@ -53,7 +63,7 @@ So the transition row of ``(t, e, u)`` is ``p(t+1, j) = sum_i phi_i(m) B[i, j]``
 summing to one, with mean ``m`` (for ``m`` inside the grid and at least one cell from its
 edge; at the edge ``B``'s clamping biases it inward by under ``sigma^2 / (2h)``).
 
-*Leaving the grid.*  A mean outside the position range is clamped onto the boundary for the
+*Leaving the grid.*  A mean outside the position range is held on the boundary for the
 interpolation (the robot is treated as being at the boundary) and the stage cost is charged
 ``C_exit`` per metre outside.  The heading axis is the full circle, so it cannot be left.
 
@@ -356,7 +366,11 @@ class GridMDP:
 
     @cached_property
     def _next_collision_all(self) -> np.ndarray:
-        return np.stack([self._next_collision_of(t) for t in range(self.n_stages)])
+        nth, nx, ny = self.stage_shape
+        out = np.empty((self.n_stages, nth, self.grid.n_v, nx, ny), dtype=np.float32)
+        for t in range(self.n_stages):   # one stage at a time keeps the temporaries small
+            out[t] = self._next_collision_of(t)
+        return out
 
     def add_control_cost(self, out: np.ndarray, t: int, th, v, w, x, y) -> np.ndarray:
         """``out += l(0, u) + C_exit (excess_x(m) + excess_y(m)) [+ next_collision]``, the control-dependent
@@ -367,11 +381,11 @@ class GridMDP:
         control per state.  Each term is cast to ``out``'s dtype before it is added.
         """
         c = self.costs
-        out += (c.control[v, w] + c.exit_x[t][th, v, x]).astype(out.dtype, copy=False)
-        rest = c.exit_y[t][th, v, y].astype(out.dtype, copy=False)
+        out += (pick(c.control, v, w) + pick(c.exit_x[t], th, v, x)).astype(out.dtype, copy=False)
+        rest = pick(c.exit_y[t], th, v, y).astype(out.dtype, copy=False)
         nc = self.next_collision(t)
         if nc is not None:   # summed first: one pass over ``out`` instead of two
-            rest = rest + nc[th, v, x, y].astype(out.dtype, copy=False)
+            rest = rest + pick(nc, th, v, x, y).astype(out.dtype, copy=False)
         out += rest
         return out
 
@@ -498,6 +512,23 @@ class GridMDP:
         Pm.eliminate_zeros()
         return SparseMDP(costs=costs.reshape(-1), P=Pm, n_states=self.n_states, n_controls=self.n_controls,
                          gamma=self.gamma)
+
+
+def pick(a: np.ndarray, *idx: np.ndarray) -> np.ndarray:
+    """``a[idx]`` for index arrays that broadcast together; without copying when they are the open
+    grid (``np.ix_``-style aranges) of ``a``'s own axes in increasing output axes (the backup's layout)."""
+    axes = []
+    for k, i in enumerate(idx):
+        wide = [d for d, n in enumerate(np.shape(i)) if n != 1]
+        if (len(wide) != 1 or np.size(i) != a.shape[k] or (axes and wide[0] <= axes[-1])
+                or not np.array_equal(np.ravel(i), np.arange(a.shape[k]))):
+            return a[idx]
+        axes.append(wide[0])
+    ndim = max(np.ndim(i) for i in idx)
+    shape = [1] * ndim
+    for k, d in enumerate(axes):
+        shape[d] = a.shape[k]
+    return a.reshape(shape)
 
 
 def next_mean(scenario: Scenario, k: int, e: np.ndarray, U: np.ndarray) -> np.ndarray:

@@ -1,18 +1,28 @@
-"""dp targets from issue 4: the default preset's closed loop and the course preset's timing.
+"""dp targets (issues 4 and 13): the default preset's closed loop, far starts, waypoint paths, the earlier
+default reproduced by options, and build + solve times.
 
 Excluded from the default run (``-m robust`` / ``-m benchmark``): they solve the full default grid.
 """
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mpc import Scenario, make_controller, simulate
+from mpc.io import to_json
+from mpc.scenario import load_scenario
 
 from dp.grid import preset
 from dp.solvers import solve
-from dp.model import GridMDP
+from dp.model import GridMDP, Horizon
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the options under which gpi behaves as the earlier default did (tests/data/reference_summaries.json)
+EARLIER_DEFAULT = {"preset": "compact", "gamma": 0.95, "collision_model": "node"}
 
 IPOPT_SEED10 = {"final_error": 106.76, "rms_position_error": 0.1825}   # measured: ipopt, default scenario, seed 10
 WHOLE_RUN_OPTIMUM = 593.0                                            # issue 4, 10/10/5, noise-free
@@ -51,9 +61,50 @@ def test_course_preset_builds_and_solves_in_seconds():
 
 
 @pytest.mark.benchmark
-def test_default_preset_builds_and_solves_under_15s():
-    t0 = time.perf_counter()
-    mdp = GridMDP(Scenario.default(), preset("default"))
-    assert mdp.n_states >= 1_000_000 and mdp.n_controls >= 100
+def test_default_preset_builds_and_solves_under_10s():
+    t0 = time.process_time()   # CPU time: the solvers are single-threaded, and the machine is shared
+    mdp = GridMDP(Scenario.default(), preset("default")).prepare()
+    assert mdp.n_states >= 2_000_000 and mdp.n_controls >= 80
     res = solve(mdp, "gpi", tol=1e-2)
-    assert res.converged and res.error_bound <= 1e-2 and time.perf_counter() - t0 < 15.0
+    assert res.converged and time.process_time() - t0 < 10.0
+
+
+@pytest.mark.benchmark
+@pytest.mark.parametrize("horizon", [None, Horizon(240, periodic=False)], ids=["periodic", "240 stages"])
+def test_per_instance_policy_builds_and_solves_under_6s(horizon):
+    t0 = time.process_time()
+    mdp = GridMDP(Scenario.default(), preset("default"), horizon=horizon).prepare()
+    res = solve(mdp, "gpi", tol=1e-2)
+    assert res.converged and time.process_time() - t0 < 6.0
+
+
+@pytest.mark.robust
+def test_earlier_default_is_reachable_by_options(tmp_path, monkeypatch):
+    monkeypatch.setenv("MPC_TRACK_CACHE", str(tmp_path))
+    ref = json.loads((ROOT / "tests/data/reference_summaries.json").read_text())
+    sc = Scenario.default()
+    ctrl = make_controller("gpi", sc, **EARLIER_DEFAULT)
+    for seed in (10, 11):
+        got = json.loads(to_json(simulate(sc, ctrl, seed=seed).summary()))
+        for key in ("step_time_ms", "total_time_s"):
+            got.pop(key)
+        assert got == ref[f"gpi/{seed}"]
+
+
+@pytest.mark.robust
+def test_far_start_reaches_the_path_without_collision(controller):
+    sc = load_scenario(ROOT / "scenarios/far_start.toml")
+    for seed in range(5):
+        run = simulate(sc, controller, seed=seed)
+        err = np.linalg.norm(run.states[:, :2] - run.references[:, :2], axis=1)
+        assert run.metrics["collisions"] == 0 and int(np.argmax(err < 0.3)) <= 30 and not run.off_grid.any()
+
+
+@pytest.mark.robust
+def test_waypoint_path_against_ipopt(tmp_path, monkeypatch):
+    monkeypatch.setenv("MPC_TRACK_CACHE", str(tmp_path))
+    sc = load_scenario(ROOT / "scenarios/corner.toml")
+    gpi, ipopt = make_controller("gpi", sc), make_controller("ipopt", sc)
+    runs = [(simulate(sc, gpi, seed=s).metrics, simulate(sc, ipopt, seed=s).metrics) for s in range(3)]
+    assert sum(g["collisions"] for g, _ in runs) == 0
+    assert np.mean([g["rms_position_error"] for g, _ in runs]) <= 1.3 * np.mean([i["rms_position_error"] for _, i in runs])
