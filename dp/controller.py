@@ -42,9 +42,18 @@ from mpc.scenario import Scenario
 from ._blas import single_threaded_blas
 from .collision import CollisionField
 from .grid import GridSpec, control_grid, interpolate, preset
-from .model import (COLLISION_MODELS, DEFAULT_COLLISION_PENALTY, DEFAULT_CONTACT_PENALTY, DEFAULT_EXIT_PENALTY,
-                    DEFAULT_GAMMA,
-                    ModelOptions, apply_kernels, check_model, next_mean, noise_kernels)
+from .model import (
+    COLLISION_MODELS,
+    DEFAULT_COLLISION_PENALTY,
+    DEFAULT_CONTACT_PENALTY,
+    DEFAULT_EXIT_PENALTY,
+    DEFAULT_GAMMA,
+    ModelOptions,
+    apply_kernels,
+    check_model,
+    next_mean,
+    noise_kernels,
+)
 from .policy import Policy, cached_solve, load_policy
 from .solvers import METHODS
 
@@ -59,7 +68,7 @@ class GPIOptions(Options):
     mode: str = option("lookahead", "lookahead: one-step look-ahead through the value; lookup: stored control",
                        choices=MODES)
     preset: str = option("default", "grid preset when solving (dp.grid.PRESETS)")
-    grid: Any = option(None, "GridSpec fields overriding the preset: a dict or its JSON text")
+    grid: dict | str | None = option(None, "GridSpec fields overriding the preset: a dict or its JSON text")
     gamma: float = option(DEFAULT_GAMMA, "discount in (0, 1]; 1 only on a finite horizon (non-periodic reference)")
     method: str = option("gpi", "solver: vi, pi or gpi", choices=METHODS)
     tol: float = option(1e-2, "guaranteed sup-norm accuracy ||V - V*|| of the solve", minimum=0.0, exclusive=True)
@@ -153,7 +162,7 @@ class GPIController(Controller):
     def solve(self, k: int, x: np.ndarray) -> Decision:
         e = self.scenario.error(x, k)
         t, t_next = self.stages(k)
-        ax_th, ax_x, ax_y = self.axes
+        _, ax_x, ax_y = self.axes
         off_grid = float(ax_x.excess(e[0]) + ax_y.excess(e[1]))
         extras = {"t": t, "off_grid": off_grid > 0.0, "off_grid_m": off_grid}
         if not self.horizon.periodic and k >= self.horizon.stages:

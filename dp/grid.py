@@ -44,9 +44,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -165,7 +166,7 @@ class Axis:
         else:                                           # an end node: mirror its one cell
             hm = np.concatenate([[h[0]], h])
             hp = np.concatenate([h, [h[-1]]])
-        m = max(1, int(math.ceil(sigma ** 2 / (hm * hp).min() - 1e-12)))
+        m = max(1, math.ceil(sigma ** 2 / (hm * hp).min() - 1e-12))
         s2 = sigma ** 2 / m
         pm = s2 / (hm * (hm + hp))
         pp = s2 / (hp * (hm + hp))
@@ -280,14 +281,14 @@ class GridSpec:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "GridSpec":
+    def from_dict(cls, d: Mapping[str, Any]) -> GridSpec:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - names
         if unknown:
             raise GridError(f"unknown grid key(s) {', '.join(sorted(unknown))}; known: {', '.join(sorted(names))}")
         return cls(**d)
 
-    def replace(self, **changes) -> "GridSpec":
+    def replace(self, **changes) -> GridSpec:
         return dataclasses.replace(self, **changes)
 
 

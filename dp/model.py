@@ -335,7 +335,7 @@ class GridMDP:
         ~100 MB in float32 on the default grid)."""
         return self.interpolation(slice(None))
 
-    def prepare(self) -> "GridMDP":
+    def prepare(self) -> GridMDP:
         """Build now what the periodic problem keeps for every stage (so a build time counts it)."""
         if self.cyclic:
             self._interp  # noqa: B018
@@ -403,8 +403,13 @@ class GridMDP:
         A = np.matmul(Mx.reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
         # y: (n_th, n_v, n_x*n_w, n_y) @ (n_th, n_v, n_y, n_y)
         A = np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT).reshape(nth, nv, nx, nw, ny)
-        i_th, i_v, i_x, i_w, i_y = np.ix_(*map(np.arange, (nth, nv, nx, nw, ny)))
+        i_th, i_v, i_x, i_w, i_y = self._backup_grid
         return self.add_control_cost(A, t, i_th, i_v, i_w, i_x, i_y)
+
+    @cached_property
+    def _backup_grid(self) -> tuple[np.ndarray, ...]:
+        nth, nx, ny = self.stage_shape
+        return open_grid(nth, self.grid.n_v, nx, self.grid.n_w, ny)
 
     def stage_cost_const(self, t: int) -> np.ndarray:
         """The control-independent part of ``c``: ``l(e, 0) + C_coll [not clear]``, ``(n_th, n_x, n_y)``."""
@@ -439,7 +444,7 @@ class GridMDP:
         cost = self.add_control_cost(self.stage_cost_const(t), t, I, iv, iw, X, Y)
         return idx.reshape(-1, 8), wts.reshape(-1, 8), cost.reshape(-1)
 
-    def evaluator(self, policy: np.ndarray) -> "PolicyEvaluator":
+    def evaluator(self, policy: np.ndarray) -> PolicyEvaluator:
         return PolicyEvaluator(self, policy)
 
     # ------------------------------------------------------------------ materialised rows
@@ -458,7 +463,7 @@ class GridMDP:
                 rows(ax_x, self.x_lo, self.x_hi, self.x_f, Bx),        # (S, th, v, x, x')
                 rows(ax_y, self.y_lo, self.y_hi, self.y_f, By))        # (S, th, v, y, y')
 
-    def to_sparse(self, max_nnz: float = 5e8) -> "SparseMDP":
+    def to_sparse(self, max_nnz: float = 5e8) -> SparseMDP:
         """The same MDP as explicit state-action rows (QuantEcon's ``s_indices``/``a_indices`` form).
 
         Rows are ordered state-major (state = ``((t n_th + i_th) n_x + i_x) n_y + i_y``), control
@@ -514,18 +519,27 @@ class GridMDP:
                          gamma=self.gamma)
 
 
+class _Arange(np.ndarray):
+    """An index array that is ``arange(n)`` along one axis (made by :func:`open_grid`)."""
+
+
+def open_grid(*sizes: int) -> tuple[np.ndarray, ...]:
+    """``np.ix_`` of ``arange(size)`` for each size, marked so that :func:`pick` can use views."""
+    return tuple(i.view(_Arange) for i in np.ix_(*map(np.arange, sizes)))
+
+
 def pick(a: np.ndarray, *idx: np.ndarray) -> np.ndarray:
-    """``a[idx]`` for index arrays that broadcast together; without copying when they are the open
-    grid (``np.ix_``-style aranges) of ``a``'s own axes in increasing output axes (the backup's layout)."""
-    axes = []
+    """``a[idx]`` for index arrays that broadcast together; without copying when they come from
+    :func:`open_grid` and cover ``a``'s axes in increasing output axes (the backup's layout)."""
+    axes: list[int] = []
     for k, i in enumerate(idx):
-        wide = [d for d, n in enumerate(np.shape(i)) if n != 1]
-        if (len(wide) != 1 or np.size(i) != a.shape[k] or (axes and wide[0] <= axes[-1])
-                or not np.array_equal(np.ravel(i), np.arange(a.shape[k]))):
+        if not isinstance(i, _Arange) or i.size != a.shape[k]:
             return a[idx]
-        axes.append(wide[0])
-    ndim = max(np.ndim(i) for i in idx)
-    shape = [1] * ndim
+        wide = i.shape.index(i.size) if i.size > 1 else -1
+        if wide < 0 or (axes and wide <= axes[-1]):
+            return a[idx]
+        axes.append(wide)
+    shape = [1] * max(i.ndim for i in idx)
     for k, d in enumerate(axes):
         shape[d] = a.shape[k]
     return a.reshape(shape)

@@ -45,8 +45,8 @@ from mpc.io import atomic_write
 from mpc.scenario import Scenario
 
 from .grid import GridSpec
-from .solvers import SolveResult, solve
 from .model import GridMDP, Horizon, ModelOptions, horizon_of
+from .solvers import SolveResult, solve
 
 FORMAT_VERSION = 2
 KIND = "mpc-track-gpi-policy"

@@ -123,7 +123,7 @@ class SparseMDP:
     cyclic: bool = True
 
     @classmethod
-    def from_dense(cls, costs, P, gamma: float) -> "SparseMDP":
+    def from_dense(cls, costs, P, gamma: float) -> SparseMDP:
         """From ``costs`` ``(n, m)`` and ``P`` ``(n, m, n)``."""
         costs = np.asarray(costs, float)
         P = np.asarray(P, float)
@@ -149,7 +149,7 @@ class SparseMDP:
         a = Q.argmin(axis=1)
         return Q[np.arange(self.n_states), a], a.astype(np.int32)
 
-    def evaluator(self, policy: np.ndarray) -> "_SparseEvaluator":
+    def evaluator(self, policy: np.ndarray) -> _SparseEvaluator:
         return _SparseEvaluator(self, np.ravel(policy))
 
     def to_quantecon(self):

@@ -2,7 +2,7 @@
 
     python examples/benchmark_gpi.py                 # course preset (100 x 9 x 9 x 9 states, 10 x 10 controls)
     python examples/benchmark_gpi.py --qe-pi         # also QuantEcon's policy iteration (minutes)
-    python examples/benchmark_gpi.py --default       # also build + solve the default preset (no QuantEcon)
+    python examples/benchmark_gpi.py --default       # also build + solve the default preset and model (no QuantEcon)
 
 The course-preset MDP (:class:`dp.model.GridMDP`) is solved by our backward Gauss-Seidel
 VI and GPI, then exported row by row (:meth:`GridMDP.to_sparse`, QuantEcon's state-action
@@ -92,9 +92,9 @@ def main(argv=None) -> int:
     print(f"  peak memory of this process: {peak_memory_mb():.0f} MiB")
 
     if args.default:
-        print("default preset")
+        print(f"default preset, default model options {ModelOptions().to_dict()}")
         t0 = time.perf_counter()
-        d = GridMDP(sc, preset("default"), model)
+        d = GridMDP(sc, preset("default"), ModelOptions())
         d.prepare()
         b = time.perf_counter() - t0
         r = solve(d, "gpi", tol=tol)

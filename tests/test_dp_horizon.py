@@ -6,15 +6,15 @@ import json
 import numpy as np
 import pytest
 
-from mpc import Scenario, make_controller, simulate
-from mpc.errors import GridError, OptionError, PolicyFileError
-from mpc.scenario import WaypointReference, load_scenario
-
 from dp.cli import main as cli_main
 from dp.grid import Axis, GridSpec
 from dp.model import GridMDP, Horizon, ModelOptions, horizon_of
 from dp.policy import FORMAT_VERSION, load_policy, save_policy, solve_policy
-from dp.solvers import SparseMDP, backward_induction, optimal_sweep, solve
+from dp.solvers import backward_induction, solve
+from mpc import Scenario, make_controller, simulate
+from mpc.errors import GridError, OptionError, PolicyFileError
+from mpc.io import trajectory_csv
+from mpc.scenario import WaypointReference, load_scenario
 
 TINY = GridSpec(n_x=7, n_y=7, n_theta=8, xy_max=1.2, cluster_xy=0.3, cluster_theta=0.2, n_v=3, n_w=3)
 SMALL = GridSpec(n_x=11, n_y=11, n_theta=10, xy_max=1.2, cluster_xy=0.5, cluster_theta=0.4, n_v=5, n_w=5)
@@ -172,6 +172,10 @@ def test_off_grid_errors_are_reported_not_hidden(corner, corner_policy):
     assert not ctrl(0, np.array(corner.start)).extras["off_grid"]
     run = simulate(corner, ctrl, seed=0)
     assert run.off_grid.shape == (corner.steps,) and not run.off_grid.any()
+    off = simulate(corner.replace(start=tuple(x)), ctrl, seed=0)      # same policy: the start is not part of it
+    assert off.off_grid[0] and off.off_grid.sum() < 10 and off.metrics["collisions"] == 0
+    rows = trajectory_csv(off).splitlines()
+    assert rows[0].endswith(",off_grid") and rows[1].endswith(",1") and rows[-1].endswith(",")
 
 
 # ----------------------------------------------------------------------------- the collision field

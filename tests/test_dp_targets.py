@@ -12,13 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dp.grid import preset
+from dp.model import GridMDP, Horizon
+from dp.solvers import solve
 from mpc import Scenario, make_controller, simulate
 from mpc.io import to_json
 from mpc.scenario import load_scenario
-
-from dp.grid import preset
-from dp.solvers import solve
-from dp.model import GridMDP, Horizon
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the options under which gpi behaves as the earlier default did (tests/data/reference_summaries.json)
