@@ -135,7 +135,7 @@ class ModelOptions:
                 raise GridError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
             object.__setattr__(self, name, v)
 
-    def to_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, float | str]:
         return {"gamma": self.gamma, "collision_penalty": self.collision_penalty,
                 "exit_penalty": self.exit_penalty, "noise_cutoff": self.noise_cutoff,
                 "collision_model": self.collision_model, "contact_penalty": self.contact_penalty}
@@ -227,7 +227,7 @@ class GridMDP:
         self.cost = TrackingCost.from_weights(scenario.cost)
         ax_th, ax_x, ax_y = grid.theta_axis, grid.x_axis, grid.y_axis
         self.axes = (ax_th, ax_x, ax_y)
-        self.stage_shape = grid.stage_shape
+        self.stage_shape: tuple[int, ...] = grid.stage_shape
         self.controls = grid.controls(scenario)
         nv, nw = grid.n_v, grid.n_w
         self.n_controls = nv * nw
@@ -360,6 +360,7 @@ class GridMDP:
         return self._next_collision_of(t)
 
     def _next_collision_of(self, t: int) -> np.ndarray:
+        assert self.collision_field is not None   # only the "next" model asks
         shift = self._next_xy[t]
         xs, ys = self.axes[1].nodes, self.axes[2].nodes
         return self.collision_field.on_grid(xs + shift[..., 0, None], ys + shift[..., 1, None])

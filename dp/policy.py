@@ -128,7 +128,7 @@ def solve_policy(scenario: Scenario, grid: GridSpec, model: ModelOptions | None 
 # ----------------------------------------------------------------------------- files
 def save_policy(policy: Policy, path: str | Path) -> Path:
     """Write ``policy`` to ``path`` (``.npz``), atomically."""
-    arrays = {
+    arrays: dict[str, Any] = {
         "kind": np.array(KIND), "format_version": np.array(FORMAT_VERSION),
         "fingerprint": np.array(policy.fingerprint), "scenario": np.array(policy.scenario_json),
         "horizon": np.array(json.dumps(policy.horizon.to_dict(), sort_keys=True)),

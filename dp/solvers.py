@@ -290,6 +290,7 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
     if bar is not None:
         bar.close()
     d = residuals[-1]
+    assert pol is not None   # max_iter >= 1: at least one improvement sweep ran
     return SolveResult(value=V, policy=pol, method=method, gamma=gamma, tol=tol, iterations=it, eval_sweeps=n_eval,
                        residuals=residuals, converged=converged, error_bound=gamma * d / (1.0 - beta),
                        time_s=time.perf_counter() - t0, order=order)
