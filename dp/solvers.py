@@ -54,6 +54,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from mpc.progress import progress_bar
+
 from ._blas import single_threaded_blas
 
 METHODS = ("vi", "pi", "gpi")
@@ -232,7 +234,7 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
     beta = _contraction(model, order)
     threshold = tol * (1.0 - beta) / gamma
     V = (model.initial_value() if V0 is None else np.array(V0)).astype(getattr(model, "dtype", float), copy=True)
-    bar = _bar(progress, max_iter, method)
+    bar = progress_bar(max_iter, f"gpi solve ({method})", unit="sweep", enabled=progress, leave=False)
     residuals: list[float] = []
     n_eval = 0
     converged = False
@@ -273,12 +275,3 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
                        residuals=residuals, converged=converged, error_bound=gamma * d / (1.0 - beta),
                        time_s=time.perf_counter() - t0, order=order)
 
-
-def _bar(enabled: bool, total: int, desc: str):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        return None
-    return tqdm(total=total, desc=f"gpi solve ({desc})", unit="sweep", leave=False)

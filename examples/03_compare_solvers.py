@@ -6,7 +6,7 @@ import argparse
 import os
 
 from mpc import Scenario
-from mpc.compare import compare
+from mpc.experiments import compare
 
 p = argparse.ArgumentParser(description=__doc__)
 p.add_argument("--steps", type=int, default=int(os.environ.get("MPC_EXAMPLE_STEPS", 240)))

@@ -9,7 +9,7 @@ import argparse
 import os
 
 from mpc import Scenario
-from mpc.sweep import sweep
+from mpc.experiments import sweep
 
 # PROBLEM.md: (Q, q, R, T) -> (report's average step [ms], report's final error); Q = 30 made IPOPT fail there.
 REPORT = {(10, 10, 5, 10): (184.35, 103.03), (10, 10, 5, 15): (426.16, 102.30), (10, 10, 5, 25): (1313.36, 103.10),

@@ -7,7 +7,7 @@ import os
 import sys
 
 from mpc import Scenario, make_controller, simulate
-from mpc.compare import buildable
+from mpc.experiments import buildable
 from mpc.registry import entries
 
 p = argparse.ArgumentParser(description=__doc__)

@@ -11,18 +11,14 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.animation import PillowWriter
+from matplotlib.patches import Polygon
+from PIL import Image
 
-matplotlib.use("Agg")  # files only; never needs a display
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.animation import PillowWriter  # noqa: E402
-from matplotlib.patches import Polygon  # noqa: E402
-from PIL import Image  # noqa: E402
-
-from .io import atomic_write  # noqa: E402
-from .plots import draw_scene  # noqa: E402
-from .simulate import RunResult  # noqa: E402
+from .io import atomic_write
+from .plots import draw_scene, new_figure
+from .simulate import RunResult
 
 MAX_FRAMES = 120
 
@@ -70,10 +66,7 @@ def animate_run(result: RunResult, path: str | Path, settings: AnimationSettings
         finally:
             gif.unlink(missing_ok=True)
 
-    try:
-        return atomic_write(Path(path), write)
-    finally:
-        plt.close(fig)
+    return atomic_write(Path(path), write)
 
 
 def still_frame(result: RunResult, path: str | Path, step: int | None = None,
@@ -83,11 +76,8 @@ def still_frame(result: RunResult, path: str | Path, step: int | None = None,
     if not 0 <= step <= result.steps:
         raise ValueError(f"step must be in 0..{result.steps}, got {step}")
     fig, draw = _frame_drawer(result, settings)
-    try:
-        draw(step)
-        return atomic_write(Path(path), lambda p: _canvas_image(fig).save(p, format="PNG"))
-    finally:
-        plt.close(fig)
+    draw(step)
+    return atomic_write(Path(path), lambda p: _canvas_image(fig).save(p, format="PNG"))
 
 
 def _canvas_image(fig) -> Image.Image:
@@ -101,7 +91,8 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings):
     plans = result.plans if len(result.plans) == result.steps else []
     has_plans = any(p is not None for p in plans)
 
-    fig, ax = plt.subplots(figsize=(5.5, 5.5), dpi=settings.dpi)
+    fig = new_figure(figsize=(5.5, 5.5), dpi=settings.dpi)
+    ax = fig.subplots()
     draw_scene(ax, sc, result.steps)
     trail, = ax.plot([], [], color="tab:blue", lw=1.2, label=result.solver, animated=True)
     plan_line, = ax.plot([], [], color="tab:green", lw=1.5, marker=".", ms=3, animated=True,

@@ -37,3 +37,7 @@ class PolicyFileError(MpcTrackError, ValueError):
 
 class GridError(MpcTrackError, ValueError):
     """A GPI grid specification is invalid."""
+
+
+class ExperimentError(MpcTrackError, ValueError):
+    """A comparison or sweep setting (seeds, workers, grid axes) is invalid."""

@@ -1,18 +1,29 @@
-"""Figures of runs: the path over the obstacles (with their margin), headings, the reference."""
+"""Figures of runs: the path over the obstacles (with their margin), headings, the reference.
+
+Figures are :class:`matplotlib.figure.Figure` objects on their own Agg canvas, never
+pyplot's: drawing to a file neither needs nor changes the backend a notebook or
+program has chosen, and nothing is left registered with pyplot afterwards.
+"""
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
-matplotlib.use("Agg")  # files only; never needs a display
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
+from .scenario import Scenario
+from .simulate import RunResult
 
-from .scenario import Scenario  # noqa: E402
-from .simulate import RunResult  # noqa: E402
+
+def new_figure(**kwargs: Any) -> Figure:
+    """A figure (``Figure`` keywords: ``figsize``, ``dpi``) drawn by its own Agg canvas."""
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def draw_scene(ax, scenario: Scenario, reference_steps: int | None = None) -> None:
@@ -51,7 +62,8 @@ def draw_run(ax, result: RunResult, color=None, label: str | None = None, headin
 
 def plot_trajectory(result: RunResult, path: str | Path, format: str | None = None) -> None:
     """One run over its scene, with a metrics caption."""
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    fig = new_figure(figsize=(6.4, 6.4))
+    ax = fig.subplots()
     draw_scene(ax, result.scenario, result.steps)
     draw_run(ax, result)
     m = result.metrics
@@ -61,17 +73,4 @@ def plot_trajectory(result: RunResult, path: str | Path, format: str | None = No
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, format=format, dpi=110)
-    plt.close(fig)
 
-
-def plot_runs(results: Sequence[RunResult], path: str | Path, title: str = "") -> None:
-    """Several runs over one scene (e.g. one per solver)."""
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
-    draw_scene(ax, results[0].scenario, results[0].steps)
-    for res in results:
-        draw_run(ax, res, headings=False)
-    ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

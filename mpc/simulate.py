@@ -18,6 +18,7 @@ from .controllers.base import Controller
 from .dynamics import unicycle_step
 from .geometry import wrap_angle
 from .metrics import compute_metrics, step_time_stats
+from .progress import progress_bar
 from .scenario import Scenario
 
 
@@ -105,7 +106,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     fallback: list[str | None] = []
     plans: list[np.ndarray | None] = []
     controller.reset()
-    bar = _progress(steps, f"{controller.name}", progress)
+    bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
     t_run = time.perf_counter()
     for k in range(steps):
         t0 = time.perf_counter()
@@ -121,20 +122,9 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
         x_next[2] = wrap_angle(x_next[2])
         X[k + 1] = x_next
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+        bar.update(1)
+    bar.close()
     return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
                      references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
                      iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run)
 
-
-def _progress(total: int, desc: str, enabled: bool):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency, but a bar is never essential
-        return None
-    return tqdm(total=total, desc=desc, unit="step", leave=False)

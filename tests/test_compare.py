@@ -5,12 +5,13 @@ import numpy as np
 import pytest
 
 from mpc.cli import UsageError, main
-from mpc.compare import aggregate, buildable, compare, resolve_solvers
+from mpc.cli.experiments import parse_grid
 from mpc.dynamics import unicycle_step
+from mpc.errors import ExperimentError
+from mpc.experiments import aggregate, buildable, compare, resolve_solvers, sweep
 from mpc.geometry import wrap_angle
 from mpc.oracle import OracleSettings, solve_oracle
 from mpc.registry import entries
-from mpc.sweep import parse_grid, sweep
 
 METRIC_KEYS = ("final_error", "rms_position_error", "closed_loop_cost", "collisions", "solver_failures")
 
@@ -125,7 +126,7 @@ def test_parse_grid_and_bad_axes(short):
     for bad in (["Q"], ["Q="], ["Q=1", "Q=2"]):
         with pytest.raises(UsageError):
             parse_grid(bad)
-    with pytest.raises(UsageError, match="not a cost key"):
+    with pytest.raises(ExperimentError, match="not a cost key"):
         sweep(short, "ipopt", {"nonsense": [1, 2]}, seeds=1)
 
 

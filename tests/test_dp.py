@@ -11,8 +11,8 @@ from mpc import Scenario, make_controller, simulate
 from mpc.controllers.base import OptionError
 from mpc.dynamics import error_step
 from mpc.geometry import wrap_angle
+from mpc.cli import gpi as gpi_command, main as cli_main
 
-from dp.cli import add_gpi_parser, main as cli_main
 from dp.grid import Axis, GridError, GridSpec, interpolate, preset
 from dp.policy import PolicyFileError, cache_path, cached_solve, load_policy, save_policy, solve_policy
 from dp.solvers import SparseMDP, optimal_sweep, solve
@@ -297,16 +297,16 @@ def test_cli_solve_writes_policy_and_json(tmp_path, scenario):
 def test_cli_bad_input_is_one_error_line(tmp_path, capsys, argv, msg):
     rc = cli_main(["gpi", "solve", *argv, "--out", str(tmp_path / "x.npz")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and err[0].startswith("error: ") and msg in err[0]
+    assert rc == 2 and len(err) == 1 and err[0].startswith("mpc-track: error: ") and msg in err[0]
 
 
-def test_add_gpi_parser_plugs_into_another_program():
+def test_gpi_command_plugs_into_another_program():
     import argparse
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="command")
-    add_gpi_parser(sub)
+    gpi_command.add_parser(sub)
     args = p.parse_args(["gpi", "solve", "--preset", "course", "--out", "x.npz"])
-    assert callable(args.func) and args.preset == "course" and args.method == "gpi"
+    assert args.gpi_command == "solve" and args.preset == "course" and args.method == "gpi"
 
 
 def test_policy_fingerprint_ignores_run_length_and_mpc_settings():

@@ -1,0 +1,182 @@
+"""``mpc-track gpi solve|info``: solve a grid policy for the gpi controller and write it to disk.
+
+    mpc-track gpi solve [--scenario FILE] [--preset NAME] [grid options] [--method vi|pi|gpi]
+                        [--gamma G] [--tol T] --out FILE.npz
+    mpc-track gpi info FILE.npz [--scenario FILE]
+
+``solve`` writes the policy (``FILE.npz``, see :mod:`dp.policy`) and ``FILE.json`` with the keys
+``states``, ``controls``, ``method``, ``gamma``, ``iterations``, ``residual``, ``converged``,
+``build_s``, ``solve_s``, ``peak_memory_mb`` (and more: the grid, the error bound, the residual
+history, ...).  Grid options override the preset's values.  Exit status: 0 solved to the
+tolerance, 1 stopped at ``--max-iter`` before it (files still written), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from dp.grid import PRESETS, GridSpec, preset
+from dp.policy import load_policy, policy_fingerprint, save_policy, solve_policy
+from dp.solvers import METHODS
+from dp.transitions import ModelOptions, period_of
+
+from ..errors import GridError
+from ..io import atomic_write_text
+from ..scenario import load_scenario
+from .options import UsageError
+
+_GRID_OPTS = (
+    ("n_x", int, "position-error nodes along x"),
+    ("n_y", int, "position-error nodes along y"),
+    ("n_theta", int, "heading-error nodes (periodic, full circle)"),
+    ("xy_max", float, "position-error half width in metres"),
+    ("cluster_xy", float, "0 uniform .. <1 denser near zero (position)"),
+    ("cluster_theta", float, "0 uniform .. <1 denser near zero (heading)"),
+    ("n_v", int, "speed controls"),
+    ("n_w", int, "turn-rate controls"),
+)
+
+
+def add_parser(subparsers: Any) -> None:
+    """Add ``gpi`` with its commands ``solve`` and ``info``."""
+    p = subparsers.add_parser(
+        "gpi",
+        help="solve grid policies for the gpi controller (dynamic programming)",
+        description="Generalised policy iteration on a grid of the error state.",
+    )
+    sub = p.add_subparsers(dest="gpi_command", metavar="{solve,info}")
+    sub.required = True
+
+    s = sub.add_parser(
+        "solve",
+        help="build and solve the grid MDP, write FILE.npz and FILE.json",
+        description="Build and solve the grid MDP; write the policy and a JSON summary.",
+    )
+    s.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the default scenario)")
+    s.add_argument(
+        "--preset",
+        default="default",
+        choices=sorted(PRESETS),
+        help="grid preset (default: %(default)s); grid options below override it",
+    )
+    g = s.add_argument_group("grid options")
+    for name, typ, help_ in _GRID_OPTS:
+        flag = "--" + name.replace("_", "-")
+        g.add_argument(flag, dest=name, type=typ, metavar="N" if typ is int else "X", help=help_)
+    s.add_argument("--method", default="gpi", choices=METHODS, help="solver (default: %(default)s)")
+    s.add_argument("--gamma", type=float, default=0.95, help="discount in (0, 1) (default: %(default)s)")
+    s.add_argument(
+        "--tol", type=float, default=1e-2, help="guaranteed sup-norm accuracy of the value (default: %(default)s)"
+    )
+    s.add_argument("--max-iter", type=int, default=200, help="most improvement sweeps (default: %(default)s)")
+    s.add_argument(
+        "--eval-sweeps", type=int, default=5, help="gpi: fixed-policy sweeps per improvement (default: %(default)s)"
+    )
+    s.add_argument("--collision-penalty", type=float, default=ModelOptions.collision_penalty)
+    s.add_argument("--exit-penalty", type=float, default=ModelOptions.exit_penalty)
+    s.add_argument("--noise-cutoff", type=float, default=ModelOptions.noise_cutoff)
+    s.add_argument("--out", required=True, metavar="FILE.npz", help="where to write the policy")
+    s.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar with the residual (default: when stderr is a terminal)",
+    )
+
+    i = sub.add_parser("info", help="print a policy file's summary as JSON")
+    i.add_argument("file", metavar="FILE.npz")
+    i.add_argument("--scenario", metavar="FILE", help="also check the policy against this scenario")
+
+
+def run(args: argparse.Namespace) -> int:
+    commands = {"solve": solve_command, "info": info_command}
+    return commands[args.gpi_command](args)
+
+
+def solve_command(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise UsageError(f"--out must name a .npz file, got {args.out}")
+    grid = preset(args.preset)
+    over = {name: getattr(args, name) for name, _, _ in _GRID_OPTS if getattr(args, name, None) is not None}
+    if over:
+        grid = GridSpec.from_dict({**grid.to_dict(), **over})
+    model = ModelOptions(
+        gamma=args.gamma,
+        collision_penalty=args.collision_penalty,
+        exit_penalty=args.exit_penalty,
+        noise_cutoff=args.noise_cutoff,
+    )
+    if not args.tol > 0:
+        raise GridError(f"--tol must be > 0, got {args.tol}")
+    if args.max_iter < 1 or args.eval_sweeps < 0:
+        raise GridError("--max-iter must be >= 1 and --eval-sweeps >= 0")
+    period_of(scenario)
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
+    t0 = time.perf_counter()
+    policy, res = solve_policy(
+        scenario,
+        grid,
+        model,
+        method=args.method,
+        tol=args.tol,
+        max_iter=args.max_iter,
+        eval_sweeps=args.eval_sweeps,
+        progress=progress,
+    )
+    _write(out, lambda: save_policy(policy, out))
+    info = policy.info
+    summary = {
+        "states": info["states"],
+        "controls": info["controls"],
+        "method": res.method,
+        "gamma": res.gamma,
+        "iterations": res.iterations,
+        "eval_sweeps": res.eval_sweeps,
+        "residual": res.residual,
+        "converged": res.converged,
+        "tol": res.tol,
+        "error_bound": res.error_bound,
+        "build_s": info["build_s"],
+        "solve_s": res.time_s,
+        "total_s": time.perf_counter() - t0,
+        "peak_memory_mb": info["peak_memory_mb"],
+        "residuals": res.residuals,
+        "grid": grid.to_dict(),
+        "model": model.to_dict(),
+        "scenario": scenario.name,
+        "scenario_fingerprint": policy_fingerprint(scenario),
+        "policy_file": str(out),
+    }
+    js = out.with_suffix(".json")
+    _write(js, lambda: atomic_write_text(js, json.dumps(summary, indent=2) + "\n"))
+    state = "converged" if res.converged else f"NOT converged after --max-iter {res.iterations}"
+    print(
+        f"gpi {res.method}: {summary['states']:,} states x {summary['controls']} controls, {state} in "
+        f"{res.iterations} sweeps (+{res.eval_sweeps} evaluation), |V - V*| <= {res.error_bound:.3g}; "
+        f"build {summary['build_s']:.2f} s, solve {res.time_s:.2f} s, peak {summary['peak_memory_mb']:.0f} MiB "
+        f"-> {out}, {js}"
+    )
+    return 0 if res.converged else 1
+
+
+def _write(path: Path, write: Any) -> None:
+    """Run ``write()``; a file that cannot be written is one error line, not a traceback."""
+    try:
+        write()
+    except OSError as exc:
+        raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def info_command(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    pol = load_policy(args.file, scenario)
+    summary = {"fingerprint": pol.fingerprint, "grid": pol.grid.to_dict(), "model": pol.model.to_dict(), "solve": pol.info}
+    print(json.dumps(summary, indent=2))
+    return 0

@@ -1,0 +1,135 @@
+"""The options several commands share, and their checks: scenario, solver options, ``--out``, ``--max-step-ms``.
+
+A check that fails raises :class:`UsageError` (or the library's error it meets), which
+:func:`mpc.cli.main` prints as one line with exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ..errors import MpcTrackError, ScenarioError
+from ..scenario import Scenario, load_scenario
+
+
+class UsageError(MpcTrackError, ValueError):
+    """Bad command-line input that no library function checks (a flag's form, an output path)."""
+
+
+def add_scenario_options(p: argparse.ArgumentParser) -> None:
+    """Options that pick and override a scenario; :func:`scenario_from_args` reads them."""
+    g = p.add_argument_group("scenario")
+    g.add_argument("--scenario", metavar="FILE", help="TOML scenario file (missing keys keep the default)")
+    g.add_argument("--seed", type=int, help="noise seed (default: the scenario's, 10)")
+    g.add_argument("--steps", type=int, help="number of control steps (default 240)")
+    g.add_argument("--no-noise", action="store_true", help="run without motion noise")
+    g.add_argument("--horizon", type=int, metavar="T", help="MPC horizon")
+    g.add_argument("--Q", type=float, help="position weight (a multiple of the identity)")
+    g.add_argument("--q", type=float, help="heading weight")
+    g.add_argument("--R", type=float, help="control weight (a multiple of the identity)")
+    g.add_argument("--margin", type=float, help="obstacle safety margin [m]")
+
+
+def add_solver_options(p: argparse.ArgumentParser) -> None:
+    """``--max-step-ms``, ``--sqp-iters``, ``--policy`` and ``--opt``; :func:`controller_options` reads them."""
+    g = p.add_argument_group("solver options")
+    g.add_argument(
+        "--max-step-ms", type=float, metavar="MS", help="a step whose solve takes longer falls back to the previous plan"
+    )
+    g.add_argument("--sqp-iters", type=int, metavar="N", help="convex CEC: linearise up to N times per step (1 = RTI)")
+    g.add_argument("--policy", metavar="FILE.npz", help="gpi: use this solved policy")
+    g.add_argument(
+        "--opt",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other controller option (repeatable), e.g. --opt tol=1e-8",
+    )
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The scenario file (or the default) with the overrides given on the command line."""
+    sc = load_scenario(args.scenario)
+    cost: dict[str, Any] = {}
+    if args.horizon is not None:
+        cost["horizon"] = args.horizon
+    for key in ("Q", "q", "R"):
+        if getattr(args, key) is not None:
+            cost[key] = getattr(args, key)
+    changes: dict[str, Any] = {}
+    if cost:
+        changes["cost"] = cost
+    if args.steps is not None:
+        changes["steps"] = args.steps
+    if args.margin is not None:
+        changes["safety_margin"] = args.margin
+    if args.seed is not None:
+        if args.seed < 0:
+            raise ScenarioError("--seed", f"must be >= 0, got {args.seed}")
+        changes["noise"] = {"seed": args.seed}
+    return sc.replace(**changes) if changes else sc
+
+
+def parse_value(text: str) -> Any:
+    """Command-line text as a value: ``true``/``false``, ``none``/``null``, an int, a float, else the text."""
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def controller_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Keyword options for the controller from ``--opt KEY=VALUE``, ``--sqp-iters`` and ``--policy``."""
+    opts: dict[str, Any] = {}
+    for item in args.opt:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--opt {item!r}: expected KEY=VALUE, e.g. --opt tol=1e-8")
+        opts[key.strip().replace("-", "_")] = parse_value(value)
+    if args.sqp_iters is not None:
+        if args.sqp_iters < 1:
+            raise UsageError(f"--sqp-iters: must be >= 1, got {args.sqp_iters}")
+        opts["sqp_iters"] = args.sqp_iters
+    if args.policy is not None:
+        opts["policy"] = args.policy
+    return opts
+
+
+def out_dir(path: str | None) -> Path | None:
+    """``--out`` as a path (None when not given); refused if it exists and is not a folder."""
+    if not path:
+        return None
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder; give a folder path")
+    return out
+
+
+def max_step_ms(args: argparse.Namespace) -> float | None:
+    """``--max-step-ms``, refused unless > 0 (nan included)."""
+    if args.max_step_ms is not None and not args.max_step_ms > 0:
+        raise UsageError(f"--max-step-ms: must be > 0, got {args.max_step_ms:g}")
+    limit: float | None = args.max_step_ms
+    return limit
+
+
+def print_table(rows: Sequence[tuple[str, str]]) -> None:
+    """Two aligned columns, indented by two spaces."""
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}")
+
+
+def print_written(files: dict[str, Path]) -> None:
+    """The ``wrote a, b, c`` line after a command's files are written."""
+    print("wrote " + ", ".join(str(p) for p in files.values()))

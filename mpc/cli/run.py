@@ -1,0 +1,106 @@
+"""``mpc-track run``, ``solvers`` and ``scenario``: one closed-loop run, the registry, the resolved scenario."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from .. import registry
+from ..io import to_json
+from .options import (
+    add_scenario_options,
+    add_solver_options,
+    controller_options,
+    max_step_ms,
+    out_dir,
+    print_table,
+    print_written,
+    scenario_from_args,
+)
+
+
+def add_parser(subparsers: Any) -> None:
+    """Add ``run``, ``solvers`` and ``scenario``."""
+    run = subparsers.add_parser("run", help="run one controller in closed loop and report its metrics")
+    run.add_argument("--solver", default="osqp", help="a registered solver (see 'mpc-track solvers'); default osqp")
+    add_scenario_options(run)
+    add_solver_options(run)
+    run.add_argument("--out", metavar="DIR", help="write summary.json, trajectory.csv and trajectory.png here")
+    run.add_argument("--no-plot", action="store_true", help="with --out: skip trajectory.png")
+    run.add_argument("--animate", metavar="FILE.gif", help="write an animation of the run")
+    run.add_argument("--progress", action="store_true", help="show a progress bar")
+
+    subparsers.add_parser("solvers", help="list the registered solvers and whether each is available")
+
+    scenario = subparsers.add_parser(
+        "scenario", help="print the resolved scenario (defaults plus file and overrides) as JSON"
+    )
+    add_scenario_options(scenario)
+
+
+def run(args: argparse.Namespace) -> int:
+    commands = {"run": run_command, "solvers": solvers_command, "scenario": scenario_command}
+    return commands[args.command](args)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from ..simulate import simulate
+
+    sc = scenario_from_args(args)
+    options = controller_options(args)
+    limit_ms = max_step_ms(args)
+    out = out_dir(args.out)
+    controller = registry.make_controller(args.solver, sc, **options)
+    result = simulate(
+        sc,
+        controller,
+        noise=not args.no_noise,
+        max_step_ms=limit_ms,
+        record_plans=bool(args.animate),
+        progress=args.progress,
+    )
+    s = result.summary()
+    t = s["step_time_ms"]
+    failures = f"{s['solver_failures']}"
+    if s["solver_failures"]:
+        failures += f" {s['solver_failure_kinds']}, applied: {', '.join(s['fallbacks_applied'])}"
+    print(
+        f"{s['solver']} on '{s['scenario']}', seed {s['seed']}{'' if s['noise'] else ' (no noise)'}, "
+        f"{s['steps']} steps, T = {s['horizon']}:"
+    )
+    print_table(
+        [
+            ("final_error", f"{s['final_error']:.3f}"),
+            ("rms_position_error", f"{s['rms_position_error']:.4f} m"),
+            ("max_position_error", f"{s['max_position_error']:.4f} m"),
+            ("closed_loop_cost", f"{s['closed_loop_cost']:.2f}"),
+            ("min_clearance", f"{s['min_clearance']:.4f} m"),
+            ("collisions", f"{s['collisions']}"),
+            ("step time", f"median {t['median']:.3f} ms, p95 {t['p95']:.3f} ms, max {t['max']:.3f} ms"),
+            ("solver_failures", failures),
+            ("total_time", f"{s['total_time_s']:.2f} s"),
+        ]
+    )
+    if out is not None:
+        from ..io import write_run
+
+        print_written(write_run(result, out, plot=not args.no_plot))
+    if args.animate:
+        from ..animate import animate_run
+
+        print(f"wrote {animate_run(result, args.animate)}")
+    return 0
+
+
+def solvers_command(args: argparse.Namespace) -> int:
+    entries = registry.entries()
+    width = max(len(e.name) for e in entries)
+    for e in entries:
+        state = "available" if e.available else f"missing {', '.join(e.missing())}"
+        print(f"  {e.name:<{width}}  {state:<10}  {e.description}")
+    return 0
+
+
+def scenario_command(args: argparse.Namespace) -> int:
+    print(to_json(scenario_from_args(args).to_dict()), end="")
+    return 0

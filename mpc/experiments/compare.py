@@ -1,0 +1,186 @@
+"""Compare controllers honestly: every solver on the same seeds, so on the same noise.
+
+:func:`compare` runs each solver on every seed (:func:`mpc.experiments.runner.execute`)
+and returns a :class:`ComparisonResult`, which aggregates the runs per variant and
+writes (:mod:`mpc.experiments.report`)
+
+- ``compare.json``: ``runs`` (every run's ``summary.json`` object, plus its
+  ``label``) and ``solvers`` (the aggregate per variant);
+- ``compare.md`` and ``compare.csv``: the aggregate table;
+- figures: ``trajectories.png``, ``position_error.png``, ``step_times.png``, ``tradeoff.png``.
+
+Aggregates over the ``n`` seeds of a variant: for each of :data:`METRICS` the mean
+``m = sum(x_i) / n`` and the sample standard deviation
+``s = sqrt(sum((x_i - m)^2) / (n - 1))`` (``0`` for one seed), with min and max; the
+step time's median and 95th percentile over all steps of all seeds (pooled); the
+worst clearance.  Without noise every seed is the same run, so one is run, and
+``closed_loop_cost / oracle cost`` is reported (:mod:`mpc.oracle`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..errors import OptionError
+from ..metrics import step_time_stats
+from ..scenario import Scenario
+from ..simulate import RunResult
+from . import report
+from .runner import DEFAULT_SEEDS, RunSettings, Variant, execute, option_names, resolve_solvers, seed_range
+
+if TYPE_CHECKING:
+    from ..oracle import OracleResult
+
+#: per-run metrics aggregated over seeds (mean, std)
+METRICS = ("final_error", "rms_position_error", "closed_loop_cost", "collisions", "solver_failures")
+
+
+def _mean_std(values: Sequence[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+        "min": float(v.min()),
+        "max": float(v.max()),
+    }
+
+
+def aggregate(runs: Sequence[RunResult], oracle_cost: float | None = None) -> dict[str, Any]:
+    """Mean/std over seeds of :data:`METRICS`, pooled step-time median and p95, worst clearance."""
+    summaries = [r.summary() for r in runs]
+    agg: dict[str, Any] = {"solver": runs[0].solver, "runs": len(runs), "seeds": [r.seed for r in runs]}
+    agg.update({key: _mean_std([s[key] for s in summaries]) for key in METRICS})
+    agg["collisions"]["total"] = int(sum(s["collisions"] for s in summaries))
+    agg["solver_failures"]["total"] = int(sum(s["solver_failures"] for s in summaries))
+    agg["step_time_ms"] = step_time_stats(np.concatenate([r.step_ms for r in runs]))
+    agg["min_clearance"] = float(min(s["min_clearance"] for s in summaries))
+    agg["oracle_ratio"] = agg["closed_loop_cost"]["mean"] / oracle_cost if oracle_cost else None
+    return agg
+
+
+@dataclass
+class ComparisonResult:
+    """Runs per variant (label), their aggregates, and the oracle when there is one."""
+
+    variants: list[Variant]
+    """What ran, in table order."""
+    seeds: list[int]
+    """The seeds every variant ran on."""
+    noise: bool
+    """Whether the runs had motion noise."""
+    runs: dict[str, list[RunResult]]
+    """The runs of each variant (by label), in seed order."""
+    oracle: OracleResult | None = None
+    """The whole-run optimum, when it was solved (noise-free comparisons)."""
+    oracle_costs: dict[str, float] = field(default_factory=dict)
+    """The oracle cost each variant's cost is divided by (per label: sweeps change the problem)."""
+    kind: str = "compare"
+    """The file stem of the written tables (``compare.json``, ...)."""
+
+    @cached_property
+    def solvers(self) -> dict[str, dict[str, Any]]:
+        """Aggregate per label (``params`` holds a sweep point's grid values)."""
+        out = {}
+        for v in self.variants:
+            agg = aggregate(self.runs[v.label], self.oracle_costs.get(v.label))
+            out[v.label] = {"label": v.label, **agg, "params": dict(v.params), "options": dict(v.options)}
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``KIND.json`` object."""
+        runs = [{"label": label, **r.summary()} for label, rs in self.runs.items() for r in rs]
+        d = {
+            "kind": self.kind,
+            "scenario": self.variants[0].scenario.to_dict(),
+            "seeds": self.seeds,
+            "noise": self.noise,
+            "solvers": self.solvers,
+            "runs": runs,
+        }
+        if self.oracle_costs:
+            d["oracle_costs"] = self.oracle_costs
+        if self.oracle is not None:
+            s = self.oracle.summary()
+            keys = ("ipopt_status", "iterations", "closed_loop_cost", "rms_position_error", "final_error", "slack")
+            d["oracle"] = {k: s[k] for k in keys}
+        return d
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One flat row per variant (for the CSV table)."""
+        rows = []
+        for label, a in self.solvers.items():
+            row = {"label": label, "solver": a["solver"], **a["params"], "runs": a["runs"]}
+            for key in METRICS:
+                row[f"{key}_mean"], row[f"{key}_std"] = a[key]["mean"], a[key]["std"]
+            row.update(
+                step_ms_median=a["step_time_ms"]["median"],
+                step_ms_p95=a["step_time_ms"]["p95"],
+                min_clearance=a["min_clearance"],
+                oracle_ratio=a["oracle_ratio"],
+            )
+            rows.append(row)
+        return rows
+
+    def markdown(self) -> str:
+        """The aggregate table in markdown, with a note on what the numbers are."""
+        return report.markdown_table(self.solvers, self.seeds, self.noise, self.oracle)
+
+    def csv_text(self) -> str:
+        """The aggregate table as CSV (one row per variant)."""
+        return report.csv_table(self.rows())
+
+    def write(self, out_dir: str | Path, plot: bool = True) -> dict[str, Path]:
+        """``KIND.json``, ``KIND.md``, ``KIND.csv`` and (``plot``) the figures, each written atomically."""
+        out = Path(out_dir)
+        files = report.write_tables(out, self.kind, self.to_dict(), self.markdown(), self.csv_text())
+        if plot:
+            title = f"{len(self.seeds)} seed(s) per solver{'' if self.noise else ', no noise'}"
+            oracle_cost = None if self.oracle is None else self.oracle.cost
+            files.update(report.write_figures(self.runs, self.solvers, out, title, oracle_cost))
+        return files
+
+
+def compare(
+    scenario: Scenario,
+    solvers: str | Sequence[str],
+    seeds: int | Sequence[int] = DEFAULT_SEEDS,
+    *,
+    noise: bool = True,
+    options: Mapping[str, Mapping[str, Any]] | None = None,
+    max_step_ms: float | None = None,
+    workers: int = 1,
+    dask: str | None = None,
+    progress: bool | None = False,
+    oracle: bool | None = None,
+) -> ComparisonResult:
+    """Run ``solvers`` on ``scenario`` for every seed (the same noise for each solver).
+
+    ``seeds``: a count (seeds ``s0 .. s0 + n - 1`` from the scenario's seed) or a list.
+    ``options``: per solver name, keyword options for its controller.  Without
+    noise one seed is run and (``oracle``, default: when there is no noise)
+    each solver's cost is divided by the oracle's.
+    """
+    names = resolve_solvers(solvers)
+    for name in names:
+        option_names(name)  # every solver loads before anything runs
+    options = options or {}
+    for name in options:
+        if name not in names:
+            raise OptionError(f"options given for '{name}', which is not among the solvers {', '.join(names)}")
+    seed_list = seed_range(scenario, seeds, noise)
+    variants = [Variant(n, n, scenario, tuple(sorted(dict(options.get(n, {})).items()))) for n in names]
+    settings = RunSettings(noise=noise, max_step_ms=max_step_ms)
+    runs = execute(variants, seed_list, settings, workers=workers, dask=dask, progress=progress, desc="compare")
+    result = ComparisonResult(variants=variants, seeds=seed_list, noise=noise, runs=runs)
+    if oracle if oracle is not None else not noise:
+        from ..oracle import solve_oracle  # casadi: imported only when an oracle is asked for
+
+        result.oracle = solve_oracle(scenario)
+        result.oracle_costs = dict.fromkeys((v.label for v in variants), result.oracle.cost)
+    return result
