@@ -1,7 +1,8 @@
 """Compare every available solver on the same noise (the same seeds) and write the table and figures.
 
-    python examples/03_compare_solvers.py [--steps N] [--seeds N] [--solvers a,b] [--out DIR]
+python examples/03_compare_solvers.py [--steps N] [--seeds N] [--solvers a,b] [--out DIR]
 """
+
 import argparse
 import os
 
@@ -16,13 +17,15 @@ p.add_argument("--out", default="out/03_compare")
 args = p.parse_args()
 
 scenario = Scenario.default().replace(steps=args.steps)
-result = compare(scenario, args.solvers, seeds=args.seeds, progress=None)   # bar on a terminal only
+result = compare(scenario, args.solvers, seeds=args.seeds, progress=None)  # bar on a terminal only
 print(result.markdown())
 
 best = min(result.solvers.values(), key=lambda a: a["closed_loop_cost"]["mean"])
-print(f"lowest mean closed-loop cost: {best['solver']} ({best['closed_loop_cost']['mean']:.1f}, "
-      f"median step {best['step_time_ms']['median']:.2f} ms)")
+print(
+    f"lowest mean closed-loop cost: {best['solver']} ({best['closed_loop_cost']['mean']:.1f}, "
+    f"median step {best['step_time_ms']['median']:.2f} ms)"
+)
 
-noise_free = compare(scenario, ["ipopt"], noise=False)                       # adds the oracle yardstick
+noise_free = compare(scenario, ["ipopt"], noise=False)  # adds the oracle yardstick
 print(f"noise-free ipopt / whole-run optimum: {noise_free.solvers['ipopt']['oracle_ratio']:.4f}")
 print("wrote", ", ".join(map(str, result.write(args.out).values())))

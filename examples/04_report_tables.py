@@ -5,6 +5,7 @@ so our step times are not comparable in kind, only in order of magnitude.
 
     python examples/04_report_tables.py [--steps N] [--seeds N] [--workers N] [--out DIR]
 """
+
 import argparse
 import os
 
@@ -12,10 +13,20 @@ from mpc import Scenario
 from mpc.experiments import sweep
 
 # PROBLEM.md: (Q, q, R, T) -> (report's average step [ms], report's final error); Q = 30 made IPOPT fail there.
-REPORT = {(10, 10, 5, 10): (184.35, 103.03), (10, 10, 5, 15): (426.16, 102.30), (10, 10, 5, 25): (1313.36, 103.10),
-          (20, 10, 5, 10): (194.69, 81.24), (10, 80, 5, 10): (192.08, 87.09), (10, 30, 15, 10): (172.65, 154.03)}
-TABLES = {"II (horizon T)": {"horizon": [10, 15, 25]}, "III (Q)": {"Q": [10, 20, 30]},
-          "IV (q)": {"q": [10, 30, 80]}, "V (R, with q = 30)": {"R": [5, 15]}}
+REPORT = {
+    (10, 10, 5, 10): (184.35, 103.03),
+    (10, 10, 5, 15): (426.16, 102.30),
+    (10, 10, 5, 25): (1313.36, 103.10),
+    (20, 10, 5, 10): (194.69, 81.24),
+    (10, 80, 5, 10): (192.08, 87.09),
+    (10, 30, 15, 10): (172.65, 154.03),
+}
+TABLES = {
+    "II (horizon T)": {"horizon": [10, 15, 25]},
+    "III (Q)": {"Q": [10, 20, 30]},
+    "IV (q)": {"q": [10, 30, 80]},
+    "V (R, with q = 30)": {"R": [5, 15]},
+}
 
 if __name__ == "__main__":  # worker processes re-import this file
     p = argparse.ArgumentParser(description=__doc__)
@@ -24,8 +35,10 @@ if __name__ == "__main__":  # worker processes re-import this file
     p.add_argument("--workers", type=int, default=1, help="processes; 1 keeps step times free of contention")
     p.add_argument("--out", default="out/04_report_tables")
     args = p.parse_args()
-    print(f"{'table':<20} {'Q':>3} {'q':>3} {'R':>3} {'T':>3} | final error: {'report':>7} {'ours':>16} | "
-          f"mean step [ms]: {'report':>7} {'ours':>6} | failures")
+    print(
+        f"{'table':<20} {'Q':>3} {'q':>3} {'R':>3} {'T':>3} | final error: {'report':>7} {'ours':>16} | "
+        f"mean step [ms]: {'report':>7} {'ours':>6} | failures"
+    )
     for table, grid in TABLES.items():
         base = Scenario.default().replace(steps=args.steps, cost={"q": 30} if "R" in grid else {})
         result = sweep(base, "ipopt", grid, seeds=args.seeds, workers=args.workers)
@@ -35,5 +48,7 @@ if __name__ == "__main__":  # worker processes re-import this file
             key = (int(c.Q[0][0]), int(c.q), int(c.R[0][0]), c.horizon)
             ms, err = (f"{x:.2f}" for x in REPORT[key]) if key in REPORT else ("-", "-")
             ours = f"{a['final_error']['mean']:.2f}" + (f" ± {a['final_error']['std']:.2f}" if a["runs"] > 1 else "")
-            print(f"{table:<20} {key[0]:>3} {key[1]:>3} {key[2]:>3} {key[3]:>3} | {err:>20} {ours:>16} | "
-                  f"{ms:>23} {a['step_time_ms']['mean']:>6.2f} | {a['solver_failures']['total']}")
+            print(
+                f"{table:<20} {key[0]:>3} {key[1]:>3} {key[2]:>3} {key[3]:>3} | {err:>20} {ours:>16} | "
+                f"{ms:>23} {a['step_time_ms']['mean']:>6.2f} | {a['solver_failures']['total']}"
+            )

@@ -1,7 +1,8 @@
 """Solve the convex CEC's QP with another backend through qpsolvers (e.g. clarabel, daqp, piqp).
 
-    python examples/05_qpsolvers_backend.py [--steps N] [--backend NAME]
+python examples/05_qpsolvers_backend.py [--steps N] [--backend NAME]
 """
+
 import argparse
 import os
 import sys
@@ -24,8 +25,10 @@ backend = args.backend or next((b for b in ("daqp", "clarabel", "piqp", "osqp") 
 print(f"qpsolvers backends found: {', '.join(sorted(family))}; using {backend}")
 
 scenario = Scenario.default().replace(steps=args.steps)
-for name in (f"qpsolvers:{backend}", "osqp"):   # the same QP: direct OSQP interface for reference
+for name in (f"qpsolvers:{backend}", "osqp"):  # the same QP: direct OSQP interface for reference
     result = simulate(scenario, make_controller(name, scenario), seed=10)
     s = result.summary()
-    print(f"{name:>20}: final_error {s['final_error']:.2f}, cost {s['closed_loop_cost']:.1f}, "
-          f"failures {s['solver_failures']}, step median {s['step_time_ms']['median']:.3f} ms")
+    print(
+        f"{name:>20}: final_error {s['final_error']:.2f}, cost {s['closed_loop_cost']:.1f}, "
+        f"failures {s['solver_failures']}, step median {s['step_time_ms']['median']:.3f} ms"
+    )

@@ -35,7 +35,7 @@ save_policy(policy, os.path.join(args.out, "policy.npz"))   # reload with dp.pol
 x, y, th = grid.x_axis.nodes, grid.y_axis.nodes, grid.theta_axis.nodes
 i0 = int(np.argmin(np.abs(th)))                               # the heading-error node nearest zero
 fig, axes = plt.subplots(1, 4, figsize=(14, 3.6), constrained_layout=True)
-for ax, t in zip(axes, (0, 25, 50, 75)):
+for ax, t in zip(axes, (0, 25, 50, 75), strict=True):
     im = ax.pcolormesh(x, y, policy.value[t, i0].T, shading="nearest", cmap="viridis")
     ax.set(title=f"V(t={t}, ex, ey, eθ≈0)", xlabel="ex [m]", ylabel="ey [m]", aspect="equal")
 fig.colorbar(im, ax=axes, shrink=0.8)

@@ -5,19 +5,22 @@ reference path), the robot's trail and pose, the current reference point and,
 for MPC solvers (runs simulated with ``record_plans=True``), the predicted plan.
 :func:`still_frame` writes one such frame as a PNG.
 """
+
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from matplotlib.animation import PillowWriter
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.patches import Polygon
 from PIL import Image
 
 from .io import atomic_write
-from .plots import draw_scene, new_figure
+from .plots import AggFigure, draw_scene, new_figure
 from .simulate import RunResult
 
 MAX_FRAMES = 120
@@ -26,9 +29,9 @@ MAX_FRAMES = 120
 @dataclass(frozen=True)
 class AnimationSettings:
     fps: int = 10
-    every: int | None = None   # draw every n-th step; None: enough to stay within MAX_FRAMES frames
+    every: int | None = None  # draw every n-th step; None: enough to stay within MAX_FRAMES frames
     dpi: int = 80
-    robot_size: float = 0.18   # m, length of the robot triangle
+    robot_size: float = 0.18  # m, length of the robot triangle
 
 
 def _robot_triangle(x: np.ndarray, size: float) -> np.ndarray:
@@ -38,8 +41,14 @@ def _robot_triangle(x: np.ndarray, size: float) -> np.ndarray:
     return x[:2] + local @ np.array([[c, s], [-s, c]])
 
 
-def animate_run(result: RunResult, path: str | Path, settings: AnimationSettings = AnimationSettings(), *,
-                fps: int | None = None, every: int | None = None) -> Path:
+def animate_run(
+    result: RunResult,
+    path: str | Path,
+    settings: AnimationSettings = AnimationSettings(),
+    *,
+    fps: int | None = None,
+    every: int | None = None,
+) -> Path:
     """Write ``result`` as an animated GIF to ``path`` (atomically); returns the path.
 
     ``fps`` and ``every`` override ``settings`` (frames per second; draw every n-th step).
@@ -69,23 +78,27 @@ def animate_run(result: RunResult, path: str | Path, settings: AnimationSettings
     return atomic_write(Path(path), write)
 
 
-def still_frame(result: RunResult, path: str | Path, step: int | None = None,
-                settings: AnimationSettings = AnimationSettings(dpi=110)) -> Path:
+def still_frame(
+    result: RunResult,
+    path: str | Path,
+    step: int | None = None,
+    settings: AnimationSettings = AnimationSettings(dpi=110),
+) -> Path:
     """One frame of the animation (default: the middle step) as a PNG, e.g. for a README."""
     step = result.steps // 2 if step is None else int(step)
     if not 0 <= step <= result.steps:
         raise ValueError(f"step must be in 0..{result.steps}, got {step}")
     fig, draw = _frame_drawer(result, settings)
     draw(step)
-    return atomic_write(Path(path), lambda p: _canvas_image(fig).save(p, format="PNG"))
+    return atomic_write(Path(path), lambda p: _canvas_image(fig.canvas).save(p, format="PNG"))
 
 
-def _canvas_image(fig) -> Image.Image:
-    w, h = fig.canvas.get_width_height(physical=True)
-    return Image.frombuffer("RGBA", (w, h), bytes(fig.canvas.buffer_rgba()), "raw", "RGBA", 0, 1).convert("RGB")
+def _canvas_image(canvas: FigureCanvasAgg) -> Image.Image:
+    w, h = canvas.get_width_height(physical=True)
+    return Image.frombuffer("RGBA", (w, h), bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1).convert("RGB")
 
 
-def _frame_drawer(result: RunResult, settings: AnimationSettings):
+def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFigure, Callable[[int], None]]:
     """The figure with its static scene drawn once, and ``draw(k)`` that blits step ``k``'s moving artists."""
     X, R, sc = result.states, result.references, result.scenario
     plans = result.plans if len(result.plans) == result.steps else []
@@ -94,14 +107,24 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings):
     fig = new_figure(figsize=(5.5, 5.5), dpi=settings.dpi)
     ax = fig.subplots()
     draw_scene(ax, sc, result.steps)
-    trail, = ax.plot([], [], color="tab:blue", lw=1.2, label=result.solver, animated=True)
-    plan_line, = ax.plot([], [], color="tab:green", lw=1.5, marker=".", ms=3, animated=True,
-                         label="predicted plan" if has_plans else "_")
-    ref_dot, = ax.plot([], [], "o", color="0.3", ms=5, label="reference now", animated=True)
-    robot = ax.add_patch(Polygon(_robot_triangle(X[0], settings.robot_size), closed=True, color="tab:blue",
-                                 animated=True))
-    status = ax.text(0.02, 0.98, "", transform=ax.transAxes, ha="left", va="top", fontsize=8, animated=True,
-                     bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+    (trail,) = ax.plot([], [], color="tab:blue", lw=1.2, label=result.solver, animated=True)
+    (plan_line,) = ax.plot(
+        [], [], color="tab:green", lw=1.5, marker=".", ms=3, animated=True, label="predicted plan" if has_plans else "_"
+    )
+    (ref_dot,) = ax.plot([], [], "o", color="0.3", ms=5, label="reference now", animated=True)
+    robot = Polygon(_robot_triangle(X[0], settings.robot_size), closed=True, color="tab:blue", animated=True)
+    ax.add_patch(robot)
+    status = ax.text(
+        0.02,
+        0.98,
+        "",
+        transform=ax.transAxes,
+        ha="left",
+        va="top",
+        fontsize=8,
+        animated=True,
+        bbox={"facecolor": "white", "alpha": 0.8, "lw": 0},
+    )
     ax.set_title(f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}", fontsize=9)
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
@@ -116,8 +139,10 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings):
         plan = plans[k] if k < len(plans) else None
         plan_line.set_data(*(plan[:, :2].T if plan is not None else ([], [])))
         bad = k < result.steps and not result.ok[k]
-        status.set_text(f"t = {k * sc.dt:5.1f} s, ||p - r|| = {np.linalg.norm(X[k, :2] - R[k, :2]):.3f} m"
-                        + ("  [fallback]" if bad else ""))
+        status.set_text(
+            f"t = {k * sc.dt:5.1f} s, ||p - r|| = {np.linalg.norm(X[k, :2] - R[k, :2]):.3f} m"
+            + ("  [fallback]" if bad else "")
+        )
         fig.canvas.restore_region(background)
         for artist in moving:
             ax.draw_artist(artist)
@@ -129,4 +154,4 @@ class _CanvasPillowWriter(PillowWriter):
     """A PillowWriter that takes the canvas as drawn (blitted) instead of redrawing the figure."""
 
     def grab_frame(self, **savefig_kwargs):
-        self._frames.append(_canvas_image(self.fig))
+        self._frames.append(_canvas_image(self.fig.canvas))

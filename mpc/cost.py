@@ -37,7 +37,7 @@ class TrackingCost:
     gamma: float = 1.0
 
     @classmethod
-    def from_weights(cls, w: CostWeights) -> "TrackingCost":
+    def from_weights(cls, w: CostWeights) -> TrackingCost:
         return cls(Q=w.Q, q=w.q, R=w.R, gamma=w.gamma)
 
     # ------------------------------------------------------------------ values

@@ -19,9 +19,15 @@ from .scenario import Scenario
 from .simulate import RunResult
 
 
-def new_figure(**kwargs: Any) -> Figure:
+class AggFigure(Figure):
+    """A :class:`~matplotlib.figure.Figure` whose canvas is Agg (pixels: ``buffer_rgba``, blitting)."""
+
+    canvas: FigureCanvasAgg
+
+
+def new_figure(**kwargs: Any) -> AggFigure:
     """A figure (``Figure`` keywords: ``figsize``, ``dpi``) drawn by its own Agg canvas."""
-    fig = Figure(**kwargs)
+    fig = AggFigure(**kwargs)
     FigureCanvasAgg(fig)
     return fig
 
@@ -47,11 +53,20 @@ def draw_scene(ax, scenario: Scenario, reference_steps: int | None = None) -> No
 
 def draw_run(ax, result: RunResult, color=None, label: str | None = None, headings: bool = True) -> None:
     X = result.states
-    line, = ax.plot(X[:, 0], X[:, 1], lw=1.4, color=color, label=label or result.solver)
+    (line,) = ax.plot(X[:, 0], X[:, 1], lw=1.4, color=color, label=label or result.solver)
     if headings:
         idx = np.arange(0, len(X), max(1, len(X) // 60))
-        ax.quiver(X[idx, 0], X[idx, 1], np.cos(X[idx, 2]), np.sin(X[idx, 2]), color=line.get_color(),
-                  angles="xy", scale=30, width=0.003, alpha=0.8)
+        ax.quiver(
+            X[idx, 0],
+            X[idx, 1],
+            np.cos(X[idx, 2]),
+            np.sin(X[idx, 2]),
+            color=line.get_color(),
+            angles="xy",
+            scale=30,
+            width=0.003,
+            alpha=0.8,
+        )
     bad = ~result.ok
     if bad.any():
         ax.plot(X[:-1][bad, 0], X[:-1][bad, 1], "x", color="k", ms=5, label=f"{result.solver}: fallback")
@@ -67,10 +82,12 @@ def plot_trajectory(result: RunResult, path: str | Path, format: str | None = No
     draw_scene(ax, result.scenario, result.steps)
     draw_run(ax, result)
     m = result.metrics
-    ax.set_title(f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}: "
-                 f"final_error {m['final_error']:.1f}, RMS {m['rms_position_error']:.3f} m, "
-                 f"collisions {m['collisions']}", fontsize=9)
+    ax.set_title(
+        f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}: "
+        f"final_error {m['final_error']:.1f}, RMS {m['rms_position_error']:.3f} m, "
+        f"collisions {m['collisions']}",
+        fontsize=9,
+    )
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, format=format, dpi=110)
-

@@ -9,8 +9,9 @@ from __future__ import annotations
 import difflib
 import importlib
 import importlib.util
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from .errors import UnknownSolverError
 from .scenario import Scenario
@@ -84,9 +85,10 @@ def get(name: str) -> SolverEntry:
     names = [e.name for e in entries()]
     if prefix == "qpsolvers" and ":" in name:
         backend = name.split(":", 1)[1]
-        raise UnknownSolverError(f"qpsolvers backend '{backend}' is not installed (installed: "
-                                 f"{', '.join(n.split(':', 1)[1] for n in names if n.startswith('qpsolvers:')) or 'none'}); "
-                                 f"install it with pip install {backend} (or, in the mpc-track checkout, pip install '.[backends]')")
+        installed = ", ".join(n.split(":", 1)[1] for n in names if n.startswith("qpsolvers:")) or "none"
+        raise UnknownSolverError(f"qpsolvers backend '{backend}' is not installed (installed: {installed}); "
+                                 f"install it with pip install {backend} "
+                                 "(or, in the mpc-track checkout, pip install '.[backends]')")
     hint = difflib.get_close_matches(name, names, n=1)
     raise UnknownSolverError(f"unknown solver '{name}'" + (f" (did you mean '{hint[0]}'?)" if hint else "")
                              + f"; registered: {', '.join(names)}")

@@ -16,10 +16,11 @@ import hashlib
 import json
 import math
 import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -27,10 +28,8 @@ from .errors import ScenarioError
 from .geometry import box_distance, disc_distances, wrap_angle
 
 
-
-
 # ----------------------------------------------------------------------------- checks
-def _finite(key: str, value: float) -> float:
+def _finite(key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ScenarioError(key, f"must be a number, got {type(value).__name__} {value!r}")
     v = float(value)
@@ -77,7 +76,8 @@ def _spd(key: str, value: Any) -> tuple[tuple[float, float], tuple[float, float]
     else:
         if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 2:
             raise ScenarioError(key, f"must be a number or a 2x2 matrix [[a, b], [b, c]], got {value!r}")
-        m = tuple(_vector(f"{key}[{i}]", row, 2) for i, row in enumerate(value))
+        (a00, a01), (a10, a11) = (_vector(f"{key}[{i}]", row, 2) for i, row in enumerate(value))
+        m = ((a00, a01), (a10, a11))
     a = np.array(m)
     if abs(a[0, 1] - a[1, 0]) > 1e-12 * max(1.0, abs(a).max()):
         raise ScenarioError(key, f"must be symmetric, got {a.tolist()}")
@@ -85,7 +85,7 @@ def _spd(key: str, value: Any) -> tuple[tuple[float, float], tuple[float, float]
     if eig.min() <= 0:
         raise ScenarioError(key, f"must be positive definite, got eigenvalues {eig.round(6).tolist()}; "
                                  "use a positive number or a matrix with positive eigenvalues")
-    return m  # type: ignore[return-value]
+    return m
 
 
 # ----------------------------------------------------------------------------- references
@@ -110,7 +110,8 @@ class LissajousReference:
         object.__setattr__(self, "center", _vector("reference.center", self.center, 2))
         object.__setattr__(self, "period_steps", _int("reference.period_steps", self.period_steps, 0))
         if all(a == 0 for a in self.amplitude) or all(f == 0 for f in self.frequency):
-            raise ScenarioError("reference.amplitude", "the curve does not move; give a non-zero amplitude and frequency")
+            raise ScenarioError("reference.amplitude",
+                                "the curve does not move; give a non-zero amplitude and frequency")
 
     def sample(self, k, dt: float) -> np.ndarray:
         """Reference ``(rx, ry, alpha)`` at integer steps ``k`` (any shape), shape ``k.shape + (3,)``."""
@@ -269,11 +270,12 @@ class Scenario:
         d = float(self.clearance(np.array(start[:2])))
         if d < 0:
             raise ScenarioError("start", f"({start[0]:g}, {start[1]:g}) is outside the free space "
-                                         f"(signed distance {d:.3f} m); move it out of the obstacles and inside limits.workspace")
+                                         f"(signed distance {d:.3f} m); move it out of the obstacles "
+                                         "and inside limits.workspace")
 
     # -- the default ----------------------------------------------------------
     @classmethod
-    def default(cls) -> "Scenario":
+    def default(cls) -> Scenario:
         """PROBLEM.md's problem, every constant as stated there."""
         return cls()
 
@@ -330,7 +332,7 @@ class Scenario:
             (d[section] if section else d).pop(name, None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         """A copy with top-level fields replaced; ``cost=`` etc. accept dicts of overrides too."""
         for section in ("limits", "noise", "cost"):
             if isinstance(changes.get(section), Mapping):
@@ -406,7 +408,8 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
     if "obstacles" in data:
         obs = data["obstacles"]
         if not isinstance(obs, (list, tuple)):
-            raise ScenarioError("obstacles", "must be a list of [[obstacles]] tables (center = [x, y], radius = r), or []")
+            raise ScenarioError("obstacles",
+                                "must be a list of [[obstacles]] tables (center = [x, y], radius = r), or []")
         built = []
         for i, o in enumerate(obs):
             o = _table(f"obstacles[{i}]", o)
@@ -417,7 +420,8 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
             try:
                 built.append(Obstacle(o["center"], o["radius"]))
             except ScenarioError as exc:
-                raise ScenarioError(exc.key.replace("obstacles.", f"obstacles[{i}]."), str(exc).split(": ", 1)[1]) from None
+                key = exc.key.replace("obstacles.", f"obstacles[{i}].")
+                raise ScenarioError(key, str(exc).split(": ", 1)[1]) from None
         changes["obstacles"] = tuple(built)
     return dataclasses.replace(base, **changes)
 

@@ -13,7 +13,7 @@ try:  # casadi is a runtime dependency, but the numpy path must not need it
     import casadi as ca
     _CASADI_TYPES: tuple[type, ...] = (ca.SX, ca.MX, ca.DM)
 except ImportError:  # pragma: no cover
-    ca = None
+    ca = None  # type: ignore[assignment]
     _CASADI_TYPES = ()
 
 _NUMPY_MATH = SimpleNamespace(cos=np.cos, sin=np.sin, sqrt=np.sqrt)

@@ -1,4 +1,5 @@
 """compare / oracle / sweep / animation: files, aggregates, shared noise, the yardstick, parallel = serial."""
+
 import json
 
 import numpy as np
@@ -55,8 +56,15 @@ def test_aggregates_are_mean_and_std_over_seeds(comparison):
 
 def test_compare_writes_tables_and_figures(comparison, tmp_path):
     files = comparison.write(tmp_path)
-    for name in ("compare.json", "compare.md", "compare.csv", "trajectories.png", "position_error.png",
-                 "step_times.png", "tradeoff.png"):
+    for name in (
+        "compare.json",
+        "compare.md",
+        "compare.csv",
+        "trajectories.png",
+        "position_error.png",
+        "step_times.png",
+        "tradeoff.png",
+    ):
         assert (tmp_path / name).stat().st_size > 0, name
     assert set(files) >= {"json", "md", "csv"}
     data = json.loads((tmp_path / "compare.json").read_text())
@@ -83,8 +91,25 @@ def test_cli_compare_validates_before_running(tmp_path, capsys):
 
 def test_cli_compare_no_noise_reports_oracle_ratio(tmp_path, capsys):
     out = tmp_path / "c"
-    assert main(["compare", "--solvers", "baseline,ipopt", "--steps", "25", "--no-noise", "--seeds", "3",
-                 "--out", str(out), "--no-plot", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                "--solvers",
+                "baseline,ipopt",
+                "--steps",
+                "25",
+                "--no-noise",
+                "--seeds",
+                "3",
+                "--out",
+                str(out),
+                "--no-plot",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "cost / oracle" in capsys.readouterr().out
     data = json.loads((out / "compare.json").read_text())
     assert len(data["runs"]) == 2  # without noise every seed is the same run: one each
@@ -116,13 +141,16 @@ def test_oracle_full_run_and_raw_heading_local_optimum(default_scenario):
     good = solve_oracle(default_scenario)
     raw = solve_oracle(default_scenario, OracleSettings(heading="raw"))
     assert good.ok
-    assert good.cost < 620 and good.result.metrics["rms_position_error"] < 0.2   # measured 601.6, 0.169
-    assert raw.cost > 2 * good.cost                                                # measured 1509
+    assert good.cost < 620 and good.result.metrics["rms_position_error"] < 0.2  # measured 601.6, 0.169
+    assert raw.cost > 2 * good.cost  # measured 1509
 
 
 def test_parse_grid_and_bad_axes(short):
     assert parse_grid(["Q=10,20", "horizon=5,10", "solver=ipopt,baseline"]) == {
-        "Q": [10, 20], "horizon": [5, 10], "solver": ["ipopt", "baseline"]}
+        "Q": [10, 20],
+        "horizon": [5, 10],
+        "solver": ["ipopt", "baseline"],
+    }
     for bad in (["Q"], ["Q="], ["Q=1", "Q=2"]):
         with pytest.raises(UsageError):
             parse_grid(bad)
@@ -142,8 +170,12 @@ def serial_sweep(default_scenario):
 
 def test_sweep_grid_writes_heatmap(serial_sweep, tmp_path):
     _, result = serial_sweep
-    assert [v.label for v in result.variants] == ["Q=10 horizon=5", "Q=10 horizon=10", "Q=20 horizon=5",
-                                                  "Q=20 horizon=10"]
+    assert [v.label for v in result.variants] == [
+        "Q=10 horizon=5",
+        "Q=10 horizon=10",
+        "Q=20 horizon=5",
+        "Q=20 horizon=10",
+    ]
     assert result.variants[3].scenario.cost.horizon == 10 and result.variants[3].scenario.cost.Q[0][0] == 20
     assert result.table().shape == (2, 2)
     result.write(tmp_path)
@@ -167,8 +199,29 @@ def test_sweep_on_dask_local_equals_serial(serial_sweep):
 
 def test_cli_sweep_and_oracle(tmp_path, capsys):
     out = tmp_path / "s"
-    assert main(["sweep", "--solver", "baseline", "--grid", "k_v=0.3,0.55", "--grid", "margin=0,0.2",
-                 "--steps", "15", "--seeds", "2", "--workers", "1", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                "--solver",
+                "baseline",
+                "--grid",
+                "k_v=0.3,0.55",
+                "--grid",
+                "margin=0,0.2",
+                "--steps",
+                "15",
+                "--seeds",
+                "2",
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "sweep.json").read_text())
     assert len(data["solvers"]) == 4 and (out / "heatmap.png").exists()
     assert {r["safety_margin"] for r in data["runs"]} == {0.0, 0.2}
@@ -184,6 +237,7 @@ def test_animation_writes_a_gif(short, tmp_path):
 
     from mpc import make_controller, simulate
     from mpc.animate import animate_run, still_frame
+
     run = simulate(short, make_controller("ipopt", short), record_plans=True)
     path = animate_run(run, tmp_path / "run.gif", every=3, fps=5)
     with Image.open(path) as im:

@@ -34,7 +34,8 @@ def test_ipopt_plans_satisfy_their_constraints(default_scenario, ipopt_run):
     for k in range(0, 240, 3):
         plan = ipopt_run.plans[k]
         window = sc.reference_window(k, sc.cost.horizon + 1)
-        np.testing.assert_allclose(plan[0], ipopt_run.states[k] + np.r_[0, 0, plan[0, 2] - ipopt_run.states[k, 2]], atol=1e-7)
+        unwrapped = ipopt_run.states[k] + np.r_[0, 0, plan[0, 2] - ipopt_run.states[k, 2]]
+        np.testing.assert_allclose(plan[0], unwrapped, atol=1e-7)
         assert np.all(np.abs(np.diff((plan - window)[:, 2])) < 1.0)  # heading error continuous
         if sc.clearance(ipopt_run.states[k, :2]) >= m + 0.1:  # slack not needed: hard constraints hold
             assert sc.clearance(plan[1:, :2]).min() >= m - 1e-4
@@ -52,7 +53,7 @@ def test_ipopt_plan_is_a_rollout_of_its_controls(default_scenario):
     E = d.plan - window
     for t in range(sc.cost.horizon):
         np.testing.assert_allclose(E[t + 1], error_step(E[t], U[t], window[t], window[t + 1], sc.dt), atol=1e-6)
-    assert np.all(U >= sc.limits.u_min - 1e-8) and np.all(U <= sc.limits.u_max + 1e-8)
+    assert np.all(sc.limits.u_min - 1e-8 <= U) and np.all(sc.limits.u_max + 1e-8 >= U)
 
 
 def test_seeded_runs_reproduce_and_share_noise(default_scenario):
@@ -102,7 +103,8 @@ def test_faults_are_survived_and_counted(default_scenario, mode):
     r = simulate(sc, Faulty(sc, mode=mode))
     assert (~r.ok).sum() == 8
     np.testing.assert_allclose(r.controls[~r.ok], np.tile([0.3, 0.1], (8, 1)))
-    assert all(f == "previous plan, step +1" or f == "previous plan, step +2" for f, ok in zip(r.fallback, r.ok) if not ok)
+    fallbacks = {f for f, ok in zip(r.fallback, r.ok, strict=True) if not ok}
+    assert fallbacks <= {"previous plan, step +1", "previous plan, step +2"}
     assert r.summary()["solver_failures"] == 8
 
 
@@ -117,7 +119,7 @@ def test_cli_run_writes_outputs(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["run", "--solver", "ipopt", "--steps", "20", "--seed", "2", "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert SUMMARY_KEYS <= set(s) and s["seed"] == 2 and s["steps"] == 20
+    assert set(s) >= SUMMARY_KEYS and s["seed"] == 2 and s["steps"] == 20
     assert set(s["step_time_ms"]) == {"median", "p95", "max", "mean"}
     rows = (out / "trajectory.csv").read_text().splitlines()
     assert len(rows) == 22 and rows[0].startswith("k,t,px,py,theta")
@@ -141,7 +143,7 @@ def test_nlp_pack_unpack_round_trip(default_scenario, ocp_layout):
     E, U, S = rng.normal(size=(7, 3)), rng.normal(size=(6, 2)), rng.uniform(size=(6, P.n_slack))
     x = P.pack(E, U, S)
     assert x.shape == (P.x.shape[0],)
-    for a, b in zip(P.unpack(x), (E, U, S)):
+    for a, b in zip(P.unpack(x), (E, U, S), strict=True):
         np.testing.assert_array_equal(a, b)
 
 

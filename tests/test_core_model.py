@@ -54,7 +54,8 @@ def test_reference_window_is_continuous(default_scenario):
     for k in range(0, 100, 7):
         w = default_scenario.reference_window(k, 30)
         assert np.abs(np.diff(w[:, 2])).max() < 1.0
-        np.testing.assert_allclose(wrap_angle(w[:, 2] - default_scenario.reference_at(np.arange(k, k + 30))[:, 2]), 0, atol=1e-12)
+        raw = default_scenario.reference_at(np.arange(k, k + 30))
+        np.testing.assert_allclose(wrap_angle(w[:, 2] - raw[:, 2]), 0, atol=1e-12)
 
 
 def test_waypoint_reference_headings_and_hold():
@@ -88,11 +89,13 @@ def test_jacobians_match_finite_differences():
     x, u, dt, h = rng.normal(size=(20, 3)), rng.uniform(0, 1, size=(20, 2)), 0.5, 1e-6
     A, B = unicycle_jacobians(x, u, dt)
     for i in range(3):
-        d = np.zeros(3); d[i] = h
-        np.testing.assert_allclose((unicycle_step(x + d, u, dt) - unicycle_step(x - d, u, dt)) / (2 * h), A[..., :, i], atol=1e-7)
+        d = h * np.eye(3)[i]
+        fd = (unicycle_step(x + d, u, dt) - unicycle_step(x - d, u, dt)) / (2 * h)
+        np.testing.assert_allclose(fd, A[..., :, i], atol=1e-7)
     for i in range(2):
-        d = np.zeros(2); d[i] = h
-        np.testing.assert_allclose((unicycle_step(x, u + d, dt) - unicycle_step(x, u - d, dt)) / (2 * h), B[..., :, i], atol=1e-7)
+        d = h * np.eye(2)[i]
+        fd = (unicycle_step(x, u + d, dt) - unicycle_step(x, u - d, dt)) / (2 * h)
+        np.testing.assert_allclose(fd, B[..., :, i], atol=1e-7)
 
 
 def test_cost_is_one_definition_for_numpy_casadi_and_least_squares():
@@ -100,7 +103,8 @@ def test_cost_is_one_definition_for_numpy_casadi_and_least_squares():
     rng = np.random.default_rng(2)
     e, u = rng.normal(size=(50, 3)) * 2, rng.normal(size=(50, 2))
     Qm, Rm = np.array(cost.Q), np.array(cost.R)
-    direct = np.einsum("ni,ij,nj->n", e[:, :2], Qm, e[:, :2]) + 3 * (1 - np.cos(e[:, 2])) ** 2 + np.einsum("ni,ij,nj->n", u, Rm, u)
+    direct = (np.einsum("ni,ij,nj->n", e[:, :2], Qm, e[:, :2]) + 3 * (1 - np.cos(e[:, 2])) ** 2
+              + np.einsum("ni,ij,nj->n", u, Rm, u))
     np.testing.assert_allclose(cost.stage(e, u), direct)
     np.testing.assert_allclose((cost.stage_residual(e, u) ** 2).sum(-1), direct)
     term = np.einsum("ni,ij,nj->n", e[:, :2], Qm, e[:, :2]) + 3 * (1 - np.cos(e[:, 2]))
@@ -112,15 +116,17 @@ def test_cost_is_one_definition_for_numpy_casadi_and_least_squares():
     # residual Jacobians by finite differences
     h = 1e-6
     J = cost.stage_residual_jacobian(e)
+    z = np.hstack([e, u])
     for i in range(5):
-        d = np.zeros(5); d[i] = h
-        z = np.hstack([e, u])
-        fd = (cost.stage_residual((z + d)[:, :3], (z + d)[:, 3:]) - cost.stage_residual((z - d)[:, :3], (z - d)[:, 3:])) / (2 * h)
+        d = h * np.eye(5)[i]
+        fd = (cost.stage_residual((z + d)[:, :3], (z + d)[:, 3:])
+              - cost.stage_residual((z - d)[:, :3], (z - d)[:, 3:])) / (2 * h)
         np.testing.assert_allclose(fd, J[..., :, i], atol=1e-6)
     JT = cost.terminal_residual_jacobian(e)
     for i in range(3):
-        d = np.zeros(3); d[i] = h
-        np.testing.assert_allclose((cost.terminal_residual(e + d) - cost.terminal_residual(e - d)) / (2 * h), JT[..., :, i], atol=1e-6)
+        d = h * np.eye(3)[i]
+        fd = (cost.terminal_residual(e + d) - cost.terminal_residual(e - d)) / (2 * h)
+        np.testing.assert_allclose(fd, JT[..., :, i], atol=1e-6)
 
 
 @given(st.floats(-1e6, 1e6, allow_nan=False))
@@ -162,5 +168,6 @@ def test_metrics_on_hand_made_trajectory(default_scenario):
     assert m["rms_position_error"] == pytest.approx(np.sqrt(np.mean(pos ** 2)))
     assert m["collisions"] == 1
     assert m["min_clearance"] == pytest.approx(-0.5)
-    assert m["closed_loop_cost"] == pytest.approx(10 * (0.1 ** 2 + 0.2 ** 2) + 10 * np.sum((states[3, :2] - refs[3, :2]) ** 2)
-                                                + 10 * (1 - np.cos(wrap_angle(states[3, 2] - refs[3, 2]))) ** 2)
+    expected = (10 * (0.1 ** 2 + 0.2 ** 2) + 10 * np.sum((states[3, :2] - refs[3, :2]) ** 2)
+                + 10 * (1 - np.cos(wrap_angle(states[3, 2] - refs[3, 2]))) ** 2)
+    assert m["closed_loop_cost"] == pytest.approx(expected)

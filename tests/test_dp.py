@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from mpc import Scenario, make_controller, simulate
+from mpc.cli import gpi as gpi_command, main as cli_main
 from mpc.controllers.base import OptionError
 from mpc.dynamics import error_step
 from mpc.geometry import wrap_angle
-from mpc.cli import gpi as gpi_command, main as cli_main
 
 from dp.grid import Axis, GridError, GridSpec, interpolate, preset
 from dp.policy import PolicyFileError, cache_path, cached_solve, load_policy, save_policy, solve_policy

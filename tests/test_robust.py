@@ -104,12 +104,13 @@ def test_ipopt_faults_survived(default_scenario, mode):
     r = simulate(sc, ctl)
     bad = ~r.ok
     assert bad.sum() == 7 and r.metrics["collisions"] == 0
-    assert all(f and f.startswith("previous plan") for f, ok in zip(r.fallback, r.ok) if not ok)
+    assert all(f and f.startswith("previous plan") for f, ok in zip(r.fallback, r.ok, strict=True) if not ok)
 
 
 def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
     out = tmp_path / "run"
-    assert main(["run", "--solver", "ipopt", "--steps", "15", "--opt", "max_iter=1", "--out", str(out), "--no-plot"]) == 0
+    argv = ["run", "--solver", "ipopt", "--steps", "15", "--opt", "max_iter=1", "--out", str(out), "--no-plot"]
+    assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["solver_failures"] > 0 and "Maximum_Iterations_Exceeded" in s["solver_failure_kinds"]
     rows = (out / "trajectory.csv").read_text().splitlines()[1:-1]
@@ -118,7 +119,8 @@ def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
 
 def test_max_step_ms_marks_steps(tmp_path):
     out = tmp_path / "run"
-    assert main(["run", "--solver", "ipopt", "--steps", "10", "--max-step-ms", "0.001", "--out", str(out), "--no-plot"]) == 0
+    argv = ["run", "--solver", "ipopt", "--steps", "10", "--max-step-ms", "0.001", "--out", str(out), "--no-plot"]
+    assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["solver_failures"] == 10 and "time limit" in s["solver_failure_kinds"]
 
@@ -146,6 +148,7 @@ def _refused(tmp_path: Path, text: str, key: str, capsys) -> None:
 
 def _is_valid(section: str, key: str, value: str) -> bool:
     import tomllib
+
     from mpc.scenario import ScenarioError, scenario_from_dict
     try:
         data = tomllib.loads(f"[{section}]\n{key} = {value}\n" if section else f"{key} = {value}\n")

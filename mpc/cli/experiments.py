@@ -62,7 +62,9 @@ def add_parser(subparsers: Any) -> None:
         default="unwrapped",
         help="reference heading the NLP is posed with (raw: finds a worse local optimum)",
     )
-    p.add_argument("--out", metavar="DIR", help="write oracle.json, summary.json, trajectory.csv and trajectory.png here")
+    p.add_argument(
+        "--out", metavar="DIR", help="write oracle.json, summary.json, trajectory.csv and trajectory.png here"
+    )
     p.add_argument("--no-plot", action="store_true", help="with --out: skip trajectory.png")
 
     workers = min(2, os.cpu_count() or 1)

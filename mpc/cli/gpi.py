@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -166,7 +167,7 @@ def solve_command(args: argparse.Namespace) -> int:
     return 0 if res.converged else 1
 
 
-def _write(path: Path, write: Any) -> None:
+def _write(path: Path, write: Callable[[], object]) -> None:
     """Run ``write()``; a file that cannot be written is one error line, not a traceback."""
     try:
         write()
@@ -177,6 +178,11 @@ def _write(path: Path, write: Any) -> None:
 def info_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else None
     pol = load_policy(args.file, scenario)
-    summary = {"fingerprint": pol.fingerprint, "grid": pol.grid.to_dict(), "model": pol.model.to_dict(), "solve": pol.info}
+    summary = {
+        "fingerprint": pol.fingerprint,
+        "grid": pol.grid.to_dict(),
+        "model": pol.model.to_dict(),
+        "solve": pol.info,
+    }
     print(json.dumps(summary, indent=2))
     return 0

@@ -37,7 +37,10 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
     """``--max-step-ms``, ``--sqp-iters``, ``--policy`` and ``--opt``; :func:`controller_options` reads them."""
     g = p.add_argument_group("solver options")
     g.add_argument(
-        "--max-step-ms", type=float, metavar="MS", help="a step whose solve takes longer falls back to the previous plan"
+        "--max-step-ms",
+        type=float,
+        metavar="MS",
+        help="a step whose solve takes longer falls back to the previous plan",
     )
     g.add_argument("--sqp-iters", type=int, metavar="N", help="convex CEC: linearise up to N times per step (1 = RTI)")
     g.add_argument("--policy", metavar="FILE.npz", help="gpi: use this solved policy")

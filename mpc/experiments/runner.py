@@ -230,7 +230,7 @@ def resolve_solvers(spec: str | Sequence[str]) -> list[str]:
 
 def option_names(solver: str) -> tuple[str, ...]:
     """The options the solver's controller declares (loading it: a clear error if it cannot be built here)."""
-    cls = registry.get(solver).controller_class()
+    cls: type[Controller] = registry.get(solver).controller_class()
     legacy = getattr(cls, "options", None)
     if isinstance(legacy, dict):  # transitional: options still declared as a dict of defaults
         return tuple(legacy)

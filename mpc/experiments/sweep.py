@@ -137,16 +137,16 @@ def sweep(
     if not grid:
         raise ExperimentError("grid: give at least one axis")
     axes = {k: list(v) for k, v in grid.items()}
-    for k, v in axes.items():
-        if not v:
-            raise ExperimentError(f"grid axis {k}: no values")
+    for axis, values in axes.items():
+        if not values:
+            raise ExperimentError(f"grid axis {axis}: no values")
     if "solver" in axes:
         axes["solver"] = list(resolve_solvers(axes["solver"]))
     else:
         resolve_solvers([solver])
     variants = [
-        point_variant(scenario, solver, options or {}, dict(zip(axes, values, strict=True)))
-        for values in itertools.product(*axes.values())
+        point_variant(scenario, solver, options or {}, dict(zip(axes, point, strict=True)))
+        for point in itertools.product(*axes.values())
     ]
     seed_list = seed_range(scenario, seeds, noise)
     settings = RunSettings(noise=noise, max_step_ms=max_step_ms)
