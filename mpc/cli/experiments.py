@@ -123,8 +123,10 @@ def add_run_options(p: argparse.ArgumentParser, default_workers: int) -> None:
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def run_options_from_args(args: argparse.Namespace, scenario: Scenario) -> dict[str, Any]:
-    """Validated seeds, workers, dask, out, progress from the shared options."""
+def run_options_from_args(
+    args: argparse.Namespace, scenario: Scenario
+) -> tuple[list[int], Path | None, dict[str, Any]]:
+    """The validated seeds, ``--out`` and the keywords :func:`compare` and :func:`sweep` share."""
     seeds: int | list[int]
     if args.seed_list is not None:
         try:
@@ -137,16 +139,17 @@ def run_options_from_args(args: argparse.Namespace, scenario: Scenario) -> dict[
     if args.workers < 1:
         raise UsageError(f"--workers: must be >= 1, got {args.workers}")
     out = out_dir(args.out)
-    max_step_ms(args)  # validated here, read from args by the callers
+    limit_ms = max_step_ms(args)
     if args.dask is not None and importlib.util.find_spec("distributed") is None:
         raise UsageError(f"--dask needs Dask's distributed scheduler: {DASK_HINT}")
-    return {
-        "seeds": seed_list,
+    keywords = {
+        "noise": not args.no_noise,
+        "max_step_ms": limit_ms,
         "workers": args.workers,
         "dask": args.dask,
-        "out": out,
         "progress": False if args.no_progress else None,
     }
+    return seed_list, out, keywords
 
 
 def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
@@ -175,21 +178,10 @@ def _finish(result: ComparisonResult, out: Path | None, plot: bool) -> None:
 # ----------------------------------------------------------------------------- the commands
 def compare_command(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
-    settings = run_options_from_args(args, sc)
+    seeds, out, keywords = run_options_from_args(args, sc)
     names = resolve_solvers(args.solvers)
-    options = route_options(names, controller_options(args))
-    result = compare(
-        sc,
-        names,
-        settings["seeds"],
-        noise=not args.no_noise,
-        options=options,
-        max_step_ms=args.max_step_ms,
-        workers=settings["workers"],
-        dask=settings["dask"],
-        progress=settings["progress"],
-    )
-    _finish(result, settings["out"], not args.no_plot)
+    result = compare(sc, names, seeds, options=route_options(names, controller_options(args)), **keywords)
+    _finish(result, out, not args.no_plot)
     return 0
 
 
@@ -225,19 +217,7 @@ def oracle_command(args: argparse.Namespace) -> int:
 
 def sweep_command(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
-    settings = run_options_from_args(args, sc)
-    grid = parse_grid(args.grid)
-    result = sweep(
-        sc,
-        args.solver,
-        grid,
-        settings["seeds"],
-        noise=not args.no_noise,
-        options=controller_options(args),
-        max_step_ms=args.max_step_ms,
-        workers=settings["workers"],
-        dask=settings["dask"],
-        progress=settings["progress"],
-    )
-    _finish(result, settings["out"], not args.no_plot)
+    seeds, out, keywords = run_options_from_args(args, sc)
+    result = sweep(sc, args.solver, parse_grid(args.grid), seeds, options=controller_options(args), **keywords)
+    _finish(result, out, not args.no_plot)
     return 0
