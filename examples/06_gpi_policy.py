@@ -14,9 +14,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mpc import Scenario, make_controller, simulate  # noqa: E402
+
 from dp.grid import preset  # noqa: E402
 from dp.policy import save_policy, solve_policy  # noqa: E402
-from mpc import Scenario, make_controller, simulate  # noqa: E402
 
 p = argparse.ArgumentParser(description=__doc__)
 p.add_argument("--preset", default="small", help="grid preset (small solves in about a second)")

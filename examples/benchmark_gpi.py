@@ -23,11 +23,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from mpc import Scenario  # noqa: E402
+
 from dp.grid import preset  # noqa: E402
 from dp.policy import peak_memory_mb  # noqa: E402
 from dp.solvers import solve  # noqa: E402
 from dp.transitions import GridMDP, ModelOptions  # noqa: E402
-from mpc import Scenario  # noqa: E402
 
 
 def main(argv=None) -> int:

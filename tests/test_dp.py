@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from mpc import Scenario, make_controller, simulate
-from mpc.cli import gpi as gpi_command, main as cli_main
+from mpc.cli import gpi as gpi_command
+from mpc.cli import main as cli_main
 from mpc.controllers.base import OptionError
 from mpc.dynamics import error_step
 from mpc.geometry import wrap_angle
