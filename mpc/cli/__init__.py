@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -71,6 +72,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _draw_to_files() -> None:
     """The CLI only writes figures to files: a backend without a display (the library never picks one)."""
-    import matplotlib
+    if "matplotlib" in sys.modules:
+        import matplotlib
 
-    matplotlib.use("Agg")
+        matplotlib.use("Agg")
+    else:  # read when matplotlib is first imported: no import (0.2 s) for commands that draw nothing
+        os.environ["MPLBACKEND"] = "Agg"
