@@ -1,16 +1,20 @@
 """compare / oracle / sweep / animation: files, aggregates, shared noise, the yardstick, parallel = serial."""
 
 import json
+from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from mpc.cli import UsageError, main
 from mpc.cli.experiments import parse_grid
+from mpc.controllers.base import Controller
 from mpc.dynamics import unicycle_step
-from mpc.errors import ExperimentError
-from mpc.experiments import aggregate, buildable, compare, resolve_solvers, sweep
+from mpc.errors import ExperimentError, OptionError
+from mpc.experiments import aggregate, buildable, compare, option_names, resolve_solvers, route_options, runner, sweep
 from mpc.geometry import wrap_angle
+from mpc.options import Options, option
 from mpc.oracle import OracleSettings, solve_oracle
 from mpc.registry import entries
 
@@ -124,6 +128,31 @@ def test_resolve_solvers_all_and_patterns():
     qp = [e.name for e in entries() if e.name.startswith("qpsolvers:") and buildable(e)]
     if qp:
         assert resolve_solvers("qpsolvers:*") == qp
+
+
+def test_options_routed_to_the_solvers_that_declare_them(monkeypatch):
+    @dataclass(frozen=True)
+    class DummyOptions(Options):
+        horizon_scale: float = option(1.0, "a dataclass-declared option", minimum=0)
+
+    class Dummy(Controller):  # options as a frozen dataclass; baseline still declares a dict
+        Options = DummyOptions
+
+        def solve(self, k, x):
+            raise NotImplementedError
+
+    real_get = runner.registry.get
+    monkeypatch.setattr(
+        runner.registry,
+        "get",
+        lambda n: SimpleNamespace(controller_class=lambda: Dummy) if n == "dummy" else real_get(n),
+    )
+    assert option_names("dummy") == ("horizon_scale",)
+    assert option_names("baseline") == ("k_v", "k_w")
+    routed = route_options(["dummy", "baseline"], {"horizon_scale": 2.0, "k_v": 0.3})
+    assert routed == {"dummy": {"horizon_scale": 2.0}, "baseline": {"k_v": 0.3}}
+    with pytest.raises(OptionError, match="'bogus' is not an option of dummy, baseline"):
+        route_options(["dummy", "baseline"], {"bogus": 1})
 
 
 def test_oracle_bounds_every_cec_on_a_short_run(default_scenario):
