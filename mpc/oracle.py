@@ -13,8 +13,8 @@ from ``x_0``.  Choices, each made so that its objective *is* the
 The NLP is non-convex.  It is initialised on the reference (zero error) with the
 reference's feedforward controls, and the heading window is the *unwrapped*
 one (``Scenario.reference_window``): with the raw heading, which jumps by
-``2 pi``, IPOPT converges to a local optimum about 2.5x worse (``heading="raw"``
-reproduces that).  IPOPT's status is reported; a local optimum is all IPOPT
+``2 pi``, IPOPT converges to a much worse local optimum (``heading="raw"``
+reproduces that; docs/design.md).  IPOPT's status is reported; a local optimum is all IPOPT
 promises, so "lower bound" holds up to that.
 
 The optimal controls are replayed through :func:`~mpc.simulate.simulate` (no
@@ -31,8 +31,8 @@ import casadi as ca
 import numpy as np
 
 from .controllers.base import Controller, Decision
-from .controllers.nlp import TRUSTED_STATUSES, TrackingNLP, feedforward_guess
-from .geometry import wrap_angle
+from .controllers.nlp import TRUSTED_STATUSES, TrackingNLP
+from .controllers.warmstart import feedforward_guess, window_error
 from .scenario import Scenario
 from .simulate import RunResult, simulate
 
@@ -106,8 +106,7 @@ def solve_oracle(scenario: Scenario, settings: OracleSettings = OracleSettings()
         window = sc.reference_window(0, N + 1)
     else:
         window = sc.reference_at(np.arange(N + 1))
-    e0 = np.asarray(sc.start, dtype=float) - window[0]
-    e0[2] = wrap_angle(e0[2])
+    e0 = window_error(sc.start, window)
     _, U0 = feedforward_guess(sc, e0, window)
     E0 = np.zeros((N + 1, 3))
     E0[0] = e0

@@ -111,6 +111,10 @@ register(SolverEntry("osqp", "mpc.controllers.qp:ConvexMPC",
 register(SolverEntry("osqp-sqp", "mpc.controllers.qp:ConvexMPC",
                      "convex CEC iterated to convergence (SQP with step damping), OSQP",
                      requires=("osqp", "scipy"), defaults=(("sqp_iters", 10),)))
+register(SolverEntry("cvxpy", "mpc.controllers.qp:ConvexMPC",
+                     "convex CEC (RTI), the same QP written in cvxpy (Parameters, compiled once): "
+                     "the place to prototype a convex constraint",
+                     requires=("cvxpy", "scipy"), defaults=(("backend", "cvxpy"),)))
 register(SolverEntry("gpi", "dp.controller:GPIController",
                      "generalised policy iteration on a grid of the error state (stochastic, infinite horizon)",
                      requires=("scipy",)))

@@ -1,5 +1,5 @@
 """The convex CEC (mpc.controllers.qp): linearisation, half-spaces, matrices vs cvxpy, SQP vs IPOPT,
-closed loop, failures and warm starts, other QP backends."""
+closed loop, failures and warm starts, other QP backends, OSQP's direct path, the cvxpy model."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,7 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mpc.controllers.qp import ConvexMPC, LinearisedQP
-from mpc.controllers.qp_cvxpy import solve_linearised_qp
+from mpc.controllers.qp.backends import OSQPBackend, QPSolution
+from mpc.controllers.qp_cvxpy import ParametricQP, solve_linearised_qp
+from mpc.controllers.warmstart import feedforward_guess, window_error
 from mpc.dynamics import error_step, unicycle_jacobians
 from mpc.geometry import tangent_halfspaces, wrap_angle
 from mpc.registry import make_controller
@@ -148,20 +150,60 @@ def test_tangent_halfspace_at_the_centre_uses_the_fallback():
 
 
 # ----------------------------------------------------------------------------- the QP against cvxpy
-@pytest.mark.parametrize("k", STATES[1:4])
-def test_hand_built_qp_matches_cvxpy(scenario, rti_run, k):
-    c = ConvexMPC(scenario, **TIGHT, cold_iters=0, rti_step_limit=0)   # one plain QP per step: _z is its solution
-    for j in range(k + 1):
-        c(j, rti_run.states[j])
-    e0, window, E, U, y = (None if a is None else np.array(a) for a in c.last_qp)
-    Ec, Uc, Sc, _ = solve_linearised_qp(scenario, e0, window, E, U, y=y)
-    z, zc = c._z, c.qp.pack(Ec, Uc, Sc)
-    np.testing.assert_allclose(z[:c.qp.nE + c.qp.nU], zc[:c.qp.nE + c.qp.nU], atol=2e-5)
-    # same optimal value of the hand-built objective
-    c.qp.linearise(e0, c.qp.window(window), E.copy(), U.copy(), y=y)
-    P, q = c.qp.matrices()[:2]
-    value = lambda x: 0.5 * x @ (P @ x) + q @ x  # noqa: E731
-    assert value(z) == pytest.approx(value(zc), abs=1e-5, rel=2e-6)
+def test_hand_built_qp_matches_cvxpy(scenario, rti_run):
+    """The same RTI loop, one plain QP per step, on the hand-built matrices (OSQP, tight) and on the cvxpy
+    model (solver 'cvxpy'): the same plans step after step, warm starts (shifted plans, duals) included."""
+    plain = dict(cold_iters=0, rti_step_limit=0)
+    hand = ConvexMPC(scenario, **TIGHT, **plain)
+    cvx = make_controller("cvxpy", scenario, **plain)
+    for k in range(max(STATES[1:4]) + 1):
+        a, b = hand(k, rti_run.states[k]), cvx(k, rti_run.states[k])
+        assert a.ok and b.ok, (k, a.status, b.status)
+        np.testing.assert_allclose(b.plan, a.plan, atol=2e-5, err_msg=f"step {k}")
+        np.testing.assert_allclose(b.u, a.u, atol=2e-5, err_msg=f"step {k}")
+
+
+def test_hand_built_objective_matches_cvxpy_at_a_cold_start(scenario, rti_run):
+    """At the feed-forward nominal: same minimiser, and the same value of the hand-built objective there."""
+    T = scenario.cost.horizon
+    for k in STATES[1:4]:
+        window = scenario.reference_window(k, T + 1)
+        e0 = window_error(rti_run.states[k], window)
+        E, U = feedforward_guess(scenario, e0, window)
+        qp = qp_at(scenario, e0, window, E, U)
+        P, q = qp.matrices()[:2]
+        z = OSQPBackend(qp, dict(verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=200000)
+                        ).solve(None, qp.pack(E, U), None).z
+        zc = qp.pack(*solve_linearised_qp(scenario, e0, window, E, U)[:3])
+        np.testing.assert_allclose(z[:qp.nE + qp.nU], zc[:qp.nE + qp.nU], atol=2e-5)
+        value = lambda x: 0.5 * x @ (P @ x) + q @ x  # noqa: E731
+        assert value(z) == pytest.approx(value(zc), abs=1e-5, rel=2e-6)
+
+
+def test_cvxpy_model_is_dpp(scenario):
+    """Compiled once, re-solved with new parameter values: the problem must follow DPP's rules."""
+    model = ParametricQP(scenario, scenario.cost.horizon)
+    assert model.problem.is_dcp(dpp=True)
+    assert model.problem_without_obstacles.is_dcp(dpp=True)
+    no_obstacles = scenario.replace(obstacles=[])
+    assert ParametricQP(no_obstacles, 5).problem.is_dcp(dpp=True)
+
+
+def test_cvxpy_duals_follow_osqps_convention(scenario):
+    """The cvxpy model's dynamics duals are OSQP's y on the same QP (sign included: the stopped-stage
+    correction multiplies them)."""
+    import osqp
+    rng = np.random.default_rng(8)
+    e0, window, E, U = random_nominal(scenario, rng)
+    qp = qp_at(scenario, e0, window, E, U)
+    prob = osqp.OSQP()
+    prob.setup(qp.P, qp.q, qp.A, qp.l, qp.u, verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=True,
+               max_iter=200000)
+    y = prob.solve(raise_error=True).y
+    model = ParametricQP(scenario, qp.T)
+    model.set_nominal(e0, window, E, U)
+    assert model.solve()[0] == "optimal"
+    np.testing.assert_allclose(model.dynamics_duals(), y[:qp.nE], atol=1e-4 * max(1.0, np.abs(y[:qp.nE]).max()))
 
 
 # ----------------------------------------------------------------------------- SQP against IPOPT
@@ -213,16 +255,31 @@ def test_failed_solve_falls_back_and_the_next_step_recovers(scenario, rti_run):
     c = make_controller("osqp", scenario, **TIGHT)
     for k in range(10):
         assert c(k, X[k]).ok
-    c.backend.set_max_iter(1)       # OSQP cannot finish: "maximum iterations reached"
+    c.backend.solver.update_settings(max_iter=1)    # OSQP cannot finish: "maximum iterations reached"
     d = c(10, X[10])
     assert not d.ok and "max iter" in d.status and d.fallback == "previous plan, step +1"
-    assert c._z is None              # the unfinished iterate is not a warm start
-    c.backend.set_max_iter(TIGHT["max_iter"])
+    c.backend.solver.update_settings(max_iter=TIGHT["max_iter"])
     d = c(11, X[11])
     fresh = make_controller("osqp", scenario, **TIGHT)(11, X[11])   # a cold start at the same state
-    assert d.ok
+    assert d.ok and d.extras["qp_solves"] > 1                       # the unfinished iterate was not a warm start
     np.testing.assert_allclose(d.u, fresh.u, atol=1e-6)
     assert all(c(k, X[k]).ok for k in range(12, 20))
+
+
+class _Answers:
+    """A QP backend double that returns a fixed bad answer (non-finite, or a control out of bounds)."""
+
+    dual_warm_start = False
+
+    def __init__(self, qp: LinearisedQP, bad: str):
+        self.qp, self.bad = qp, bad
+
+    def solve(self, point, z0, y0) -> QPSolution:
+        z = np.full_like(z0, np.nan) if self.bad == "nan" else np.where(np.arange(len(z0)) == self.qp.nE, 5.0, z0)
+        return QPSolution("solved", True, z, np.zeros(self.qp.m), 3)
+
+    def restart(self) -> None:
+        pass
 
 
 def test_rejected_iterate_is_never_a_warm_start(scenario, rti_run):
@@ -230,16 +287,14 @@ def test_rejected_iterate_is_never_a_warm_start(scenario, rti_run):
     c = make_controller("osqp", scenario)
     for k in range(5):
         c(k, X[k])
-    good, good_tight = c.backend.solve, c._tight.solve   # the RTI solver, and the cold starts' accurate one
-    c.backend.solve = c._tight.solve = lambda x0, y0: (1, np.full_like(x0, np.nan), np.zeros(c.qp.m), 3)
-    d = c(5, X[5])
-    assert not d.ok and "rejected" in d.status and c._z is None
-    c.backend.solve = c._tight.solve = lambda x0, y0: (1, np.where(np.arange(len(x0)) == c.qp.nE, 5.0, x0),
-                                                       np.zeros(c.qp.m), 3)
-    d = c(6, X[6])
-    assert not d.ok and "rejected" in d.status and np.all(d.u <= c.u_max)
-    c.backend.solve, c._tight.solve = good, good_tight
-    assert c(7, X[7]).ok and c._z is not None
+    good = c.backend, c.accurate_backend   # every step's solver, and the cold starts' accurate one
+    for k, bad in ((5, "nan"), (6, "out of bounds")):
+        c.backend = c.accurate_backend = _Answers(c.qp, bad)
+        d = c(k, X[k])
+        assert not d.ok and "rejected" in d.status and np.all(d.u <= c.u_max)
+        c.backend, c.accurate_backend = good
+        d = c(k + 2, X[k + 2])                       # the next step starts cold: no rejected warm start
+        assert d.ok and d.extras["qp_solves"] > 1
 
 
 def test_non_finite_state_falls_back(scenario, rti_run):
@@ -259,13 +314,36 @@ def test_state_far_outside_the_free_space_is_still_feasible(scenario):
 
 
 def test_options_are_checked(scenario):
-    from mpc.controllers.base import OptionError
-    with pytest.raises(OptionError):
+    from mpc.errors import OptionError
+    with pytest.raises(OptionError, match="^osqp: sqp_iters: must be >= 1, got 0$"):
         ConvexMPC(scenario, sqp_iters=0)
-    with pytest.raises(OptionError):
+    with pytest.raises(OptionError, match="heading_reg: must be > 0"):
+        ConvexMPC(scenario, heading_reg=0)
+    with pytest.raises(OptionError, match="unknown option"):
         ConvexMPC(scenario, no_such_option=1)
-    with pytest.raises(ValueError, match="not installed"):
+    with pytest.raises(OptionError, match="not installed"):
         ConvexMPC(scenario, backend="no-such-qp-solver")
+    assert make_controller("osqp-sqp", scenario, sqp_iters="3").options.sqp_iters == 3   # --opt text
+
+
+def test_osqp_direct_path_matches_the_public_api(scenario, rti_run):
+    """The backend drives osqp 1.x's extension object directly (the pinned major version must keep it);
+    its solves are the public API's, bit for bit, along a closed loop's QPs."""
+    direct, public = make_controller("osqp", scenario), make_controller("osqp", scenario)
+    public.backend = OSQPBackend(public.qp, _settings_of(direct.backend), direct=False)
+    public.accurate_backend = OSQPBackend(public.qp, _settings_of(direct.accurate_backend), direct=False)
+    assert direct.backend.direct and direct.accurate_backend.direct and not public.backend.direct
+    for k in range(40):
+        a, b = direct(k, rti_run.states[k]), public(k, rti_run.states[k])
+        assert a.status == b.status and a.iterations == b.iterations
+        assert np.array_equal(a.plan, b.plan) and np.array_equal(a.u, b.u)
+
+
+def _settings_of(backend: OSQPBackend) -> dict:
+    s = backend.solver.settings
+    names = ("eps_abs", "eps_rel", "max_iter", "polishing", "check_termination", "scaling", "check_dualgap",
+             "adaptive_rho_interval", "adaptive_rho_tolerance", "warm_starting", "verbose")
+    return {n: getattr(s, n) for n in names}
 
 
 # ----------------------------------------------------------------------------- other QP solvers

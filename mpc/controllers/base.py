@@ -10,6 +10,7 @@ and says so.
 """
 from __future__ import annotations
 
+import inspect
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -36,16 +37,28 @@ class Decision:
     extras: dict[str, Any] = field(default_factory=dict)
 
 
+class _OptionDefaults:
+    """Transitional: ``SomeController.options``, read on the class, is ``{name: default}`` as the old
+    dicts of defaults were, for code that still lists option names that way (``compare.route_options``,
+    ``sweep.point_variant``).  An instance's ``options`` is its built :class:`~mpc.options.Options`.
+    Remove once those read ``cls.Options.help()``."""
+
+    def __get__(self, obj: Any, cls: type[Controller]) -> dict[str, Any]:
+        return {name: default for name, default, _ in cls.Options.help()}
+
+
 class Controller(ABC):
     """Base class.  Subclasses set ``name`` and implement :meth:`solve`."""
 
     name: ClassVar[str] = "controller"
     #: the options a user may pass (CLI ``--opt KEY=VALUE`` or keyword): a frozen dataclass
     Options: ClassVar[type[Options]] = Options
+    options: Any = _OptionDefaults()
 
     def __init__(self, scenario: Scenario, **options: Any):
-        legacy = getattr(type(self), "options", None)
-        if isinstance(legacy, dict):  # transitional: options still declared as a dict of defaults
+        legacy = inspect.getattr_static(type(self), "options")
+        if isinstance(legacy, dict):
+            # transitional: options still declared as a dict of defaults (dp's GPIController)
             unknown = set(options) - set(legacy)
             if unknown:
                 raise OptionError(f"{self.name}: unknown option(s) {', '.join(sorted(unknown))}; "

@@ -24,20 +24,22 @@ needs to detect the structure and solve it by a Riccati recursion) the stage
 state is ``x_t = (e_t, sigma_t)`` with ``sigma_{t+1} = s_t``, so that the
 constraints of every stage, the last included, depend on that stage's
 variables only; otherwise ``x_t = e_t`` and the path rows of step ``t`` use
-``s_{t-1}`` directly, which saves IPOPT ~10 % per step (measured).
+``s_{t-1}`` directly, which IPOPT solves faster (docs/design.md).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from ..cost import TrackingCost
 from ..dynamics import error_step
-from ..geometry import wrap_angle
+from ..options import Options, option
 from ..scenario import Scenario
-from .base import Controller, Decision, OptionError
+from .base import Controller, Decision
+from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 
@@ -131,42 +133,24 @@ class TrackingNLP:
         return np.concatenate([e0, np.ravel(window)])
 
 
-def feedforward_guess(scenario: Scenario, e0: np.ndarray, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A cold start: the reference's own velocities (clipped), rolled out from ``e0``."""
-    d = np.diff(window, axis=0)
-    u = np.column_stack([np.linalg.norm(d[:, :2], axis=1), d[:, 2]]) / scenario.dt
-    u = np.clip(u, scenario.limits.u_min, scenario.limits.u_max)
-    return rollout(scenario, e0, u, window), u
-
-
-def reanchor_plan(E: np.ndarray, e0: np.ndarray) -> np.ndarray:
-    """Anchor a plan shifted by one step at the measured error ``e0``, in place.
-
-    The new reference window's heading is unwrapped from a new origin, so the
-    plan's ``e_theta`` is moved by the multiple of ``2 pi`` that keeps it
-    continuous with ``e0``; then ``E[0] = e0``.
-    """
-    turns = round(float(E[0, 2] - e0[2]) / (2 * np.pi))
-    if turns:
-        E[:, 2] -= 2 * np.pi * turns
-    E[0] = e0
-    return E
-
-
-def rollout(scenario: Scenario, e0: np.ndarray, U: np.ndarray, window: np.ndarray) -> np.ndarray:
-    E = np.empty((len(U) + 1, 3))
-    E[0] = e0
-    for t in range(len(U)):  # cold starts only, T steps of a 3-vector
-        E[t + 1] = error_step(E[t], U[t], window[t], window[t + 1], scenario.dt)
-    return E
-
-
 def solver_status(stats: dict) -> str:
     """IPOPT's status word; fatrop's integer code mapped onto the same words where it succeeded."""
     status = stats.get("return_status", "unknown")
     if isinstance(status, str):
         return status
     return "Solve_Succeeded" if stats.get("success") else f"fatrop_status_{status}"
+
+
+@dataclass(frozen=True)
+class NLPOptions(Options):
+    """Options of :class:`NonlinearMPC`."""
+
+    max_iter: int = option(100, "interior-point iterations allowed per step", minimum=1)
+    tol: float = option(1e-6, "the solver's convergence tolerance", minimum=0.0, exclusive=True)
+    slack_penalty: float = option(1e3, "exact-penalty weight per unit of softened constraint violation",
+                                  minimum=0.0, exclusive=True)
+    plugin: str = option("ipopt", "'ipopt' (general sparse KKT, MUMPS) or 'fatrop' (Riccati over the stages)",
+                         choices=("ipopt", "fatrop"))
 
 
 class NonlinearMPC(Controller):
@@ -178,31 +162,29 @@ class NonlinearMPC(Controller):
     """
 
     name = "ipopt"
-    options = {"max_iter": 100, "tol": 1e-6, "slack_penalty": 1e3, "plugin": "ipopt"}
+    Options = NLPOptions
+    options: NLPOptions
 
-    def __init__(self, scenario: Scenario, **options):
+    def __init__(self, scenario: Scenario, **options: Any):
         super().__init__(scenario, **options)
+        o = self.options
         self.T = scenario.cost.horizon
-        self.plugin = self.settings["plugin"]
-        self.problem = TrackingNLP(scenario, self.T, slack_penalty=float(self.settings["slack_penalty"]),
-                                   ocp_layout=self.plugin == "fatrop")
-        max_iter, tol = int(self.settings["max_iter"]), float(self.settings["tol"])
+        self.plugin = o.plugin
+        self.problem = TrackingNLP(scenario, self.T, slack_penalty=o.slack_penalty, ocp_layout=self.plugin == "fatrop")
         common = {"print_time": False, "expand": True, "error_on_fail": False}
         if self.plugin == "ipopt":
             opts = {**common,
-                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol, "acceptable_tol": 1e-4,
-                              "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": o.max_iter, "tol": o.tol,
+                              "acceptable_tol": 1e-4, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
                               "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3,
-                              # measured on the default scenario: these cut the median step by ~10 %
-                              # (adaptive barrier: fewer iterations from a warm start; the problem is
-                              # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing)
+                              # the adaptive barrier takes fewer iterations from a warm start; the problem is
+                              # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing
+                              # (measured: docs/design.md)
                               "mu_strategy": "adaptive", "nlp_scaling_method": "none",
                               "mumps_permuting_scaling": 0, "mumps_scaling": 0}}
-        elif self.plugin == "fatrop":
-            opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
-                    "fatrop": {"print_level": 0, "max_iter": max_iter, "tol": tol, "mu_init": 1e-3}}
         else:
-            raise OptionError(f"{self.name}: option plugin must be 'ipopt' or 'fatrop', got {self.plugin!r}")
+            opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
+                    "fatrop": {"print_level": 0, "max_iter": o.max_iter, "tol": o.tol, "mu_init": 1e-3}}
         self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
         self.reset()
 
@@ -210,16 +192,15 @@ class NonlinearMPC(Controller):
         super().reset()
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # x, lam_x, lam_g
 
-    def _initial_guess(self, e0: np.ndarray, window: np.ndarray):
+    def _initial_guess(self, e0: np.ndarray, window: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Primal guess and multipliers: the last solution shifted by one step, else the feed-forward rollout."""
         P = self.problem
         if self._warm is None:
             E, U = feedforward_guess(self.scenario, e0, window)
             return P.pack(E, U), None, None
         x, lam_x, lam_g = self._warm
-        E, U, S = P.unpack(x)
-        E = np.vstack([E[1:], E[-1:]])
-        U = np.vstack([U[1:], U[-1:]])
-        S = np.vstack([S[1:], S[-1:]])
+        E, U, S = (shift_plan(a) for a in P.unpack(x))
         reanchor_plan(E, e0)
         E[-1] = error_step(E[-2], U[-1], window[-2], window[-1], self.scenario.dt)
         return P.pack(E, U, S), lam_x, lam_g
@@ -227,8 +208,7 @@ class NonlinearMPC(Controller):
     def solve(self, k: int, x: np.ndarray) -> Decision:
         P = self.problem
         window = self.scenario.reference_window(k, self.T + 1)
-        e0 = x - window[0]
-        e0[2] = wrap_angle(e0[2])
+        e0 = window_error(x, window)
         x0, lam_x, lam_g = self._initial_guess(e0, window)
         args = dict(x0=x0, p=P.params(e0, window), lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg)
         if lam_x is not None:

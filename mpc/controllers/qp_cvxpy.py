@@ -1,25 +1,36 @@
-"""The linearised QP of :mod:`mpc.controllers.qp`, written out in cvxpy: readable, slow, independent.
+"""The convex CEC's QP written out in cvxpy: readable algebra, compiled once, re-solved each step.
 
-The tests' reference for the hand-built sparse matrices.  It starts from the same
-ingredients (:func:`~mpc.dynamics.error_step`, :func:`~mpc.dynamics.unicycle_jacobians`,
+The same problem as :mod:`mpc.controllers.qp.layout`, stated in plain algebra on the
+variables ``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_obs + 1)`` with no index arrays, no CSC
+patterns and no OSQP form.  Everything that depends on the nominal plan ``(E^, U^)`` and the
+reference window is a :class:`cvxpy.Parameter`, so the problem is DPP: cvxpy compiles it once
+and each step only writes parameter values (:meth:`ParametricQP.set_nominal`).  It starts from
+the same ingredients (:func:`~mpc.dynamics.error_step`, :func:`~mpc.dynamics.unicycle_jacobians`,
 the :class:`~mpc.cost.TrackingCost` residuals and their Jacobians,
-:func:`~mpc.geometry.tangent_halfspaces`) but states the problem stage by stage in
-plain algebra, with no index arrays, no CSC patterns and no OSQP form::
+:func:`~mpc.geometry.tangent_halfspaces`)::
 
-    min  sum_t gamma^t ||rho^_t + J_t ((e_t, u_t) - (e^_t, u^_t))||^2
-         + gamma^T ||rho^_T + J_T (e_T - e^_T)||^2
-         + heading_reg * sum_t (e_theta,t - e^_theta,t)^2 + slack_penalty * sum S
-         + sum_t c_t e_theta,t
-    s.t. e_0 = e0,  e_{t+1} = F_t + A_t (e_t - e^_t) + B_t (u_t - u^_t)
-         u_min <= u_t <= u_max,  S >= 0
-         a_{t,i} . (p~_t + r_t) + s_{t,i} >= b_{t,i}                       t = 1..T
+    min  sum_t gamma^t ||c_t + J_t (e_t, u_t)||^2 + gamma^T ||c_T + J_T e_T||^2
+         + heading_reg * sum_t (e_theta,t - e^_theta,t)^2 + slack_penalty * sum S + sum_t k_t e_theta,t
+    s.t. e_0 = e0,   e_{t+1} = d_t + A_t e_t + B_t u_t
+         u_min <= u_t <= u_max,   S >= 0
+         a_{t,i} . p~_t + s_{t,i} >= b_{t,i} - a_{t,i} . r_t                    t = 1..T
          xmin + m <= p~_t,x + r_t,x + s_{t,box},  p~_t,x + r_t,x - s_{t,box} <= xmax - m   (and y)
 
-where a stage with ``v^_t < v_floor`` has ``A_t`` taken at ``v = v_floor`` (its heading column) and
-``c_t = (A_t - A_t^exact)[:2, 2] . y_{t+1}`` (``y_{t+1}``: the dual estimate of the dynamics rows
-of ``e_{t+1}``, OSQP's sign convention; ``c = 0`` without one).
+with, at the nominal, ``c_t = rho^_t - J_t (e^_t, u^_t)`` (Gauss-Newton), ``d_t = f(e^_t + r_t, u^_t)
+- r_{t+1} - A_t e^_t - B_t u^_t``, ``a, b`` the tangent half-spaces, and stopped stages
+(``v^_t < v_floor``) given ``A_t`` at ``v = v_floor`` and ``k_t = (A_t - A_t^exact)[:2, 2] . y_{t+1}``
+(``y_{t+1}``: the dual estimate of the dynamics rows of ``e_{t+1}``, OSQP's sign convention;
+``k = 0`` without one).
+
+It serves three purposes: the tests' independent reference for the hand-built matrices
+(:func:`solve_linearised_qp`); the registered solver ``cvxpy`` (``--solver cvxpy``: the
+convex CEC with this model as its QP solver); and the place to prototype an extra convex
+constraint: add it in :meth:`ParametricQP.extra_constraints` (on ``self.E``, ``self.U``,
+``self.S``, with Parameters for anything that changes per step) and run ``--solver cvxpy``.
 """
 from __future__ import annotations
+
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -30,55 +41,154 @@ from ..geometry import tangent_halfspaces
 from ..scenario import Scenario
 
 
+def _matrix_parameter(rows: int, cols: int, T: int) -> list[list[cp.Parameter]]:
+    """A stage-varying ``rows x cols`` matrix, one length-``T`` Parameter per entry (so products stay DPP)."""
+    return [[cp.Parameter(T) for _ in range(cols)] for _ in range(rows)]
+
+
+def _times(M: list[list[cp.Parameter]], columns: list[Any]) -> list[Any]:
+    """Rows of ``M_t x_t`` for every stage at once, ``x_t``'s entries given as length-``T`` columns."""
+    return [sum(cp.multiply(m, x) for m, x in zip(row, columns)) for row in M]
+
+
+class ParametricQP:
+    """The linearised QP with the nominal's data as Parameters (see the module docstring)."""
+
+    def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3,
+                 v_floor: float = 0.05):
+        self.scenario, self.T = scenario, T
+        self.cost = TrackingCost.from_weights(scenario.cost)
+        self.slack_penalty, self.heading_reg, self.v_floor = float(slack_penalty), float(heading_reg), float(v_floor)
+        self.n_obs = n_obs = len(scenario.obstacles)
+        gamma, m, lim = scenario.cost.gamma, scenario.safety_margin, scenario.limits
+        self.E = E = cp.Variable((T + 1, 3), name="E")
+        self.U = U = cp.Variable((T, 2), name="U")
+        self.S = S = cp.Variable((T, n_obs + 1), name="S")
+
+        # ---- the nominal's data
+        self.e0 = cp.Parameter(3, name="e0")
+        self.A = _matrix_parameter(3, 3, T)
+        self.B = _matrix_parameter(3, 2, T)
+        self.d = cp.Parameter((T, 3), name="d")
+        self.J = _matrix_parameter(5, 5, T)
+        self.c = cp.Parameter((T, 5), name="c")
+        self.J_T = cp.Parameter((3, 3), name="J_T")
+        self.c_T = cp.Parameter(3, name="c_T")
+        self.heading_nominal = cp.Parameter(T + 1, name="heading_nominal")
+        self.heading_correction = cp.Parameter(T, name="heading_correction")
+        shape = (T, max(n_obs, 1))   # (a parameter may not be empty; unused without obstacles)
+        self.normal_x = cp.Parameter(shape, name="normal_x")
+        self.normal_y = cp.Parameter(shape, name="normal_y")
+        self.offset = cp.Parameter(shape, name="offset")
+        self.box = cp.Parameter((T, 4), name="box")   # x_lo, x_hi, y_lo, y_hi of p~ (shrunk box minus reference)
+        self._workspace = np.array(lim.workspace) + np.array([m, -m, m, -m])
+
+        # ---- cost
+        e_cols = [E[:-1, j] for j in range(3)]
+        z_cols = e_cols + [U[:, j] for j in range(2)]
+        weights = gamma ** np.arange(T)
+        residuals = [self.c[:, k] + r for k, r in enumerate(_times(self.J, z_cols))]
+        objective = sum(cp.sum(cp.multiply(weights, cp.square(r))) for r in residuals)
+        objective += gamma ** T * cp.sum_squares(self.c_T + self.J_T @ E[T])
+        objective += self.heading_reg * cp.sum_squares(E[:, 2] - self.heading_nominal)
+        objective += self.slack_penalty * cp.sum(S)
+        objective += self.heading_correction @ E[:-1, 2]
+        self.objective = cp.Minimize(objective)
+
+        # ---- constraints
+        self.initial = E[0] == self.e0
+        moved = [self.d[:, i] + a + b for i, (a, b) in enumerate(zip(_times(self.A, e_cols),
+                                                                     _times(self.B, [U[:, 0], U[:, 1]])))]
+        self.dynamics = [E[1:, i] == moved[i] for i in range(3)]
+        bounds = [U >= np.tile(lim.u_min, (T, 1)), U <= np.tile(lim.u_max, (T, 1)), S >= 0]
+        s_box = S[:, n_obs]
+        box = [E[1:, 0] + s_box >= self.box[:, 0], E[1:, 0] - s_box <= self.box[:, 1],
+               E[1:, 1] + s_box >= self.box[:, 2], E[1:, 1] - s_box <= self.box[:, 3]]
+        self.obstacles = [cp.multiply(self.normal_x[:, i], E[1:, 0]) + cp.multiply(self.normal_y[:, i], E[1:, 1])
+                          + S[:, i] >= self.offset[:, i] for i in range(n_obs)]
+        common = [self.initial, *self.dynamics, *bounds, *box, *self.extra_constraints()]
+        self.problem = cp.Problem(self.objective, common + self.obstacles)
+        # a cold start's first phase leaves the obstacles out
+        self.problem_without_obstacles = cp.Problem(self.objective, common) if n_obs else self.problem
+
+    def extra_constraints(self) -> list[cp.Constraint]:
+        """Constraints added to the QP: none here.  Prototype a new convex constraint by returning it,
+        e.g. ``[cp.abs(cp.diff(self.U[:, 1])) <= 0.5]`` (a turn-rate change limit)."""
+        return []
+
+    def set_nominal(self, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray, U_nom: np.ndarray,
+                    y: np.ndarray | None = None) -> None:
+        """Write the parameters of the QP around ``(E_nom (T+1, 3), U_nom (T, 2))`` along ``window (T+1, 3)``."""
+        sc, T, dt = self.scenario, self.T, self.scenario.dt
+        E_nom, U_nom, window = (np.asarray(a, dtype=float) for a in (E_nom, U_nom, window))
+        Et = E_nom[:-1]
+        x_hat = Et + window[:-1]
+        F = error_step(Et, U_nom, window[:-1], window[1:], dt)
+        A_exact, B = unicycle_jacobians(x_hat, U_nom, dt)
+        A = A_exact
+        stopped = U_nom[:, 0] < self.v_floor
+        if stopped.any():
+            A_floor, _ = unicycle_jacobians(x_hat, np.column_stack([np.full(T, self.v_floor), U_nom[:, 1]]), dt)
+            A = np.where(stopped[:, None, None], A_floor, A_exact)
+        correction = np.zeros(T)
+        if y is not None:
+            y_next = np.asarray(y, dtype=float)[3:3 * (T + 1)].reshape(T, 3)[:, :2]
+            correction = np.einsum("ti,ti->t", (A - A_exact)[:, :2, 2], y_next)
+        self.e0.value = np.asarray(e0, dtype=float)
+        for i in range(3):
+            for j in range(3):
+                self.A[i][j].value = A[:, i, j]
+            for j in range(2):
+                self.B[i][j].value = B[:, i, j]
+        self.d.value = F - np.einsum("tij,tj->ti", A, Et) - np.einsum("tij,tj->ti", B, U_nom)
+        J = self.cost.stage_residual_jacobian(Et)
+        z_hat = np.hstack([Et, U_nom])
+        for k in range(5):
+            for j in range(5):
+                self.J[k][j].value = J[:, k, j]
+        self.c.value = self.cost.stage_residual(Et, U_nom) - np.einsum("tkj,tj->tk", J, z_hat)
+        J_T = self.cost.terminal_residual_jacobian(E_nom[T])
+        self.J_T.value = J_T
+        self.c_T.value = self.cost.terminal_residual(E_nom[T]) - J_T @ E_nom[T]
+        self.heading_nominal.value = E_nom[:, 2]
+        self.heading_correction.value = correction
+        r_next = window[1:, :2]
+        if self.n_obs:
+            heading = E_nom[1:, 2] + window[1:, 2]
+            a, b = tangent_halfspaces(E_nom[1:, :2] + r_next, sc.obstacle_centers,
+                                      sc.obstacle_radii + sc.safety_margin,
+                                      np.column_stack([np.cos(heading), np.sin(heading)]))
+            self.normal_x.value, self.normal_y.value = a[:, :, 0], a[:, :, 1]
+            self.offset.value = b - np.einsum("tik,tk->ti", a, r_next)
+        lo_x, hi_x, lo_y, hi_y = self._workspace
+        self.box.value = np.column_stack([lo_x - r_next[:, 0], hi_x - r_next[:, 0],
+                                          lo_y - r_next[:, 1], hi_y - r_next[:, 1]])
+
+    def solve(self, solver: str = "CLARABEL", *, obstacles: bool = True, **kwargs: Any) -> tuple[str, int]:
+        """Solve at the current parameters; returns cvxpy's status and the solver's iterations."""
+        problem = self.problem if obstacles else self.problem_without_obstacles
+        problem.solve(solver=solver, **kwargs)
+        stats = problem.solver_stats
+        iterations = stats.num_iters if stats is not None and stats.num_iters is not None else -1
+        return str(problem.status), int(iterations)
+
+    def dynamics_duals(self) -> np.ndarray:
+        """The duals of ``e_0 = e0`` and the dynamics, ``3 (T+1)`` in the hand-built QP's row order and
+        OSQP's sign convention (``P z + q + A' y = 0`` with rows ``e_{t+1} - A_t e_t - B_t u_t``)."""
+        y = np.empty((self.T + 1, 3))
+        y[0] = self.initial.dual_value
+        for i, row in enumerate(self.dynamics):
+            y[1:, i] = row.dual_value
+        return y.ravel()   # cvxpy's equality duals already follow OSQP's convention
+
+
 def linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray, U_nom: np.ndarray,
                   *, slack_penalty: float = 1e4, heading_reg: float = 1e-3, v_floor: float = 0.05,
                   y: np.ndarray | None = None) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable]:
     """The QP around the nominal ``(E_nom (T+1, 3), U_nom (T, 2))``; returns ``(problem, E, U, S)``."""
-    T = len(U_nom)
-    cost = TrackingCost.from_weights(scenario.cost)
-    gamma, dt, m = scenario.cost.gamma, scenario.dt, scenario.safety_margin
-    n_obs = len(scenario.obstacles)
-    E = cp.Variable((T + 1, 3))
-    U = cp.Variable((T, 2))
-    S = cp.Variable((T, n_obs + 1))
-    xmin, xmax, ymin, ymax = scenario.limits.workspace
-    lim = scenario.limits
-    constraints = [E[0] == e0, S >= 0]
-    objective = slack_penalty * cp.sum(S)
-    for t in range(T):
-        e_hat, u_hat = E_nom[t], U_nom[t]
-        # dynamics, first order around the nominal
-        F = error_step(e_hat, u_hat, window[t], window[t + 1], dt)
-        A, B = unicycle_jacobians(e_hat + window[t], u_hat, dt)
-        if u_hat[0] < v_floor:
-            A_exact = A
-            A, _ = unicycle_jacobians(e_hat + window[t], np.array([v_floor, u_hat[1]]), dt)
-            if y is not None:
-                objective += ((A - A_exact)[:2, 2] @ y[3 * (t + 1):3 * (t + 1) + 2]) * E[t, 2]
-        constraints.append(E[t + 1] == F + A @ (E[t] - e_hat) + B @ (U[t] - u_hat))
-        constraints += [U[t] >= lim.u_min, U[t] <= lim.u_max]
-        # stage cost, Gauss-Newton
-        rho = cost.stage_residual(e_hat, u_hat)
-        J = cost.stage_residual_jacobian(e_hat)
-        dz = cp.hstack([E[t] - e_hat, U[t] - u_hat])
-        objective += gamma ** t * cp.sum_squares(rho + J @ dz)
-        # obstacles and workspace at the next position
-        p = E[t + 1, :2] + window[t + 1, :2]
-        p_hat = E_nom[t + 1, :2] + window[t + 1, :2]
-        if n_obs:
-            heading = E_nom[t + 1, 2] + window[t + 1, 2]
-            a, b = tangent_halfspaces(p_hat[None], scenario.obstacle_centers, scenario.obstacle_radii + m,
-                                      np.array([[np.cos(heading), np.sin(heading)]]))
-            for i in range(n_obs):
-                constraints.append(a[0, i] @ p + S[t, i] >= b[0, i])
-        s_box = S[t, n_obs]
-        constraints += [p[0] + s_box >= xmin + m, p[0] - s_box <= xmax - m,
-                        p[1] + s_box >= ymin + m, p[1] - s_box <= ymax - m]
-    rho_T = cost.terminal_residual(E_nom[T])
-    J_T = cost.terminal_residual_jacobian(E_nom[T])
-    objective += gamma ** T * cp.sum_squares(rho_T + J_T @ (E[T] - E_nom[T]))
-    objective += heading_reg * cp.sum_squares(E[:, 2] - E_nom[:, 2])
-    return cp.Problem(cp.Minimize(objective), constraints), E, U, S
+    model = ParametricQP(scenario, len(U_nom), slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor)
+    model.set_nominal(e0, window, E_nom, U_nom, y=y)
+    return model.problem, model.E, model.U, model.S
 
 
 def solve_linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray,

@@ -1,0 +1,326 @@
+"""The convex CEC: a receding-horizon controller that solves the linearised QP of :mod:`.layout`.
+
+Each step linearises around a nominal plan ``z^`` (the last trusted solution shifted by one
+step and re-anchored at the measured error, :mod:`mpc.controllers.warmstart`; its last state
+extended by one nonlinear step) and solves the QP, warm-started from ``z^`` and the shifted
+duals.
+
+**RTI / SQP.**  ``sqp_iters = 1`` solves one QP per step (a real-time iteration).  With more,
+the linearisation is repeated around the new iterate, each step ``d = z_QP - z^`` damped by a
+backtracking line search (``alpha = 1, 1/2, .. 1/64``) on the L1 merit function of
+:meth:`LinearisedQP.merit <mpc.controllers.qp.layout.LinearisedQP.merit>`::
+
+    phi(z) = plan cost + nu * (distance violations) + mu * ||dynamics defects||_1
+    mu >= 2 max |y_dynamics|,   nu = min(slack_penalty, max(nu, 2 max |y_obstacles, box|))
+
+(weights just above the QP's multipliers), until ``max |alpha d| <= sqp_tol``.
+
+**Cold starts** (the first step, and the first after a failure) iterate to convergence in
+RTI mode too, in two phases (:meth:`ConvexMPC._cold_start`): SQP without the obstacle rows
+from the feed-forward rollout, so that the cost, not the guess, decides on which side of a
+disc the plan goes; then SQP with the half-spaces at that plan.  An RTI step whose QP moves
+``u_0`` by more than ``rti_step_limit`` from the nominal (beyond where the linearisation
+holds) is iterated to convergence the same way.  These solves use a second OSQP object on
+the same arrays, set up for accuracy (``cold_eps``); a cold start also restarts OSQP's
+adapted step size ``rho``, so a controller that ran before repeats a fresh one's run.
+
+A QP answer is used (and warm-starts the next step) only if the solver trusts it and it is
+finite with controls and slacks within ``bound_tol`` of their bounds; otherwise the step
+falls back (:meth:`Controller.fallback <mpc.controllers.base.Controller.fallback>`) and the
+next step starts cold.  Why each choice: docs/design.md.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ...errors import OptionError
+from ...options import Options, option
+from ...scenario import Scenario
+from ..base import Controller, Decision
+from ..warmstart import feedforward_guess, reanchor_plan, window_error
+from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
+from .layout import LinearisedQP, ReferenceWindow
+
+Backend = OSQPBackend | QpsolversBackend | CvxpyBackend
+
+
+@dataclass(frozen=True)
+class ConvexOptions(Options):
+    """Options of :class:`ConvexMPC`."""
+
+    sqp_iters: int = option(1, "QPs per step: 1 is a real-time iteration, more iterate towards convergence",
+                            minimum=1)
+    sqp_tol: float = option(1e-6, "SQP stops when the damped step's largest entry is below this", minimum=0.0)
+    backend: str = option("osqp", "'osqp' (OSQP directly), 'cvxpy' (the cvxpy model), or a qpsolvers solver name")
+    slack_penalty: float = option(1e4, "exact-penalty weight per metre of obstacle or workspace violation",
+                                  minimum=0.0, exclusive=True)
+    heading_reg: float = option(1e-3, "proximal weight on each heading (makes P positive definite)",
+                                minimum=0.0, exclusive=True)
+    v_floor: float = option(0.05, "stages planned slower than this get the heading Jacobian of v = v_floor "
+                                  "(0: exact)", minimum=0.0)
+    eps_abs: float | None = option(None, "OSQP's absolute tolerance; None: 1e-3 for RTI, 1e-6 for SQP", minimum=0.0)
+    eps_rel: float | None = option(None, "OSQP's relative tolerance; None: 1e-3 for RTI, 1e-6 for SQP", minimum=0.0)
+    max_iter: int = option(4000, "OSQP iterations per QP", minimum=1)
+    polish: bool = option(False, "OSQP's solution polishing")
+    check_termination: int = option(5, "OSQP iterations between termination checks", minimum=0)
+    adaptive_rho_interval: int = option(25, "OSQP iterations between step-size updates (0: time-based, "
+                                            "not reproducible)", minimum=0)
+    adaptive_rho_tolerance: float | None = option(None, "OSQP updates rho when its estimate is this factor off; "
+                                                        "None: 5 for RTI, 20 for the accurate solves", minimum=1.0)
+    scaling: int = option(0, "OSQP's Ruiz equilibration passes", minimum=0)
+    accept_inaccurate: bool = option(True, "trust a 'solved inaccurate' answer (still range-checked)")
+    bound_tol: float = option(1e-2, "controls or slacks further than this outside their bounds: rejected",
+                              minimum=0.0)
+    cold_iters: int = option(30, "most QPs per phase of a cold start and per converged RTI step "
+                                 "(0: a cold start is one plain QP)", minimum=0)
+    cold_tol: float = option(1e-4, "cold starts and converged RTI steps stop when the damped step's largest "
+                                   "entry is below this", minimum=0.0)
+    cold_eps: float = option(1e-5, "OSQP tolerances of those accurate solves (RTI mode)", minimum=0.0)
+    rti_step_limit: float = option(0.4, "RTI: a QP moving u_0 further than this from its nominal iterates that "
+                                        "step to convergence (0: never)", minimum=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class SQPResult:
+    """What a run of QPs from one nominal gave: the last accepted iterate and its duals, the status
+    word, solver iterations and QPs in all, and ``failure``: the status to report when the first
+    QP gave nothing usable (``None`` otherwise)."""
+
+    z: np.ndarray
+    y: np.ndarray | None
+    status: str
+    iterations: int
+    qp_solves: int
+    failure: str | None
+
+
+class ConvexMPC(Controller):
+    """Linearised CEC: one sparse QP per step (RTI) or several (SQP), OSQP, a qpsolvers backend or cvxpy."""
+
+    name = "osqp"
+    Options = ConvexOptions
+    options: ConvexOptions
+
+    def __init__(self, scenario: Scenario, **options: Any):
+        super().__init__(scenario, **options)
+        o = self.options
+        self.T = T = scenario.cost.horizon
+        self.sqp_iters = o.sqp_iters
+        self.sqp_tol = o.sqp_tol
+        try:
+            self.qp = qp = LinearisedQP(scenario, T, slack_penalty=o.slack_penalty, heading_reg=o.heading_reg,
+                                        v_floor=o.v_floor)
+        except ValueError as exc:
+            raise OptionError(f"{self.name}: {exc}") from None
+        self._windows: dict[int, ReferenceWindow] = {}
+        self._period = int(getattr(scenario.reference, "period_steps", 0) or 0)
+        for k in range(self._period or min(scenario.steps + 1, 2000)):
+            self._window(k)
+        # a first linearisation, so the solver is set up with realistic values (the pattern is fixed anyway)
+        w0 = self._window(0)
+        e0 = window_error(scenario.start, w0.ref)
+        E, U = feedforward_guess(scenario, e0, w0.ref)
+        qp.linearise(e0, w0, E, U)
+        self.cold_iters = o.cold_iters
+        self.cold_tol = o.cold_tol
+        self._rti_step_limit = o.rti_step_limit
+        self.backend, self.accurate_backend = self._backends(o)
+        tol = o.bound_tol
+        self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
+        self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
+        self._US = slice(qp.nE, qp.n)
+        self.reset()
+
+    def _backends(self, o: ConvexOptions) -> tuple[Backend, Backend]:
+        """The solver of every step's QPs, and the accurate one of cold starts and converged RTI steps."""
+        qp = self.qp
+        if o.backend == "cvxpy":
+            cvx = CvxpyBackend(qp, accept_inaccurate=o.accept_inaccurate)
+            return cvx, cvx
+        if o.backend != "osqp":
+            try:
+                qps = QpsolversBackend(qp, o.backend)
+            except OptionError as exc:
+                raise OptionError(f"{self.name}: {exc}") from None
+            return qps, qps
+        default_eps = 1e-3 if self.sqp_iters == 1 else 1e-6
+        eps_abs = default_eps if o.eps_abs is None else o.eps_abs
+        eps_rel = default_eps if o.eps_rel is None else o.eps_rel
+
+        def osqp_backend(eps: float, rho_tolerance: float) -> OSQPBackend:
+            return OSQPBackend(qp, {
+                "verbose": False, "warm_starting": True, "polishing": o.polish,
+                "eps_abs": min(eps_abs, eps), "eps_rel": min(eps_rel, eps), "max_iter": o.max_iter,
+                "check_termination": o.check_termination, "scaling": o.scaling,
+                "check_dualgap": False,        # primal and dual residuals decide, as in OSQP 0.6
+                "adaptive_rho_interval": o.adaptive_rho_interval,
+                "adaptive_rho_tolerance": rho_tolerance,
+            }, accept_inaccurate=o.accept_inaccurate)
+
+        rho_tol = o.adaptive_rho_tolerance
+        tight_rho_tol = 20.0 if rho_tol is None else rho_tol
+        if self.sqp_iters > 1:
+            tight = osqp_backend(np.inf, tight_rho_tol)
+            return tight, tight
+        # RTI keeps OSQP's default rho tolerance; its accurate solves get their own OSQP object (same arrays)
+        return osqp_backend(np.inf, 5.0 if rho_tol is None else rho_tol), osqp_backend(o.cold_eps, tight_rho_tol)
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        super().reset()
+        self._z: np.ndarray | None = None   # last trusted primal solution (the next nominal, shifted)
+        self._y: np.ndarray | None = None   # and its duals
+
+    def _window(self, k: int) -> ReferenceWindow:
+        """``Scenario.reference_window(k, T+1)`` and its derived data, computed once per step index.
+
+        A periodic reference repeats its windows, so they are keyed by ``k`` modulo the period.
+        """
+        key = k % self._period if self._period else k
+        w = self._windows.get(key)
+        if w is None:
+            w = self._windows[key] = self.qp.window(self.scenario.reference_window(k, self.T + 1))
+        return w
+
+    def _guess(self, e0: np.ndarray, win: ReferenceWindow) -> tuple[np.ndarray, np.ndarray | None, bool]:
+        """Nominal primal/dual: the shifted previous solution, else a feed-forward rollout."""
+        qp = self.qp
+        if self._z is None or self._y is None:
+            E, U = feedforward_guess(self.scenario, e0, win.ref)
+            return qp.pack(E, U), None, False
+        z = self._z[qp.shift_x]
+        reanchor_plan(z[:qp.nE].reshape(self.T + 1, 3), e0)
+        return z, self._y[qp.shift_y], True
+
+    def _usable(self, z: np.ndarray, y: np.ndarray) -> bool:
+        """A QP iterate may be used (and warm-start the next) only if finite and within bounds."""
+        zUS = z[self._US]
+        # z.z + y.y is finite exactly when every entry is (or overflows: rejected too, rightly)
+        return bool(math.isfinite(z @ z + y @ y)
+                    and (zUS >= self._bound_lo).all() and (zUS <= self._bound_hi).all())
+
+    # ------------------------------------------------------------------ the step
+    def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Decision:
+        """As :meth:`Controller.__call__`; without a time limit, the base class's checks of ``u``
+        are skipped, since :meth:`solve` only returns range-checked, clipped controls."""
+        if max_step_ms is not None:
+            return super().__call__(k, x, max_step_ms)
+        try:
+            return self.solve(k, np.asarray(x, dtype=float))
+        except Exception as exc:  # a solver that raises must not end the run
+            self._z = self._y = None
+            return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
+
+    def solve(self, k: int, x: np.ndarray) -> Decision:
+        qp = self.qp
+        win = self._window(k)
+        e0 = window_error(x, win.ref)
+        if not np.isfinite(e0).all():
+            self._z = self._y = None
+            return self.fallback_decision(f"non-finite state {x.tolist()}")
+        z, y, shifted = self._guess(e0, win)
+        if shifted:
+            r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend)
+            i = qp.nE   # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
+            if (self.sqp_iters == 1 and r.failure is None and self._rti_step_limit
+                    and max(abs(r.z[i] - z[i]), abs(r.z[i + 1] - z[i + 1])) > self._rti_step_limit):
+                # the QP moved the control to apply far from the nominal, beyond where its linearisation
+                # holds: iterate this step to convergence (from the same nominal, damped), as a cold start
+                c = self._converge(e0, win, z, y, True)
+                best = c if c.failure is None else r   # should converging fail, the RTI answer stands
+                r = SQPResult(best.z, best.y, best.status, r.iterations + c.iterations, r.qp_solves + c.qp_solves,
+                              None)
+        else:
+            r = self._cold_start(e0, win, z)
+        if r.failure is not None:
+            self._z = self._y = None  # never warm-start from a rejected iterate
+            return self.fallback_decision(r.failure, iterations=r.iterations)
+        E, U, S = qp.unpack(r.z)
+        E[0] = e0                          # exact, where the solver met e_0 = e0 only to its tolerance
+        np.minimum(U, self.u_max, out=U)   # within bound_tol already; make it exact
+        np.maximum(U, self.u_min, out=U)
+        self._z, self._y = r.z, r.y
+        self._plan_u, self._plan_age = U, 0   # remember_plan, without its copy: U is ours alone
+        return Decision(u=U[0].copy(), status=r.status, iterations=r.iterations, plan=E + win.ref,
+                        extras={"slack": float(S.sum()), "qp_solves": r.qp_solves})
+
+    def _sqp(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None, max_qps: int,
+             tol: float, extend: bool, backend: Backend, obstacles: bool = True) -> SQPResult:
+        """Up to ``max_qps`` QPs from the nominal ``z`` (one: RTI), each SQP step damped by the merit.
+
+        ``extend``: ``z`` is a shifted plan, whose last state the first linearisation extends.
+        """
+        qp = self.qp
+        E, U, _ = qp.unpack(z)
+        total_iters, mu, nu, status = 0, 1.0, 1.0, ""
+        for it in range(max_qps):
+            # a shifted plan repeats its last state: extend it by one nonlinear step instead
+            point = qp.linearise(e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y)
+            sol = backend.solve(point, z, y)
+            total_iters += sol.iterations
+            if not sol.ok and y is not None and backend.dual_warm_start:
+                # a warm start can leave OSQP's adaptive step size oscillating (duals of the size of
+                # slack_penalty); the same QP once more from the primal guess alone, rho restarted
+                backend.restart()
+                sol = backend.solve(point, z, None)
+                total_iters += sol.iterations
+            if not sol.ok or not self._usable(sol.z, sol.y):
+                if it > 0:
+                    # a later SQP iteration failed: keep the last accepted iterate (it came from trusted QPs)
+                    return SQPResult(z, y, f"{status}; stopped at QP {it + 1}: {sol.status}", total_iters, it, None)
+                failure = sol.status if not sol.ok else f"{sol.status}: rejected iterate (non-finite or out of bounds)"
+                return SQPResult(z, y, sol.status, total_iters, 1, failure)
+            status = sol.status
+            if max_qps == 1:
+                return SQPResult(sol.z, sol.y, status, total_iters, 1, None)
+            # SQP: damp the step by backtracking on the L1 merit function, its penalty weights just above the
+            # QP's multipliers (a weight far above them, e.g. slack_penalty, makes the merit reject good steps:
+            # the Maratos effect)
+            d = sol.z - z
+            mu = max(mu, 2.0 * float(np.abs(sol.y[:qp.nE]).max()))
+            nu = min(qp.slack_penalty, max(nu, 2.0 * float(np.abs(sol.y[qp.nE:qp.r_u]).max())))
+            phi0 = qp.merit(e0, win, z, mu, nu, obstacles)
+            alpha = 1.0
+            while alpha > 1.0 / 64 and qp.merit(e0, win, z + alpha * d, mu, nu, obstacles) > phi0:
+                alpha *= 0.5
+            z = z + alpha * d
+            y = sol.y
+            E, U, _ = qp.unpack(z)
+            if alpha * float(np.abs(d[:qp.nE + qp.nU]).max()) <= tol:
+                break
+        return SQPResult(z, y, status, total_iters, it + 1, None)
+
+    def _cold_start(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray) -> SQPResult:
+        """The first step, or the first after a failure: SQP from the feed-forward rollout, in two phases.
+
+        (1) SQP on the QP without its obstacle rows, so that the cost, not the guess, decides
+        where the plan goes; (2) SQP with the half-spaces at that plan, to convergence even in
+        RTI mode.  Each phase stops at ``cold_tol`` or after ``cold_iters`` QPs, solved by the
+        accurate backend (its ``rho`` restarted, so a cold start does not depend on what ran
+        before).  Should phase 2 give nothing, the plain QP at the rollout is the answer, as
+        with ``cold_iters = 0``.
+        """
+        for backend in {id(self.backend): self.backend, id(self.accurate_backend): self.accurate_backend}.values():
+            backend.restart()
+        if self.cold_iters:
+            zc, yc, iters, n_qp = z, None, 0, 0
+            if self.qp.n_obs:
+                free = self._converge(e0, win, z, None, False, obstacles=False)
+                iters, n_qp = free.iterations, free.qp_solves
+                if free.failure is None:
+                    zc, yc = free.z, free.y
+            full = self._converge(e0, win, zc, yc, False)
+            if full.failure is None:
+                return SQPResult(full.z, full.y, full.status, iters + full.iterations, n_qp + full.qp_solves, None)
+        return self._sqp(e0, win, z, None, self.sqp_iters, self.sqp_tol, False, self.backend)
+
+    def _converge(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None,
+                  extend: bool, obstacles: bool = True) -> SQPResult:
+        """SQP to ``cold_tol`` (at most ``cold_iters`` QPs, or ``sqp_iters`` if more) on the accurate backend."""
+        n = max(self.cold_iters, self.sqp_iters)
+        tol = min(self.cold_tol, self.sqp_tol) if self.sqp_iters > 1 else self.cold_tol
+        return self._sqp(e0, win, z, y, n, tol, extend, self.accurate_backend, obstacles)
