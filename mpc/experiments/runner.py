@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import fnmatch
 import importlib.util
+import inspect
 import multiprocessing
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -231,8 +232,8 @@ def resolve_solvers(spec: str | Sequence[str]) -> list[str]:
 def option_names(solver: str) -> tuple[str, ...]:
     """The options the solver's controller declares (loading it: a clear error if it cannot be built here)."""
     cls: type[Controller] = registry.get(solver).controller_class()
-    legacy = getattr(cls, "options", None)
-    if isinstance(legacy, dict):  # transitional: options still declared as a dict of defaults
+    legacy = inspect.getattr_static(cls, "options", None)
+    if isinstance(legacy, dict):  # transitional: options still declared as a dict of defaults (dp's gpi)
         return tuple(legacy)
     return tuple(name for name, _, _ in cls.Options.help())
 
