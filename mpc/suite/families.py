@@ -1,0 +1,379 @@
+"""Procedural scenario families: layouts no controller was tuned on.
+
+Each family is a documented generator ``family(instance) -> Scenario``,
+deterministic in ``instance``: its random numbers come from
+``numpy.random.default_rng([crc32(family name), instance])``, so the same
+(family, instance) is the same scenario on every machine and process.  A draw
+that breaks a rule of :mod:`mpc.suite.checks` is redrawn from the same stream
+(so redraws are deterministic too).
+
+Every family keeps the problem's limits (``[-3, 3]^2``, ``0 <= v <= 1``,
+``|w| <= 1``), time step, cost and safety margin (0.15 m, so the narrowest
+passage allowed is 0.6 m); they differ in reference, obstacles, start and noise.
+
+Periodic references are Lissajous curves ``c + (A sin(a t + phi_x), B sin(b t + phi_y))``
+with ``a = 2 pi n_x / (P dt)``, ``b = 2 pi n_y / (P dt)`` (``P`` steps a lap):
+a circle (``n = (1, 1)``, ``A = B``), an ellipse (``A != B``), a figure-eight
+(``(1, 2)``) or the problem's curve (``(1, 3)``).  A phase shift ``phi`` along
+the curve (``phi_x + n_x phi``, ``phi_y + n_y phi``) moves the start without
+changing the shape, and negating both frequencies reverses the direction.
+The start of a loop family is the reference's first point, facing along it.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+import zlib
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from mpc.geometry import wrap_angle
+from mpc.scenario import LissajousReference, Obstacle, Scenario, ScenarioError, WaypointReference
+
+from .checks import min_passage, violations
+
+
+class SuiteError(ValueError):
+    """A suite request that cannot be met (an unknown family, a generator that finds no valid draw)."""
+
+
+class UnknownFamilyError(SuiteError):
+    pass
+
+
+MAX_DRAWS = 200          # redraws before a generator gives up (none has needed more than a few dozen)
+LOOP_STEPS = 160         # run length of the generated loop families (more than one lap)
+_DEFAULT = Scenario.default()
+_BOX = _DEFAULT.limits.workspace
+
+
+# ----------------------------------------------------------------------------- drawing helpers
+def rng_for(family: str, instance: int) -> np.random.Generator:
+    """The family's random stream for ``instance`` (``crc32`` of the name: stable across processes)."""
+    return np.random.default_rng([zlib.crc32(family.encode()), int(instance)])
+
+
+def lissajous(n: tuple[int, int], amplitude: tuple[float, float], center: tuple[float, float], period: int,
+              shift: float = 0.0, reverse: bool = False, phase: tuple[float, float] = (math.pi / 2, 0.0),
+              dt: float = _DEFAULT.dt) -> LissajousReference:
+    """A closed Lissajous curve with ``n`` laps per axis per ``period`` steps, started ``shift`` along it."""
+    base = 2 * math.pi / (period * dt) * (-1.0 if reverse else 1.0)
+    return LissajousReference(amplitude=amplitude, frequency=(base * n[0], base * n[1]),
+                              phase=(phase[0] + n[0] * shift, phase[1] + n[1] * shift),
+                              center=center, period_steps=period)
+
+
+def random_loop(rng: np.random.Generator, period: int, shapes=("circle", "ellipse", "eight", "lissajous")
+                ) -> LissajousReference:
+    """A circle, an ellipse, a figure-eight or a (1, 3) Lissajous curve inside the box (1 m or more from it)."""
+    shape = shapes[rng.integers(len(shapes))]
+    if shape == "circle":
+        a = rng.uniform(1.2, 2.0)
+        amp, n = (a, a), (1, 1)
+    elif shape == "ellipse":
+        amp, n = (rng.uniform(1.3, 2.0), rng.uniform(0.9, 1.6)), (1, 1)
+        amp = amp if rng.random() < 0.5 else amp[::-1]
+    elif shape == "eight":
+        amp, n = (rng.uniform(1.6, 2.0), rng.uniform(1.2, 2.0)), (1, 2)
+    else:
+        amp, n = (rng.uniform(1.6, 2.0), rng.uniform(1.6, 2.0)), (1, 3)
+    room = [max(0.0, 2.0 - a) for a in amp]          # keeps |c| + A <= 2: 1 m from the box
+    center = (rng.uniform(-room[0], room[0]), rng.uniform(-room[1], room[1]))
+    return lissajous(n, amp, center, period, shift=rng.uniform(0, 2 * math.pi), reverse=bool(rng.random() < 0.5))
+
+
+def start_on(reference, dt: float = _DEFAULT.dt) -> tuple[float, float, float]:
+    """The reference's first point, facing along it."""
+    return tuple(float(v) for v in reference.sample(0, dt))  # type: ignore[return-value]
+
+
+def path_normal(scenario: Scenario, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The reference point at step ``k`` and the unit normal (left of the heading) there."""
+    r = scenario.reference_at(k)
+    return r[:2], np.array([-math.sin(r[2]), math.cos(r[2])])
+
+
+def add_discs(rng: np.random.Generator, scenario: Scenario, count: int,
+              draw: Callable[[], tuple[np.ndarray, float]], tries: int = 60) -> Scenario:
+    """Add up to ``count`` discs from ``draw()``, each redrawn until the scenario stays valid."""
+    for _ in range(count):
+        for _ in range(tries):
+            c, r = draw()
+            try:
+                cand = scenario.replace(obstacles=scenario.obstacles + (Obstacle(tuple(map(float, c)), float(r)),))
+            except ScenarioError:   # the start inside the new disc
+                continue
+            if not violations(cand):
+                scenario = cand
+                break
+    return scenario
+
+
+def on_path_disc(rng: np.random.Generator, scenario: Scenario, period: int, radius: tuple[float, float],
+                 offset: float = 0.0, skip: int = 12) -> Callable[[], tuple[np.ndarray, float]]:
+    """A drawer of discs centred on a random reference point (``skip`` steps clear of the start), moved
+    ``offset`` (at most) along the normal."""
+    def draw():
+        p, n = path_normal(scenario, int(rng.integers(skip, period - 4)))
+        return p + n * rng.uniform(-offset, offset), rng.uniform(*radius)
+    return draw
+
+
+# ----------------------------------------------------------------------------- the families
+@dataclass(frozen=True)
+class Family:
+    """A scenario generator and its description (``mpc-track suite --list`` prints both)."""
+
+    name: str
+    summary: str
+    parameters: str
+    draw: Callable[[np.random.Generator, int], Scenario | None]   # one attempt (None: draw again)
+    layout_fixed: bool = False   # the problem's own layout, taken as it is (not held to the passage rule)
+
+    def __call__(self, instance: int) -> Scenario:
+        """The scenario of ``instance`` (an integer >= 0), valid by :mod:`mpc.suite.checks`."""
+        if isinstance(instance, bool) or not isinstance(instance, (int, np.integer)) or instance < 0:
+            raise SuiteError(f"instance: must be an integer >= 0, got {instance!r}")
+        rng = rng_for(self.name, int(instance))
+        for _ in range(MAX_DRAWS):
+            try:
+                sc = self.draw(rng, int(instance))
+            except ScenarioError:   # e.g. the start inside a disc: draw again
+                continue
+            if sc is not None and (self.layout_fixed or not violations(sc)):
+                return sc.replace(name=f"{self.name}-{int(instance)}")
+        raise SuiteError(f"family {self.name}: no valid scenario for instance {instance} in {MAX_DRAWS} draws")
+
+
+def _default(rng, instance):
+    return _DEFAULT
+
+
+def _on_path(rng, instance):
+    period = int(rng.integers(100, 131))
+    ref = random_loop(rng, period)
+    sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(), steps=LOOP_STEPS)
+    n = int(rng.integers(1, 4))
+    sc = add_discs(rng, sc, n, on_path_disc(rng, sc, period, (0.25, 0.5)))
+    return sc if len(sc.obstacles) == n else None
+
+
+def _field(rng, instance):
+    period = int(rng.integers(100, 131))
+    ref = random_loop(rng, period)
+    sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(), steps=LOOP_STEPS)
+    n = int(rng.integers(4, 9))
+    on = on_path_disc(rng, sc, period, (0.2, 0.45))
+    near = on_path_disc(rng, sc, period, (0.2, 0.45), offset=1.0)
+    sc = add_discs(rng, sc, n, lambda: on() if rng.random() < 0.35 else near())
+    return sc if len(sc.obstacles) == n else None
+
+
+def _gate(rng, instance):
+    period = int(rng.integers(100, 131))
+    ref = random_loop(rng, period)
+    sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(), steps=LOOP_STEPS)
+    k = int(rng.integers(20, period - 10))
+    p, n = path_normal(sc, k)
+    gap, radius = rng.uniform(0.6, 1.0), rng.uniform(0.3, 0.45)
+    mid = p + n * rng.uniform(-0.3, 0.3) * gap        # the path passes through the gap, off its middle
+    pair = (Obstacle(tuple(mid + n * (gap / 2 + radius)), radius), Obstacle(tuple(mid - n * (gap / 2 + radius)), radius))
+    sc = sc.replace(obstacles=pair)
+    if violations(sc):
+        return None
+    far = lambda: on_path_disc(rng, sc, period, (0.25, 0.45), offset=0.8, skip=12)()  # noqa: E731
+    sc = add_discs(rng, sc, 1, far)
+    return sc if len(sc.obstacles) == 3 else None
+
+
+def _crossing(rng, instance):
+    period = int(rng.integers(100, 131))
+    amp = (rng.uniform(1.8, 2.2), rng.uniform(1.2, 1.9))
+    center = (rng.uniform(-0.4, 0.4), rng.uniform(-0.4, 0.4))
+    # phase (0, 0): the crossing is at the centre at t = 0; the shift starts the robot on a lobe
+    shift = rng.uniform(math.pi / 3, 2 * math.pi / 3) + math.pi * int(rng.integers(2))
+    ref = lissajous((1, 2), amp, center, period, shift=shift, reverse=bool(rng.random() < 0.5), phase=(0.0, 0.0))
+    crossing = Obstacle(tuple(np.asarray(center) + rng.uniform(-0.1, 0.1, 2)), rng.uniform(0.25, 0.45))
+    sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(crossing,), steps=LOOP_STEPS)
+    if violations(sc):
+        return None
+    if rng.random() < 0.5:   # sometimes one more disc on a lobe
+        sc = add_discs(rng, sc, 1, on_path_disc(rng, sc, period, (0.2, 0.35)))
+    return sc
+
+
+# -- waypoints ------------------------------------------------------------------
+WAYPOINT_SHAPES = ("L turn", "zigzag", "spline")
+_INSET = 0.5   # the path keeps this far from the box
+
+
+def resample(polyline: np.ndarray, spacing: float) -> np.ndarray:
+    """Points every ``spacing`` metres along a polyline (the first vertex first)."""
+    seg = np.linalg.norm(np.diff(polyline, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.arange(0.0, s[-1] + 1e-9, spacing)
+    return np.column_stack([np.interp(t, s, polyline[:, 0]), np.interp(t, s, polyline[:, 1])])
+
+
+def _fit_in_box(rng, shape: np.ndarray) -> np.ndarray | None:
+    """``shape`` translated to a random place inside the box (inset), or None if it does not fit."""
+    lo, hi = shape.min(axis=0), shape.max(axis=0)
+    xmin, xmax, ymin, ymax = _BOX
+    room_lo = np.array([xmin, ymin]) + _INSET - lo
+    room_hi = np.array([xmax, ymax]) - _INSET - hi
+    if np.any(room_hi < room_lo):
+        return None
+    return shape + rng.uniform(room_lo, room_hi)
+
+
+def _polyline(rng, shape: str) -> np.ndarray | None:
+    angle = rng.uniform(-math.pi, math.pi)
+    if shape == "L turn":
+        turn = math.pi / 2 * (1 if rng.random() < 0.5 else -1)
+        legs = rng.uniform(2.5, 4.5, 2)
+        d1 = np.array([math.cos(angle), math.sin(angle)])
+        d2 = np.array([math.cos(angle + turn), math.sin(angle + turn)])
+        pts = np.array([[0.0, 0.0], legs[0] * d1, legs[0] * d1 + legs[1] * d2])
+    elif shape == "zigzag":
+        zig = rng.uniform(math.radians(30), math.radians(60))
+        legs = rng.uniform(1.0, 2.0, int(rng.integers(3, 7)))
+        heads = angle + zig * np.where(np.arange(len(legs)) % 2 == 0, 1.0, -1.0)
+        steps = legs[:, None] * np.column_stack([np.cos(heads), np.sin(heads)])
+        pts = np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)])
+    else:
+        from scipy.interpolate import CubicSpline
+        xmin, xmax, ymin, ymax = _BOX
+        ctrl = rng.uniform([xmin + 1.0, ymin + 1.0], [xmax - 1.0, ymax - 1.0], (int(rng.integers(5, 8)), 2))
+        if np.any(np.linalg.norm(np.diff(ctrl, axis=0), axis=1) < 1.2):
+            return None
+        chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ctrl, axis=0), axis=1))])
+        dense = CubicSpline(chord, ctrl, bc_type="natural")(np.linspace(0.0, chord[-1], 2000))
+        return dense if np.all(np.abs(dense) <= 3.0 - _INSET) else None
+    return _fit_in_box(rng, pts)
+
+
+def straight_points(points: np.ndarray, spacing: float, clear: float = 1.0, window: float = 0.6) -> np.ndarray:
+    """Indices of points where the path is straight (heading changes < 0.05 rad within ``window`` m either
+    side) and at least ``clear`` m of path from both ends."""
+    heading = np.arctan2(*np.diff(points, axis=0).T[::-1])
+    turn = np.abs(wrap_angle(np.diff(heading)))                       # at interior points 1..n-2
+    w = max(1, int(math.ceil(window / spacing)))
+    padded = np.concatenate([np.full(w, np.inf), turn, np.full(w, np.inf)])
+    local = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1).max(axis=1)   # points 1..n-2
+    idx = np.arange(1, len(points) - 1)
+    end = int(math.ceil(clear / spacing))
+    return idx[(local < 0.05) & (idx >= end) & (idx <= len(points) - 1 - end)]
+
+
+def _waypoints(rng, instance):
+    shape = WAYPOINT_SHAPES[instance % len(WAYPOINT_SHAPES)]
+    line = _polyline(rng, shape)
+    if line is None:
+        return None
+    spacing = rng.uniform(0.15, 0.35)
+    pts = resample(line, spacing)[:180]
+    steps = int(np.clip(len(pts) + 20, 60, 200))      # the reference holds its last point for the rest
+    if len(pts) < 10:
+        return None
+    ref = WaypointReference(points=tuple(map(tuple, pts)))
+    sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(), steps=steps)
+    straight = straight_points(pts, spacing)
+    if len(straight) == 0:
+        return None
+    n = int(rng.integers(1, 3))
+
+    def draw():
+        i = int(rng.choice(straight))
+        return pts[i], rng.uniform(0.25, 0.45)
+    sc = add_discs(rng, sc, n, draw)
+    return sc if sc.obstacles else None
+
+
+def _noise(rng, instance):
+    factor = 2.0 if instance % 2 == 0 else 3.0
+    return _DEFAULT.replace(noise={"std": tuple(factor * s for s in _DEFAULT.noise.std)})
+
+
+def _fast(rng, instance):
+    period = int(rng.integers(70, 81))
+    ref = random_loop(rng, period, shapes=("eight", "lissajous"))
+    r = ref.sample(np.arange(period + 1), _DEFAULT.dt)[:, :2]
+    if np.linalg.norm(np.diff(r, axis=0), axis=1).max() / _DEFAULT.dt <= _DEFAULT.limits.v[1]:
+        return None                                   # never faster than v_max: not this family
+    sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(), steps=2 * period)
+    return add_discs(rng, sc, int(rng.integers(1, 3)), on_path_disc(rng, sc, period, (0.25, 0.45), offset=0.5))
+
+
+def _far_start(rng, instance):
+    period = int(rng.integers(100, 131))
+    ref = random_loop(rng, period)
+    curve = ref.sample(np.arange(period), _DEFAULT.dt)[:, :2]
+    xmin, xmax, ymin, ymax = _BOX
+    m = _DEFAULT.safety_margin
+    cand = rng.uniform([xmin + m, ymin + m], [xmax - m, ymax - m], (400, 2))
+    off = np.linalg.norm(cand[:, None, :] - curve[None], axis=-1).min(axis=1)
+    ok = np.nonzero((off >= 1.0) & (off <= 2.0))[0]
+    if len(ok) == 0:
+        return None
+    p = cand[ok[0]]
+    sc = _DEFAULT.replace(reference=ref, start=(float(p[0]), float(p[1]), float(rng.uniform(-math.pi, math.pi))),
+                          obstacles=(), steps=LOOP_STEPS)
+    return add_discs(rng, sc, int(rng.integers(1, 3)), on_path_disc(rng, sc, period, (0.25, 0.45), offset=0.5))
+
+
+FAMILIES: dict[str, Family] = {f.name: f for f in (
+    Family("default", "the problem itself (PROBLEM.md), every instance the same",
+            "240 steps; the default Lissajous (period 100), discs r = 0.5 at (-2, -2) and (1, 2); "
+            "taken as it is (its disc at (-2, -2) leaves 0.5 m to the box)", _default, layout_fixed=True),
+    Family("on-path", "1-3 discs centred on the reference",
+            "a circle, ellipse, figure-eight or (1, 3) Lissajous, period 100-130 steps, 160 steps; "
+            "1-3 discs, r 0.25-0.5, centred on reference points", _on_path),
+    Family("field", "4-8 discs scattered near the reference, some on it",
+            "random loop as on-path; 4-8 discs, r 0.2-0.45, about a third centred on the path, the rest "
+            "up to 1 m off it", _field),
+    Family("gate", "two discs leaving a 0.6-1.0 m gap that the path goes through, and one more",
+            "random loop as on-path; gate discs r 0.3-0.45, gap 0.6-1.0 m, its middle up to 0.3 gap "
+            "off the path; one disc r 0.25-0.45 up to 0.8 m off the path elsewhere", _gate),
+    Family("crossing", "a figure-eight with a disc on its self-crossing",
+            "A 1.8-2.2 m, B 1.2-1.9 m, period 100-130 steps, 160 steps; disc r 0.25-0.45 within 0.1 m of "
+            "the crossing; half the instances one more disc r 0.2-0.35 on a lobe", _crossing),
+    Family("waypoints", "non-periodic waypoint paths: L turn, zigzag, smooth random spline",
+            "shape = instance mod 3 (L turn, zigzag, spline); 0.15-0.35 m per step, up to 180 points, "
+            "60-200 steps (the reference holds its last point); 1-2 discs r 0.25-0.45 on straight "
+            "stretches, 1 m of path or more from either end", _waypoints),
+    Family("noise", "the default layout at 2x and 3x the default noise",
+            "even instances 2x, odd 3x the noise std (0.04, 0.04, 0.004); 240 steps; layout as in default",
+            _noise, layout_fixed=True),
+    Family("fast", "a reference whose period is 70-80 steps, faster than v <= 1 on its fast stretches",
+            "figure-eight or (1, 3) Lissajous, period 70-80 steps, peak speed > 1 m/s, 2 periods; "
+            "1-2 discs r 0.25-0.45 up to 0.5 m off the path", _fast),
+    Family("far-start", "the robot starts 1-2 m off the path with a random heading",
+            "random loop as on-path, 160 steps; start 1-2 m from the path, heading uniform; "
+            "1-2 discs r 0.25-0.45 up to 0.5 m off the path", _far_start),
+)}
+
+
+def family(name: str) -> Family:
+    """The family called ``name``; an unknown name says which one was probably meant."""
+    if name in FAMILIES:
+        return FAMILIES[name]
+    hint = difflib.get_close_matches(name, list(FAMILIES), n=1)
+    raise UnknownFamilyError(f"unknown family '{name}'" + (f" (did you mean '{hint[0]}'?)" if hint else "")
+                             + f"; families: {', '.join(FAMILIES)}")
+
+
+def select(spec: str) -> list[Family]:
+    """Families from ``all`` or a comma-separated list of names (order kept, duplicates dropped)."""
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    if not names:
+        raise UnknownFamilyError(f"no family given; families: all, {', '.join(FAMILIES)}")
+    if names == ["all"]:
+        return list(FAMILIES.values())
+    return [family(n) for n in dict.fromkeys(names)]
+
+
+def generate(name: str, instance: int) -> Scenario:
+    """Instance ``instance`` of family ``name``."""
+    return family(name)(instance)
