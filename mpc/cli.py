@@ -51,8 +51,9 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
                    help="any other controller option (repeatable), e.g. --opt tol=1e-8")
 
 
-def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    sc = load_scenario(args.scenario)
+def scenario_from_args(args: argparse.Namespace, base: Scenario | None = None) -> Scenario:
+    """The scenario of ``--scenario`` (or ``base``, when given) with the command-line overrides."""
+    sc = base if base is not None else load_scenario(args.scenario)
     cost: dict[str, Any] = {}
     if args.horizon is not None:
         cost["horizon"] = args.horizon
@@ -171,12 +172,6 @@ def cmd_solvers(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_scenario(args: argparse.Namespace) -> int:
-    from .io import to_json
-    print(to_json(scenario_from_args(args).to_dict()), end="")
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="mpc-track", description="Track a reference among obstacles with MPC (IPOPT, OSQP) or DP (GPI).")
     sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
@@ -195,9 +190,12 @@ def build_parser() -> argparse.ArgumentParser:
     sol = sub.add_parser("solvers", help="list the registered solvers and whether each is available")
     sol.set_defaults(func=cmd_solvers)
 
-    scn = sub.add_parser("scenario", help="print the resolved scenario (defaults plus file and overrides) as JSON")
+    scn = sub.add_parser("scenario", help="print the resolved scenario (defaults plus file and overrides) as JSON, "
+                                          "or write it as TOML")
     add_scenario_options(scn)
-    scn.set_defaults(func=cmd_scenario)
+    from .suite import command as suite_command  # the scenario suite: `suite`, and `scenario --family/--write`
+    suite_command.add_scenario_export(scn)
+    suite_command.add_parser(sub)
 
     for module in ("mpc.compare", "dp.cli"):  # optional command groups, each adds its own parsers
         _add_commands_from(module, sub)

@@ -11,7 +11,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -57,6 +57,37 @@ def to_json(obj: Any) -> str:
             return list(o)
         raise TypeError(f"not JSON serialisable: {type(o).__name__}")
     return json.dumps(obj, indent=2, default=default, allow_nan=True) + "\n"
+
+
+def to_toml(data: Mapping[str, Any]) -> str:
+    """TOML text of a nested mapping of numbers, strings, booleans and lists (``Scenario.to_dict()``'s shape).
+
+    Scalars and lists first, then one ``[section]`` per nested mapping (one level, as scenarios have);
+    lists of mappings are written as arrays of inline tables, floats as ``repr`` (read back exactly).
+    """
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, np.integer)):
+            return str(int(v))
+        if isinstance(v, (float, np.floating)):
+            f = float(v)
+            return ("nan" if f != f else ("inf" if f > 0 else "-inf")) if not np.isfinite(f) else repr(f)
+        if isinstance(v, str):
+            return json.dumps(v)  # a JSON string is a TOML basic string
+        if isinstance(v, Mapping):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, (list, tuple, np.ndarray)):
+            items = [value(x) for x in v]
+            if any(isinstance(x, Mapping) for x in v) or sum(map(len, items)) > 80:
+                return "[\n" + "".join(f"  {x},\n" for x in items) + "]"
+            return "[" + ", ".join(items) + "]"
+        raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
+
+    top = [f"{k} = {value(v)}" for k, v in data.items() if not isinstance(v, Mapping)]
+    sections = [f"\n[{k}]\n" + "".join(f"{kk} = {value(vv)}\n" for kk, vv in v.items())
+                for k, v in data.items() if isinstance(v, Mapping)]
+    return "\n".join(top) + "\n" + "".join(sections)
 
 
 def trajectory_csv(result: RunResult) -> str:

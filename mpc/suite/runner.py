@@ -1,0 +1,148 @@
+"""Run solvers over the suite: every (family, instance, seed, solver), through the compare runner.
+
+A *case* is one (family, instance) scenario.  Instance ``i`` runs the seeds
+``first + i * M .. first + i * M + M - 1`` (``M`` seeds per instance), so no two
+instances share a noise sequence: the families whose layout does not change
+with the instance (``default``, ``noise``) still give ``N x M`` distinct runs.
+Every solver meets the same seeds on a case, so costs compare run by run.
+
+The runs go through :func:`mpc.compare.execute` (serially, on local processes or
+on Dask, one controller built per variant and job), one call per instance index
+(the variants of all families at that index share its seeds).  The numbers do
+not depend on how the runs are spread; only the step times do.
+
+A solver that cannot run a case (today: GPI on a non-periodic reference) is
+recorded as *not applicable* on each of its seeds, never dropped: see
+:func:`applicable`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+from mpc import registry
+from mpc.compare import RunSettings, Variant, controller_class, execute, resolve_solvers
+from mpc.scenario import Scenario
+from mpc.simulate import RunResult
+
+from .families import Family, SuiteError, select
+
+DEFAULT_INSTANCES = 5
+DEFAULT_SEEDS = 4
+
+
+@dataclass(frozen=True)
+class Case:
+    """One generated scenario of the suite."""
+
+    family: str
+    instance: int
+    scenario: Scenario
+
+
+@dataclass(frozen=True)
+class SuiteRun:
+    """One (family, instance, seed, solver): its run, or why the solver does not apply (``result`` None)."""
+
+    family: str
+    instance: int
+    seed: int
+    solver: str
+    result: RunResult | None = None
+    reason: str = ""
+
+    @property
+    def applicable(self) -> bool:
+        return self.result is not None
+
+
+@dataclass
+class SuiteResult:
+    """Every run of a suite, in (family, instance, seed, solver) order, and what was asked."""
+
+    solvers: list[str]
+    families: list[str]
+    instances: int
+    seeds: int
+    first_seed: int
+    cases: list[Case]
+    runs: list[SuiteRun] = field(default_factory=list)
+    steps: int | None = None
+
+
+def seeds_of(instance: int, seeds: int, first_seed: int) -> list[int]:
+    """The noise seeds of ``instance``: ``seeds`` of them, disjoint from every other instance's."""
+    return list(range(first_seed + instance * seeds, first_seed + (instance + 1) * seeds))
+
+
+def applicable(solver: str, scenario: Scenario) -> str | None:
+    """``None`` if ``solver`` can run ``scenario``, else the reason it cannot.
+
+    A controller class may say so itself with ``applicable(scenario) -> str | None``.
+    Otherwise every solver runs periodic references, and on a non-periodic one
+    the controller is built once: an error that names a periodic reference
+    (GPI's time axis is ``k mod period``) means "not applicable"; any other error
+    is raised.  So a controller that learns non-periodic references is run on
+    them without a change here.
+    """
+    cls = controller_class(solver)
+    hook = getattr(cls, "applicable", None)
+    if callable(hook):
+        return hook(scenario)
+    if getattr(scenario.reference, "period_steps", 0):
+        return None
+    try:
+        registry.make_controller(solver, scenario)
+    except Exception as exc:  # noqa: BLE001 - only the periodic-reference refusal is a verdict
+        if "periodic" in str(exc):
+            return str(exc)
+        raise
+    return None
+
+
+def cases(families: str | Sequence[Family], instances: int, steps: int | None = None) -> list[Case]:
+    """The suite's scenarios, family by family; ``steps`` overrides every run's length."""
+    fams = select(families) if isinstance(families, str) else list(families)
+    if isinstance(instances, bool) or not isinstance(instances, int) or instances < 1:
+        raise SuiteError(f"instances: must be an integer >= 1, got {instances!r}")
+    out = []
+    for fam in fams:
+        for i in range(instances):
+            sc = fam(i)
+            out.append(Case(fam.name, i, sc.replace(steps=steps) if steps else sc))
+    return out
+
+
+def run_suite(solvers: str | Sequence[str], families: str | Sequence[Family] = "all",
+              instances: int = DEFAULT_INSTANCES, seeds: int = DEFAULT_SEEDS, first_seed: int = 0, *,
+              workers: int = 1, dask: str | None = None, progress: bool | None = False,
+              steps: int | None = None, max_step_ms: float | None = None) -> SuiteResult:
+    """Run every solver on every case and seed; validated (solvers, families, counts) before any run."""
+    names = resolve_solvers(solvers)
+    for name in names:
+        controller_class(name)
+    for key, value, low in (("seeds", seeds, 1), ("first_seed", first_seed, 0), ("workers", workers, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise SuiteError(f"{key}: must be an integer >= {low}, got {value!r}")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise SuiteError(f"steps: must be an integer >= 1, got {steps!r}")
+    suite_cases = cases(families, instances, steps)
+    verdicts = {(c.family, c.instance, s): applicable(s, c.scenario) for c in suite_cases for s in names}
+    settings = RunSettings(noise=True, max_step_ms=max_step_ms)
+    by_label: dict[str, list[RunResult]] = {}
+    for i in range(instances):
+        variants = [Variant(f"{c.family}/{c.instance}/{s}", s, c.scenario)
+                    for c in suite_cases if c.instance == i for s in names if verdicts[c.family, i, s] is None]
+        if variants:
+            by_label.update(execute(variants, seeds_of(i, seeds, first_seed), settings, workers=workers,
+                                    dask=dask, progress=progress, desc=f"suite {i + 1}/{instances}"))
+    result = SuiteResult(solvers=names, families=list(dict.fromkeys(c.family for c in suite_cases)),
+                         instances=instances, seeds=seeds, first_seed=first_seed, cases=suite_cases, steps=steps)
+    for c in suite_cases:
+        seed_list = seeds_of(c.instance, seeds, first_seed)
+        for s in names:
+            reason = verdicts[c.family, c.instance, s]
+            runs = by_label.get(f"{c.family}/{c.instance}/{s}", [None] * len(seed_list))
+            for seed, run in zip(seed_list, runs):
+                result.runs.append(SuiteRun(c.family, c.instance, seed, s, run, reason or ""))
+    return result
