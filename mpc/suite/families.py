@@ -326,7 +326,7 @@ def _far_start(rng, instance):
 FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("default", "the problem itself (PROBLEM.md), every instance the same",
             "240 steps; the default Lissajous (period 100), discs r = 0.5 at (-2, -2) and (1, 2); "
-            "taken as it is (its disc at (-2, -2) leaves 0.5 m to the box)", _default, layout_fixed=True),
+            "taken as it is (each disc leaves 0.5 m to the box, under the 0.6 m rule)", _default, layout_fixed=True),
     Family("on-path", "1-3 discs centred on the reference",
             "a circle, ellipse, figure-eight or (1, 3) Lissajous, period 100-130 steps, 160 steps; "
             "1-3 discs, r 0.25-0.5, centred on reference points", _on_path),
