@@ -29,6 +29,7 @@ COMMAND_MODULES = (
     "mpc.cli.run",  # run, solvers, scenario
     "mpc.cli.experiments",  # compare, oracle, sweep
     "mpc.cli.gpi",  # gpi solve, gpi info
+    "mpc.cli.suite",  # suite (and the scenario command's --family/--instance/--write)
 )
 
 

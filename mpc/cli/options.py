@@ -53,9 +53,9 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """The scenario file (or the default) with the overrides given on the command line."""
-    sc = load_scenario(args.scenario)
+def scenario_from_args(args: argparse.Namespace, base: Scenario | None = None) -> Scenario:
+    """The scenario file (or ``base``, or the default) with the overrides given on the command line."""
+    sc = base if base is not None else load_scenario(args.scenario)
     cost: dict[str, Any] = {}
     if args.horizon is not None:
         cost["horizon"] = args.horizon

@@ -6,7 +6,6 @@ import argparse
 from typing import Any
 
 from .. import registry
-from ..io import to_json
 from .options import (
     add_scenario_options,
     add_solver_options,
@@ -17,6 +16,8 @@ from .options import (
     print_written,
     scenario_from_args,
 )
+from .suite import add_scenario_export
+from .suite import scenario as scenario_command
 
 
 def add_parser(subparsers: Any) -> None:
@@ -36,6 +37,7 @@ def add_parser(subparsers: Any) -> None:
         "scenario", help="print the resolved scenario (defaults plus file and overrides) as JSON"
     )
     add_scenario_options(scenario)
+    add_scenario_export(scenario)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -100,7 +102,3 @@ def solvers_command(args: argparse.Namespace) -> int:
         print(f"  {e.name:<{width}}  {state:<10}  {e.description}")
     return 0
 
-
-def scenario_command(args: argparse.Namespace) -> int:
-    print(to_json(scenario_from_args(args).to_dict()), end="")
-    return 0
