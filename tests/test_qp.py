@@ -19,7 +19,7 @@ from mpc.registry import make_controller
 from mpc.scenario import Scenario
 from mpc.simulate import simulate
 
-TIGHT = dict(eps_abs=1e-9, eps_rel=1e-9, polish=True, max_iter=200000)
+TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 200000}
 STATES = (0, 30, 56, 120, 199)   # along the default run; 56 is beside the obstacle at (1, 2)
 
 
@@ -75,7 +75,8 @@ def test_qp_dynamics_rows_are_the_first_order_model(scenario):
     qp = qp_at(scenario, e0, window, E, U)
     rows = qp.A.tocsr()[:qp.nE]
     z0 = qp.pack(E, U)
-    linear = lambda z: rows @ z - qp.l[:qp.nE]  # noqa: E731
+    def linear(z):
+        return rows @ z - qp.l[:qp.nE]
     np.testing.assert_allclose(linear(z0), nonlinear_defects(scenario, qp, e0, window, z0), atol=1e-12)
     assert np.all(qp.l[:qp.nE] == qp.u[:qp.nE])  # equality rows
     d = rng.normal(size=qp.n)
@@ -153,7 +154,7 @@ def test_tangent_halfspace_at_the_centre_uses_the_fallback():
 def test_hand_built_qp_matches_cvxpy(scenario, rti_run):
     """The same RTI loop, one plain QP per step, on the hand-built matrices (OSQP, tight) and on the cvxpy
     model (solver 'cvxpy'): the same plans step after step, warm starts (shifted plans, duals) included."""
-    plain = dict(cold_iters=0, rti_step_limit=0)
+    plain = {"cold_iters": 0, "rti_step_limit": 0}
     hand = ConvexMPC(scenario, **TIGHT, **plain)
     cvx = make_controller("cvxpy", scenario, **plain)
     for k in range(max(STATES[1:4]) + 1):
@@ -172,12 +173,15 @@ def test_hand_built_objective_matches_cvxpy_at_a_cold_start(scenario, rti_run):
         E, U = feedforward_guess(scenario, e0, window)
         qp = qp_at(scenario, e0, window, E, U)
         P, q = qp.matrices()[:2]
-        z = OSQPBackend(qp, dict(verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=200000)
-                        ).solve(None, qp.pack(E, U), None).z
+        tight = {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 200000}
+        z = OSQPBackend(qp, tight).solve(None, qp.pack(E, U), None).z
         zc = qp.pack(*solve_linearised_qp(scenario, e0, window, E, U)[:3])
         np.testing.assert_allclose(z[:qp.nE + qp.nU], zc[:qp.nE + qp.nU], atol=2e-5)
-        value = lambda x: 0.5 * x @ (P @ x) + q @ x  # noqa: E731
-        assert value(z) == pytest.approx(value(zc), abs=1e-5, rel=2e-6)
+        assert _objective(P, q, z) == pytest.approx(_objective(P, q, zc), abs=1e-5, rel=2e-6)
+
+
+def _objective(P, q, z) -> float:
+    return float(0.5 * z @ (P @ z) + q @ z)
 
 
 def test_cvxpy_model_is_dpp(scenario):
@@ -481,3 +485,13 @@ def test_proxqp_solves_every_step_at_long_horizon(scenario):
     sc = with_horizon(scenario, 20)
     s = simulate(sc, make_controller("qpsolvers:proxqp", sc)).summary()
     assert s["solver_failures"] == 0 and s["collisions"] == 0
+
+
+# ----------------------------------------------------------------------------- from the command line
+def test_cvxpy_solver_and_a_bad_option_from_the_command_line(capsys):
+    from mpc.cli import main
+    assert main(["run", "--solver", "cvxpy", "--steps", "5", "--no-plot"]) == 0
+    capsys.readouterr()
+    assert main(["run", "--solver", "osqp", "--opt", "sqp_iters=0", "--steps", "3", "--no-plot"]) == 2
+    err = capsys.readouterr().err
+    assert "osqp: sqp_iters: must be >= 1, got 0" in err and "Traceback" not in err

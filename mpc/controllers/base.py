@@ -90,7 +90,7 @@ class Controller(ABC):
         t0 = time.perf_counter()
         try:
             d = self.solve(k, np.asarray(x, dtype=float))
-        except Exception as exc:  # a solver that raises must not end the run
+        except Exception as exc:  # noqa: BLE001 - a solver that raises must not end the run
             return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
         elapsed_ms = 1e3 * (time.perf_counter() - t0)
         if max_step_ms is not None and elapsed_ms > max_step_ms:

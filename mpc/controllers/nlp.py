@@ -172,6 +172,7 @@ class NonlinearMPC(Controller):
         self.plugin = o.plugin
         self.problem = TrackingNLP(scenario, self.T, slack_penalty=o.slack_penalty, ocp_layout=self.plugin == "fatrop")
         common = {"print_time": False, "expand": True, "error_on_fail": False}
+        opts: dict[str, Any]
         if self.plugin == "ipopt":
             opts = {**common,
                     "ipopt": {"print_level": 0, "sb": "yes", "max_iter": o.max_iter, "tol": o.tol,
@@ -210,7 +211,7 @@ class NonlinearMPC(Controller):
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
         x0, lam_x, lam_g = self._initial_guess(e0, window)
-        args = dict(x0=x0, p=P.params(e0, window), lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg)
+        args = {"x0": x0, "p": P.params(e0, window), "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         sol = self.solver(**args)

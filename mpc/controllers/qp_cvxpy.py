@@ -172,6 +172,13 @@ class ParametricQP:
         iterations = stats.num_iters if stats is not None and stats.num_iters is not None else -1
         return str(problem.status), int(iterations)
 
+    def solution(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``E, U, S`` of the last solve."""
+        E, U, S = self.E.value, self.U.value, self.S.value
+        if E is None or U is None or S is None:
+            raise RuntimeError("cvxpy: no solution (solve first)")
+        return E, U, S
+
     def dynamics_duals(self) -> np.ndarray:
         """The duals of ``e_0 = e0`` and the dynamics, ``3 (T+1)`` in the hand-built QP's row order and
         OSQP's sign convention (``P z + q + A' y = 0`` with rows ``e_{t+1} - A_t e_t - B_t u_t``)."""
@@ -196,9 +203,9 @@ def solve_linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, 
                         v_floor: float = 0.05, y: np.ndarray | None = None,
                         solver: str = "CLARABEL") -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Solve :func:`linearised_qp`; returns ``(E, U, S, objective)`` (objective includes constants)."""
-    problem, E, U, S = linearised_qp(scenario, e0, window, E_nom, U_nom,
-                                     slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor, y=y)
-    problem.solve(solver=solver)
-    if problem.status not in ("optimal", "optimal_inaccurate"):
-        raise RuntimeError(f"cvxpy: {problem.status}")
-    return E.value, U.value, S.value, float(problem.value)
+    model = ParametricQP(scenario, len(U_nom), slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor)
+    model.set_nominal(e0, window, E_nom, U_nom, y=y)
+    status, _ = model.solve(solver)
+    if status not in ("optimal", "optimal_inaccurate"):
+        raise RuntimeError(f"cvxpy: {status}")
+    return (*model.solution(), float(model.problem.value))

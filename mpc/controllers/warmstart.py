@@ -20,13 +20,14 @@ plan's headings move by the multiple of ``2 pi`` that keeps them continuous with
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..dynamics import error_step
 from ..geometry import wrap_angle
 from ..scenario import Scenario
 
 
-def window_error(x: np.ndarray, window: np.ndarray) -> np.ndarray:
+def window_error(x: ArrayLike, window: np.ndarray) -> np.ndarray:
     """The error of state ``x`` against the first sample of a reference window (heading wrapped)."""
     e = np.asarray(x, dtype=float) - window[0]
     e[2] = wrap_angle(e[2])

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
+import scipy.sparse as sp  # type: ignore[import-untyped]
 
 from ...errors import OptionError
 from .layout import Linearisation, LinearisedQP
@@ -56,7 +56,7 @@ class OSQPBackend:
 
     def __init__(self, qp: LinearisedQP, settings: dict[str, Any], *, accept_inaccurate: bool = True,
                  direct: bool = True):
-        import osqp
+        import osqp  # type: ignore[import-untyped]
 
         self.qp = qp
         self.solver = osqp.OSQP()
@@ -176,7 +176,7 @@ class CvxpyBackend:
             return QPSolution(f"solver error: {exc}", False, np.full(qp.n, np.nan), np.zeros(qp.m), -1)
         if status not in ("optimal", "optimal_inaccurate"):
             return QPSolution(status, False, np.full(qp.n, np.nan), np.zeros(qp.m), iterations)
-        z = qp.pack(model.E.value, model.U.value, model.S.value)
+        z = qp.pack(*model.solution())
         y = np.zeros(qp.m)
         y[:qp.nE] = model.dynamics_duals()
         return QPSolution(status, status in self.trusted, z, y, iterations)

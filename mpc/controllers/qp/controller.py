@@ -111,11 +111,8 @@ class ConvexMPC(Controller):
         self.T = T = scenario.cost.horizon
         self.sqp_iters = o.sqp_iters
         self.sqp_tol = o.sqp_tol
-        try:
-            self.qp = qp = LinearisedQP(scenario, T, slack_penalty=o.slack_penalty, heading_reg=o.heading_reg,
-                                        v_floor=o.v_floor)
-        except ValueError as exc:
-            raise OptionError(f"{self.name}: {exc}") from None
+        self.qp = qp = LinearisedQP(scenario, T, slack_penalty=o.slack_penalty, heading_reg=o.heading_reg,
+                                    v_floor=o.v_floor)
         self._windows: dict[int, ReferenceWindow] = {}
         self._period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         for k in range(self._period or min(scenario.steps + 1, 2000)):
@@ -211,7 +208,7 @@ class ConvexMPC(Controller):
             return super().__call__(k, x, max_step_ms)
         try:
             return self.solve(k, np.asarray(x, dtype=float))
-        except Exception as exc:  # a solver that raises must not end the run
+        except Exception as exc:  # noqa: BLE001 - a solver that raises must not end the run
             self._z = self._y = None
             return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
 

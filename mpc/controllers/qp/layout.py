@@ -59,7 +59,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
+import scipy.sparse as sp  # type: ignore[import-untyped]
 
 from ...cost import TrackingCost
 from ...dynamics import error_step, unicycle_jacobians
@@ -121,7 +121,7 @@ class BlockScatter:
 class ReferenceWindow:
     """A reference window ``r_0..r_T`` (heading unwrapped) and what the QP derives from it alone."""
 
-    __slots__ = ("ref", "now", "next", "next_xy", "next_xy_col", "directions", "box_l", "box_u")
+    __slots__ = ("box_l", "box_u", "directions", "next", "next_xy", "next_xy_col", "now", "ref")
 
     def __init__(self, ref: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray):
         ref = np.array(ref, dtype=float)

@@ -1,0 +1,88 @@
+"""Behaviour kept: every solver's ``summary.json`` on the default scenario, seeds 10 and 11, is the one recorded
+before the restructuring (tests/data/reference_summaries.json), figure for figure, timings aside.
+
+The figures were recorded with one controller per solver running seed 10, then seed 11 (a reused OSQP
+controller agrees with a fresh one only to OSQP's tolerance, see docs/design.md), so these runs do the same.
+A solver whose dependencies do not import here is skipped with the reason.  All runs take ~12 s.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mpc import registry
+from mpc.errors import UnknownSolverError
+from mpc.io import to_json
+from mpc.simulate import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+REFERENCE = json.loads((ROOT / "tests" / "data" / "reference_summaries.json").read_text())
+SEEDS = (10, 11)
+TIMINGS = ("step_time_ms", "total_time_s")
+SOLVERS = ["baseline", "ipopt", "fatrop", "osqp", "osqp-sqp", "gpi",
+           *(f"qpsolvers:{b}" for b in ("osqp", "clarabel", "daqp", "piqp", "proxqp"))]
+
+
+def _unavailable(name: str) -> str | None:
+    """Why ``name`` cannot be built here, or ``None``."""
+    try:
+        registry.get(name).controller_class()
+    except UnknownSolverError as exc:
+        return str(exc)
+    return None
+
+
+def test_every_recorded_solver_is_checked():
+    assert {key.rsplit("/", 1)[0] for key in REFERENCE} == set(SOLVERS)
+    assert {key.rsplit("/", 1)[1] for key in REFERENCE} == {str(s) for s in SEEDS}
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_summary_is_the_recorded_one(default_scenario, solver):
+    reason = _unavailable(solver)
+    if reason:
+        pytest.skip(reason)
+    controller = registry.make_controller(solver, default_scenario)
+    for seed in SEEDS:
+        summary = simulate(default_scenario, controller, seed=seed).summary()
+        for key in TIMINGS:
+            summary.pop(key)
+        got = json.loads(to_json(summary))   # as summary.json holds it
+        want = REFERENCE[f"{solver}/{seed}"]
+        moved = {k: (got.get(k), want.get(k)) for k in sorted(set(got) | set(want)) if got.get(k) != want.get(k)}
+        assert not moved, f"{solver}, seed {seed}: (now, recorded) {moved}"
+
+
+_WITHOUT_CASADI = """
+import json, sys
+sys.modules["casadi"] = None   # "import casadi" now raises ImportError, as where it is not installed
+from mpc import registry
+from mpc.cli import main
+from mpc.scenario import Scenario
+from mpc.simulate import simulate
+
+main(["solvers"])
+sc = Scenario.default()
+s = simulate(sc, registry.make_controller("osqp", sc), steps=30).summary()
+print("RESULT " + json.dumps({"failures": s["solver_failures"], "collisions": s["collisions"],
+                               "casadi": sys.modules.get("casadi") is not None}))
+"""
+
+
+def test_osqp_runs_without_casadi():
+    """The convex CEC must not need casadi (it used to import it through nlp.py's warm-start helpers)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    done = subprocess.run([sys.executable, "-c", _WITHOUT_CASADI], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    result = json.loads(next(line for line in lines if line.startswith("RESULT "))[len("RESULT "):])
+    assert result == {"failures": 0, "collisions": 0, "casadi": False}
+    listed = {line.split()[0]: line for line in lines if line.startswith("  ")}
+    assert "available" in listed["osqp"].split()[1]
+    assert "missing casadi" in listed["ipopt"]
