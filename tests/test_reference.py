@@ -1,8 +1,10 @@
 """Behaviour kept: every solver's ``summary.json`` on the default scenario, seeds 10 and 11, is the one recorded
 before the restructuring (tests/data/reference_summaries.json), figure for figure, timings aside.
 
-The figures were recorded with one controller per solver running seed 10, then seed 11 (a reused OSQP
-controller agrees with a fresh one only to OSQP's tolerance, see docs/design.md), so these runs do the same.
+The figures were recorded with one controller per solver running seed 10, then seed 11, and these runs do
+the same; since ``ConvexMPC.reset`` sets its solvers up afresh, a reused controller repeats a fresh one's run,
+so the OSQP solvers' seed-11 figures were re-recorded then (osqp 673.005 -> 673.027, osqp-sqp 651.966 ->
+651.965: the old ones carried seed 10's OSQP state).
 A solver whose dependencies do not import here is skipped with the reason.  All runs take ~12 s.
 """
 from __future__ import annotations

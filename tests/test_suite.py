@@ -214,9 +214,6 @@ def test_suite_on_two_processes_equals_serial(tiny_serial):
     assert _numbers(parallel) == _numbers(tiny_serial)
 
 
-@pytest.mark.xfail(strict=True, reason="ConvexMPC.reset does not return OSQP to a fresh object's state: a "
-                                       "controller reused for a second seed (serial) differs from a fresh one "
-                                       "(one process per seed) from the first step on")
 def test_osqp_suite_on_two_processes_equals_serial():
     assert _numbers(run_suite("osqp", **TINY, workers=2)) == _numbers(run_suite("osqp", **TINY))
 

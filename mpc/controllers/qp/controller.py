@@ -117,15 +117,9 @@ class ConvexMPC(Controller):
         self._period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         for k in range(self._period or min(scenario.steps + 1, 2000)):
             self._window(k)
-        # a first linearisation, so the solver is set up with realistic values (the pattern is fixed anyway)
-        w0 = self._window(0)
-        e0 = window_error(scenario.start, w0.ref)
-        E, U = feedforward_guess(scenario, e0, w0.ref)
-        qp.linearise(e0, w0, E, U)
         self.cold_iters = o.cold_iters
         self.cold_tol = o.cold_tol
         self._rti_step_limit = o.rti_step_limit
-        self.backend, self.accurate_backend = self._backends(o)
         tol = o.bound_tol
         self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
         self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
@@ -168,9 +162,18 @@ class ConvexMPC(Controller):
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
+        """Forget plans and warm starts, and set the solvers up afresh, so that a reused controller
+        repeats a new one's run to the bit (OSQP keeps state across solves that a restart of ``rho``
+        alone does not clear; two set-ups cost ~1 ms a run)."""
         super().reset()
         self._z: np.ndarray | None = None   # last trusted primal solution (the next nominal, shifted)
         self._y: np.ndarray | None = None   # and its duals
+        # a first linearisation, so the solver is set up with realistic values (the pattern is fixed anyway)
+        w0 = self._window(0)
+        e0 = window_error(self.scenario.start, w0.ref)
+        E, U = feedforward_guess(self.scenario, e0, w0.ref)
+        self.qp.linearise(e0, w0, E, U)
+        self.backend, self.accurate_backend = self._backends(self.options)
 
     def _window(self, k: int) -> ReferenceWindow:
         """``Scenario.reference_window(k, T+1)`` and its derived data, computed once per step index.
