@@ -24,7 +24,7 @@ from typing import Any
 from dp.grid import PRESETS, GridSpec, preset
 from dp.policy import load_policy, policy_fingerprint, save_policy, solve_policy
 from dp.solvers import METHODS
-from dp.transitions import ModelOptions, period_of
+from dp.model import ModelOptions, check_model
 
 from ..errors import GridError
 from ..io import atomic_write_text
@@ -118,7 +118,7 @@ def solve_command(args: argparse.Namespace) -> int:
         raise GridError(f"--tol must be > 0, got {args.tol}")
     if args.max_iter < 1 or args.eval_sweeps < 0:
         raise GridError("--max-iter must be >= 1 and --eval-sweeps >= 0")
-    period_of(scenario)
+    check_model(scenario, grid, model)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     t0 = time.perf_counter()
     policy, res = solve_policy(
