@@ -34,7 +34,8 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_solver_options(p: argparse.ArgumentParser) -> None:
-    """``--max-step-ms``, ``--sqp-iters``, ``--policy`` and ``--opt``; :func:`controller_options` reads them."""
+    """``--max-step-ms``, ``--sqp-iters``, ``--policy``, ``--terminal`` and ``--opt``; :func:`controller_options`
+    reads them."""
     g = p.add_argument_group("solver options")
     g.add_argument(
         "--max-step-ms",
@@ -44,6 +45,8 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--sqp-iters", type=int, metavar="N", help="convex CEC: linearise up to N times per step (1 = RTI)")
     g.add_argument("--policy", metavar="FILE.npz", help="gpi: use this solved policy")
+    g.add_argument("--terminal", choices=("quadratic", "gpi"),
+                   help="ipopt/fatrop/osqp/qpsolvers: terminal cost, l_T (default) or the scenario's GPI value")
     g.add_argument(
         "--opt",
         action="append",
@@ -92,7 +95,7 @@ def parse_value(text: str) -> Any:
 
 
 def controller_options(args: argparse.Namespace) -> dict[str, Any]:
-    """Keyword options for the controller from ``--opt KEY=VALUE``, ``--sqp-iters`` and ``--policy``."""
+    """Keyword options for the controller from ``--opt KEY=VALUE``, ``--sqp-iters``, ``--policy``, ``--terminal``."""
     opts: dict[str, Any] = {}
     for item in args.opt:
         key, sep, value = item.partition("=")
@@ -105,6 +108,8 @@ def controller_options(args: argparse.Namespace) -> dict[str, Any]:
         opts["sqp_iters"] = args.sqp_iters
     if args.policy is not None:
         opts["policy"] = args.policy
+    if getattr(args, "terminal", None) is not None:
+        opts["terminal"] = args.terminal
     return opts
 
 

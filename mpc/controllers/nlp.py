@@ -16,6 +16,10 @@ The slacks make an exact (L1) penalty: for ``rho`` above the constraints'
 multipliers the solution is the hard-constrained one whenever that exists,
 and the NLP stays feasible when noise pushes the robot inside the margin.
 
+With ``terminal="gpi"``, ``l_T(e_T)`` is replaced by the scenario's GPI value
+``V((k+T) mod P, e_T)`` (:mod:`mpc.controllers.terminal`), a CasADi callback in an MX
+wrapper of the expanded SX problem; the stage is one more (last) parameter.
+
 Layout.  The vector is ordered stage-wise, ``[x_0, v_0, x_1, v_1, ..., x_T]``
 with stage control ``v_t = (u_t, s_t)`` (``s_t``: the slacks of step ``t + 1``),
 and the constraints follow the same order: each stage's dynamics ("gap
@@ -39,6 +43,7 @@ from ..dynamics import error_step
 from ..options import Options, option
 from ..scenario import Scenario
 from .base import Controller, Decision
+from .terminal import TERMINALS, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
@@ -53,6 +58,7 @@ class TrackingNLP:
     terminal: bool = True
     slack_penalty: float = 1e3
     ocp_layout: bool = False
+    terminal_value: Any = None  # a TerminalValue: V(stage, e_T) replaces l_T (the stage is the last parameter)
 
     def __post_init__(self):
         sc, T = self.scenario, self.T
@@ -93,12 +99,15 @@ class TrackingNLP:
             else:
                 path(t)
         path(T)
-        if self.terminal:
+        if self.terminal and self.terminal_value is None:
             J += sc.cost.gamma ** T * cost.terminal(X[T][:3])
         self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T])
         self.p = ca.vertcat(e0, ca.vec(Rw))
         self.f = J
         self.g = ca.vertcat(*g)
+        self.expand = True
+        if self.terminal_value is not None:
+            self._with_terminal_value(sc.cost.gamma ** T)
         self.lbg = np.concatenate(lbg).astype(float)
         self.ubg = np.concatenate(ubg).astype(float)
         self.equality = equality
@@ -107,6 +116,19 @@ class TrackingNLP:
         lo_v, hi_v = np.r_[lim.u_min, np.zeros(ns)], np.r_[lim.u_max, np.full(ns, np.inf)]
         self.lbx = np.r_[np.tile(np.r_[lo_x, lo_v], T), lo_x]
         self.ubx = np.r_[np.tile(np.r_[hi_x, hi_v], T), hi_x]
+
+    def _with_terminal_value(self, weight: float) -> None:
+        """``f += weight V(stage, e_T)``: the SX graph stays one (expanded) function each for ``f`` and ``g``,
+        called from an MX graph that adds the value's callback; the stage is one more parameter."""
+        x, p = self.x, self.p
+        f_sx, g_sx = ca.Function("f_track", [x, p], [self.f]), ca.Function("g_track", [x, p], [self.g])
+        xm, pm = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0] + 1)
+        iT = self.T * (self.nx + self.nv)
+        self._value_fn = self.terminal_value.casadi_function()
+        self.x, self.p = xm, pm
+        self.f = f_sx(xm, pm[:-1]) + weight * self._value_fn(xm[iT:iT + 3], pm[-1])
+        self.g = g_sx(xm, pm[:-1])
+        self.expand = False  # a callback cannot be expanded into SX
 
     def nlp(self) -> dict:
         return {"x": self.x, "p": self.p, "f": self.f, "g": self.g}
@@ -129,8 +151,10 @@ class TrackingNLP:
         return E, stages[:, nx:nx + 2], stages[:, nx + 2:]
 
     @staticmethod
-    def params(e0: np.ndarray, window: np.ndarray) -> np.ndarray:
-        return np.concatenate([e0, np.ravel(window)])
+    def params(e0: np.ndarray, window: np.ndarray, stage: int | None = None) -> np.ndarray:
+        """The parameter vector; ``stage``: the terminal value's stage (only with ``terminal_value``)."""
+        p = np.concatenate([e0, np.ravel(window)])
+        return p if stage is None else np.append(p, float(stage))
 
 
 def solver_status(stats: dict) -> str:
@@ -151,6 +175,10 @@ class NLPOptions(Options):
                                   minimum=0.0, exclusive=True)
     plugin: str = option("ipopt", "'ipopt' (general sparse KKT, MUMPS) or 'fatrop' (Riccati over the stages)",
                          choices=("ipopt", "fatrop"))
+    terminal: str = option("quadratic", "terminal cost: 'quadratic' (l_T) or 'gpi' (the scenario's GPI value, "
+                                        "mpc.controllers.terminal)", choices=TERMINALS)
+    terminal_policy: Any = option(None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached "
+                                        "solve of run --solver gpi")
 
 
 class NonlinearMPC(Controller):
@@ -170,8 +198,10 @@ class NonlinearMPC(Controller):
         o = self.options
         self.T = scenario.cost.horizon
         self.plugin = o.plugin
-        self.problem = TrackingNLP(scenario, self.T, slack_penalty=o.slack_penalty, ocp_layout=self.plugin == "fatrop")
-        common = {"print_time": False, "expand": True, "error_on_fail": False}
+        self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.terminal_policy)
+        self.problem = TrackingNLP(scenario, self.T, slack_penalty=o.slack_penalty, ocp_layout=self.plugin == "fatrop",
+                                   terminal_value=self.terminal_value)
+        common = {"print_time": False, "expand": self.problem.expand, "error_on_fail": False}
         opts: dict[str, Any]
         if self.plugin == "ipopt":
             opts = {**common,
@@ -211,7 +241,8 @@ class NonlinearMPC(Controller):
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
         x0, lam_x, lam_g = self._initial_guess(e0, window)
-        args = {"x0": x0, "p": P.params(e0, window), "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
+        stage = None if self.terminal_value is None else self.terminal_value.stage(k)
+        args = {"x0": x0, "p": P.params(e0, window, stage), "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         sol = self.solver(**args)

@@ -41,6 +41,7 @@ from ...errors import OptionError
 from ...options import Options, option
 from ...scenario import Scenario
 from ..base import Controller, Decision
+from ..terminal import TERMINALS, resolve_terminal
 from ..warmstart import feedforward_guess, reanchor_plan, window_error
 from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
 from .layout import LinearisedQP, ReferenceWindow
@@ -82,6 +83,15 @@ class ConvexOptions(Options):
     cold_eps: float = option(1e-5, "OSQP tolerances of those accurate solves (RTI mode)", minimum=0.0)
     rti_step_limit: float = option(0.4, "RTI: a QP moving u_0 further than this from its nominal iterates that "
                                         "step to convergence (0: never)", minimum=0.0)
+    terminal: str = option("quadratic", "terminal cost: 'quadratic' (l_T) or 'gpi' (a convex quadratic model of "
+                                        "the scenario's GPI value, mpc.controllers.terminal)", choices=TERMINALS)
+    terminal_policy: Any = option(None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached "
+                                        "solve of run --solver gpi")
+
+    def __post_init__(self) -> None:
+        if self.terminal != "quadratic" and self.backend == "cvxpy":
+            raise OptionError("terminal: 'gpi' needs the osqp or a qpsolvers backend (the cvxpy model builds "
+                              "its own terminal cost)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,8 +121,9 @@ class ConvexMPC(Controller):
         self.T = T = scenario.cost.horizon
         self.sqp_iters = o.sqp_iters
         self.sqp_tol = o.sqp_tol
+        self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.terminal_policy)
         self.qp = qp = LinearisedQP(scenario, T, slack_penalty=o.slack_penalty, heading_reg=o.heading_reg,
-                                    v_floor=o.v_floor)
+                                    v_floor=o.v_floor, terminal_value=self.terminal_value)
         self._windows: dict[int, ReferenceWindow] = {}
         self._period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         for k in range(self._period or min(scenario.steps + 1, 2000)):
@@ -169,6 +180,8 @@ class ConvexMPC(Controller):
         self._z: np.ndarray | None = None   # last trusted primal solution (the next nominal, shifted)
         self._y: np.ndarray | None = None   # and its duals
         # a first linearisation, so the solver is set up with realistic values (the pattern is fixed anyway)
+        if self.terminal_value is not None:   # the stage a fresh controller sets up with
+            self.qp.terminal_stage = self.terminal_value.stage(0)
         w0 = self._window(0)
         e0 = window_error(self.scenario.start, w0.ref)
         E, U = feedforward_guess(self.scenario, e0, w0.ref)
@@ -218,6 +231,8 @@ class ConvexMPC(Controller):
     def solve(self, k: int, x: np.ndarray) -> Decision:
         qp = self.qp
         win = self._window(k)
+        if self.terminal_value is not None:
+            qp.terminal_stage = self.terminal_value.stage(k)
         e0 = window_error(x, win.ref)
         if not np.isfinite(e0).all():
             self._z = self._y = None

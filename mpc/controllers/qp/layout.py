@@ -40,6 +40,10 @@ is the tracking problem linearised around a nominal plan ``(E^, U^)``:
   the adjoint correction ``q += (A_exact - A_model)' y^`` (``y^``: the dual estimate, OSQP's
   convention ``P z + q + A' y = 0``), so the QP's KKT conditions at the nominal are the
   NLP's.
+* terminal value (``terminal_value``, :mod:`mpc.controllers.terminal`): the terminal stage's
+  ``H`` and ``g`` become ``gamma^T`` times the convex quadratic model of ``V`` at the nominal
+  ``e^_T`` (its gradient and PSD-projected Hessian, at stage ``terminal_stage``) plus the
+  heading proximal term, in a full 3x3 pattern; the merit takes ``V`` in place of ``l_T``.
 
 Rows of ``A``, in order: ``e_0`` and the dynamics (``3 (T+1)``, equalities), the
 half-spaces (``T n_obs``), the box faces (``4 T``), the control bounds (``2 T``), ``S >= 0``.
@@ -65,6 +69,7 @@ from ...cost import TrackingCost
 from ...dynamics import error_step, unicycle_jacobians
 from ...geometry import box_distance, disc_distances, tangent_halfspaces
 from ...scenario import Scenario
+from ..terminal import TerminalValue
 from ..warmstart import shift_plan
 
 INF = 1e30  # OSQP's infinity
@@ -163,8 +168,11 @@ class LinearisedQP:
     """
 
     def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3,
-                 v_floor: float = 0.05):
+                 v_floor: float = 0.05, terminal_value: TerminalValue | None = None):
         self.scenario, self.T = scenario, T
+        # with a terminal value, the terminal block is V's convex quadratic model at the nominal e_T,
+        # at stage terminal_stage (the controller sets it each step)
+        self.terminal_value, self.terminal_stage = terminal_value, 0
         self.cost = TrackingCost.from_weights(scenario.cost)
         self.dt = scenario.dt
         self.slack_penalty = float(slack_penalty)
@@ -196,6 +204,8 @@ class LinearisedQP:
         Jt = self.cost.terminal_residual_jacobian(rng.normal(size=(8, 3)))
         HS = structural_mask(np.einsum("bki,bkj->bij", Js, Js)) | np.eye(5, dtype=bool)
         HT = structural_mask(np.einsum("bki,bkj->bij", Jt, Jt)) | np.eye(3, dtype=bool)
+        if terminal_value is not None:   # V's Hessian model is dense in (e_x, e_y, e_theta)
+            HT = np.ones((3, 3), dtype=bool)
         hs_rows, hs_cols = np.nonzero(np.triu(HS))              # stage Hessian (e_t, u_t), upper triangle
         ht_rows, ht_cols = np.nonzero(np.triu(HT))              # terminal Hessian (e_T)
 
@@ -347,9 +357,14 @@ class LinearisedQP:
         H = JT @ J
         H *= self._two_gamma_t
         H += self._heading_prox
+        if self.terminal_value is not None:   # V ~ V^ + g'(e - e^) + 1/2 (e - e^)' H+ (e - e^), weight gamma^T
+            _, grad_V, hess_V = self.terminal_value.quadratic_model(self.terminal_stage, E[-1])
+            H[-1, :3, :3] = 0.5 * self._two_gamma_t[-1] * hess_V + self._heading_prox[0, :3, :3]
         Px[self._hessian.slots] = H.take(self._hessian.index)
         g = JT @ res
         g *= self._two_gamma_t[:, :, :1]
+        if self.terminal_value is not None:
+            g[-1, :3, 0] = 0.5 * self._two_gamma_t[-1, 0, 0] * grad_V
         g -= H @ nominal
         self._q_E[:] = g[:, :3, 0]
         self._q_U[:] = g[:-1, 3:, 0]
@@ -390,4 +405,8 @@ class LinearisedQP:
         viol = np.maximum(-box_distance(p, self._workspace), 0.0).sum()
         if self.n_obs and obstacles:
             viol += np.maximum(-disc_distances(p, self.centers, self.radii), 0.0).sum()
-        return self.cost.plan_cost(E, U) + nu * viol + mu * defect
+        cost = self.cost.plan_cost(E, U)
+        if self.terminal_value is not None:   # V in place of l_T, same weight gamma^T
+            weight = 0.5 * self._two_gamma_t[-1, 0, 0]
+            cost += weight * (self.terminal_value.value(self.terminal_stage, E[-1]) - float(self.cost.terminal(E[-1])))
+        return cost + nu * viol + mu * defect

@@ -1,0 +1,224 @@
+"""The GPI value as terminal cost (mpc.controllers.terminal): the interpolant against the DP's own
+interpolation, finite differences and continuity; the QP's model is PSD; a value table equal to the
+quadratic terminal gives today's plans (IPOPT and converged SQP); bad input is refused."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpc.controllers.terminal import TerminalValue, psd_part
+from mpc.errors import OptionError
+from mpc.registry import make_controller
+from mpc.scenario import Scenario, WaypointReference
+
+from dp.grid import interpolate, preset
+from dp.policy import solve_policy
+
+GRID = preset("small")
+#: the default grid with a fine heading axis: l_T's heading term 1 - cos is not a cubic, so the
+#: interpolant reproduces it to O(h^4) (h = 0.09 rad here), its position terms exactly
+FINE = preset("default").replace(n_theta=72, cluster_theta=0.0)
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return Scenario.default()
+
+
+@pytest.fixture(scope="module")
+def solved(scenario):
+    policy, _ = solve_policy(scenario, GRID)
+    return policy, TerminalValue.from_values(policy.value, policy.grid, scenario)
+
+
+def quadratic_table(scenario: Scenario, grid) -> np.ndarray:
+    """``l_T`` on the grid's nodes, one stage: ``(1, n_theta, n_x, n_y)``."""
+    cost = make_controller("baseline", scenario).cost
+    TH, X, Y = np.meshgrid(grid.theta_axis.nodes, grid.x_axis.nodes, grid.y_axis.nodes, indexing="ij")
+    return cost.terminal(np.stack([X, Y, TH], axis=-1))[None]
+
+
+def random_errors(rng, n, scale=(1.0, 1.0, 3.0)):
+    return rng.uniform(-1, 1, size=(n, 3)) * np.array(scale)
+
+
+# ----------------------------------------------------------------------------- the interpolant
+def test_interpolant_matches_the_dp_interpolation_at_the_nodes(solved):
+    policy, tv = solved
+    g = policy.grid
+    TH, X, Y = np.meshgrid(g.theta_axis.nodes, g.x_axis.nodes, g.y_axis.nodes, indexing="ij")
+    nodes = np.stack([X, Y, TH], axis=-1)
+    bound = max(policy.info["error_bound"], 1e-9)
+    axes = (g.theta_axis, g.x_axis, g.y_axis)
+    for t in (0, 37, len(policy.value) - 1):
+        dp_values = interpolate(policy.value[t].astype(float), axes, nodes[..., [2, 0, 1]])
+        assert np.abs(tv.interpolant.evaluate(t, nodes) - dp_values).max() <= bound
+
+
+def test_interpolant_stays_near_the_multilinear_one_between_nodes(solved):
+    # both interpolate the same nodes; between them they differ by the curvature over a cell, at most
+    # the node values' range over that cell
+    policy, tv = solved
+    g = policy.grid
+    rng = np.random.default_rng(0)
+    e = random_errors(rng, 500, (1.1, 1.1, np.pi))
+    axes = (g.theta_axis, g.x_axis, g.y_axis)
+    lin = interpolate(policy.value[10].astype(float), axes, e[:, [2, 0, 1]])
+    spread = np.ptp(policy.value[10])
+    assert np.abs(tv.interpolant.evaluate(10, e) - lin).max() < 0.25 * spread
+
+
+def test_gradient_and_hessian_match_finite_differences(solved):
+    _, tv = solved
+    rng = np.random.default_rng(1)
+    points = np.vstack([random_errors(rng, 12), [[1.6, -0.3, 0.2], [-2.0, 2.5, -3.0], [0.1, 0.05, 3.1]]])
+    h = 1e-6
+    for e in points:
+        v, g, H = tv.derivatives(7, e)
+        for i in range(3):
+            d = np.zeros(3)
+            d[i] = h
+            fd = (tv.value(7, e + d) - tv.value(7, e - d)) / (2 * h)
+            fdH = (tv.derivatives(7, e + d)[1] - tv.derivatives(7, e - d)[1]) / (2 * h)
+            assert fd == pytest.approx(g[i], rel=1e-5, abs=1e-5)
+            assert fdH == pytest.approx(H[i], rel=1e-4, abs=1e-3)
+
+
+def test_batch_and_point_evaluation_agree(solved):
+    _, tv = solved
+    e = random_errors(np.random.default_rng(2), 50, (3.0, 3.0, 7.0))
+    v, g, H = tv.interpolant.evaluate(3, e, order=2)
+    for i in range(len(e)):
+        vi, gi, Hi = tv.derivatives(3, e[i])
+        assert vi == pytest.approx(v[i], abs=1e-9)
+        np.testing.assert_allclose(gi, g[i], atol=1e-8)
+        np.testing.assert_allclose(Hi, H[i], atol=1e-7)
+
+
+def test_interpolant_is_c1_across_cell_faces_and_periodic_in_heading(solved):
+    policy, tv = solved
+    g = policy.grid
+    x_face, th_face = g.x_axis.nodes[9], g.theta_axis.nodes[4]
+    for e_lo, e_hi in (([x_face - 1e-9, 0.2, 0.3], [x_face + 1e-9, 0.2, 0.3]),
+                       ([0.1, 0.2, th_face - 1e-9], [0.1, 0.2, th_face + 1e-9]),
+                       ([0.1, 0.2, np.pi - 1e-9], [0.1, 0.2, -np.pi + 1e-9]),
+                       ([g.xy_max - 1e-9, 0.2, 0.3], [g.xy_max + 1e-9, 0.2, 0.3])):   # the grid's edge
+        v0, g0, _ = tv.derivatives(5, np.array(e_lo))
+        v1, g1, _ = tv.derivatives(5, np.array(e_hi))
+        assert v0 == pytest.approx(v1, abs=1e-5)
+        np.testing.assert_allclose(g0, g1, atol=1e-4)
+    assert tv.value(5, [0.1, 0.2, 0.3]) == pytest.approx(tv.value(5, [0.1, 0.2, 0.3 + 2 * np.pi]), abs=1e-9)
+
+
+def test_extension_beyond_the_grid_grows_quadratically(solved, scenario):
+    policy, tv = solved
+    L, a = policy.grid.xy_max, scenario.cost.Q[0][0]
+    d = np.array([0.5, 1.0, 2.0])
+    v = np.array([tv.value(0, [L + di, 0.1, 0.0]) for di in d])
+    edge, slope = tv.value(0, [L, 0.1, 0.0]), tv.derivatives(0, [L, 0.1, 0.0])[1][0]
+    assert slope >= 0
+    np.testing.assert_allclose(v, edge + slope * d + a * d ** 2, rtol=1e-9)
+
+
+# ----------------------------------------------------------------------------- the QP model
+def test_quadratic_model_hessian_is_psd(solved):
+    _, tv = solved
+    rng = np.random.default_rng(3)
+    for e in random_errors(rng, 40, (1.5, 1.5, np.pi)):
+        _, _, H = tv.quadratic_model(11, e)
+        assert np.linalg.eigvalsh(H).min() >= -1e-9
+    H = np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, -3.0]])
+    P = psd_part(H)   # eigenvalues 3, -1, -3: only 3 survives
+    np.testing.assert_allclose(np.linalg.eigvalsh(P), [0.0, 0.0, 3.0], atol=1e-12)
+
+
+def test_qp_terminal_block_uses_the_model(scenario):
+    tv = TerminalValue.from_values(quadratic_table(scenario, GRID), GRID, scenario)
+    c = make_controller("osqp", scenario, terminal="gpi", terminal_policy=tv)
+    c(0, np.array(scenario.start))
+    qp = c.qp
+    P_full, _, _, _, _ = qp.matrices()
+    iT = slice(3 * qp.T, 3 * qp.T + 3)
+    block = P_full[iT, iT].toarray()
+    assert np.linalg.eigvalsh(block).min() > 0
+    E = qp.unpack(c._z)[0]
+    _, _, H = tv.quadratic_model(tv.stage(0), E[-1])
+    # gamma^T H+ plus the heading proximal term; the nominal was the plan before this QP, so compare loosely
+    assert np.abs(block - H - np.diag([0, 0, 2 * 1e-3])).max() < 0.5
+
+
+def test_reused_controller_with_the_value_repeats_a_fresh_run(scenario, solved):
+    # ConvexMPC.reset sets its solvers up afresh; with V the set-up's terminal stage is a fresh one's too
+    from mpc.simulate import simulate
+    _, tv = solved
+    sc = scenario.replace(steps=25)
+    reused = make_controller("osqp", sc, terminal="gpi", terminal_policy=tv)
+    simulate(sc.replace(noise={"seed": 3}), reused)
+    again = simulate(sc, reused)
+    fresh = simulate(sc, make_controller("osqp", sc, terminal="gpi", terminal_policy=tv))
+    np.testing.assert_array_equal(again.states, fresh.states)
+
+
+# ----------------------------------------------------------------------------- plans equal today's
+def test_quadratic_value_table_gives_todays_ipopt_plans(scenario):
+    tv = TerminalValue.from_values(quadratic_table(scenario, FINE), FINE, scenario)
+    today = make_controller("ipopt", scenario)
+    with_v = make_controller("ipopt", scenario, terminal="gpi", terminal_policy=tv)
+    rng = np.random.default_rng(4)
+    for k in (0, 30, 56):
+        x = scenario.reference_at(k) + rng.normal(scale=[0.1, 0.1, 0.1])
+        today.reset()
+        with_v.reset()
+        a, b = today(k, x), with_v(k, x)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(b.plan, a.plan, atol=5e-4)
+
+
+def test_quadratic_value_table_gives_todays_converged_sqp_plans(scenario):
+    tv = TerminalValue.from_values(quadratic_table(scenario, FINE), FINE, scenario)
+    opts = dict(sqp_iters=30, sqp_tol=1e-9, eps_abs=1e-9, eps_rel=1e-9, polish=True)
+    today = make_controller("osqp-sqp", scenario, **opts)
+    with_v = make_controller("osqp-sqp", scenario, terminal="gpi", terminal_policy=tv, **opts)
+    x = scenario.reference_at(30) + np.array([0.1, -0.1, 0.1])
+    a, b = today(30, x), with_v(30, x)
+    assert a.ok and b.ok
+    np.testing.assert_allclose(b.plan, a.plan, atol=5e-4)
+
+
+# ----------------------------------------------------------------------------- bad input
+def test_terminal_option_is_checked(scenario):
+    with pytest.raises(OptionError, match="terminal: must be one of"):
+        make_controller("osqp", scenario, terminal="cubic")
+
+
+def test_cvxpy_backend_refuses_the_value(scenario, solved):
+    with pytest.raises(OptionError, match="cvxpy"):
+        make_controller("osqp", scenario, terminal="gpi", terminal_policy=solved[1], backend="cvxpy")
+
+
+def test_non_periodic_reference_is_refused(scenario):
+    pts = tuple((0.5 * i, 0.0) for i in range(20))
+    sc = scenario.replace(reference=WaypointReference(points=pts), start=(0.0, 0.0, 0.0), obstacles=())
+    for solver in ("ipopt", "osqp"):
+        with pytest.raises(OptionError, match="periodic reference"):
+            make_controller(solver, sc, terminal="gpi")
+
+
+def test_policy_of_another_scenario_is_refused(scenario, solved, tmp_path):
+    from dp.policy import save_policy
+    policy, _ = solved
+    path = save_policy(policy, tmp_path / "p.npz")
+    noisier = scenario.replace(noise={"std": [0.08, 0.08, 0.008]})
+    with pytest.raises(OptionError, match="another scenario"):
+        make_controller("osqp", noisier, terminal="gpi", terminal_policy=str(path))
+
+
+def test_cli_refuses_a_foreign_policy_in_one_line(solved, tmp_path, capsys):
+    from mpc.cli import main
+
+    from dp.policy import save_policy
+    path = save_policy(solved[0], tmp_path / "p.npz")
+    rc = main(["run", "--solver", "osqp", "--terminal", "gpi", "--opt", f"terminal_policy={path}",
+               "--Q", "20", "--steps", "2"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "another scenario" in err
