@@ -156,10 +156,10 @@ def test_cli_unwritable_out(tmp_path, capsys):
     assert main(["suite", "--out", str(blocker)]) == 2
 
 
-def test_gpi_is_not_applicable_on_waypoints_only():
+def test_every_solver_applies_to_every_family_now_gpi_solves_finite_horizons():
     wp, loop = FAMILIES["waypoints"](0), FAMILIES["on-path"](0)
-    assert "periodic" in applicable("gpi", wp)
-    assert applicable("osqp", wp) is None and applicable("osqp", loop) is None
+    for solver in ("gpi", "osqp"):
+        assert applicable(solver, wp) is None and applicable(solver, loop) is None
 
 
 def test_seeds_are_disjoint_between_instances():
@@ -225,6 +225,11 @@ def test_suite_on_dask_equals_serial(tiny_serial):
 
 
 def test_cli_suite_writes_files_and_marks_gpi_na(tmp_path, capsys, monkeypatch):
+    """A controller that says it cannot run a scenario is recorded n/a, never dropped (GPI itself now runs
+    every family, so the test gives it an ``applicable`` hook that refuses)."""
+    from dp.controller import GPIController
+
+    monkeypatch.setattr(GPIController, "applicable", staticmethod(lambda sc: "refused by the test"), raising=False)
     out = tmp_path / "suite"
     assert main(["suite", "--solvers", "osqp,gpi", "--families", "waypoints", "--instances", "1", "--seeds", "1",
                  "--steps", "12", "--out", str(out), "--no-progress"]) == 0
