@@ -19,7 +19,7 @@ import numpy as np
 from .simulate import RunResult
 
 TRAJECTORY_COLUMNS = ["k", "t", "px", "py", "theta", "rx", "ry", "alpha", "v", "w", "step_ms", "ok",
-                      "status", "fallback", "iterations", "clearance"]
+                      "status", "fallback", "iterations", "clearance", "margin_1", "margin_T"]
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
@@ -106,6 +106,8 @@ def trajectory_csv(result: RunResult) -> str:
         else:
             row += ["", "", "", "", "", "", ""]
         row.append(f"{clearance[k]:.6f}")
+        m = result.margins[k] if result.margins is not None and k < result.steps else (np.nan, np.nan)
+        row += ["" if not np.isfinite(v) else f"{v:.6f}" for v in m]   # chance constraints' margins
         w.writerow(row)
     return buf.getvalue()
 

@@ -46,6 +46,7 @@ class RunResult:
     fallback: list[str | None]  # (N,) what was applied instead, where not ok
     iterations: np.ndarray    # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
+    margins: np.ndarray | None = None   # (N, 2) chance constraints' margin at stages 1 and T (nan: none)
     total_time_s: float = 0.0
 
     @property
@@ -80,7 +81,16 @@ class RunResult:
             "solver_failure_kinds": kinds,
             "fallbacks_applied": sorted({f for f in self.fallback if f}),
             "total_time_s": self.total_time_s,
+            **self._margin_summary(),
         }
+
+    def _margin_summary(self) -> dict[str, Any]:
+        """Chance constraints' margins at stages 1 and T over the run (only when a controller reported them)."""
+        if self.margins is None or not np.isfinite(self.margins).any():
+            return {}
+        m = self.margins[np.isfinite(self.margins).all(axis=1)]
+        return {"margins": {name: {"mean": float(col.mean()), "max": float(col.max())}
+                            for name, col in (("stage_1", m[:, 0]), ("stage_T", m[:, 1]))}}
 
 
 def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = None, noise: bool = True,
@@ -105,6 +115,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     status: list[str] = []
     fallback: list[str | None] = []
     plans: list[np.ndarray | None] = []
+    margins = np.full((steps, 2), np.nan)
     controller.reset()
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
     t_run = time.perf_counter()
@@ -117,6 +128,8 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         status.append(d.status)
         fallback.append(d.fallback)
         iters[k] = -1 if d.iterations is None else d.iterations
+        if "margin_1" in d.extras:
+            margins[k] = d.extras["margin_1"], d.extras["margin_T"]
         if record_plans:
             plans.append(None if d.plan is None else np.array(d.plan))
         x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
@@ -126,5 +139,5 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     bar.close()
     return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
                      references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
-                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run)
+                     iterations=iters, plans=plans, margins=margins, total_time_s=time.perf_counter() - t_run)
 

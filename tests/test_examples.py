@@ -10,7 +10,8 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("0*.py"))
 # keep the test's own runtime bounded: solvers that may need minutes of set-up (a GPI policy) are left out
 EXTRA_ARGS = {"03_compare_solvers.py": ["--solvers", "baseline,ipopt", "--seeds", "2"],
-              "07_margin_study.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2"]}
+              "07_margin_study.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2"],
+              "08_risk_study.py": ["--seeds", "2", "--risks", "none,0.01", "--floors", "0.05", "--noise", "1,2"]}
 
 
 def test_examples_exist():

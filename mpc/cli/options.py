@@ -34,7 +34,8 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_solver_options(p: argparse.ArgumentParser) -> None:
-    """``--max-step-ms``, ``--sqp-iters``, ``--policy`` and ``--opt``; :func:`controller_options` reads them."""
+    """``--max-step-ms``, ``--sqp-iters``, ``--policy``, ``--risk`` and ``--opt``; :func:`controller_options`
+    reads them."""
     g = p.add_argument_group("solver options")
     g.add_argument(
         "--max-step-ms",
@@ -44,6 +45,8 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--sqp-iters", type=int, metavar="N", help="convex CEC: linearise up to N times per step (1 = RTI)")
     g.add_argument("--policy", metavar="FILE.npz", help="gpi: use this solved policy")
+    g.add_argument("--risk", metavar="P", help="CECs: chance constraints, per-stage violation probability in "
+                                               "(0, 0.5); 'none': the fixed safety margin")
     g.add_argument(
         "--opt",
         action="append",
@@ -105,7 +108,21 @@ def controller_options(args: argparse.Namespace) -> dict[str, Any]:
         opts["sqp_iters"] = args.sqp_iters
     if args.policy is not None:
         opts["policy"] = args.policy
+    risk = risk_value(args.risk) if getattr(args, "risk", None) is not None else None
+    if risk is not None:   # 'none': the default (off), so a solver without the option accepts it too
+        opts["risk"] = risk
     return opts
+
+
+def risk_value(text: str) -> float | None:
+    """``--risk``: a number in ``(0, 0.5)`` or ``none`` (off); NaN, other numbers and text refused."""
+    value = parse_value(text)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < 0.5:
+        raise UsageError(f"--risk: must be a number in (0, 0.5) (a per-stage violation probability) or none, "
+                         f"got {text!r}")
+    return float(value)
 
 
 def out_dir(path: str | None) -> Path | None:

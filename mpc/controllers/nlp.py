@@ -4,7 +4,10 @@ Decision variables, stage-wise: errors ``E = (e_0..e_T)``, controls
 ``U = (u_0..u_{T-1})`` and obstacle slacks ``S >= 0``.  Parameters: the
 measured error ``e_0`` and the reference window ``r_0..r_T`` (heading
 unwrapped), so the NLP is built once per scenario and horizon and each step
-only changes parameter values and the warm start.
+only changes parameter values and the warm start.  With chance constraints
+(``stage_margins``, :mod:`mpc.controllers.chance`) the stages' margins beyond
+``margin`` are parameters too (``Md (n_obs, T)`` per disc, ``Mb (2, T)`` per
+axis of the box), computed once per step at the nominal.
 
     min   sum_t gamma^t l(e_t, u_t) + gamma^T l_T(e_T) + rho * sum S
     s.t.  e_0 = e(x_k),   e_{t+1} = f(e_t + r_t, u_t) - r_{t+1}
@@ -39,6 +42,7 @@ from ..dynamics import error_step
 from ..options import Options, option
 from ..scenario import Scenario
 from .base import Controller, Decision
+from .chance import ChanceModel, ChanceSettings, StageMargins, feedback_option, margin_floor_option, risk_option
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
@@ -53,6 +57,7 @@ class TrackingNLP:
     terminal: bool = True
     slack_penalty: float = 1e3
     ocp_layout: bool = False
+    stage_margins: bool = False   # chance constraints: per-stage margins beyond safety_margin as parameters
 
     def __post_init__(self):
         sc, T = self.scenario, self.T
@@ -64,6 +69,8 @@ class TrackingNLP:
         V = [ca.SX.sym(f"v{t}", self.nv) for t in range(T)]
         e0 = ca.SX.sym("e0", 3)
         Rw = ca.SX.sym("R", 3, T + 1)
+        # chance constraints: per stage t = 1..T, each disc's and each axis's margin beyond the floor
+        Md, Mb = ca.SX.sym("Md", n_obs, T), ca.SX.sym("Mb", 2, T)
         m = sc.safety_margin
         xmin, xmax, ymin, ymax = sc.limits.workspace
         g, lbg, ubg, equality = [], [], [], []
@@ -76,10 +83,17 @@ class TrackingNLP:
         def path(t):  # obstacle and box rows of stage t >= 1, softened by that stage's slack state
             px, py = X[t][0] + Rw[0, t], X[t][1] + Rw[1, t]
             sig = X[t][3:] if self.ocp_layout else V[t - 1][2:]
-            obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + sig[i]
-                   for i, o in enumerate(sc.obstacles)]
+            if self.stage_margins:
+                obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m + Md[i, t - 1]) ** 2
+                       + sig[i] for i, o in enumerate(sc.obstacles)]
+                lo_x, hi_x = (xmin + m) + Mb[0, t - 1], (xmax - m) - Mb[0, t - 1]
+                lo_y, hi_y = (ymin + m) + Mb[1, t - 1], (ymax - m) - Mb[1, t - 1]
+            else:   # the graph of a fixed margin, exactly as without chance constraints
+                obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + sig[i]
+                       for i, o in enumerate(sc.obstacles)]
+                lo_x, hi_x, lo_y, hi_y = xmin + m, xmax - m, ymin + m, ymax - m
             sb = sig[n_obs]
-            box = [px - (xmin + m) + sb, (xmax - m) - px + sb, py - (ymin + m) + sb, (ymax - m) - py + sb]
+            box = [px - lo_x + sb, hi_x - px + sb, py - lo_y + sb, hi_y - py + sb]
             rows(ca.vertcat(*obs, *box), 0.0, np.inf)
 
         J = 0
@@ -96,7 +110,7 @@ class TrackingNLP:
         if self.terminal:
             J += sc.cost.gamma ** T * cost.terminal(X[T][:3])
         self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T])
-        self.p = ca.vertcat(e0, ca.vec(Rw))
+        self.p = ca.vertcat(e0, ca.vec(Rw), *((ca.vec(Md), ca.vec(Mb)) if self.stage_margins else ()))
         self.f = J
         self.g = ca.vertcat(*g)
         self.lbg = np.concatenate(lbg).astype(float)
@@ -129,8 +143,12 @@ class TrackingNLP:
         return E, stages[:, nx:nx + 2], stages[:, nx + 2:]
 
     @staticmethod
-    def params(e0: np.ndarray, window: np.ndarray) -> np.ndarray:
-        return np.concatenate([e0, np.ravel(window)])
+    def params(e0: np.ndarray, window: np.ndarray, margins: StageMargins | None = None) -> np.ndarray:
+        """The parameter vector; ``margins`` (chance constraints) exactly when built with ``stage_margins``."""
+        if margins is None:
+            return np.concatenate([e0, np.ravel(window)])
+        # casadi's vec is column-major: Md (n_obs, T) and Mb (2, T) are margins.discs and .box, (T, .) row-major
+        return np.concatenate([e0, np.ravel(window), margins.discs.ravel(), margins.box.ravel()])
 
 
 def solver_status(stats: dict) -> str:
@@ -151,6 +169,10 @@ class NLPOptions(Options):
                                   minimum=0.0, exclusive=True)
     plugin: str = option("ipopt", "'ipopt' (general sparse KKT, MUMPS) or 'fatrop' (Riccati over the stages)",
                          choices=("ipopt", "fatrop"))
+    # chance constraints (mpc.controllers.chance)
+    risk: float | None = risk_option()
+    feedback: str | None = feedback_option()
+    margin_floor: float | None = margin_floor_option()
 
 
 class NonlinearMPC(Controller):
@@ -170,7 +192,10 @@ class NonlinearMPC(Controller):
         o = self.options
         self.T = scenario.cost.horizon
         self.plugin = o.plugin
-        self.problem = TrackingNLP(scenario, self.T, slack_penalty=o.slack_penalty, ocp_layout=self.plugin == "fatrop")
+        chance = ChanceSettings.of(o)
+        self.chance = ChanceModel(scenario, self.T, chance) if chance.on else None
+        self.problem = TrackingNLP(chance.planning_scenario(scenario), self.T, slack_penalty=o.slack_penalty,
+                                   ocp_layout=self.plugin == "fatrop", stage_margins=chance.on)
         common = {"print_time": False, "expand": True, "error_on_fail": False}
         opts: dict[str, Any]
         if self.plugin == "ipopt":
@@ -194,24 +219,27 @@ class NonlinearMPC(Controller):
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # x, lam_x, lam_g
 
     def _initial_guess(self, e0: np.ndarray, window: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """Primal guess and multipliers: the last solution shifted by one step, else the feed-forward rollout."""
+                       ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
+        """Primal guess and multipliers: the last solution shifted by one step, else the feed-forward rollout;
+        and that guess's ``E, U`` (the nominal of the chance constraints)."""
         P = self.problem
         if self._warm is None:
             E, U = feedforward_guess(self.scenario, e0, window)
-            return P.pack(E, U), None, None
+            return P.pack(E, U), None, None, E, U
         x, lam_x, lam_g = self._warm
         E, U, S = (shift_plan(a) for a in P.unpack(x))
         reanchor_plan(E, e0)
         E[-1] = error_step(E[-2], U[-1], window[-2], window[-1], self.scenario.dt)
-        return P.pack(E, U, S), lam_x, lam_g
+        return P.pack(E, U, S), lam_x, lam_g, E, U
 
     def solve(self, k: int, x: np.ndarray) -> Decision:
         P = self.problem
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
-        x0, lam_x, lam_g = self._initial_guess(e0, window)
-        args = {"x0": x0, "p": P.params(e0, window), "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
+        x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window)
+        # chance constraints: the margins of the nominal (the shifted plan), fixed for this solve
+        margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
+        args = {"x0": x0, "p": P.params(e0, window, margins), "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         sol = self.solver(**args)
@@ -225,5 +253,7 @@ class NonlinearMPC(Controller):
             return self.fallback_decision(status, iterations=iters)
         self._warm = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         self.remember_plan(U)
-        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window,
-                        extras={"slack": float(S.sum()), "objective": float(sol["f"])})
+        extras = {"slack": float(S.sum()), "objective": float(sol["f"])}
+        if margins is not None:
+            extras["margin_1"], extras["margin_T"] = margins.first_last()
+        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window, extras=extras)

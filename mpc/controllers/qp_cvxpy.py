@@ -20,7 +20,9 @@ with, at the nominal, ``c_t = rho^_t - J_t (e^_t, u^_t)`` (Gauss-Newton), ``d_t 
 - r_{t+1} - A_t e^_t - B_t u^_t``, ``a, b`` the tangent half-spaces, and stopped stages
 (``v^_t < v_floor``) given ``A_t`` at ``v = v_floor`` and ``k_t = (A_t - A_t^exact)[:2, 2] . y_{t+1}``
 (``y_{t+1}``: the dual estimate of the dynamics rows of ``e_{t+1}``, OSQP's sign convention;
-``k = 0`` without one).
+``k = 0`` without one).  Chance constraints (``margins``: :class:`~mpc.controllers.chance.StageMargins`)
+add ``margins.discs[t-1, i]`` to ``b_{t,i}`` and move the x (y) faces of stage ``t`` in by
+``margins.box[t-1, 0]`` (``[t-1, 1]``): values of the same Parameters, so the problem stays DPP.
 
 It serves three purposes: the tests' independent reference for the hand-built matrices
 (:func:`solve_linearised_qp`); the registered solver ``cvxpy`` (``--solver cvxpy``: the
@@ -39,6 +41,7 @@ from ..cost import TrackingCost
 from ..dynamics import error_step, unicycle_jacobians
 from ..geometry import tangent_halfspaces
 from ..scenario import Scenario
+from .chance import StageMargins
 
 
 def _matrix_parameter(rows: int, cols: int, T: int) -> list[list[cp.Parameter]]:
@@ -117,8 +120,9 @@ class ParametricQP:
         return []
 
     def set_nominal(self, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray, U_nom: np.ndarray,
-                    y: np.ndarray | None = None) -> None:
-        """Write the parameters of the QP around ``(E_nom (T+1, 3), U_nom (T, 2))`` along ``window (T+1, 3)``."""
+                    y: np.ndarray | None = None, margins: StageMargins | None = None) -> None:
+        """Write the parameters of the QP around ``(E_nom (T+1, 3), U_nom (T, 2))`` along ``window (T+1, 3)``
+        (``margins``: chance constraints' tightening, see the module docstring)."""
         sc, T, dt = self.scenario, self.T, self.scenario.dt
         E_nom, U_nom, window = (np.asarray(a, dtype=float) for a in (E_nom, U_nom, window))
         Et = E_nom[:-1]
@@ -159,10 +163,14 @@ class ParametricQP:
                                       sc.obstacle_radii + sc.safety_margin,
                                       np.column_stack([np.cos(heading), np.sin(heading)]))
             self.normal_x.value, self.normal_y.value = a[:, :, 0], a[:, :, 1]
-            self.offset.value = b - np.einsum("tik,tk->ti", a, r_next)
+            offset = b - np.einsum("tik,tk->ti", a, r_next)
+            self.offset.value = offset if margins is None else offset + margins.discs
         lo_x, hi_x, lo_y, hi_y = self._workspace
-        self.box.value = np.column_stack([lo_x - r_next[:, 0], hi_x - r_next[:, 0],
-                                          lo_y - r_next[:, 1], hi_y - r_next[:, 1]])
+        box = np.column_stack([lo_x - r_next[:, 0], hi_x - r_next[:, 0], lo_y - r_next[:, 1], hi_y - r_next[:, 1]])
+        if margins is not None:
+            box[:, 0::2] += margins.box
+            box[:, 1::2] -= margins.box
+        self.box.value = box
 
     def solve(self, solver: str = "CLARABEL", *, obstacles: bool = True, **kwargs: Any) -> tuple[str, int]:
         """Solve at the current parameters; returns cvxpy's status and the solver's iterations."""
@@ -191,20 +199,21 @@ class ParametricQP:
 
 def linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray, U_nom: np.ndarray,
                   *, slack_penalty: float = 1e4, heading_reg: float = 1e-3, v_floor: float = 0.05,
-                  y: np.ndarray | None = None) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable]:
+                  y: np.ndarray | None = None, margins: StageMargins | None = None
+                  ) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable]:
     """The QP around the nominal ``(E_nom (T+1, 3), U_nom (T, 2))``; returns ``(problem, E, U, S)``."""
     model = ParametricQP(scenario, len(U_nom), slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor)
-    model.set_nominal(e0, window, E_nom, U_nom, y=y)
+    model.set_nominal(e0, window, E_nom, U_nom, y=y, margins=margins)
     return model.problem, model.E, model.U, model.S
 
 
 def solve_linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray,
                         U_nom: np.ndarray, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3,
-                        v_floor: float = 0.05, y: np.ndarray | None = None,
+                        v_floor: float = 0.05, y: np.ndarray | None = None, margins: StageMargins | None = None,
                         solver: str = "CLARABEL") -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Solve :func:`linearised_qp`; returns ``(E, U, S, objective)`` (objective includes constants)."""
     model = ParametricQP(scenario, len(U_nom), slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor)
-    model.set_nominal(e0, window, E_nom, U_nom, y=y)
+    model.set_nominal(e0, window, E_nom, U_nom, y=y, margins=margins)
     status, _ = model.solve(solver)
     if status not in ("optimal", "optimal_inaccurate"):
         raise RuntimeError(f"cvxpy: {status}")

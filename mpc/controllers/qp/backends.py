@@ -169,7 +169,7 @@ class CvxpyBackend:
 
         qp = self.qp
         model = self.model
-        model.set_nominal(point.e0, point.window.ref, point.E, point.U, y=point.y)
+        model.set_nominal(point.e0, point.window.ref, point.E, point.U, y=point.y, margins=point.margins)
         try:
             status, iterations = model.solve(self.solver, obstacles=point.obstacles)
         except cp.error.SolverError as exc:

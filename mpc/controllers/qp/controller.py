@@ -41,6 +41,7 @@ from ...errors import OptionError
 from ...options import Options, option
 from ...scenario import Scenario
 from ..base import Controller, Decision
+from ..chance import ChanceModel, ChanceSettings, feedback_option, margin_floor_option, risk_option
 from ..warmstart import feedforward_guess, reanchor_plan, window_error
 from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
 from .layout import LinearisedQP, ReferenceWindow
@@ -82,6 +83,10 @@ class ConvexOptions(Options):
     cold_eps: float = option(1e-5, "OSQP tolerances of those accurate solves (RTI mode)", minimum=0.0)
     rti_step_limit: float = option(0.4, "RTI: a QP moving u_0 further than this from its nominal iterates that "
                                         "step to convergence (0: never)", minimum=0.0)
+    # chance constraints (mpc.controllers.chance)
+    risk: float | None = risk_option()
+    feedback: str | None = feedback_option()
+    margin_floor: float | None = margin_floor_option()
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,8 +116,11 @@ class ConvexMPC(Controller):
         self.T = T = scenario.cost.horizon
         self.sqp_iters = o.sqp_iters
         self.sqp_tol = o.sqp_tol
-        self.qp = qp = LinearisedQP(scenario, T, slack_penalty=o.slack_penalty, heading_reg=o.heading_reg,
-                                    v_floor=o.v_floor)
+        chance = ChanceSettings.of(o, heading_reg=o.heading_reg, v_floor=o.v_floor)
+        self.qp = qp = LinearisedQP(chance.planning_scenario(scenario), T, slack_penalty=o.slack_penalty,
+                                    heading_reg=o.heading_reg, v_floor=o.v_floor)
+        if chance.on:
+            qp.chance = ChanceModel(scenario, T, chance)
         self._windows: dict[int, ReferenceWindow] = {}
         self._period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         for k in range(self._period or min(scenario.steps + 1, 2000)):
@@ -223,6 +231,7 @@ class ConvexMPC(Controller):
             self._z = self._y = None
             return self.fallback_decision(f"non-finite state {x.tolist()}")
         z, y, shifted = self._guess(e0, win)
+        qp.margins = None   # chance constraints: this step's margins come from its first linearisation
         if shifted:
             r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend)
             i = qp.nE   # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
@@ -245,8 +254,10 @@ class ConvexMPC(Controller):
         np.maximum(U, self.u_min, out=U)
         self._z, self._y = r.z, r.y
         self._plan_u, self._plan_age = U, 0   # remember_plan, without its copy: U is ours alone
-        return Decision(u=U[0].copy(), status=r.status, iterations=r.iterations, plan=E + win.ref,
-                        extras={"slack": float(S.sum()), "qp_solves": r.qp_solves})
+        extras = {"slack": float(S.sum()), "qp_solves": r.qp_solves}
+        if qp.margins is not None:
+            extras["margin_1"], extras["margin_T"] = qp.margins.first_last()
+        return Decision(u=U[0].copy(), status=r.status, iterations=r.iterations, plan=E + win.ref, extras=extras)
 
     def _sqp(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None, max_qps: int,
              tol: float, extend: bool, backend: Backend, obstacles: bool = True) -> SQPResult:

@@ -33,6 +33,10 @@ is the tracking problem linearised around a nominal plan ``(E^, U^)``:
 * the workspace shrunk by the margin, one slack per step for its four faces; control
   bounds; ``S >= 0``; ``slack_penalty * sum S`` in the cost (an exact L1 penalty: the QP
   is always feasible).
+* chance constraints (when :attr:`LinearisedQP.chance` is set, :mod:`mpc.controllers.chance`):
+  the obstacle rows' lower bounds gain the stage's disc margins and the box faces move in by
+  its axis margins, the margins computed at the step's first linearisation and kept for the
+  step; the pattern is unchanged.
 * stopped stages: at ``v^_t = 0`` the position does not depend on the heading to first
   order, so a QP around a stopped plan cannot plan "turn, then drive" and the stopped plan
   is a fixed point of Gauss-Newton SQP.  Stages with ``v^_t < v_floor`` get the heading
@@ -65,6 +69,7 @@ from ...cost import TrackingCost
 from ...dynamics import error_step, unicycle_jacobians
 from ...geometry import box_distance, disc_distances, tangent_halfspaces
 from ...scenario import Scenario
+from ..chance import ChanceModel, StageMargins
 from ..warmstart import shift_plan
 
 INF = 1e30  # OSQP's infinity
@@ -153,6 +158,7 @@ class Linearisation:
     U: np.ndarray           # (T, 2)
     y: np.ndarray | None    # the dual estimate, OSQP's convention (stopped-stage correction)
     obstacles: bool         # False: the obstacle rows are left out (a cold start's first phase)
+    margins: StageMargins | None = None   # chance constraints: the step's margins beyond the floor
 
 
 class LinearisedQP:
@@ -261,6 +267,10 @@ class LinearisedQP:
         self._heading_prox = np.zeros((1, 5, 5))
         self._heading_prox[0, 2, 2] = 2.0 * self.heading_reg
         self.Px, self.Ax = self.P.data, self.A.data  # the arrays a solver is fed (same memory)
+        # chance constraints (mpc.controllers.chance): the model, and the margins of the current control step,
+        # computed by the step's first linearisation (at its nominal) and kept for its later ones
+        self.chance: ChanceModel | None = None
+        self.margins: StageMargins | None = None
 
         # ---- views the hot path writes through
         self._q_E = self.q[:nE].reshape(T + 1, 3)
@@ -358,6 +368,7 @@ class LinearisedQP:
             y_dyn = y[3:self.nE].reshape(self.T, 3)
             self._q_E[:-1, 2] += lift[0] * y_dyn[:, 0] + lift[1] * y_dyn[:, 1]
         # obstacles: tangent half-spaces at the nominal positions p^_t = e^_t + r_t, t = 1..T
+        a = None
         if self.n_obs:
             if obstacles:
                 a, b = tangent_halfspaces(E[1:, :2] + win.next_xy, self.centers, self.radii, win.directions)
@@ -368,7 +379,29 @@ class LinearisedQP:
         # workspace (shrunk by the margin) around the reference: depends on the window only
         self._l_box[:] = win.box_l
         self._u_box[:] = win.box_u
-        return Linearisation(e0, win, E, U, y, obstacles)
+        if self.chance is not None:
+            self._tighten(win, E, Aj, Bj, a, obstacles)
+        return Linearisation(e0, win, E, U, y, obstacles, self.margins)
+
+    def _tighten(self, win: ReferenceWindow, E: np.ndarray, Aj: np.ndarray, Bj: np.ndarray,
+                 normals: np.ndarray | None, obstacles: bool) -> None:
+        """Chance constraints: each stage's half-spaces and box faces moved in by its margin.
+
+        The margins are those of the step's nominal (its first linearisation, with this model's
+        ``A_t, B_t``: ``v_floor`` included), fixed for the step's later linearisations; the owner
+        clears :attr:`margins` at each new step."""
+        m = self.margins
+        if m is None:
+            chance = self.chance
+            assert chance is not None
+            Sigma = chance.covariances(Aj[:, 0, 2].tolist(), Aj[:, 1, 2].tolist(), Bj[:, 0, 0].tolist(),
+                                       Bj[:, 1, 0].tolist(), self.dt)
+            m = self.margins = chance.margins(Sigma, E[1:, :2] + win.next_xy, win.directions, normals)
+        if self.n_obs and obstacles:
+            self._l_obs += m.discs
+        l_box, u_box = self._l_box.reshape(self.T, 4), self._u_box.reshape(self.T, 4)
+        l_box[:, 0::2] += m.box
+        u_box[:, 1::2] -= m.box
 
     def matrices(self) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray]:
         """The current QP as ``(P_full, q, A, l, u)`` copies (``P`` symmetrised, infinities as ``inf``)."""
@@ -387,7 +420,14 @@ class LinearisedQP:
         F = error_step(E[:-1], U, win.now, win.next, self.dt)
         defect = np.abs(E[1:] - F).sum() + np.abs(E[0] - e0).sum()
         p = E[1:, :2] + win.next_xy
-        viol = np.maximum(-box_distance(p, self._workspace), 0.0).sum()
+        m = self.margins if self.chance is not None else None
+        if m is None:
+            viol = np.maximum(-box_distance(p, self._workspace), 0.0).sum()
+        else:   # chance constraints: every stage's faces and discs moved in by its margins
+            xmin, xmax, ymin, ymax = self._workspace
+            mx, my = m.box[:, 0], m.box[:, 1]
+            viol = np.maximum(-box_distance(p, (xmin + mx, xmax - mx, ymin + my, ymax - my)), 0.0).sum()
         if self.n_obs and obstacles:
-            viol += np.maximum(-disc_distances(p, self.centers, self.radii), 0.0).sum()
+            d = disc_distances(p, self.centers, self.radii)
+            viol += np.maximum(-(d if m is None else d - m.discs), 0.0).sum()
         return self.cost.plan_cost(E, U) + nu * viol + mu * defect

@@ -1,0 +1,260 @@
+"""Chance constraints (mpc.controllers.chance): the covariance against Monte Carlo, kappa, the margins'
+monotonicity, the tightened QP against cvxpy, the QP and the NLP against each other, zero noise and
+risk off against today's figures (tests/data/reference_summaries.json), the command line."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import norm
+
+from mpc.cli import main
+from mpc.controllers.chance import ChanceModel, ChanceSettings
+from mpc.controllers.qp import ConvexMPC, LinearisedQP
+from mpc.controllers.qp_cvxpy import solve_linearised_qp
+from mpc.dynamics import unicycle_jacobians
+from mpc.errors import OptionError
+from mpc.registry import make_controller
+from mpc.scenario import Scenario
+from mpc.simulate import simulate
+
+REFERENCE = json.loads((Path(__file__).parent / "data" / "reference_summaries.json").read_text())
+TIMING_KEYS = ("step_time_ms", "total_time_s")
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return Scenario.default()
+
+
+def riccati_gains(A, B, Q, R, P_T):
+    """Time-varying LQR gains, textbook backward Riccati on general matrices (independent of the module)."""
+    P, K = P_T, [None] * len(A)
+    for t in range(len(A) - 1, -1, -1):
+        K[t] = -np.linalg.solve(R[t] + B[t].T @ P @ B[t], B[t].T @ P @ A[t])
+        P = Q[t] + A[t].T @ P @ (A[t] + B[t] @ K[t])
+    return K
+
+
+def nominal(rng, T=10):
+    X = np.column_stack([rng.normal(size=(T, 2)), rng.uniform(-np.pi, np.pi, T)])
+    U = np.column_stack([rng.uniform(0.0, 1.0, T), rng.uniform(-1, 1, T)])
+    U[3, 0] = 0.0   # a stopped stage: the model takes A_t at v_floor
+    return X, U
+
+
+# ----------------------------------------------------------------------------- covariance and kappa
+@pytest.mark.parametrize("risk", [0.2, 0.05, 0.01, 1e-3, 1e-5])
+def test_kappa_is_the_normal_quantile(scenario, risk):
+    kappa = ChanceModel(scenario, 10, ChanceSettings(risk=risk)).kappa
+    assert kappa == pytest.approx(norm.ppf(1 - risk), rel=1e-12)
+    assert norm.sf(kappa) == pytest.approx(risk, rel=1e-9)   # one-sided: P(N(0,1) > kappa) = risk
+
+
+@pytest.mark.parametrize("feedback", ["lqr", "none"])
+def test_covariance_matches_monte_carlo_of_the_linearised_closed_loop(scenario, feedback):
+    T, n = 10, 20_000
+    model = ChanceModel(scenario.replace(noise={"std": (0.08, 0.05, 0.02)}), T,
+                        ChanceSettings(risk=0.01, feedback=feedback))
+    X, U = nominal(np.random.default_rng(1), T)
+    Uf = U.copy()
+    Uf[:, 0] = np.maximum(Uf[:, 0], 0.05)
+    A, B = unicycle_jacobians(X, Uf, scenario.dt)
+    Q = [2 * np.diag([10.0, 10.0, 1e-3])] * T
+    R = [2 * np.diag([5.0, 5.0])] * T
+    K = riccati_gains(A, B, Q, R, np.diag([20.0, 20.0, 10.0])) if feedback == "lqr" else [np.zeros((2, 3))] * T
+    rng = np.random.default_rng(2)
+    e = np.zeros((n, 3))
+    empirical = []
+    for t in range(T):
+        e = e @ (A[t] + B[t] @ K[t]).T + rng.standard_normal((n, 3)) * np.sqrt(model.W)
+        empirical.append(np.cov(e[:, :2].T))
+    empirical = np.array(empirical)
+    Sxx, Sxy, Syy = model.propagate(X, U).T
+    predicted = np.stack([np.stack([Sxx, Sxy], -1), np.stack([Sxy, Syy], -1)], -2)
+    for t in range(T):
+        err = np.linalg.norm(empirical[t] - predicted[t]) / np.linalg.norm(predicted[t])
+        assert err < 0.05, (t, err)
+    assert (np.abs(np.diagonal(empirical, axis1=1, axis2=2) / np.diagonal(predicted, axis1=1, axis2=2) - 1)
+            < 0.05).all()
+    if feedback == "none":   # open loop grows; the LQR's closed loop stays near W
+        assert Sxx[-1] + Syy[-1] > 3 * (Sxx[0] + Syy[0])
+
+
+@settings(max_examples=40, deadline=None)
+@given(theta=st.floats(-np.pi, np.pi), v=st.floats(0.0, 1.0), n_angle=st.floats(-np.pi, np.pi),
+       std=st.tuples(st.floats(0.001, 0.2), st.floats(0.001, 0.2), st.floats(0.0, 0.1)))
+def test_margins_non_decreasing_for_constant_closed_loop(scenario, theta, v, n_angle, std):
+    """With A + B K constant (here K = 0, A_t the same every stage) Sigma_{t+1} - Sigma_t is PSD."""
+    T = 12
+    model = ChanceModel(scenario.replace(noise={"std": std}), T, ChanceSettings(risk=0.01, feedback="none"))
+    X = np.tile([0.3, -0.2, theta], (T, 1))
+    U = np.tile([v, 0.2], (T, 1))
+    normals = np.tile([np.cos(n_angle), np.sin(n_angle)], (T, len(scenario.obstacles), 1))
+    m = model.margins(model.propagate(X, U), normals=normals)
+    assert (np.diff(m.discs, axis=0) >= -1e-12).all()
+    assert (np.diff(m.box, axis=0) >= -1e-12).all()
+
+
+def test_margins_are_kappa_times_the_normal_spread(scenario):
+    model = ChanceModel(scenario, 10, ChanceSettings(risk=0.01))
+    X, U = nominal(np.random.default_rng(3))
+    S = model.propagate(X, U)
+    points = np.random.default_rng(4).normal(size=(10, 2))
+    m = model.margins(S, points)
+    for t in range(10):
+        Sig = np.array([[S[t, 0], S[t, 1]], [S[t, 1], S[t, 2]]])
+        for i, c in enumerate(scenario.obstacle_centers):
+            n = (points[t] - c) / np.linalg.norm(points[t] - c)
+            assert m.discs[t, i] == pytest.approx(model.kappa * np.sqrt(n @ Sig @ n), rel=1e-12)
+        np.testing.assert_allclose(m.box[t], model.kappa * np.sqrt(np.diag(Sig)), rtol=1e-12)
+    # stage 1: Sigma_1 = W whatever the plan does
+    np.testing.assert_allclose(m.box[0], model.kappa * np.array(scenario.noise.std[:2]), rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- the QP and the NLP
+@pytest.mark.parametrize("k", [30, 56, 120])
+def test_tightened_qp_matches_cvxpy(scenario, k):
+    run = simulate(scenario, make_controller("osqp", scenario), steps=k + 1)
+    c = ConvexMPC(scenario, eps_abs=1e-9, eps_rel=1e-9, polish=True, max_iter=200000, cold_iters=0,
+                  rti_step_limit=0, risk=0.01)
+    points = []
+    linearise = c.qp.linearise
+
+    def recording(*args, **kwargs):   # keep a copy of every nominal the QP is built at
+        point = linearise(*args, **kwargs)
+        points.append(tuple(None if a is None else np.array(a)
+                            for a in (point.e0, point.window.ref, point.E, point.U, point.y)))
+        return point
+
+    c.qp.linearise = recording
+    for j in range(k + 1):
+        c(j, run.states[j])
+    e0, window, E, U, y = points[-1]
+    margins = c.qp.margins
+    assert margins.discs.max() > 0
+    Ec, Uc, Sc, _ = solve_linearised_qp(scenario, e0, window, E, U, y=y, margins=margins)
+    nEU = c.qp.nE + c.qp.nU
+    np.testing.assert_allclose(c._z[:nEU], c.qp.pack(Ec, Uc, Sc)[:nEU], atol=2e-5)
+    # the tightening itself: the same rows as without it, their bounds moved by the margins
+    plain = LinearisedQP(scenario, c.T)
+    plain.linearise(e0, plain.window(window), E.copy(), U.copy(), y=y)
+    qp = c.qp
+    np.testing.assert_array_equal(plain.A.toarray(), qp.A.toarray())
+    obs, box = slice(qp.r_obs, qp.r_box), slice(qp.r_box, qp.r_u)
+    np.testing.assert_allclose(qp.l[obs] - plain.l[obs], margins.discs.ravel(), atol=1e-12)
+    lo, hi = (qp.l[box] - plain.l[box]).reshape(-1, 4), (plain.u[box] - qp.u[box]).reshape(-1, 4)
+    np.testing.assert_allclose(lo[:, 0::2], margins.box, atol=1e-12)
+    np.testing.assert_allclose(hi[:, 1::2], margins.box, atol=1e-12)
+
+
+@pytest.mark.parametrize("k", [0, 56])
+def test_converged_sqp_and_ipopt_share_margins_and_plan(scenario, k):
+    """From the same cold start both CECs fix the same margins and, converged, find the same plan."""
+    x = simulate(scenario, make_controller("osqp", scenario), steps=k + 1).states[k]
+    ipopt = make_controller("ipopt", scenario, tol=1e-9, risk=0.01)
+    sqp = make_controller("osqp-sqp", scenario, sqp_iters=60, sqp_tol=1e-9, cold_iters=0, risk=0.01)
+    a, b = ipopt(k, x), sqp(k, x)
+    assert a.ok and b.ok, (a.status, b.status)
+    assert a.extras["margin_1"] == pytest.approx(b.extras["margin_1"], abs=1e-12)
+    assert a.extras["margin_T"] == pytest.approx(b.extras["margin_T"], abs=1e-9)
+    np.testing.assert_allclose(b.plan, a.plan, atol=1e-3)
+
+
+@pytest.mark.parametrize("k", [0, 20, 56])
+def test_fatrop_solves_the_chance_constrained_nlp(scenario, k):
+    """fatrop's OCP layout with the margins as parameters: the same NLP as IPOPT's, the same plan."""
+    x = simulate(scenario, make_controller("osqp", scenario), steps=k + 1).states[k]
+    a = make_controller("ipopt", scenario, tol=1e-9, risk=0.01)(k, x)
+    b = make_controller("fatrop", scenario, tol=1e-9, risk=0.01)(k, x)
+    assert a.ok and b.ok, (a.status, b.status)
+    assert (a.extras["margin_1"], a.extras["margin_T"]) == (b.extras["margin_1"], b.extras["margin_T"])
+    np.testing.assert_allclose(b.plan, a.plan, atol=1e-5)
+
+
+# ----------------------------------------------------------------------------- zero noise, risk off
+def _figures(result) -> dict:
+    s = json.loads(json.dumps(result.summary()))
+    for key in TIMING_KEYS:
+        s.pop(key)
+    return s
+
+
+@pytest.mark.parametrize("solver", ["osqp", pytest.param("ipopt", marks=pytest.mark.robust),
+                                    pytest.param("fatrop", marks=pytest.mark.robust),
+                                    pytest.param("osqp-sqp", marks=pytest.mark.robust)])
+def test_zero_noise_margins_are_the_floor_and_runs_identical(scenario, solver):
+    sc = scenario.replace(steps=80, noise={"std": (0.0, 0.0, 0.0)})
+    fixed = simulate(sc, make_controller(solver, sc))
+    chance = simulate(sc, make_controller(solver, sc, risk=0.01))
+    np.testing.assert_array_equal(chance.margins, sc.safety_margin)
+    np.testing.assert_array_equal(chance.states, fixed.states)
+    np.testing.assert_array_equal(chance.controls, fixed.controls)
+    assert {k: v for k, v in _figures(chance).items() if k != "margins"} == _figures(fixed)
+
+
+def _reference_runs(solvers):
+    """As the reference was recorded: one controller per solver, seeds 10 then 11."""
+    sc = Scenario.default()
+    for solver in solvers:
+        controller = make_controller(solver, sc)
+        for seed in (10, 11):
+            key = f"{solver}/{seed}"
+            yield key, _figures(simulate(sc, controller, seed=seed))
+
+
+def test_risk_off_reproduces_reference_figures_quick():
+    for key, figures in _reference_runs(["osqp"]):
+        assert figures == REFERENCE[key], key
+
+
+@pytest.mark.robust
+def test_risk_off_reproduces_reference_figures_every_solver():
+    from mpc import registry
+    names = sorted({key.rsplit("/", 1)[0] for key in REFERENCE})
+    available = [n for n in names if registry.get(n).available]
+    assert {"ipopt", "fatrop", "osqp", "osqp-sqp", "gpi"} <= set(available)
+    for key, figures in _reference_runs(available):
+        assert figures == REFERENCE[key], key
+
+
+# ----------------------------------------------------------------------------- options and the command line
+@pytest.mark.parametrize("bad", [0.0, 0.5, -0.1, 1.0, float("nan"), "abc", True])
+def test_bad_risk_is_an_option_error(scenario, bad):
+    for solver in ("osqp", "ipopt"):
+        with pytest.raises(OptionError, match="risk"):
+            make_controller(solver, scenario, risk=bad)
+
+
+def test_bad_feedback_is_an_option_error(scenario):
+    with pytest.raises(OptionError, match="feedback"):
+        make_controller("osqp", scenario, risk=0.01, feedback="lqg")
+    with pytest.raises(OptionError, match="margin_floor"):
+        make_controller("fatrop", scenario, risk=0.01, margin_floor=-1)
+
+
+@pytest.mark.parametrize("argv", [["--risk", "0.5"], ["--risk", "nan"], ["--risk", "x"], ["--risk", "0"],
+                                  ["--risk", "0.01", "--opt", "feedback=lqg"]])
+def test_cli_bad_risk_one_line_exit_2_nothing_written(tmp_path, capsys, argv):
+    out = tmp_path / "run"
+    assert main(["run", "--steps", "3", "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert ("--risk" in err) or ("feedback" in err)
+    assert not out.exists()
+
+
+def test_cli_risk_records_margins(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--steps", "6", "--risk", "0.01", "--out", str(out), "--no-plot"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    kappa = norm.ppf(0.99)
+    assert s["margins"]["stage_1"]["max"] == pytest.approx(0.15 + kappa * 0.04, rel=1e-9)
+    assert s["margins"]["stage_T"]["mean"] > s["margins"]["stage_1"]["mean"]
+    rows = (out / "trajectory.csv").read_text().splitlines()
+    assert rows[0].endswith(",margin_1,margin_T")
+    assert float(rows[1].split(",")[-2]) == pytest.approx(0.15 + kappa * 0.04, rel=1e-5)
