@@ -56,3 +56,16 @@ def unicycle_jacobians(x: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndar
     B[..., 1, 0] = dt * s
     B[..., 2, 1] = dt
     return A, B
+
+
+def unicycle_rollout(x0: np.ndarray, U: np.ndarray, dt: float) -> np.ndarray:
+    """States ``(..., T+1, 3)`` of :func:`unicycle_step` applied to controls ``U`` ``(..., T, 2)`` from
+    ``x0`` ``(..., 3)`` (numpy): the same recursion in closed form, ``theta`` first (cumulative sums)."""
+    x0, U = np.asarray(x0, dtype=float), np.asarray(U, dtype=float)
+    X = np.empty(U.shape[:-1][:-1] + (U.shape[-2] + 1, 3))
+    X[..., 0, :] = x0
+    X[..., 1:, 2] = x0[..., 2:3] + dt * np.cumsum(U[..., 1], axis=-1)
+    th, v = X[..., :-1, 2], U[..., 0]
+    X[..., 1:, 0] = x0[..., 0:1] + dt * np.cumsum(np.cos(th) * v, axis=-1)
+    X[..., 1:, 1] = x0[..., 1:2] + dt * np.cumsum(np.sin(th) * v, axis=-1)
+    return X

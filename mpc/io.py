@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from .simulate import RunResult
+from .simulate import STEP_EXTRAS, RunResult
 
 TRAJECTORY_COLUMNS = ["k", "t", "px", "py", "theta", "rx", "ry", "alpha", "v", "w", "step_ms", "ok",
-                      "status", "fallback", "iterations", "clearance"]
+                      "status", "fallback", "iterations", "clearance", "homotopy_class", "candidates"]
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
@@ -106,6 +106,7 @@ def trajectory_csv(result: RunResult) -> str:
         else:
             row += ["", "", "", "", "", "", ""]
         row.append(f"{clearance[k]:.6f}")
+        row += [result.choices.get(key, [""] * result.steps)[k] if k < result.steps else "" for key in STEP_EXTRAS]
         w.writerow(row)
     return buf.getvalue()
 

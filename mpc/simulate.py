@@ -46,6 +46,7 @@ class RunResult:
     fallback: list[str | None]  # (N,) what was applied instead, where not ok
     iterations: np.ndarray    # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
+    choices: dict[str, list] = field(default_factory=dict)  # (N,) per STEP_EXTRAS key a controller reports
     total_time_s: float = 0.0
 
     @property
@@ -83,6 +84,10 @@ class RunResult:
         }
 
 
+#: ``Decision.extras`` recorded per step (trajectory.csv columns): the candidate plans' choice
+STEP_EXTRAS = ("homotopy_class", "candidates")
+
+
 def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = None, noise: bool = True,
              steps: int | None = None, max_step_ms: float | None = None, record_plans: bool = False,
              progress: bool = False) -> RunResult:
@@ -105,6 +110,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     status: list[str] = []
     fallback: list[str | None] = []
     plans: list[np.ndarray | None] = []
+    choices: dict[str, list] = {key: [] for key in STEP_EXTRAS}
     controller.reset()
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
     t_run = time.perf_counter()
@@ -117,6 +123,8 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         status.append(d.status)
         fallback.append(d.fallback)
         iters[k] = -1 if d.iterations is None else d.iterations
+        for key, column in choices.items():
+            column.append(d.extras.get(key, ""))
         if record_plans:
             plans.append(None if d.plan is None else np.array(d.plan))
         x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
@@ -126,5 +134,5 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     bar.close()
     return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
                      references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
-                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run)
+                     iterations=iters, plans=plans, choices=choices, total_time_s=time.perf_counter() - t_run)
 

@@ -5,6 +5,9 @@ The figures were recorded with one controller per solver running seed 10, then s
 the same; since ``ConvexMPC.reset`` sets its solvers up afresh, a reused controller repeats a fresh one's run,
 so the OSQP solvers' seed-11 figures were re-recorded then (osqp 673.005 -> 673.027, osqp-sqp 651.966 ->
 651.965: the old ones carried seed 10's OSQP state).
+The candidate plans (issue 12, ``homotopy``) came after the recording and are on by default for ipopt and
+fatrop, where they change the figures; so every solver that has the option runs with ``homotopy=False``,
+passed explicitly (the recorded behaviour is the single-plan one; tests/test_homotopy.py checks the rest).
 A solver whose dependencies do not import here is skipped with the reason.  All runs take ~12 s.
 """
 from __future__ import annotations
@@ -49,7 +52,9 @@ def test_summary_is_the_recorded_one(default_scenario, solver):
     reason = _unavailable(solver)
     if reason:
         pytest.skip(reason)
-    controller = registry.make_controller(solver, default_scenario)
+    declared = {name for name, _, _ in registry.get(solver).controller_class().Options.help()}
+    options = {"homotopy": False} if "homotopy" in declared else {}
+    controller = registry.make_controller(solver, default_scenario, **options)
     for seed in SEEDS:
         summary = simulate(default_scenario, controller, seed=seed).summary()
         for key in TIMINGS:

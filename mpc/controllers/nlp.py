@@ -36,9 +36,10 @@ import numpy as np
 
 from ..cost import TrackingCost
 from ..dynamics import error_step
-from ..options import Options, option
+from ..options import option
 from ..scenario import Scenario
 from .base import Controller, Decision
+from .homotopy import HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
@@ -142,8 +143,8 @@ def solver_status(stats: dict) -> str:
 
 
 @dataclass(frozen=True)
-class NLPOptions(Options):
-    """Options of :class:`NonlinearMPC`."""
+class NLPOptions(HomotopyControllerOptions):
+    """Options of :class:`NonlinearMPC` (the candidate plans' options first, from the base class; on)."""
 
     max_iter: int = option(100, "interior-point iterations allowed per step", minimum=1)
     tol: float = option(1e-6, "the solver's convergence tolerance", minimum=0.0, exclusive=True)
@@ -187,20 +188,24 @@ class NonlinearMPC(Controller):
             opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
                     "fatrop": {"print_level": 0, "max_iter": o.max_iter, "tol": o.tol, "mu_init": 1e-3}}
         self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
+        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
     def reset(self) -> None:
         super().reset()
+        self.homotopy.reset()
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # x, lam_x, lam_g
 
-    def _initial_guess(self, e0: np.ndarray, window: np.ndarray
+    def _initial_guess(self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
                        ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """Primal guess and multipliers: the last solution shifted by one step, else the feed-forward rollout."""
+        """Primal guess and multipliers: the last solution (``warm``, default the controller's) shifted by
+        one step, else the feed-forward rollout."""
         P = self.problem
-        if self._warm is None:
+        warm = self._warm if warm is None else warm
+        if warm is None:
             E, U = feedforward_guess(self.scenario, e0, window)
             return P.pack(E, U), None, None
-        x, lam_x, lam_g = self._warm
+        x, lam_x, lam_g = warm
         E, U, S = (shift_plan(a) for a in P.unpack(x))
         reanchor_plan(E, e0)
         E[-1] = error_step(E[-2], U[-1], window[-2], window[-1], self.scenario.dt)
@@ -211,6 +216,27 @@ class NonlinearMPC(Controller):
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
         x0, lam_x, lam_g = self._initial_guess(e0, window)
+        near = self.homotopy.observe(k, x, window, P.unpack(x0)[0]) if self.homotopy.options.enabled else None
+        status, iters, warm, objective = self._solve_from(x0, lam_x, lam_g, e0, window)
+        choice = step_extras(None, 1)
+        if near is not None and self._warm is not None:
+            incumbent = warm
+            warm, iters, choice = self._candidates(x, e0, window, near, warm, iters)
+            if incumbent is None and warm is not None:
+                status = f"{status}; another class solved"
+        if warm is None:
+            self._warm = None  # a failed iterate is never a warm start
+            return self.fallback_decision(status, iterations=iters)
+        self._warm = warm
+        E, U, S = P.unpack(warm[0])
+        self.remember_plan(U)
+        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window,
+                        extras={"slack": float(S.sum()), "objective": objective, **choice})
+
+    def _solve_from(self, x0: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None, e0: np.ndarray,
+                    window: np.ndarray) -> tuple[str, int, tuple | None, float]:
+        """One NLP solve: ``(status, iterations, (x, lam_x, lam_g) or None if untrusted, objective)``."""
+        P = self.problem
         args = {"x0": x0, "p": P.params(e0, window), "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
@@ -219,11 +245,34 @@ class NonlinearMPC(Controller):
         status = solver_status(stats)
         iters = int(stats.get("iter_count", -1))
         xs = np.asarray(sol["x"]).ravel()
-        E, U, S = P.unpack(xs)
         if status not in TRUSTED_STATUSES or not np.all(np.isfinite(xs)):
-            self._warm = None  # a failed iterate is never a warm start
-            return self.fallback_decision(status, iterations=iters)
-        self._warm = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-        self.remember_plan(U)
-        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window,
-                        extras={"slack": float(S.sum()), "objective": float(sol["f"])})
+            return status, iters, None, float("nan")
+        return status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
+
+    def _candidates(self, x: np.ndarray, e0: np.ndarray, window: np.ndarray, near: Nearby, warm: tuple | None,
+                    iters: int) -> tuple[tuple | None, int, dict]:
+        """One solve per homotopy class of the nearby obstacles (:mod:`mpc.controllers.homotopy`).
+
+        ``warm``: the incumbent's solution (from the shifted plan; None if it failed), in the class its
+        plan passes.  Each other class is warm-started from its own last solution, shifted, or from
+        its fresh nominal (no multipliers) where it has none or that is blocked.  The selector picks by
+        the cost of the controls rolled out.  Returns ``(solution or None, iterations, extras)``.
+        """
+        P, H = self.problem, self.homotopy
+        solved, others = H.begin(near, x, window, None if warm is None else P.unpack(warm[0])[0], warm)
+        for key in others:   # 1-3 candidates
+            kept = H.memory.get(key)
+            guess = self._initial_guess(e0, window, kept) if kept is not None else None
+            if guess is None or H.stalled(P.unpack(guess[0])[0], window, near):
+                E, U = H.nominal(key, near, e0, window)
+                guess = (P.pack(E, U), None, None)
+            _, it, sol, _ = self._solve_from(*guess, e0, window)
+            iters += max(it, 0)
+            if sol is not None:
+                solved[key] = sol
+        if not solved:
+            H.memory.clear()
+            return None, iters, step_extras(None, 0)
+        U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
+        key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty)
+        return solved[key], iters, step_extras(key, len(solved))

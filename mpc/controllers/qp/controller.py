@@ -28,6 +28,11 @@ A QP answer is used (and warm-starts the next step) only if the solver trusts it
 finite with controls and slacks within ``bound_tol`` of their bounds; otherwise the step
 falls back (:meth:`Controller.fallback <mpc.controllers.base.Controller.fallback>`) and the
 next step starts cold.  Why each choice: docs/design.md.
+
+**Candidate plans** (``homotopy = true``, :mod:`mpc.controllers.homotopy`): where obstacles are
+near, the step above is the incumbent (its half-spaces on the side its plan passes each disc) and
+every other homotopy class gets ``sqp_iters`` QPs of its own on the same matrices and solver
+(:meth:`ConvexMPC._candidates`); the cheapest rolled-out plan wins, with hysteresis.
 """
 from __future__ import annotations
 
@@ -37,20 +42,26 @@ from typing import Any
 
 import numpy as np
 
+from ...dynamics import error_step
 from ...errors import OptionError
-from ...options import Options, option
+from ...options import option
 from ...scenario import Scenario
 from ..base import Controller, Decision
+from ..homotopy import HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
 from ..warmstart import feedforward_guess, reanchor_plan, window_error
 from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
-from .layout import LinearisedQP, ReferenceWindow
+from .layout import HalfSpaces, LinearisedQP, ReferenceWindow
 
 Backend = OSQPBackend | QpsolversBackend | CvxpyBackend
 
 
 @dataclass(frozen=True)
-class ConvexOptions(Options):
-    """Options of :class:`ConvexMPC`."""
+class ConvexOptions(HomotopyControllerOptions):
+    """Options of :class:`ConvexMPC` (the candidate plans' options first, from the base class)."""
+
+    # off for the QP: on, the default scenario cost +2.6 % and 3 collisions in 100 seeds (docs/design.md,
+    # "Candidate plans"); on for IPOPT/fatrop
+    homotopy: bool = option(False, "candidate plans: one per homotopy class of the nearby obstacles")
 
     sqp_iters: int = option(1, "QPs per step: 1 is a real-time iteration, more iterate towards convergence",
                             minimum=1)
@@ -124,6 +135,10 @@ class ConvexMPC(Controller):
         self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
         self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
         self._US = slice(qp.nE, qp.n)
+        if o.homotopy and o.backend == "cvxpy":
+            raise OptionError(f"{self.name}: homotopy: the cvxpy backend builds its own half-spaces, not a "
+                              "class's sided ones; use another backend or homotopy=false")
+        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
     def _backends(self, o: ConvexOptions) -> tuple[Backend, Backend]:
@@ -174,6 +189,7 @@ class ConvexMPC(Controller):
         E, U = feedforward_guess(self.scenario, e0, w0.ref)
         self.qp.linearise(e0, w0, E, U)
         self.backend, self.accurate_backend = self._backends(self.options)
+        self.homotopy.reset()
 
     def _window(self, k: int) -> ReferenceWindow:
         """``Scenario.reference_window(k, T+1)`` and its derived data, computed once per step index.
@@ -223,19 +239,31 @@ class ConvexMPC(Controller):
             self._z = self._y = None
             return self.fallback_decision(f"non-finite state {x.tolist()}")
         z, y, shifted = self._guess(e0, win)
-        if shifted:
-            r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend)
+        H = self.homotopy
+        near = H.observe(k, x, win.ref, z[:qp.nE].reshape(self.T + 1, 3)) if H.options.enabled else None
+        sided, blocked = None, False   # the half-spaces on the side the shifted plan passes each nearby disc
+        if near is not None and shifted:
+            E = z[:qp.nE].reshape(self.T + 1, 3)
+            sided = H.halfspaces(H.sides(E[:, :2] + win.ref[:, :2], near), near, win.directions)
+            blocked = H.stalled(E, win.ref, near)
+        if blocked:   # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
+            r = SQPResult(z, None, "blocked, fresh nominals", 0, 0, "blocked by an obstacle")
+        elif shifted:
+            r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend, halfspaces=sided)
             i = qp.nE   # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
             if (self.sqp_iters == 1 and r.failure is None and self._rti_step_limit
                     and max(abs(r.z[i] - z[i]), abs(r.z[i + 1] - z[i + 1])) > self._rti_step_limit):
                 # the QP moved the control to apply far from the nominal, beyond where its linearisation
                 # holds: iterate this step to convergence (from the same nominal, damped), as a cold start
-                c = self._converge(e0, win, z, y, True)
+                c = self._converge(e0, win, z, y, True, halfspaces=sided)
                 best = c if c.failure is None else r   # should converging fail, the RTI answer stands
                 r = SQPResult(best.z, best.y, best.status, r.iterations + c.iterations, r.qp_solves + c.qp_solves,
                               None)
         else:
             r = self._cold_start(e0, win, z)
+        choice = step_extras(None, 1)
+        if near is not None and shifted:
+            r, choice = self._candidates(x, e0, win, near, r)
         if r.failure is not None:
             self._z = self._y = None  # never warm-start from a rejected iterate
             return self.fallback_decision(r.failure, iterations=r.iterations)
@@ -246,20 +274,60 @@ class ConvexMPC(Controller):
         self._z, self._y = r.z, r.y
         self._plan_u, self._plan_age = U, 0   # remember_plan, without its copy: U is ours alone
         return Decision(u=U[0].copy(), status=r.status, iterations=r.iterations, plan=E + win.ref,
-                        extras={"slack": float(S.sum()), "qp_solves": r.qp_solves})
+                        extras={"slack": float(S.sum()), "qp_solves": r.qp_solves, **choice})
+
+    # ------------------------------------------------------------------ candidate plans (homotopy classes)
+    def _candidates(self, x: np.ndarray, e0: np.ndarray, win: ReferenceWindow, near: Nearby,
+                    r: SQPResult) -> tuple[SQPResult, dict]:
+        """The plan of this step's class choice (:mod:`mpc.controllers.homotopy`) and its extras.
+
+        ``r`` (unless it failed): the incumbent, the step as without candidates (from the shifted
+        plan); its class is that of its plan.  Each other class gets ``sqp_iters`` QPs (RTI: one,
+        no converged re-solve) around its own shifted last solution, or a fresh nominal where it has
+        none or that is blocked, with the half-spaces on its side.  The selector picks among them by
+        the cost of their controls rolled out; each class's solution is kept for the next step.
+        """
+        qp, H, dt = self.qp, self.homotopy, self.scenario.dt
+        solved, others = H.begin(near, x, win.ref, None if r.failure else qp.unpack(r.z)[0], (r.z, r.y))
+        iters, n_qp = r.iterations, r.qp_solves
+        for key in others:   # 1-3 candidates
+            kept = H.memory.get(key)
+            if kept is not None:
+                zc, yc = kept[0][qp.shift_x], kept[1][qp.shift_y]
+                Ec, Uc, _ = qp.unpack(zc)
+                reanchor_plan(Ec, e0)
+                Ec[-1] = error_step(Ec[-2], Uc[-1], win.ref[-2], win.ref[-1], dt)   # what extend_last does
+            if kept is None or H.stalled(Ec, win.ref, near):
+                Ec, Uc = H.nominal(key, near, e0, win.ref)
+                zc, yc = qp.pack(Ec, Uc), r.y
+            c = self._sqp(e0, win, zc, yc, self.sqp_iters, self.sqp_tol, False, self.backend,
+                          halfspaces=H.halfspaces(key, near, win.directions))
+            iters, n_qp = iters + c.iterations, n_qp + c.qp_solves
+            if c.failure is None:
+                solved[key] = (c.z, c.y)
+        if not solved:
+            H.memory.clear()
+            return SQPResult(r.z, r.y, r.status, iters, n_qp, r.failure), step_extras(None, 0)
+        U_all = np.stack([np.clip(qp.unpack(zs)[1], self.u_min, self.u_max) for zs, _ in solved.values()])
+        key = H.finish(x, win.ref, solved, U_all, self.cost, qp.slack_penalty)
+        z, y = solved[key]
+        return SQPResult(z, y, r.status, iters, n_qp, None), step_extras(key, len(solved))
 
     def _sqp(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None, max_qps: int,
-             tol: float, extend: bool, backend: Backend, obstacles: bool = True) -> SQPResult:
+             tol: float, extend: bool, backend: Backend, obstacles: bool = True,
+             halfspaces: HalfSpaces | None = None) -> SQPResult:
         """Up to ``max_qps`` QPs from the nominal ``z`` (one: RTI), each SQP step damped by the merit.
 
         ``extend``: ``z`` is a shifted plan, whose last state the first linearisation extends.
+        ``halfspaces``: passed to :meth:`LinearisedQP.linearise` (a homotopy class's tangent side).
         """
         qp = self.qp
         E, U, _ = qp.unpack(z)
         total_iters, mu, nu, status = 0, 1.0, 1.0, ""
         for it in range(max_qps):
             # a shifted plan repeats its last state: extend it by one nonlinear step instead
-            point = qp.linearise(e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y)
+            point = qp.linearise(e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y,
+                                 halfspaces=halfspaces)
             sol = backend.solve(point, z, y)
             total_iters += sol.iterations
             if not sol.ok and y is not None and backend.dual_warm_start:
@@ -319,8 +387,8 @@ class ConvexMPC(Controller):
         return self._sqp(e0, win, z, None, self.sqp_iters, self.sqp_tol, False, self.backend)
 
     def _converge(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None,
-                  extend: bool, obstacles: bool = True) -> SQPResult:
+                  extend: bool, obstacles: bool = True, halfspaces: HalfSpaces | None = None) -> SQPResult:
         """SQP to ``cold_tol`` (at most ``cold_iters`` QPs, or ``sqp_iters`` if more) on the accurate backend."""
         n = max(self.cold_iters, self.sqp_iters)
         tol = min(self.cold_tol, self.sqp_tol) if self.sqp_iters > 1 else self.cold_tol
-        return self._sqp(e0, win, z, y, n, tol, extend, self.accurate_backend, obstacles)
+        return self._sqp(e0, win, z, y, n, tol, extend, self.accurate_backend, obstacles, halfspaces)

@@ -56,6 +56,7 @@ function of the nonlinear problem::
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +69,8 @@ from ...scenario import Scenario
 from ..warmstart import shift_plan
 
 INF = 1e30  # OSQP's infinity
+#: obstacle half-spaces ``(a (T, n_obs, 2), b (T, n_obs))`` at nominal positions ``(T, 2)``
+HalfSpaces = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def structural_mask(blocks: np.ndarray) -> np.ndarray:
@@ -300,7 +303,8 @@ class LinearisedQP:
         return ReferenceWindow(window, self._box_lo, self._box_hi)
 
     def linearise(self, e0: np.ndarray, win: ReferenceWindow, E: np.ndarray, U: np.ndarray,
-                  extend_last: bool = False, obstacles: bool = True, y: np.ndarray | None = None) -> Linearisation:
+                  extend_last: bool = False, obstacles: bool = True, y: np.ndarray | None = None,
+                  halfspaces: HalfSpaces | None = None) -> Linearisation:
         """Rewrite ``Px, Ax, q, l, u`` for the QP around the nominal ``(E, U)`` (``E[0]`` is ``e0``).
 
         ``extend_last`` first replaces ``E[-1]`` (in place) by the nonlinear step from
@@ -308,7 +312,9 @@ class LinearisedQP:
         leaves the obstacle rows out (lower bounds ``-inf``, same pattern): the
         obstacle-free QP of a cold start's first phase.  ``y``: the current dual estimate
         (OSQP's convention), for the gradient correction at stopped stages (see ``v_floor``).
-        Returns the point it linearised at.
+        ``halfspaces``: a callable giving ``(a, b)`` at the nominal positions ``(T, 2)`` in place of
+        :func:`mpc.geometry.tangent_halfspaces` (a homotopy class's sided tangents,
+        :mod:`mpc.controllers.homotopy`).  Returns the point it linearised at.
         """
         cost, Px, Ax = self.cost, self.Px, self.Ax
         Et = E[:-1]
@@ -360,7 +366,9 @@ class LinearisedQP:
         # obstacles: tangent half-spaces at the nominal positions p^_t = e^_t + r_t, t = 1..T
         if self.n_obs:
             if obstacles:
-                a, b = tangent_halfspaces(E[1:, :2] + win.next_xy, self.centers, self.radii, win.directions)
+                points = E[1:, :2] + win.next_xy
+                a, b = (tangent_halfspaces(points, self.centers, self.radii, win.directions) if halfspaces is None
+                        else halfspaces(points))
                 Ax[self._normal_slots] = a
                 np.subtract(b, (a @ win.next_xy_col)[:, :, 0], out=self._l_obs)
             else:

@@ -1,0 +1,429 @@
+"""Candidate plans, one per homotopy class of the nearby obstacles, and the choice among them.
+
+A local CEC passes an obstacle on whichever side its warm start favours.  Here, at each step:
+
+**Obstacles that matter.**  Disc ``i`` (centre ``c_i``, radius plus safety margin ``R_i``) matters when
+its boundary comes within ``d`` of the reference window or of the nominal plan (points ``t >= 1``),
+``min_t ||p_t - c_i|| - R_i <= d``, and the window has not already passed it; the ``K`` nearest are kept.
+With none, the controller takes its usual single step, unchanged.
+
+**Classes.**  Beside disc ``i`` the reference runs along ``t_i`` (the unit heading of the window point
+nearest ``c_i``; ``n_i`` its left normal).  A plan passes the disc on the left (``+1``) or on the right
+(``-1``): the sign of ``n_i . (p - c_i)`` at the plan point most nearly abreast of ``c_i`` (smallest
+``|t_i . (p - c_i)|``).  A class is a tuple of ``(obstacle, side)`` pairs, so ``k`` obstacles give
+``2^k`` classes; a disc the robot is already beside (``|along| < R_i'``, ``|lateral| >= R_i``) has one.
+
+**Candidates.**  The incumbent is the controller's usual step from its shifted plan, in the class
+that plan is in.  Every other class is solved once (QP: ``sqp_iters`` QPs, RTI one, no converged
+re-solve; NLP: one solve) from its own last solution shifted (:class:`ClassMemory`), or from a fresh
+nominal where it has none.  A plan is *blocked* when it ends just before a nearby disc that the window
+has passed, covering less than ``stall_ratio`` of the window's path length; a blocked incumbent is
+dropped and every class starts from its fresh nominal.
+
+**Fresh nominal** (:meth:`HomotopyPlanner.nominal`): the reference window with its points abreast of
+disc ``i`` (``a = max(|along| - lead, 0) < R_i' = R_i + push``, ``lead`` half a step at full speed) on
+the wrong side, or nearer the axis than ``sqrt(R_i'^2 - a^2)``, moved out to that offset on the
+class's side; then followed from the measured state through the dynamics by a pursuit law (speed: the
+way to the next point projected on the heading; turn: towards the point after), so it starts at the
+robot, moves, and passes the disc on the class's side.
+
+**Tangent side (QP).**  The half-space of disc ``i`` at stage ``t`` is tangent at the projection of the
+nominal point, unless that point's direction from the centre is more than ``SIDE_ANGLE`` away from the
+class's side ``s n_i`` (before, behind or beside the disc on the other side): then the tangent point
+is the one at that angle on the class's side (:func:`sided_halfspaces`).  So the class's half-spaces
+lie on its side (choosing the class is choosing a convex piece of the free space), and a plan stopped
+before the disc can slide along its half-space's boundary, round the disc.
+
+**Selection** (:class:`ClassSelector`).  A candidate costs its controls rolled out through the dynamics
+from the measured state: the tracking cost plus the slack penalty times the violations of the margin
+discs and box (a QP's tolerance-sized slacks and its linearisation's defects do not decide).  The
+cheapest wins, except that the incumbent (the cheapest candidate consistent with the previous choice
+on the obstacles both know) is kept unless the best is cheaper by the relative ``switch_margin``.
+**Stall guard**: if over ``stall_steps`` steps the robot moved less than ``stall_ratio`` times the
+reference's path length while a disc lies just ahead (before it, its margin within ``d``), the other
+side of the nearest disc is forced for ``stall_steps`` steps.
+"""
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Hashable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..cost import TrackingCost
+from ..dynamics import unicycle_rollout, unicycle_step
+from ..errors import OptionError
+from ..geometry import box_distance, disc_distances, tangent_halfspaces, wrap_angle
+from ..options import Options, option
+from ..scenario import Scenario
+
+#: a homotopy class: ((obstacle index, side), ...) sorted by index; side +1 = left, -1 = right
+ClassKey = tuple
+
+
+@dataclass(frozen=True)
+class HomotopyControllerOptions(Options):
+    """The candidate-plan options of a controller (a base of its options dataclass; the controller may
+    redeclare ``homotopy`` with its own default); read by :meth:`HomotopyOptions.from_options`."""
+
+    homotopy: bool = option(True, "candidate plans: one per homotopy class of the nearby obstacles")
+    homotopy_k: int = option(2, "candidate plans: at most this many nearest obstacles define the classes "
+                                "(2^K candidates)", minimum=1)
+    switch_margin: float = option(0.1, "candidate plans: keep the previous class unless another is cheaper by "
+                                       "this relative margin (< 1)", minimum=0.0, maximum=1.0)
+    homotopy_d: float = option(0.3, "candidate plans: an obstacle matters when its margin disc is within this "
+                                    "distance (m) of the reference window or the plan", minimum=0.0)
+    stall_steps: int = option(8, "candidate plans: no progress over this many steps with an obstacle ahead "
+                                 "forces its other side (0: off)", minimum=0)
+
+
+@dataclass(frozen=True)
+class HomotopyOptions:
+    """Settings of the candidate plans; validated when built."""
+
+    enabled: bool = True        #: solve one candidate per class of the nearby obstacles (False: one plan)
+    K: int = 2                  #: at most this many nearest obstacles define the classes (2^K candidates)
+    switch_margin: float = 0.1  #: keep the previous class unless another is cheaper by this relative margin
+    d: float = 0.3              #: an obstacle matters when its margin disc is within d (m) of window or plan
+    stall_steps: int = 8        #: a stall: no progress over this many steps with an obstacle near (0: off)
+    stall_ratio: float = 0.25   #: "no progress": moved less than this fraction of the reference's path length
+    push: float = 0.05          #: a new candidate's points are pushed this far (m) beyond the margin disc
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, (bool, np.bool_)):
+            raise OptionError(f"homotopy: must be true or false, got {self.enabled!r}")
+        for name, low in (("K", 1), ("stall_steps", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise OptionError(f"homotopy {name}: must be an integer >= {low}, got {value!r}")
+        for name in ("switch_margin", "d", "stall_ratio", "push"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
+                raise OptionError(f"homotopy {name}: must be a finite number >= 0, got {value!r}")
+        if self.switch_margin >= 1:
+            raise OptionError(f"homotopy switch_margin: must be < 1 (a relative margin), got {self.switch_margin}")
+
+    @classmethod
+    def from_options(cls, owner: str, options: HomotopyControllerOptions) -> HomotopyOptions:
+        """From a controller's options (:class:`HomotopyControllerOptions`' fields); errors name ``owner``."""
+        try:
+            return cls(enabled=options.homotopy, K=options.homotopy_k, switch_margin=options.switch_margin,
+                       d=options.homotopy_d, stall_steps=options.stall_steps)
+        except OptionError as exc:
+            raise OptionError(f"{owner}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class Nearby:
+    """The obstacles that matter at one step, nearest first, with the reference's frame beside each."""
+
+    index: np.ndarray     # (k,) obstacle indices
+    centers: np.ndarray   # (k, 2)
+    radii: np.ndarray     # (k,) radius plus safety margin
+    tangent: np.ndarray   # (k, 2) reference direction of travel beside each
+    normal: np.ndarray    # (k, 2) its left normal
+
+    def frame(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Along-track and lateral coordinates of points ``(N, 2)`` relative to each disc, ``(N, k)`` each."""
+        rel = xy[:, None, :] - self.centers
+        return (rel * self.tangent).sum(-1), (rel * self.normal).sum(-1)
+
+
+def class_label(key: ClassKey) -> str:
+    """``((0, 1), (3, -1))`` -> ``"0L3R"``; the empty class (no obstacle near) is ``""``."""
+    return "".join(f"{i}{'L' if s > 0 else 'R'}" for i, s in key)
+
+
+def consistent(a: ClassKey, b: ClassKey) -> bool:
+    """Whether two classes agree on every obstacle both name."""
+    sb = dict(b)
+    return all(sb.get(i, s) == s for i, s in a)
+
+
+#: a class's half-space normals lie within this angle of its side's lateral normal (radians)
+SIDE_ANGLE = np.radians(75.0)
+
+
+def sided_halfspaces(points: np.ndarray, centers: np.ndarray, radii: np.ndarray, directions: np.ndarray,
+                     near: Nearby, sides: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`mpc.geometry.tangent_halfspaces` at ``points`` ``(T, 2)``, with the tangent points of the
+    nearby discs on the class's ``sides`` (``(k,)``, +1 left, -1 right).
+
+    The outward normal of disc ``i`` at a point is the direction from its centre; measured from the
+    class's lateral normal ``s n_i``, its angle is clamped to ``[-SIDE_ANGLE, SIDE_ANGLE]``: points on the
+    class's side keep their exact linearisation, points before, behind or on the other side of the disc
+    get a tangent on the class's side, whose boundary the plan can slide along around the disc.
+    """
+    a, b = tangent_halfspaces(points, centers, radii, directions)
+    along, lat = near.frame(points)
+    # angle of (p - c) from s n, positive towards -t (before the disc): atan2(-along, s lat)
+    psi = np.arctan2(-along, sides * lat)
+    clamped = np.clip(psi, -SIDE_ANGLE, SIDE_ANGLE)
+    change = np.abs(psi) > SIDE_ANGLE
+    if change.any():
+        cs, sn = np.cos(clamped), np.sin(clamped)
+        for j, i in enumerate(near.index):   # k <= K nearby discs
+            rows = change[:, j]
+            if rows.any():
+                normal = (cs[rows, j, None] * (sides[j] * near.normal[j]) - sn[rows, j, None] * near.tangent[j])
+                a[rows, i] = normal
+                b[rows, i] = normal @ near.centers[j] + near.radii[j]
+    return a, b
+
+
+class ClassMemory:
+    """Each class's last solution, kept from one step to the next (the caller shifts it when used)."""
+
+    def __init__(self) -> None:
+        self._plans: dict[ClassKey, Any] = {}
+
+    def get(self, key: ClassKey) -> Any:
+        return self._plans.get(key)
+
+    def replace(self, plans: Mapping[ClassKey, Any]) -> None:
+        """This step's solutions; classes not solved this step are forgotten."""
+        self._plans = dict(plans)
+
+    def clear(self) -> None:
+        self._plans = {}
+
+    def __len__(self) -> int:
+        return len(self._plans)
+
+
+class ClassSelector:
+    """The choice among candidates: lowest cost with hysteresis, and the stall guard."""
+
+    def __init__(self, options: HomotopyOptions) -> None:
+        self.options = options
+        self.reset()
+
+    def reset(self) -> None:
+        self.previous: ClassKey | None = None
+        self.forced: tuple[int, int, int] | None = None    # (obstacle, side, last step it holds)
+        self._track: deque = deque(maxlen=self.options.stall_steps + 1)  # (position, reference path length)
+        self._path = 0.0
+        self.stalls = 0
+        self.last_costs: dict[ClassKey, float] = {}   # the candidates' costs at the last choice
+
+    def blocked(self, position: np.ndarray, near: Nearby) -> bool:
+        """Whether a nearby disc lies just ahead of ``position``: before it, its margin within ``d``."""
+        along, lat = near.frame(np.asarray(position[:2], dtype=float)[None])
+        return bool(((along[0] < 0.0) & (np.hypot(along[0], lat[0]) - near.radii <= self.options.d)).any())
+
+    def observe(self, k: int, position: np.ndarray, ref_step: float, near: Nearby | None) -> bool:
+        """Record step ``k``; returns True (and forces the other side of the nearest obstacle) on a stall."""
+        n = self.options.stall_steps
+        if self.forced is not None and k > self.forced[2]:
+            self.forced = None
+        if not n:
+            return False
+        self._track.append((np.array(position[:2], dtype=float), self._path))
+        self._path += float(ref_step)
+        if near is None or len(self._track) <= n or not self.blocked(position, near):
+            return False
+        (p_old, s_old), (p_now, s_now) = self._track[0], self._track[-1]
+        travelled_ref = s_now - s_old
+        if travelled_ref <= 1e-9 or np.linalg.norm(p_now - p_old) >= self.options.stall_ratio * travelled_ref:
+            return False
+        nearest = int(near.index[0])
+        side = dict(self.previous or ()).get(nearest)
+        if side is None:   # no class chosen for it yet: the side the robot is on now
+            _, lat = near.frame(p_now[None])
+            side = 1 if lat[0, 0] >= 0 else -1
+        self.forced = (nearest, -side, k + n)
+        self._track.clear()
+        self.stalls += 1
+        return True
+
+    def choose(self, costs: Mapping[ClassKey, float]) -> ClassKey:
+        """The class to apply among candidates ``{class: cost}`` (finite costs only)."""
+        self.last_costs = pool = dict(costs)
+        if self.forced is not None:
+            obstacle, side = self.forced[:2]
+            obeying = {c: v for c, v in pool.items() if dict(c).get(obstacle) == side}
+            pool = obeying or pool
+        best = min(pool, key=pool.__getitem__)
+        if self.previous is not None:
+            incumbents = [c for c in pool if consistent(c, self.previous)]
+            if incumbents:
+                incumbent = min(incumbents, key=pool.__getitem__)
+                if not pool[best] < (1.0 - self.options.switch_margin) * pool[incumbent]:
+                    best = incumbent
+        self.previous = best
+        return best
+
+
+class HomotopyPlanner:
+    """Per-step geometry of the classes for one scenario, with the memory and the selector."""
+
+    def __init__(self, scenario: Scenario, options: HomotopyOptions) -> None:
+        self.options = options
+        self.centers = scenario.obstacle_centers
+        self.radii = scenario.obstacle_radii + scenario.safety_margin
+        self.u_min, self.u_max, self.dt = scenario.limits.u_min, scenario.limits.u_max, scenario.dt
+        m = scenario.safety_margin
+        xmin, xmax, ymin, ymax = scenario.limits.workspace
+        self.workspace = (xmin + m, xmax - m, ymin + m, ymax - m)   # the box the rollouts keep to
+        self.memory = ClassMemory()
+        self.selector = ClassSelector(options)
+
+    def reset(self) -> None:
+        self.memory.clear()
+        self.selector.reset()
+
+    def observe(self, k: int, x: np.ndarray, window: np.ndarray, E: np.ndarray) -> Nearby | None:
+        """Step ``k`` at state ``x``, nominal errors ``E`` against ``window``: the obstacles that define
+        this step's classes (None: one plan, as with homotopy off); feeds the stall guard."""
+        near = self.nearby(window, E[:, :2] + window[:, :2])
+        self.selector.observe(k, x, float(np.hypot(*(window[1, :2] - window[0, :2]))), near)
+        if near is None:
+            self.memory.clear()
+            self.selector.previous = None
+        return near
+
+    def begin(self, near: Nearby, x: np.ndarray, window: np.ndarray, E: np.ndarray | None,
+              incumbent: Any) -> tuple[dict, list]:
+        """A candidate step: ``({class: solution}`` holding the ``incumbent`` (plan errors ``E``; None if
+        it failed) in the class its plan passes, ``[the other classes to solve]``)."""
+        solved: dict = {}
+        if E is not None:
+            solved[self.sides(E[:, :2] + window[:, :2], near)] = incumbent
+            if self.selector.previous is None:
+                self.selector.previous = next(iter(solved))
+        return solved, [key for key in self.classes(near, x) if key not in solved]
+
+    def finish(self, x: np.ndarray, window: np.ndarray, solved: dict, U: np.ndarray, cost,
+               penalty: float) -> ClassKey:
+        """Choose among the ``solved`` classes (controls ``U`` ``(n, T, 2)`` in their order) and keep
+        every class's solution for the next step; returns the chosen class."""
+        values = self.rollout_costs(x, window, U, cost, penalty)
+        key = self.selector.choose(dict(zip(solved, values.tolist(), strict=True)))
+        self.memory.replace(solved)
+        return key
+
+    # ------------------------------------------------------------------ geometry
+    def nearby(self, window: np.ndarray, plan_xy: np.ndarray | None) -> Nearby | None:
+        """The obstacles that matter for the reference window ``(T+1, 3)`` and plan positions, or None."""
+        if not self.options.enabled or not len(self.centers):
+            return None
+        ref_xy = window[1:, :2]
+        pts = ref_xy if plan_xy is None else np.vstack([ref_xy, plan_xy[1:]])
+        rel = pts[:, None, :] - self.centers                       # (N, n_obs, 2)
+        dist = np.sqrt((rel * rel).sum(-1))
+        gap = (dist - self.radii).min(axis=0)
+        candidates = np.flatnonzero(gap <= self.options.d)
+        if not candidates.size:
+            return None
+        nearest_ref = dist[:len(ref_xy), candidates].argmin(axis=0)
+        heading = window[1:, 2][nearest_ref]
+        tangent = np.column_stack([np.cos(heading), np.sin(heading)])
+        along = (rel[:, candidates] * tangent).sum(-1)
+        ahead = (along <= self.radii[candidates]).any(axis=0)     # not yet passed by window and plan
+        keep = np.flatnonzero(ahead)
+        if not keep.size:
+            return None
+        keep = keep[np.argsort(gap[candidates[keep]], kind="stable")][: self.options.K]
+        idx = candidates[keep]
+        order = np.argsort(idx)                                    # canonical order of a class's pairs
+        idx, tangent = idx[order], tangent[keep][order]
+        return Nearby(index=idx, centers=self.centers[idx], radii=self.radii[idx], tangent=tangent,
+                      normal=np.column_stack([-tangent[:, 1], tangent[:, 0]]))
+
+    def sides(self, xy: np.ndarray, near: Nearby) -> ClassKey:
+        """The class of a plan with positions ``(T+1, 2)``."""
+        along, lat = near.frame(xy)
+        j = np.abs(along).argmin(axis=0)
+        s = np.where(lat[j, np.arange(len(near.index))] >= 0.0, 1, -1)
+        return tuple((int(i), int(v)) for i, v in zip(near.index, s, strict=True))
+
+    def classes(self, near: Nearby, position: np.ndarray) -> list[ClassKey]:
+        """Every class of the nearby discs, one side only for a disc the robot is already beside."""
+        along, lat = near.frame(np.asarray(position[:2], dtype=float)[None])
+        beside = (np.abs(along[0]) < near.radii + self.options.push) & (np.abs(lat[0]) >= near.radii)
+        options = [((int(np.sign(lat[0, j])) or 1,) if beside[j] else (1, -1)) for j in range(len(near.index))]
+        grids = np.meshgrid(*[np.array(o) for o in options], indexing="ij")
+        sides = np.stack([g.ravel() for g in grids], axis=1)
+        return [tuple((int(i), int(v)) for i, v in zip(near.index, row, strict=True)) for row in sides]
+
+    def nominal(self, key: ClassKey, near: Nearby, e0: np.ndarray,
+                window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A class's fresh candidate nominal ``(E (T+1, 3), U (T, 2))``: the reference window pushed out
+        of each nearby disc on the class's side, followed from the measured error ``e0`` by a pursuit
+        law (steer at the next pushed point, speed to reach it, both clipped) through the dynamics."""
+        xy = window[:, :2].copy()
+        sides = dict(key)
+        reach = near.radii + self.options.push
+        lead = 0.5 * self.u_max[0] * self.dt   # the circle's arc starts this much early: the pursuit lags a step
+        for j, i in enumerate(near.index):   # k <= K nearby discs
+            s = sides[int(i)]
+            along, lat = near.frame(xy)
+            along, lat = along[:, j], lat[:, j]
+            early = np.maximum(np.abs(along) - lead, 0.0)
+            room = np.sqrt(np.maximum(reach[j] ** 2 - early ** 2, 0.0))
+            move = (early < reach[j]) & (s * lat < room)
+            if move.any():
+                xy[move] = (near.centers[j] + along[move, None] * near.tangent[j]
+                            + (s * room[move])[:, None] * near.normal[j])
+        T, dt = len(window) - 1, self.dt
+        X = np.empty((T + 1, 3))
+        X[0] = e0 + window[0]
+        U = np.empty((T, 2))
+        xy = np.vstack([xy, 2.0 * xy[-1:] - xy[-2:-1]])   # one point beyond the window
+        for t in range(T):   # T steps of one state, fresh nominals only
+            # speed: the heading's projection of the way to the next point; turn: so that the heading
+            # points from where this step ends to the point after (the position moves along the old heading)
+            gap = xy[t + 1] - X[t, :2]
+            c, s_ = np.cos(X[t, 2]), np.sin(X[t, 2])
+            v = np.clip(max(gap[0] * c + gap[1] * s_, 0.0) / dt, self.u_min[0], self.u_max[0])
+            ahead = xy[t + 2] - (X[t, :2] + dt * v * np.array([c, s_]))
+            w = np.clip(wrap_angle(np.arctan2(ahead[1], ahead[0]) - X[t, 2]) / dt, self.u_min[1], self.u_max[1])
+            U[t] = (v, w)
+            X[t + 1] = unicycle_step(X[t], U[t], dt)
+        E = X - window
+        E[:, 2] = np.unwrap(wrap_angle(E[:, 2]))
+        E[:, 2] += e0[2] - E[0, 2]
+        return E, U
+
+    def stalled(self, E: np.ndarray, window: np.ndarray, near: Nearby) -> bool:
+        """A plan blocked by a disc: it ends just before a nearby disc (its margin within ``d``) that the
+        reference window has passed, having moved less than ``stall_ratio`` times the window's path."""
+        xy = E[:, :2] + window[:, :2]
+        along, lat = near.frame(np.vstack([xy[-1:], window[-1:, :2]]))
+        blocked = ((along[0] < 0.0) & (np.hypot(along[0], lat[0]) - near.radii <= self.options.d)
+                   & (along[1] > 0.0))
+        if not blocked.any():
+            return False
+        ref_len = np.linalg.norm(np.diff(window[:, :2], axis=0), axis=1).sum()
+        return bool(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() < self.options.stall_ratio * ref_len)
+
+    def rollout_costs(self, x0: np.ndarray, window: np.ndarray, U: np.ndarray, cost: TrackingCost,
+                      penalty: float) -> np.ndarray:
+        """Cost of each candidate's controls ``U`` ``(n, T, 2)`` rolled out from ``x0`` through the
+        dynamics: the tracking cost plus ``penalty`` times the margin discs' and box's violations."""
+        T = U.shape[1]
+        X = unicycle_rollout(np.broadcast_to(x0, (len(U), 3)), U, self.dt)
+        E = X - window
+        E[..., 2] = wrap_angle(E[..., 2])
+        disc = cost.gamma ** np.arange(T + 1)
+        value = cost.stage(E[:, :T], U) @ disc[:T] + disc[T] * cost.terminal(E[:, T])
+        p = X[:, 1:, :2]
+        viol = np.maximum(-box_distance(p, self.workspace), 0.0).sum(-1)
+        if len(self.centers):
+            viol += np.maximum(-disc_distances(p, self.centers, self.radii), 0.0).sum((-1, -2))
+        return value + penalty * viol
+
+    def halfspaces(self, key: ClassKey, near: Nearby, directions: np.ndarray):
+        """The ``halfspaces`` callable :meth:`LinearisedQP.linearise` takes, for this class."""
+        sides = np.array([s for _, s in key], dtype=float)
+
+        def build(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return sided_halfspaces(points, self.centers, self.radii, directions, near, sides)
+        return build
+
+
+def step_extras(key: ClassKey | None, n_candidates: int) -> dict[str, Hashable]:
+    """What a decision records of the choice (``Decision.extras``; trajectory.csv columns)."""
+    return {"homotopy_class": class_label(key or ()), "candidates": int(n_candidates)}
