@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from .simulate import RunResult
+from .simulate import STEP_EXTRAS, RunResult
 
 TRAJECTORY_COLUMNS = ["k", "t", "px", "py", "theta", "rx", "ry", "alpha", "v", "w", "step_ms", "ok",
-                      "status", "fallback", "iterations", "clearance", "off_grid", "margin_1", "margin_T"]
+                      "status", "fallback", "iterations", "clearance", "off_grid", "margin_1", "margin_T", "homotopy_class", "candidates"]
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
@@ -109,6 +109,7 @@ def trajectory_csv(result: RunResult) -> str:
         row.append(int(result.off_grid[k]) if result.off_grid is not None and k < result.steps else "")
         m = result.margins[k] if result.margins is not None and k < result.steps else (np.nan, np.nan)
         row += ["" if not np.isfinite(v) else f"{v:.6f}" for v in m]   # chance constraints' margins
+        row += [result.choices.get(key, [""] * result.steps)[k] if k < result.steps else "" for key in STEP_EXTRAS]
         w.writerow(row)
     return buf.getvalue()
 

@@ -47,6 +47,7 @@ class RunResult:
     iterations: np.ndarray    # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
     margins: np.ndarray | None = None   # (N, 2) chance constraints' margin at stages 1 and T (nan: none)
+    choices: dict[str, list] = field(default_factory=dict)  # (N,) per STEP_EXTRAS key a controller reports
     total_time_s: float = 0.0
     off_grid: np.ndarray | None = None  # (N,) the controller's error grid did not cover the error (gpi)
 
@@ -94,6 +95,10 @@ class RunResult:
                             for name, col in (("stage_1", m[:, 0]), ("stage_T", m[:, 1]))}}
 
 
+#: ``Decision.extras`` recorded per step (trajectory.csv columns): the candidate plans' choice
+STEP_EXTRAS = ("homotopy_class", "candidates")
+
+
 def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = None, noise: bool = True,
              steps: int | None = None, max_step_ms: float | None = None, record_plans: bool = False,
              progress: bool = False) -> RunResult:
@@ -118,6 +123,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     fallback: list[str | None] = []
     plans: list[np.ndarray | None] = []
     margins = np.full((steps, 2), np.nan)
+    choices: dict[str, list] = {key: [] for key in STEP_EXTRAS}
     controller.reset()
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
     t_run = time.perf_counter()
@@ -133,6 +139,8 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         off_grid[k] = bool(d.extras.get("off_grid", False))
         if "margin_1" in d.extras:
             margins[k] = d.extras["margin_1"], d.extras["margin_T"]
+        for key, column in choices.items():
+            column.append(d.extras.get(key, ""))
         if record_plans:
             plans.append(None if d.plan is None else np.array(d.plan))
         x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
@@ -143,5 +151,5 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
                      references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
                      iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run, off_grid=off_grid,
-                     margins=margins)
+                     margins=margins, choices=choices)
 

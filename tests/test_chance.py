@@ -256,5 +256,6 @@ def test_cli_risk_records_margins(tmp_path):
     assert s["margins"]["stage_1"]["max"] == pytest.approx(0.15 + kappa * 0.04, rel=1e-9)
     assert s["margins"]["stage_T"]["mean"] > s["margins"]["stage_1"]["mean"]
     rows = (out / "trajectory.csv").read_text().splitlines()
-    assert rows[0].endswith(",margin_1,margin_T")
-    assert float(rows[1].split(",")[-2]) == pytest.approx(0.15 + kappa * 0.04, rel=1e-5)
+    header = rows[0].split(",")
+    assert "margin_1" in header and "margin_T" in header
+    assert float(rows[1].split(",")[header.index("margin_1")]) == pytest.approx(0.15 + kappa * 0.04, rel=1e-5)

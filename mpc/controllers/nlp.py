@@ -43,11 +43,12 @@ import numpy as np
 
 from ..cost import TrackingCost
 from ..dynamics import error_step
-from ..options import Options, option
+from ..options import option
 from ..scenario import Scenario
 from .base import Controller, Decision
-from .terminal import TERMINALS, resolve_terminal
 from .chance import ChanceModel, ChanceSettings, StageMargins, feedback_option, margin_floor_option, risk_option
+from .homotopy import HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
+from .terminal import TERMINALS, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
@@ -187,8 +188,8 @@ def solver_status(stats: dict) -> str:
 
 
 @dataclass(frozen=True)
-class NLPOptions(Options):
-    """Options of :class:`NonlinearMPC`."""
+class NLPOptions(HomotopyControllerOptions):
+    """Options of :class:`NonlinearMPC` (the candidate plans' options first, from the base class; on)."""
 
     max_iter: int = option(100, "interior-point iterations allowed per step", minimum=1)
     tol: float = option(1e-6, "the solver's convergence tolerance", minimum=0.0, exclusive=True)
@@ -245,21 +246,24 @@ class NonlinearMPC(Controller):
             opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
                     "fatrop": {"print_level": 0, "max_iter": o.max_iter, "tol": o.tol, "mu_init": 1e-3}}
         self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
+        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
     def reset(self) -> None:
         super().reset()
+        self.homotopy.reset()
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # x, lam_x, lam_g
 
-    def _initial_guess(self, e0: np.ndarray, window: np.ndarray
+    def _initial_guess(self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
                        ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
-        """Primal guess and multipliers: the last solution shifted by one step, else the feed-forward rollout;
-        and that guess's ``E, U`` (the nominal of the chance constraints)."""
+        """Primal guess and multipliers: the last solution (``warm``, default the controller's) shifted by
+        one step, else the feed-forward rollout; and that guess's ``E, U`` (the chance constraints' nominal)."""
         P = self.problem
-        if self._warm is None:
+        warm = self._warm if warm is None else warm
+        if warm is None:
             E, U = feedforward_guess(self.scenario, e0, window)
             return P.pack(E, U), None, None, E, U
-        x, lam_x, lam_g = self._warm
+        x, lam_x, lam_g = warm
         E, U, S = (shift_plan(a) for a in P.unpack(x))
         reanchor_plan(E, e0)
         E[-1] = error_step(E[-2], U[-1], window[-2], window[-1], self.scenario.dt)
@@ -270,11 +274,36 @@ class NonlinearMPC(Controller):
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
         x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window)
-        stage = None if self.terminal_value is None else self.terminal_value.stage(k)
-        # chance constraints: the margins of the nominal (the shifted plan), fixed for this solve
+        near = self.homotopy.observe(k, x, window, E0) if self.homotopy.options.enabled else None
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
-        args = {"x0": x0, "p": P.params(e0, window, margins, stage), "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg,
-                "ubg": P.ubg}
+        status, iters, warm, objective = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
+        choice = step_extras(None, 1)
+        if near is not None and self._warm is not None:
+            incumbent = warm
+            warm, iters, choice = self._candidates(k, x, e0, window, near, warm, iters)
+            if incumbent is None and warm is not None:
+                status = f"{status}; another class solved"
+        if warm is None:
+            self._warm = None  # a failed iterate is never a warm start
+            return self.fallback_decision(status, iterations=iters)
+        self._warm = warm
+        E, U, S = P.unpack(warm[0])
+        self.remember_plan(U)
+        extras = {"slack": float(S.sum()), "objective": objective, **choice}
+        if margins is not None:
+            extras["margin_1"], extras["margin_T"] = margins.first_last()
+        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window, extras=extras)
+
+    def _params(self, k: int, e0: np.ndarray, window: np.ndarray, margins: StageMargins | None) -> np.ndarray:
+        """The NLP's parameters at step ``k``: error, window, the chance margins and the terminal value's stage."""
+        stage = None if self.terminal_value is None else self.terminal_value.stage(k)
+        return self.problem.params(e0, window, margins, stage)
+
+    def _solve_from(self, x0: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None,
+                    p: np.ndarray) -> tuple[str, int, tuple | None, float]:
+        """One NLP solve: ``(status, iterations, (x, lam_x, lam_g) or None if untrusted, objective)``."""
+        P = self.problem
+        args = {"x0": x0, "p": p, "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         sol = self.solver(**args)
@@ -282,13 +311,36 @@ class NonlinearMPC(Controller):
         status = solver_status(stats)
         iters = int(stats.get("iter_count", -1))
         xs = np.asarray(sol["x"]).ravel()
-        E, U, S = P.unpack(xs)
         if status not in TRUSTED_STATUSES or not np.all(np.isfinite(xs)):
-            self._warm = None  # a failed iterate is never a warm start
-            return self.fallback_decision(status, iterations=iters)
-        self._warm = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-        self.remember_plan(U)
-        extras = {"slack": float(S.sum()), "objective": float(sol["f"])}
-        if margins is not None:
-            extras["margin_1"], extras["margin_T"] = margins.first_last()
-        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window, extras=extras)
+            return status, iters, None, float("nan")
+        return status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
+
+    def _candidates(self, k: int, x: np.ndarray, e0: np.ndarray, window: np.ndarray, near: Nearby,
+                    warm: tuple | None, iters: int) -> tuple[tuple | None, int, dict]:
+        """One solve per homotopy class of the nearby obstacles (:mod:`mpc.controllers.homotopy`).
+
+        ``warm``: the incumbent's solution (from the shifted plan; None if it failed), in the class its
+        plan passes.  Each other class is warm-started from its own last solution, shifted, or from
+        its fresh nominal (no multipliers) where it has none or that is blocked; with chance constraints
+        its margins come from its own nominal.  The selector picks by the cost of the controls rolled
+        out.  Returns ``(solution or None, iterations, extras)``.
+        """
+        P, H = self.problem, self.homotopy
+        solved, others = H.begin(near, x, window, None if warm is None else P.unpack(warm[0])[0], warm)
+        for key in others:   # 1-3 candidates
+            kept = H.memory.get(key)
+            guess = self._initial_guess(e0, window, kept) if kept is not None else None
+            if guess is None or H.stalled(guess[3], window, near):
+                E, U = H.nominal(key, near, e0, window)
+                guess = (P.pack(E, U), None, None, E, U)
+            margins = None if self.chance is None else self.chance.at_nominal(guess[3], guess[4], window)
+            _, it, sol, _ = self._solve_from(*guess[:3], self._params(k, e0, window, margins))
+            iters += max(it, 0)
+            if sol is not None:
+                solved[key] = sol
+        if not solved:
+            H.memory.clear()
+            return None, iters, step_extras(None, 0)
+        U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
+        key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty)
+        return solved[key], iters, step_extras(key, len(solved))
