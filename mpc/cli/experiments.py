@@ -9,7 +9,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ..experiments import DEFAULT_SEEDS, ComparisonResult, compare, resolve_solvers, route_options, seed_range, sweep
+from ..experiments import (
+    DEFAULT_SEEDS,
+    ComparisonResult,
+    compare,
+    resolve_solvers,
+    route_options,
+    seed_range,
+    split_top,
+    sweep,
+)
 from ..experiments.runner import DASK_HINT
 from ..io import atomic_write_text, to_json
 from ..scenario import Scenario
@@ -39,8 +48,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--solvers",
         default="all",
-        help="comma-separated registered solvers or glob patterns (e.g. 'qpsolvers:*'); "
-        "default 'all': every available solver outside the qpsolvers family",
+        help="comma-separated registered solvers, glob patterns (e.g. 'qpsolvers:*') or variants with options "
+        "in brackets, labelled by their text: 'osqp,osqp[terminal=gpi],ipopt[homotopy=false,risk=0.01]' "
+        "(quote it for the shell; --opt/--terminal/--risk apply to every solver that knows them, a "
+        "variant's own options win); default 'all': every available solver outside the qpsolvers family",
     )
     add_scenario_options(p)
     add_solver_options(p)
@@ -75,14 +86,16 @@ def add_parser(subparsers: Any) -> None:
         "Axes: Q, q, R, gamma, horizon (or T), margin, steps, solver, or any option of "
         "the solver's controller.  Local processes by default, or a Dask cluster.",
     )
-    p.add_argument("--solver", default="ipopt", help="a registered solver (default ipopt)")
+    p.add_argument("--solver", default="ipopt",
+                   help="a registered solver or a variant, e.g. 'ipopt[terminal=gpi]' (default ipopt)")
     p.add_argument(
         "--grid",
         action="append",
         default=[],
         metavar="KEY=V1,V2,...",
         required=True,
-        help="a grid axis (repeatable), e.g. --grid Q=10,20,30 --grid horizon=5,10,25",
+        help="a grid axis (repeatable), e.g. --grid Q=10,20,30 --grid horizon=5,10,25 "
+        "or --grid 'solver=osqp,osqp[terminal=gpi]'",
     )
     add_scenario_options(p)
     add_solver_options(p)
@@ -158,7 +171,7 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
     for item in items:
         key, sep, values = item.partition("=")
         key = key.strip().replace("-", "_")
-        vals = [v.strip() for v in values.split(",") if v.strip()]
+        vals = [v for v in split_top(values) if v]
         if not sep or not key or not vals:
             raise UsageError(f"--grid {item!r}: expected KEY=V1,V2,..., e.g. --grid Q=10,20,30")
         if key in grid:

@@ -102,7 +102,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "and per solver x family: collisions, stalls, failures, cost ratio to the best solver, step "
                     "times), suite.md (the leaderboard), suite.csv and suite.png.  --list describes the families.")
     p.add_argument("--solvers", default=DEFAULT_SOLVERS,
-                   help=f"comma-separated registered solvers or glob patterns; default {DEFAULT_SOLVERS}")
+                   help="comma-separated registered solvers, glob patterns or variants with options in brackets, "
+                        "labelled by their text, e.g. 'osqp,osqp[homotopy=true],ipopt[terminal=gpi]' (quote it "
+                        f"for the shell); default {DEFAULT_SOLVERS}")
     p.add_argument("--families", default="all", metavar="all|F1,F2", help="families to run (default all)")
     p.add_argument("--instances", type=int, default=DEFAULT_INSTANCES, metavar="N",
                    help=f"instances per family (default {DEFAULT_INSTANCES})")

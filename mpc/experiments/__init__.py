@@ -10,6 +10,7 @@ from .compare import METRICS, ComparisonResult, aggregate, compare
 from .runner import (
     DEFAULT_SEEDS,
     RunSettings,
+    SolverSpec,
     Variant,
     build,
     buildable,
@@ -20,6 +21,10 @@ from .runner import (
     route_options,
     run_variant,
     seed_range,
+    solver_spec,
+    solver_specs,
+    split_top,
+    variant_options,
 )
 from .sweep import SweepResult, point_variant, sweep
 
@@ -28,6 +33,7 @@ __all__ = [
     "METRICS",
     "ComparisonResult",
     "RunSettings",
+    "SolverSpec",
     "SweepResult",
     "Variant",
     "aggregate",
@@ -42,5 +48,9 @@ __all__ = [
     "route_options",
     "run_variant",
     "seed_range",
+    "solver_spec",
+    "solver_specs",
+    "split_top",
     "sweep",
+    "variant_options",
 ]

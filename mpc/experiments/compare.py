@@ -32,7 +32,7 @@ from ..metrics import step_time_stats
 from ..scenario import Scenario
 from ..simulate import RunResult
 from . import report
-from .runner import DEFAULT_SEEDS, RunSettings, Variant, execute, option_names, resolve_solvers, seed_range
+from .runner import DEFAULT_SEEDS, RunSettings, Variant, execute, option_names, seed_range, solver_specs, variant_options
 
 if TYPE_CHECKING:
     from ..oracle import OracleResult
@@ -161,20 +161,23 @@ def compare(
 ) -> ComparisonResult:
     """Run ``solvers`` on ``scenario`` for every seed (the same noise for each solver).
 
+    ``solvers``: names, patterns or variants with options (``"osqp,osqp[terminal=gpi]"``,
+    :func:`~mpc.experiments.runner.solver_specs`), each labelled by its text.
     ``seeds``: a count (seeds ``s0 .. s0 + n - 1`` from the scenario's seed) or a list.
-    ``options``: per solver name, keyword options for its controller.  Without
-    noise one seed is run and (``oracle``, default: when there is no noise)
-    each solver's cost is divided by the oracle's.
+    ``options``: per label, keyword options for its controller (a variant's own
+    bracketed options win).  Without noise one seed is run and (``oracle``,
+    default: when there is no noise) each solver's cost is divided by the oracle's.
     """
-    names = resolve_solvers(solvers)
-    for name in names:
-        option_names(name)  # every solver loads before anything runs
+    specs = solver_specs(solvers)
+    for spec in specs:
+        option_names(spec.solver)  # every solver loads before anything runs
     options = options or {}
+    labels = [spec.label for spec in specs]
     for name in options:
-        if name not in names:
-            raise OptionError(f"options given for '{name}', which is not among the solvers {', '.join(names)}")
+        if name not in labels:
+            raise OptionError(f"options given for '{name}', which is not among the solvers {', '.join(labels)}")
     seed_list = seed_range(scenario, seeds, noise)
-    variants = [Variant(n, n, scenario, tuple(sorted(dict(options.get(n, {})).items()))) for n in names]
+    variants = [Variant(sp.label, sp.solver, scenario, variant_options(sp, options.get(sp.label))) for sp in specs]
     settings = RunSettings(noise=noise, max_step_ms=max_step_ms)
     runs = execute(variants, seed_list, settings, workers=workers, dask=dask, progress=progress, desc="compare")
     result = ComparisonResult(variants=variants, seeds=seed_list, noise=noise, runs=runs)

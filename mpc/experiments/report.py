@@ -54,7 +54,7 @@ def markdown_table(
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for a in solvers.values():
         cells = (
-            [a["solver"]]
+            [a["solver"] if params else a["label"]]  # a sweep's label is its grid values, in their own columns
             + [f"{a['params'].get(k, '')}" for k in params]
             + [str(a["runs"]), _pm(a, "final_error", ".2f"), _pm(a, "rms_position_error", ".4f")]
             + [_pm(a, "closed_loop_cost", ".1f")]

@@ -8,8 +8,14 @@ so every variant meets the same disturbances.  The work is cut into jobs of
 once and reuses it across its seeds (``simulate`` resets it), so the numbers do not
 depend on how the runs are spread (only the step times do).
 
-This module also resolves solver specifications (names, glob patterns, ``all``) and
-routes options to the solvers that declare them.
+This module also resolves solver specifications and routes options to the solvers
+that declare them.  A specification is a comma-separated list of items, each a
+registered name, a glob pattern (``qpsolvers:*``) or ``all``, optionally followed by
+options in brackets: ``NAME[KEY=VALUE,KEY=VALUE]`` (``ipopt[terminal=gpi]``,
+``osqp[homotopy=true,risk=0.005]``).  Commas split only outside brackets, braces,
+parentheses and quotes, so a value may hold a list or JSON text.  The values are
+converted and checked by the solver's own ``Options.build``; the item's text (the
+name it expands to, for a pattern) is the variant's label in every table and figure.
 """
 
 from __future__ import annotations
@@ -205,33 +211,137 @@ def _registered() -> str:
     return ", ".join(e.name for e in registry.entries())
 
 
-def resolve_solvers(spec: str | Sequence[str]) -> list[str]:
-    """Solver names from names and glob patterns (``qpsolvers:*``); ``all``: every buildable named entry.
+@dataclass(frozen=True)
+class SolverSpec:
+    """One item of a solver specification: a registered solver with the options the item fixes."""
 
-    Unknown names raise :class:`~mpc.errors.UnknownSolverError` listing the registered ones.
+    label: str
+    """The item's text (``ipopt[terminal=gpi]``): its name in tables, figures and JSON."""
+    solver: str
+    """The registered solver name."""
+    options: tuple[tuple[str, Any], ...] = ()
+    """The bracketed options, converted by the solver's ``Options.build``, as sorted pairs."""
+
+
+_OPEN, _CLOSE = "([{", ")]}"
+
+
+def split_top(text: str, sep: str = ",") -> list[str]:
+    """``text`` split at ``sep`` outside brackets, braces, parentheses and quotes (items stripped)."""
+    items, depth, quote, cur = [], [], "", []
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in _OPEN:
+            depth.append(_CLOSE[_OPEN.index(ch)])
+        elif ch in _CLOSE:
+            if not depth or depth.pop() != ch:
+                raise OptionError(f"solvers {text!r}: unbalanced {ch!r}")
+        elif ch == sep and not depth:
+            items.append("".join(cur).strip())
+            cur = []
+            continue
+        cur.append(ch)
+    if depth or quote:
+        raise OptionError(f"solvers {text!r}: unclosed {(quote or depth[-1])!r}"
+                          if quote else f"solvers {text!r}: unclosed {_OPEN[_CLOSE.index(depth[-1])]!r}")
+    items.append("".join(cur).strip())
+    return items
+
+
+def _split_item(item: str) -> tuple[str, str | None]:
+    """``NAME[OPTIONS]`` -> ``(NAME, OPTIONS)``; a trailing ``[...]`` without ``=`` after a glob is its class."""
+    if not item.endswith("]"):
+        return item, None
+    depth = 0
+    for i in range(len(item) - 1, -1, -1):
+        depth += {"]": 1, "[": -1}.get(item[i], 0)
+        if depth == 0:
+            name, inner = item[:i].strip(), item[i + 1:-1]
+            if "=" in inner or not any(ch in name for ch in "*?["):
+                return name, inner
+            return item, None
+    return item, None  # unbalanced: split_top has refused it already
+
+
+def _option_values(label: str, solver: str, text: str) -> tuple[tuple[str, Any], ...]:
+    """The bracketed ``KEY=VALUE`` pairs, converted and checked by ``solver``'s own options."""
+    pairs: dict[str, str | None] = {}
+    for part in split_top(text):
+        key, sep, value = part.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise OptionError(f"{label}: {part!r} is not KEY=VALUE; write e.g. {solver}[terminal=gpi]")
+        if key in pairs:
+            raise OptionError(f"{label}: option {key} given twice")
+        value = value.strip()
+        pairs[key] = None if value.lower() in ("none", "null") else value
+    entry = registry.get(solver)
+    cls: type[Controller] = entry.controller_class()
+    if isinstance(inspect.getattr_static(cls, "options", None), dict):
+        raise OptionError(f"{label}: '{solver}' declares no Options dataclass; pass its options with --opt")
+    built = cls.Options.build(label, {**dict(entry.defaults), **pairs})
+    return tuple(sorted((k, getattr(built, k)) for k in pairs))
+
+
+def solver_specs(spec: str | Sequence[str]) -> list[SolverSpec]:
+    """The solver variants of a specification (see the module docstring), in order, duplicates dropped.
+
+    Unknown names raise :class:`~mpc.errors.UnknownSolverError` listing the registered ones;
+    bad brackets, an unknown option or a bad value raise :class:`~mpc.errors.OptionError`
+    naming the item and the option.
     """
-    items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec) if s.strip()]
+    raw = split_top(spec) if isinstance(spec, str) else [i for s in spec for i in split_top(str(s))]
+    items = [s for s in raw if s]
     if not items:
         raise UnknownSolverError(f"no solvers given; registered: {_registered()}")
-    names: list[str] = []
+    out: dict[str, SolverSpec] = {}
     for item in items:
-        if item == "all":
-            # family members (prefix:NAME) only by name or pattern, or 'all' would mean every backend
-            names += [e.name for e in registry.entries() if ":" not in e.name and buildable(e)]
-        elif any(ch in item for ch in "*?["):
-            found = [e.name for e in registry.entries() if fnmatch.fnmatchcase(e.name, item) and buildable(e)]
-            if not found:
-                raise UnknownSolverError(f"no available solver matches '{item}'; registered: {_registered()}")
-            names += found
-        else:
-            registry.get(item)
-            names.append(item)
-    return list(dict.fromkeys(names))
+        name, options = _split_item(item)
+        suffix = "" if options is None else item[len(name):].strip()
+        if options is not None and not options.strip():
+            raise OptionError(f"{item}: empty brackets; give options as {name}[KEY=VALUE,...] or drop the brackets")
+        for solver in _names(name):
+            label = solver + suffix
+            values = () if options is None else _option_values(label, solver, options)
+            out.setdefault(label, SolverSpec(label, solver, values))
+    return list(out.values())
+
+
+def _names(item: str) -> list[str]:
+    """The registered names of one name, glob pattern or ``all``."""
+    if item == "all":
+        # family members (prefix:NAME) only by name or pattern, or 'all' would mean every backend
+        return [e.name for e in registry.entries() if ":" not in e.name and buildable(e)]
+    if any(ch in item for ch in "*?["):
+        found = [e.name for e in registry.entries() if fnmatch.fnmatchcase(e.name, item) and buildable(e)]
+        if not found:
+            raise UnknownSolverError(f"no available solver matches '{item}'; registered: {_registered()}")
+        return found
+    registry.get(item)
+    return [item]
+
+
+def solver_spec(label: str) -> SolverSpec:
+    """The one variant ``label`` names (a registered name, or ``NAME[KEY=VALUE,...]``)."""
+    specs = solver_specs([label])
+    if len(specs) != 1:
+        raise UnknownSolverError(f"'{label}' names {len(specs)} solvers; give one")
+    return specs[0]
+
+
+def resolve_solvers(spec: str | Sequence[str]) -> list[str]:
+    """The labels of :func:`solver_specs` (a plain registered name is its own label)."""
+    return [s.label for s in solver_specs(spec)]
 
 
 def option_names(solver: str) -> tuple[str, ...]:
-    """The options the solver's controller declares (loading it: a clear error if it cannot be built here)."""
-    cls: type[Controller] = registry.get(solver).controller_class()
+    """The options the solver's controller declares (loading it: a clear error if it cannot be built here).
+
+    ``solver``: a registered name or a variant label (``ipopt[terminal=gpi]``)."""
+    cls: type[Controller] = registry.get(solver_spec(solver).solver).controller_class()
     legacy = inspect.getattr_static(cls, "options", None)
     if isinstance(legacy, dict):  # transitional: options still declared as a dict of defaults (dp's gpi)
         return tuple(legacy)
@@ -239,7 +349,8 @@ def option_names(solver: str) -> tuple[str, ...]:
 
 
 def route_options(solvers: Sequence[str], options: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-    """Give each solver the options its controller declares; an option no solver knows is an error."""
+    """Give each solver (name or variant label) the options its controller declares; an option no solver
+    knows is an error.  A variant's bracketed options are not included: :func:`variant_options` merges them."""
     known = {s: set(option_names(s)) for s in solvers}
     for key in options:
         if not any(key in k for k in known.values()):
@@ -248,3 +359,8 @@ def route_options(solvers: Sequence[str], options: Mapping[str, Any]) -> dict[st
                 + "; ".join(f"{s}: {', '.join(sorted(k)) or 'none'}" for s, k in known.items())
             )
     return {s: {k: v for k, v in options.items() if k in known[s]} for s in solvers}
+
+
+def variant_options(spec: SolverSpec, options: Mapping[str, Any] | None = None) -> tuple[tuple[str, Any], ...]:
+    """``options`` (given for every solver, e.g. ``--opt``) under the variant's own bracketed ones, sorted."""
+    return tuple(sorted({**dict(options or {}), **dict(spec.options)}.items()))

@@ -4,7 +4,7 @@ Axes (a mapping ``{axis: [values]}``; on the command line ``--grid KEY=V1,V2,...
 
 - cost keys ``Q``, ``q``, ``R``, ``gamma``, ``horizon`` (alias ``T``);
 - ``margin`` (the obstacles' safety margin) and ``steps``;
-- ``solver`` (several registered solvers on the same grid);
+- ``solver`` (several registered solvers or variants, ``ipopt[terminal=gpi]``, on the same grid);
 - any option of the solver's controller (e.g. ``max_iter``, ``sqp_iters``).
 
 The points are the product ``A_1 x ... x A_n`` of the axes' values, in the order
@@ -19,6 +19,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ from ..errors import ExperimentError, OptionError
 from ..scenario import Scenario
 from . import report
 from .compare import ComparisonResult
-from .runner import DEFAULT_SEEDS, RunSettings, Variant, execute, option_names, resolve_solvers, seed_range
+from .runner import DEFAULT_SEEDS, RunSettings, Variant, execute, option_names, resolve_solvers, seed_range, solver_spec
 
 COST_AXES = ("Q", "q", "R", "gamma", "horizon")
 SCENARIO_AXES = {"margin": "safety_margin", "safety_margin": "safety_margin", "steps": "steps"}
@@ -43,11 +44,12 @@ HEATMAP_PANELS = (
 
 def point_variant(base: Scenario, solver: str, options: Mapping[str, Any], params: Mapping[str, Any]) -> Variant:
     """The variant of one grid point (validated: scenario values, option names)."""
-    solver = str(params.get("solver", solver))
-    known = option_names(solver)
+    spec = solver_spec(str(params.get("solver", solver)))
+    solver = spec.label
+    known = option_names(spec.solver)
     cost: dict[str, Any] = {}
     changes: dict[str, Any] = {}
-    opts = dict(options)
+    opts = {**dict(options), **dict(spec.options)}   # the variant's bracketed options, then the grid's
     for key, value in params.items():
         k = ALIASES.get(key, key)
         if k == "solver":
@@ -73,7 +75,7 @@ def point_variant(base: Scenario, solver: str, options: Mapping[str, Any], param
     scenario = base.replace(**changes) if changes else base
     label = " ".join(f"{k}={v}" for k, v in params.items())
     return Variant(
-        label=label, solver=solver, scenario=scenario, options=tuple(sorted(opts.items())), params=tuple(params.items())
+        label=label, solver=spec.solver, scenario=scenario, options=tuple(sorted(opts.items())), params=tuple(params.items())
     )
 
 
@@ -84,6 +86,16 @@ class SweepResult(ComparisonResult):
     grid: dict[str, list[Any]] = field(default_factory=dict)
     """The axes and their values, in the order the points were formed."""
     kind: str = "sweep"
+    solver: str = ""
+    """The swept solver's label (``ipopt[terminal=gpi]``), when ``solver`` is not an axis."""
+
+    @cached_property
+    def solvers(self) -> dict[str, dict[str, Any]]:
+        """As :attr:`ComparisonResult.solvers`, each ``solver`` the variant's text (``ipopt[terminal=gpi]``)."""
+        out = ComparisonResult.solvers.func(self)  # type: ignore[attr-defined]
+        for a in out.values():
+            a["solver"] = str(a["params"].get("solver", self.solver or a["solver"]))
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return {"grid": self.grid, **super().to_dict()}
@@ -94,7 +106,7 @@ class SweepResult(ComparisonResult):
         if plot and len(self.grid) == 2:
             (ka, va), (kb, vb) = self.grid.items()
             panels = [(title, self.table(metric, stat)) for metric, stat, title in HEATMAP_PANELS]
-            solver = self.variants[0].solver if "solver" not in self.grid else ""
+            solver = self.solver if "solver" not in self.grid else ""
             title = f"{solver} sweep, {len(self.seeds)} seed(s)"
             files["heatmap"] = report.write_heatmap(((ka, va), (kb, vb)), panels, title, Path(out_dir) / "heatmap.png")
         return files
@@ -128,6 +140,9 @@ def sweep(
 ) -> SweepResult:
     """Run ``solver`` (options ``options``) at every point of ``grid`` on every seed.
 
+    ``solver`` (and each value of a ``solver`` axis) may be a variant, ``ipopt[terminal=gpi]``
+    (:func:`~mpc.experiments.runner.solver_specs`); its bracketed options sit under the grid's.
+
     ``grid`` maps axis names (see the module docstring) to values; points are
     the cartesian product in the order given.  Everything is validated (solver,
     axes, every point's scenario) before anything runs.  Without noise, one seed
@@ -143,7 +158,7 @@ def sweep(
     if "solver" in axes:
         axes["solver"] = list(resolve_solvers(axes["solver"]))
     else:
-        resolve_solvers([solver])
+        solver = solver_spec(solver).label
     variants = [
         point_variant(scenario, solver, options or {}, dict(zip(axes, point, strict=True)))
         for point in itertools.product(*axes.values())
@@ -151,7 +166,8 @@ def sweep(
     seed_list = seed_range(scenario, seeds, noise)
     settings = RunSettings(noise=noise, max_step_ms=max_step_ms)
     runs = execute(variants, seed_list, settings, workers=workers, dask=dask, progress=progress, desc="sweep")
-    result = SweepResult(variants=variants, seeds=seed_list, noise=noise, runs=runs, grid=axes)
+    result = SweepResult(variants=variants, seeds=seed_list, noise=noise, runs=runs, grid=axes,
+                         solver="" if "solver" in axes else solver)
     if oracle if oracle is not None else not noise:
         from ..oracle import solve_oracle  # casadi: imported only when an oracle is asked for
 

@@ -198,8 +198,11 @@ def write_figure(result: SuiteResult, path: Path) -> Path:
             ax.tick_params(labelsize=5)
     handles = [Line2D([], [], color=c, lw=1.5, label=s) for s, c in colors.items()]
     handles.append(Line2D([], [], ls="none", marker="o", mfc="none", mec="red", label="collision"))
-    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
+    per_row = max(1, min(len(handles), int(fig.get_figwidth() / 1.9)))   # variant labels are long
+    rows = -(-len(handles) // per_row)
+    fig.set_figheight(fig.get_figheight() + 0.2 * (rows - 1))
+    fig.legend(handles=handles, loc="upper center", ncol=per_row, fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - (0.2 + 0.2 * rows) / fig.get_figheight()))
     return atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=90))
 
 

@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 from mpc import registry
-from mpc import registry
-from mpc.experiments import RunSettings, Variant, execute, resolve_solvers
+from mpc.experiments import RunSettings, Variant, execute, solver_spec, solver_specs
 from mpc.scenario import Scenario
 from mpc.simulate import RunResult
 
@@ -43,7 +42,7 @@ class Case:
 
 @dataclass(frozen=True)
 class SuiteRun:
-    """One (family, instance, seed, solver): its run, or why the solver does not apply (``result`` None)."""
+    """One (family, instance, seed, solver label): its run, or why the solver does not apply (``result`` None)."""
 
     family: str
     instance: int
@@ -77,7 +76,7 @@ def seeds_of(instance: int, seeds: int, first_seed: int) -> list[int]:
 
 
 def applicable(solver: str, scenario: Scenario) -> str | None:
-    """``None`` if ``solver`` can run ``scenario``, else the reason it cannot.
+    """``None`` if ``solver`` (a name or a variant, ``ipopt[terminal=gpi]``) can run ``scenario``, else why not.
 
     A controller class may say so itself with ``applicable(scenario) -> str | None``.
     Otherwise every solver runs periodic references, and on a non-periodic one
@@ -86,14 +85,15 @@ def applicable(solver: str, scenario: Scenario) -> str | None:
     is raised.  So a controller that learns non-periodic references is run on
     them without a change here.
     """
-    cls = registry.get(solver).controller_class()
+    spec = solver_spec(solver)
+    cls = registry.get(spec.solver).controller_class()
     hook = getattr(cls, "applicable", None)
     if callable(hook):
         return hook(scenario)
     if getattr(scenario.reference, "period_steps", 0):
         return None
     try:
-        registry.make_controller(solver, scenario)
+        registry.make_controller(spec.solver, scenario, **dict(spec.options))
     except Exception as exc:  # noqa: BLE001 - only the periodic-reference refusal is a verdict
         if "periodic" in str(exc):
             return str(exc)
@@ -118,10 +118,14 @@ def run_suite(solvers: str | Sequence[str], families: str | Sequence[Family] = "
               instances: int = DEFAULT_INSTANCES, seeds: int = DEFAULT_SEEDS, first_seed: int = 0, *,
               workers: int = 1, dask: str | None = None, progress: bool | None = False,
               steps: int | None = None, max_step_ms: float | None = None) -> SuiteResult:
-    """Run every solver on every case and seed; validated (solvers, families, counts) before any run."""
-    names = resolve_solvers(solvers)
-    for name in names:
-        registry.get(name).controller_class()
+    """Run every solver on every case and seed; validated (solvers, families, counts) before any run.
+
+    ``solvers``: names, patterns or variants (``"osqp,osqp[terminal=gpi]"``), each labelled by its text.
+    """
+    specs = {spec.label: spec for spec in solver_specs(solvers)}
+    names = list(specs)
+    for spec in specs.values():
+        registry.get(spec.solver).controller_class()
     for key, value, low in (("seeds", seeds, 1), ("first_seed", first_seed, 0), ("workers", workers, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise SuiteError(f"{key}: must be an integer >= {low}, got {value!r}")
@@ -132,7 +136,7 @@ def run_suite(solvers: str | Sequence[str], families: str | Sequence[Family] = "
     settings = RunSettings(noise=True, max_step_ms=max_step_ms)
     by_label: dict[str, list[RunResult]] = {}
     for i in range(instances):
-        variants = [Variant(f"{c.family}/{c.instance}/{s}", s, c.scenario)
+        variants = [Variant(f"{c.family}/{c.instance}/{s}", specs[s].solver, c.scenario, specs[s].options)
                     for c in suite_cases if c.instance == i for s in names if verdicts[c.family, i, s] is None]
         if variants:
             by_label.update(execute(variants, seeds_of(i, seeds, first_seed), settings, workers=workers,
