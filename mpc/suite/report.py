@@ -1,7 +1,8 @@
 """The suite's leaderboard: per-run records, per solver x family aggregates, and the files.
 
-Per run (``suite.json``'s ``records``): family, instance, seed, solver, status
-(``ok`` or ``n/a`` with the reason), every ``summary.json`` metric, and
+Per run (``suite.json``'s ``records``): family, instance, seed, solver (the variant's
+label, ``ipopt[terminal=gpi]``), status (``ok`` or ``n/a`` with the reason), every
+``summary.json`` metric (its ``solver``, the registered name, as ``controller``), and
 
 - ``stalled``: the position error ``||p_k - r_k||`` (``k = 1..N``) exceeds
   :data:`STALL_ERROR` (1 m) on more than :data:`STALL_FRACTION` (10 %) of the steps
@@ -66,6 +67,7 @@ def records(result: SuiteResult) -> list[dict[str, Any]]:
             rec.update(status="n/a", reason=run.reason)
         else:
             s = run.result.summary()
+            s["controller"] = s.pop("solver")   # the registered name; ``solver`` is the variant's label
             frac = stall_fraction(run)
             rec.update(status="ok", **s, stalled=bool(frac > STALL_FRACTION), stall_fraction=frac,
                        cost_ratio=s["closed_loop_cost"] / best[run.family, run.instance, run.seed],
