@@ -89,7 +89,7 @@ def test_compare_two_osqp_variants_labels_and_the_option_reaching_the_controller
     assert result.solvers[labels[1]]["options"] == {"homotopy": True, "sqp_iters": 3}
     assert all(a["solver"] == "osqp" for a in result.solvers.values())
     assert "| osqp[sqp_iters=3,homotopy=true] |" in result.markdown()
-    for a, b in zip(*result.runs.values()):   # the same seeds, so the same noise, and different plans
+    for a, b in zip(*result.runs.values(), strict=True):   # the same seeds, so the same noise, and different plans
         assert a.seed == b.seed
         np.testing.assert_allclose(_noise_of(a), _noise_of(b), atol=1e-12)
     assert not np.allclose(result.runs[labels[0]][0].controls, result.runs[labels[1]][0].controls)
@@ -120,7 +120,6 @@ def test_suite_cost_ratio_compares_variants_on_the_same_instance_and_seed():
         best = min(r["closed_loop_cost"] for r in pair)
         assert [r["cost_ratio"] for r in pair] == pytest.approx([r["closed_loop_cost"] / best for r in pair])
     runs = {(r.solver, r.seed): r.result for r in result.runs}
-    assert runs["osqp", 0].closed_loop_cost if hasattr(runs["osqp", 0], "closed_loop_cost") else True
     np.testing.assert_allclose(_noise_of(runs["osqp", 0]), _noise_of(runs["osqp[sqp_iters=3]", 0]), atol=1e-12)
     assert recs[0]["closed_loop_cost"] != recs[2]["closed_loop_cost"]
     assert set(aggregates(result, recs)["gate"]) == {"osqp", "osqp[sqp_iters=3]"}

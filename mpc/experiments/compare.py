@@ -32,7 +32,16 @@ from ..metrics import step_time_stats
 from ..scenario import Scenario
 from ..simulate import RunResult
 from . import report
-from .runner import DEFAULT_SEEDS, RunSettings, Variant, execute, option_names, seed_range, solver_specs, variant_options
+from .runner import (
+    DEFAULT_SEEDS,
+    RunSettings,
+    Variant,
+    execute,
+    option_names,
+    seed_range,
+    solver_specs,
+    variant_options,
+)
 
 if TYPE_CHECKING:
     from ..oracle import OracleResult

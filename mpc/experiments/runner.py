@@ -245,8 +245,8 @@ def split_top(text: str, sep: str = ",") -> list[str]:
             continue
         cur.append(ch)
     if depth or quote:
-        raise OptionError(f"solvers {text!r}: unclosed {(quote or depth[-1])!r}"
-                          if quote else f"solvers {text!r}: unclosed {_OPEN[_CLOSE.index(depth[-1])]!r}")
+        opener = quote or _OPEN[_CLOSE.index(depth[-1])]
+        raise OptionError(f"solvers {text!r}: unclosed {opener!r}")
     items.append("".join(cur).strip())
     return items
 
@@ -259,7 +259,7 @@ def _split_item(item: str) -> tuple[str, str | None]:
     for i in range(len(item) - 1, -1, -1):
         depth += {"]": 1, "[": -1}.get(item[i], 0)
         if depth == 0:
-            name, inner = item[:i].strip(), item[i + 1:-1]
+            name, inner = item[:i].strip(), item[i + 1 : -1]
             if "=" in inner or not any(ch in name for ch in "*?["):
                 return name, inner
             return item, None
@@ -300,7 +300,7 @@ def solver_specs(spec: str | Sequence[str]) -> list[SolverSpec]:
     out: dict[str, SolverSpec] = {}
     for item in items:
         name, options = _split_item(item)
-        suffix = "" if options is None else item[len(name):].strip()
+        suffix = "" if options is None else item[len(name) :].strip()
         if options is not None and not options.strip():
             raise OptionError(f"{item}: empty brackets; give options as {name}[KEY=VALUE,...] or drop the brackets")
         for solver in _names(name):

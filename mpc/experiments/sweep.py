@@ -29,7 +29,16 @@ from ..errors import ExperimentError, OptionError
 from ..scenario import Scenario
 from . import report
 from .compare import ComparisonResult
-from .runner import DEFAULT_SEEDS, RunSettings, Variant, execute, option_names, resolve_solvers, seed_range, solver_spec
+from .runner import (
+    DEFAULT_SEEDS,
+    RunSettings,
+    Variant,
+    execute,
+    option_names,
+    resolve_solvers,
+    seed_range,
+    solver_spec,
+)
 
 COST_AXES = ("Q", "q", "R", "gamma", "horizon")
 SCENARIO_AXES = {"margin": "safety_margin", "safety_margin": "safety_margin", "steps": "steps"}
@@ -49,7 +58,7 @@ def point_variant(base: Scenario, solver: str, options: Mapping[str, Any], param
     known = option_names(spec.solver)
     cost: dict[str, Any] = {}
     changes: dict[str, Any] = {}
-    opts = {**dict(options), **dict(spec.options)}   # the variant's bracketed options, then the grid's
+    opts = {**dict(options), **dict(spec.options)}  # the variant's bracketed options, then the grid's
     for key, value in params.items():
         k = ALIASES.get(key, key)
         if k == "solver":
@@ -75,7 +84,11 @@ def point_variant(base: Scenario, solver: str, options: Mapping[str, Any], param
     scenario = base.replace(**changes) if changes else base
     label = " ".join(f"{k}={v}" for k, v in params.items())
     return Variant(
-        label=label, solver=spec.solver, scenario=scenario, options=tuple(sorted(opts.items())), params=tuple(params.items())
+        label=label,
+        solver=spec.solver,
+        scenario=scenario,
+        options=tuple(sorted(opts.items())),
+        params=tuple(params.items()),
     )
 
 
@@ -166,8 +179,9 @@ def sweep(
     seed_list = seed_range(scenario, seeds, noise)
     settings = RunSettings(noise=noise, max_step_ms=max_step_ms)
     runs = execute(variants, seed_list, settings, workers=workers, dask=dask, progress=progress, desc="sweep")
-    result = SweepResult(variants=variants, seeds=seed_list, noise=noise, runs=runs, grid=axes,
-                         solver="" if "solver" in axes else solver)
+    result = SweepResult(
+        variants=variants, seeds=seed_list, noise=noise, runs=runs, grid=axes, solver="" if "solver" in axes else solver
+    )
     if oracle if oracle is not None else not noise:
         from ..oracle import solve_oracle  # casadi: imported only when an oracle is asked for
 
