@@ -1,7 +1,8 @@
 """The suite's leaderboard: per-run records, per solver x family aggregates, and the files.
 
-Per run (``suite.json``'s ``records``): family, instance, seed, solver, status
-(``ok`` or ``n/a`` with the reason), every ``summary.json`` metric, and
+Per run (``suite.json``'s ``records``): family, instance, seed, solver (the variant's
+label, ``ipopt[terminal=gpi]``), status (``ok`` or ``n/a`` with the reason), every
+``summary.json`` metric (its ``solver``, the registered name, as ``controller``), and
 
 - ``stalled``: the position error ``||p_k - r_k||`` (``k = 1..N``) exceeds
   :data:`STALL_ERROR` (1 m) on more than :data:`STALL_FRACTION` (10 %) of the steps
@@ -66,6 +67,7 @@ def records(result: SuiteResult) -> list[dict[str, Any]]:
             rec.update(status="n/a", reason=run.reason)
         else:
             s = run.result.summary()
+            s["controller"] = s.pop("solver")   # the registered name; ``solver`` is the variant's label
             frac = stall_fraction(run)
             rec.update(status="ok", **s, stalled=bool(frac > STALL_FRACTION), stall_fraction=frac,
                        cost_ratio=s["closed_loop_cost"] / best[run.family, run.instance, run.seed],
@@ -198,8 +200,11 @@ def write_figure(result: SuiteResult, path: Path) -> Path:
             ax.tick_params(labelsize=5)
     handles = [Line2D([], [], color=c, lw=1.5, label=s) for s, c in colors.items()]
     handles.append(Line2D([], [], ls="none", marker="o", mfc="none", mec="red", label="collision"))
-    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
+    per_row = max(1, min(len(handles), int(fig.get_figwidth() / 1.9)))   # variant labels are long
+    rows = -(-len(handles) // per_row)
+    fig.set_figheight(fig.get_figheight() + 0.2 * (rows - 1))
+    fig.legend(handles=handles, loc="upper center", ncol=per_row, fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - (0.2 + 0.2 * rows) / fig.get_figheight()))
     return atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=90))
 
 
