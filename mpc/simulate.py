@@ -105,7 +105,9 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     """Run ``controller`` in closed loop on ``scenario`` and record everything.
 
     ``x[k+1] = f(x[k], u[k]) + noise[k]`` with ``theta`` wrapped to ``[-pi, pi)``.
-    ``max_step_ms`` makes a step that overruns it fall back (see :class:`Controller`).
+    ``max_step_ms``: each step's deadline (see :class:`Controller`: honoured by the solvers that can
+    stop at it, a fallback after an overrun for the others).  Step 0's start-up solve runs in
+    :meth:`Controller.warm_up`, before the loop: its time is not a step's.
     """
     steps = scenario.steps if steps is None else int(steps)
     seed = scenario.noise.seed if seed is None else int(seed)
@@ -125,6 +127,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     margins = np.full((steps, 2), np.nan)
     choices: dict[str, list] = {key: [] for key in STEP_EXTRAS}
     controller.reset()
+    controller.warm_up(X[0], max_step_ms)   # step 0's start-up solve, outside the step timing
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
     t_run = time.perf_counter()
     for k in range(steps):

@@ -120,8 +120,9 @@ def test_margins_are_kappa_times_the_normal_spread(scenario):
 @pytest.mark.parametrize("k", [30, 56, 120])
 def test_tightened_qp_matches_cvxpy(scenario, k):
     run = simulate(scenario, make_controller("osqp", scenario), steps=k + 1)
+    # an accuracy check of the QP, not a real-time run: no step budget (step_iters=0)
     c = ConvexMPC(scenario, eps_abs=1e-9, eps_rel=1e-9, polish=True, max_iter=200000, cold_iters=0,
-                  rti_step_limit=0, risk=0.01)
+                  rti_step_limit=0, risk=0.01, step_iters=0)
     points = []
     linearise = c.qp.linearise
 

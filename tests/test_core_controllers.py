@@ -110,9 +110,12 @@ def test_faults_are_survived_and_counted(default_scenario, mode):
 
 def test_time_limit_falls_back(default_scenario):
     sc = default_scenario.replace(steps=5)
-    r = simulate(sc, make_controller("ipopt", sc), max_step_ms=1e-6)
-    assert not r.ok.any() and all(s.startswith("time limit") for s in r.status)
-    np.testing.assert_allclose(r.controls, 0.0)  # nothing trusted yet: safe stop
+    c = make_controller("ipopt", sc)
+    r = simulate(sc, c, max_step_ms=1e-6)
+    # step 0 is warm_up's, computed before the loop; every later step overruns and applies that plan, shifted
+    assert r.ok[0] and not r.ok[1:].any() and all(s.startswith("time limit") for s in r.status[1:])
+    assert r.fallback[1:] == [f"previous plan, step +{i}" for i in range(1, 5)]
+    np.testing.assert_allclose(r.controls[1:], c._plan_u[1:5])
 
 
 def test_cli_run_writes_outputs(tmp_path, capsys):

@@ -19,7 +19,8 @@ from mpc.registry import make_controller
 from mpc.scenario import Scenario
 from mpc.simulate import simulate
 
-TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 200000}
+# accuracy checks, not real-time runs: no step budget (step_iters=0)
+TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 200000, "step_iters": 0}
 STATES = (0, 30, 56, 120, 199)   # along the default run; 56 is beside the obstacle at (1, 2)
 
 
@@ -278,7 +279,7 @@ class _Answers:
     def __init__(self, qp: LinearisedQP, bad: str):
         self.qp, self.bad = qp, bad
 
-    def solve(self, point, z0, y0) -> QPSolution:
+    def solve(self, point, z0, y0, *limits) -> QPSolution:
         z = np.full_like(z0, np.nan) if self.bad == "nan" else np.where(np.arange(len(z0)) == self.qp.nE, 5.0, z0)
         return QPSolution("solved", True, z, np.zeros(self.qp.m), 3)
 

@@ -4,6 +4,7 @@ The long parts carry the ``robust`` marker (``pytest -m robust``); a short subse
 """
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -118,11 +119,24 @@ def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
 
 
 def test_max_step_ms_marks_steps(tmp_path):
+    """ipopt does not honour a deadline: an overrun step falls back, and trajectory.csv says so (how many
+    overrun depends on the machine; step 0 comes from warm_up, before the loop, and never does)."""
     out = tmp_path / "run"
-    argv = ["run", "--solver", "ipopt", "--steps", "10", "--max-step-ms", "0.001", "--out", str(out), "--no-plot"]
+    argv = ["run", "--solver", "ipopt", "--steps", "10", "--max-step-ms", "0.51", "--out", str(out), "--no-plot"]
     assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["solver_failures"] == 10 and "time limit" in s["solver_failure_kinds"]
+    with (out / "trajectory.csv").open() as f:
+        rows = list(csv.DictReader(f))[:10]
+    late = [r for r in rows if r["status"].startswith("time limit")]
+    assert rows[0]["ok"] == "1" and s["solver_failure_kinds"].get("time limit", 0) == len(late)
+    assert all(r["ok"] == "0" and r["fallback"].startswith("previous plan") for r in late)
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "0.3", "0.5"])
+def test_max_step_ms_below_the_overhead_exits_2(capsys, value):
+    assert main(["run", "--solver", "osqp", "--steps", "2", "--max-step-ms", value]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "--max-step-ms" in err
 
 
 # ----------------------------------------------------------------------------- malformed input

@@ -41,7 +41,8 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
         "--max-step-ms",
         type=float,
         metavar="MS",
-        help="a step whose solve takes longer falls back to the previous plan",
+        help="each step's deadline: osqp and ipopt stop their solver at it (answering within MS + 0.5 ms), "
+             "the others fall back to the previous plan after an overrun",
     )
     g.add_argument("--sqp-iters", type=int, metavar="N", help="convex CEC: linearise up to N times per step (1 = RTI)")
     g.add_argument("--policy", metavar="FILE.npz", help="gpi: use this solved policy")
@@ -140,9 +141,12 @@ def out_dir(path: str | None) -> Path | None:
 
 
 def max_step_ms(args: argparse.Namespace) -> float | None:
-    """``--max-step-ms``, refused unless > 0 (nan included)."""
-    if args.max_step_ms is not None and not args.max_step_ms > 0:
-        raise UsageError(f"--max-step-ms: must be > 0, got {args.max_step_ms:g}")
+    """``--max-step-ms``, refused unless above the stated overhead of an honoured deadline (nan refused too)."""
+    from ..controllers.base import DEADLINE_OVERHEAD_MS
+
+    if args.max_step_ms is not None and not args.max_step_ms > DEADLINE_OVERHEAD_MS:
+        raise UsageError(f"--max-step-ms: must be > {DEADLINE_OVERHEAD_MS:g} (the overhead a step may take beyond "
+                         f"its deadline), got {args.max_step_ms:g}")
     limit: float | None = args.max_step_ms
     return limit
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..suite.families import FAMILIES, UnknownFamilyError, family
 from ..suite.runner import DEFAULT_INSTANCES, DEFAULT_SEEDS
-from .options import UsageError, out_dir, scenario_from_args
+from .options import UsageError, max_step_ms, out_dir, scenario_from_args
 
 DEFAULT_SOLVERS = "osqp,ipopt"
 
@@ -72,8 +72,7 @@ def run(args: argparse.Namespace) -> int:
     first = _count("--seed", args.seed, 0)
     workers = _count("--workers", args.workers, 1)
     steps = None if args.steps is None else _count("--steps", args.steps, 1)
-    if args.max_step_ms is not None and not args.max_step_ms > 0:
-        raise UsageError(f"--max-step-ms: must be > 0, got {args.max_step_ms:g}")
+    limit_ms = max_step_ms(args)
     if args.dask is not None:
         import importlib.util
         if importlib.util.find_spec("distributed") is None:
@@ -83,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     solvers = resolve_solvers(args.solvers)
     t0 = time.perf_counter()
     result = run_suite(solvers, args.families, instances, seeds, first, workers=workers, dask=args.dask,
-                       progress=False if args.no_progress else None, steps=steps, max_step_ms=args.max_step_ms)
+                       progress=False if args.no_progress else None, steps=steps, max_step_ms=limit_ms)
     wall = time.perf_counter() - t0
     print(markdown(result), end="")
     print(f"\n{len(result.runs)} runs in {wall:.1f} s")

@@ -7,10 +7,19 @@ the answer, and, for MPCs, the predicted plan.  Solver failures are reported
 in the decision, never raised: the controller applies :meth:`Controller.fallback`
 (the next control of its last trusted plan, else the safest bounded control)
 and says so.
+
+**Start-up and deadlines.**  The simulator calls :meth:`Controller.warm_up` with the
+initial state after :meth:`Controller.reset` and before step 0, outside the step timing:
+step 0's decision is computed there (a cold, convergent solve) and returned by the first
+call, so no control step pays for the start-up.  With ``max_step_ms = D`` a controller that
+``honours_deadline`` is given the absolute deadline (:meth:`Controller.time_left`) and
+returns within ``D`` plus :data:`DEADLINE_OVERHEAD_MS` the best plan it trusts by then; any
+other controller's answer is discarded after an overrun (it falls back).
 """
 from __future__ import annotations
 
 import inspect
+import math
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -22,6 +31,10 @@ from ..cost import TrackingCost
 from ..errors import OptionError
 from ..options import Options
 from ..scenario import Scenario
+
+#: what a deadline-honouring step may take beyond ``max_step_ms``: the solver's last iteration and the
+#: bookkeeping after it (measured in docs/design.md, "Bounded steps"); a smaller deadline is refused
+DEADLINE_OVERHEAD_MS = 0.5
 
 
 @dataclass
@@ -54,6 +67,8 @@ class Controller(ABC):
     #: the options a user may pass (CLI ``--opt KEY=VALUE`` or keyword): a frozen dataclass
     Options: ClassVar[type[Options]] = Options
     options: Any = _OptionDefaults()
+    #: True where :meth:`solve` stops its solver by :meth:`time_left` (its answer is then never discarded)
+    honours_deadline: ClassVar[bool] = False
 
     def __init__(self, scenario: Scenario, **options: Any):
         legacy = inspect.getattr_static(type(self), "options")
@@ -72,12 +87,38 @@ class Controller(ABC):
         self.u_max = scenario.limits.u_max
         self._plan_u: np.ndarray | None = None   # last trusted control plan
         self._plan_age = 0
+        self._deadline: float | None = None   # perf_counter seconds by which this step must answer
+        self._first_step: tuple[np.ndarray, Decision] | None = None   # from warm_up
 
     # ------------------------------------------------------------------ interface
     def reset(self) -> None:
         """Forget warm starts and plans (called by the simulator before a run)."""
         self._plan_u = None
         self._plan_age = 0
+        self._first_step = None
+
+    def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
+        """Compute step 0's decision for the initial state ``x0`` now, without a deadline (after
+        :meth:`reset`, before the loop and outside its timing); the first call at ``k = 0`` with this
+        very ``x0`` returns it.  ``max_step_ms``: the deadline the run's steps will have (a controller
+        may prepare for it)."""
+        x0 = np.array(x0, dtype=float)
+        self._first_step = None
+        self._first_step = (x0, self(0, x0))
+
+    def _warm_step(self, k: int, x: np.ndarray) -> Decision | None:
+        """The decision :meth:`warm_up` computed, if this is the step it was computed for (once)."""
+        first, self._first_step = self._first_step, None
+        if first is not None and k == 0 and np.array_equal(first[0], x):
+            return first[1]
+        return None
+
+    def _forget_warm_start(self) -> None:
+        """After a solver raised: forget what the next step would warm-start from (where anything)."""
+
+    def time_left(self) -> float:
+        """Seconds until this step's deadline (``inf`` without one)."""
+        return math.inf if self._deadline is None else self._deadline - time.perf_counter()
 
     @abstractmethod
     def solve(self, k: int, x: np.ndarray) -> Decision:
@@ -85,15 +126,23 @@ class Controller(ABC):
 
     def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Decision:
         """:meth:`solve`, with exceptions, non-finite or out-of-bounds controls and (with
-        ``max_step_ms``) overruns turned into fallbacks."""
+        ``max_step_ms``) overruns turned into fallbacks, unless the controller ``honours_deadline``."""
+        x = np.asarray(x, dtype=float)
+        warm = self._warm_step(k, x)
+        if warm is not None:
+            return warm
         saved = (self._plan_u, self._plan_age)
         t0 = time.perf_counter()
+        self._deadline = None if max_step_ms is None else t0 + 1e-3 * max_step_ms
         try:
-            d = self.solve(k, np.asarray(x, dtype=float))
+            d = self.solve(k, x)
         except Exception as exc:  # noqa: BLE001 - a solver that raises must not end the run
+            self._forget_warm_start()
             return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
+        finally:
+            self._deadline = None
         elapsed_ms = 1e3 * (time.perf_counter() - t0)
-        if max_step_ms is not None and elapsed_ms > max_step_ms:
+        if max_step_ms is not None and elapsed_ms > max_step_ms and not self.honours_deadline:
             # A real-time loop could not have used this answer: act as if it never came.
             self._plan_u, self._plan_age = saved
             return self.fallback_decision(f"time limit: {elapsed_ms:.2f} ms > {max_step_ms:g} ms")

@@ -7,7 +7,8 @@ the primal ``z`` in the layout's order and the duals ``y`` in its row order, OSQ
 convention (``P z + q + A' y = 0``).
 
 * :class:`OSQPBackend`: one ``osqp.OSQP`` object set up once on the layout's arrays; a
-  solve updates ``q, l, u, Px, Ax`` and warm-starts primal and dual.
+  solve updates ``q, l, u, Px, Ax`` and warm-starts primal and dual, within an iteration
+  cap and a time limit of its own (the controller's step budget and deadline).
 * :class:`QpsolversBackend`: the same QP through :func:`qpsolvers.solve_problem`, rows as
   equalities ``A_eq z = b`` and inequalities ``G z <= h``, controls and slacks as variable
   bounds; the objective is scaled by ``10 / slack_penalty`` (a constant factor: the same
@@ -42,6 +43,10 @@ class QPSolution:
     iterations: int
 
 
+#: status words of a solve stopped by its iteration cap or time limit (not by the problem)
+CUT_STATUSES = frozenset({"max iter reached", "time limit reached"})
+
+
 class OSQPBackend:
     """The QP in one OSQP object, set up once; each solve updates values and warm-starts.
 
@@ -71,15 +76,30 @@ class OSQPBackend:
         solved = int(statuses.OSQP_SOLVED)
         self.trusted = {solved, int(statuses.OSQP_SOLVED_INACCURATE)} if accept_inaccurate else {solved}
         self._no_duals = np.zeros(qp.m)
+        self._settings = self.solver.settings
+        self._max_iter = int(self._settings.max_iter)
+        self._no_time_limit = float(self._settings.time_limit)
+        self._limits = (self._max_iter, self._no_time_limit)   # what the solver is set to now
 
     @property
     def direct(self) -> bool:
         """Whether solves go through the extension object (see the class docstring)."""
         return self._ext is not None
 
-    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None) -> QPSolution:
+    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None, max_iter: int | None = None,
+              time_limit: float | None = None) -> QPSolution:
+        """One solve; ``max_iter`` (at most the set-up's) and ``time_limit`` (seconds) bound this one."""
         qp, ext = self.qp, self._ext
         y0 = y0 if y0 is not None else self._no_duals
+        limits = (self._max_iter if max_iter is None else min(int(max_iter), self._max_iter),
+                  self._no_time_limit if time_limit is None else max(float(time_limit), 1e-7))
+        if limits != self._limits:   # a settings update copies a few scalars: no refactorisation
+            self._limits = limits
+            self._settings.max_iter, self._settings.time_limit = limits
+            if ext is not None:
+                ext.update_settings(self._settings)
+            else:
+                self.solver.update_settings(max_iter=limits[0], time_limit=limits[1])
         if ext is not None:
             ext.update_data_vec(q=qp.q, l=qp.l, u=qp.u)
             ext.update_data_mat(P_x=qp.Px, P_i=None, A_x=qp.Ax, A_i=None)
@@ -122,7 +142,9 @@ class QpsolversBackend:
         self.lb[qp.slices["U"]], self.ub[qp.slices["U"]] = np.tile(qp.u_min, qp.T), np.tile(qp.u_max, qp.T)
         self.lb[qp.slices["S"]] = 0.0
 
-    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None) -> QPSolution:
+    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None, max_iter: int | None = None,
+              time_limit: float | None = None) -> QPSolution:
+        """One solve (the limits are OSQP's: ignored here; the controller does not honour deadlines)."""
         qp, qps = self.qp, self._qpsolvers
         P, q, A, l, u = qp.matrices()
         A = A.tocsr()
@@ -164,7 +186,9 @@ class CvxpyBackend:
         self.solver = solver
         self.trusted = {"optimal", "optimal_inaccurate"} if accept_inaccurate else {"optimal"}
 
-    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None) -> QPSolution:
+    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None, max_iter: int | None = None,
+              time_limit: float | None = None) -> QPSolution:
+        """One solve (the limits are OSQP's: ignored here; the controller does not honour deadlines)."""
         import cvxpy as cp
 
         qp = self.qp

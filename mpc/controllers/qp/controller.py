@@ -15,14 +15,21 @@ backtracking line search (``alpha = 1, 1/2, .. 1/64``) on the L1 merit function 
 
 (weights just above the QP's multipliers), until ``max |alpha d| <= sqp_tol``.
 
-**Cold starts** (the first step, and the first after a failure) iterate to convergence in
-RTI mode too, in two phases (:meth:`ConvexMPC._cold_start`): SQP without the obstacle rows
+**Cold starts** (the first step, in :meth:`~mpc.controllers.base.Controller.warm_up` before
+the loop, and the first after a failure) iterate to convergence in RTI mode too, in two phases (:meth:`ConvexMPC._cold_start`): SQP without the obstacle rows
 from the feed-forward rollout, so that the cost, not the guess, decides on which side of a
 disc the plan goes; then SQP with the half-spaces at that plan.  An RTI step whose QP moves
 ``u_0`` by more than ``rti_step_limit`` from the nominal (beyond where the linearisation
 holds) is iterated to convergence the same way.  These solves use a second OSQP object on
 the same arrays, set up for accuracy (``cold_eps``); a cold start also restarts OSQP's
 adapted step size ``rho``, so a controller that ran before repeats a fresh one's run.
+
+**Bounded steps.**  Inside the loop a step may have a budget (:class:`StepBudget`): at most
+``step_qps`` QPs and ``step_iters`` OSQP iterations in all (RTI, converged re-solve, cold start,
+candidates; both off by default), and with a deadline (``max_step_ms``) the time left, passed to
+OSQP as its ``time_limit``.  What does not fit carries over: a converged re-solve cut short leaves its last
+accepted iterate as the plan, from which the next step goes on; an RTI QP cut short applies the
+previous plan shifted, which stays the next nominal.  Only the start-up solve is unbounded.
 
 A QP answer is used (and warm-starts the next step) only if the solver trusts it and it is
 finite with controls and slacks within ``bound_tol`` of their bounds; otherwise the step
@@ -37,6 +44,7 @@ every other homotopy class gets ``sqp_iters`` QPs of its own on the same matrice
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,7 +59,7 @@ from ..chance import ChanceModel, ChanceSettings, feedback_option, margin_floor_
 from ..homotopy import HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
 from ..terminal import TERMINALS, resolve_terminal
 from ..warmstart import feedforward_guess, reanchor_plan, window_error
-from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
+from .backends import CUT_STATUSES, CvxpyBackend, OSQPBackend, QpsolversBackend
 from .layout import HalfSpaces, LinearisedQP, ReferenceWindow
 
 Backend = OSQPBackend | QpsolversBackend | CvxpyBackend
@@ -93,6 +101,11 @@ class ConvexOptions(HomotopyControllerOptions):
     cold_tol: float = option(1e-4, "cold starts and converged RTI steps stop when the damped step's largest "
                                    "entry is below this", minimum=0.0)
     cold_eps: float = option(1e-5, "OSQP tolerances of those accurate solves (RTI mode)", minimum=0.0)
+    # off by default: on (e.g. 4 QPs, 600 iterations) the held-out figure-eight collides once and the default
+    # scenario's seed 11 costs +1.1 % (docs/design.md, "Bounded steps")
+    step_qps: int = option(0, "QPs per control step in all (RTI, converged re-solve, cold start, candidates); "
+                              "the rest carries over to the next step; 0: unbounded", minimum=0)
+    step_iters: int = option(0, "OSQP iterations per control step in all; 0: unbounded", minimum=0)
     rti_step_limit: float = option(0.4, "RTI: a QP moving u_0 further than this from its nominal iterates that "
                                         "step to convergence (0: never)", minimum=0.0)
     # chance constraints (mpc.controllers.chance)
@@ -109,6 +122,68 @@ class ConvexOptions(HomotopyControllerOptions):
         if self.terminal != "quadratic" and self.backend == "cvxpy":
             raise OptionError("terminal: 'gpi' needs the osqp or a qpsolvers backend (the cvxpy model builds "
                               "its own terminal cost)")
+
+
+#: deadline mode: the time a QP needs beyond OSQP's own (linearise before, checks after) and the least
+#: worth starting one with, seconds (measured: docs/design.md, "Bounded steps")
+QP_OVERHEAD_S = 6e-5
+QP_MIN_S = 1e-4
+
+
+@dataclass(slots=True)
+class StepBudget:
+    """What one control step may still spend: QPs, OSQP iterations, and (deadline mode) time.
+
+    ``cut`` records that something was left undone for lack of budget (the step's status says so).
+    """
+
+    qps: float
+    iterations: float
+    deadline: float | None = None   # perf_counter seconds
+    cut: bool = False
+    _part: Any = None
+    _part_qps: float = 0.0
+
+    @classmethod
+    def unbounded(cls) -> StepBudget:
+        return cls(math.inf, math.inf)
+
+    @property
+    def bounded(self) -> bool:
+        return self.deadline is not None or not math.isinf(self.iterations)
+
+    def allows_qp(self) -> bool:
+        """Whether one more QP may start (else ``cut`` is set)."""
+        ok = self.qps >= 1 and self.iterations >= 1 and (
+            self.deadline is None or self.deadline - time.perf_counter() >= QP_MIN_S + QP_OVERHEAD_S)
+        self.cut |= not ok
+        return ok
+
+    def limits(self) -> tuple[int | None, float | None]:
+        """The next QP's iteration cap and time limit (seconds); None: the solver's own."""
+        cap = None if math.isinf(self.iterations) else int(self.iterations)
+        if self.deadline is None:
+            return cap, None
+        return cap, self.deadline - time.perf_counter() - QP_OVERHEAD_S
+
+    def spend(self, iterations: int) -> None:
+        self.qps -= 1
+        self.iterations -= max(iterations, 0)
+
+    def half(self) -> StepBudget:
+        """A part of this budget with half its QPs (rounded up), to be :meth:`absorb`-ed back."""
+        self._part = StepBudget(self.qps if math.isinf(self.qps) else math.ceil(self.qps / 2), self.iterations,
+                                self.deadline)
+        self._part_qps = self._part.qps
+        return self._part
+
+    def absorb(self) -> None:
+        """Spend what the part from :meth:`half` spent."""
+        part = self._part
+        if not math.isinf(self.qps):
+            self.qps -= self._part_qps - part.qps
+        self.iterations = part.iterations
+        self.cut |= part.cut
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,6 +226,9 @@ class ConvexMPC(Controller):
         self.cold_iters = o.cold_iters
         self.cold_tol = o.cold_tol
         self._rti_step_limit = o.rti_step_limit
+        self._step_qps, self._step_iters = o.step_qps, o.step_iters
+        self._bounded = True   # False while warm_up computes the start-up step
+        self.honours_deadline = o.backend == "osqp"   # OSQP takes a time limit; the others cannot be stopped
         tol = o.bound_tol
         self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
         self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
@@ -213,6 +291,29 @@ class ConvexMPC(Controller):
         self.backend, self.accurate_backend = self._backends(self.options)
         self.homotopy.reset()
 
+    def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
+        """The start-up step (a cold start, to convergence): unbounded, before the loop."""
+        self._bounded = False
+        try:
+            super().warm_up(x0, max_step_ms)
+        finally:
+            self._bounded = True
+
+    def _budget(self) -> StepBudget:
+        """This step's budget: ``step_qps`` QPs, ``step_iters`` iterations, the deadline (none in warm_up).
+
+        With no plan to carry over to (a first step without :meth:`warm_up`: the fallback is a stop), the
+        QPs and iterations are not bounded; a deadline still is."""
+        deadline = self._deadline if self.honours_deadline else None
+        if not self._bounded:
+            return StepBudget.unbounded()
+        if self._plan_u is None:
+            return StepBudget(math.inf, math.inf, deadline)
+        return StepBudget(self._step_qps or math.inf, self._step_iters or math.inf, deadline)
+
+    def _forget_warm_start(self) -> None:
+        self._z = self._y = None
+
     def _window(self, k: int) -> ReferenceWindow:
         """``Scenario.reference_window(k, T+1)`` and its derived data, computed once per step index.
 
@@ -243,9 +344,9 @@ class ConvexMPC(Controller):
 
     # ------------------------------------------------------------------ the step
     def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Decision:
-        """As :meth:`Controller.__call__`; without a time limit, the base class's checks of ``u``
-        are skipped, since :meth:`solve` only returns range-checked, clipped controls."""
-        if max_step_ms is not None:
+        """As :meth:`Controller.__call__`; without a time limit (nor a warmed-up first step), the base
+        class's checks of ``u`` are skipped, since :meth:`solve` only returns range-checked, clipped controls."""
+        if max_step_ms is not None or self._first_step is not None:
             return super().__call__(k, x, max_step_ms)
         try:
             return self.solve(k, np.asarray(x, dtype=float))
@@ -263,6 +364,7 @@ class ConvexMPC(Controller):
             self._z = self._y = None
             return self.fallback_decision(f"non-finite state {x.tolist()}")
         z, y, shifted = self._guess(e0, win)
+        budget = self._budget()
         qp.margins = None   # chance constraints: this step's margins come from its first linearisation
         H = self.homotopy
         near = H.observe(k, x, win.ref, z[:qp.nE].reshape(self.T + 1, 3)) if H.options.enabled else None
@@ -274,25 +376,33 @@ class ConvexMPC(Controller):
         if blocked:   # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
             r = SQPResult(z, None, "blocked, fresh nominals", 0, 0, "blocked by an obstacle")
         elif shifted:
-            r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend, halfspaces=sided)
+            r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend, budget, halfspaces=sided)
             i = qp.nE   # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
             if (self.sqp_iters == 1 and r.failure is None and self._rti_step_limit
                     and max(abs(r.z[i] - z[i]), abs(r.z[i + 1] - z[i + 1])) > self._rti_step_limit):
                 # the QP moved the control to apply far from the nominal, beyond where its linearisation
                 # holds: iterate this step to convergence (from the same nominal, damped), as a cold start
-                c = self._converge(e0, win, z, y, True, halfspaces=sided)
+                # within a budget its first QP (the RTI's, at a tighter tolerance) starts from the RTI answer
+                c = self._converge(e0, win, z, y, True, budget, halfspaces=sided,
+                                   qp_start=(r.z, r.y) if budget.bounded else None)
                 best = c if c.failure is None else r   # should converging fail, the RTI answer stands
                 r = SQPResult(best.z, best.y, best.status, r.iterations + c.iterations, r.qp_solves + c.qp_solves,
                               None)
         else:
-            r = self._cold_start(e0, win, z)
+            r = self._cold_start(e0, win, z, budget)
         margins = qp.margins   # the incumbent's (each candidate fixes its own at its own nominal)
         choice = step_extras(None, 1)
         if near is not None and shifted:
-            r, choice = self._candidates(x, e0, win, near, r)
+            r, choice = self._candidates(x, e0, win, near, r, budget)
         if r.failure is not None:
+            if budget.cut and shifted and self._plan_age + 2 < self.T:
+                # out of budget, not a failure of the problem: apply the previous plan shifted, which stays the
+                # next step's nominal (the work carries over); a plan run down to its last stages starts cold
+                self._z, self._y = z, y
+                return self.fallback_decision(f"budget: {r.failure}", iterations=r.iterations,
+                                              extras={"qp_solves": r.qp_solves})
             self._z = self._y = None  # never warm-start from a rejected iterate
-            return self.fallback_decision(r.failure, iterations=r.iterations)
+            return self.fallback_decision(r.failure, iterations=r.iterations, extras={"qp_solves": r.qp_solves})
         E, U, S = qp.unpack(r.z)
         E[0] = e0                          # exact, where the solver met e_0 = e0 only to its tolerance
         np.minimum(U, self.u_max, out=U)   # within bound_tol already; make it exact
@@ -302,11 +412,12 @@ class ConvexMPC(Controller):
         extras = {"slack": float(S.sum()), "qp_solves": r.qp_solves, **choice}
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
-        return Decision(u=U[0].copy(), status=r.status, iterations=r.iterations, plan=E + win.ref, extras=extras)
+        status = f"{r.status}; budget: carried over" if budget.cut else r.status
+        return Decision(u=U[0].copy(), status=status, iterations=r.iterations, plan=E + win.ref, extras=extras)
 
     # ------------------------------------------------------------------ candidate plans (homotopy classes)
     def _candidates(self, x: np.ndarray, e0: np.ndarray, win: ReferenceWindow, near: Nearby,
-                    r: SQPResult) -> tuple[SQPResult, dict]:
+                    r: SQPResult, budget: StepBudget) -> tuple[SQPResult, dict]:
         """The plan of this step's class choice (:mod:`mpc.controllers.homotopy`) and its extras.
 
         ``r`` (unless it failed): the incumbent, the step as without candidates (from the shifted
@@ -319,6 +430,8 @@ class ConvexMPC(Controller):
         solved, others = H.begin(near, x, win.ref, None if r.failure else qp.unpack(r.z)[0], (r.z, r.y))
         iters, n_qp = r.iterations, r.qp_solves
         for key in others:   # 1-3 candidates
+            if not budget.allows_qp():   # the rest wait for the next step (each class keeps its memory)
+                break
             kept = H.memory.get(key)
             if kept is not None:
                 zc, yc = kept[0][qp.shift_x], kept[1][qp.shift_y]
@@ -329,7 +442,7 @@ class ConvexMPC(Controller):
                 Ec, Uc = H.nominal(key, near, e0, win.ref)
                 zc, yc = qp.pack(Ec, Uc), r.y
             qp.margins = None   # chance constraints: margins at this candidate's own nominal
-            c = self._sqp(e0, win, zc, yc, self.sqp_iters, self.sqp_tol, False, self.backend,
+            c = self._sqp(e0, win, zc, yc, self.sqp_iters, self.sqp_tol, False, self.backend, budget,
                           halfspaces=H.halfspaces(key, near, win.directions))
             iters, n_qp = iters + c.iterations, n_qp + c.qp_solves
             if c.failure is None:
@@ -343,28 +456,39 @@ class ConvexMPC(Controller):
         return SQPResult(z, y, r.status, iters, n_qp, None), step_extras(key, len(solved))
 
     def _sqp(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None, max_qps: int,
-             tol: float, extend: bool, backend: Backend, obstacles: bool = True,
-             halfspaces: HalfSpaces | None = None) -> SQPResult:
-        """Up to ``max_qps`` QPs from the nominal ``z`` (one: RTI), each SQP step damped by the merit.
+             tol: float, extend: bool, backend: Backend, budget: StepBudget, obstacles: bool = True,
+             halfspaces: HalfSpaces | None = None, qp_start: tuple | None = None) -> SQPResult:
+        """Up to ``max_qps`` QPs from the nominal ``z`` (one: RTI), each SQP step damped by the merit,
+        within ``budget`` (a QP cut by it counts as failed: the last accepted iterate stands).
 
         ``extend``: ``z`` is a shifted plan, whose last state the first linearisation extends.
         ``halfspaces``: passed to :meth:`LinearisedQP.linearise` (a homotopy class's tangent side).
+        ``qp_start``: the first QP's warm start ``(z, y)``, where it differs from the nominal's (a converged
+        re-solve starts from the RTI answer of the same QP: far fewer iterations to the tighter tolerance).
         """
         qp = self.qp
         E, U, _ = qp.unpack(z)
         total_iters, mu, nu, status = 0, 1.0, 1.0, ""
         for it in range(max_qps):
+            if not budget.allows_qp():
+                if it > 0:
+                    return SQPResult(z, y, status, total_iters, it, None)
+                return SQPResult(z, y, "out of budget", 0, 0, "no QP solved within the step's budget")
             # a shifted plan repeats its last state: extend it by one nonlinear step instead
             point = qp.linearise(e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y,
                                  halfspaces=halfspaces)
-            sol = backend.solve(point, z, y)
+            sol = backend.solve(point, *(qp_start if it == 0 and qp_start is not None else (z, y)),
+                                *budget.limits())
+            budget.spend(sol.iterations)
             total_iters += sol.iterations
-            if not sol.ok and y is not None and backend.dual_warm_start:
+            if not sol.ok and y is not None and backend.dual_warm_start and budget.allows_qp():
                 # a warm start can leave OSQP's adaptive step size oscillating (duals of the size of
                 # slack_penalty); the same QP once more from the primal guess alone, rho restarted
                 backend.restart()
-                sol = backend.solve(point, z, None)
+                sol = backend.solve(point, z, None, *budget.limits())
+                budget.spend(sol.iterations)
                 total_iters += sol.iterations
+            budget.cut |= budget.bounded and sol.status in CUT_STATUSES
             if not sol.ok or not self._usable(sol.z, sol.y):
                 if it > 0:
                     # a later SQP iteration failed: keep the last accepted iterate (it came from trusted QPs)
@@ -391,7 +515,7 @@ class ConvexMPC(Controller):
                 break
         return SQPResult(z, y, status, total_iters, it + 1, None)
 
-    def _cold_start(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray) -> SQPResult:
+    def _cold_start(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, budget: StepBudget) -> SQPResult:
         """The first step, or the first after a failure: SQP from the feed-forward rollout, in two phases.
 
         (1) SQP on the QP without its obstacle rows, so that the cost, not the guess, decides
@@ -399,25 +523,29 @@ class ConvexMPC(Controller):
         RTI mode.  Each phase stops at ``cold_tol`` or after ``cold_iters`` QPs, solved by the
         accurate backend (its ``rho`` restarted, so a cold start does not depend on what ran
         before).  Should phase 2 give nothing, the plain QP at the rollout is the answer, as
-        with ``cold_iters = 0``.
+        with ``cold_iters = 0``.  Inside the loop (after a failure) all of it is within the step's
+        ``budget``, phase 1 within half of its QPs, so that phase 2 gets a chance.
         """
         for backend in {id(self.backend): self.backend, id(self.accurate_backend): self.accurate_backend}.values():
             backend.restart()
         if self.cold_iters:
             zc, yc, iters, n_qp = z, None, 0, 0
             if self.qp.n_obs:
-                free = self._converge(e0, win, z, None, False, obstacles=False)
+                free = self._converge(e0, win, z, None, False, budget.half(), obstacles=False)
+                budget.absorb()
                 iters, n_qp = free.iterations, free.qp_solves
                 if free.failure is None:
                     zc, yc = free.z, free.y
-            full = self._converge(e0, win, zc, yc, False)
+            full = self._converge(e0, win, zc, yc, False, budget)
             if full.failure is None:
                 return SQPResult(full.z, full.y, full.status, iters + full.iterations, n_qp + full.qp_solves, None)
-        return self._sqp(e0, win, z, None, self.sqp_iters, self.sqp_tol, False, self.backend)
+        return self._sqp(e0, win, z, None, self.sqp_iters, self.sqp_tol, False, self.backend, budget)
 
     def _converge(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None,
-                  extend: bool, obstacles: bool = True, halfspaces: HalfSpaces | None = None) -> SQPResult:
+                  extend: bool, budget: StepBudget, obstacles: bool = True,
+                  halfspaces: HalfSpaces | None = None, qp_start: tuple | None = None) -> SQPResult:
         """SQP to ``cold_tol`` (at most ``cold_iters`` QPs, or ``sqp_iters`` if more) on the accurate backend."""
         n = max(self.cold_iters, self.sqp_iters)
         tol = min(self.cold_tol, self.sqp_tol) if self.sqp_iters > 1 else self.cold_tol
-        return self._sqp(e0, win, z, y, n, tol, extend, self.accurate_backend, obstacles, halfspaces)
+        return self._sqp(e0, win, z, y, n, tol, extend, self.accurate_backend, budget, obstacles, halfspaces,
+                         qp_start)
