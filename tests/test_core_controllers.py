@@ -1,5 +1,6 @@
 """The simulator, the baseline and IPOPT CEC, fallbacks, and the CLI's run output."""
 import json
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -7,6 +8,7 @@ import pytest
 from mpc.cli import main
 from mpc.controllers.base import Controller, Decision
 from mpc.dynamics import error_step
+from mpc.options import Options, option
 from mpc.registry import make_controller
 from mpc.simulate import draw_noise, simulate
 
@@ -79,15 +81,20 @@ def test_no_noise_runs_are_deterministic_rollouts(default_scenario):
         assert wrap_angle(r.states[k + 1, 2] - x[2]) == pytest.approx(0, abs=1e-12)
 
 
+@dataclass(frozen=True)
+class FaultyOptions(Options):
+    mode: str = option("raise", "which fault to inject", choices=("raise", "nan", "bounds", "infeasible"))
+
+
 class Faulty(Controller):
     name = "faulty"
-    options = {"mode": "raise"}
+    Options = FaultyOptions
 
     def solve(self, k, x):
         if k % 3 == 0:
             self.remember_plan(np.tile([0.3, 0.1], (5, 1)))
             return Decision(u=np.array([0.3, 0.1]))
-        mode = self.settings["mode"]
+        mode = self.options.mode
         if mode == "raise":
             raise RuntimeError("boom")
         if mode == "nan":

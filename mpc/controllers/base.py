@@ -18,7 +18,6 @@ other controller's answer is discarded after an overrun (it falls back).
 """
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from abc import ABC, abstractmethod
@@ -50,37 +49,19 @@ class Decision:
     extras: dict[str, Any] = field(default_factory=dict)
 
 
-class _OptionDefaults:
-    """Transitional: ``SomeController.options``, read on the class, is ``{name: default}`` as the old
-    dicts of defaults were, for code that still lists option names that way (``compare.route_options``,
-    ``sweep.point_variant``).  An instance's ``options`` is its built :class:`~mpc.options.Options`.
-    Remove once those read ``cls.Options.help()``."""
-
-    def __get__(self, obj: Any, cls: type[Controller]) -> dict[str, Any]:
-        return {name: default for name, default, _ in cls.Options.help()}
-
-
 class Controller(ABC):
     """Base class.  Subclasses set ``name`` and implement :meth:`solve`."""
 
     name: ClassVar[str] = "controller"
     #: the options a user may pass (CLI ``--opt KEY=VALUE`` or keyword): a frozen dataclass
     Options: ClassVar[type[Options]] = Options
-    options: Any = _OptionDefaults()
+    #: this controller's options, built from ``Options`` and the keywords it was given
+    options: Options
     #: True where :meth:`solve` stops its solver by :meth:`time_left` (its answer is then never discarded)
     honours_deadline: ClassVar[bool] = False
 
     def __init__(self, scenario: Scenario, **options: Any):
-        legacy = inspect.getattr_static(type(self), "options")
-        if isinstance(legacy, dict):
-            # transitional: options still declared as a dict of defaults (dp's GPIController)
-            unknown = set(options) - set(legacy)
-            if unknown:
-                raise OptionError(f"{self.name}: unknown option(s) {', '.join(sorted(unknown))}; "
-                                  f"known: {', '.join(legacy) or 'none'}")
-            self.settings = {**legacy, **options}
-        else:
-            self.options = self.Options.build(self.name, options)
+        self.options = self.Options.build(self.name, options)
         self.scenario = scenario
         self.cost = TrackingCost.from_weights(scenario.cost)
         self.u_min = scenario.limits.u_min

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import fnmatch
 import importlib.util
-import inspect
 import multiprocessing
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -280,8 +279,6 @@ def _option_values(label: str, solver: str, text: str) -> tuple[tuple[str, Any],
         pairs[key] = None if value.lower() in ("none", "null") else value
     entry = registry.get(solver)
     cls: type[Controller] = entry.controller_class()
-    if isinstance(inspect.getattr_static(cls, "options", None), dict):
-        raise OptionError(f"{label}: '{solver}' declares no Options dataclass; pass its options with --opt")
     built = cls.Options.build(label, {**dict(entry.defaults), **pairs})
     return tuple(sorted((k, getattr(built, k)) for k in pairs))
 
@@ -342,9 +339,6 @@ def option_names(solver: str) -> tuple[str, ...]:
 
     ``solver``: a registered name or a variant label (``ipopt[terminal=gpi]``)."""
     cls: type[Controller] = registry.get(solver_spec(solver).solver).controller_class()
-    legacy = inspect.getattr_static(cls, "options", None)
-    if isinstance(legacy, dict):  # transitional: options still declared as a dict of defaults (dp's gpi)
-        return tuple(legacy)
     return tuple(name for name, _, _ in cls.Options.help())
 
 
