@@ -57,7 +57,7 @@ def measure(solver: str, scenario, seeds, homotopy: bool) -> dict:
             "collisions": int(sum(s["collisions"] for s in summaries)),
             "failures": int(sum(s["solver_failures"] for s in summaries)),
             "median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
-            "candidate_steps": float(np.mean([np.mean(np.asarray(r.choices["candidates"]) > 1) for r in runs]))}
+            "candidate_steps": float(np.mean([np.mean(np.asarray(r.step_extras["candidates"]) > 1) for r in runs]))}
 
 
 def main() -> None:

@@ -19,7 +19,7 @@ import numpy as np
 from .simulate import STEP_EXTRAS, RunResult
 
 TRAJECTORY_COLUMNS = ["k", "t", "px", "py", "theta", "rx", "ry", "alpha", "v", "w", "step_ms", "ok",
-                      "status", "fallback", "iterations", "clearance", "off_grid", "margin_1", "margin_T", "homotopy_class", "candidates"]
+                      "status", "fallback", "iterations", "clearance", *STEP_EXTRAS]
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
@@ -106,10 +106,8 @@ def trajectory_csv(result: RunResult) -> str:
         else:
             row += ["", "", "", "", "", "", ""]
         row.append(f"{clearance[k]:.6f}")
-        row.append(int(result.off_grid[k]) if result.off_grid is not None and k < result.steps else "")
-        m = result.margins[k] if result.margins is not None and k < result.steps else (np.nan, np.nan)
-        row += ["" if not np.isfinite(v) else f"{v:.6f}" for v in m]   # chance constraints' margins
-        row += [result.choices.get(key, [""] * result.steps)[k] if k < result.steps else "" for key in STEP_EXTRAS]
+        row += [_cell(result.step_extras.get(key, ())[k]) if k < result.steps and result.step_extras.get(key)
+                else "" for key in STEP_EXTRAS]
         w.writerow(row)
     return buf.getvalue()
 
@@ -124,3 +122,12 @@ def write_run(result: RunResult, out_dir: str | Path, plot: bool = True) -> dict
         files["figure"] = atomic_write(out / "trajectory.png",
                                        lambda p: plot_trajectory(result, p, format="png"))
     return files
+
+
+def _cell(value: Any) -> Any:
+    """A step extra as a CSV cell: flags as 0/1, floats to 6 decimals, anything else as it is."""
+    if isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return f"{value:.6f}"
+    return value

@@ -46,14 +46,24 @@ class RunResult:
     fallback: list[str | None]  # (N,) what was applied instead, where not ok
     iterations: np.ndarray    # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
-    margins: np.ndarray | None = None   # (N, 2) chance constraints' margin at stages 1 and T (nan: none)
-    choices: dict[str, list] = field(default_factory=dict)  # (N,) per STEP_EXTRAS key a controller reports
+    #: (N,) per :data:`STEP_EXTRAS` key, the value each step's ``Decision.extras`` reported ("" where none)
+    step_extras: dict[str, list] = field(default_factory=dict)
     total_time_s: float = 0.0
-    off_grid: np.ndarray | None = None  # (N,) the controller's error grid did not cover the error (gpi)
 
     @property
     def steps(self) -> int:
         return len(self.controls)
+
+    @property
+    def off_grid(self) -> np.ndarray:
+        """(N,) the controller's error grid did not cover the error (gpi)."""
+        return np.array([bool(v) for v in self.step_extras.get("off_grid", [""] * self.steps)], dtype=bool)
+
+    @property
+    def margins(self) -> np.ndarray:
+        """(N, 2) the chance constraints' margins at stages 1 and T (nan where none was reported)."""
+        cols = [self.step_extras.get(key, [""] * self.steps) for key in ("margin_1", "margin_T")]
+        return np.array([[np.nan if v == "" else float(v) for v in col] for col in cols]).T.reshape(self.steps, 2)
 
     @property
     def metrics(self) -> dict[str, Any]:
@@ -88,15 +98,17 @@ class RunResult:
 
     def _margin_summary(self) -> dict[str, Any]:
         """Chance constraints' margins at stages 1 and T over the run (only when a controller reported them)."""
-        if self.margins is None or not np.isfinite(self.margins).any():
+        margins = self.margins
+        if not np.isfinite(margins).any():
             return {}
-        m = self.margins[np.isfinite(self.margins).all(axis=1)]
+        m = margins[np.isfinite(margins).all(axis=1)]
         return {"margins": {name: {"mean": float(col.mean()), "max": float(col.max())}
                             for name, col in (("stage_1", m[:, 0]), ("stage_T", m[:, 1]))}}
 
 
-#: ``Decision.extras`` recorded per step (trajectory.csv columns): the candidate plans' choice
-STEP_EXTRAS = ("homotopy_class", "candidates")
+#: ``Decision.extras`` recorded per step, as trajectory.csv columns: GPI's off-grid flag, the chance
+#: constraints' margins at stages 1 and T, the candidate plans' class and count
+STEP_EXTRAS = ("off_grid", "margin_1", "margin_T", "homotopy_class", "candidates")
 
 
 def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = None, noise: bool = True,
@@ -120,12 +132,10 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     step_ms = np.empty(steps)
     ok = np.ones(steps, dtype=bool)
     iters = np.full(steps, -1, dtype=int)
-    off_grid = np.zeros(steps, dtype=bool)
     status: list[str] = []
     fallback: list[str | None] = []
     plans: list[np.ndarray | None] = []
-    margins = np.full((steps, 2), np.nan)
-    choices: dict[str, list] = {key: [] for key in STEP_EXTRAS}
+    extras: dict[str, list] = {key: [] for key in STEP_EXTRAS}
     controller.reset()
     controller.warm_up(X[0], max_step_ms)   # step 0's start-up solve, outside the step timing
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
@@ -139,10 +149,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         status.append(d.status)
         fallback.append(d.fallback)
         iters[k] = -1 if d.iterations is None else d.iterations
-        off_grid[k] = bool(d.extras.get("off_grid", False))
-        if "margin_1" in d.extras:
-            margins[k] = d.extras["margin_1"], d.extras["margin_T"]
-        for key, column in choices.items():
+        for key, column in extras.items():
             column.append(d.extras.get(key, ""))
         if record_plans:
             plans.append(None if d.plan is None else np.array(d.plan))
@@ -153,6 +160,6 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     bar.close()
     return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
                      references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
-                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run, off_grid=off_grid,
-                     margins=margins, choices=choices)
+                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run,
+                     step_extras=extras)
 

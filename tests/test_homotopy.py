@@ -34,7 +34,7 @@ def test_no_obstacle_near_means_the_same_plans_as_off(solver):
                                                                  steps=60)
     on = simulate(sc, make_controller(solver, sc, homotopy=True), seed=3, record_plans=True)
     off = simulate(sc, make_controller(solver, sc, homotopy=False), seed=3, record_plans=True)
-    assert set(on.choices["candidates"]) == {1} and set(on.choices["homotopy_class"]) == {""}
+    assert set(on.step_extras["candidates"]) == {1} and set(on.step_extras["homotopy_class"]) == {""}
     np.testing.assert_array_equal(on.controls, off.controls)
     for a, b in zip(on.plans, off.plans, strict=True):
         np.testing.assert_array_equal(a, b)
