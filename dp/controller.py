@@ -169,7 +169,7 @@ class GPIController(Controller):
             extras["past_horizon"] = True
         if self.mode == "lookup":
             node = tuple(int(np.argmin(np.abs(wrap_angle(ax.nodes - v) if ax.periodic else ax.nodes - v)))
-                         for ax, v in zip(self.axes, (e[2], e[0], e[1])))
+                         for ax, v in zip(self.axes, (e[2], e[0], e[1]), strict=True))
             a = int(self.policy.policy[(t,) + node])
             return Decision(u=self.controls[a].copy(), status="lookup", extras={**extras, "node": node})
         U = self.fine_controls

@@ -432,17 +432,17 @@ class GridMDP:
         nth, nx, ny = self.stage_shape
         nw = self.grid.n_w
         iv, iw = np.divmod(pol, nw)
-        I, X, Y = np.meshgrid(np.arange(nth), np.arange(nx), np.arange(ny), indexing="ij")
-        tl, th_, tf = self.th_lo[t][I, iw], self.th_hi[t][I, iw], self.th_f[t][I, iw]
-        xl, xh, xf = self.x_lo[t][I, iv, X], self.x_hi[t][I, iv, X], self.x_f[t][I, iv, X]
-        yl, yh, yf = self.y_lo[t][I, iv, Y], self.y_hi[t][I, iv, Y], self.y_f[t][I, iv, Y]
+        TH, X, Y = np.meshgrid(np.arange(nth), np.arange(nx), np.arange(ny), indexing="ij")
+        tl, th_, tf = self.th_lo[t][TH, iw], self.th_hi[t][TH, iw], self.th_f[t][TH, iw]
+        xl, xh, xf = self.x_lo[t][TH, iv, X], self.x_hi[t][TH, iv, X], self.x_f[t][TH, iv, X]
+        yl, yh, yf = self.y_lo[t][TH, iv, Y], self.y_hi[t][TH, iv, Y], self.y_f[t][TH, iv, Y]
         idx = np.empty(pol.shape + (8,), dtype=np.int64)
         wts = np.empty(pol.shape + (8,))
         for c in range(8):  # the 8 corners of a cell
             a, b, d = (c >> 2) & 1, (c >> 1) & 1, c & 1
             idx[..., c] = (np.where(a, th_, tl) * nx + np.where(b, xh, xl)) * ny + np.where(d, yh, yl)
             wts[..., c] = (tf if a else 1 - tf) * (xf if b else 1 - xf) * (yf if d else 1 - yf)
-        cost = self.add_control_cost(self.stage_cost_const(t), t, I, iv, iw, X, Y)
+        cost = self.add_control_cost(self.stage_cost_const(t), t, TH, iv, iw, X, Y)
         return idx.reshape(-1, 8), wts.reshape(-1, 8), cost.reshape(-1)
 
     def evaluator(self, policy: np.ndarray) -> PolicyEvaluator:
@@ -489,7 +489,7 @@ class GridMDP:
         ns = nth * nx * ny
         K = kth * kx * ky
         L = self.n_states * self.n_controls
-        if L * K > max_nnz:
+        if max_nnz < L * K:
             raise GridError(f"to_sparse: {L:,} rows x {K} entries is too large to materialise; use a smaller grid")
         S = self.n_stages
         data = np.zeros((self.n_values, nth, nx, ny, nv, nw, kth, kx, ky))

@@ -28,6 +28,7 @@ solves once per scenario and grid and reuses the file afterwards.  Writes are at
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -220,8 +221,6 @@ def cached_solve(scenario: Scenario, grid: GridSpec, model: ModelOptions | None 
             pass  # a broken entry is solved again and replaced
     policy, _ = solve_policy(scenario, grid, model, method=method, tol=tol, progress=progress)
     if use_cache:
-        try:
+        with contextlib.suppress(OSError):   # a read-only cache is not an error; the solve is still used
             save_policy(policy, path)
-        except OSError:
-            pass  # a read-only cache is not an error; the solve is still used
     return policy, False

@@ -63,6 +63,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from mpc.progress import progress_bar
+
 from ._blas import single_threaded_blas
 
 METHODS = ("vi", "pi", "gpi")
@@ -253,13 +255,13 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
     beta = _contraction(model, order)
     threshold = tol * (1.0 - beta) / gamma
     V = (model.initial_value() if V0 is None else np.array(V0)).astype(getattr(model, "dtype", float), copy=True)
-    bar = _bar(progress, max_iter, method)
+    bar = progress_bar(max_iter, f"gpi solve ({method})", unit="sweep", enabled=progress, leave=False)
     residuals: list[float] = []
     n_eval = 0
     converged = False
     pol = None
     it = 0
-    for it in range(1, int(max_iter) + 1):
+    for it in range(1, int(max_iter) + 1):  # noqa: B007 - the count is reported after the loop
         V, pol, d = optimal_sweep(model, V, order)
         residuals.append(d)
         if bar is not None:
@@ -299,13 +301,3 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
 def rounding_floor(V: np.ndarray) -> float:
     """The smallest residual a sweep in ``V``'s dtype can resolve: 16 ulps of its largest value."""
     return 16 * float(np.finfo(V.dtype).eps) * float(np.max(np.abs(V)))
-
-
-def _bar(enabled: bool, total: int, desc: str):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        return None
-    return tqdm(total=total, desc=f"gpi solve ({desc})", unit="sweep", leave=False)

@@ -72,7 +72,8 @@ def main(argv=None) -> int:
         reach = r[:, 3]
         never = int((reach < 0).sum())
         print(f"  {name:8s} cost {r[:, 0].mean():8.1f}  RMS {r[:, 1].mean():.4f} m  collisions {int(r[:, 2].sum())} "
-              f"({int((r[:, 2] > 0).sum())} runs)  reach<{REACH} m: max {int(reach.max())} mean {reach.mean():.1f} steps"
+              f"({int((r[:, 2] > 0).sum())} runs)  reach<{REACH} m: max {int(reach.max())} "
+              f"mean {reach.mean():.1f} steps"
               f"{f' ({never} never)' if never else ''}  off-grid steps {int(r[:, 4].sum())}  "
               f"cost x{r[:, 0].mean() / base[:, 0].mean():.4f}  RMS x{r[:, 1].mean() / base[:, 1].mean():.3f}")
     return 0

@@ -10,18 +10,19 @@ import io
 import json
 import os
 import tempfile
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
-from .simulate import RunResult
+from .simulate import STEP_EXTRAS, RunResult
 
 TRAJECTORY_COLUMNS = ["k", "t", "px", "py", "theta", "rx", "ry", "alpha", "v", "w", "step_ms", "ok",
-                      "status", "fallback", "iterations", "clearance", "off_grid"]
+                      "status", "fallback", "iterations", "clearance", *STEP_EXTRAS]
 
 
-def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
+def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
     """Call ``write(tmp_path)`` and rename the result to ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -59,6 +60,37 @@ def to_json(obj: Any) -> str:
     return json.dumps(obj, indent=2, default=default, allow_nan=True) + "\n"
 
 
+def to_toml(data: Mapping[str, Any]) -> str:
+    """TOML text of a nested mapping of numbers, strings, booleans and lists (``Scenario.to_dict()``'s shape).
+
+    Scalars and lists first, then one ``[section]`` per nested mapping (one level, as scenarios have);
+    lists of mappings are written as arrays of inline tables, floats as ``repr`` (read back exactly).
+    """
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, np.integer)):
+            return str(int(v))
+        if isinstance(v, (float, np.floating)):
+            f = float(v)
+            return ("nan" if f != f else ("inf" if f > 0 else "-inf")) if not np.isfinite(f) else repr(f)
+        if isinstance(v, str):
+            return json.dumps(v)  # a JSON string is a TOML basic string
+        if isinstance(v, Mapping):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, (list, tuple, np.ndarray)):
+            items = [value(x) for x in v]
+            if any(isinstance(x, Mapping) for x in v) or sum(map(len, items)) > 80:
+                return "[\n" + "".join(f"  {x},\n" for x in items) + "]"
+            return "[" + ", ".join(items) + "]"
+        raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
+
+    top = [f"{k} = {value(v)}" for k, v in data.items() if not isinstance(v, Mapping)]
+    sections = [f"\n[{k}]\n" + "".join(f"{kk} = {value(vv)}\n" for kk, vv in v.items())
+                for k, v in data.items() if isinstance(v, Mapping)]
+    return "\n".join(top) + "\n" + "".join(sections)
+
+
 def trajectory_csv(result: RunResult) -> str:
     sc = result.scenario
     buf = io.StringIO()
@@ -74,7 +106,8 @@ def trajectory_csv(result: RunResult) -> str:
         else:
             row += ["", "", "", "", "", "", ""]
         row.append(f"{clearance[k]:.6f}")
-        row.append(int(result.off_grid[k]) if result.off_grid is not None and k < result.steps else "")
+        row += [_cell(result.step_extras.get(key, ())[k]) if k < result.steps and result.step_extras.get(key)
+                else "" for key in STEP_EXTRAS]
         w.writerow(row)
     return buf.getvalue()
 
@@ -89,3 +122,12 @@ def write_run(result: RunResult, out_dir: str | Path, plot: bool = True) -> dict
         files["figure"] = atomic_write(out / "trajectory.png",
                                        lambda p: plot_trajectory(result, p, format="png"))
     return files
+
+
+def _cell(value: Any) -> Any:
+    """A step extra as a CSV cell: flags as 0/1, floats to 6 decimals, anything else as it is."""
+    if isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return f"{value:.6f}"
+    return value

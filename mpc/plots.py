@@ -1,18 +1,35 @@
-"""Figures of runs: the path over the obstacles (with their margin), headings, the reference."""
+"""Figures of runs: the path over the obstacles (with their margin), headings, the reference.
+
+Figures are :class:`matplotlib.figure.Figure` objects on their own Agg canvas, never
+pyplot's: drawing to a file neither needs nor changes the backend a notebook or
+program has chosen, and nothing is left registered with pyplot afterwards.
+"""
+
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
-matplotlib.use("Agg")  # files only; never needs a display
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
+from .scenario import Scenario
+from .simulate import RunResult
 
-from .scenario import Scenario  # noqa: E402
-from .simulate import RunResult  # noqa: E402
+
+class AggFigure(Figure):
+    """A :class:`~matplotlib.figure.Figure` whose canvas is Agg (pixels: ``buffer_rgba``, blitting)."""
+
+    canvas: FigureCanvasAgg
+
+
+def new_figure(**kwargs: Any) -> AggFigure:
+    """A figure (``Figure`` keywords: ``figsize``, ``dpi``) drawn by its own Agg canvas."""
+    fig = AggFigure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def draw_scene(ax, scenario: Scenario, reference_steps: int | None = None) -> None:
@@ -36,11 +53,20 @@ def draw_scene(ax, scenario: Scenario, reference_steps: int | None = None) -> No
 
 def draw_run(ax, result: RunResult, color=None, label: str | None = None, headings: bool = True) -> None:
     X = result.states
-    line, = ax.plot(X[:, 0], X[:, 1], lw=1.4, color=color, label=label or result.solver)
+    (line,) = ax.plot(X[:, 0], X[:, 1], lw=1.4, color=color, label=label or result.solver)
     if headings:
         idx = np.arange(0, len(X), max(1, len(X) // 60))
-        ax.quiver(X[idx, 0], X[idx, 1], np.cos(X[idx, 2]), np.sin(X[idx, 2]), color=line.get_color(),
-                  angles="xy", scale=30, width=0.003, alpha=0.8)
+        ax.quiver(
+            X[idx, 0],
+            X[idx, 1],
+            np.cos(X[idx, 2]),
+            np.sin(X[idx, 2]),
+            color=line.get_color(),
+            angles="xy",
+            scale=30,
+            width=0.003,
+            alpha=0.8,
+        )
     bad = ~result.ok
     if bad.any():
         ax.plot(X[:-1][bad, 0], X[:-1][bad, 1], "x", color="k", ms=5, label=f"{result.solver}: fallback")
@@ -51,27 +77,17 @@ def draw_run(ax, result: RunResult, color=None, label: str | None = None, headin
 
 def plot_trajectory(result: RunResult, path: str | Path, format: str | None = None) -> None:
     """One run over its scene, with a metrics caption."""
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    fig = new_figure(figsize=(6.4, 6.4))
+    ax = fig.subplots()
     draw_scene(ax, result.scenario, result.steps)
     draw_run(ax, result)
     m = result.metrics
-    ax.set_title(f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}: "
-                 f"final_error {m['final_error']:.1f}, RMS {m['rms_position_error']:.3f} m, "
-                 f"collisions {m['collisions']}", fontsize=9)
+    ax.set_title(
+        f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}: "
+        f"final_error {m['final_error']:.1f}, RMS {m['rms_position_error']:.3f} m, "
+        f"collisions {m['collisions']}",
+        fontsize=9,
+    )
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, format=format, dpi=110)
-    plt.close(fig)
-
-
-def plot_runs(results: Sequence[RunResult], path: str | Path, title: str = "") -> None:
-    """Several runs over one scene (e.g. one per solver)."""
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
-    draw_scene(ax, results[0].scenario, results[0].steps)
-    for res in results:
-        draw_run(ax, res, headings=False)
-    ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -18,6 +18,7 @@ from .controllers.base import Controller
 from .dynamics import unicycle_step
 from .geometry import wrap_angle
 from .metrics import compute_metrics, step_time_stats
+from .progress import progress_bar
 from .scenario import Scenario
 
 
@@ -45,12 +46,24 @@ class RunResult:
     fallback: list[str | None]  # (N,) what was applied instead, where not ok
     iterations: np.ndarray    # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
+    #: (N,) per :data:`STEP_EXTRAS` key, the value each step's ``Decision.extras`` reported ("" where none)
+    step_extras: dict[str, list] = field(default_factory=dict)
     total_time_s: float = 0.0
-    off_grid: np.ndarray | None = None  # (N,) the controller's error grid did not cover the error (gpi)
 
     @property
     def steps(self) -> int:
         return len(self.controls)
+
+    @property
+    def off_grid(self) -> np.ndarray:
+        """(N,) the controller's error grid did not cover the error (gpi)."""
+        return np.array([bool(v) for v in self.step_extras.get("off_grid", [""] * self.steps)], dtype=bool)
+
+    @property
+    def margins(self) -> np.ndarray:
+        """(N, 2) the chance constraints' margins at stages 1 and T (nan where none was reported)."""
+        cols = [self.step_extras.get(key, [""] * self.steps) for key in ("margin_1", "margin_T")]
+        return np.array([[np.nan if v == "" else float(v) for v in col] for col in cols]).T.reshape(self.steps, 2)
 
     @property
     def metrics(self) -> dict[str, Any]:
@@ -80,7 +93,22 @@ class RunResult:
             "solver_failure_kinds": kinds,
             "fallbacks_applied": sorted({f for f in self.fallback if f}),
             "total_time_s": self.total_time_s,
+            **self._margin_summary(),
         }
+
+    def _margin_summary(self) -> dict[str, Any]:
+        """Chance constraints' margins at stages 1 and T over the run (only when a controller reported them)."""
+        margins = self.margins
+        if not np.isfinite(margins).any():
+            return {}
+        m = margins[np.isfinite(margins).all(axis=1)]
+        return {"margins": {name: {"mean": float(col.mean()), "max": float(col.max())}
+                            for name, col in (("stage_1", m[:, 0]), ("stage_T", m[:, 1]))}}
+
+
+#: ``Decision.extras`` recorded per step, as trajectory.csv columns: GPI's off-grid flag, the chance
+#: constraints' margins at stages 1 and T, the candidate plans' class and count
+STEP_EXTRAS = ("off_grid", "margin_1", "margin_T", "homotopy_class", "candidates")
 
 
 def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = None, noise: bool = True,
@@ -89,7 +117,9 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     """Run ``controller`` in closed loop on ``scenario`` and record everything.
 
     ``x[k+1] = f(x[k], u[k]) + noise[k]`` with ``theta`` wrapped to ``[-pi, pi)``.
-    ``max_step_ms`` makes a step that overruns it fall back (see :class:`Controller`).
+    ``max_step_ms``: each step's deadline (see :class:`Controller`: honoured by the solvers that can
+    stop at it, a fallback after an overrun for the others).  Step 0's start-up solve runs in
+    :meth:`Controller.warm_up`, before the loop: its time is not a step's.
     """
     steps = scenario.steps if steps is None else int(steps)
     seed = scenario.noise.seed if seed is None else int(seed)
@@ -102,12 +132,13 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     step_ms = np.empty(steps)
     ok = np.ones(steps, dtype=bool)
     iters = np.full(steps, -1, dtype=int)
-    off_grid = np.zeros(steps, dtype=bool)
     status: list[str] = []
     fallback: list[str | None] = []
     plans: list[np.ndarray | None] = []
+    extras: dict[str, list] = {key: [] for key in STEP_EXTRAS}
     controller.reset()
-    bar = _progress(steps, f"{controller.name}", progress)
+    controller.warm_up(X[0], max_step_ms)   # step 0's start-up solve, outside the step timing
+    bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
     t_run = time.perf_counter()
     for k in range(steps):
         t0 = time.perf_counter()
@@ -118,26 +149,17 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         status.append(d.status)
         fallback.append(d.fallback)
         iters[k] = -1 if d.iterations is None else d.iterations
-        off_grid[k] = bool(d.extras.get("off_grid", False))
+        for key, column in extras.items():
+            column.append(d.extras.get(key, ""))
         if record_plans:
             plans.append(None if d.plan is None else np.array(d.plan))
         x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
         x_next[2] = wrap_angle(x_next[2])
         X[k + 1] = x_next
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+        bar.update(1)
+    bar.close()
     return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
                      references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
-                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run, off_grid=off_grid)
+                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run,
+                     step_extras=extras)
 
-
-def _progress(total: int, desc: str, enabled: bool):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency, but a bar is never essential
-        return None
-    return tqdm(total=total, desc=desc, unit="step", leave=False)

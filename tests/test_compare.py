@@ -1,16 +1,22 @@
 """compare / oracle / sweep / animation: files, aggregates, shared noise, the yardstick, parallel = serial."""
+
 import json
+from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from mpc.cli import UsageError, main
-from mpc.compare import aggregate, buildable, compare, resolve_solvers
+from mpc.cli.experiments import parse_grid
+from mpc.controllers.base import Controller
 from mpc.dynamics import unicycle_step
+from mpc.errors import ExperimentError, OptionError
+from mpc.experiments import aggregate, buildable, compare, option_names, resolve_solvers, route_options, runner, sweep
 from mpc.geometry import wrap_angle
+from mpc.options import Options, option
 from mpc.oracle import OracleSettings, solve_oracle
 from mpc.registry import entries
-from mpc.sweep import parse_grid, sweep
 
 METRIC_KEYS = ("final_error", "rms_position_error", "closed_loop_cost", "collisions", "solver_failures")
 
@@ -54,8 +60,15 @@ def test_aggregates_are_mean_and_std_over_seeds(comparison):
 
 def test_compare_writes_tables_and_figures(comparison, tmp_path):
     files = comparison.write(tmp_path)
-    for name in ("compare.json", "compare.md", "compare.csv", "trajectories.png", "position_error.png",
-                 "step_times.png", "tradeoff.png"):
+    for name in (
+        "compare.json",
+        "compare.md",
+        "compare.csv",
+        "trajectories.png",
+        "position_error.png",
+        "step_times.png",
+        "tradeoff.png",
+    ):
         assert (tmp_path / name).stat().st_size > 0, name
     assert set(files) >= {"json", "md", "csv"}
     data = json.loads((tmp_path / "compare.json").read_text())
@@ -82,8 +95,25 @@ def test_cli_compare_validates_before_running(tmp_path, capsys):
 
 def test_cli_compare_no_noise_reports_oracle_ratio(tmp_path, capsys):
     out = tmp_path / "c"
-    assert main(["compare", "--solvers", "baseline,ipopt", "--steps", "25", "--no-noise", "--seeds", "3",
-                 "--out", str(out), "--no-plot", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                "--solvers",
+                "baseline,ipopt",
+                "--steps",
+                "25",
+                "--no-noise",
+                "--seeds",
+                "3",
+                "--out",
+                str(out),
+                "--no-plot",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "cost / oracle" in capsys.readouterr().out
     data = json.loads((out / "compare.json").read_text())
     assert len(data["runs"]) == 2  # without noise every seed is the same run: one each
@@ -98,6 +128,31 @@ def test_resolve_solvers_all_and_patterns():
     qp = [e.name for e in entries() if e.name.startswith("qpsolvers:") and buildable(e)]
     if qp:
         assert resolve_solvers("qpsolvers:*") == qp
+
+
+def test_options_routed_to_the_solvers_that_declare_them(monkeypatch):
+    @dataclass(frozen=True)
+    class DummyOptions(Options):
+        horizon_scale: float = option(1.0, "a dataclass-declared option", minimum=0)
+
+    class Dummy(Controller):  # options as a frozen dataclass; baseline still declares a dict
+        Options = DummyOptions
+
+        def solve(self, k, x):
+            raise NotImplementedError
+
+    real_get = runner.registry.get
+    monkeypatch.setattr(
+        runner.registry,
+        "get",
+        lambda n: SimpleNamespace(controller_class=lambda: Dummy) if n == "dummy" else real_get(n),
+    )
+    assert option_names("dummy") == ("horizon_scale",)
+    assert option_names("baseline") == ("k_v", "k_w")
+    routed = route_options(["dummy", "baseline"], {"horizon_scale": 2.0, "k_v": 0.3})
+    assert routed == {"dummy": {"horizon_scale": 2.0}, "baseline": {"k_v": 0.3}}
+    with pytest.raises(OptionError, match="'bogus' is not an option of dummy, baseline"):
+        route_options(["dummy", "baseline"], {"bogus": 1})
 
 
 def test_oracle_bounds_every_cec_on_a_short_run(default_scenario):
@@ -115,17 +170,20 @@ def test_oracle_full_run_and_raw_heading_local_optimum(default_scenario):
     good = solve_oracle(default_scenario)
     raw = solve_oracle(default_scenario, OracleSettings(heading="raw"))
     assert good.ok
-    assert good.cost < 620 and good.result.metrics["rms_position_error"] < 0.2   # measured 601.6, 0.169
-    assert raw.cost > 2 * good.cost                                                # measured 1509
+    assert good.cost < 620 and good.result.metrics["rms_position_error"] < 0.2  # measured 601.6, 0.169
+    assert raw.cost > 2 * good.cost  # measured 1509
 
 
 def test_parse_grid_and_bad_axes(short):
     assert parse_grid(["Q=10,20", "horizon=5,10", "solver=ipopt,baseline"]) == {
-        "Q": [10, 20], "horizon": [5, 10], "solver": ["ipopt", "baseline"]}
+        "Q": [10, 20],
+        "horizon": [5, 10],
+        "solver": ["ipopt", "baseline"],
+    }
     for bad in (["Q"], ["Q="], ["Q=1", "Q=2"]):
         with pytest.raises(UsageError):
             parse_grid(bad)
-    with pytest.raises(UsageError, match="not a cost key"):
+    with pytest.raises(ExperimentError, match="not a cost key"):
         sweep(short, "ipopt", {"nonsense": [1, 2]}, seeds=1)
 
 
@@ -141,8 +199,12 @@ def serial_sweep(default_scenario):
 
 def test_sweep_grid_writes_heatmap(serial_sweep, tmp_path):
     _, result = serial_sweep
-    assert [v.label for v in result.variants] == ["Q=10 horizon=5", "Q=10 horizon=10", "Q=20 horizon=5",
-                                                  "Q=20 horizon=10"]
+    assert [v.label for v in result.variants] == [
+        "Q=10 horizon=5",
+        "Q=10 horizon=10",
+        "Q=20 horizon=5",
+        "Q=20 horizon=10",
+    ]
     assert result.variants[3].scenario.cost.horizon == 10 and result.variants[3].scenario.cost.Q[0][0] == 20
     assert result.table().shape == (2, 2)
     result.write(tmp_path)
@@ -166,8 +228,29 @@ def test_sweep_on_dask_local_equals_serial(serial_sweep):
 
 def test_cli_sweep_and_oracle(tmp_path, capsys):
     out = tmp_path / "s"
-    assert main(["sweep", "--solver", "baseline", "--grid", "k_v=0.3,0.55", "--grid", "margin=0,0.2",
-                 "--steps", "15", "--seeds", "2", "--workers", "1", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                "--solver",
+                "baseline",
+                "--grid",
+                "k_v=0.3,0.55",
+                "--grid",
+                "margin=0,0.2",
+                "--steps",
+                "15",
+                "--seeds",
+                "2",
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "sweep.json").read_text())
     assert len(data["solvers"]) == 4 and (out / "heatmap.png").exists()
     assert {r["safety_margin"] for r in data["runs"]} == {0.0, 0.2}
@@ -183,6 +266,7 @@ def test_animation_writes_a_gif(short, tmp_path):
 
     from mpc import make_controller, simulate
     from mpc.animate import animate_run, still_frame
+
     run = simulate(short, make_controller("ipopt", short), record_plans=True)
     path = animate_run(run, tmp_path / "run.gif", every=3, fps=5)
     with Image.open(path) as im:

@@ -8,15 +8,16 @@ import numpy as np
 import pytest
 
 from mpc import Scenario, make_controller, simulate
+from mpc.cli import gpi as gpi_command
+from mpc.cli import main as cli_main
 from mpc.controllers.base import OptionError
 from mpc.dynamics import error_step
 from mpc.geometry import wrap_angle
 
-from dp.cli import add_gpi_parser, main as cli_main
 from dp.grid import Axis, GridError, GridSpec, interpolate, preset
+from dp.model import GridMDP, ModelOptions
 from dp.policy import PolicyFileError, cache_path, cached_solve, load_policy, save_policy, solve_policy
 from dp.solvers import SparseMDP, optimal_sweep, solve
-from dp.model import GridMDP, ModelOptions
 
 TINY = GridSpec(n_x=7, n_y=7, n_theta=8, xy_max=1.2, cluster_xy=0.3, cluster_theta=0.2, n_v=3, n_w=3)
 
@@ -119,7 +120,9 @@ def test_interpolation_exact_on_linear_functions():
     th, x, y = np.meshgrid(*(a.nodes for a in axes), indexing="ij")
     rng = np.random.default_rng(0)
     pts = np.column_stack([rng.uniform(-3, 3, 500), rng.uniform(-1.2, 1.2, 500), rng.uniform(-0.8, 0.8, 500)])
-    f = lambda X, Y: 2.0 - 3.0 * X + 0.5 * Y + 0.7 * X * Y   # multilinear in (x, y)
+    def f(X, Y):   # multilinear in (x, y)
+        return 2.0 - 3.0 * X + 0.5 * Y + 0.7 * X * Y
+
     np.testing.assert_allclose(interpolate(f(x, y) + 0 * th, axes, pts), f(pts[:, 1], pts[:, 2]), atol=1e-12)
     # periodic heading: a function linear within cells is reproduced at the nodes and is continuous
     g = np.sin(th) + x
@@ -280,8 +283,8 @@ def test_controller_options_are_checked(scenario):
 # ----------------------------------------------------------------------------- the CLI
 def test_cli_solve_writes_policy_and_json(tmp_path, scenario):
     out = tmp_path / "pol.npz"
-    rc = cli_main(["gpi", "solve", "--preset", "compact", "--n-x", "7", "--n-y", "7", "--n-theta", "8", "--n-v", "3", "--n-w", "3",
-                   "--method", "vi", "--gamma", "0.9", "--out", str(out)])
+    rc = cli_main(["gpi", "solve", "--preset", "compact", "--n-x", "7", "--n-y", "7", "--n-theta", "8",
+                   "--n-v", "3", "--n-w", "3", "--method", "vi", "--gamma", "0.9", "--out", str(out)])
     assert rc == 0
     info = json.loads(out.with_suffix(".json").read_text())
     for key in ("states", "controls", "method", "gamma", "iterations", "residual", "converged", "build_s",
@@ -300,16 +303,16 @@ def test_cli_solve_writes_policy_and_json(tmp_path, scenario):
 def test_cli_bad_input_is_one_error_line(tmp_path, capsys, argv, msg):
     rc = cli_main(["gpi", "solve", *argv, "--out", str(tmp_path / "x.npz")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and err[0].startswith("error: ") and msg in err[0]
+    assert rc == 2 and len(err) == 1 and err[0].startswith("mpc-track: error: ") and msg in err[0]
 
 
-def test_add_gpi_parser_plugs_into_another_program():
+def test_gpi_command_plugs_into_another_program():
     import argparse
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="command")
-    add_gpi_parser(sub)
+    gpi_command.add_parser(sub)
     args = p.parse_args(["gpi", "solve", "--preset", "course", "--out", "x.npz"])
-    assert callable(args.func) and args.preset == "course" and args.method == "gpi"
+    assert args.gpi_command == "solve" and args.preset == "course" and args.method == "gpi"
 
 
 def test_policy_fingerprint_ignores_run_length_and_mpc_settings():

@@ -4,6 +4,7 @@ The long parts carry the ``robust`` marker (``pytest -m robust``); a short subse
 """
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -86,7 +87,7 @@ def _broken_solver(mode: str):
 @pytest.mark.parametrize("mode", ["raise", "nan"])
 def test_ipopt_faults_survived(default_scenario, mode):
     sc = default_scenario.replace(steps=30)
-    ctl = make_controller("ipopt", sc)
+    ctl = make_controller("ipopt", sc, homotopy=False)   # one solve per step: every 4th fails
     real = ctl.solver
 
     class Flaky:
@@ -104,12 +105,13 @@ def test_ipopt_faults_survived(default_scenario, mode):
     r = simulate(sc, ctl)
     bad = ~r.ok
     assert bad.sum() == 7 and r.metrics["collisions"] == 0
-    assert all(f and f.startswith("previous plan") for f, ok in zip(r.fallback, r.ok) if not ok)
+    assert all(f and f.startswith("previous plan") for f, ok in zip(r.fallback, r.ok, strict=True) if not ok)
 
 
 def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
     out = tmp_path / "run"
-    assert main(["run", "--solver", "ipopt", "--steps", "15", "--opt", "max_iter=1", "--out", str(out), "--no-plot"]) == 0
+    argv = ["run", "--solver", "ipopt", "--steps", "15", "--opt", "max_iter=1", "--out", str(out), "--no-plot"]
+    assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["solver_failures"] > 0 and "Maximum_Iterations_Exceeded" in s["solver_failure_kinds"]
     rows = (out / "trajectory.csv").read_text().splitlines()[1:-1]
@@ -117,10 +119,24 @@ def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
 
 
 def test_max_step_ms_marks_steps(tmp_path):
+    """ipopt does not honour a deadline: an overrun step falls back, and trajectory.csv says so (how many
+    overrun depends on the machine; step 0 comes from warm_up, before the loop, and never does)."""
     out = tmp_path / "run"
-    assert main(["run", "--solver", "ipopt", "--steps", "10", "--max-step-ms", "0.001", "--out", str(out), "--no-plot"]) == 0
+    argv = ["run", "--solver", "ipopt", "--steps", "10", "--max-step-ms", "0.51", "--out", str(out), "--no-plot"]
+    assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["solver_failures"] == 10 and "time limit" in s["solver_failure_kinds"]
+    with (out / "trajectory.csv").open() as f:
+        rows = list(csv.DictReader(f))[:10]
+    late = [r for r in rows if r["status"].startswith("time limit")]
+    assert rows[0]["ok"] == "1" and s["solver_failure_kinds"].get("time limit", 0) == len(late)
+    assert all(r["ok"] == "0" and r["fallback"].startswith("previous plan") for r in late)
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "0.3", "0.5"])
+def test_max_step_ms_below_the_overhead_exits_2(capsys, value):
+    assert main(["run", "--solver", "osqp", "--steps", "2", "--max-step-ms", value]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "--max-step-ms" in err
 
 
 # ----------------------------------------------------------------------------- malformed input
@@ -146,6 +162,7 @@ def _refused(tmp_path: Path, text: str, key: str, capsys) -> None:
 
 def _is_valid(section: str, key: str, value: str) -> bool:
     import tomllib
+
     from mpc.scenario import ScenarioError, scenario_from_dict
     try:
         data = tomllib.loads(f"[{section}]\n{key} = {value}\n" if section else f"{key} = {value}\n")

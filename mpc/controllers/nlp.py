@@ -4,7 +4,10 @@ Decision variables, stage-wise: errors ``E = (e_0..e_T)``, controls
 ``U = (u_0..u_{T-1})`` and obstacle slacks ``S >= 0``.  Parameters: the
 measured error ``e_0`` and the reference window ``r_0..r_T`` (heading
 unwrapped), so the NLP is built once per scenario and horizon and each step
-only changes parameter values and the warm start.
+only changes parameter values and the warm start.  With chance constraints
+(``stage_margins``, :mod:`mpc.controllers.chance`) the stages' margins beyond
+``margin`` are parameters too (``Md (n_obs, T)`` per disc, ``Mb (2, T)`` per
+axis of the box), computed once per step at the nominal.
 
     min   sum_t gamma^t l(e_t, u_t) + gamma^T l_T(e_T) + rho * sum S
     s.t.  e_0 = e(x_k),   e_{t+1} = f(e_t + r_t, u_t) - r_{t+1}
@@ -16,6 +19,10 @@ The slacks make an exact (L1) penalty: for ``rho`` above the constraints'
 multipliers the solution is the hard-constrained one whenever that exists,
 and the NLP stays feasible when noise pushes the robot inside the margin.
 
+With ``terminal="gpi"``, ``l_T(e_T)`` is replaced by the scenario's GPI value
+``V((k+T) mod P, e_T)`` (:mod:`mpc.controllers.terminal`), a CasADi callback in an MX
+wrapper of the expanded SX problem; the stage is one more (last) parameter.
+
 Layout.  The vector is ordered stage-wise, ``[x_0, v_0, x_1, v_1, ..., x_T]``
 with stage control ``v_t = (u_t, s_t)`` (``s_t``: the slacks of step ``t + 1``),
 and the constraints follow the same order: each stage's dynamics ("gap
@@ -24,20 +31,25 @@ needs to detect the structure and solve it by a Riccati recursion) the stage
 state is ``x_t = (e_t, sigma_t)`` with ``sigma_{t+1} = s_t``, so that the
 constraints of every stage, the last included, depend on that stage's
 variables only; otherwise ``x_t = e_t`` and the path rows of step ``t`` use
-``s_{t-1}`` directly, which saves IPOPT ~10 % per step (measured).
+``s_{t-1}`` directly, which IPOPT solves faster (docs/design.md).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from ..cost import TrackingCost
 from ..dynamics import error_step
-from ..geometry import wrap_angle
+from ..options import option
 from ..scenario import Scenario
-from .base import Controller, Decision, OptionError
+from .base import Controller, Decision
+from .chance import ChanceModel, ChanceSettings, StageMargins, feedback_option, margin_floor_option, risk_option
+from .homotopy import HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
+from .terminal import TERMINALS, resolve_terminal
+from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
 
@@ -51,6 +63,8 @@ class TrackingNLP:
     terminal: bool = True
     slack_penalty: float = 1e3
     ocp_layout: bool = False
+    terminal_value: Any = None  # a TerminalValue: V(stage, e_T) replaces l_T (the stage is the last parameter)
+    stage_margins: bool = False   # chance constraints: per-stage margins beyond safety_margin as parameters
 
     def __post_init__(self):
         sc, T = self.scenario, self.T
@@ -62,6 +76,8 @@ class TrackingNLP:
         V = [ca.SX.sym(f"v{t}", self.nv) for t in range(T)]
         e0 = ca.SX.sym("e0", 3)
         Rw = ca.SX.sym("R", 3, T + 1)
+        # chance constraints: per stage t = 1..T, each disc's and each axis's margin beyond the floor
+        Md, Mb = ca.SX.sym("Md", n_obs, T), ca.SX.sym("Mb", 2, T)
         m = sc.safety_margin
         xmin, xmax, ymin, ymax = sc.limits.workspace
         g, lbg, ubg, equality = [], [], [], []
@@ -74,10 +90,17 @@ class TrackingNLP:
         def path(t):  # obstacle and box rows of stage t >= 1, softened by that stage's slack state
             px, py = X[t][0] + Rw[0, t], X[t][1] + Rw[1, t]
             sig = X[t][3:] if self.ocp_layout else V[t - 1][2:]
-            obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + sig[i]
-                   for i, o in enumerate(sc.obstacles)]
+            if self.stage_margins:
+                obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m + Md[i, t - 1]) ** 2
+                       + sig[i] for i, o in enumerate(sc.obstacles)]
+                lo_x, hi_x = (xmin + m) + Mb[0, t - 1], (xmax - m) - Mb[0, t - 1]
+                lo_y, hi_y = (ymin + m) + Mb[1, t - 1], (ymax - m) - Mb[1, t - 1]
+            else:   # the graph of a fixed margin, exactly as without chance constraints
+                obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + sig[i]
+                       for i, o in enumerate(sc.obstacles)]
+                lo_x, hi_x, lo_y, hi_y = xmin + m, xmax - m, ymin + m, ymax - m
             sb = sig[n_obs]
-            box = [px - (xmin + m) + sb, (xmax - m) - px + sb, py - (ymin + m) + sb, (ymax - m) - py + sb]
+            box = [px - lo_x + sb, hi_x - px + sb, py - lo_y + sb, hi_y - py + sb]
             rows(ca.vertcat(*obs, *box), 0.0, np.inf)
 
         J = 0
@@ -91,12 +114,15 @@ class TrackingNLP:
             else:
                 path(t)
         path(T)
-        if self.terminal:
+        if self.terminal and self.terminal_value is None:
             J += sc.cost.gamma ** T * cost.terminal(X[T][:3])
         self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T])
-        self.p = ca.vertcat(e0, ca.vec(Rw))
+        self.p = ca.vertcat(e0, ca.vec(Rw), *((ca.vec(Md), ca.vec(Mb)) if self.stage_margins else ()))
         self.f = J
         self.g = ca.vertcat(*g)
+        self.expand = True
+        if self.terminal_value is not None:
+            self._with_terminal_value(sc.cost.gamma ** T)
         self.lbg = np.concatenate(lbg).astype(float)
         self.ubg = np.concatenate(ubg).astype(float)
         self.equality = equality
@@ -105,6 +131,19 @@ class TrackingNLP:
         lo_v, hi_v = np.r_[lim.u_min, np.zeros(ns)], np.r_[lim.u_max, np.full(ns, np.inf)]
         self.lbx = np.r_[np.tile(np.r_[lo_x, lo_v], T), lo_x]
         self.ubx = np.r_[np.tile(np.r_[hi_x, hi_v], T), hi_x]
+
+    def _with_terminal_value(self, weight: float) -> None:
+        """``f += weight V(stage, e_T)``: the SX graph stays one (expanded) function each for ``f`` and ``g``,
+        called from an MX graph that adds the value's callback; the stage is one more parameter."""
+        x, p = self.x, self.p
+        f_sx, g_sx = ca.Function("f_track", [x, p], [self.f]), ca.Function("g_track", [x, p], [self.g])
+        xm, pm = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0] + 1)
+        iT = self.T * (self.nx + self.nv)
+        self._value_fn = self.terminal_value.casadi_function()
+        self.x, self.p = xm, pm
+        self.f = f_sx(xm, pm[:-1]) + weight * self._value_fn(xm[iT:iT + 3], pm[-1])
+        self.g = g_sx(xm, pm[:-1])
+        self.expand = False  # a callback cannot be expanded into SX
 
     def nlp(self) -> dict:
         return {"x": self.x, "p": self.p, "f": self.f, "g": self.g}
@@ -127,38 +166,17 @@ class TrackingNLP:
         return E, stages[:, nx:nx + 2], stages[:, nx + 2:]
 
     @staticmethod
-    def params(e0: np.ndarray, window: np.ndarray) -> np.ndarray:
-        return np.concatenate([e0, np.ravel(window)])
-
-
-def feedforward_guess(scenario: Scenario, e0: np.ndarray, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A cold start: the reference's own velocities (clipped), rolled out from ``e0``."""
-    d = np.diff(window, axis=0)
-    u = np.column_stack([np.linalg.norm(d[:, :2], axis=1), d[:, 2]]) / scenario.dt
-    u = np.clip(u, scenario.limits.u_min, scenario.limits.u_max)
-    return rollout(scenario, e0, u, window), u
-
-
-def reanchor_plan(E: np.ndarray, e0: np.ndarray) -> np.ndarray:
-    """Anchor a plan shifted by one step at the measured error ``e0``, in place.
-
-    The new reference window's heading is unwrapped from a new origin, so the
-    plan's ``e_theta`` is moved by the multiple of ``2 pi`` that keeps it
-    continuous with ``e0``; then ``E[0] = e0``.
-    """
-    turns = round(float(E[0, 2] - e0[2]) / (2 * np.pi))
-    if turns:
-        E[:, 2] -= 2 * np.pi * turns
-    E[0] = e0
-    return E
-
-
-def rollout(scenario: Scenario, e0: np.ndarray, U: np.ndarray, window: np.ndarray) -> np.ndarray:
-    E = np.empty((len(U) + 1, 3))
-    E[0] = e0
-    for t in range(len(U)):  # cold starts only, T steps of a 3-vector
-        E[t + 1] = error_step(E[t], U[t], window[t], window[t + 1], scenario.dt)
-    return E
+    def params(e0: np.ndarray, window: np.ndarray, margins: StageMargins | None = None,
+               stage: int | None = None) -> np.ndarray:
+        """The parameter vector: ``margins`` (chance constraints) exactly when built with ``stage_margins``;
+        ``stage``, the terminal value's stage, exactly when built with ``terminal_value`` (it comes last)."""
+        parts = [e0, np.ravel(window)]
+        if margins is not None:
+            # casadi's vec is column-major: Md (n_obs, T) and Mb (2, T) are margins.discs and .box, (T, .) row-major
+            parts += [margins.discs.ravel(), margins.box.ravel()]
+        if stage is not None:
+            parts.append(np.array([float(stage)]))
+        return np.concatenate(parts)
 
 
 def solver_status(stats: dict) -> str:
@@ -167,6 +185,26 @@ def solver_status(stats: dict) -> str:
     if isinstance(status, str):
         return status
     return "Solve_Succeeded" if stats.get("success") else f"fatrop_status_{status}"
+
+
+@dataclass(frozen=True)
+class NLPOptions(HomotopyControllerOptions):
+    """Options of :class:`NonlinearMPC` (the candidate plans' options first, from the base class; on)."""
+
+    max_iter: int = option(100, "interior-point iterations allowed per step", minimum=1)
+    tol: float = option(1e-6, "the solver's convergence tolerance", minimum=0.0, exclusive=True)
+    slack_penalty: float = option(1e3, "exact-penalty weight per unit of softened constraint violation",
+                                  minimum=0.0, exclusive=True)
+    plugin: str = option("ipopt", "'ipopt' (general sparse KKT, MUMPS) or 'fatrop' (Riccati over the stages)",
+                         choices=("ipopt", "fatrop"))
+    terminal: str = option("quadratic", "terminal cost: 'quadratic' (l_T) or 'gpi' (the scenario's GPI value, "
+                                        "mpc.controllers.terminal)", choices=TERMINALS)
+    terminal_policy: Any = option(None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached "
+                                        "solve of run --solver gpi")
+    # chance constraints (mpc.controllers.chance)
+    risk: float | None = risk_option()
+    feedback: str | None = feedback_option()
+    margin_floor: float | None = margin_floor_option()
 
 
 class NonlinearMPC(Controller):
@@ -178,59 +216,94 @@ class NonlinearMPC(Controller):
     """
 
     name = "ipopt"
-    options = {"max_iter": 100, "tol": 1e-6, "slack_penalty": 1e3, "plugin": "ipopt"}
+    Options = NLPOptions
+    options: NLPOptions
 
-    def __init__(self, scenario: Scenario, **options):
+    def __init__(self, scenario: Scenario, **options: Any):
         super().__init__(scenario, **options)
+        o = self.options
         self.T = scenario.cost.horizon
-        self.plugin = self.settings["plugin"]
-        self.problem = TrackingNLP(scenario, self.T, slack_penalty=float(self.settings["slack_penalty"]),
-                                   ocp_layout=self.plugin == "fatrop")
-        max_iter, tol = int(self.settings["max_iter"]), float(self.settings["tol"])
-        common = {"print_time": False, "expand": True, "error_on_fail": False}
+        self.plugin = o.plugin
+        self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.terminal_policy)
+        chance = ChanceSettings.of(o)
+        self.chance = ChanceModel(scenario, self.T, chance) if chance.on else None
+        self.problem = TrackingNLP(chance.planning_scenario(scenario), self.T, slack_penalty=o.slack_penalty,
+                                   ocp_layout=self.plugin == "fatrop", terminal_value=self.terminal_value,
+                                   stage_margins=chance.on)
+        common = {"print_time": False, "expand": self.problem.expand, "error_on_fail": False}
+        opts: dict[str, Any]
         if self.plugin == "ipopt":
             opts = {**common,
-                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol, "acceptable_tol": 1e-4,
-                              "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": o.max_iter, "tol": o.tol,
+                              "acceptable_tol": 1e-4, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
                               "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3,
-                              # measured on the default scenario: these cut the median step by ~10 %
-                              # (adaptive barrier: fewer iterations from a warm start; the problem is
-                              # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing)
+                              # the adaptive barrier takes fewer iterations from a warm start; the problem is
+                              # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing
+                              # (measured: docs/design.md)
                               "mu_strategy": "adaptive", "nlp_scaling_method": "none",
                               "mumps_permuting_scaling": 0, "mumps_scaling": 0}}
-        elif self.plugin == "fatrop":
-            opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
-                    "fatrop": {"print_level": 0, "max_iter": max_iter, "tol": tol, "mu_init": 1e-3}}
         else:
-            raise OptionError(f"{self.name}: option plugin must be 'ipopt' or 'fatrop', got {self.plugin!r}")
+            opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
+                    "fatrop": {"print_level": 0, "max_iter": o.max_iter, "tol": o.tol, "mu_init": 1e-3}}
         self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
+        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
     def reset(self) -> None:
         super().reset()
+        self.homotopy.reset()
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # x, lam_x, lam_g
 
-    def _initial_guess(self, e0: np.ndarray, window: np.ndarray):
+    def _initial_guess(self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
+                       ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
+        """Primal guess and multipliers: the last solution (``warm``, default the controller's) shifted by
+        one step, else the feed-forward rollout; and that guess's ``E, U`` (the chance constraints' nominal)."""
         P = self.problem
-        if self._warm is None:
+        warm = self._warm if warm is None else warm
+        if warm is None:
             E, U = feedforward_guess(self.scenario, e0, window)
-            return P.pack(E, U), None, None
-        x, lam_x, lam_g = self._warm
-        E, U, S = P.unpack(x)
-        E = np.vstack([E[1:], E[-1:]])
-        U = np.vstack([U[1:], U[-1:]])
-        S = np.vstack([S[1:], S[-1:]])
+            return P.pack(E, U), None, None, E, U
+        x, lam_x, lam_g = warm
+        E, U, S = (shift_plan(a) for a in P.unpack(x))
         reanchor_plan(E, e0)
         E[-1] = error_step(E[-2], U[-1], window[-2], window[-1], self.scenario.dt)
-        return P.pack(E, U, S), lam_x, lam_g
+        return P.pack(E, U, S), lam_x, lam_g, E, U
 
     def solve(self, k: int, x: np.ndarray) -> Decision:
         P = self.problem
         window = self.scenario.reference_window(k, self.T + 1)
-        e0 = x - window[0]
-        e0[2] = wrap_angle(e0[2])
-        x0, lam_x, lam_g = self._initial_guess(e0, window)
-        args = dict(x0=x0, p=P.params(e0, window), lbx=P.lbx, ubx=P.ubx, lbg=P.lbg, ubg=P.ubg)
+        e0 = window_error(x, window)
+        x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window)
+        near = self.homotopy.observe(k, x, window, E0) if self.homotopy.options.enabled else None
+        margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
+        status, iters, warm, objective = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
+        choice = step_extras(None, 1)
+        if near is not None and self._warm is not None:
+            incumbent = warm
+            warm, iters, choice = self._candidates(k, x, e0, window, near, warm, iters)
+            if incumbent is None and warm is not None:
+                status = f"{status}; another class solved"
+        if warm is None:
+            self._warm = None  # a failed iterate is never a warm start
+            return self.fallback_decision(status, iterations=iters)
+        self._warm = warm
+        E, U, S = P.unpack(warm[0])
+        self.remember_plan(U)
+        extras = {"slack": float(S.sum()), "objective": objective, **choice}
+        if margins is not None:
+            extras["margin_1"], extras["margin_T"] = margins.first_last()
+        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window, extras=extras)
+
+    def _params(self, k: int, e0: np.ndarray, window: np.ndarray, margins: StageMargins | None) -> np.ndarray:
+        """The NLP's parameters at step ``k``: error, window, the chance margins and the terminal value's stage."""
+        stage = None if self.terminal_value is None else self.terminal_value.stage(k)
+        return self.problem.params(e0, window, margins, stage)
+
+    def _solve_from(self, x0: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None,
+                    p: np.ndarray) -> tuple[str, int, tuple | None, float]:
+        """One NLP solve: ``(status, iterations, (x, lam_x, lam_g) or None if untrusted, objective)``."""
+        P = self.problem
+        args = {"x0": x0, "p": p, "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         sol = self.solver(**args)
@@ -238,11 +311,36 @@ class NonlinearMPC(Controller):
         status = solver_status(stats)
         iters = int(stats.get("iter_count", -1))
         xs = np.asarray(sol["x"]).ravel()
-        E, U, S = P.unpack(xs)
         if status not in TRUSTED_STATUSES or not np.all(np.isfinite(xs)):
-            self._warm = None  # a failed iterate is never a warm start
-            return self.fallback_decision(status, iterations=iters)
-        self._warm = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-        self.remember_plan(U)
-        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window,
-                        extras={"slack": float(S.sum()), "objective": float(sol["f"])})
+            return status, iters, None, float("nan")
+        return status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
+
+    def _candidates(self, k: int, x: np.ndarray, e0: np.ndarray, window: np.ndarray, near: Nearby,
+                    warm: tuple | None, iters: int) -> tuple[tuple | None, int, dict]:
+        """One solve per homotopy class of the nearby obstacles (:mod:`mpc.controllers.homotopy`).
+
+        ``warm``: the incumbent's solution (from the shifted plan; None if it failed), in the class its
+        plan passes.  Each other class is warm-started from its own last solution, shifted, or from
+        its fresh nominal (no multipliers) where it has none or that is blocked; with chance constraints
+        its margins come from its own nominal.  The selector picks by the cost of the controls rolled
+        out.  Returns ``(solution or None, iterations, extras)``.
+        """
+        P, H = self.problem, self.homotopy
+        solved, others = H.begin(near, x, window, None if warm is None else P.unpack(warm[0])[0], warm)
+        for key in others:   # 1-3 candidates
+            kept = H.memory.get(key)
+            guess = self._initial_guess(e0, window, kept) if kept is not None else None
+            if guess is None or H.stalled(guess[3], window, near):
+                E, U = H.nominal(key, near, e0, window)
+                guess = (P.pack(E, U), None, None, E, U)
+            margins = None if self.chance is None else self.chance.at_nominal(guess[3], guess[4], window)
+            _, it, sol, _ = self._solve_from(*guess[:3], self._params(k, e0, window, margins))
+            iters += max(it, 0)
+            if sol is not None:
+                solved[key] = sol
+        if not solved:
+            H.memory.clear()
+            return None, iters, step_extras(None, 0)
+        U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
+        key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty)
+        return solved[key], iters, step_extras(key, len(solved))
