@@ -1,6 +1,7 @@
 """The GPI value as terminal cost (mpc.controllers.terminal): the interpolant against the DP's own
 interpolation, finite differences and continuity; the QP's model is PSD; a value table equal to the
-quadratic terminal gives today's plans (IPOPT and converged SQP); bad input is refused."""
+quadratic terminal gives today's plans (IPOPT and converged SQP); finite-horizon values on a
+non-periodic reference; bad input is refused."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,10 +10,10 @@ import pytest
 from mpc.controllers.terminal import TerminalValue, psd_part
 from mpc.errors import OptionError
 from mpc.registry import make_controller
-from mpc.scenario import Scenario, WaypointReference
+from mpc.scenario import Obstacle, Scenario, WaypointReference
 
 from dp.grid import interpolate, preset
-from dp.policy import solve_policy
+from dp.policy import save_policy, solve_policy
 
 GRID = preset("small")
 #: the default grid with a fine heading axis: l_T's heading term 1 - cos is not a cubic, so the
@@ -196,14 +197,6 @@ def test_cvxpy_backend_refuses_the_value(scenario, solved):
         make_controller("osqp", scenario, terminal="gpi", terminal_policy=solved[1], backend="cvxpy")
 
 
-def test_non_periodic_reference_is_refused(scenario):
-    pts = tuple((0.5 * i, 0.0) for i in range(20))
-    sc = scenario.replace(reference=WaypointReference(points=pts), start=(0.0, 0.0, 0.0), obstacles=())
-    for solver in ("ipopt", "osqp"):
-        with pytest.raises(OptionError, match="periodic reference"):
-            make_controller(solver, sc, terminal="gpi")
-
-
 def test_policy_of_another_scenario_is_refused(scenario, solved, tmp_path):
     from dp.policy import save_policy
     policy, _ = solved
@@ -222,3 +215,65 @@ def test_cli_refuses_a_foreign_policy_in_one_line(solved, tmp_path, capsys):
                "--Q", "20", "--steps", "2"])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "another scenario" in err
+
+
+# ----------------------------------------------------------------------------- finite horizons
+def waypoint_path(steps: int = 14) -> Scenario:
+    """A short L-shaped waypoint path (not periodic) with a disc beside its straight."""
+    pts = [(-1.2 + 0.3 * i, -1.0) for i in range(8)] + [(0.9, -1.0 + 0.3 * i) for i in range(1, 7)]
+    return Scenario.default().replace(name="wp-terminal", reference=WaypointReference(points=tuple(pts)),
+                                      steps=steps, start=(-1.3, -0.9, 0.0),
+                                      obstacles=(Obstacle((-0.3, -0.75), 0.15),))
+
+
+@pytest.fixture(scope="module")
+def finite(tmp_path_factory):
+    sc = waypoint_path()
+    policy, _ = solve_policy(sc, GRID)
+    path = save_policy(policy, tmp_path_factory.mktemp("finite") / "wp.npz")
+    return sc, policy, path, TerminalValue.from_policy(policy, sc)
+
+
+def test_finite_horizon_interpolant_matches_the_stage_values_at_the_nodes(finite):
+    sc, policy, _, tv = finite
+    assert not policy.horizon.periodic and policy.value.shape[0] == sc.steps + 1 and not tv.periodic
+    g = policy.grid
+    TH, X, Y = np.meshgrid(g.theta_axis.nodes, g.x_axis.nodes, g.y_axis.nodes, indexing="ij")
+    nodes = np.stack([X, Y, TH], axis=-1)
+    bound = max(policy.info["error_bound"], 1e-9)     # 0: one backward sweep is exact
+    axes = (g.theta_axis, g.x_axis, g.y_axis)
+    for s in (0, 5, sc.steps - 1, sc.steps):          # the last one is V_N, the terminal cost
+        ours = tv.interpolant.evaluate(s, nodes)
+        tol = bound + 1e-6 * np.abs(policy.value[s]).max()
+        assert np.abs(ours - policy.value[s]).max() <= tol
+        dp_values = interpolate(policy.value[s].astype(float), axes, nodes[..., [2, 0, 1]])
+        assert np.abs(ours - dp_values).max() <= tol
+    # V_N is l_T, plus the collision penalty where the node is not clear: nowhere else
+    extra = tv.interpolant.evaluate(sc.steps, nodes) - quadratic_table(sc, g)[0]
+    penalty = policy.model.collision_penalty
+    assert np.all(np.isclose(extra, 0.0, atol=1e-3) | np.isclose(extra, penalty, rtol=1e-5))
+    assert np.isclose(extra, 0.0, atol=1e-3).mean() > 0.5
+
+
+def test_finite_horizon_stage_is_k_plus_T_saturated_at_the_run_end(finite):
+    sc, _, _, tv = finite
+    T, N = sc.cost.horizon, sc.steps
+    assert [tv.stage(k) for k in range(N)] == [min(k + T, N) for k in range(N)]
+    assert tv.stage(N - T) == N and tv.stage(N + 5) == N and tv.stage(0) == T
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "osqp"])
+def test_cecs_with_finite_horizon_values_run_a_waypoint_path(finite, solver):
+    from mpc.simulate import simulate
+    sc, _, path, _ = finite
+    c = make_controller(solver, sc, terminal="gpi", terminal_policy=str(path))
+    assert not c.terminal_value.periodic and c.terminal_value.stage(sc.steps - 1) == sc.steps
+    summary = simulate(sc, c).summary()
+    assert summary["solver_failures"] == 0, summary["solver_failure_kinds"]
+    assert summary["collisions"] == 0
+
+
+def test_finite_horizon_policy_of_another_run_length_is_refused(finite):
+    sc, _, path, _ = finite
+    with pytest.raises(OptionError, match="finite horizon of 14 steps"):
+        make_controller("osqp", sc.replace(steps=20), terminal="gpi", terminal_policy=str(path))

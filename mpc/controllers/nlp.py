@@ -20,8 +20,9 @@ multipliers the solution is the hard-constrained one whenever that exists,
 and the NLP stays feasible when noise pushes the robot inside the margin.
 
 With ``terminal="gpi"``, ``l_T(e_T)`` is replaced by the scenario's GPI value
-``V((k+T) mod P, e_T)`` (:mod:`mpc.controllers.terminal`), a CasADi callback in an MX
-wrapper of the expanded SX problem; the stage is one more (last) parameter.
+``V(stage(k), e_T)`` (:mod:`mpc.controllers.terminal`: stage ``(k+T) mod P``, or ``min(k+T, N)``
+on a finite horizon), a CasADi callback in an MX wrapper of the expanded SX problem; the stage
+is one more (last) parameter.
 
 Layout.  The vector is ordered stage-wise, ``[x_0, v_0, x_1, v_1, ..., x_T]``
 with stage control ``v_t = (u_t, s_t)`` (``s_t``: the slacks of step ``t + 1``),

@@ -50,12 +50,17 @@ terminal stage on.  It replaces ``l_T`` with the same weight ``gamma_mpc^T`` the
 default ``gamma_mpc = 1`` the horizon is undiscounted and the DP's discount applies from
 ``T`` on.
 
+On a finite horizon (a non-periodic reference, or a run shorter than the period: the DP's
+``V_k``, ``k = 0..N``, :mod:`dp.model`) ``V_{k+T}`` is the same: the discounted cost-to-go from
+``k + T`` to the run's end ``N``, where it is ``V_N = l_T + C_coll [not clear]``.
+
 Stages
 ------
 The terminal error of the plan made at step ``k`` is at step ``k + T``, so the stage is
-``(k + T) mod P`` for a periodic reference (``P``: the period).  :meth:`TerminalValue.stage`
-is the one place that maps a step to a row of the table, so stage-indexed finite-horizon
-values ``V_{k+T}`` plug in there.
+``(k + T) mod P`` for a periodic reference (``P``: the period), and ``min(k + T, N)`` on a
+finite horizon of ``N`` steps: a terminal step beyond the run's end uses stage ``N``, the
+terminal cost.  :meth:`TerminalValue.stage` is the one place that maps a step to a row of
+the table.
 """
 from __future__ import annotations
 
@@ -262,14 +267,18 @@ class TerminalValue:
     """The terminal cost ``V(stage(k), e_T)`` of an MPC with horizon ``T`` and its interpolant."""
 
     interpolant: HermiteValue
-    horizon: int
-    period: int
+    horizon: int                       # the MPC's T
+    period: int                        # rows of the table: P (periodic) or N + 1 (finite horizon)
     source: str = ""
     info: dict[str, Any] | None = None
+    periodic: bool = True              # False: rows are the finite horizon's V_0..V_N
 
     def stage(self, k: int) -> int:
-        """The table row of the terminal error of the plan made at step ``k``."""
-        return (int(k) + self.horizon) % self.period
+        """The table row of the terminal error of the plan made at step ``k``: ``(k + T) mod P``,
+        or ``min(k + T, N)`` on a finite horizon."""
+        if self.periodic:
+            return (int(k) + self.horizon) % self.period
+        return min(int(k) + self.horizon, self.period - 1)
 
     def value(self, stage: int, e) -> float:
         return float(self.interpolant.evaluate(stage, e))
@@ -284,22 +293,27 @@ class TerminalValue:
 
     # -- construction ------------------------------------------------------------
     @classmethod
-    def from_values(cls, values: np.ndarray, grid, scenario: Scenario, *, source: str = "table") -> TerminalValue:
+    def from_values(cls, values: np.ndarray, grid, scenario: Scenario, *, source: str = "table",
+                    periodic: bool = True) -> TerminalValue:
+        """From stage values ``(S, n_theta, n_x, n_y)``: a period's ``V_0..V_{P-1}`` (``periodic``),
+        else a finite horizon's ``V_0..V_N``."""
         Q = scenario.cost.Q
         interp = HermiteValue(values, grid, curvature=(float(Q[0][0]), float(Q[1][1])),
                               far=2.0 * _workspace_diagonal(scenario))
-        return cls(interp, scenario.cost.horizon, values.shape[0], source=source)
+        return cls(interp, scenario.cost.horizon, values.shape[0], source=source, periodic=periodic)
+
+    @classmethod
+    def from_policy(cls, policy, scenario: Scenario, *, source: str = "policy") -> TerminalValue:
+        """From a solved :class:`dp.policy.Policy`, periodic or finite as its horizon says."""
+        return cls.from_values(policy.value, policy.grid, scenario, source=source,
+                               periodic=policy.horizon.periodic)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, owner: str, policy: str | None = None,
                      **gpi_options: Any) -> TerminalValue:
         """The scenario's GPI value, solved and cached exactly as ``run --solver gpi`` does
-        (``policy``: a policy file instead, refused if solved for another scenario or noise)."""
-        period = int(getattr(scenario.reference, "period_steps", 0) or 0)
-        if period <= 0:
-            raise OptionError(f"{owner}: terminal=gpi needs a periodic reference (reference.period_steps > 0); "
-                              f"finite-horizon GPI values for other references do not exist yet: "
-                              f"use terminal=quadratic")
+        (``policy``: a policy file instead, refused if solved for another scenario, noise or horizon).
+        A non-periodic reference (or a run shorter than the period) gets the finite-horizon values."""
         from dp.controller import GPIController  # the GPI options and cache rules live there, once
         if policy:
             gpi_options["policy"] = policy
@@ -308,9 +322,9 @@ class TerminalValue:
         except (OptionError, ValueError) as exc:
             raise OptionError(f"{owner}: terminal=gpi: {exc}") from None
         pol = gpi.policy
-        out = cls.from_values(pol.value, pol.grid, scenario, source=policy or "cache")
+        out = cls.from_policy(pol, scenario, source=policy or "cache")
         out.info = {"from_cache": bool(getattr(gpi, "from_cache", False)), "gamma": pol.gamma,
-                    "table_mb": out.interpolant.nbytes / 2 ** 20}
+                    "horizon": pol.horizon.to_dict(), "table_mb": out.interpolant.nbytes / 2 ** 20}
         return out
 
     # -- CasADi ----------------------------------------------------------------------
