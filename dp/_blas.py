@@ -7,6 +7,7 @@ and the controller run inside :func:`single_threaded_blas`, which limits the
 BLAS thread pools of this process to one thread for the duration of a
 ``with`` block (threadpoolctl) and restores them afterwards.
 """
+
 from __future__ import annotations
 
 from threadpoolctl import threadpool_limits

@@ -21,6 +21,7 @@ its edge, outside the workspace: the full penalty.  Each indicator is sampled as
 cell wide across its edge, which places the interpolated step (and its blur) at the edge to
 within the clearance's curvature, instead of up to half a cell off.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,7 +29,7 @@ from scipy.ndimage import gaussian_filter
 
 from mpc.scenario import Scenario
 
-RASTER_SPACING = 0.01   # metres
+RASTER_SPACING = 0.01  # metres
 
 
 def _step(clearance: np.ndarray, level: float, h: float) -> np.ndarray:
@@ -40,8 +41,9 @@ def _step(clearance: np.ndarray, level: float, h: float) -> np.ndarray:
 class CollisionField:
     """``penalty(x, y)``: the module docstring's two terms at world positions ``x``, ``y`` (broadcasting)."""
 
-    def __init__(self, scenario: Scenario, margin_penalty: float, contact_penalty: float,
-                 spacing: float = RASTER_SPACING):
+    def __init__(
+        self, scenario: Scenario, margin_penalty: float, contact_penalty: float, spacing: float = RASTER_SPACING
+    ):
         sx, sy = (float(s) for s in scenario.noise.std[:2])
         xmin, xmax, ymin, ymax = scenario.limits.workspace
         pad = 4.0 * max(sx, sy) + 2.0 * spacing

@@ -25,6 +25,7 @@ scenario's horizon (:func:`dp.model.horizon_of`) with ``preset`` (or the grid gi
 a dict of :class:`dp.grid.GridSpec` fields), the model options and ``method``/``tol``.  The
 options are :class:`GPIOptions`.
 """
+
 from __future__ import annotations
 
 import json
@@ -65,21 +66,26 @@ class GPIOptions(Options):
     """The gpi controller's options (``--opt KEY=VALUE``)."""
 
     policy: str | None = option(None, "policy file (.npz) to use; none: solve, or reuse the cache")
-    mode: str = option("lookahead", "lookahead: one-step look-ahead through the value; lookup: stored control",
-                       choices=MODES)
+    mode: str = option(
+        "lookahead", "lookahead: one-step look-ahead through the value; lookup: stored control", choices=MODES
+    )
     preset: str = option("default", "grid preset when solving (dp.grid.PRESETS)")
     grid: dict | str | None = option(None, "GridSpec fields overriding the preset: a dict or its JSON text")
     gamma: float = option(DEFAULT_GAMMA, "discount in (0, 1]; 1 only on a finite horizon (non-periodic reference)")
     method: str = option("gpi", "solver: vi, pi or gpi", choices=METHODS)
     tol: float = option(1e-2, "guaranteed sup-norm accuracy ||V - V*|| of the solve", minimum=0.0, exclusive=True)
-    collision_penalty: float = option(DEFAULT_COLLISION_PENALTY, "cost of a grid state within the safety margin",
-                                      minimum=0.0)
-    exit_penalty: float = option(DEFAULT_EXIT_PENALTY, "cost per metre the mean next error leaves the grid",
-                                 minimum=0.0)
-    contact_penalty: float = option(DEFAULT_CONTACT_PENALTY, "expected cost of leaving the free space (collision_model "
-                                    "next)", minimum=0.0)
-    collision_model: str = option("next", "next: expected penalty at the mean next position; node: at grid nodes",
-                                  choices=COLLISION_MODELS)
+    collision_penalty: float = option(
+        DEFAULT_COLLISION_PENALTY, "cost of a grid state within the safety margin", minimum=0.0
+    )
+    exit_penalty: float = option(
+        DEFAULT_EXIT_PENALTY, "cost per metre the mean next error leaves the grid", minimum=0.0
+    )
+    contact_penalty: float = option(
+        DEFAULT_CONTACT_PENALTY, "expected cost of leaving the free space (collision_model next)", minimum=0.0
+    )
+    collision_model: str = option(
+        "next", "next: expected penalty at the mean next position; node: at grid nodes", choices=COLLISION_MODELS
+    )
     lookahead_v: int = option(21, "speeds in the look-ahead's control set", minimum=2)
     lookahead_w: int = option(21, "turn rates in the look-ahead's control set", minimum=2)
     cache: bool = option(True, "reuse and store solves in the cache ($MPC_TRACK_CACHE)")
@@ -101,9 +107,13 @@ class GPIOptions(Options):
         return grid
 
     def model_options(self) -> ModelOptions:
-        return ModelOptions(gamma=self.gamma, collision_penalty=self.collision_penalty,
-                            exit_penalty=self.exit_penalty, collision_model=self.collision_model,
-                            contact_penalty=self.contact_penalty)
+        return ModelOptions(
+            gamma=self.gamma,
+            collision_penalty=self.collision_penalty,
+            exit_penalty=self.exit_penalty,
+            collision_model=self.collision_model,
+            contact_penalty=self.contact_penalty,
+        )
 
 
 class GPIController(Controller):
@@ -124,8 +134,9 @@ class GPIController(Controller):
             else:
                 grid, model = o.grid_spec(), o.model_options()
                 check_model(scenario, grid, model)
-                pol, self.from_cache = cached_solve(scenario, grid, model, method=o.method, tol=o.tol,
-                                                    progress=o.progress, use_cache=o.cache)
+                pol, self.from_cache = cached_solve(
+                    scenario, grid, model, method=o.method, tol=o.tol, progress=o.progress, use_cache=o.cache
+                )
         except (GridError, PolicyFileError, TypeError) as exc:
             raise OptionError(f"gpi: {exc}") from exc
         self.load(pol)
@@ -143,8 +154,11 @@ class GPIController(Controller):
         self.controls = self.grid.controls(self.scenario)
         # W_t = B V_t for every stage, once: the look-ahead interpolates it
         model = policy.model
-        self.collision_field = (CollisionField(self.scenario, model.collision_penalty, model.contact_penalty)
-                                if model.collision_model == "next" else None)
+        self.collision_field = (
+            CollisionField(self.scenario, model.collision_penalty, model.contact_penalty)
+            if model.collision_model == "next"
+            else None
+        )
         kernels = noise_kernels(self.scenario, self.grid, model.noise_cutoff)
         with single_threaded_blas():
             self.W = np.stack([apply_kernels(kernels, v.astype(np.float64)) for v in policy.value])
@@ -168,8 +182,10 @@ class GPIController(Controller):
         if not self.horizon.periodic and k >= self.horizon.stages:
             extras["past_horizon"] = True
         if self.mode == "lookup":
-            node = tuple(int(np.argmin(np.abs(wrap_angle(ax.nodes - v) if ax.periodic else ax.nodes - v)))
-                         for ax, v in zip(self.axes, (e[2], e[0], e[1]), strict=True))
+            node = tuple(
+                int(np.argmin(np.abs(wrap_angle(ax.nodes - v) if ax.periodic else ax.nodes - v)))
+                for ax, v in zip(self.axes, (e[2], e[0], e[1]), strict=True)
+            )
             a = int(self.policy.policy[(t,) + node])
             return Decision(u=self.controls[a].copy(), status="lookup", extras={**extras, "node": node})
         U = self.fine_controls

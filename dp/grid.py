@@ -40,6 +40,7 @@ Control grid
 ``n_v x n_w`` controls, uniform over the scenario's ``[v_min, v_max] x [w_min, w_max]``,
 ordered with ``w`` fastest: control ``a = i_v n_w + i_w``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -64,11 +65,11 @@ MAX_NODES = 201
 class Axis:
     """Nodes on ``[-half_width, half_width]`` (or the periodic circle ``[-pi, pi)``)."""
 
-    n: int                  # nodes in all, the outer ones included
+    n: int  # nodes in all, the outer ones included
     half_width: float = math.pi
     cluster: float = 0.0
     periodic: bool = False
-    n_far: int = 0          # of the n, how many lie beyond half_width on each side
+    n_far: int = 0  # of the n, how many lie beyond half_width on each side
     far_width: float = 0.0  # where the outer nodes end (> half_width when n_far > 0)
 
     def __post_init__(self):
@@ -79,8 +80,10 @@ class Axis:
         if not self.periodic and not (self.half_width > 0 and math.isfinite(self.half_width)):
             raise GridError(f"half_width must be > 0, got {self.half_width!r}")
         if self.n_far and (self.periodic or self.n - 2 * self.n_far < 2 or not self.far_width > self.half_width):
-            raise GridError(f"outer nodes need an open axis with >= 2 inner nodes and far_width > half_width, "
-                            f"got n={self.n}, n_far={self.n_far}, far_width={self.far_width!r}")
+            raise GridError(
+                f"outer nodes need an open axis with >= 2 inner nodes and far_width > half_width, "
+                f"got n={self.n}, n_far={self.n_far}, far_width={self.far_width!r}"
+            )
 
     @cached_property
     def nodes(self) -> np.ndarray:
@@ -90,13 +93,12 @@ class Axis:
         inner = self.half_width * self._warp(np.linspace(-1.0, 1.0, self.n - 2 * self.n_far))
         if not self.n_far:
             return inner
-        outer = self.half_width + geometric_offsets(inner[-1] - inner[-2], self.n_far,
-                                                    self.far_width - self.half_width)
+        outer = self.half_width + geometric_offsets(inner[-1] - inner[-2], self.n_far, self.far_width - self.half_width)
         return np.concatenate([-outer[::-1], inner, outer])
 
     def _warp(self, s: np.ndarray) -> np.ndarray:
         c = self.cluster
-        return (1.0 - c) * s + c * s ** 3
+        return (1.0 - c) * s + c * s**3
 
     @property
     def lo(self) -> float:
@@ -162,12 +164,12 @@ class Axis:
         h = self.spacing
         n = self.n
         if self.periodic:
-            hm, hp = np.roll(h, 1), h.copy()            # left and right cell of node i
-        else:                                           # an end node: mirror its one cell
+            hm, hp = np.roll(h, 1), h.copy()  # left and right cell of node i
+        else:  # an end node: mirror its one cell
             hm = np.concatenate([[h[0]], h])
             hp = np.concatenate([h, [h[-1]]])
-        m = max(1, math.ceil(sigma ** 2 / (hm * hp).min() - 1e-12))
-        s2 = sigma ** 2 / m
+        m = max(1, math.ceil(sigma**2 / (hm * hp).min() - 1e-12))
+        s2 = sigma**2 / m
         pm = s2 / (hm * (hm + hp))
         pp = s2 / (hp * (hm + hp))
         if max(pm.max(), pp.max()) < cutoff:
@@ -193,7 +195,7 @@ def geometric_offsets(h: float, n: int, length: float) -> np.ndarray:
     powers = np.arange(1, n + 1)
 
     def end(r: float) -> float:
-        return float(h * np.sum(r ** powers))
+        return float(h * np.sum(r**powers))
 
     lo, hi = 1e-6, 2.0
     while end(hi) < length:
@@ -201,7 +203,7 @@ def geometric_offsets(h: float, n: int, length: float) -> np.ndarray:
     for _ in range(200):  # bisection on an increasing function: 200 halvings reach float precision
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if end(mid) < length else (lo, mid)
-    offsets = h * np.cumsum(hi ** powers)
+    offsets = h * np.cumsum(hi**powers)
     offsets[-1] = length
     return offsets
 
@@ -214,13 +216,13 @@ class GridSpec:
     n_x: int = 25
     n_y: int = 25
     n_theta: int = 17
-    xy_max: float = 1.2          # position-error half width (m)
-    cluster_xy: float = 0.0      # 0 uniform; > 0 denser near zero error (see module docstring)
+    xy_max: float = 1.2  # position-error half width (m)
+    cluster_xy: float = 0.0  # 0 uniform; > 0 denser near zero error (see module docstring)
     cluster_theta: float = 0.0
     n_v: int = 11
     n_w: int = 11
-    n_far: int = 0               # more position nodes on each side, beyond xy_max out to far_xy
-    far_xy: float = 0.0          # outer half width (m) of the position axes; 0 without outer nodes
+    n_far: int = 0  # more position nodes on each side, beyond xy_max out to far_xy
+    far_xy: float = 0.0  # outer half width (m) of the position axes; 0 without outer nodes
 
     def __post_init__(self):
         for name in ("n_x", "n_y", "n_theta", "n_v", "n_w"):
@@ -310,8 +312,9 @@ def control_grid(scenario: Scenario, n_v: int, n_w: int) -> np.ndarray:
 #: report's size (100 x 9 x 9 x 9 states, 10 x 10 controls: spacing 0.75 m over +-3 m); ``small``
 #: is for tests.
 PRESETS: dict[str, GridSpec] = {
-    "default": GridSpec(n_x=25, n_y=25, n_theta=21, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=9, n_w=9,
-                        n_far=3, far_xy=6.0),
+    "default": GridSpec(
+        n_x=25, n_y=25, n_theta=21, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=9, n_w=9, n_far=3, far_xy=6.0
+    ),
     "compact": GridSpec(n_x=25, n_y=25, n_theta=17, xy_max=1.2, cluster_xy=0.6, cluster_theta=0.5, n_v=11, n_w=11),
     "course": GridSpec(n_x=9, n_y=9, n_theta=9, xy_max=3.0, n_v=10, n_w=10),
     "small": GridSpec(n_x=15, n_y=15, n_theta=12, xy_max=1.2, cluster_xy=0.5, cluster_theta=0.4, n_v=6, n_w=7),
@@ -339,10 +342,10 @@ def interpolate(values: np.ndarray, axes: tuple[Axis, ...], points: np.ndarray) 
     batch = pts.shape[:-1]
     flat = pts.reshape(-1, d)
     locs = [a.locate(flat[:, i]) for i, a in enumerate(axes)]
-    strides = np.array([int(np.prod(values.shape[i + 1:])) for i in range(d)])
+    strides = np.array([int(np.prod(values.shape[i + 1 :])) for i in range(d)])
     vflat = values.reshape(-1)
     out = np.zeros(flat.shape[0])
-    for corner in range(2 ** d):  # 2^d corners (8 for a stage), each vectorised over the points
+    for corner in range(2**d):  # 2^d corners (8 for a stage), each vectorised over the points
         idx = np.zeros(flat.shape[0], dtype=np.int64)
         w = np.ones(flat.shape[0])
         for i, (lo, hi, f) in enumerate(locs):

@@ -81,6 +81,7 @@ products (BLAS) per stage instead of ``states x controls x 8`` gathers, and no t
 matrix is ever stored.  :meth:`GridMDP.to_sparse` materialises the same rows as a scipy
 sparse matrix (for tests and for QuantEcon) on small grids.
 """
+
 from __future__ import annotations
 
 import math
@@ -103,28 +104,29 @@ from .solvers import SparseMDP
 
 DEFAULT_GAMMA = 0.99
 DEFAULT_COLLISION_PENALTY = 100.0
-DEFAULT_EXIT_PENALTY = 100.0     # per metre the mean lies outside the position grid
+DEFAULT_EXIT_PENALTY = 100.0  # per metre the mean lies outside the position grid
 DEFAULT_NOISE_CUTOFF = 1e-2
 DEFAULT_CONTACT_PENALTY = 3000.0  # expected cost of a step that leaves the free space
 COLLISION_MODELS = ("next", "node")
-MAX_MODEL_BYTES = 8 * 2**30      # refuse grids whose arrays would need more memory than this
+MAX_MODEL_BYTES = 8 * 2**30  # refuse grids whose arrays would need more memory than this
 
 
 @dataclass(frozen=True)
 class ModelOptions:
     """Everything besides the scenario, grid and horizon that changes the MDP."""
 
-    gamma: float = DEFAULT_GAMMA                         # discount; 1 only on a finite horizon
+    gamma: float = DEFAULT_GAMMA  # discount; 1 only on a finite horizon
     collision_penalty: float = DEFAULT_COLLISION_PENALTY  # C_coll, per stage within the safety margin
-    exit_penalty: float = DEFAULT_EXIT_PENALTY            # C_exit, per metre the mean leaves the grid
-    noise_cutoff: float = DEFAULT_NOISE_CUTOFF            # below this neighbour probability an axis is noise-free
-    collision_model: str = "next"                         # "next": at the mean next position (dp.collision); "node"
-    contact_penalty: float = DEFAULT_CONTACT_PENALTY      # C_contact, expected, of leaving the free space ("next")
+    exit_penalty: float = DEFAULT_EXIT_PENALTY  # C_exit, per metre the mean leaves the grid
+    noise_cutoff: float = DEFAULT_NOISE_CUTOFF  # below this neighbour probability an axis is noise-free
+    collision_model: str = "next"  # "next": at the mean next position (dp.collision); "node"
+    contact_penalty: float = DEFAULT_CONTACT_PENALTY  # C_contact, expected, of leaving the free space ("next")
 
     def __post_init__(self):
         if self.collision_model not in COLLISION_MODELS:
-            raise GridError(f"collision_model must be one of {', '.join(COLLISION_MODELS)}, "
-                            f"got {self.collision_model!r}")
+            raise GridError(
+                f"collision_model must be one of {', '.join(COLLISION_MODELS)}, got {self.collision_model!r}"
+            )
         g = float(self.gamma)
         if not 0.0 < g <= 1.0:
             raise GridError(f"gamma must be in (0, 1], got {self.gamma!r}")
@@ -136,16 +138,21 @@ class ModelOptions:
             object.__setattr__(self, name, v)
 
     def to_dict(self) -> dict[str, float | str]:
-        return {"gamma": self.gamma, "collision_penalty": self.collision_penalty,
-                "exit_penalty": self.exit_penalty, "noise_cutoff": self.noise_cutoff,
-                "collision_model": self.collision_model, "contact_penalty": self.contact_penalty}
+        return {
+            "gamma": self.gamma,
+            "collision_penalty": self.collision_penalty,
+            "exit_penalty": self.exit_penalty,
+            "noise_cutoff": self.noise_cutoff,
+            "collision_model": self.collision_model,
+            "contact_penalty": self.contact_penalty,
+        }
 
 
 @dataclass(frozen=True)
 class Horizon:
     """How the stages chain: a cycle of ``stages`` (periodic), or ``stages`` decisions and a terminal stage."""
 
-    stages: int        # P (periodic) or N (finite)
+    stages: int  # P (periodic) or N (finite)
     periodic: bool
 
     def __post_init__(self):
@@ -160,8 +167,11 @@ class Horizon:
         return self.stages if self.periodic else self.stages + 1
 
     def describe(self) -> str:
-        return (f"the periodic problem (period {self.stages} steps)" if self.periodic
-                else f"a finite horizon of {self.stages} steps")
+        return (
+            f"the periodic problem (period {self.stages} steps)"
+            if self.periodic
+            else f"a finite horizon of {self.stages} steps"
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return {"stages": self.stages, "periodic": self.periodic}
@@ -186,9 +196,11 @@ def check_model(scenario: Scenario, grid: GridSpec, options: ModelOptions, horiz
     stage_bytes = 12 * nth * nx * ny * grid.n_controls
     ops_bytes = 4 * horizon.stages * nth * grid.n_v * (nx * nx + ny * ny) if horizon.periodic else 0
     if stage_bytes + ops_bytes > MAX_MODEL_BYTES:
-        raise GridError(f"the grid is too large: {nth} x {nx} x {ny} states x {grid.n_controls} controls x "
-                        f"{horizon.stages} stages needs about {(stage_bytes + ops_bytes) / 2**30:.1f} GiB; "
-                        f"lower n_x, n_y, n_theta, n_far, n_v or n_w")
+        raise GridError(
+            f"the grid is too large: {nth} x {nx} x {ny} states x {grid.n_controls} controls x "
+            f"{horizon.stages} stages needs about {(stage_bytes + ops_bytes) / 2**30:.1f} GiB; "
+            f"lower n_x, n_y, n_theta, n_far, n_v or n_w"
+        )
     return horizon
 
 
@@ -196,12 +208,13 @@ def check_model(scenario: Scenario, grid: GridSpec, options: ModelOptions, horiz
 class StageCosts:
     """The parts of ``c(t, e, u)`` (and of ``V(N, .)``); they broadcast to ``(t, n_th, n_v, n_x, n_w, n_y)``."""
 
-    state: np.ndarray      # (n_th, n_x, n_y)          l(e, 0)
+    state: np.ndarray  # (n_th, n_x, n_y)          l(e, 0)
     collision: np.ndarray  # (n_values, n_x, n_y)      C_coll where the position is not clear
-    control: np.ndarray    # (n_v, n_w)                l(0, u)
-    exit_x: np.ndarray     # (stages, n_th, n_v, n_x)  C_exit * excess of m_x
-    exit_y: np.ndarray     # (stages, n_th, n_v, n_y)
-    terminal: np.ndarray   # (n_th, n_x, n_y)          l_T(e)
+    control: np.ndarray  # (n_v, n_w)                l(0, u)
+    exit_x: np.ndarray  # (stages, n_th, n_v, n_x)  C_exit * excess of m_x
+    exit_y: np.ndarray  # (stages, n_th, n_v, n_y)
+    terminal: np.ndarray  # (n_th, n_x, n_y)          l_T(e)
+
 
 class GridMDP:
     """The discretised tracking MDP of one scenario, grid, :class:`ModelOptions` and :class:`Horizon`.
@@ -212,8 +225,14 @@ class GridMDP:
     terminal stage); a policy is ``(n_stages, n_theta, n_x, n_y)`` control indices (``w`` fastest).
     """
 
-    def __init__(self, scenario: Scenario, grid: GridSpec, options: ModelOptions | None = None,
-                 dtype=np.float32, horizon: Horizon | None = None):
+    def __init__(
+        self,
+        scenario: Scenario,
+        grid: GridSpec,
+        options: ModelOptions | None = None,
+        dtype=np.float32,
+        horizon: Horizon | None = None,
+    ):
         t0 = time.perf_counter()
         self.scenario = scenario
         self.grid = grid
@@ -243,15 +262,19 @@ class GridMDP:
         U = self.controls.reshape(1, 1, nv, nw, 2)
         r0 = refs[:S].reshape(S, 1, 1, 1, 3)
         r1 = refs[1:].reshape(S, 1, 1, 1, 3)
-        m = error_step(E, U, r0, r1, dt)                       # (S, n_th, n_v, n_w, 3), e_xy = 0
-        dxy = m[:, :, :, 0, :2]                                # (S, n_th, n_v, 2): independent of w
-        mth = wrap_angle(m[:, :, 0, :, 2])                     # (S, n_th, n_w):  independent of v
-        if not (np.allclose(m[..., :2], dxy[:, :, :, None, :]) and
-                np.allclose(wrap_angle(m[..., 2] - mth[:, :, None, :]), 0.0)):
-            raise GridError("the error dynamics do not have the assumed structure (displacement in "
-                            "(t, e_theta, v), heading in (t, e_theta, w))")
+        m = error_step(E, U, r0, r1, dt)  # (S, n_th, n_v, n_w, 3), e_xy = 0
+        dxy = m[:, :, :, 0, :2]  # (S, n_th, n_v, 2): independent of w
+        mth = wrap_angle(m[:, :, 0, :, 2])  # (S, n_th, n_w):  independent of v
+        if not (
+            np.allclose(m[..., :2], dxy[:, :, :, None, :])
+            and np.allclose(wrap_angle(m[..., 2] - mth[:, :, None, :]), 0.0)
+        ):
+            raise GridError(
+                "the error dynamics do not have the assumed structure (displacement in "
+                "(t, e_theta, v), heading in (t, e_theta, w))"
+            )
         self.th_lo, self.th_hi, self.th_f = ax_th.locate(mth)  # (S, n_th, n_w)
-        mx = xs[None, None, None, :] + dxy[..., 0, None]        # (S, n_th, n_v, n_x)
+        mx = xs[None, None, None, :] + dxy[..., 0, None]  # (S, n_th, n_v, n_x)
         my = ys[None, None, None, :] + dxy[..., 1, None]
         self.x_lo, self.x_hi, self.x_f = ax_x.locate(mx)
         self.y_lo, self.y_hi, self.y_f = ax_y.locate(my)
@@ -262,21 +285,26 @@ class GridMDP:
         Eg[..., 1] = ys[None, None, :]
         Eg[..., 2] = th[:, None, None]
         state = self.cost.stage(Eg, np.zeros(2))
-        pos = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)          # (n_x, n_y, 2)
+        pos = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (n_x, n_y, 2)
         C = self.options.collision_penalty
         if self.options.collision_model == "node":
-            clear = scenario.clearance(pos[None] + refs[:self.n_values, None, None, :2])  # (n_values, n_x, n_y)
+            clear = scenario.clearance(pos[None] + refs[: self.n_values, None, None, :2])  # (n_values, n_x, n_y)
             collision = np.where(clear < scenario.safety_margin, C, 0.0)
             self.collision_field = None
-        else:   # charged on the transition instead: next_collision(t)
+        else:  # charged on the transition instead: next_collision(t)
             collision = np.zeros((self.n_values,) + pos.shape[:2])
             self.collision_field = CollisionField(scenario, C, self.options.contact_penalty)
-            self._next_xy = (dxy + refs[1:, None, None, :2]).astype(np.float32)   # (S, n_th, n_v, 2)
+            self._next_xy = (dxy + refs[1:, None, None, :2]).astype(np.float32)  # (S, n_th, n_v, 2)
         control = self.cost.stage(np.zeros(3), self.controls).reshape(nv, nw)
         ce = self.options.exit_penalty
-        self.costs = StageCosts(state=state, collision=collision, control=control,
-                                exit_x=ce * ax_x.excess(mx), exit_y=ce * ax_y.excess(my),
-                                terminal=self.cost.terminal(Eg))
+        self.costs = StageCosts(
+            state=state,
+            collision=collision,
+            control=control,
+            exit_x=ce * ax_x.excess(mx),
+            exit_y=ce * ax_y.excess(my),
+            terminal=self.cost.terminal(Eg),
+        )
 
         # -- noise kernels on the nodes -----------------------------------------------------------
         self.kernels = noise_kernels(scenario, grid, self.options.noise_cutoff)
@@ -347,7 +375,7 @@ class GridMDP:
         if self.cyclic:
             Mx, MyT = self._interp
             return Mx[t], MyT[t]
-        Mx, MyT = self.interpolation(slice(t, t + 1))   # a finite horizon uses each stage once
+        Mx, MyT = self.interpolation(slice(t, t + 1))  # a finite horizon uses each stage once
         return Mx[0], MyT[0]
 
     def next_collision(self, t: int) -> np.ndarray | None:
@@ -360,7 +388,7 @@ class GridMDP:
         return self._next_collision_of(t)
 
     def _next_collision_of(self, t: int) -> np.ndarray:
-        assert self.collision_field is not None   # only the "next" model asks
+        assert self.collision_field is not None  # only the "next" model asks
         shift = self._next_xy[t]
         xs, ys = self.axes[1].nodes, self.axes[2].nodes
         return self.collision_field.on_grid(xs + shift[..., 0, None], ys + shift[..., 1, None])
@@ -369,7 +397,7 @@ class GridMDP:
     def _next_collision_all(self) -> np.ndarray:
         nth, nx, ny = self.stage_shape
         out = np.empty((self.n_stages, nth, self.grid.n_v, nx, ny), dtype=np.float32)
-        for t in range(self.n_stages):   # one stage at a time keeps the temporaries small
+        for t in range(self.n_stages):  # one stage at a time keeps the temporaries small
             out[t] = self._next_collision_of(t)
         return out
 
@@ -385,7 +413,7 @@ class GridMDP:
         out += (pick(c.control, v, w) + pick(c.exit_x[t], th, v, x)).astype(out.dtype, copy=False)
         rest = pick(c.exit_y[t], th, v, y).astype(out.dtype, copy=False)
         nc = self.next_collision(t)
-        if nc is not None:   # summed first: one pass over ``out`` instead of two
+        if nc is not None:  # summed first: one pass over ``out`` instead of two
             rest = rest + pick(nc, th, v, x, y).astype(out.dtype, copy=False)
         out += rest
         return out
@@ -396,9 +424,9 @@ class GridMDP:
         nth, nx, ny = self.stage_shape
         nv, nw = self.grid.n_v, self.grid.n_w
         W = self.blur(np.asarray(V_next, dtype=self.dtype))
-        f = self.th_f[t].astype(self.dtype)[..., None, None]                  # (n_th, n_w, 1, 1)
+        f = self.th_f[t].astype(self.dtype)[..., None, None]  # (n_th, n_w, 1, 1)
         Wth = W[self.th_lo[t]]
-        Wth += f * (W[self.th_hi[t]] - Wth)                                  # (n_th, n_w, n_x, n_y)
+        Wth += f * (W[self.th_hi[t]] - Wth)  # (n_th, n_w, n_x, n_y)
         Mx, MyT = self._stage_interp(t)
         # x: (n_th, n_v*n_x, n_x) @ (n_th, n_x, n_w*n_y)  ->  (n_th, n_v, n_x, n_w, n_y)
         A = np.matmul(Mx.reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
@@ -419,7 +447,7 @@ class GridMDP:
     def backup(self, t: int, V_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bellman backup of stage ``t``: ``(V_t, greedy control index)``, each ``(n_th, n_x, n_y)``."""
         nth, nx, ny = self.stage_shape
-        A = self.q_values(t, V_next)                                  # (th, v, x, w, y)
+        A = self.q_values(t, V_next)  # (th, v, x, w, y)
         Q = np.ascontiguousarray(A.transpose(0, 2, 4, 1, 3)).reshape(nth, nx, ny, self.n_controls)
         pol = Q.argmin(axis=-1)
         val = np.take_along_axis(Q, pol[..., None], axis=-1)[..., 0]
@@ -460,9 +488,11 @@ class GridMDP:
             np.put_along_axis(R, hi[..., None], np.take_along_axis(R, hi[..., None], axis=-1) + f[..., None], axis=-1)
             return R if B is None else R @ B
 
-        return (rows(ax_th, self.th_lo, self.th_hi, self.th_f, Bth),   # (S, th, w, th')
-                rows(ax_x, self.x_lo, self.x_hi, self.x_f, Bx),        # (S, th, v, x, x')
-                rows(ax_y, self.y_lo, self.y_hi, self.y_f, By))        # (S, th, v, y, y')
+        return (
+            rows(ax_th, self.th_lo, self.th_hi, self.th_f, Bth),  # (S, th, w, th')
+            rows(ax_x, self.x_lo, self.x_hi, self.x_f, Bx),  # (S, th, v, x, x')
+            rows(ax_y, self.y_lo, self.y_hi, self.y_f, By),
+        )  # (S, th, v, y, y')
 
     def to_sparse(self, max_nnz: float = 5e8) -> SparseMDP:
         """The same MDP as explicit state-action rows (QuantEcon's ``s_indices``/``a_indices`` form).
@@ -473,8 +503,9 @@ class GridMDP:
         control, so the one-stage tabular MDP's fixed point is the finite-horizon value (``gamma < 1``).
         """
         if not self.cyclic and not self.gamma < 1.0:
-            raise GridError("to_sparse: a finite horizon is exported with an absorbing terminal stage, "
-                            "which needs gamma < 1")
+            raise GridError(
+                "to_sparse: a finite horizon is exported with an absorbing terminal stage, which needs gamma < 1"
+            )
         Rth, Rx, Ry = self._axis_rows()
 
         def compact(R):
@@ -496,10 +527,10 @@ class GridMDP:
         cols = np.zeros(data.shape, dtype=np.int32)
         costs = np.empty((self.n_values, nth, nx, ny, nv, nw))
         i_th, i_x, i_y, i_v, i_w = np.ix_(*map(np.arange, (nth, nx, ny, nv, nw)))
-        for t in range(S):   # one stage at a time keeps the temporaries small
+        for t in range(S):  # one stage at a time keeps the temporaries small
             base = self.next_stage(t) * ns
             # dims: th, x, y, v, w, kth, kx, ky
-            a_th = pth[t][:, None, None, None, :, :, None, None]         # (th,1,1,1,w,kth,1,1)
+            a_th = pth[t][:, None, None, None, :, :, None, None]  # (th,1,1,1,w,kth,1,1)
             a_x = px[t].transpose(0, 2, 1, 3)[:, :, None, :, None, None, :, None]  # (th,x,1,v,1,1,kx,1)
             a_y = py[t].transpose(0, 2, 1, 3)[:, None, :, :, None, None, None, :]  # (th,1,y,v,1,1,1,ky)
             data[t] = a_th * a_x * a_y
@@ -509,15 +540,16 @@ class GridMDP:
             cols[t] = base + (j_th * nx + j_x) * ny + j_y
             costs[t] = self.stage_cost_const(t)[..., None, None]
             self.add_control_cost(costs[t], t, i_th, i_v, i_w, i_x, i_y)
-        if not self.cyclic:   # the terminal stage: each state stays put
+        if not self.cyclic:  # the terminal stage: each state stays put
             data[S, ..., 0, 0, 0] = 1.0
             cols[S] = (S * ns + np.arange(ns)).reshape(nth, nx, ny, 1, 1, 1, 1, 1)
             costs[S] = (1.0 - self.gamma) * self.terminal_value().astype(float)[..., None, None]
         indptr = np.arange(0, L * K + 1, K, dtype=np.int64)
         Pm = sp.csr_matrix((data.reshape(-1), cols.reshape(-1), indptr), shape=(L, self.n_states))
         Pm.eliminate_zeros()
-        return SparseMDP(costs=costs.reshape(-1), P=Pm, n_states=self.n_states, n_controls=self.n_controls,
-                         gamma=self.gamma)
+        return SparseMDP(
+            costs=costs.reshape(-1), P=Pm, n_states=self.n_states, n_controls=self.n_controls, gamma=self.gamma
+        )
 
 
 class _Arange(np.ndarray):
@@ -558,8 +590,11 @@ def next_mean(scenario: Scenario, k: int, e: np.ndarray, U: np.ndarray) -> np.nd
 def noise_kernels(scenario: Scenario, grid: GridSpec, cutoff: float = DEFAULT_NOISE_CUTOFF):
     """``(B_theta, B_x, B_y)`` of :meth:`dp.grid.Axis.noise_kernel` (``None``: noise-free axis)."""
     sx, sy, sth = scenario.noise.std
-    return (grid.theta_axis.noise_kernel(sth, cutoff), grid.x_axis.noise_kernel(sx, cutoff),
-            grid.y_axis.noise_kernel(sy, cutoff))
+    return (
+        grid.theta_axis.noise_kernel(sth, cutoff),
+        grid.x_axis.noise_kernel(sx, cutoff),
+        grid.y_axis.noise_kernel(sy, cutoff),
+    )
 
 
 def apply_kernels(kernels, V: np.ndarray) -> np.ndarray:
@@ -580,10 +615,10 @@ class PolicyEvaluator:
 
     def __init__(self, mdp: GridMDP, policy: np.ndarray):
         self.mdp = mdp
-        self.idx, self.wts, self.cost = [], [], []   # per stage: no copy into one large block
+        self.idx, self.wts, self.cost = [], [], []  # per stage: no copy into one large block
         for t in range(mdp.n_stages):
             idx, wts, cost = mdp.policy_rows(t, policy[t])
-            self.idx.append(idx.astype(np.int32))       # indices into one stage's states
+            self.idx.append(idx.astype(np.int32))  # indices into one stage's states
             self.wts.append(wts.astype(mdp.dtype) * mdp.gamma)
             self.cost.append(cost.astype(mdp.dtype))
 

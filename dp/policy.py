@@ -26,6 +26,7 @@ model options, the tolerance and the format version, so ``run --solver gpi`` wit
 solves once per scenario and grid and reuses the file afterwards.  Writes are atomic
 (temporary file, then rename); an unreadable cache entry is solved again and replaced.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -51,8 +52,7 @@ from .solvers import SolveResult, solve
 
 FORMAT_VERSION = 2
 KIND = "mpc-track-gpi-policy"
-_KEYS = ("kind", "format_version", "fingerprint", "scenario", "horizon", "grid", "model", "solve", "value",
-         "policy")
+_KEYS = ("kind", "format_version", "fingerprint", "scenario", "horizon", "grid", "model", "solve", "value", "policy")
 
 
 #: scenario keys a grid policy does not depend on (the run's start and name, and the MPC's
@@ -75,10 +75,10 @@ class Policy:
     fingerprint: str
     grid: GridSpec
     model: ModelOptions
-    value: np.ndarray                 # (n_values, n_theta, n_x, n_y)
-    policy: np.ndarray                # (n_stages, n_theta, n_x, n_y) control indices
+    value: np.ndarray  # (n_values, n_theta, n_x, n_y)
+    policy: np.ndarray  # (n_stages, n_theta, n_x, n_y) control indices
     horizon: Horizon
-    info: dict[str, Any] = field(default_factory=dict)   # solve summary, build/solve times, memory
+    info: dict[str, Any] = field(default_factory=dict)  # solve summary, build/solve times, memory
     scenario_json: str = ""
 
     @property
@@ -94,14 +94,18 @@ class Policy:
         needed = horizon_of(scenario)
         period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         if needed != self.horizon and not (self.horizon.periodic and period == self.horizon.stages):
-            raise PolicyFileError(f"{source} was solved for {self.horizon.describe()}, but this scenario "
-                                  f"({scenario.steps} steps) needs {needed.describe()}; solve it for this scenario "
-                                  f"with 'mpc-track gpi solve --scenario ... --out FILE.npz'")
+            raise PolicyFileError(
+                f"{source} was solved for {self.horizon.describe()}, but this scenario "
+                f"({scenario.steps} steps) needs {needed.describe()}; solve it for this scenario "
+                f"with 'mpc-track gpi solve --scenario ... --out FILE.npz'"
+            )
         fp = policy_fingerprint(scenario, self.horizon)
         if fp != self.fingerprint:
-            raise PolicyFileError(f"{source} was solved for another scenario (fingerprint {self.fingerprint}, "
-                                  f"this scenario is {fp}); solve it for this scenario with "
-                                  f"'mpc-track gpi solve --scenario ... --out FILE.npz'")
+            raise PolicyFileError(
+                f"{source} was solved for another scenario (fingerprint {self.fingerprint}, "
+                f"this scenario is {fp}); solve it for this scenario with "
+                f"'mpc-track gpi solve --scenario ... --out FILE.npz'"
+            )
 
 
 def peak_memory_mb() -> float:
@@ -109,20 +113,41 @@ def peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def solve_policy(scenario: Scenario, grid: GridSpec, model: ModelOptions | None = None, *,
-                 method: str = "gpi", tol: float = 1e-2, max_iter: int = 200, eval_sweeps: int = 5,
-                 progress: bool = False) -> tuple[Policy, SolveResult]:
+def solve_policy(
+    scenario: Scenario,
+    grid: GridSpec,
+    model: ModelOptions | None = None,
+    *,
+    method: str = "gpi",
+    tol: float = 1e-2,
+    max_iter: int = 200,
+    eval_sweeps: int = 5,
+    progress: bool = False,
+) -> tuple[Policy, SolveResult]:
     """Build the grid MDP of the scenario's horizon and solve it; returns the policy and the solver's result."""
     model = model or ModelOptions()
     t0 = time.perf_counter()
     mdp = GridMDP(scenario, grid, model).prepare()
     build_s = time.perf_counter() - t0
     res = solve(mdp, method, tol=tol, max_iter=max_iter, eval_sweeps=eval_sweeps, progress=progress)
-    info = {**res.summary(), "states": mdp.n_states, "controls": mdp.n_controls, "build_s": build_s,
-            "peak_memory_mb": peak_memory_mb(), "horizon": mdp.horizon.to_dict()}
-    pol = Policy(fingerprint=policy_fingerprint(scenario, mdp.horizon), grid=grid, model=model,
-                 value=res.value.astype(np.float32), policy=res.policy.astype(np.uint16), horizon=mdp.horizon,
-                 info=info, scenario_json=json.dumps(scenario.to_dict(), sort_keys=True))
+    info = {
+        **res.summary(),
+        "states": mdp.n_states,
+        "controls": mdp.n_controls,
+        "build_s": build_s,
+        "peak_memory_mb": peak_memory_mb(),
+        "horizon": mdp.horizon.to_dict(),
+    }
+    pol = Policy(
+        fingerprint=policy_fingerprint(scenario, mdp.horizon),
+        grid=grid,
+        model=model,
+        value=res.value.astype(np.float32),
+        policy=res.policy.astype(np.uint16),
+        horizon=mdp.horizon,
+        info=info,
+        scenario_json=json.dumps(scenario.to_dict(), sort_keys=True),
+    )
     return pol, res
 
 
@@ -130,20 +155,23 @@ def solve_policy(scenario: Scenario, grid: GridSpec, model: ModelOptions | None 
 def save_policy(policy: Policy, path: str | Path) -> Path:
     """Write ``policy`` to ``path`` (``.npz``), atomically."""
     arrays: dict[str, Any] = {
-        "kind": np.array(KIND), "format_version": np.array(FORMAT_VERSION),
-        "fingerprint": np.array(policy.fingerprint), "scenario": np.array(policy.scenario_json),
+        "kind": np.array(KIND),
+        "format_version": np.array(FORMAT_VERSION),
+        "fingerprint": np.array(policy.fingerprint),
+        "scenario": np.array(policy.scenario_json),
         "horizon": np.array(json.dumps(policy.horizon.to_dict(), sort_keys=True)),
         "grid": np.array(json.dumps(policy.grid.to_dict(), sort_keys=True)),
         "model": np.array(json.dumps(policy.model.to_dict(), sort_keys=True)),
         "solve": np.array(json.dumps(policy.info, sort_keys=True, default=float)),
-        "value": np.asarray(policy.value, dtype=np.float32), "policy": np.asarray(policy.policy, dtype=np.uint16),
+        "value": np.asarray(policy.value, dtype=np.float32),
+        "policy": np.asarray(policy.policy, dtype=np.uint16),
     }
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
 
-    return atomic_write(path, write)   # makes the folder, writes a temporary file, renames it
+    return atomic_write(path, write)  # makes the folder, writes a temporary file, renames it
 
 
 def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
@@ -154,13 +182,16 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
     try:
         with np.load(path, allow_pickle=False) as z:
             if "kind" not in z.files or str(z["kind"]) != KIND:
-                raise PolicyFileError(f"{path} is not a GPI policy file"
-                                      + (f" (kind {str(z['kind'])!r})" if "kind" in z.files else ""))
+                raise PolicyFileError(
+                    f"{path} is not a GPI policy file" + (f" (kind {str(z['kind'])!r})" if "kind" in z.files else "")
+                )
             version = int(z["format_version"]) if "format_version" in z.files else -1
             if version != FORMAT_VERSION:
-                raise PolicyFileError(f"{path} has policy format version {version}; this version reads "
-                                      f"{FORMAT_VERSION} (finite horizons, outer grid nodes). Solve it again with "
-                                      f"'mpc-track gpi solve'")
+                raise PolicyFileError(
+                    f"{path} has policy format version {version}; this version reads "
+                    f"{FORMAT_VERSION} (finite horizons, outer grid nodes). Solve it again with "
+                    f"'mpc-track gpi solve'"
+                )
             missing = [k for k in _KEYS if k not in z.files]
             if missing:
                 raise PolicyFileError(f"{path} is not a GPI policy file (missing {', '.join(missing)})")
@@ -168,8 +199,10 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
     except PolicyFileError:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise PolicyFileError(f"{path} is truncated or not a GPI policy file ({type(exc).__name__}: {exc}); "
-                              f"solve it again with 'mpc-track gpi solve'") from None
+        raise PolicyFileError(
+            f"{path} is truncated or not a GPI policy file ({type(exc).__name__}: {exc}); "
+            f"solve it again with 'mpc-track gpi solve'"
+        ) from None
     try:
         grid = GridSpec.from_dict(json.loads(str(d["grid"])))
         model = ModelOptions(**json.loads(str(d["model"])))
@@ -179,14 +212,24 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
         raise PolicyFileError(f"{path}: unreadable grid, model or horizon description ({exc})") from None
     value, pol = d["value"], d["policy"]
     if value.shape != (horizon.n_values,) + grid.stage_shape or pol.shape != (horizon.stages,) + grid.stage_shape:
-        raise PolicyFileError(f"{path}: arrays {value.shape} / {pol.shape} do not match the grid {grid.stage_shape} "
-                              f"and {horizon.describe()}")
+        raise PolicyFileError(
+            f"{path}: arrays {value.shape} / {pol.shape} do not match the grid {grid.stage_shape} "
+            f"and {horizon.describe()}"
+        )
     if pol.size and int(pol.max()) >= grid.n_controls:
         raise PolicyFileError(f"{path}: control indices exceed the grid's {grid.n_controls} controls")
     if not np.all(np.isfinite(value)):
         raise PolicyFileError(f"{path}: the value array holds non-finite numbers")
-    policy = Policy(fingerprint=str(d["fingerprint"]), grid=grid, model=model, value=value, policy=pol,
-                    horizon=horizon, info=info, scenario_json=str(d["scenario"]))
+    policy = Policy(
+        fingerprint=str(d["fingerprint"]),
+        grid=grid,
+        model=model,
+        value=value,
+        policy=pol,
+        horizon=horizon,
+        info=info,
+        scenario_json=str(d["scenario"]),
+    )
     if scenario is not None:
         policy.check_scenario(scenario, source=str(path))
     return policy
@@ -202,15 +245,24 @@ def cache_dir() -> Path:
 
 
 def cache_path(scenario: Scenario, grid: GridSpec, model: ModelOptions, tol: float) -> Path:
-    key = json.dumps({"grid": grid.to_dict(), "model": model.to_dict(), "tol": float(tol),
-                      "format_version": FORMAT_VERSION}, sort_keys=True)
+    key = json.dumps(
+        {"grid": grid.to_dict(), "model": model.to_dict(), "tol": float(tol), "format_version": FORMAT_VERSION},
+        sort_keys=True,
+    )
     h = hashlib.sha256(key.encode()).hexdigest()[:12]
     return cache_dir() / f"gpi-{policy_fingerprint(scenario)}-{h}.npz"
 
 
-def cached_solve(scenario: Scenario, grid: GridSpec, model: ModelOptions | None = None, *,
-                 method: str = "gpi", tol: float = 1e-2, progress: bool = False,
-                 use_cache: bool = True) -> tuple[Policy, bool]:
+def cached_solve(
+    scenario: Scenario,
+    grid: GridSpec,
+    model: ModelOptions | None = None,
+    *,
+    method: str = "gpi",
+    tol: float = 1e-2,
+    progress: bool = False,
+    use_cache: bool = True,
+) -> tuple[Policy, bool]:
     """A solved policy for this scenario and grid, from the cache if there; ``(policy, from_cache)``."""
     model = model or ModelOptions()
     path = cache_path(scenario, grid, model, tol)
@@ -221,6 +273,6 @@ def cached_solve(scenario: Scenario, grid: GridSpec, model: ModelOptions | None 
             pass  # a broken entry is solved again and replaced
     policy, _ = solve_policy(scenario, grid, model, method=method, tol=tol, progress=progress)
     if use_cache:
-        with contextlib.suppress(OSError):   # a read-only cache is not an error; the solve is still used
+        with contextlib.suppress(OSError):  # a read-only cache is not an error; the solve is still used
             save_policy(policy, path)
     return policy, False

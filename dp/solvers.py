@@ -53,6 +53,7 @@ Methods
 - ``gpi`` (modified policy iteration): improvement sweep, then ``eval_sweeps`` fixed-policy
   sweeps (cheap: one control per state), repeat.
 """
+
 from __future__ import annotations
 
 import time
@@ -90,11 +91,11 @@ class SolveResult:
     method: str
     gamma: float
     tol: float
-    iterations: int                       # improvement (optimal-operator) sweeps
-    eval_sweeps: int                      # fixed-policy sweeps (pi / gpi)
-    residuals: list[float] = field(default_factory=list)   # d of each improvement sweep
+    iterations: int  # improvement (optimal-operator) sweeps
+    eval_sweeps: int  # fixed-policy sweeps (pi / gpi)
+    residuals: list[float] = field(default_factory=list)  # d of each improvement sweep
     converged: bool = False
-    error_bound: float = float("inf")     # guaranteed ||value - V*||_inf
+    error_bound: float = float("inf")  # guaranteed ||value - V*||_inf
     time_s: float = 0.0
     order: str = "backward"
 
@@ -103,10 +104,19 @@ class SolveResult:
         return self.residuals[-1] if self.residuals else float("inf")
 
     def summary(self) -> dict[str, Any]:
-        return {"method": self.method, "gamma": self.gamma, "tol": self.tol, "iterations": self.iterations,
-                "eval_sweeps": self.eval_sweeps, "residual": self.residual, "residuals": list(self.residuals),
-                "converged": self.converged, "error_bound": self.error_bound, "solve_s": self.time_s,
-                "order": self.order}
+        return {
+            "method": self.method,
+            "gamma": self.gamma,
+            "tol": self.tol,
+            "iterations": self.iterations,
+            "eval_sweeps": self.eval_sweeps,
+            "residual": self.residual,
+            "residuals": list(self.residuals),
+            "converged": self.converged,
+            "error_bound": self.error_bound,
+            "solve_s": self.time_s,
+            "order": self.order,
+        }
 
 
 # ----------------------------------------------------------------------------- a tabular MDP
@@ -130,8 +140,9 @@ class SparseMDP:
         costs = np.asarray(costs, float)
         P = np.asarray(P, float)
         n, m = costs.shape
-        return cls(costs=costs.reshape(-1), P=sp.csr_matrix(P.reshape(n * m, n)), n_states=n, n_controls=m,
-                   gamma=float(gamma))
+        return cls(
+            costs=costs.reshape(-1), P=sp.csr_matrix(P.reshape(n * m, n)), n_states=n, n_controls=m, gamma=float(gamma)
+        )
 
     @property
     def stage_shape(self) -> tuple[int]:
@@ -179,7 +190,7 @@ class _SparseEvaluator:
 # ----------------------------------------------------------------------------- sweeps
 def _contraction(model: StagedModel, order: str) -> float:
     if order == "backward" and getattr(model, "cyclic", True):
-        return model.gamma ** model.n_stages
+        return model.gamma**model.n_stages
     return model.gamma
 
 
@@ -191,7 +202,7 @@ def _sweep(model: StagedModel, V: np.ndarray, order: str, update) -> tuple[np.nd
     old = V if order == "jacobi" else None
     V = V.copy()
     d = 0.0
-    for t in range(model.n_stages - 1, -1, -1):   # a loop over stages (100), each vectorised
+    for t in range(model.n_stages - 1, -1, -1):  # a loop over stages (100), each vectorised
         src = old if old is not None else V
         new = update(t, src[model.next_stage(t)])
         d = max(d, float(np.max(np.abs(new - V[t]))))
@@ -217,9 +228,17 @@ def policy_sweep(model: StagedModel, evaluator, V: np.ndarray, order: str = "bac
 
 
 # ----------------------------------------------------------------------------- the solvers
-def solve(model: StagedModel, method: str = "gpi", *, tol: float = 1e-2, max_iter: int = 200,
-          eval_sweeps: int = 5, order: str = "backward", V0: np.ndarray | None = None,
-          progress: bool = False) -> SolveResult:
+def solve(
+    model: StagedModel,
+    method: str = "gpi",
+    *,
+    tol: float = 1e-2,
+    max_iter: int = 200,
+    eval_sweeps: int = 5,
+    order: str = "backward",
+    V0: np.ndarray | None = None,
+    progress: bool = False,
+) -> SolveResult:
     """Solve ``model`` so that ``||V - V*||_inf <= tol`` (see the module docstring).
 
     ``method``: ``vi``, ``pi`` or ``gpi``; ``max_iter`` caps improvement sweeps; ``eval_sweeps``
@@ -244,10 +263,21 @@ def backward_induction(model: StagedModel, t0: float | None = None) -> SolveResu
     """The exact solution of a finite-horizon model: one optimal sweep ``t = N-1, ..., 0`` from the
     terminal value (see the module docstring)."""
     t0 = time.perf_counter() if t0 is None else t0
-    V, pol, _ = optimal_sweep(model, model.initial_value(), "backward")   # leaves the terminal stage as given
-    return SolveResult(value=V, policy=pol[:model.n_stages], method="backward", gamma=model.gamma, tol=0.0,
-                       iterations=1, eval_sweeps=0, residuals=[], converged=True, error_bound=0.0,
-                       time_s=time.perf_counter() - t0, order="backward")
+    V, pol, _ = optimal_sweep(model, model.initial_value(), "backward")  # leaves the terminal stage as given
+    return SolveResult(
+        value=V,
+        policy=pol[: model.n_stages],
+        method="backward",
+        gamma=model.gamma,
+        tol=0.0,
+        iterations=1,
+        eval_sweeps=0,
+        residuals=[],
+        converged=True,
+        error_bound=0.0,
+        time_s=time.perf_counter() - t0,
+        order="backward",
+    )
 
 
 def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -> SolveResult:
@@ -292,10 +322,21 @@ def _solve(model, method, tol, max_iter, eval_sweeps, order, V0, progress, t0) -
     if bar is not None:
         bar.close()
     d = residuals[-1]
-    assert pol is not None   # max_iter >= 1: at least one improvement sweep ran
-    return SolveResult(value=V, policy=pol, method=method, gamma=gamma, tol=tol, iterations=it, eval_sweeps=n_eval,
-                       residuals=residuals, converged=converged, error_bound=gamma * d / (1.0 - beta),
-                       time_s=time.perf_counter() - t0, order=order)
+    assert pol is not None  # max_iter >= 1: at least one improvement sweep ran
+    return SolveResult(
+        value=V,
+        policy=pol,
+        method=method,
+        gamma=gamma,
+        tol=tol,
+        iterations=it,
+        eval_sweeps=n_eval,
+        residuals=residuals,
+        converged=converged,
+        error_bound=gamma * d / (1.0 - beta),
+        time_s=time.perf_counter() - t0,
+        order=order,
+    )
 
 
 def rounding_floor(V: np.ndarray) -> float:

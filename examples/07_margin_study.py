@@ -6,6 +6,7 @@ For each margin and noise level: collisions summed over the seeds, the worst
 clearance of any run, and the mean closed-loop cost (the same seeds, hence the
 same noise sequences, in every cell).
 """
+
 import argparse
 import os
 
@@ -33,6 +34,9 @@ for scale in map(float, args.noise.split(",")):
         ctl = make_controller(args.solver, sc)
         runs = [simulate(sc, ctl, seed=seed).metrics for seed in range(args.seeds)]
         hits = [m["collisions"] for m in runs]
-        print(f"| {scale:g}x | {margin:.2f} | {sum(hits)} | {sum(h > 0 for h in hits)} | "
-              f"{min(m['min_clearance'] for m in runs):+.3f} | {np.mean([m['closed_loop_cost'] for m in runs]):.1f} | "
-              f"{np.mean([m['rms_position_error'] for m in runs]):.4f} |", flush=True)
+        print(
+            f"| {scale:g}x | {margin:.2f} | {sum(hits)} | {sum(h > 0 for h in hits)} | "
+            f"{min(m['min_clearance'] for m in runs):+.3f} | {np.mean([m['closed_loop_cost'] for m in runs]):.1f} | "
+            f"{np.mean([m['rms_position_error'] for m in runs]):.4f} |",
+            flush=True,
+        )

@@ -6,6 +6,7 @@ For each noise level, margin floor and risk (``none``: today's fixed margin, the
 collisions summed over the seeds, runs with a collision, the worst clearance and the mean
 closed-loop cost (the same seeds, hence the same noise sequences, in every cell).
 """
+
 import argparse
 import os
 
@@ -35,6 +36,9 @@ for scale in map(float, args.noise.split(",")):
             ctl = make_controller(args.solver, sc, risk=None if risk == "none" else float(risk))
             runs = [simulate(sc, ctl, seed=seed).metrics for seed in seeds]
             hits = [m["collisions"] for m in runs]
-            print(f"| {scale:g}x | {floor:.2f} | {risk} | {sum(hits)} | {sum(h > 0 for h in hits)} | "
-                  f"{min(m['min_clearance'] for m in runs):+.3f} | "
-                  f"{np.mean([m['closed_loop_cost'] for m in runs]):.1f} |", flush=True)
+            print(
+                f"| {scale:g}x | {floor:.2f} | {risk} | {sum(hits)} | {sum(h > 0 for h in hits)} | "
+                f"{min(m['min_clearance'] for m in runs):+.3f} | "
+                f"{np.mean([m['closed_loop_cost'] for m in runs]):.1f} |",
+                flush=True,
+            )

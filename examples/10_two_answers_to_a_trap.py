@@ -3,6 +3,7 @@ the disc) and the GPI value as the MPC's terminal cost, against the plain MPC an
 
     python examples/10_two_answers_to_a_trap.py [--solver ipopt|osqp] [--seeds 3] [--steps N]
 """
+
 import argparse
 import os
 from pathlib import Path
@@ -18,15 +19,17 @@ args = p.parse_args()
 scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "circle_trap.toml")
 if args.steps:
     scenario = scenario.replace(steps=args.steps)
-variants = {                                            # label: (registered solver, its options)
+variants = {  # label: (registered solver, its options)
     f"{args.solver}, plain": (args.solver, {"homotopy": False}),
     f"{args.solver}, candidate plans": (args.solver, {"homotopy": True}),
     f"{args.solver}, GPI terminal value": (args.solver, {"homotopy": False, "terminal": "gpi"}),
     "gpi alone": ("gpi", {}),
 }
 for label, (name, options) in variants.items():
-    controller = make_controller(name, scenario, **options)   # built once, reused over the seeds
+    controller = make_controller(name, scenario, **options)  # built once, reused over the seeds
     runs = [simulate(scenario, controller, seed=seed).summary() for seed in range(args.seeds)]
     cost = sum(r["closed_loop_cost"] for r in runs) / len(runs)
-    print(f"  {label:32s} mean cost {cost:8.1f}  collisions {sum(r['collisions'] for r in runs):3d}  "
-          f"step median {sorted(r['step_time_ms']['median'] for r in runs)[len(runs) // 2]:.2f} ms")
+    print(
+        f"  {label:32s} mean cost {cost:8.1f}  collisions {sum(r['collisions'] for r in runs):3d}  "
+        f"step median {sorted(r['step_time_ms']['median'] for r in runs)[len(runs) // 2]:.2f} ms"
+    )

@@ -12,6 +12,7 @@ guarantees ``||V - V*||_inf <= tol``; QuantEcon's ``epsilon`` guarantees an epsi
 with ``||v - v*|| <= epsilon / 2``, so it gets ``epsilon = 2 tol``.  The script checks that the
 values agree.  quantecon is optional (``pip install quantecon``): without it only our side runs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -59,14 +60,17 @@ def main(argv=None) -> int:
             best = r if best is None or r.time_s < best.time_s else best
         ours[method] = best
         rows.append((f"ours {method}", best.time_s, best.iterations, best.eval_sweeps, best.error_bound))
-        print(f"  ours {method:>3}: {best.time_s:7.3f} s  sweeps {best.iterations} (+{best.eval_sweeps} eval)  "
-              f"|V - V*| <= {best.error_bound:.2g}  build+solve {build + best.time_s:.2f} s")
+        print(
+            f"  ours {method:>3}: {best.time_s:7.3f} s  sweeps {best.iterations} (+{best.eval_sweeps} eval)  "
+            f"|V - V*| <= {best.error_bound:.2g}  build+solve {build + best.time_s:.2f} s"
+        )
     fastest = min(r.time_s for r in ours.values())
 
     qe = None
     if not args.no_qe:
         try:
             from quantecon.markov import DiscreteDP
+
             qe = DiscreteDP
         except ImportError:
             print("  quantecon is not installed (pip install quantecon): skipping the comparison")
@@ -87,8 +91,10 @@ def main(argv=None) -> int:
             el = time.perf_counter() - t0
             diff = float(np.abs(-res.v - ref).max())
             rows.append((label, el, res.num_iter, 0, diff))
-            print(f"  {label}: {el:7.2f} s  iterations {res.num_iter}  max|V_qe - V_ours| {diff:.2g}  "
-                  f"-> ours (fastest, {fastest:.3f} s) is {el / fastest:.0f}x faster")
+            print(
+                f"  {label}: {el:7.2f} s  iterations {res.num_iter}  max|V_qe - V_ours| {diff:.2g}  "
+                f"-> ours (fastest, {fastest:.3f} s) is {el / fastest:.0f}x faster"
+            )
     print(f"  peak memory of this process: {peak_memory_mb():.0f} MiB")
 
     if args.default:
@@ -98,9 +104,11 @@ def main(argv=None) -> int:
         d.prepare()
         b = time.perf_counter() - t0
         r = solve(d, "gpi", tol=tol)
-        print(f"  states {d.n_states:,} x controls {d.n_controls}: build {b:.2f} s, solve {r.time_s:.2f} s "
-              f"({r.iterations} sweeps + {r.eval_sweeps} eval), |V - V*| <= {r.error_bound:.2g}, "
-              f"peak {peak_memory_mb():.0f} MiB")
+        print(
+            f"  states {d.n_states:,} x controls {d.n_controls}: build {b:.2f} s, solve {r.time_s:.2f} s "
+            f"({r.iterations} sweeps + {r.eval_sweeps} eval), |V - V*| <= {r.error_bound:.2g}, "
+            f"peak {peak_memory_mb():.0f} MiB"
+        )
     return 0
 
 

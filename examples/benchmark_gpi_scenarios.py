@@ -9,6 +9,7 @@ prints one line per solver: mean closed-loop cost, mean RMS position error, coll
 with one), the largest and mean number of steps until the position error is first below 0.3 m,
 steps whose error was off the GPI grid, and the cost and RMS ratios to the last solver listed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,7 +21,7 @@ import numpy as np
 from mpc import make_controller, simulate
 from mpc.scenario import load_scenario
 
-REACH = 0.3   # metres: "on the path"
+REACH = 0.3  # metres: "on the path"
 
 
 def parse_opts(pairs: list[str]) -> dict[str, str]:
@@ -51,11 +52,13 @@ def main(argv=None) -> int:
         ctrl = make_controller(name, sc, **opts)
         if name == "gpi":
             info = ctrl.policy.info
-            print(f"gpi policy: {ctrl.horizon.describe()}, {info.get('states', 0):,} states, "
-                  f"{'from the cache' if ctrl.from_cache else 'solved'}: build + solve "
-                  f"{info.get('build_s', 0) + info.get('solve_s', 0):.2f} s when solved; this set-up "
-                  f"{time.perf_counter() - w0:.2f} s wall, {time.process_time() - c0:.2f} s CPU; peak memory "
-                  f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+            print(
+                f"gpi policy: {ctrl.horizon.describe()}, {info.get('states', 0):,} states, "
+                f"{'from the cache' if ctrl.from_cache else 'solved'}: build + solve "
+                f"{info.get('build_s', 0) + info.get('solve_s', 0):.2f} s when solved; this set-up "
+                f"{time.perf_counter() - w0:.2f} s wall, {time.process_time() - c0:.2f} s CPU; peak memory "
+                f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB"
+            )
         res = []
         for seed in seeds:
             run = simulate(sc, ctrl, seed=seed)
@@ -71,11 +74,13 @@ def main(argv=None) -> int:
         r = rows[name]
         reach = r[:, 3]
         never = int((reach < 0).sum())
-        print(f"  {name:8s} cost {r[:, 0].mean():8.1f}  RMS {r[:, 1].mean():.4f} m  collisions {int(r[:, 2].sum())} "
-              f"({int((r[:, 2] > 0).sum())} runs)  reach<{REACH} m: max {int(reach.max())} "
-              f"mean {reach.mean():.1f} steps"
-              f"{f' ({never} never)' if never else ''}  off-grid steps {int(r[:, 4].sum())}  "
-              f"cost x{r[:, 0].mean() / base[:, 0].mean():.4f}  RMS x{r[:, 1].mean() / base[:, 1].mean():.3f}")
+        print(
+            f"  {name:8s} cost {r[:, 0].mean():8.1f}  RMS {r[:, 1].mean():.4f} m  collisions {int(r[:, 2].sum())} "
+            f"({int((r[:, 2] > 0).sum())} runs)  reach<{REACH} m: max {int(reach.max())} "
+            f"mean {reach.mean():.1f} steps"
+            f"{f' ({never} never)' if never else ''}  off-grid steps {int(r[:, 4].sum())}  "
+            f"cost x{r[:, 0].mean() / base[:, 0].mean():.4f}  RMS x{r[:, 1].mean() / base[:, 1].mean():.3f}"
+        )
     return 0
 
 

@@ -7,6 +7,7 @@
 Runs are sequential, in one process, so the step times of different rows are comparable with
 each other (not with another machine or another load).  One JSON line per row.
 """
+
 from __future__ import annotations
 
 import json
@@ -38,9 +39,18 @@ def row(label: str, scenario: Scenario, solver: str, seeds: range, **options: An
         coll += int(s["collisions"])
         fails += int(s["solver_failures"])
         steps.extend(np.asarray(r.step_ms, dtype=float).tolist())
-    out = {"case": label, "solver": solver, **options, "T": scenario.cost.horizon, "seeds": len(seeds),
-           "mean_cost": float(np.mean(costs)), "collision_steps": coll, "solver_failures": fails,
-           "step_median_ms": float(np.median(steps)), "step_p99_ms": float(np.percentile(steps, 99))}
+    out = {
+        "case": label,
+        "solver": solver,
+        **options,
+        "T": scenario.cost.horizon,
+        "seeds": len(seeds),
+        "mean_cost": float(np.mean(costs)),
+        "collision_steps": coll,
+        "solver_failures": fails,
+        "step_median_ms": float(np.median(steps)),
+        "step_p99_ms": float(np.percentile(steps, 99)),
+    }
     print(json.dumps(out), flush=True)
     return out
 
@@ -64,14 +74,24 @@ def default() -> None:
 
 def build() -> None:
     from dp.policy import peak_memory_mb
+
     sc = load_scenario(None)
-    make_controller("ipopt", sc, terminal="gpi")   # make sure the policy is in the cache
+    make_controller("ipopt", sc, terminal="gpi")  # make sure the policy is in the cache
     before = peak_memory_mb()
     for solver in ("ipopt", "osqp"):
         t0 = time.perf_counter()
         make_controller(solver, sc, terminal="gpi")
-        print(json.dumps({"solver": solver, "build_s": time.perf_counter() - t0,
-                          "peak_memory_mb": peak_memory_mb(), "peak_before_mb": before}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "solver": solver,
+                    "build_s": time.perf_counter() - t0,
+                    "peak_memory_mb": peak_memory_mb(),
+                    "peak_before_mb": before,
+                }
+            ),
+            flush=True,
+        )
 
 
 CASES = {"traps": traps, "default": default, "build": build}

@@ -9,6 +9,7 @@ moved further along the straight), and ``default`` (the problem itself).  Prints
 layout, for homotopy off and on: mean closed-loop cost, collisions (all seeds), solver failures,
 pooled step time median / p99 / max (ms) and the on/off ratios of cost and median step time.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,8 +32,9 @@ def layouts() -> dict:
     figure8 = load_scenario(ROOT / "figure8.toml")
     corner = load_scenario(ROOT / "corner.toml")
     return {
-        "circle-centred": circle.replace(name="circle-centred",
-                                         obstacles=(Obstacle((1.5 * math.cos(a), 1.5 * math.sin(a)), 0.35),)),
+        "circle-centred": circle.replace(
+            name="circle-centred", obstacles=(Obstacle((1.5 * math.cos(a), 1.5 * math.sin(a)), 0.35),)
+        ),
         "figure8-crossing": crossing(figure8),
         "corner-straight": corner.replace(name="corner-straight", obstacles=(Obstacle((0.9, -1.0), 0.3),)),
         "default": load_scenario(None),
@@ -44,8 +46,7 @@ def crossing(figure8):
     (fa, fb), offset = figure8.reference.frequency, 6 * figure8.dt
     ref = dataclasses.replace(figure8.reference, phase=(fa * offset, fb * offset))
     moved = figure8.replace(name="figure8-crossing", reference=ref)
-    return moved.replace(start=tuple(moved.reference_at(0)),
-                         obstacles=figure8.obstacles + (Obstacle((0.0, 0.0), 0.3),))
+    return moved.replace(start=tuple(moved.reference_at(0)), obstacles=figure8.obstacles + (Obstacle((0.0, 0.0), 0.3),))
 
 
 def measure(solver: str, scenario, seeds, homotopy: bool) -> dict:
@@ -53,11 +54,15 @@ def measure(solver: str, scenario, seeds, homotopy: bool) -> dict:
     runs = [simulate(scenario, c, seed=s) for s in seeds]
     ms = np.concatenate([r.step_ms for r in runs])
     summaries = [r.summary() for r in runs]
-    return {"cost": float(np.mean([s["closed_loop_cost"] for s in summaries])),
-            "collisions": int(sum(s["collisions"] for s in summaries)),
-            "failures": int(sum(s["solver_failures"] for s in summaries)),
-            "median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max()),
-            "candidate_steps": float(np.mean([np.mean(np.asarray(r.step_extras["candidates"]) > 1) for r in runs]))}
+    return {
+        "cost": float(np.mean([s["closed_loop_cost"] for s in summaries])),
+        "collisions": int(sum(s["collisions"] for s in summaries)),
+        "failures": int(sum(s["solver_failures"] for s in summaries)),
+        "median": float(np.median(ms)),
+        "p99": float(np.percentile(ms, 99)),
+        "max": float(ms.max()),
+        "candidate_steps": float(np.mean([np.mean(np.asarray(r.step_extras["candidates"]) > 1) for r in runs])),
+    }
 
 
 def main() -> None:
@@ -70,21 +75,27 @@ def main() -> None:
     all_layouts = layouts()
     names = list(all_layouts) if args.layouts == "all" else args.layouts.split(",")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    print("| solver | layout | homotopy | cost | collisions | failures | median ms | p99 ms | max ms "
-          "| steps with candidates |")
+    print(
+        "| solver | layout | homotopy | cost | collisions | failures | median ms | p99 ms | max ms "
+        "| steps with candidates |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for solver in args.solvers.split(","):
         for name in names:
             sc = all_layouts[name]
             res = {h: measure(solver, sc, seeds, h) for h in (False, True)}
             for h, m in res.items():
-                print(f"| {solver} | {name} | {'on' if h else 'off'} | {m['cost']:.1f} | {m['collisions']} | "
-                      f"{m['failures']} | {m['median']:.3f} | {m['p99']:.3f} | {m['max']:.1f} | "
-                      f"{100 * m['candidate_steps']:.0f} % |")
-            print(f"| {solver} | {name} | on/off | {res[True]['cost'] / res[False]['cost']:.3f} | | | "
-                  f"{res[True]['median'] / res[False]['median']:.2f} | "
-                  f"{res[True]['p99'] / res[False]['p99']:.2f} | | |",
-                  flush=True)
+                print(
+                    f"| {solver} | {name} | {'on' if h else 'off'} | {m['cost']:.1f} | {m['collisions']} | "
+                    f"{m['failures']} | {m['median']:.3f} | {m['p99']:.3f} | {m['max']:.1f} | "
+                    f"{100 * m['candidate_steps']:.0f} % |"
+                )
+            print(
+                f"| {solver} | {name} | on/off | {res[True]['cost'] / res[False]['cost']:.3f} | | | "
+                f"{res[True]['median'] / res[False]['median']:.2f} | "
+                f"{res[True]['p99'] / res[False]['p99']:.2f} | | |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ Both are sums of squares, which the QP's Gauss-Newton model uses.  With
     l(e, u) = || (L_Q' p~,  sqrt(q) (1 - cos e_theta),  L_R' u) ||^2
     l_T(e)  = || (L_Q' p~,  sqrt(2 q) sin(e_theta / 2)) ||^2       (1 - cos = 2 sin^2(./2))
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -72,9 +73,10 @@ class TrackingCost:
     def stage_residual(self, e: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Residual ``rho`` with ``l = ||rho||^2``, shape ``(..., 5)``."""
         e, u = np.asarray(e, float), np.asarray(u, float)
-        return np.concatenate([e[..., :2] @ self._LQt.T,
-                               (np.sqrt(self.q) * (1.0 - np.cos(e[..., 2])))[..., None],
-                               u @ self._LRt.T], axis=-1)
+        return np.concatenate(
+            [e[..., :2] @ self._LQt.T, (np.sqrt(self.q) * (1.0 - np.cos(e[..., 2])))[..., None], u @ self._LRt.T],
+            axis=-1,
+        )
 
     def stage_residual_jacobian(self, e: np.ndarray) -> np.ndarray:
         """``d rho / d(e, u)``, shape ``(..., 5, 5)``; only the heading row depends on ``e``."""
@@ -88,8 +90,9 @@ class TrackingCost:
     def terminal_residual(self, e: np.ndarray) -> np.ndarray:
         """Residual with ``l_T = ||rho_T||^2``, shape ``(..., 3)``."""
         e = np.asarray(e, float)
-        return np.concatenate([e[..., :2] @ self._LQt.T,
-                               (np.sqrt(2.0 * self.q) * np.sin(e[..., 2] / 2.0))[..., None]], axis=-1)
+        return np.concatenate(
+            [e[..., :2] @ self._LQt.T, (np.sqrt(2.0 * self.q) * np.sin(e[..., 2] / 2.0))[..., None]], axis=-1
+        )
 
     def terminal_residual_jacobian(self, e: np.ndarray) -> np.ndarray:
         """``d rho_T / d e``, shape ``(..., 3, 3)``."""
@@ -98,4 +101,3 @@ class TrackingCost:
         J[..., 0:2, 0:2] = self._LQt
         J[..., 2, 2] = np.sqrt(2.0 * self.q) * 0.5 * np.cos(e[..., 2] / 2.0)
         return J
-

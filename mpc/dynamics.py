@@ -14,6 +14,7 @@ wrapped here: inside an optimiser a wrap is a discontinuity, and the cost only
 sees the heading through ``cos``.  Callers that need ``[-pi, pi)`` apply
 :func:`mpc.geometry.wrap_angle`.
 """
+
 from __future__ import annotations
 
 import numpy as np

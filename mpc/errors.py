@@ -5,6 +5,7 @@ stderr and exit status 2.  Each message names the offending key, option, flag
 or file and says how to fix it.  The subclasses also derive from the builtin
 they refine (``ValueError``, ``KeyError``) so callers catching those keep working.
 """
+
 from __future__ import annotations
 
 

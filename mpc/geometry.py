@@ -12,6 +12,7 @@ the half-space tangent to each (inflated) disc at the projection of a nominal
 point onto its circle.  Because a disc lies entirely on one side of any of its
 tangent lines, every point of the half-space is outside the disc.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -41,8 +42,9 @@ def disc_distances(points: np.ndarray, centers: np.ndarray, radii: np.ndarray) -
     return np.linalg.norm(p - centers, axis=-1) - radii
 
 
-def tangent_halfspaces(points: np.ndarray, centers: np.ndarray, radii: np.ndarray,
-                       fallback_directions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def tangent_halfspaces(
+    points: np.ndarray, centers: np.ndarray, radii: np.ndarray, fallback_directions: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Half-spaces ``a . p >= b`` tangent to each disc at the nominal points' projections.
 
     ``points`` has shape ``(N, 2)``; returns ``a`` of shape ``(N, n_discs, 2)``

@@ -3,6 +3,7 @@
 Every file is written to a temporary name in the same folder and then renamed
 over its target, so an interrupted run never leaves a truncated file behind.
 """
+
 from __future__ import annotations
 
 import csv
@@ -18,8 +19,25 @@ import numpy as np
 
 from .simulate import STEP_EXTRAS, RunResult
 
-TRAJECTORY_COLUMNS = ["k", "t", "px", "py", "theta", "rx", "ry", "alpha", "v", "w", "step_ms", "ok",
-                      "status", "fallback", "iterations", "clearance", *STEP_EXTRAS]
+TRAJECTORY_COLUMNS = [
+    "k",
+    "t",
+    "px",
+    "py",
+    "theta",
+    "rx",
+    "ry",
+    "alpha",
+    "v",
+    "w",
+    "step_ms",
+    "ok",
+    "status",
+    "fallback",
+    "iterations",
+    "clearance",
+    *STEP_EXTRAS,
+]
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
@@ -57,6 +75,7 @@ def to_json(obj: Any) -> str:
         if isinstance(o, tuple):
             return list(o)
         raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
     return json.dumps(obj, indent=2, default=default, allow_nan=True) + "\n"
 
 
@@ -66,6 +85,7 @@ def to_toml(data: Mapping[str, Any]) -> str:
     Scalars and lists first, then one ``[section]`` per nested mapping (one level, as scenarios have);
     lists of mappings are written as arrays of inline tables, floats as ``repr`` (read back exactly).
     """
+
     def value(v) -> str:
         if isinstance(v, bool):
             return "true" if v else "false"
@@ -86,8 +106,11 @@ def to_toml(data: Mapping[str, Any]) -> str:
         raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
 
     top = [f"{k} = {value(v)}" for k, v in data.items() if not isinstance(v, Mapping)]
-    sections = [f"\n[{k}]\n" + "".join(f"{kk} = {value(vv)}\n" for kk, vv in v.items())
-                for k, v in data.items() if isinstance(v, Mapping)]
+    sections = [
+        f"\n[{k}]\n" + "".join(f"{kk} = {value(vv)}\n" for kk, vv in v.items())
+        for k, v in data.items()
+        if isinstance(v, Mapping)
+    ]
     return "\n".join(top) + "\n" + "".join(sections)
 
 
@@ -101,13 +124,22 @@ def trajectory_csv(result: RunResult) -> str:
         x, r = result.states[k], result.references[k]
         row = [k, f"{k * sc.dt:g}", *(f"{v:.6f}" for v in x), *(f"{v:.6f}" for v in r)]
         if k < result.steps:
-            row += [f"{result.controls[k, 0]:.6f}", f"{result.controls[k, 1]:.6f}", f"{result.step_ms[k]:.4f}",
-                    int(result.ok[k]), result.status[k], result.fallback[k] or "", int(result.iterations[k])]
+            row += [
+                f"{result.controls[k, 0]:.6f}",
+                f"{result.controls[k, 1]:.6f}",
+                f"{result.step_ms[k]:.4f}",
+                int(result.ok[k]),
+                result.status[k],
+                result.fallback[k] or "",
+                int(result.iterations[k]),
+            ]
         else:
             row += ["", "", "", "", "", "", ""]
         row.append(f"{clearance[k]:.6f}")
-        row += [_cell(result.step_extras.get(key, ())[k]) if k < result.steps and result.step_extras.get(key)
-                else "" for key in STEP_EXTRAS]
+        row += [
+            _cell(result.step_extras.get(key, ())[k]) if k < result.steps and result.step_extras.get(key) else ""
+            for key in STEP_EXTRAS
+        ]
         w.writerow(row)
     return buf.getvalue()
 
@@ -115,12 +147,14 @@ def trajectory_csv(result: RunResult) -> str:
 def write_run(result: RunResult, out_dir: str | Path, plot: bool = True) -> dict[str, Path]:
     """Write ``summary.json``, ``trajectory.csv`` and (``plot``) ``trajectory.png`` into ``out_dir``."""
     out = Path(out_dir)
-    files = {"summary": atomic_write_text(out / "summary.json", to_json(result.summary())),
-             "trajectory": atomic_write_text(out / "trajectory.csv", trajectory_csv(result))}
+    files = {
+        "summary": atomic_write_text(out / "summary.json", to_json(result.summary())),
+        "trajectory": atomic_write_text(out / "trajectory.csv", trajectory_csv(result)),
+    }
     if plot:
         from .plots import plot_trajectory
-        files["figure"] = atomic_write(out / "trajectory.png",
-                                       lambda p: plot_trajectory(result, p, format="png"))
+
+        files["figure"] = atomic_write(out / "trajectory.png", lambda p: plot_trajectory(result, p, format="png"))
     return files
 
 

@@ -10,6 +10,7 @@ For states ``x[0..N]`` and references ``r[0..N]``:
 - ``min_clearance`` (signed distance to the free-space boundary) and ``collisions``
   (visited states outside the free space, ``x[1..N]``; the start is validated separately).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -34,8 +35,12 @@ def step_time_stats(step_ms: np.ndarray) -> dict[str, float]:
     t = np.asarray(step_ms, dtype=float)
     if t.size == 0:
         return {"median": float("nan"), "p95": float("nan"), "max": float("nan"), "mean": float("nan")}
-    return {"median": float(np.median(t)), "p95": float(np.percentile(t, 95)),
-            "max": float(t.max()), "mean": float(t.mean())}
+    return {
+        "median": float(np.median(t)),
+        "p95": float(np.percentile(t, 95)),
+        "max": float(t.max()),
+        "mean": float(t.mean()),
+    }
 
 
 def compute_metrics(scenario: Scenario, states: np.ndarray, refs: np.ndarray, controls: np.ndarray) -> dict:
@@ -47,7 +52,7 @@ def compute_metrics(scenario: Scenario, states: np.ndarray, refs: np.ndarray, co
     clearance = scenario.clearance(states[1:, :2])
     return {
         "final_error": final_error(states, refs),
-        "rms_position_error": float(np.sqrt(np.mean(pos ** 2))),
+        "rms_position_error": float(np.sqrt(np.mean(pos**2))),
         "max_position_error": float(pos.max()),
         "closed_loop_cost": float(cost.stage(err[:-1], controls).sum()),
         "min_clearance": float(clearance.min()),

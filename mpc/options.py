@@ -13,6 +13,7 @@ type, checks ``minimum``/``maximum``/``choices`` and raises :class:`~mpc.errors.
 naming the option: ``"osqp: sqp_iters: must be >= 1, got 0"``.  Checks that involve
 several fields go in the subclass's ``__post_init__`` (raise ``OptionError`` there).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -30,8 +31,15 @@ _TRUE = ("1", "true", "yes", "on")
 _FALSE = ("0", "false", "no", "off")
 
 
-def option(default: Any, doc: str, *, minimum: float | None = None, maximum: float | None = None,
-           choices: tuple[Any, ...] | None = None, exclusive: bool = False) -> Any:
+def option(
+    default: Any,
+    doc: str,
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    choices: tuple[Any, ...] | None = None,
+    exclusive: bool = False,
+) -> Any:
     """A dataclass field with its one line of help and its bounds (``exclusive``: strict bounds)."""
     meta = {"doc": doc, "minimum": minimum, "maximum": maximum, "choices": choices, "exclusive": exclusive}
     return dataclasses.field(default=default, metadata=meta)

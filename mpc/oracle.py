@@ -21,6 +21,7 @@ The optimal controls are replayed through :func:`~mpc.simulate.simulate` (no
 noise), so the result is an ordinary :class:`~mpc.simulate.RunResult` with the
 same metrics, files and plots as any run.
 """
+
 from __future__ import annotations
 
 import time
@@ -41,8 +42,8 @@ HEADINGS = ("unwrapped", "raw")
 
 @dataclass(frozen=True)
 class OracleSettings:
-    terminal: bool = False       # add the CEC's terminal cost at the end of the run
-    heading: str = "unwrapped"   # "raw": the wrapped reference heading (finds a worse local optimum)
+    terminal: bool = False  # add the CEC's terminal cost at the end of the run
+    heading: str = "unwrapped"  # "raw": the wrapped reference heading (finds a worse local optimum)
     max_iter: int = 3000
     tol: float = 1e-8
     slack_penalty: float = 1e3
@@ -59,8 +60,8 @@ class OracleResult:
     result: RunResult
     status: str
     iterations: int
-    objective: float        # IPOPT's objective (closed_loop_cost + slack penalty [+ terminal])
-    slack: float            # total constraint violation the slacks absorbed (0: hard constraints hold)
+    objective: float  # IPOPT's objective (closed_loop_cost + slack penalty [+ terminal])
+    slack: float  # total constraint violation the slacks absorbed (0: hard constraints hold)
     solve_time_s: float
     settings: OracleSettings
 
@@ -75,10 +76,18 @@ class OracleResult:
 
     def summary(self) -> dict[str, Any]:
         """The run's ``summary.json`` object plus IPOPT's report."""
-        return {**self.result.summary(), "horizon": self.result.steps, "ipopt_status": self.status, "ok": self.ok,
-                "iterations": self.iterations,
-                "objective": self.objective, "slack": self.slack, "solve_time_s": self.solve_time_s,
-                "terminal_cost": self.settings.terminal, "initial_heading": self.settings.heading}
+        return {
+            **self.result.summary(),
+            "horizon": self.result.steps,
+            "ipopt_status": self.status,
+            "ok": self.ok,
+            "iterations": self.iterations,
+            "objective": self.objective,
+            "slack": self.slack,
+            "solve_time_s": self.solve_time_s,
+            "terminal_cost": self.settings.terminal,
+            "initial_heading": self.settings.heading,
+        }
 
 
 class _Replay(Controller):
@@ -99,9 +108,17 @@ def solve_oracle(scenario: Scenario, settings: OracleSettings = OracleSettings()
     sc = scenario.replace(cost={"gamma": 1.0})
     N = sc.steps
     problem = TrackingNLP(sc, N, terminal=settings.terminal, slack_penalty=settings.slack_penalty)
-    solver = ca.nlpsol("oracle", "ipopt", problem.nlp(), {
-        "print_time": False, "expand": True, "error_on_fail": False,
-        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": settings.max_iter, "tol": settings.tol}})
+    solver = ca.nlpsol(
+        "oracle",
+        "ipopt",
+        problem.nlp(),
+        {
+            "print_time": False,
+            "expand": True,
+            "error_on_fail": False,
+            "ipopt": {"print_level": 0, "sb": "yes", "max_iter": settings.max_iter, "tol": settings.tol},
+        },
+    )
     if settings.heading == "unwrapped":
         window = sc.reference_window(0, N + 1)
     else:
@@ -111,13 +128,25 @@ def solve_oracle(scenario: Scenario, settings: OracleSettings = OracleSettings()
     E0 = np.zeros((N + 1, 3))
     E0[0] = e0
     t0 = time.perf_counter()
-    sol = solver(x0=problem.pack(E0, U0), p=problem.params(e0, window),
-                 lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg, ubg=problem.ubg)
+    sol = solver(
+        x0=problem.pack(E0, U0),
+        p=problem.params(e0, window),
+        lbx=problem.lbx,
+        ubx=problem.ubx,
+        lbg=problem.lbg,
+        ubg=problem.ubg,
+    )
     solve_time = time.perf_counter() - t0
     stats = solver.stats()
     E, U, S = problem.unpack(np.asarray(sol["x"]).ravel())
     U = np.clip(U, sc.limits.u_min, sc.limits.u_max)  # interior-point iterates may overshoot by ~1e-9
     run = simulate(scenario, _Replay(scenario, U, E + window), noise=False, record_plans=True)
-    return OracleResult(result=run, status=str(stats.get("return_status", "unknown")),
-                        iterations=int(stats.get("iter_count", -1)), objective=float(sol["f"]),
-                        slack=float(np.maximum(S, 0.0).sum()), solve_time_s=solve_time, settings=settings)
+    return OracleResult(
+        result=run,
+        status=str(stats.get("return_status", "unknown")),
+        iterations=int(stats.get("iter_count", -1)),
+        objective=float(sol["f"]),
+        slack=float(np.maximum(S, 0.0).sum()),
+        solve_time_s=solve_time,
+        settings=settings,
+    )

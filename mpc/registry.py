@@ -4,6 +4,7 @@ An entry names its class by import path, so listing solvers imports nothing
 heavy, and it is *available* only if the modules it needs import.  A family
 (``qpsolvers:NAME``) expands into one entry per installed backend.
 """
+
 from __future__ import annotations
 
 import difflib
@@ -20,10 +21,10 @@ from .scenario import Scenario
 @dataclass(frozen=True)
 class SolverEntry:
     name: str
-    target: str                      # "module:Class", imported on first use
+    target: str  # "module:Class", imported on first use
     description: str
-    requires: tuple[str, ...] = ()   # modules that must import for the entry to be available
-    defaults: tuple[tuple[str, Any], ...] = ()   # options this entry fixes (e.g. a backend name)
+    requires: tuple[str, ...] = ()  # modules that must import for the entry to be available
+    defaults: tuple[tuple[str, Any], ...] = ()  # options this entry fixes (e.g. a backend name)
 
     def missing(self) -> list[str]:
         return [m for m in self.requires if importlib.util.find_spec(m) is None]
@@ -39,8 +40,10 @@ class SolverEntry:
     def controller_class(self) -> type:
         """The class behind the entry; a clear error when it cannot be built here."""
         if not self.available:
-            raise UnknownSolverError(f"solver '{self.name}' needs {', '.join(self.missing())}; "
-                                     f"install it with pip install {' '.join(self.missing())}")
+            raise UnknownSolverError(
+                f"solver '{self.name}' needs {', '.join(self.missing())}; "
+                f"install it with pip install {' '.join(self.missing())}"
+            )
         try:
             return self.load()
         except (ImportError, AttributeError) as exc:
@@ -86,12 +89,17 @@ def get(name: str) -> SolverEntry:
     if prefix == "qpsolvers" and ":" in name:
         backend = name.split(":", 1)[1]
         installed = ", ".join(n.split(":", 1)[1] for n in names if n.startswith("qpsolvers:")) or "none"
-        raise UnknownSolverError(f"qpsolvers backend '{backend}' is not installed (installed: {installed}); "
-                                 f"install it with pip install {backend} "
-                                 "(or, in the mpc-track checkout, pip install '.[backends]')")
+        raise UnknownSolverError(
+            f"qpsolvers backend '{backend}' is not installed (installed: {installed}); "
+            f"install it with pip install {backend} "
+            "(or, in the mpc-track checkout, pip install '.[backends]')"
+        )
     hint = difflib.get_close_matches(name, names, n=1)
-    raise UnknownSolverError(f"unknown solver '{name}'" + (f" (did you mean '{hint[0]}'?)" if hint else "")
-                             + f"; registered: {', '.join(names)}")
+    raise UnknownSolverError(
+        f"unknown solver '{name}'"
+        + (f" (did you mean '{hint[0]}'?)" if hint else "")
+        + f"; registered: {', '.join(names)}"
+    )
 
 
 def make_controller(name: str, scenario: Scenario, **options: Any):
@@ -100,26 +108,65 @@ def make_controller(name: str, scenario: Scenario, **options: Any):
 
 
 # ----------------------------------------------------------------------------- the entries
-register(SolverEntry("baseline", "mpc.controllers.baseline:ProportionalController",
-                     "the course's proportional controller (no obstacle handling)"))
-register(SolverEntry("ipopt", "mpc.controllers.nlp:NonlinearMPC",
-                     "exact CEC: nonlinear MPC solved by IPOPT through CasADi", requires=("casadi",)))
-register(SolverEntry("fatrop", "mpc.controllers.nlp:NonlinearMPC",
-                     "exact CEC: the same NLP solved by fatrop (structure-exploiting interior point)",
-                     requires=("casadi",), defaults=(("plugin", "fatrop"),)))
-register(SolverEntry("osqp", "mpc.controllers.qp:ConvexMPC",
-                     "convex CEC: linearised QP, one OSQP solve per step (real-time iteration)",
-                     requires=("osqp", "scipy")))
-register(SolverEntry("osqp-sqp", "mpc.controllers.qp:ConvexMPC",
-                     "convex CEC iterated to convergence (SQP with step damping), OSQP",
-                     requires=("osqp", "scipy"), defaults=(("sqp_iters", 10),)))
-register(SolverEntry("cvxpy", "mpc.controllers.qp:ConvexMPC",
-                     "convex CEC (RTI), the same QP written in cvxpy (Parameters, compiled once): "
-                     "the place to prototype a convex constraint",
-                     requires=("cvxpy", "scipy"), defaults=(("backend", "cvxpy"),)))
-register(SolverEntry("gpi", "dp.controller:GPIController",
-                     "generalised policy iteration on a grid of the error state (stochastic, infinite horizon)",
-                     requires=("scipy",)))
+register(
+    SolverEntry(
+        "baseline",
+        "mpc.controllers.baseline:ProportionalController",
+        "the course's proportional controller (no obstacle handling)",
+    )
+)
+register(
+    SolverEntry(
+        "ipopt",
+        "mpc.controllers.nlp:NonlinearMPC",
+        "exact CEC: nonlinear MPC solved by IPOPT through CasADi",
+        requires=("casadi",),
+    )
+)
+register(
+    SolverEntry(
+        "fatrop",
+        "mpc.controllers.nlp:NonlinearMPC",
+        "exact CEC: the same NLP solved by fatrop (structure-exploiting interior point)",
+        requires=("casadi",),
+        defaults=(("plugin", "fatrop"),),
+    )
+)
+register(
+    SolverEntry(
+        "osqp",
+        "mpc.controllers.qp:ConvexMPC",
+        "convex CEC: linearised QP, one OSQP solve per step (real-time iteration)",
+        requires=("osqp", "scipy"),
+    )
+)
+register(
+    SolverEntry(
+        "osqp-sqp",
+        "mpc.controllers.qp:ConvexMPC",
+        "convex CEC iterated to convergence (SQP with step damping), OSQP",
+        requires=("osqp", "scipy"),
+        defaults=(("sqp_iters", 10),),
+    )
+)
+register(
+    SolverEntry(
+        "cvxpy",
+        "mpc.controllers.qp:ConvexMPC",
+        "convex CEC (RTI), the same QP written in cvxpy (Parameters, compiled once): "
+        "the place to prototype a convex constraint",
+        requires=("cvxpy", "scipy"),
+        defaults=(("backend", "cvxpy"),),
+    )
+)
+register(
+    SolverEntry(
+        "gpi",
+        "dp.controller:GPIController",
+        "generalised policy iteration on a grid of the error state (stochastic, infinite horizon)",
+        requires=("scipy",),
+    )
+)
 
 
 def _qpsolvers_entries() -> list[SolverEntry]:
@@ -127,10 +174,17 @@ def _qpsolvers_entries() -> list[SolverEntry]:
     if importlib.util.find_spec("qpsolvers") is None:
         return []
     import qpsolvers
-    return [SolverEntry(f"qpsolvers:{b}", "mpc.controllers.qp:ConvexMPC",
-                        f"convex CEC (RTI), the same sparse QP solved by {b} through qpsolvers",
-                        requires=("qpsolvers",), defaults=(("backend", b),))
-            for b in sorted(qpsolvers.available_solvers)]
+
+    return [
+        SolverEntry(
+            f"qpsolvers:{b}",
+            "mpc.controllers.qp:ConvexMPC",
+            f"convex CEC (RTI), the same sparse QP solved by {b} through qpsolvers",
+            requires=("qpsolvers",),
+            defaults=(("backend", b),),
+        )
+        for b in sorted(qpsolvers.available_solvers)
+    ]
 
 
 register_family("qpsolvers", _qpsolvers_entries)

@@ -8,6 +8,7 @@ digit; :func:`load_scenario` reads a TOML file whose keys override it.
 Every constructor validates its arguments and raises :class:`ScenarioError`,
 whose message names the offending key and says how to fix it.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -83,8 +84,11 @@ def _spd(key: str, value: Any) -> tuple[tuple[float, float], tuple[float, float]
         raise ScenarioError(key, f"must be symmetric, got {a.tolist()}")
     eig = np.linalg.eigvalsh(a)
     if eig.min() <= 0:
-        raise ScenarioError(key, f"must be positive definite, got eigenvalues {eig.round(6).tolist()}; "
-                                 "use a positive number or a matrix with positive eigenvalues")
+        raise ScenarioError(
+            key,
+            f"must be positive definite, got eigenvalues {eig.round(6).tolist()}; "
+            "use a positive number or a matrix with positive eigenvalues",
+        )
     return m
 
 
@@ -110,8 +114,9 @@ class LissajousReference:
         object.__setattr__(self, "center", _vector("reference.center", self.center, 2))
         object.__setattr__(self, "period_steps", _int("reference.period_steps", self.period_steps, 0))
         if all(a == 0 for a in self.amplitude) or all(f == 0 for f in self.frequency):
-            raise ScenarioError("reference.amplitude",
-                                "the curve does not move; give a non-zero amplitude and frequency")
+            raise ScenarioError(
+                "reference.amplitude", "the curve does not move; give a non-zero amplitude and frequency"
+            )
 
     def sample(self, k, dt: float) -> np.ndarray:
         """Reference ``(rx, ry, alpha)`` at integer steps ``k`` (any shape), shape ``k.shape + (3,)``."""
@@ -178,8 +183,9 @@ class Limits:
         object.__setattr__(self, "w", _interval("limits.w", self.w))
         ws = _vector("limits.workspace", self.workspace, 4)
         if not (ws[0] < ws[1] and ws[2] < ws[3]):
-            raise ScenarioError("limits.workspace", f"must be [xmin, xmax, ymin, ymax] with xmin < xmax and "
-                                                    f"ymin < ymax, got {list(ws)}")
+            raise ScenarioError(
+                "limits.workspace", f"must be [xmin, xmax, ymin, ymax] with xmin < xmax and ymin < ymax, got {list(ws)}"
+            )
         object.__setattr__(self, "workspace", ws)
 
     @property
@@ -269,9 +275,12 @@ class Scenario:
         object.__setattr__(self, "safety_margin", m)
         d = float(self.clearance(np.array(start[:2])))
         if d < 0:
-            raise ScenarioError("start", f"({start[0]:g}, {start[1]:g}) is outside the free space "
-                                         f"(signed distance {d:.3f} m); move it out of the obstacles "
-                                         "and inside limits.workspace")
+            raise ScenarioError(
+                "start",
+                f"({start[0]:g}, {start[1]:g}) is outside the free space "
+                f"(signed distance {d:.3f} m); move it out of the obstacles "
+                "and inside limits.workspace",
+            )
 
     # -- the default ----------------------------------------------------------
     @classmethod
@@ -342,17 +351,30 @@ class Scenario:
     def to_dict(self) -> dict:
         """The TOML-shaped dictionary of this scenario (``scenario_from_dict`` inverts it)."""
         ref = {"kind": self.reference.kind}
-        ref.update({f.name: _plain(getattr(self.reference, f.name))
-                    for f in dataclasses.fields(self.reference) if f.name != "kind"})
+        ref.update(
+            {
+                f.name: _plain(getattr(self.reference, f.name))
+                for f in dataclasses.fields(self.reference)
+                if f.name != "kind"
+            }
+        )
         return {
-            "name": self.name, "dt": self.dt, "steps": self.steps, "start": list(self.start),
+            "name": self.name,
+            "dt": self.dt,
+            "steps": self.steps,
+            "start": list(self.start),
             "safety_margin": self.safety_margin,
             "obstacles": [{"center": list(o.center), "radius": o.radius} for o in self.obstacles],
             "reference": ref,
             "limits": {k: list(v) for k, v in dataclasses.asdict(self.limits).items()},
             "noise": {"std": list(self.noise.std), "seed": self.noise.seed},
-            "cost": {"Q": _plain(self.cost.Q), "q": self.cost.q, "R": _plain(self.cost.R),
-                     "gamma": self.cost.gamma, "horizon": self.cost.horizon},
+            "cost": {
+                "Q": _plain(self.cost.Q),
+                "q": self.cost.q,
+                "R": _plain(self.cost.R),
+                "gamma": self.cost.gamma,
+                "horizon": self.cost.horizon,
+            },
         }
 
 
@@ -397,8 +419,11 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
         kind = given.pop("kind", base.reference.kind)
         if kind not in _REFERENCE_KINDS:
             hint = difflib.get_close_matches(str(kind), list(_REFERENCE_KINDS), n=1)
-            raise ScenarioError("reference.kind", f"unknown kind {kind!r}; use one of {', '.join(_REFERENCE_KINDS)}"
-                                + (f" (did you mean '{hint[0]}'?)" if hint else ""))
+            raise ScenarioError(
+                "reference.kind",
+                f"unknown kind {kind!r}; use one of {', '.join(_REFERENCE_KINDS)}"
+                + (f" (did you mean '{hint[0]}'?)" if hint else ""),
+            )
         cls = _REFERENCE_KINDS[kind]
         _check_keys("reference.", given, [f.name for f in dataclasses.fields(cls) if f.init])
         if kind == base.reference.kind:
@@ -408,8 +433,9 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
     if "obstacles" in data:
         obs = data["obstacles"]
         if not isinstance(obs, (list, tuple)):
-            raise ScenarioError("obstacles",
-                                "must be a list of [[obstacles]] tables (center = [x, y], radius = r), or []")
+            raise ScenarioError(
+                "obstacles", "must be a list of [[obstacles]] tables (center = [x, y], radius = r), or []"
+            )
         built = []
         for i, o in enumerate(obs):
             o = _table(f"obstacles[{i}]", o)

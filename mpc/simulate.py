@@ -6,6 +6,7 @@ scenario's standard deviations; so every controller run with the same seed
 meets exactly the same disturbances (and doubling the noise doubles the very
 same sequence).
 """
+
 from __future__ import annotations
 
 import time
@@ -37,14 +38,14 @@ class RunResult:
     solver: str
     seed: int
     noise: bool
-    states: np.ndarray        # (N+1, 3)
-    references: np.ndarray    # (N+1, 3)
-    controls: np.ndarray      # (N, 2)
-    step_ms: np.ndarray       # (N,) wall time of each control computation
-    ok: np.ndarray            # (N,) the solver's answer was trusted
-    status: list[str]         # (N,) the solver's status word
+    states: np.ndarray  # (N+1, 3)
+    references: np.ndarray  # (N+1, 3)
+    controls: np.ndarray  # (N, 2)
+    step_ms: np.ndarray  # (N,) wall time of each control computation
+    ok: np.ndarray  # (N,) the solver's answer was trusted
+    status: list[str]  # (N,) the solver's status word
     fallback: list[str | None]  # (N,) what was applied instead, where not ok
-    iterations: np.ndarray    # (N,) solver iterations (-1 where not reported)
+    iterations: np.ndarray  # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
     #: (N,) per :data:`STEP_EXTRAS` key, the value each step's ``Decision.extras`` reported ("" where none)
     step_extras: dict[str, list] = field(default_factory=dict)
@@ -102,8 +103,12 @@ class RunResult:
         if not np.isfinite(margins).any():
             return {}
         m = margins[np.isfinite(margins).all(axis=1)]
-        return {"margins": {name: {"mean": float(col.mean()), "max": float(col.max())}
-                            for name, col in (("stage_1", m[:, 0]), ("stage_T", m[:, 1]))}}
+        return {
+            "margins": {
+                name: {"mean": float(col.mean()), "max": float(col.max())}
+                for name, col in (("stage_1", m[:, 0]), ("stage_T", m[:, 1]))
+            }
+        }
 
 
 #: ``Decision.extras`` recorded per step, as trajectory.csv columns: GPI's off-grid flag, the chance
@@ -111,9 +116,17 @@ class RunResult:
 STEP_EXTRAS = ("off_grid", "margin_1", "margin_T", "homotopy_class", "candidates")
 
 
-def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = None, noise: bool = True,
-             steps: int | None = None, max_step_ms: float | None = None, record_plans: bool = False,
-             progress: bool = False) -> RunResult:
+def simulate(
+    scenario: Scenario,
+    controller: Controller,
+    *,
+    seed: int | None = None,
+    noise: bool = True,
+    steps: int | None = None,
+    max_step_ms: float | None = None,
+    record_plans: bool = False,
+    progress: bool = False,
+) -> RunResult:
     """Run ``controller`` in closed loop on ``scenario`` and record everything.
 
     ``x[k+1] = f(x[k], u[k]) + noise[k]`` with ``theta`` wrapped to ``[-pi, pi)``.
@@ -137,7 +150,7 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
     plans: list[np.ndarray | None] = []
     extras: dict[str, list] = {key: [] for key in STEP_EXTRAS}
     controller.reset()
-    controller.warm_up(X[0], max_step_ms)   # step 0's start-up solve, outside the step timing
+    controller.warm_up(X[0], max_step_ms)  # step 0's start-up solve, outside the step timing
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
     t_run = time.perf_counter()
     for k in range(steps):
@@ -158,8 +171,20 @@ def simulate(scenario: Scenario, controller: Controller, *, seed: int | None = N
         X[k + 1] = x_next
         bar.update(1)
     bar.close()
-    return RunResult(scenario=scenario, solver=controller.name, seed=seed, noise=noise, states=X,
-                     references=refs, controls=U, step_ms=step_ms, ok=ok, status=status, fallback=fallback,
-                     iterations=iters, plans=plans, total_time_s=time.perf_counter() - t_run,
-                     step_extras=extras)
-
+    return RunResult(
+        scenario=scenario,
+        solver=controller.name,
+        seed=seed,
+        noise=noise,
+        states=X,
+        references=refs,
+        controls=U,
+        step_ms=step_ms,
+        ok=ok,
+        status=status,
+        fallback=fallback,
+        iterations=iters,
+        plans=plans,
+        total_time_s=time.perf_counter() - t_run,
+        step_extras=extras,
+    )

@@ -3,6 +3,7 @@
 numpy values use the last axis for components (any batch shape in front);
 CasADi values are column vectors, indexed by row.
 """
+
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -11,6 +12,7 @@ import numpy as np
 
 try:  # casadi is a runtime dependency, but the numpy path must not need it
     import casadi as ca
+
     _CASADI_TYPES: tuple[type, ...] = (ca.SX, ca.MX, ca.DM)
 except ImportError:  # pragma: no cover
     ca = None  # type: ignore[assignment]

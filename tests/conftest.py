@@ -10,4 +10,5 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 @pytest.fixture(scope="session")
 def default_scenario():
     from mpc.scenario import Scenario
+
     return Scenario.default()

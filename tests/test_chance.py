@@ -1,6 +1,7 @@
 """Chance constraints (mpc.controllers.chance): the covariance against Monte Carlo, kappa, the margins'
 monotonicity, the tightened QP against cvxpy, the QP and the NLP against each other, zero noise and
 risk off against today's figures (tests/data/reference_summaries.json), the command line."""
+
 from __future__ import annotations
 
 import json
@@ -43,7 +44,7 @@ def riccati_gains(A, B, Q, R, P_T):
 def nominal(rng, T=10):
     X = np.column_stack([rng.normal(size=(T, 2)), rng.uniform(-np.pi, np.pi, T)])
     U = np.column_stack([rng.uniform(0.0, 1.0, T), rng.uniform(-1, 1, T)])
-    U[3, 0] = 0.0   # a stopped stage: the model takes A_t at v_floor
+    U[3, 0] = 0.0  # a stopped stage: the model takes A_t at v_floor
     return X, U
 
 
@@ -52,14 +53,15 @@ def nominal(rng, T=10):
 def test_kappa_is_the_normal_quantile(scenario, risk):
     kappa = ChanceModel(scenario, 10, ChanceSettings(risk=risk)).kappa
     assert kappa == pytest.approx(norm.ppf(1 - risk), rel=1e-12)
-    assert norm.sf(kappa) == pytest.approx(risk, rel=1e-9)   # one-sided: P(N(0,1) > kappa) = risk
+    assert norm.sf(kappa) == pytest.approx(risk, rel=1e-9)  # one-sided: P(N(0,1) > kappa) = risk
 
 
 @pytest.mark.parametrize("feedback", ["lqr", "none"])
 def test_covariance_matches_monte_carlo_of_the_linearised_closed_loop(scenario, feedback):
     T, n = 10, 20_000
-    model = ChanceModel(scenario.replace(noise={"std": (0.08, 0.05, 0.02)}), T,
-                        ChanceSettings(risk=0.01, feedback=feedback))
+    model = ChanceModel(
+        scenario.replace(noise={"std": (0.08, 0.05, 0.02)}), T, ChanceSettings(risk=0.01, feedback=feedback)
+    )
     X, U = nominal(np.random.default_rng(1), T)
     Uf = U.copy()
     Uf[:, 0] = np.maximum(Uf[:, 0], 0.05)
@@ -79,15 +81,20 @@ def test_covariance_matches_monte_carlo_of_the_linearised_closed_loop(scenario, 
     for t in range(T):
         err = np.linalg.norm(empirical[t] - predicted[t]) / np.linalg.norm(predicted[t])
         assert err < 0.05, (t, err)
-    assert (np.abs(np.diagonal(empirical, axis1=1, axis2=2) / np.diagonal(predicted, axis1=1, axis2=2) - 1)
-            < 0.05).all()
-    if feedback == "none":   # open loop grows; the LQR's closed loop stays near W
+    assert (
+        np.abs(np.diagonal(empirical, axis1=1, axis2=2) / np.diagonal(predicted, axis1=1, axis2=2) - 1) < 0.05
+    ).all()
+    if feedback == "none":  # open loop grows; the LQR's closed loop stays near W
         assert Sxx[-1] + Syy[-1] > 3 * (Sxx[0] + Syy[0])
 
 
 @settings(max_examples=40, deadline=None)
-@given(theta=st.floats(-np.pi, np.pi), v=st.floats(0.0, 1.0), n_angle=st.floats(-np.pi, np.pi),
-       std=st.tuples(st.floats(0.001, 0.2), st.floats(0.001, 0.2), st.floats(0.0, 0.1)))
+@given(
+    theta=st.floats(-np.pi, np.pi),
+    v=st.floats(0.0, 1.0),
+    n_angle=st.floats(-np.pi, np.pi),
+    std=st.tuples(st.floats(0.001, 0.2), st.floats(0.001, 0.2), st.floats(0.0, 0.1)),
+)
 def test_margins_non_decreasing_for_constant_closed_loop(scenario, theta, v, n_angle, std):
     """With A + B K constant (here K = 0, A_t the same every stage) Sigma_{t+1} - Sigma_t is PSD."""
     T = 12
@@ -121,15 +128,25 @@ def test_margins_are_kappa_times_the_normal_spread(scenario):
 def test_tightened_qp_matches_cvxpy(scenario, k):
     run = simulate(scenario, make_controller("osqp", scenario), steps=k + 1)
     # an accuracy check of the QP, not a real-time run: no step budget (step_iters=0)
-    c = ConvexMPC(scenario, eps_abs=1e-9, eps_rel=1e-9, polish=True, max_iter=200000, cold_iters=0,
-                  rti_step_limit=0, risk=0.01, step_iters=0)
+    c = ConvexMPC(
+        scenario,
+        eps_abs=1e-9,
+        eps_rel=1e-9,
+        polish=True,
+        max_iter=200000,
+        cold_iters=0,
+        rti_step_limit=0,
+        risk=0.01,
+        step_iters=0,
+    )
     points = []
     linearise = c.qp.linearise
 
-    def recording(*args, **kwargs):   # keep a copy of every nominal the QP is built at
+    def recording(*args, **kwargs):  # keep a copy of every nominal the QP is built at
         point = linearise(*args, **kwargs)
-        points.append(tuple(None if a is None else np.array(a)
-                            for a in (point.e0, point.window.ref, point.E, point.U, point.y)))
+        points.append(
+            tuple(None if a is None else np.array(a) for a in (point.e0, point.window.ref, point.E, point.U, point.y))
+        )
         return point
 
     c.qp.linearise = recording
@@ -185,9 +202,15 @@ def _figures(result) -> dict:
     return s
 
 
-@pytest.mark.parametrize("solver", ["osqp", pytest.param("ipopt", marks=pytest.mark.robust),
-                                    pytest.param("fatrop", marks=pytest.mark.robust),
-                                    pytest.param("osqp-sqp", marks=pytest.mark.robust)])
+@pytest.mark.parametrize(
+    "solver",
+    [
+        "osqp",
+        pytest.param("ipopt", marks=pytest.mark.robust),
+        pytest.param("fatrop", marks=pytest.mark.robust),
+        pytest.param("osqp-sqp", marks=pytest.mark.robust),
+    ],
+)
 def test_zero_noise_margins_are_the_floor_and_runs_identical(scenario, solver):
     sc = scenario.replace(steps=80, noise={"std": (0.0, 0.0, 0.0)})
     fixed = simulate(sc, make_controller(solver, sc))
@@ -216,6 +239,7 @@ def test_risk_off_reproduces_reference_figures_quick():
 @pytest.mark.robust
 def test_risk_off_reproduces_reference_figures_every_solver():
     from mpc import registry
+
     names = sorted({key.rsplit("/", 1)[0] for key in REFERENCE})
     available = [n for n in names if registry.get(n).available]
     assert {"ipopt", "fatrop", "osqp", "osqp-sqp", "gpi"} <= set(available)
@@ -238,8 +262,16 @@ def test_bad_feedback_is_an_option_error(scenario):
         make_controller("fatrop", scenario, risk=0.01, margin_floor=-1)
 
 
-@pytest.mark.parametrize("argv", [["--risk", "0.5"], ["--risk", "nan"], ["--risk", "x"], ["--risk", "0"],
-                                  ["--risk", "0.01", "--opt", "feedback=lqg"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--risk", "0.5"],
+        ["--risk", "nan"],
+        ["--risk", "x"],
+        ["--risk", "0"],
+        ["--risk", "0.01", "--opt", "feedback=lqg"],
+    ],
+)
 def test_cli_bad_risk_one_line_exit_2_nothing_written(tmp_path, capsys, argv):
     out = tmp_path / "run"
     assert main(["run", "--steps", "3", "--out", str(out), *argv]) == 2

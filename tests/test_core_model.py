@@ -1,4 +1,5 @@
 """Reference, dynamics, cost and metrics against PROBLEM.md's formulas and independent computations."""
+
 import math
 
 import casadi as ca
@@ -19,8 +20,11 @@ def problem_md_reference(k):
     dt, a = 0.5, 2 * math.pi / 50
     b, A, B, delta = 3 * a, 2.0, 2.0, math.pi / 2
     k = np.asarray(k) % 100
-    return (A * np.sin(a * k * dt + delta), B * np.sin(b * k * dt),
-            np.arctan2(B * b * np.cos(b * k * dt), A * a * np.cos(a * k * dt + delta)))
+    return (
+        A * np.sin(a * k * dt + delta),
+        B * np.sin(b * k * dt),
+        np.arctan2(B * b * np.cos(b * k * dt), A * a * np.cos(a * k * dt + delta)),
+    )
 
 
 def test_default_scenario_is_problem_md(default_scenario):
@@ -59,8 +63,11 @@ def test_reference_window_is_continuous(default_scenario):
 
 
 def test_waypoint_reference_headings_and_hold():
-    sc = Scenario.default().replace(reference=__import__("mpc.scenario", fromlist=["x"]).WaypointReference(
-        points=((0, 0), (1, 0), (1, 1))), obstacles=(), start=(0.0, 0.0, 0.0))
+    sc = Scenario.default().replace(
+        reference=__import__("mpc.scenario", fromlist=["x"]).WaypointReference(points=((0, 0), (1, 0), (1, 1))),
+        obstacles=(),
+        start=(0.0, 0.0, 0.0),
+    )
     r = sc.reference_at(np.arange(5))
     np.testing.assert_allclose(r[:, :2], [[0, 0], [1, 0], [1, 1], [1, 1], [1, 1]])
     np.testing.assert_allclose(r[:, 2], [0, np.pi / 2, np.pi / 2, np.pi / 2, np.pi / 2])
@@ -103,8 +110,11 @@ def test_cost_is_one_definition_for_numpy_casadi_and_least_squares():
     rng = np.random.default_rng(2)
     e, u = rng.normal(size=(50, 3)) * 2, rng.normal(size=(50, 2))
     Qm, Rm = np.array(cost.Q), np.array(cost.R)
-    direct = (np.einsum("ni,ij,nj->n", e[:, :2], Qm, e[:, :2]) + 3 * (1 - np.cos(e[:, 2])) ** 2
-              + np.einsum("ni,ij,nj->n", u, Rm, u))
+    direct = (
+        np.einsum("ni,ij,nj->n", e[:, :2], Qm, e[:, :2])
+        + 3 * (1 - np.cos(e[:, 2])) ** 2
+        + np.einsum("ni,ij,nj->n", u, Rm, u)
+    )
     np.testing.assert_allclose(cost.stage(e, u), direct)
     np.testing.assert_allclose((cost.stage_residual(e, u) ** 2).sum(-1), direct)
     term = np.einsum("ni,ij,nj->n", e[:, :2], Qm, e[:, :2]) + 3 * (1 - np.cos(e[:, 2]))
@@ -119,8 +129,9 @@ def test_cost_is_one_definition_for_numpy_casadi_and_least_squares():
     z = np.hstack([e, u])
     for i in range(5):
         d = h * np.eye(5)[i]
-        fd = (cost.stage_residual((z + d)[:, :3], (z + d)[:, 3:])
-              - cost.stage_residual((z - d)[:, :3], (z - d)[:, 3:])) / (2 * h)
+        fd = (
+            cost.stage_residual((z + d)[:, :3], (z + d)[:, 3:]) - cost.stage_residual((z - d)[:, :3], (z - d)[:, 3:])
+        ) / (2 * h)
         np.testing.assert_allclose(fd, J[..., :, i], atol=1e-6)
     JT = cost.terminal_residual_jacobian(e)
     for i in range(3):
@@ -165,9 +176,12 @@ def test_metrics_on_hand_made_trajectory(default_scenario):
     states[3, :2] = [-2.0, -2.0]  # inside an obstacle
     m = compute_metrics(sc, states, refs, np.zeros((4, 2)))
     pos = np.linalg.norm(states[1:, :2] - refs[1:, :2], axis=1)
-    assert m["rms_position_error"] == pytest.approx(np.sqrt(np.mean(pos ** 2)))
+    assert m["rms_position_error"] == pytest.approx(np.sqrt(np.mean(pos**2)))
     assert m["collisions"] == 1
     assert m["min_clearance"] == pytest.approx(-0.5)
-    expected = (10 * (0.1 ** 2 + 0.2 ** 2) + 10 * np.sum((states[3, :2] - refs[3, :2]) ** 2)
-                + 10 * (1 - np.cos(wrap_angle(states[3, 2] - refs[3, 2]))) ** 2)
+    expected = (
+        10 * (0.1**2 + 0.2**2)
+        + 10 * np.sum((states[3, :2] - refs[3, :2]) ** 2)
+        + 10 * (1 - np.cos(wrap_angle(states[3, 2] - refs[3, 2]))) ** 2
+    )
     assert m["closed_loop_cost"] == pytest.approx(expected)

@@ -1,4 +1,5 @@
 """Scenario files: overrides, and every kind of bad input refused with exit 2 and the key named."""
+
 import math
 import subprocess
 import sys
@@ -139,18 +140,21 @@ def test_cli_subprocess_exit_code_and_no_traceback(tmp_path):
     assert p.returncode == 2 and "ipopt" in p.stderr and "Traceback" not in p.stderr
 
 
-@pytest.mark.parametrize("argv,word", [
-    (["run", "--steps", "0"], "steps"),
-    (["run", "--horizon", "-3"], "horizon"),
-    (["run", "--Q", "0"], "cost.Q"),
-    (["run", "--seed", "-1"], "seed"),
-    (["run", "--margin", "-1"], "safety_margin"),
-    (["run", "--scenario", "/nonexistent.toml"], "nonexistent"),
-    (["run", "--opt", "novalue"], "--opt"),
-    (["run", "--opt", "bogus=1"], "bogus"),
-    (["run", "--sqp-iters", "0"], "--sqp-iters"),
-    (["run", "--max-step-ms", "-1"], "--max-step-ms"),
-])
+@pytest.mark.parametrize(
+    "argv,word",
+    [
+        (["run", "--steps", "0"], "steps"),
+        (["run", "--horizon", "-3"], "horizon"),
+        (["run", "--Q", "0"], "cost.Q"),
+        (["run", "--seed", "-1"], "seed"),
+        (["run", "--margin", "-1"], "safety_margin"),
+        (["run", "--scenario", "/nonexistent.toml"], "nonexistent"),
+        (["run", "--opt", "novalue"], "--opt"),
+        (["run", "--opt", "bogus=1"], "bogus"),
+        (["run", "--sqp-iters", "0"], "--sqp-iters"),
+        (["run", "--max-step-ms", "-1"], "--max-step-ms"),
+    ],
+)
 def test_bad_cli_values(capsys, argv, word):
     assert main(argv) == 2
     err = capsys.readouterr().err

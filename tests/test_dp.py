@@ -1,4 +1,5 @@
 """dp: grids, transitions, solvers, the GPI controller, policy files and the gpi CLI (small grids, fast)."""
+
 from __future__ import annotations
 
 import json
@@ -59,7 +60,7 @@ def puterman():
 def test_puterman_two_state(method):
     mdp = puterman()
     res = solve(mdp, method, tol=1e-8, max_iter=10_000)
-    v1 = -(5 - 0.95 * 0.5 * 20) / (1 - 0.95 * 0.5)   # cost of s1 = -(reward 5 + .95 (.5 v1 + .5 (-20)))
+    v1 = -(5 - 0.95 * 0.5 * 20) / (1 - 0.95 * 0.5)  # cost of s1 = -(reward 5 + .95 (.5 v1 + .5 (-20)))
     assert res.converged
     np.testing.assert_allclose(res.value[0], [v1, 20.0], atol=1e-7)  # costs = -rewards: v*(s1) = -8.5714
     assert res.policy[0].tolist() == [0, 0]
@@ -93,7 +94,7 @@ def test_backward_sweeps_contract_by_gamma_to_the_period(tiny):
     res = solve(tiny, "vi", tol=1e-6, max_iter=50)
     r = np.array(res.residuals)
     assert res.converged and res.iterations <= 8
-    beta = tiny.gamma ** tiny.n_stages
+    beta = tiny.gamma**tiny.n_stages
     # after the first sweeps, each sweep's residual is at most gamma times stage 0's change: tiny
     assert r[-1] <= 1e-6 * (1 - beta) / tiny.gamma
     jac = solve(tiny, "vi", tol=1e-3, max_iter=1000, order="jacobi")
@@ -120,7 +121,8 @@ def test_interpolation_exact_on_linear_functions():
     th, x, y = np.meshgrid(*(a.nodes for a in axes), indexing="ij")
     rng = np.random.default_rng(0)
     pts = np.column_stack([rng.uniform(-3, 3, 500), rng.uniform(-1.2, 1.2, 500), rng.uniform(-0.8, 0.8, 500)])
-    def f(X, Y):   # multilinear in (x, y)
+
+    def f(X, Y):  # multilinear in (x, y)
         return 2.0 - 3.0 * X + 0.5 * Y + 0.7 * X * Y
 
     np.testing.assert_allclose(interpolate(f(x, y) + 0 * th, axes, pts), f(pts[:, 1], pts[:, 2]), atol=1e-12)
@@ -139,7 +141,7 @@ def test_noise_kernel_moments():
     assert np.all(B >= 0)
     np.testing.assert_allclose(B.sum(1), 1.0, atol=1e-12)
     np.testing.assert_allclose((B @ x)[1:-1], x[1:-1], atol=1e-12)
-    np.testing.assert_allclose((B @ x ** 2 - x ** 2)[2:-2], 0.04 ** 2, rtol=1e-9)
+    np.testing.assert_allclose((B @ x**2 - x**2)[2:-2], 0.04**2, rtol=1e-9)
     assert Axis(8, periodic=True).noise_kernel(0.004, cutoff=1e-2) is None
 
 
@@ -201,16 +203,17 @@ def test_collision_penalty_where_not_clear(scenario):
     tiny = GridMDP(scenario, TINY, ModelOptions(collision_model="node"))
     c = tiny.costs.collision
     pos = np.stack(np.meshgrid(TINY.x_axis.nodes, TINY.y_axis.nodes, indexing="ij"), -1)
-    clear = scenario.clearance(pos[None] + tiny.refs[:tiny.n_stages, None, None, :2])
+    clear = scenario.clearance(pos[None] + tiny.refs[: tiny.n_stages, None, None, :2])
     assert np.all((c > 0) == (clear < scenario.safety_margin)) and (c > 0).any()
 
 
 def test_non_periodic_reference_gets_a_finite_horizon():
     from mpc.scenario import WaypointReference
+
     sc = Scenario.default().replace(reference=WaypointReference(points=((0, 0), (1, 0), (1, 1))), steps=12)
     mdp = GridMDP(sc, TINY)
     assert not mdp.cyclic and mdp.n_stages == 12 and mdp.n_values == 13
-    short = GridMDP(Scenario.default().replace(steps=40), TINY)   # a run shorter than the period
+    short = GridMDP(Scenario.default().replace(steps=40), TINY)  # a run shorter than the period
     assert not short.cyclic and short.n_stages == 40
 
 
@@ -283,23 +286,58 @@ def test_controller_options_are_checked(scenario):
 # ----------------------------------------------------------------------------- the CLI
 def test_cli_solve_writes_policy_and_json(tmp_path, scenario):
     out = tmp_path / "pol.npz"
-    rc = cli_main(["gpi", "solve", "--preset", "compact", "--n-x", "7", "--n-y", "7", "--n-theta", "8",
-                   "--n-v", "3", "--n-w", "3", "--method", "vi", "--gamma", "0.9", "--out", str(out)])
+    rc = cli_main(
+        [
+            "gpi",
+            "solve",
+            "--preset",
+            "compact",
+            "--n-x",
+            "7",
+            "--n-y",
+            "7",
+            "--n-theta",
+            "8",
+            "--n-v",
+            "3",
+            "--n-w",
+            "3",
+            "--method",
+            "vi",
+            "--gamma",
+            "0.9",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     info = json.loads(out.with_suffix(".json").read_text())
-    for key in ("states", "controls", "method", "gamma", "iterations", "residual", "converged", "build_s",
-                "solve_s", "peak_memory_mb"):
+    for key in (
+        "states",
+        "controls",
+        "method",
+        "gamma",
+        "iterations",
+        "residual",
+        "converged",
+        "build_s",
+        "solve_s",
+        "peak_memory_mb",
+    ):
         assert key in info
     assert info["states"] == 100 * 7 * 7 * 8 and info["controls"] == 9 and info["method"] == "vi"
     assert info["gamma"] == 0.9 and info["converged"]
     assert load_policy(out, scenario).gamma == 0.9
 
 
-@pytest.mark.parametrize("argv, msg", [
-    (["--gamma", "1.5"], "gamma"),
-    (["--scenario", "/no/such/file.toml"], "cannot read"),
-    (["--n-x", "1"], "n_x"),
-])
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["--gamma", "1.5"], "gamma"),
+        (["--scenario", "/no/such/file.toml"], "cannot read"),
+        (["--n-x", "1"], "n_x"),
+    ],
+)
 def test_cli_bad_input_is_one_error_line(tmp_path, capsys, argv, msg):
     rc = cli_main(["gpi", "solve", *argv, "--out", str(tmp_path / "x.npz")])
     err = capsys.readouterr().err.strip().splitlines()
@@ -308,6 +346,7 @@ def test_cli_bad_input_is_one_error_line(tmp_path, capsys, argv, msg):
 
 def test_gpi_command_plugs_into_another_program():
     import argparse
+
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="command")
     gpi_command.add_parser(sub)
@@ -317,9 +356,11 @@ def test_gpi_command_plugs_into_another_program():
 
 def test_policy_fingerprint_ignores_run_length_and_mpc_settings():
     from dp.policy import policy_fingerprint
+
     sc = Scenario.default()
-    assert policy_fingerprint(sc.replace(steps=300, start=(0.0, 1.0, 0.0), cost={"horizon": 3, "gamma": 0.9})) \
-        == policy_fingerprint(sc)
-    assert policy_fingerprint(sc.replace(steps=30)) != policy_fingerprint(sc)   # a finite horizon
+    assert policy_fingerprint(
+        sc.replace(steps=300, start=(0.0, 1.0, 0.0), cost={"horizon": 3, "gamma": 0.9})
+    ) == policy_fingerprint(sc)
+    assert policy_fingerprint(sc.replace(steps=30)) != policy_fingerprint(sc)  # a finite horizon
     assert policy_fingerprint(sc.replace(cost={"Q": 20.0})) != policy_fingerprint(sc)
     assert policy_fingerprint(sc.replace(safety_margin=0.3)) != policy_fingerprint(sc)

@@ -1,4 +1,5 @@
 """dp on every scenario: finite horizons (backward induction), outer grid nodes, policy files and their refusals."""
+
 from __future__ import annotations
 
 import json
@@ -24,8 +25,9 @@ SMALL = GridSpec(n_x=11, n_y=11, n_theta=10, xy_max=1.2, cluster_xy=0.5, cluster
 def waypoint_scenario(steps: int = 8) -> Scenario:
     """A short L-shaped waypoint path (not periodic) past an obstacle."""
     pts = [(-1.0 + 0.3 * i, -1.0) for i in range(6)] + [(0.5, -1.0 + 0.3 * i) for i in range(1, 6)]
-    return Scenario.default().replace(name="wp", reference=WaypointReference(points=tuple(pts)), steps=steps,
-                                      start=(-1.1, -0.9, 0.0))
+    return Scenario.default().replace(
+        name="wp", reference=WaypointReference(points=tuple(pts)), steps=steps, start=(-1.1, -0.9, 0.0)
+    )
 
 
 def test_horizon_of_scenarios():
@@ -53,14 +55,14 @@ def test_backward_sweep_with_gamma_one_equals_the_explicit_recursion():
     sc = waypoint_scenario(5)
     mdp = GridMDP(sc, TINY, ModelOptions(gamma=1.0), dtype=np.float64)
     ours = backward_induction(mdp)
-    rows = GridMDP(sc, TINY, ModelOptions(gamma=0.5), dtype=np.float64).to_sparse()   # same rows and costs
+    rows = GridMDP(sc, TINY, ModelOptions(gamma=0.5), dtype=np.float64).to_sparse()  # same rows and costs
     ns, m = int(np.prod(TINY.stage_shape)), mdp.n_controls
     V = np.zeros(rows.n_states)
-    V[5 * ns:] = mdp.terminal_value().reshape(-1)
+    V[5 * ns :] = mdp.terminal_value().reshape(-1)
     for t in range(4, -1, -1):
         r = slice(t * ns * m, (t + 1) * ns * m)
         Q = (rows.costs[r] + rows.P[r] @ V).reshape(ns, m)
-        V[t * ns:(t + 1) * ns] = Q.min(1)
+        V[t * ns : (t + 1) * ns] = Q.min(1)
     np.testing.assert_allclose(ours.value.reshape(-1), V, rtol=1e-10, atol=1e-8)
 
 
@@ -90,17 +92,25 @@ def test_outer_nodes_extend_the_axis_geometrically():
     inner = Axis(25, 1.2, 0.6).nodes
     np.testing.assert_array_equal(x[4:-4], inner)
     assert x[0] == -6.0 and x[-1] == 6.0 and np.all(np.diff(x) > 0)
-    outer = np.diff(x[-6:])                       # the last inner cell, then 4 outer ones
+    outer = np.diff(x[-6:])  # the last inner cell, then 4 outer ones
     ratio = outer[1:] / outer[:-1]
-    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-9)   # one growth factor from the inner spacing
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-9)  # one growth factor from the inner spacing
     g = GridSpec(n_far=3, far_xy=5.0)
     assert g.stage_shape == (17, 31, 31) and g.x_axis.hi == 5.0
 
 
-@pytest.mark.parametrize("fields, name", [({"n_far": 2}, "far_xy"), ({"far_xy": 4.0}, "n_far"),
-                                          ({"n_far": 2, "far_xy": 1.0}, "far_xy"), ({"n_x": 500}, "n_x"),
-                                          ({"n_far": -1, "far_xy": 3.0}, "n_far"), ({"xy_max": 0.0}, "xy_max"),
-                                          ({"cluster_xy": 1.5}, "cluster_xy")])
+@pytest.mark.parametrize(
+    "fields, name",
+    [
+        ({"n_far": 2}, "far_xy"),
+        ({"far_xy": 4.0}, "n_far"),
+        ({"n_far": 2, "far_xy": 1.0}, "far_xy"),
+        ({"n_x": 500}, "n_x"),
+        ({"n_far": -1, "far_xy": 3.0}, "n_far"),
+        ({"xy_max": 0.0}, "xy_max"),
+        ({"cluster_xy": 1.5}, "cluster_xy"),
+    ],
+)
 def test_grid_options_out_of_range_are_named(fields, name):
     with pytest.raises(GridError, match=name):
         GridSpec(**fields)
@@ -108,7 +118,7 @@ def test_grid_options_out_of_range_are_named(fields, name):
 
 def test_controller_grid_option_out_of_range_is_one_named_error():
     with pytest.raises(OptionError, match="gpi: .*n_far"):
-        make_controller("gpi", Scenario.default(), grid={"n_far": 0}, cache=False)   # the preset's far_xy needs it
+        make_controller("gpi", Scenario.default(), grid={"n_far": 0}, cache=False)  # the preset's far_xy needs it
     with pytest.raises(OptionError, match="gpi: gamma"):
         make_controller("gpi", Scenario.default(), gamma=1.0, grid=TINY.to_dict(), cache=False)
 
@@ -132,7 +142,7 @@ def test_waypoint_path_tracks_without_collision(corner, corner_policy, tmp_path)
     run = simulate(corner, ctrl, seed=3)
     m = run.metrics
     assert m["collisions"] == 0 and m["rms_position_error"] < 0.4 and run.ok.all()
-    d = ctrl(corner.steps + 5, run.states[-1])        # past the horizon: the last stage's law
+    d = ctrl(corner.steps + 5, run.states[-1])  # past the horizon: the last stage's law
     assert d.ok and d.extras["past_horizon"]
 
 
@@ -167,13 +177,13 @@ def test_cli_solve_on_a_waypoint_path_and_refusals(tmp_path, capsys):
 
 def test_off_grid_errors_are_reported_not_hidden(corner, corner_policy):
     ctrl = make_controller("gpi", corner, policy=None, grid=SMALL.to_dict(), cache=False)
-    x = np.array(corner.start) + np.array([0.0, 1.6, 0.0])     # 1.6 m off the path, the grid ends at 1.2 m
+    x = np.array(corner.start) + np.array([0.0, 1.6, 0.0])  # 1.6 m off the path, the grid ends at 1.2 m
     d = ctrl(0, x)
     assert d.ok and d.extras["off_grid"] and d.extras["off_grid_m"] == pytest.approx(0.4, abs=1e-9)
     assert not ctrl(0, np.array(corner.start)).extras["off_grid"]
     run = simulate(corner, ctrl, seed=0)
     assert run.off_grid.shape == (corner.steps,) and not run.off_grid.any()
-    off = simulate(corner.replace(start=tuple(x)), ctrl, seed=0)      # same policy: the start is not part of it
+    off = simulate(corner.replace(start=tuple(x)), ctrl, seed=0)  # same policy: the start is not part of it
     assert off.off_grid[0] and off.off_grid.sum() < 10 and off.metrics["collisions"] == 0
     rows = [r.split(",") for r in trajectory_csv(off).splitlines()]
     col = rows[0].index("off_grid")
@@ -183,6 +193,7 @@ def test_off_grid_errors_are_reported_not_hidden(corner, corner_policy):
 # ----------------------------------------------------------------------------- the collision field
 def test_collision_field_against_monte_carlo_and_the_margin():
     from dp.collision import CollisionField
+
     sc = Scenario.default()
     rng = np.random.default_rng(5)
     # points around the disc at (1, 2), r = 0.5, and the workspace's edge at x = 3
@@ -193,10 +204,10 @@ def test_collision_field_against_monte_carlo_and_the_margin():
     contact = CollisionField(sc, margin_penalty=0.0, contact_penalty=1.0)(pts[:, 0], pts[:, 1])
     w = rng.standard_normal((20000, 2)) * np.array(sc.noise.std[:2])
     mc = (sc.clearance(pts[:, None, :] + w[None]) < 0).mean(axis=1)
-    np.testing.assert_allclose(contact, mc, atol=0.02)          # MC standard error <= 0.0035
+    np.testing.assert_allclose(contact, mc, atol=0.02)  # MC standard error <= 0.0035
     margin = CollisionField(sc, margin_penalty=1.0, contact_penalty=0.0)(pts[:, 0], pts[:, 1])
     d = sc.clearance(pts)
-    sure = np.abs(d - sc.safety_margin) > 0.015                 # more than a raster cell from the margin's edge
+    sure = np.abs(d - sc.safety_margin) > 0.015  # more than a raster cell from the margin's edge
     np.testing.assert_array_equal(margin[sure], (d < sc.safety_margin)[sure].astype(np.float32))
     assert CollisionField(sc, 1.0, 1.0)(np.array([9.0]), np.array([0.0]))[0] == pytest.approx(2.0)  # off the raster
 
@@ -204,6 +215,7 @@ def test_collision_field_against_monte_carlo_and_the_margin():
 def test_next_collision_is_charged_at_the_mean_next_position():
     """The model's transition penalty at a node equals the field at error_step's mean plus r_{t+1}."""
     from mpc.dynamics import error_step
+
     sc = Scenario.default()
     mdp = GridMDP(sc, TINY, ModelOptions(collision_model="next"), dtype=np.float64)
     ax_th, ax_x, ax_y = mdp.axes

@@ -3,6 +3,7 @@ solve times (the earlier default, reproduced by options, is tests/test_reference
 
 Excluded from the default run (``-m robust`` / ``-m benchmark``): they solve the full default grid.
 """
+
 from __future__ import annotations
 
 import time
@@ -20,8 +21,8 @@ from dp.solvers import solve
 
 ROOT = Path(__file__).resolve().parents[1]
 
-IPOPT_SEED10 = {"final_error": 106.76, "rms_position_error": 0.1825}   # measured: ipopt, default scenario, seed 10
-WHOLE_RUN_OPTIMUM = 593.0                                            # issue 4, 10/10/5, noise-free
+IPOPT_SEED10 = {"final_error": 106.76, "rms_position_error": 0.1825}  # measured: ipopt, default scenario, seed 10
+WHOLE_RUN_OPTIMUM = 593.0  # issue 4, 10/10/5, noise-free
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +59,7 @@ def test_course_preset_builds_and_solves_in_seconds():
 
 @pytest.mark.benchmark
 def test_default_preset_builds_and_solves_under_10s():
-    t0 = time.process_time()   # CPU time: the solvers are single-threaded, and the machine is shared
+    t0 = time.process_time()  # CPU time: the solvers are single-threaded, and the machine is shared
     mdp = GridMDP(Scenario.default(), preset("default")).prepare()
     assert mdp.n_states >= 2_000_000 and mdp.n_controls >= 80
     res = solve(mdp, "gpi", tol=1e-2)

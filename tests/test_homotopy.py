@@ -1,6 +1,7 @@
 """Candidate plans per homotopy class (mpc.controllers.homotopy): classes found, hysteresis, stall guard,
 and, with no obstacle near, the controllers' plans exactly as without candidates.  With homotopy off,
 every solver's recorded summaries are checked exactly by tests/test_reference.py."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -22,16 +23,20 @@ ROOT = Path(__file__).resolve().parents[1]
 def straight_with_disc(radius: float = 0.3) -> Scenario:
     """A straight reference along +x (0.3 m per step) with a disc centred on it at the origin."""
     points = [(-2.4 + 0.3 * i, 0.0) for i in range(17)]
-    return Scenario(name="straight", steps=16, start=(-2.4, 0.0, 0.0), reference=WaypointReference(points),
-                    obstacles=(Obstacle((0.0, 0.0), radius),))
+    return Scenario(
+        name="straight",
+        steps=16,
+        start=(-2.4, 0.0, 0.0),
+        reference=WaypointReference(points),
+        obstacles=(Obstacle((0.0, 0.0), radius),),
+    )
 
 
 # ----------------------------------------------------------------------------- no obstacle near: as off
 @pytest.mark.parametrize("solver", ["osqp", "ipopt"])
 def test_no_obstacle_near_means_the_same_plans_as_off(solver):
     """The circle with its one disc moved to a corner of the workspace, far from the path."""
-    sc = load_scenario(ROOT / "scenarios" / "circle.toml").replace(obstacles=(Obstacle((2.6, -2.6), 0.2),),
-                                                                 steps=60)
+    sc = load_scenario(ROOT / "scenarios" / "circle.toml").replace(obstacles=(Obstacle((2.6, -2.6), 0.2),), steps=60)
     on = simulate(sc, make_controller(solver, sc, homotopy=True), seed=3, record_plans=True)
     off = simulate(sc, make_controller(solver, sc, homotopy=False), seed=3, record_plans=True)
     assert set(on.step_extras["candidates"]) == {1} and set(on.step_extras["homotopy_class"]) == {""}
@@ -48,15 +53,15 @@ def test_a_disc_on_a_straight_reference_has_two_sides_of_equal_cost(solver, tol,
     solvers only: RTI's one QP per class and step is not (see docs/design.md, "Candidate plans")."""
     sc = straight_with_disc()
     c = make_controller(solver, sc, homotopy=True)
-    for k in range(5):   # on the reference: each class's plan converges over the steps (RTI)
+    for k in range(5):  # on the reference: each class's plan converges over the steps (RTI)
         d = c(k, np.array([-2.4 + 0.3 * k, 0.0, 0.0]))
     costs = c.homotopy.selector.last_costs
     assert sorted(class_label(k) for k in costs) == ["0L", "0R"] and d.extras["candidates"] == 2
     left, right = (c.homotopy.memory.get(((0, s),)) for s in (1, -1))
     unpack = c.qp.unpack if solver.startswith("osqp") else c.problem.unpack
     EL, ER = unpack(left[0])[0], unpack(right[0])[0]
-    assert EL[1:, 1].max() > 0.2 and ER[1:, 1].min() < -0.2           # left is +y, right is -y
-    np.testing.assert_allclose(EL[:, 1], -ER[:, 1], atol=tol)          # mirror images
+    assert EL[1:, 1].max() > 0.2 and ER[1:, 1].min() < -0.2  # left is +y, right is -y
+    np.testing.assert_allclose(EL[:, 1], -ER[:, 1], atol=tol)  # mirror images
     a, b = costs[((0, 1),)], costs[((0, -1),)]
     assert abs(a - b) <= rel * max(a, b)
 
@@ -81,11 +86,11 @@ def test_fresh_nominals_pass_on_their_side():
     for side in (1, -1):
         E, U = H.nominal(((0, side),), near, np.zeros(3), window)
         xy = E[:, :2] + window[:, :2]
-        X = unicycle_rollout(window[0], U, sc.dt)               # the nominal obeys the dynamics
+        X = unicycle_rollout(window[0], U, sc.dt)  # the nominal obeys the dynamics
         np.testing.assert_allclose(X[:, :2], xy, atol=1e-12)
         assert H.sides(xy, near) == ((0, side),)
         abreast = np.abs(xy[:, 0]) < 0.3
-        assert abreast.any() and (side * xy[abreast, 1] > 0.3).all()   # beside the disc, on its side
+        assert abreast.any() and (side * xy[abreast, 1] > 0.3).all()  # beside the disc, on its side
 
 
 # ----------------------------------------------------------------------------- selection
@@ -94,20 +99,20 @@ def test_hysteresis_holds_a_class_under_small_cost_noise():
     A, B = ((0, 1),), ((0, -1),)
     rng = np.random.default_rng(0)
     chosen = [sel.choose({A: 10.0, B: 10.0 * (1 + rng.uniform(-0.08, 0.08))}) for _ in range(200)]
-    assert len(set(chosen)) == 1                                   # never switches within the margin
-    assert sel.choose({A: 10.0, B: 8.5}) == B                      # a 15 % cheaper class wins
-    assert sel.choose({A: 9.5, B: 10.0}) == B                      # and is held in its turn
+    assert len(set(chosen)) == 1  # never switches within the margin
+    assert sel.choose({A: 10.0, B: 8.5}) == B  # a 15 % cheaper class wins
+    assert sel.choose({A: 9.5, B: 10.0}) == B  # and is held in its turn
     without = ClassSelector(HomotopyOptions(switch_margin=0.0))
     rng = np.random.default_rng(0)
     flips = [without.choose({A: 10.0, B: 10.0 * (1 + rng.uniform(-0.08, 0.08))}) for _ in range(200)]
-    assert len(set(flips)) == 2                                    # without it, the choice chatters
+    assert len(set(flips)) == 2  # without it, the choice chatters
 
 
 def test_hysteresis_keeps_the_side_when_another_obstacle_joins():
     sel = ClassSelector(HomotopyOptions(switch_margin=0.1))
     sel.choose({((0, 1),): 10.0, ((0, -1),): 10.5})
     costs = {((0, 1), (1, 1)): 10.0, ((0, 1), (1, -1)): 9.5, ((0, -1), (1, 1)): 9.2, ((0, -1), (1, -1)): 9.9}
-    assert sel.choose(costs) == ((0, 1), (1, -1))                  # consistent with the previous choice
+    assert sel.choose(costs) == ((0, 1), (1, -1))  # consistent with the previous choice
 
 
 def test_stall_guard_fires_on_a_constructed_stall():
@@ -125,9 +130,9 @@ def test_stall_guard_fires_on_a_constructed_stall():
         fired.append(H.selector.observe(k, held, 0.3, near))
         chosen.append(H.selector.choose({A: 10.0, B: 12.0}))
     assert fired == [False] * 5 + [True] + [False] * 5 and H.selector.stalls == 1
-    assert chosen == [A] * 5 + [B] * 6                          # forced for stall_steps steps (5..10)
+    assert chosen == [A] * 5 + [B] * 6  # forced for stall_steps steps (5..10)
 
-    moving = HomotopyPlanner(sc, opts)                              # the same, but moving with the reference
+    moving = HomotopyPlanner(sc, opts)  # the same, but moving with the reference
     for k in range(12):
         window = sc.reference_window(k, sc.cost.horizon + 1)
         assert not moving.selector.observe(k, window[0], 0.3, moving.nearby(window, None))
@@ -143,10 +148,12 @@ def test_closed_form_rollout_is_the_unicycle_step():
         np.testing.assert_allclose(X[:, t + 1], x, atol=1e-12)
 
 
-@pytest.mark.parametrize("bad", [{"K": 0}, {"switch_margin": 1.0}, {"d": -0.1}, {"stall_steps": -1},
-                                 {"enabled": "maybe"}, {"d": float("nan")}])
+@pytest.mark.parametrize(
+    "bad",
+    [{"K": 0}, {"switch_margin": 1.0}, {"d": -0.1}, {"stall_steps": -1}, {"enabled": "maybe"}, {"d": float("nan")}],
+)
 def test_bad_options_are_refused(bad):
-    (name, value), = bad.items()
+    ((name, value),) = bad.items()
     with pytest.raises(OptionError):
         HomotopyOptions(**bad)
     key = {"K": "homotopy_k", "d": "homotopy_d", "enabled": "homotopy"}.get(name, name)

@@ -1,4 +1,5 @@
 """Options dataclasses: conversion from text, bounds and choices, one error naming the option."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -28,19 +29,22 @@ def test_defaults_and_text_values_convert():
     assert Demo.build("x", {"risk": None}).risk is None
 
 
-@pytest.mark.parametrize("values, message", [
-    ({"iters": 0}, "x: iters: must be >= 1, got 0"),
-    ({"iters": 1.5}, "x: iters: must be an integer"),
-    ({"iters": True}, "x: iters: must be an integer"),
-    ({"tol": 0}, "x: tol: must be > 0"),
-    ({"tol": "nan"}, "x: tol: must be a number, got nan"),
-    ({"risk": 0.5}, "x: risk: must be < 0.5"),
-    ({"risk": "high"}, "x: risk: must be a number"),
-    ({"polish": "maybe"}, "x: polish: must be true or false"),
-    ({"mode": "c"}, "x: mode: must be one of a, b"),
-    ({"backend": "gurobi"}, "x: backend: must be one of osqp, daqp"),
-    ({"itres": 2}, "x: unknown option(s) itres; known: iters"),
-])
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"iters": 0}, "x: iters: must be >= 1, got 0"),
+        ({"iters": 1.5}, "x: iters: must be an integer"),
+        ({"iters": True}, "x: iters: must be an integer"),
+        ({"tol": 0}, "x: tol: must be > 0"),
+        ({"tol": "nan"}, "x: tol: must be a number, got nan"),
+        ({"risk": 0.5}, "x: risk: must be < 0.5"),
+        ({"risk": "high"}, "x: risk: must be a number"),
+        ({"polish": "maybe"}, "x: polish: must be true or false"),
+        ({"mode": "c"}, "x: mode: must be one of a, b"),
+        ({"backend": "gurobi"}, "x: backend: must be one of osqp, daqp"),
+        ({"itres": 2}, "x: unknown option(s) itres; known: iters"),
+    ],
+)
 def test_bad_values_name_the_option(values, message):
     with pytest.raises(OptionError) as info:
         Demo.build("x", values)

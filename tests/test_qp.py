@@ -1,5 +1,6 @@
 """The convex CEC (mpc.controllers.qp): linearisation, half-spaces, matrices vs cvxpy, SQP vs IPOPT,
 closed loop, failures and warm starts, other QP backends, OSQP's direct path, the cvxpy model."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -21,7 +22,7 @@ from mpc.simulate import simulate
 
 # accuracy checks, not real-time runs: no step budget (step_iters=0)
 TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 200000, "step_iters": 0}
-STATES = (0, 30, 56, 120, 199)   # along the default run; 56 is beside the obstacle at (1, 2)
+STATES = (0, 30, 56, 120, 199)  # along the default run; 56 is beside the obstacle at (1, 2)
 
 
 @pytest.fixture(scope="module")
@@ -61,11 +62,13 @@ def test_unicycle_jacobians_match_finite_differences():
     A, B = unicycle_jacobians(x, u, dt)
     ref_now, ref_next = np.zeros(3), rng.normal(size=3)
     for j in range(3):
-        d = np.zeros(3); d[j] = h
+        d = np.zeros(3)
+        d[j] = h
         fd = (error_step(x + d, u, ref_now, ref_next, dt) - error_step(x - d, u, ref_now, ref_next, dt)) / (2 * h)
         np.testing.assert_allclose(A[:, :, j], fd, atol=1e-8)
     for j in range(2):
-        d = np.zeros(2); d[j] = h
+        d = np.zeros(2)
+        d[j] = h
         fd = (error_step(x, u + d, ref_now, ref_next, dt) - error_step(x, u - d, ref_now, ref_next, dt)) / (2 * h)
         np.testing.assert_allclose(B[:, :, j], fd, atol=1e-8)
 
@@ -74,15 +77,18 @@ def test_qp_dynamics_rows_are_the_first_order_model(scenario):
     rng = np.random.default_rng(2)
     e0, window, E, U = random_nominal(scenario, rng)
     qp = qp_at(scenario, e0, window, E, U)
-    rows = qp.A.tocsr()[:qp.nE]
+    rows = qp.A.tocsr()[: qp.nE]
     z0 = qp.pack(E, U)
+
     def linear(z):
-        return rows @ z - qp.l[:qp.nE]
+        return rows @ z - qp.l[: qp.nE]
+
     np.testing.assert_allclose(linear(z0), nonlinear_defects(scenario, qp, e0, window, z0), atol=1e-12)
-    assert np.all(qp.l[:qp.nE] == qp.u[:qp.nE])  # equality rows
+    assert np.all(qp.l[: qp.nE] == qp.u[: qp.nE])  # equality rows
     d = rng.normal(size=qp.n)
-    errors = [np.abs(linear(z0 + h * d) - nonlinear_defects(scenario, qp, e0, window, z0 + h * d)).max()
-              for h in (1e-2, 5e-3)]
+    errors = [
+        np.abs(linear(z0 + h * d) - nonlinear_defects(scenario, qp, e0, window, z0 + h * d)).max() for h in (1e-2, 5e-3)
+    ]
     assert errors[1] < errors[0] / 3.5  # second order: halving h quarters the model error
     assert errors[0] < 1e-3
 
@@ -109,7 +115,7 @@ def test_hessian_is_positive_definite_in_states_and_controls(scenario):
     e0, window, E, U = random_nominal(scenario, rng)
     E[:, 2] = 0.0  # where the heading residual's Jacobian vanishes: only the regularisation remains
     qp = qp_at(scenario, e0, window, E, U)
-    P = qp.matrices()[0].toarray()[:qp.nE + qp.nU, :qp.nE + qp.nU]
+    P = qp.matrices()[0].toarray()[: qp.nE + qp.nU, : qp.nE + qp.nU]
     eig = np.linalg.eigvalsh(P)
     assert eig.min() >= 2 * qp.heading_reg * 0.999
 
@@ -118,11 +124,11 @@ def test_obstacle_rows_are_the_linearised_distance(scenario):
     rng = np.random.default_rng(5)
     e0, window, E, U = random_nominal(scenario, rng)
     qp = qp_at(scenario, e0, window, E, U)
-    rows = qp.A.tocsr()[qp.r_obs:qp.r_box]
+    rows = qp.A.tocsr()[qp.r_obs : qp.r_box]
     z0 = qp.pack(E, U)
     p = E[1:, :2] + window[1:, :2]
     dist = np.linalg.norm(p[:, None] - qp.centers[None], axis=-1)
-    np.testing.assert_allclose((rows @ z0 - qp.l[qp.r_obs:qp.r_box]).reshape(qp.T, -1), dist - qp.radii, atol=1e-12)
+    np.testing.assert_allclose((rows @ z0 - qp.l[qp.r_obs : qp.r_box]).reshape(qp.T, -1), dist - qp.radii, atol=1e-12)
     # gradient with respect to the position: the unit normal (p - c) / ||p - c||
     a = rows[:, qp.slices["E"]].toarray().reshape(qp.T, qp.n_obs, qp.T + 1, 3)
     for t in range(qp.T):
@@ -130,16 +136,20 @@ def test_obstacle_rows_are_the_linearised_distance(scenario):
 
 
 @settings(max_examples=60, deadline=None)
-@given(center=st.tuples(st.floats(-3, 3), st.floats(-3, 3)), radius=st.floats(0.05, 2.0),
-       nominal=st.tuples(st.floats(-5, 5), st.floats(-5, 5)),
-       along=st.floats(0, 5), across=st.floats(-10, 10))
+@given(
+    center=st.tuples(st.floats(-3, 3), st.floats(-3, 3)),
+    radius=st.floats(0.05, 2.0),
+    nominal=st.tuples(st.floats(-5, 5), st.floats(-5, 5)),
+    along=st.floats(0, 5),
+    across=st.floats(-10, 10),
+)
 def test_tangent_halfspace_is_conservative(center, radius, nominal, along, across):
     """Any point of the half-space is outside the disc."""
     c, p = np.array([center]), np.array([nominal])
     a, b = tangent_halfspaces(p, c, np.array([radius]))
     n = a[0, 0]
     assert abs(np.linalg.norm(n) - 1) < 1e-12
-    point = n * b[0, 0] + along * n + across * np.array([-n[1], n[0]])   # a . point = b + along >= b
+    point = n * b[0, 0] + along * n + across * np.array([-n[1], n[0]])  # a . point = b + along >= b
     assert n @ point >= b[0, 0] - 1e-9
     assert np.linalg.norm(point - c[0]) >= radius - 1e-9
 
@@ -177,7 +187,7 @@ def test_hand_built_objective_matches_cvxpy_at_a_cold_start(scenario, rti_run):
         tight = {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 200000}
         z = OSQPBackend(qp, tight).solve(None, qp.pack(E, U), None).z
         zc = qp.pack(*solve_linearised_qp(scenario, e0, window, E, U)[:3])
-        np.testing.assert_allclose(z[:qp.nE + qp.nU], zc[:qp.nE + qp.nU], atol=2e-5)
+        np.testing.assert_allclose(z[: qp.nE + qp.nU], zc[: qp.nE + qp.nU], atol=2e-5)
         assert _objective(P, q, z) == pytest.approx(_objective(P, q, zc), abs=1e-5, rel=2e-6)
 
 
@@ -198,17 +208,19 @@ def test_cvxpy_duals_follow_osqps_convention(scenario):
     """The cvxpy model's dynamics duals are OSQP's y on the same QP (sign included: the stopped-stage
     correction multiplies them)."""
     import osqp
+
     rng = np.random.default_rng(8)
     e0, window, E, U = random_nominal(scenario, rng)
     qp = qp_at(scenario, e0, window, E, U)
     prob = osqp.OSQP()
-    prob.setup(qp.P, qp.q, qp.A, qp.l, qp.u, verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=True,
-               max_iter=200000)
+    prob.setup(
+        qp.P, qp.q, qp.A, qp.l, qp.u, verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=200000
+    )
     y = prob.solve(raise_error=True).y
     model = ParametricQP(scenario, qp.T)
     model.set_nominal(e0, window, E, U)
     assert model.solve()[0] == "optimal"
-    np.testing.assert_allclose(model.dynamics_duals(), y[:qp.nE], atol=1e-4 * max(1.0, np.abs(y[:qp.nE]).max()))
+    np.testing.assert_allclose(model.dynamics_duals(), y[: qp.nE], atol=1e-4 * max(1.0, np.abs(y[: qp.nE]).max()))
 
 
 # ----------------------------------------------------------------------------- SQP against IPOPT
@@ -240,11 +252,11 @@ def test_decision_plan_is_world_frame(scenario, rti_run):
     assert d.plan.shape == (T + 1, 3)
     assert np.allclose(d.plan[0, :2], rti_run.states[0, :2])
     assert abs(wrap_angle(d.plan[0, 2] - rti_run.states[0, 2])) < 1e-12
-    assert d.extras["qp_solves"] > 1                 # a cold start iterates
-    assert c(1, rti_run.states[1]).extras["qp_solves"] == 1   # then one QP per step
+    assert d.extras["qp_solves"] > 1  # a cold start iterates
+    assert c(1, rti_run.states[1]).extras["qp_solves"] == 1  # then one QP per step
 
 
-@pytest.mark.robust   # two more full closed-loop runs (IPOPT, SQP): a few seconds
+@pytest.mark.robust  # two more full closed-loop runs (IPOPT, SQP): a few seconds
 def test_quality_against_ipopt(scenario, rti_run):
     """RTI within 2 % of IPOPT's closed-loop cost, converged SQP within 0.5 %, same noise (seed 10)."""
     ipopt = simulate(scenario, make_controller("ipopt", scenario)).summary()["closed_loop_cost"]
@@ -260,13 +272,13 @@ def test_failed_solve_falls_back_and_the_next_step_recovers(scenario, rti_run):
     c = make_controller("osqp", scenario, **TIGHT)
     for k in range(10):
         assert c(k, X[k]).ok
-    c.backend.solver.update_settings(max_iter=1)    # OSQP cannot finish: "maximum iterations reached"
+    c.backend.solver.update_settings(max_iter=1)  # OSQP cannot finish: "maximum iterations reached"
     d = c(10, X[10])
     assert not d.ok and "max iter" in d.status and d.fallback == "previous plan, step +1"
     c.backend.solver.update_settings(max_iter=TIGHT["max_iter"])
     d = c(11, X[11])
-    fresh = make_controller("osqp", scenario, **TIGHT)(11, X[11])   # a cold start at the same state
-    assert d.ok and d.extras["qp_solves"] > 1                       # the unfinished iterate was not a warm start
+    fresh = make_controller("osqp", scenario, **TIGHT)(11, X[11])  # a cold start at the same state
+    assert d.ok and d.extras["qp_solves"] > 1  # the unfinished iterate was not a warm start
     np.testing.assert_allclose(d.u, fresh.u, atol=1e-6)
     assert all(c(k, X[k]).ok for k in range(12, 20))
 
@@ -292,13 +304,13 @@ def test_rejected_iterate_is_never_a_warm_start(scenario, rti_run):
     c = make_controller("osqp", scenario)
     for k in range(5):
         c(k, X[k])
-    good = c.backend, c.accurate_backend   # every step's solver, and the cold starts' accurate one
+    good = c.backend, c.accurate_backend  # every step's solver, and the cold starts' accurate one
     for k, bad in ((5, "nan"), (6, "out of bounds")):
         c.backend = c.accurate_backend = _Answers(c.qp, bad)
         d = c(k, X[k])
         assert not d.ok and "rejected" in d.status and np.all(d.u <= c.u_max)
         c.backend, c.accurate_backend = good
-        d = c(k + 2, X[k + 2])                       # the next step starts cold: no rejected warm start
+        d = c(k + 2, X[k + 2])  # the next step starts cold: no rejected warm start
         assert d.ok and d.extras["qp_solves"] > 1
 
 
@@ -312,14 +324,15 @@ def test_non_finite_state_falls_back(scenario, rti_run):
 
 def test_state_far_outside_the_free_space_is_still_feasible(scenario):
     c = make_controller("osqp", scenario)
-    d = c(0, np.array([1.0, 2.0, 0.0]))    # at an obstacle's centre
+    d = c(0, np.array([1.0, 2.0, 0.0]))  # at an obstacle's centre
     assert d.ok and d.extras["slack"] > 0
-    d = c(1, np.array([4.0, -4.0, 0.0]))   # outside the workspace
+    d = c(1, np.array([4.0, -4.0, 0.0]))  # outside the workspace
     assert d.ok and d.extras["slack"] > 0
 
 
 def test_options_are_checked(scenario):
     from mpc.errors import OptionError
+
     with pytest.raises(OptionError, match="^osqp: sqp_iters: must be >= 1, got 0$"):
         ConvexMPC(scenario, sqp_iters=0)
     with pytest.raises(OptionError, match="heading_reg: must be > 0"):
@@ -328,7 +341,7 @@ def test_options_are_checked(scenario):
         ConvexMPC(scenario, no_such_option=1)
     with pytest.raises(OptionError, match="not installed"):
         ConvexMPC(scenario, backend="no-such-qp-solver")
-    assert make_controller("osqp-sqp", scenario, sqp_iters="3").options.sqp_iters == 3   # --opt text
+    assert make_controller("osqp-sqp", scenario, sqp_iters="3").options.sqp_iters == 3  # --opt text
 
 
 def test_osqp_direct_path_matches_the_public_api(scenario, rti_run):
@@ -346,20 +359,32 @@ def test_osqp_direct_path_matches_the_public_api(scenario, rti_run):
 
 def _settings_of(backend: OSQPBackend) -> dict:
     s = backend.solver.settings
-    names = ("eps_abs", "eps_rel", "max_iter", "polishing", "check_termination", "scaling", "check_dualgap",
-             "adaptive_rho_interval", "adaptive_rho_tolerance", "warm_starting", "verbose")
+    names = (
+        "eps_abs",
+        "eps_rel",
+        "max_iter",
+        "polishing",
+        "check_termination",
+        "scaling",
+        "check_dualgap",
+        "adaptive_rho_interval",
+        "adaptive_rho_tolerance",
+        "warm_starting",
+        "verbose",
+    )
     return {n: getattr(s, n) for n in names}
 
 
 # ----------------------------------------------------------------------------- other QP solvers
 def _installed(*names):
     import qpsolvers
+
     return [n for n in names if n in qpsolvers.available_solvers]
 
 
 @pytest.mark.parametrize("backend", _installed("daqp", "piqp", "clarabel", "proxqp"))
 def test_qpsolvers_backends_give_the_same_plan(scenario, rti_run, backend):
-    for k in (0, 56):   # plain cold starts: every controller solves the QP around the same feed-forward plan
+    for k in (0, 56):  # plain cold starts: every controller solves the QP around the same feed-forward plan
         ref = ConvexMPC(scenario, **TIGHT, cold_iters=0)(k, rti_run.states[k])
         d = make_controller(f"qpsolvers:{backend}", scenario, cold_iters=0)(k, rti_run.states[k])
         assert d.ok, d.status
@@ -390,7 +415,7 @@ def test_cold_start_does_not_take_the_feedforward_side(scenario):
     a = ipopt(0, x0)
     plain = make_controller("osqp", sc, cold_iters=0)
     p = plain(0, x0)
-    assert p.plan[:, 1].max() > 2.5                                     # the old first plan: over the top
+    assert p.plan[:, 1].max() > 2.5  # the old first plan: over the top
     for name in ("osqp", "osqp-sqp"):
         c = make_controller(name, sc)
         d = c(0, x0)
@@ -404,7 +429,7 @@ def test_closed_loop_long_horizon_rti(scenario):
     sc = with_horizon(scenario, 20)
     s = simulate(sc, make_controller("osqp", sc)).summary()
     assert s["collisions"] == 0 and s["solver_failures"] == 0
-    assert s["closed_loop_cost"] < 1.02 * 643.3   # IPOPT's (seed 10); 774 before the cold-start fix
+    assert s["closed_loop_cost"] < 1.02 * 643.3  # IPOPT's (seed 10); 774 before the cold-start fix
 
 
 def test_reused_controller_repeats_its_run(scenario, rti_run):
@@ -421,6 +446,7 @@ def test_reused_controller_repeats_its_run(scenario, rti_run):
 def test_stopped_stages_match_cvxpy(scenario):
     """Stages with v^ < v_floor: heading column of A_t at v_floor, gradient corrected by the duals."""
     import osqp
+
     rng = np.random.default_rng(6)
     e0, window, E, U = random_nominal(scenario, rng)
     U[::2, 0] = 0.0
@@ -428,30 +454,33 @@ def test_stopped_stages_match_cvxpy(scenario):
     y = rng.normal(scale=3.0, size=qp.m)
     qp.linearise(e0, qp.window(window), E.copy(), U.copy(), y=y)
     th = E[:-1, 2] + window[:-1, 2]
-    A = -qp.A.tocsr()[3:qp.nE, :qp.nE].toarray()        # rows of e_{t+1}: -A_t on e_t
-    heading = np.array([A[3 * t:3 * t + 2, 3 * t + 2] for t in range(qp.T)])
+    A = -qp.A.tocsr()[3 : qp.nE, : qp.nE].toarray()  # rows of e_{t+1}: -A_t on e_t
+    heading = np.array([A[3 * t : 3 * t + 2, 3 * t + 2] for t in range(qp.T)])
     v = np.maximum(U[:, 0], qp.v_floor)
-    np.testing.assert_allclose(heading, scenario.dt * v[:, None] * np.column_stack([-np.sin(th), np.cos(th)]),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        heading, scenario.dt * v[:, None] * np.column_stack([-np.sin(th), np.cos(th)]), atol=1e-12
+    )
     prob = osqp.OSQP()
-    prob.setup(qp.P, qp.q, qp.A, qp.l, qp.u, verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=True,
-               max_iter=200000)
+    prob.setup(
+        qp.P, qp.q, qp.A, qp.l, qp.u, verbose=False, eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=200000
+    )
     z = prob.solve(raise_error=True).x
     Ec, Uc, Sc, _ = solve_linearised_qp(scenario, e0, window, E, U, y=y)
-    np.testing.assert_allclose(z[:qp.nE + qp.nU], qp.pack(Ec, Uc, Sc)[:qp.nE + qp.nU], atol=2e-5)
+    np.testing.assert_allclose(z[: qp.nE + qp.nU], qp.pack(Ec, Uc, Sc)[: qp.nE + qp.nU], atol=2e-5)
 
 
 def test_figure8_rti_does_not_stall_into_the_small_obstacle():
     """figure8.toml: with the exact Jacobian a stopped plan cannot steer (position does not depend on heading
     at v = 0), so RTI and SQP sat behind the small obstacle while the noise pushed them into it."""
     from mpc.scenario import load_scenario
+
     sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "figure8.toml")
     s = simulate(sc, make_controller("osqp", sc)).summary()
     assert s["collisions"] == 0 and s["solver_failures"] == 0
-    assert s["closed_loop_cost"] < 900       # IPOPT's: 780; before: 1127 (and 2365 with 3 collisions)
+    assert s["closed_loop_cost"] < 900  # IPOPT's: 780; before: 1127 (and 2365 with 3 collisions)
 
 
-@pytest.mark.robust   # IPOPT and SQP closed loops at T = 20 and 40: ~20 s
+@pytest.mark.robust  # IPOPT and SQP closed loops at T = 20 and 40: ~20 s
 @pytest.mark.parametrize("T", [20, 40])
 def test_quality_against_ipopt_long_horizons(scenario, T):
     sc = with_horizon(scenario, T)
@@ -462,10 +491,11 @@ def test_quality_against_ipopt_long_horizons(scenario, T):
         assert abs(s["closed_loop_cost"] - ipopt) <= tol * ipopt, (name, s["closed_loop_cost"], ipopt)
 
 
-@pytest.mark.robust   # the nominal-noise scenario files, and five more seeds on the default: ~30 s
+@pytest.mark.robust  # the nominal-noise scenario files, and five more seeds on the default: ~30 s
 def test_rti_and_sqp_are_collision_free_everywhere(scenario):
     # (not the noise_*x files: at 2-3x the noise IPOPT collides too)
     from mpc.scenario import load_scenario
+
     folder = Path(__file__).resolve().parents[1] / "scenarios"
     names = ("circle", "corner", "far_start", "figure8", "long_horizon", "open_field")
     cases = [(load_scenario(folder / f"{n}.toml"), None) for n in names]
@@ -477,7 +507,7 @@ def test_rti_and_sqp_are_collision_free_everywhere(scenario):
             assert s["solver_failures"] == 0, (sc.name, seed, name, s["solver_failure_kinds"])
 
 
-@pytest.mark.robust   # ~3 s
+@pytest.mark.robust  # ~3 s
 def test_proxqp_solves_every_step_at_long_horizon(scenario):
     """ProxQP reported PROXQP_PRIMAL_INFEASIBLE on these (feasible) QPs at their natural scale (slack penalty
     1e4 in q); the qpsolvers path normalises the objective."""
@@ -491,6 +521,7 @@ def test_proxqp_solves_every_step_at_long_horizon(scenario):
 # ----------------------------------------------------------------------------- from the command line
 def test_cvxpy_solver_and_a_bad_option_from_the_command_line(capsys):
     from mpc.cli import main
+
     assert main(["run", "--solver", "cvxpy", "--steps", "5", "--no-plot"]) == 0
     capsys.readouterr()
     assert main(["run", "--solver", "osqp", "--opt", "sqp_iters=0", "--steps", "3", "--no-plot"]) == 2

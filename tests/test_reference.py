@@ -13,6 +13,7 @@ collisions charged on the transition); ``preset=compact, gamma=0.95, collision_m
 recorded one (RECORDED_OPTIONS).
 A solver whose dependencies do not import here is skipped with the reason.  All runs take ~12 s.
 """
+
 from __future__ import annotations
 
 import json
@@ -32,8 +33,15 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = json.loads((ROOT / "tests" / "data" / "reference_summaries.json").read_text())
 SEEDS = (10, 11)
 TIMINGS = ("step_time_ms", "total_time_s")
-SOLVERS = ["baseline", "ipopt", "fatrop", "osqp", "osqp-sqp", "gpi",
-           *(f"qpsolvers:{b}" for b in ("osqp", "clarabel", "daqp", "piqp", "proxqp"))]
+SOLVERS = [
+    "baseline",
+    "ipopt",
+    "fatrop",
+    "osqp",
+    "osqp-sqp",
+    "gpi",
+    *(f"qpsolvers:{b}" for b in ("osqp", "clarabel", "daqp", "piqp", "proxqp")),
+]
 #: options that restore a solver's behaviour at the recording, where its defaults changed since
 RECORDED_OPTIONS = {"gpi": {"preset": "compact", "gamma": 0.95, "collision_model": "node"}}
 
@@ -65,7 +73,7 @@ def test_summary_is_the_recorded_one(default_scenario, solver):
         summary = simulate(default_scenario, controller, seed=seed).summary()
         for key in TIMINGS:
             summary.pop(key)
-        got = json.loads(to_json(summary))   # as summary.json holds it
+        got = json.loads(to_json(summary))  # as summary.json holds it
         want = REFERENCE[f"{solver}/{seed}"]
         moved = {k: (got.get(k), want.get(k)) for k in sorted(set(got) | set(want)) if got.get(k) != want.get(k)}
         assert not moved, f"{solver}, seed {seed}: (now, recorded) {moved}"
@@ -90,11 +98,18 @@ print("RESULT " + json.dumps({"failures": s["solver_failures"], "collisions": s[
 def test_osqp_runs_without_casadi():
     """The convex CEC must not need casadi (it used to import it through nlp.py's warm-start helpers)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    done = subprocess.run([sys.executable, "-c", _WITHOUT_CASADI], cwd=ROOT, env=env, capture_output=True,
-                          text=True, timeout=120, check=False)
+    done = subprocess.run(
+        [sys.executable, "-c", _WITHOUT_CASADI],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
-    result = json.loads(next(line for line in lines if line.startswith("RESULT "))[len("RESULT "):])
+    result = json.loads(next(line for line in lines if line.startswith("RESULT "))[len("RESULT ") :])
     assert result == {"failures": 0, "collisions": 0, "casadi": False}
     listed = {line.split()[0]: line for line in lines if line.startswith("  ")}
     assert "available" in listed["osqp"].split()[1]

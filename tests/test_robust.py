@@ -2,6 +2,7 @@
 
 The long parts carry the ``robust`` marker (``pytest -m robust``); a short subset runs by default.
 """
+
 from __future__ import annotations
 
 import csv
@@ -81,13 +82,14 @@ def _broken_solver(mode: str):
             raise RuntimeError("injected failure")
         n = kwargs["x0"].shape[0]
         return {"x": np.full(n, np.nan), "lam_x": np.zeros(n), "lam_g": np.zeros_like(kwargs["lbg"]), "f": np.nan}
+
     return call
 
 
 @pytest.mark.parametrize("mode", ["raise", "nan"])
 def test_ipopt_faults_survived(default_scenario, mode):
     sc = default_scenario.replace(steps=30)
-    ctl = make_controller("ipopt", sc, homotopy=False)   # one solve per step: every 4th fails
+    ctl = make_controller("ipopt", sc, homotopy=False)  # one solve per step: every 4th fails
     real = ctl.solver
 
     class Flaky:
@@ -141,12 +143,43 @@ def test_max_step_ms_below_the_overhead_exits_2(capsys, value):
 
 # ----------------------------------------------------------------------------- malformed input
 VALID = Scenario.default().to_dict()
-BAD_VALUES = st.sampled_from(["'text'", "nan", "inf", "-inf", "-1", "0", "[]", "[1]", "[1, 2, 3, 4, 5]",
-                              "true", "{}", "[[1, 2], [3, 4]]", "-1e300"])
-SCALAR_KEYS = [("", "dt"), ("", "steps"), ("", "safety_margin"), ("cost", "q"), ("cost", "gamma"),
-               ("cost", "horizon"), ("cost", "Q"), ("cost", "R"), ("noise", "seed")]
-VECTOR_KEYS = [("", "start"), ("limits", "v"), ("limits", "w"), ("limits", "workspace"), ("noise", "std"),
-               ("reference", "amplitude"), ("reference", "frequency")]
+BAD_VALUES = st.sampled_from(
+    [
+        "'text'",
+        "nan",
+        "inf",
+        "-inf",
+        "-1",
+        "0",
+        "[]",
+        "[1]",
+        "[1, 2, 3, 4, 5]",
+        "true",
+        "{}",
+        "[[1, 2], [3, 4]]",
+        "-1e300",
+    ]
+)
+SCALAR_KEYS = [
+    ("", "dt"),
+    ("", "steps"),
+    ("", "safety_margin"),
+    ("cost", "q"),
+    ("cost", "gamma"),
+    ("cost", "horizon"),
+    ("cost", "Q"),
+    ("cost", "R"),
+    ("noise", "seed"),
+]
+VECTOR_KEYS = [
+    ("", "start"),
+    ("limits", "v"),
+    ("limits", "w"),
+    ("limits", "workspace"),
+    ("noise", "std"),
+    ("reference", "amplitude"),
+    ("reference", "frequency"),
+]
 
 
 def _refused(tmp_path: Path, text: str, key: str, capsys) -> None:
@@ -164,6 +197,7 @@ def _is_valid(section: str, key: str, value: str) -> bool:
     import tomllib
 
     from mpc.scenario import ScenarioError, scenario_from_dict
+
     try:
         data = tomllib.loads(f"[{section}]\n{key} = {value}\n" if section else f"{key} = {value}\n")
         scenario_from_dict(data)
@@ -183,8 +217,10 @@ def test_malformed_values_refused(tmp_path, capsys, where, value):
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(section=st.sampled_from(["", "cost", "limits", "noise", "reference"]),
-       key=st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12))
+@given(
+    section=st.sampled_from(["", "cost", "limits", "noise", "reference"]),
+    key=st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12),
+)
 def test_unknown_keys_refused(tmp_path, capsys, section, key):
     allowed = set(VALID) if not section else set(VALID[section]) | ({"kind"} if section == "reference" else set())
     if key in allowed:
@@ -194,14 +230,20 @@ def test_unknown_keys_refused(tmp_path, capsys, section, key):
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(flag=st.sampled_from(["--steps", "--horizon", "--seed", "--Q", "--q", "--R", "--margin", "--max-step-ms",
-                             "--sqp-iters"]),
-       value=st.sampled_from(["abc", "-1", "0", "nan", "1e999", "", "-inf", "0x10"]))
+@given(
+    flag=st.sampled_from(
+        ["--steps", "--horizon", "--seed", "--Q", "--q", "--R", "--margin", "--max-step-ms", "--sqp-iters"]
+    ),
+    value=st.sampled_from(["abc", "-1", "0", "nan", "1e999", "", "-inf", "0x10"]),
+)
 def test_malformed_cli_values_exit_2(capsys, flag, value):
     if flag in ("--margin", "--seed") and value == "0":
         return  # zero margin and seed 0 are valid
-    code = main(["run", "--solver", "baseline", "--steps", "2", flag, value] if flag != "--steps"
-                else ["run", "--solver", "baseline", flag, value])
+    code = main(
+        ["run", "--solver", "baseline", "--steps", "2", flag, value]
+        if flag != "--steps"
+        else ["run", "--solver", "baseline", flag, value]
+    )
     err = capsys.readouterr().err
     if flag == "--max-step-ms" and value == "1e999":
         assert code == 0  # an infinite time limit is no limit

@@ -1,4 +1,5 @@
 """The scenario suite: every family obeys the rules, is deterministic, exports to TOML; runs agree however spread."""
+
 import importlib.util
 import json
 import math
@@ -7,11 +8,9 @@ import numpy as np
 import pytest
 
 from mpc.cli import main
-from mpc.geometry import box_distance
 from mpc.io import to_toml
 from mpc.scenario import Scenario, WaypointReference, load_scenario
 from mpc.suite import FAMILIES, violations
-from mpc.suite.checks import min_passage
 from mpc.suite.families import resample, straight_points
 from mpc.suite.report import STALL_ERROR, aggregates, records, stall_fraction
 from mpc.suite.runner import SuiteRun, applicable, run_suite, seeds_of
@@ -26,7 +25,7 @@ def _independent_rule_check(sc: Scenario) -> None:
     c, r = sc.obstacle_centers, sc.obstacle_radii
     for p in (np.array(sc.start[:2]), sc.reference_at(0)[:2]):
         assert min(p[0] - xmin, xmax - p[0], p[1] - ymin, ymax - p[1]) >= m - 1e-9
-        for ci, ri in zip(c, r):
+        for ci, ri in zip(c, r, strict=True):
             assert math.dist(p, ci) - ri >= m - 1e-9
     ref = sc.reference_at(np.arange(sc.steps + 1))[:, :2]
     assert (ref[:, 0] >= xmin + m - 1e-9).all() and (ref[:, 0] <= xmax - m + 1e-9).all()
@@ -53,8 +52,9 @@ def test_the_fixed_layout_families_are_the_problem_and_break_only_its_own_wall_g
     default = Scenario.default()
     assert FAMILIES["default"](3) == default.replace(name="default-3")
     # the problem's discs (r 0.5 at (-2, -2) and (1, 2)) leave 0.5 m to the box: the one rule it breaks
-    assert [v.split(" leaves")[1] for v in violations(default)] == [" a 0.500 m passage to the box, narrower "
-                                                                     "than 0.60 m"] * 2
+    assert [v.split(" leaves")[1] for v in violations(default)] == [
+        " a 0.500 m passage to the box, narrower than 0.60 m"
+    ] * 2
     for i, factor in enumerate((2, 3, 2, 3)):
         sc = FAMILIES["noise"](i)
         np.testing.assert_allclose(sc.noise.std, factor * np.asarray(default.noise.std))
@@ -66,7 +66,7 @@ def test_family_specifics():
         on = FAMILIES["on-path"](i)
         assert 1 <= len(on.obstacles) <= 3
         ref = on.reference_at(np.arange(on.reference.period_steps))[:, :2]
-        for o in on.obstacles:      # centred on the reference
+        for o in on.obstacles:  # centred on the reference
             assert np.linalg.norm(ref - o.center, axis=1).min() < 1e-9
             assert 0.25 <= o.radius <= 0.5
         assert 4 <= len(FAMILIES["field"](i).obstacles) <= 8
@@ -107,7 +107,7 @@ def test_families_are_deterministic_in_instance_and_differ_between_instances():
 
 
 def test_toml_export_round_trips_every_family(tmp_path):
-    for name, fam in FAMILIES.items():
+    for fam in FAMILIES.values():
         for i in range(3):
             sc = fam(i)
             path = tmp_path / f"{sc.name}.toml"
@@ -126,17 +126,20 @@ def test_cli_scenario_write_round_trips(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["name"] == "gate-0"
 
 
-@pytest.mark.parametrize("argv, flag", [
-    (["suite", "--families", "on-pat"], "--families"),
-    (["suite", "--families", "nosie,gate"], "--families"),
-    (["suite", "--instances", "0"], "--instances"),
-    (["suite", "--instances", "-2"], "--instances"),
-    (["suite", "--seeds", "0"], "--seeds"),
-    (["suite", "--workers", "0"], "--workers"),
-    (["suite", "--solvers", "osqq"], "osqq"),
-    (["scenario", "--family", "feild"], "--family"),
-    (["scenario", "--family", "field", "--instance", "-1"], "--instance"),
-])
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["suite", "--families", "on-pat"], "--families"),
+        (["suite", "--families", "nosie,gate"], "--families"),
+        (["suite", "--instances", "0"], "--instances"),
+        (["suite", "--instances", "-2"], "--instances"),
+        (["suite", "--seeds", "0"], "--seeds"),
+        (["suite", "--workers", "0"], "--workers"),
+        (["suite", "--solvers", "osqq"], "osqq"),
+        (["scenario", "--family", "feild"], "--family"),
+        (["scenario", "--family", "field", "--instance", "-1"], "--instance"),
+    ],
+)
 def test_cli_bad_input_is_one_line_exit_2_nothing_written(argv, flag, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(argv + (["--out", str(out)] if argv[0] == "suite" else ["--write", str(out)])) == 2
@@ -167,10 +170,20 @@ def test_seeds_are_disjoint_between_instances():
 
 
 def _numbers(result):
-    keys = ("final_error", "rms_position_error", "closed_loop_cost", "collisions", "min_clearance",
-            "solver_failures", "stalled", "cost_ratio")
-    return [(r["family"], r["instance"], r["seed"], r["solver"], r["status"], *(r.get(k) for k in keys))
-            for r in records(result)]
+    keys = (
+        "final_error",
+        "rms_position_error",
+        "closed_loop_cost",
+        "collisions",
+        "min_clearance",
+        "solver_failures",
+        "stalled",
+        "cost_ratio",
+    )
+    return [
+        (r["family"], r["instance"], r["seed"], r["solver"], r["status"], *(r.get(k) for k in keys))
+        for r in records(result)
+    ]
 
 
 TINY = dict(families="gate", instances=1, seeds=2, steps=25)
@@ -199,10 +212,11 @@ def test_stall_is_error_above_1m_on_more_than_10_percent(tiny_serial):
     res = run.result
     n = res.steps
     moved = res.states.copy()
-    far = np.arange(1, n + 1) <= int(0.1 * n) + 1       # just over 10 % of the steps, 1.5 m off
+    far = np.arange(1, n + 1) <= int(0.1 * n) + 1  # just over 10 % of the steps, 1.5 m off
     moved[1:][far, 0] = res.references[1:][far, 0] + 1.5
     moved[1:][~far, :2] = res.references[1:][~far, :2] + 0.2
     from dataclasses import replace
+
     stalled = SuiteRun(run.family, run.instance, run.seed, run.solver, replace(res, states=moved))
     assert stall_fraction(stalled) == pytest.approx(far.mean()) and far.mean() > 0.1
     moved[1:][far, 0] = res.references[1:][far, 0] + 0.99 * STALL_ERROR
@@ -210,7 +224,7 @@ def test_stall_is_error_above_1m_on_more_than_10_percent(tiny_serial):
 
 
 def test_suite_on_two_processes_equals_serial(tiny_serial):
-    parallel = run_suite("ipopt,baseline", **TINY, workers=2)   # one process per seed: fresh controllers
+    parallel = run_suite("ipopt,baseline", **TINY, workers=2)  # one process per seed: fresh controllers
     assert _numbers(parallel) == _numbers(tiny_serial)
 
 
@@ -231,8 +245,27 @@ def test_cli_suite_writes_files_and_marks_gpi_na(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(GPIController, "applicable", staticmethod(lambda sc: "refused by the test"), raising=False)
     out = tmp_path / "suite"
-    assert main(["suite", "--solvers", "osqp,gpi", "--families", "waypoints", "--instances", "1", "--seeds", "1",
-                 "--steps", "12", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "suite",
+                "--solvers",
+                "osqp,gpi",
+                "--families",
+                "waypoints",
+                "--instances",
+                "1",
+                "--seeds",
+                "1",
+                "--steps",
+                "12",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "| gpi | 0 | 1 | n/a" in text
     for name in ("suite.json", "suite.md", "suite.csv", "suite.png"):

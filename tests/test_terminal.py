@@ -2,6 +2,7 @@
 interpolation, finite differences and continuity; the QP's model is PSD; a value table equal to the
 quadratic terminal gives today's plans (IPOPT and converged SQP); finite-horizon values on a
 non-periodic reference; bad input is refused."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -100,10 +101,12 @@ def test_interpolant_is_c1_across_cell_faces_and_periodic_in_heading(solved):
     policy, tv = solved
     g = policy.grid
     x_face, th_face = g.x_axis.nodes[9], g.theta_axis.nodes[4]
-    for e_lo, e_hi in (([x_face - 1e-9, 0.2, 0.3], [x_face + 1e-9, 0.2, 0.3]),
-                       ([0.1, 0.2, th_face - 1e-9], [0.1, 0.2, th_face + 1e-9]),
-                       ([0.1, 0.2, np.pi - 1e-9], [0.1, 0.2, -np.pi + 1e-9]),
-                       ([g.xy_max - 1e-9, 0.2, 0.3], [g.xy_max + 1e-9, 0.2, 0.3])):   # the grid's edge
+    for e_lo, e_hi in (
+        ([x_face - 1e-9, 0.2, 0.3], [x_face + 1e-9, 0.2, 0.3]),
+        ([0.1, 0.2, th_face - 1e-9], [0.1, 0.2, th_face + 1e-9]),
+        ([0.1, 0.2, np.pi - 1e-9], [0.1, 0.2, -np.pi + 1e-9]),
+        ([g.xy_max - 1e-9, 0.2, 0.3], [g.xy_max + 1e-9, 0.2, 0.3]),
+    ):  # the grid's edge
         v0, g0, _ = tv.derivatives(5, np.array(e_lo))
         v1, g1, _ = tv.derivatives(5, np.array(e_hi))
         assert v0 == pytest.approx(v1, abs=1e-5)
@@ -118,7 +121,7 @@ def test_extension_beyond_the_grid_grows_quadratically(solved, scenario):
     v = np.array([tv.value(0, [L + di, 0.1, 0.0]) for di in d])
     edge, slope = tv.value(0, [L, 0.1, 0.0]), tv.derivatives(0, [L, 0.1, 0.0])[1][0]
     assert slope >= 0
-    np.testing.assert_allclose(v, edge + slope * d + a * d ** 2, rtol=1e-9)
+    np.testing.assert_allclose(v, edge + slope * d + a * d**2, rtol=1e-9)
 
 
 # ----------------------------------------------------------------------------- the QP model
@@ -129,7 +132,7 @@ def test_quadratic_model_hessian_is_psd(solved):
         _, _, H = tv.quadratic_model(11, e)
         assert np.linalg.eigvalsh(H).min() >= -1e-9
     H = np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, -3.0]])
-    P = psd_part(H)   # eigenvalues 3, -1, -3: only 3 survives
+    P = psd_part(H)  # eigenvalues 3, -1, -3: only 3 survives
     np.testing.assert_allclose(np.linalg.eigvalsh(P), [0.0, 0.0, 3.0], atol=1e-12)
 
 
@@ -151,6 +154,7 @@ def test_qp_terminal_block_uses_the_model(scenario):
 def test_reused_controller_with_the_value_repeats_a_fresh_run(scenario, solved):
     # ConvexMPC.reset sets its solvers up afresh; with V the set-up's terminal stage is a fresh one's too
     from mpc.simulate import simulate
+
     _, tv = solved
     sc = scenario.replace(steps=25)
     reused = make_controller("osqp", sc, terminal="gpi", terminal_policy=tv)
@@ -199,6 +203,7 @@ def test_cvxpy_backend_refuses_the_value(scenario, solved):
 
 def test_policy_of_another_scenario_is_refused(scenario, solved, tmp_path):
     from dp.policy import save_policy
+
     policy, _ = solved
     path = save_policy(policy, tmp_path / "p.npz")
     noisier = scenario.replace(noise={"std": [0.08, 0.08, 0.008]})
@@ -210,9 +215,23 @@ def test_cli_refuses_a_foreign_policy_in_one_line(solved, tmp_path, capsys):
     from mpc.cli import main
 
     from dp.policy import save_policy
+
     path = save_policy(solved[0], tmp_path / "p.npz")
-    rc = main(["run", "--solver", "osqp", "--terminal", "gpi", "--opt", f"terminal_policy={path}",
-               "--Q", "20", "--steps", "2"])
+    rc = main(
+        [
+            "run",
+            "--solver",
+            "osqp",
+            "--terminal",
+            "gpi",
+            "--opt",
+            f"terminal_policy={path}",
+            "--Q",
+            "20",
+            "--steps",
+            "2",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "another scenario" in err
 
@@ -221,9 +240,13 @@ def test_cli_refuses_a_foreign_policy_in_one_line(solved, tmp_path, capsys):
 def waypoint_path(steps: int = 14) -> Scenario:
     """A short L-shaped waypoint path (not periodic) with a disc beside its straight."""
     pts = [(-1.2 + 0.3 * i, -1.0) for i in range(8)] + [(0.9, -1.0 + 0.3 * i) for i in range(1, 7)]
-    return Scenario.default().replace(name="wp-terminal", reference=WaypointReference(points=tuple(pts)),
-                                      steps=steps, start=(-1.3, -0.9, 0.0),
-                                      obstacles=(Obstacle((-0.3, -0.75), 0.15),))
+    return Scenario.default().replace(
+        name="wp-terminal",
+        reference=WaypointReference(points=tuple(pts)),
+        steps=steps,
+        start=(-1.3, -0.9, 0.0),
+        obstacles=(Obstacle((-0.3, -0.75), 0.15),),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -240,9 +263,9 @@ def test_finite_horizon_interpolant_matches_the_stage_values_at_the_nodes(finite
     g = policy.grid
     TH, X, Y = np.meshgrid(g.theta_axis.nodes, g.x_axis.nodes, g.y_axis.nodes, indexing="ij")
     nodes = np.stack([X, Y, TH], axis=-1)
-    bound = max(policy.info["error_bound"], 1e-9)     # 0: one backward sweep is exact
+    bound = max(policy.info["error_bound"], 1e-9)  # 0: one backward sweep is exact
     axes = (g.theta_axis, g.x_axis, g.y_axis)
-    for s in (0, 5, sc.steps - 1, sc.steps):          # the last one is V_N, the terminal cost
+    for s in (0, 5, sc.steps - 1, sc.steps):  # the last one is V_N, the terminal cost
         ours = tv.interpolant.evaluate(s, nodes)
         tol = bound + 1e-6 * np.abs(policy.value[s]).max()
         assert np.abs(ours - policy.value[s]).max() <= tol
@@ -265,6 +288,7 @@ def test_finite_horizon_stage_is_k_plus_T_saturated_at_the_run_end(finite):
 @pytest.mark.parametrize("solver", ["ipopt", "osqp"])
 def test_cecs_with_finite_horizon_values_run_a_waypoint_path(finite, solver):
     from mpc.simulate import simulate
+
     sc, _, path, _ = finite
     c = make_controller(solver, sc, terminal="gpi", terminal_policy=str(path))
     assert not c.terminal_value.periodic and c.terminal_value.stage(sc.steps - 1) == sc.steps

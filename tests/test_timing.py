@@ -6,6 +6,7 @@ Each benchmark times the controller call alone, walking along the states of a
 recorded default-scenario run (seed 10) so that warm starts behave as in closed
 loop, after 20 warm-up steps.  No assertion is made on wall time.
 """
+
 from __future__ import annotations
 
 import pytest
@@ -53,6 +54,7 @@ def test_step_time_scaling(benchmark, solver, horizon, states):
 @pytest.mark.parametrize("backend", ["daqp", "piqp", "clarabel", "proxqp"])
 def test_step_time_qpsolvers(benchmark, backend, states):
     import qpsolvers
+
     if backend not in qpsolvers.available_solvers:
         pytest.skip(f"{backend} is not installed")
     _bench(benchmark, f"qpsolvers:{backend}", states)

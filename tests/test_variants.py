@@ -16,12 +16,22 @@ SIX = "ipopt,ipopt[terminal=gpi],osqp,osqp[homotopy=true],osqp[terminal=gpi],gpi
 
 
 def test_split_respects_brackets_braces_and_quotes():
-    assert split_top(SIX) == ["ipopt", "ipopt[terminal=gpi]", "osqp", "osqp[homotopy=true]", "osqp[terminal=gpi]",
-                              "gpi"]
+    assert split_top(SIX) == [
+        "ipopt",
+        "ipopt[terminal=gpi]",
+        "osqp",
+        "osqp[homotopy=true]",
+        "osqp[terminal=gpi]",
+        "gpi",
+    ]
     assert split_top('gpi[grid={"nx": 21, "ny": 21}],osqp') == ['gpi[grid={"nx": 21, "ny": 21}]', "osqp"]
     assert split_top("a['x,y'],b") == ["a['x,y']", "b"]
-    for bad, word in (("osqp[risk=0.1", "unclosed '\\['"), ("osqp]", "unbalanced"), ("osqp[a=(1]", "unbalanced"),
-                      ("osqp[x='a]", "unclosed")):
+    for bad, word in (
+        ("osqp[risk=0.1", "unclosed '\\['"),
+        ("osqp]", "unbalanced"),
+        ("osqp[a=(1]", "unbalanced"),
+        ("osqp[x='a]", "unclosed"),
+    ):
         with pytest.raises(OptionError, match=word):
             split_top(bad)
 
@@ -30,26 +40,29 @@ def test_specs_name_solvers_with_options_converted_by_their_own_options():
     specs = solver_specs(SIX)
     assert [s.label for s in specs] == split_top(SIX) == resolve_solvers(SIX)
     assert [s.solver for s in specs] == ["ipopt", "ipopt", "osqp", "osqp", "osqp", "gpi"]
-    assert specs[3].options == (("homotopy", True),)   # text 'true' -> bool, by ConvexOptions.build
+    assert specs[3].options == (("homotopy", True),)  # text 'true' -> bool, by ConvexOptions.build
     nested = solver_spec("osqp[homotopy=true, risk=0.005 ,sqp_iters=2]")
     assert nested.options == (("homotopy", True), ("risk", 0.005), ("sqp_iters", 2))
     assert isinstance(dict(nested.options)["sqp_iters"], int)
     assert solver_spec("osqp[risk=none]").options == (("risk", None),)
     assert solver_spec("fatrop[terminal=gpi]").solver == "fatrop"
-    assert solver_specs("osqp,osqp") == solver_specs("osqp")               # duplicates dropped
-    assert solver_specs(["osqp[sqp_iters=2],ipopt", "gpi"])[1].label == "ipopt"   # a list of spec strings
+    assert solver_specs("osqp,osqp") == solver_specs("osqp")  # duplicates dropped
+    assert solver_specs(["osqp[sqp_iters=2],ipopt", "gpi"])[1].label == "ipopt"  # a list of spec strings
 
 
-@pytest.mark.parametrize("spec, words", [
-    ("osqp[homotop=true]", ["osqp[homotop=true]", "unknown option(s) homotop", "known: homotopy"]),
-    ("osqp[risk=0.7]", ["osqp[risk=0.7]: risk", "< 0.5"]),
-    ("ipopt[terminal=foo]", ["ipopt[terminal=foo]: terminal", "quadratic, gpi"]),
-    ("osqp[sqp_iters=two]", ["sqp_iters", "integer"]),
-    ("osqp[homotopy]", ["'homotopy' is not KEY=VALUE"]),
-    ("osqp[]", ["empty brackets"]),
-    ("osqp[sqp_iters=2,sqp_iters=3]", ["sqp_iters given twice"]),
-    ("osqp[homotopy=true", ["unclosed"]),
-])
+@pytest.mark.parametrize(
+    "spec, words",
+    [
+        ("osqp[homotop=true]", ["osqp[homotop=true]", "unknown option(s) homotop", "known: homotopy"]),
+        ("osqp[risk=0.7]", ["osqp[risk=0.7]: risk", "< 0.5"]),
+        ("ipopt[terminal=foo]", ["ipopt[terminal=foo]: terminal", "quadratic, gpi"]),
+        ("osqp[sqp_iters=two]", ["sqp_iters", "integer"]),
+        ("osqp[homotopy]", ["'homotopy' is not KEY=VALUE"]),
+        ("osqp[]", ["empty brackets"]),
+        ("osqp[sqp_iters=2,sqp_iters=3]", ["sqp_iters given twice"]),
+        ("osqp[homotopy=true", ["unclosed"]),
+    ],
+)
 def test_bad_specs_raise_option_errors_naming_the_item_and_option(spec, words):
     with pytest.raises(OptionError) as err:
         solver_specs(f"ipopt,{spec}")
@@ -79,8 +92,7 @@ def test_compare_two_osqp_variants_labels_and_the_option_reaching_the_controller
 
     monkeypatch.setattr(runner, "build", spy)
     sc = default_scenario.replace(steps=30)
-    result = compare(sc, "osqp,osqp[sqp_iters=3,homotopy=true]", seeds=[3, 4],
-                     options={"osqp": {"eps_abs": 1e-4}})
+    result = compare(sc, "osqp,osqp[sqp_iters=3,homotopy=true]", seeds=[3, 4], options={"osqp": {"eps_abs": 1e-4}})
     labels = ["osqp", "osqp[sqp_iters=3,homotopy=true]"]
     assert list(result.runs) == list(result.solvers) == labels
     plain, variant = (built[lab].options for lab in labels)
@@ -89,7 +101,7 @@ def test_compare_two_osqp_variants_labels_and_the_option_reaching_the_controller
     assert result.solvers[labels[1]]["options"] == {"homotopy": True, "sqp_iters": 3}
     assert all(a["solver"] == "osqp" for a in result.solvers.values())
     assert "| osqp[sqp_iters=3,homotopy=true] |" in result.markdown()
-    for a, b in zip(*result.runs.values(), strict=True):   # the same seeds, so the same noise, and different plans
+    for a, b in zip(*result.runs.values(), strict=True):  # the same seeds, so the same noise, and different plans
         assert a.seed == b.seed
         np.testing.assert_allclose(_noise_of(a), _noise_of(b), atol=1e-12)
     assert not np.allclose(result.runs[labels[0]][0].controls, result.runs[labels[1]][0].controls)
@@ -100,21 +112,26 @@ def test_compare_two_osqp_variants_labels_and_the_option_reaching_the_controller
 def test_sweep_takes_a_variant_and_a_solver_axis_of_variants(default_scenario):
     sc = default_scenario.replace(steps=8)
     assert parse_grid(["solver=osqp,osqp[homotopy=true,sqp_iters=2]"]) == {
-        "solver": ["osqp", "osqp[homotopy=true,sqp_iters=2]"]}
+        "solver": ["osqp", "osqp[homotopy=true,sqp_iters=2]"]
+    }
     res = sweep(sc, "osqp[sqp_iters=2]", {"horizon": [5]}, seeds=[1])
     (v,) = res.variants
     assert v.solver == "osqp" and dict(v.options) == {"sqp_iters": 2}
     assert res.solvers[v.label]["solver"] == "osqp[sqp_iters=2]"
     res = sweep(sc, "osqp", {"solver": ["osqp", "osqp[sqp_iters=2]"], "sqp_iters": [4]}, seeds=[1])
-    assert [dict(v.options)["sqp_iters"] for v in res.variants] == [4, 4]   # the grid's value over the variant's
+    assert [dict(v.options)["sqp_iters"] for v in res.variants] == [4, 4]  # the grid's value over the variant's
 
 
 def test_suite_cost_ratio_compares_variants_on_the_same_instance_and_seed():
     result = run_suite("osqp,osqp[sqp_iters=3]", families="gate", instances=1, seeds=2, steps=25)
     recs = records(result)
     assert result.solvers == ["osqp", "osqp[sqp_iters=3]"]
-    assert [(r["seed"], r["solver"]) for r in recs] == [(0, "osqp"), (1, "osqp"), (0, "osqp[sqp_iters=3]"),
-                                                         (1, "osqp[sqp_iters=3]")]
+    assert [(r["seed"], r["solver"]) for r in recs] == [
+        (0, "osqp"),
+        (1, "osqp"),
+        (0, "osqp[sqp_iters=3]"),
+        (1, "osqp[sqp_iters=3]"),
+    ]
     for seed in (0, 1):
         pair = [r for r in recs if r["seed"] == seed]
         best = min(r["closed_loop_cost"] for r in pair)

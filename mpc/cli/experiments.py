@@ -86,8 +86,9 @@ def add_parser(subparsers: Any) -> None:
         "Axes: Q, q, R, gamma, horizon (or T), margin, steps, solver, or any option of "
         "the solver's controller.  Local processes by default, or a Dask cluster.",
     )
-    p.add_argument("--solver", default="ipopt",
-                   help="a registered solver or a variant, e.g. 'ipopt[terminal=gpi]' (default ipopt)")
+    p.add_argument(
+        "--solver", default="ipopt", help="a registered solver or a variant, e.g. 'ipopt[terminal=gpi]' (default ipopt)"
+    )
     p.add_argument(
         "--grid",
         action="append",

@@ -101,4 +101,3 @@ def solvers_command(args: argparse.Namespace) -> int:
         state = "available" if e.available else f"missing {', '.join(e.missing())}"
         print(f"  {e.name:<{width}}  {state:<10}  {e.description}")
     return 0
-

@@ -4,6 +4,7 @@ Everything is validated before anything runs or is written: an unknown family
 (with the closest name), a count below one, an ``--out`` that is a file or sits
 where nothing can be written are each one line naming the flag, exit status 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,7 +35,9 @@ def writable_out(path: str | None) -> Path | None:
     try:  # a real try (permissions alone do not tell, e.g. for root or on /proc), removed at once
         os.rmdir(tempfile.mkdtemp(prefix=".mpc-track-probe-", dir=probe))
     except OSError as exc:
-        raise UsageError(f"--out {out}: cannot write in {probe} ({exc.strerror}); give a folder you can write to") from None
+        raise UsageError(
+            f"--out {out}: cannot write in {probe} ({exc.strerror}); give a folder you can write to"
+        ) from None
     return out
 
 
@@ -75,14 +78,27 @@ def run(args: argparse.Namespace) -> int:
     limit_ms = max_step_ms(args)
     if args.dask is not None:
         import importlib.util
+
         if importlib.util.find_spec("distributed") is None:
-            raise UsageError("--dask needs Dask's distributed scheduler: pip install 'dask[distributed]' "
-                             "(or, in the mpc-track checkout, pip install '.[dask]')")
+            raise UsageError(
+                "--dask needs Dask's distributed scheduler: pip install 'dask[distributed]' "
+                "(or, in the mpc-track checkout, pip install '.[dask]')"
+            )
     out = writable_out(args.out)
     solvers = resolve_solvers(args.solvers)
     t0 = time.perf_counter()
-    result = run_suite(solvers, args.families, instances, seeds, first, workers=workers, dask=args.dask,
-                       progress=False if args.no_progress else None, steps=steps, max_step_ms=limit_ms)
+    result = run_suite(
+        solvers,
+        args.families,
+        instances,
+        seeds,
+        first,
+        workers=workers,
+        dask=args.dask,
+        progress=False if args.no_progress else None,
+        steps=steps,
+        max_step_ms=limit_ms,
+    )
     wall = time.perf_counter() - t0
     print(markdown(result), end="")
     print(f"\n{len(result.runs)} runs in {wall:.1f} s")
@@ -95,24 +111,43 @@ def run(args: argparse.Namespace) -> int:
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``suite``."""
     p = subparsers.add_parser(
-        "suite", help="run solvers over procedural scenario families (a leaderboard no controller was tuned on)",
+        "suite",
+        help="run solvers over procedural scenario families (a leaderboard no controller was tuned on)",
         description="Every solver on every (family, instance, seed): instance i runs seeds "
-                    "FIRST + i*M .. FIRST + i*M + M - 1, the same for every solver.  Writes suite.json (every run, "
-                    "and per solver x family: collisions, stalls, failures, cost ratio to the best solver, step "
-                    "times), suite.md (the leaderboard), suite.csv and suite.png.  --list describes the families.")
-    p.add_argument("--solvers", default=DEFAULT_SOLVERS,
-                   help="comma-separated registered solvers, glob patterns or variants with options in brackets, "
-                        "labelled by their text, e.g. 'osqp,osqp[homotopy=true],ipopt[terminal=gpi]' (quote it "
-                        f"for the shell); default {DEFAULT_SOLVERS}")
+        "FIRST + i*M .. FIRST + i*M + M - 1, the same for every solver.  Writes suite.json (every run, "
+        "and per solver x family: collisions, stalls, failures, cost ratio to the best solver, step "
+        "times), suite.md (the leaderboard), suite.csv and suite.png.  --list describes the families.",
+    )
+    p.add_argument(
+        "--solvers",
+        default=DEFAULT_SOLVERS,
+        help="comma-separated registered solvers, glob patterns or variants with options in brackets, "
+        "labelled by their text, e.g. 'osqp,osqp[homotopy=true],ipopt[terminal=gpi]' (quote it "
+        f"for the shell); default {DEFAULT_SOLVERS}",
+    )
     p.add_argument("--families", default="all", metavar="all|F1,F2", help="families to run (default all)")
-    p.add_argument("--instances", type=int, default=DEFAULT_INSTANCES, metavar="N",
-                   help=f"instances per family (default {DEFAULT_INSTANCES})")
-    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, metavar="M",
-                   help=f"noise seeds per instance (default {DEFAULT_SEEDS})")
+    p.add_argument(
+        "--instances",
+        type=int,
+        default=DEFAULT_INSTANCES,
+        metavar="N",
+        help=f"instances per family (default {DEFAULT_INSTANCES})",
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=DEFAULT_SEEDS,
+        metavar="M",
+        help=f"noise seeds per instance (default {DEFAULT_SEEDS})",
+    )
     p.add_argument("--seed", type=int, default=0, metavar="FIRST", help="the first seed (default 0)")
     p.add_argument("--steps", type=int, metavar="N", help="override every scenario's number of steps")
-    p.add_argument("--max-step-ms", type=float, metavar="MS",
-                   help="a step whose solve takes longer falls back to the previous plan")
+    p.add_argument(
+        "--max-step-ms",
+        type=float,
+        metavar="MS",
+        help="a step whose solve takes longer falls back to the previous plan",
+    )
     par = p.add_mutually_exclusive_group()
     par.add_argument("--workers", type=int, default=1, metavar="N", help="local worker processes (default 1)")
     par.add_argument("--dask", metavar="ADDRESS", help="a Dask scheduler tcp://host:port, or 'local'")
@@ -129,12 +164,15 @@ def add_scenario_export(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("suite")
     g.add_argument("--family", metavar="NAME", help="start from this suite family's instance (see suite --list)")
     g.add_argument("--instance", type=int, default=0, metavar="I", help="with --family: the instance (default 0)")
-    g.add_argument("--write", metavar="FILE.toml", help="write the resolved scenario as TOML (run/compare --scenario reads it)")
+    g.add_argument(
+        "--write", metavar="FILE.toml", help="write the resolved scenario as TOML (run/compare --scenario reads it)"
+    )
 
 
 def scenario(args: argparse.Namespace) -> int:
     """The ``scenario`` command: print the resolved scenario as JSON, or write it as TOML."""
     from mpc.io import atomic_write_text, to_json, to_toml
+
     base = None
     if args.family is not None:
         if args.scenario is not None:

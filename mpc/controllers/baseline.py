@@ -4,6 +4,7 @@
 
 It ignores obstacles; it is the floor every MPC should beat.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

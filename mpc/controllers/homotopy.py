@@ -43,6 +43,7 @@ on the obstacles both know) is kept unless the best is cheaper by the relative `
 reference's path length while a disc lies just ahead (before it, its margin within ``d``), the other
 side of the nearest disc is forced for ``stall_steps`` steps.
 """
+
 from __future__ import annotations
 
 from collections import deque
@@ -69,27 +70,39 @@ class HomotopyControllerOptions(Options):
     redeclare ``homotopy`` with its own default); read by :meth:`HomotopyOptions.from_options`."""
 
     homotopy: bool = option(True, "candidate plans: one per homotopy class of the nearby obstacles")
-    homotopy_k: int = option(2, "candidate plans: at most this many nearest obstacles define the classes "
-                                "(2^K candidates)", minimum=1)
-    switch_margin: float = option(0.1, "candidate plans: keep the previous class unless another is cheaper by "
-                                       "this relative margin (< 1)", minimum=0.0, maximum=1.0)
-    homotopy_d: float = option(0.3, "candidate plans: an obstacle matters when its margin disc is within this "
-                                    "distance (m) of the reference window or the plan", minimum=0.0)
-    stall_steps: int = option(8, "candidate plans: no progress over this many steps with an obstacle ahead "
-                                 "forces its other side (0: off)", minimum=0)
+    homotopy_k: int = option(
+        2, "candidate plans: at most this many nearest obstacles define the classes (2^K candidates)", minimum=1
+    )
+    switch_margin: float = option(
+        0.1,
+        "candidate plans: keep the previous class unless another is cheaper by this relative margin (< 1)",
+        minimum=0.0,
+        maximum=1.0,
+    )
+    homotopy_d: float = option(
+        0.3,
+        "candidate plans: an obstacle matters when its margin disc is within this "
+        "distance (m) of the reference window or the plan",
+        minimum=0.0,
+    )
+    stall_steps: int = option(
+        8,
+        "candidate plans: no progress over this many steps with an obstacle ahead forces its other side (0: off)",
+        minimum=0,
+    )
 
 
 @dataclass(frozen=True)
 class HomotopyOptions:
     """Settings of the candidate plans; validated when built."""
 
-    enabled: bool = True        #: solve one candidate per class of the nearby obstacles (False: one plan)
-    K: int = 2                  #: at most this many nearest obstacles define the classes (2^K candidates)
+    enabled: bool = True  #: solve one candidate per class of the nearby obstacles (False: one plan)
+    K: int = 2  #: at most this many nearest obstacles define the classes (2^K candidates)
     switch_margin: float = 0.1  #: keep the previous class unless another is cheaper by this relative margin
-    d: float = 0.3              #: an obstacle matters when its margin disc is within d (m) of window or plan
-    stall_steps: int = 8        #: a stall: no progress over this many steps with an obstacle near (0: off)
-    stall_ratio: float = 0.25   #: "no progress": moved less than this fraction of the reference's path length
-    push: float = 0.05          #: a new candidate's points are pushed this far (m) beyond the margin disc
+    d: float = 0.3  #: an obstacle matters when its margin disc is within d (m) of window or plan
+    stall_steps: int = 8  #: a stall: no progress over this many steps with an obstacle near (0: off)
+    stall_ratio: float = 0.25  #: "no progress": moved less than this fraction of the reference's path length
+    push: float = 0.05  #: a new candidate's points are pushed this far (m) beyond the margin disc
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, (bool, np.bool_)):
@@ -109,8 +122,13 @@ class HomotopyOptions:
     def from_options(cls, owner: str, options: HomotopyControllerOptions) -> HomotopyOptions:
         """From a controller's options (:class:`HomotopyControllerOptions`' fields); errors name ``owner``."""
         try:
-            return cls(enabled=options.homotopy, K=options.homotopy_k, switch_margin=options.switch_margin,
-                       d=options.homotopy_d, stall_steps=options.stall_steps)
+            return cls(
+                enabled=options.homotopy,
+                K=options.homotopy_k,
+                switch_margin=options.switch_margin,
+                d=options.homotopy_d,
+                stall_steps=options.stall_steps,
+            )
         except OptionError as exc:
             raise OptionError(f"{owner}: {exc}") from None
 
@@ -119,11 +137,11 @@ class HomotopyOptions:
 class Nearby:
     """The obstacles that matter at one step, nearest first, with the reference's frame beside each."""
 
-    index: np.ndarray     # (k,) obstacle indices
-    centers: np.ndarray   # (k, 2)
-    radii: np.ndarray     # (k,) radius plus safety margin
-    tangent: np.ndarray   # (k, 2) reference direction of travel beside each
-    normal: np.ndarray    # (k, 2) its left normal
+    index: np.ndarray  # (k,) obstacle indices
+    centers: np.ndarray  # (k, 2)
+    radii: np.ndarray  # (k,) radius plus safety margin
+    tangent: np.ndarray  # (k, 2) reference direction of travel beside each
+    normal: np.ndarray  # (k, 2) its left normal
 
     def frame(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Along-track and lateral coordinates of points ``(N, 2)`` relative to each disc, ``(N, k)`` each."""
@@ -146,8 +164,9 @@ def consistent(a: ClassKey, b: ClassKey) -> bool:
 SIDE_ANGLE = np.radians(75.0)
 
 
-def sided_halfspaces(points: np.ndarray, centers: np.ndarray, radii: np.ndarray, directions: np.ndarray,
-                     near: Nearby, sides: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def sided_halfspaces(
+    points: np.ndarray, centers: np.ndarray, radii: np.ndarray, directions: np.ndarray, near: Nearby, sides: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`mpc.geometry.tangent_halfspaces` at ``points`` ``(T, 2)``, with the tangent points of the
     nearby discs on the class's ``sides`` (``(k,)``, +1 left, -1 right).
 
@@ -164,10 +183,10 @@ def sided_halfspaces(points: np.ndarray, centers: np.ndarray, radii: np.ndarray,
     change = np.abs(psi) > SIDE_ANGLE
     if change.any():
         cs, sn = np.cos(clamped), np.sin(clamped)
-        for j, i in enumerate(near.index):   # k <= K nearby discs
+        for j, i in enumerate(near.index):  # k <= K nearby discs
             rows = change[:, j]
             if rows.any():
-                normal = (cs[rows, j, None] * (sides[j] * near.normal[j]) - sn[rows, j, None] * near.tangent[j])
+                normal = cs[rows, j, None] * (sides[j] * near.normal[j]) - sn[rows, j, None] * near.tangent[j]
                 a[rows, i] = normal
                 b[rows, i] = normal @ near.centers[j] + near.radii[j]
     return a, b
@@ -202,11 +221,11 @@ class ClassSelector:
 
     def reset(self) -> None:
         self.previous: ClassKey | None = None
-        self.forced: tuple[int, int, int] | None = None    # (obstacle, side, last step it holds)
+        self.forced: tuple[int, int, int] | None = None  # (obstacle, side, last step it holds)
         self._track: deque = deque(maxlen=self.options.stall_steps + 1)  # (position, reference path length)
         self._path = 0.0
         self.stalls = 0
-        self.last_costs: dict[ClassKey, float] = {}   # the candidates' costs at the last choice
+        self.last_costs: dict[ClassKey, float] = {}  # the candidates' costs at the last choice
 
     def blocked(self, position: np.ndarray, near: Nearby) -> bool:
         """Whether a nearby disc lies just ahead of ``position``: before it, its margin within ``d``."""
@@ -230,7 +249,7 @@ class ClassSelector:
             return False
         nearest = int(near.index[0])
         side = dict(self.previous or ()).get(nearest)
-        if side is None:   # no class chosen for it yet: the side the robot is on now
+        if side is None:  # no class chosen for it yet: the side the robot is on now
             _, lat = near.frame(p_now[None])
             side = 1 if lat[0, 0] >= 0 else -1
         self.forced = (nearest, -side, k + n)
@@ -266,7 +285,7 @@ class HomotopyPlanner:
         self.u_min, self.u_max, self.dt = scenario.limits.u_min, scenario.limits.u_max, scenario.dt
         m = scenario.safety_margin
         xmin, xmax, ymin, ymax = scenario.limits.workspace
-        self.workspace = (xmin + m, xmax - m, ymin + m, ymax - m)   # the box the rollouts keep to
+        self.workspace = (xmin + m, xmax - m, ymin + m, ymax - m)  # the box the rollouts keep to
         self.memory = ClassMemory()
         self.selector = ClassSelector(options)
 
@@ -284,8 +303,9 @@ class HomotopyPlanner:
             self.selector.previous = None
         return near
 
-    def begin(self, near: Nearby, x: np.ndarray, window: np.ndarray, E: np.ndarray | None,
-              incumbent: Any) -> tuple[dict, list]:
+    def begin(
+        self, near: Nearby, x: np.ndarray, window: np.ndarray, E: np.ndarray | None, incumbent: Any
+    ) -> tuple[dict, list]:
         """A candidate step: ``({class: solution}`` holding the ``incumbent`` (plan errors ``E``; None if
         it failed) in the class its plan passes, ``[the other classes to solve]``)."""
         solved: dict = {}
@@ -295,8 +315,7 @@ class HomotopyPlanner:
                 self.selector.previous = next(iter(solved))
         return solved, [key for key in self.classes(near, x) if key not in solved]
 
-    def finish(self, x: np.ndarray, window: np.ndarray, solved: dict, U: np.ndarray, cost,
-               penalty: float) -> ClassKey:
+    def finish(self, x: np.ndarray, window: np.ndarray, solved: dict, U: np.ndarray, cost, penalty: float) -> ClassKey:
         """Choose among the ``solved`` classes (controls ``U`` ``(n, T, 2)`` in their order) and keep
         every class's solution for the next step; returns the chosen class."""
         values = self.rollout_costs(x, window, U, cost, penalty)
@@ -311,26 +330,31 @@ class HomotopyPlanner:
             return None
         ref_xy = window[1:, :2]
         pts = ref_xy if plan_xy is None else np.vstack([ref_xy, plan_xy[1:]])
-        rel = pts[:, None, :] - self.centers                       # (N, n_obs, 2)
+        rel = pts[:, None, :] - self.centers  # (N, n_obs, 2)
         dist = np.sqrt((rel * rel).sum(-1))
         gap = (dist - self.radii).min(axis=0)
         candidates = np.flatnonzero(gap <= self.options.d)
         if not candidates.size:
             return None
-        nearest_ref = dist[:len(ref_xy), candidates].argmin(axis=0)
+        nearest_ref = dist[: len(ref_xy), candidates].argmin(axis=0)
         heading = window[1:, 2][nearest_ref]
         tangent = np.column_stack([np.cos(heading), np.sin(heading)])
         along = (rel[:, candidates] * tangent).sum(-1)
-        ahead = (along <= self.radii[candidates]).any(axis=0)     # not yet passed by window and plan
+        ahead = (along <= self.radii[candidates]).any(axis=0)  # not yet passed by window and plan
         keep = np.flatnonzero(ahead)
         if not keep.size:
             return None
         keep = keep[np.argsort(gap[candidates[keep]], kind="stable")][: self.options.K]
         idx = candidates[keep]
-        order = np.argsort(idx)                                    # canonical order of a class's pairs
+        order = np.argsort(idx)  # canonical order of a class's pairs
         idx, tangent = idx[order], tangent[keep][order]
-        return Nearby(index=idx, centers=self.centers[idx], radii=self.radii[idx], tangent=tangent,
-                      normal=np.column_stack([-tangent[:, 1], tangent[:, 0]]))
+        return Nearby(
+            index=idx,
+            centers=self.centers[idx],
+            radii=self.radii[idx],
+            tangent=tangent,
+            normal=np.column_stack([-tangent[:, 1], tangent[:, 0]]),
+        )
 
     def sides(self, xy: np.ndarray, near: Nearby) -> ClassKey:
         """The class of a plan with positions ``(T+1, 2)``."""
@@ -348,31 +372,31 @@ class HomotopyPlanner:
         sides = np.stack([g.ravel() for g in grids], axis=1)
         return [tuple((int(i), int(v)) for i, v in zip(near.index, row, strict=True)) for row in sides]
 
-    def nominal(self, key: ClassKey, near: Nearby, e0: np.ndarray,
-                window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def nominal(self, key: ClassKey, near: Nearby, e0: np.ndarray, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A class's fresh candidate nominal ``(E (T+1, 3), U (T, 2))``: the reference window pushed out
         of each nearby disc on the class's side, followed from the measured error ``e0`` by a pursuit
         law (steer at the next pushed point, speed to reach it, both clipped) through the dynamics."""
         xy = window[:, :2].copy()
         sides = dict(key)
         reach = near.radii + self.options.push
-        lead = 0.5 * self.u_max[0] * self.dt   # the circle's arc starts this much early: the pursuit lags a step
-        for j, i in enumerate(near.index):   # k <= K nearby discs
+        lead = 0.5 * self.u_max[0] * self.dt  # the circle's arc starts this much early: the pursuit lags a step
+        for j, i in enumerate(near.index):  # k <= K nearby discs
             s = sides[int(i)]
             along, lat = near.frame(xy)
             along, lat = along[:, j], lat[:, j]
             early = np.maximum(np.abs(along) - lead, 0.0)
-            room = np.sqrt(np.maximum(reach[j] ** 2 - early ** 2, 0.0))
+            room = np.sqrt(np.maximum(reach[j] ** 2 - early**2, 0.0))
             move = (early < reach[j]) & (s * lat < room)
             if move.any():
-                xy[move] = (near.centers[j] + along[move, None] * near.tangent[j]
-                            + (s * room[move])[:, None] * near.normal[j])
+                xy[move] = (
+                    near.centers[j] + along[move, None] * near.tangent[j] + (s * room[move])[:, None] * near.normal[j]
+                )
         T, dt = len(window) - 1, self.dt
         X = np.empty((T + 1, 3))
         X[0] = e0 + window[0]
         U = np.empty((T, 2))
-        xy = np.vstack([xy, 2.0 * xy[-1:] - xy[-2:-1]])   # one point beyond the window
-        for t in range(T):   # T steps of one state, fresh nominals only
+        xy = np.vstack([xy, 2.0 * xy[-1:] - xy[-2:-1]])  # one point beyond the window
+        for t in range(T):  # T steps of one state, fresh nominals only
             # speed: the heading's projection of the way to the next point; turn: so that the heading
             # points from where this step ends to the point after (the position moves along the old heading)
             gap = xy[t + 1] - X[t, :2]
@@ -392,15 +416,15 @@ class HomotopyPlanner:
         reference window has passed, having moved less than ``stall_ratio`` times the window's path."""
         xy = E[:, :2] + window[:, :2]
         along, lat = near.frame(np.vstack([xy[-1:], window[-1:, :2]]))
-        blocked = ((along[0] < 0.0) & (np.hypot(along[0], lat[0]) - near.radii <= self.options.d)
-                   & (along[1] > 0.0))
+        blocked = (along[0] < 0.0) & (np.hypot(along[0], lat[0]) - near.radii <= self.options.d) & (along[1] > 0.0)
         if not blocked.any():
             return False
         ref_len = np.linalg.norm(np.diff(window[:, :2], axis=0), axis=1).sum()
         return bool(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() < self.options.stall_ratio * ref_len)
 
-    def rollout_costs(self, x0: np.ndarray, window: np.ndarray, U: np.ndarray, cost: TrackingCost,
-                      penalty: float) -> np.ndarray:
+    def rollout_costs(
+        self, x0: np.ndarray, window: np.ndarray, U: np.ndarray, cost: TrackingCost, penalty: float
+    ) -> np.ndarray:
         """Cost of each candidate's controls ``U`` ``(n, T, 2)`` rolled out from ``x0`` through the
         dynamics: the tracking cost plus ``penalty`` times the margin discs' and box's violations."""
         T = U.shape[1]
@@ -421,6 +445,7 @@ class HomotopyPlanner:
 
         def build(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             return sided_halfspaces(points, self.centers, self.radii, directions, near, sides)
+
         return build
 
 

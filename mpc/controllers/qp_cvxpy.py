@@ -30,6 +30,7 @@ convex CEC with this model as its QP solver); and the place to prototype an extr
 constraint: add it in :meth:`ParametricQP.extra_constraints` (on ``self.E``, ``self.U``,
 ``self.S``, with Parameters for anything that changes per step) and run ``--solver cvxpy``.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -51,14 +52,21 @@ def _matrix_parameter(rows: int, cols: int, T: int) -> list[list[cp.Parameter]]:
 
 def _times(M: list[list[cp.Parameter]], columns: list[Any]) -> list[Any]:
     """Rows of ``M_t x_t`` for every stage at once, ``x_t``'s entries given as length-``T`` columns."""
-    return [sum(cp.multiply(m, x) for m, x in zip(row, columns)) for row in M]
+    return [sum(cp.multiply(m, x) for m, x in zip(row, columns, strict=True)) for row in M]
 
 
 class ParametricQP:
     """The linearised QP with the nominal's data as Parameters (see the module docstring)."""
 
-    def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3,
-                 v_floor: float = 0.05):
+    def __init__(
+        self,
+        scenario: Scenario,
+        T: int,
+        *,
+        slack_penalty: float = 1e4,
+        heading_reg: float = 1e-3,
+        v_floor: float = 0.05,
+    ):
         self.scenario, self.T = scenario, T
         self.cost = TrackingCost.from_weights(scenario.cost)
         self.slack_penalty, self.heading_reg, self.v_floor = float(slack_penalty), float(heading_reg), float(v_floor)
@@ -79,11 +87,11 @@ class ParametricQP:
         self.c_T = cp.Parameter(3, name="c_T")
         self.heading_nominal = cp.Parameter(T + 1, name="heading_nominal")
         self.heading_correction = cp.Parameter(T, name="heading_correction")
-        shape = (T, max(n_obs, 1))   # (a parameter may not be empty; unused without obstacles)
+        shape = (T, max(n_obs, 1))  # (a parameter may not be empty; unused without obstacles)
         self.normal_x = cp.Parameter(shape, name="normal_x")
         self.normal_y = cp.Parameter(shape, name="normal_y")
         self.offset = cp.Parameter(shape, name="offset")
-        self.box = cp.Parameter((T, 4), name="box")   # x_lo, x_hi, y_lo, y_hi of p~ (shrunk box minus reference)
+        self.box = cp.Parameter((T, 4), name="box")  # x_lo, x_hi, y_lo, y_hi of p~ (shrunk box minus reference)
         self._workspace = np.array(lim.workspace) + np.array([m, -m, m, -m])
 
         # ---- cost
@@ -92,7 +100,7 @@ class ParametricQP:
         weights = gamma ** np.arange(T)
         residuals = [self.c[:, k] + r for k, r in enumerate(_times(self.J, z_cols))]
         objective = sum(cp.sum(cp.multiply(weights, cp.square(r))) for r in residuals)
-        objective += gamma ** T * cp.sum_squares(self.c_T + self.J_T @ E[T])
+        objective += gamma**T * cp.sum_squares(self.c_T + self.J_T @ E[T])
         objective += self.heading_reg * cp.sum_squares(E[:, 2] - self.heading_nominal)
         objective += self.slack_penalty * cp.sum(S)
         objective += self.heading_correction @ E[:-1, 2]
@@ -100,15 +108,25 @@ class ParametricQP:
 
         # ---- constraints
         self.initial = E[0] == self.e0
-        moved = [self.d[:, i] + a + b for i, (a, b) in enumerate(zip(_times(self.A, e_cols),
-                                                                     _times(self.B, [U[:, 0], U[:, 1]])))]
+        moved = [
+            self.d[:, i] + a + b
+            for i, (a, b) in enumerate(zip(_times(self.A, e_cols), _times(self.B, [U[:, 0], U[:, 1]]), strict=True))
+        ]
         self.dynamics = [E[1:, i] == moved[i] for i in range(3)]
-        bounds = [U >= np.tile(lim.u_min, (T, 1)), U <= np.tile(lim.u_max, (T, 1)), S >= 0]
+        # the cvxpy expression on the left: a numpy array there would compare element by element
+        bounds = [U >= np.tile(lim.u_min, (T, 1)), U <= np.tile(lim.u_max, (T, 1)), S >= 0]  # noqa: SIM300
         s_box = S[:, n_obs]
-        box = [E[1:, 0] + s_box >= self.box[:, 0], E[1:, 0] - s_box <= self.box[:, 1],
-               E[1:, 1] + s_box >= self.box[:, 2], E[1:, 1] - s_box <= self.box[:, 3]]
-        self.obstacles = [cp.multiply(self.normal_x[:, i], E[1:, 0]) + cp.multiply(self.normal_y[:, i], E[1:, 1])
-                          + S[:, i] >= self.offset[:, i] for i in range(n_obs)]
+        box = [
+            E[1:, 0] + s_box >= self.box[:, 0],
+            E[1:, 0] - s_box <= self.box[:, 1],
+            E[1:, 1] + s_box >= self.box[:, 2],
+            E[1:, 1] - s_box <= self.box[:, 3],
+        ]
+        self.obstacles = [
+            cp.multiply(self.normal_x[:, i], E[1:, 0]) + cp.multiply(self.normal_y[:, i], E[1:, 1]) + S[:, i]
+            >= self.offset[:, i]
+            for i in range(n_obs)
+        ]
         common = [self.initial, *self.dynamics, *bounds, *box, *self.extra_constraints()]
         self.problem = cp.Problem(self.objective, common + self.obstacles)
         # a cold start's first phase leaves the obstacles out
@@ -119,8 +137,15 @@ class ParametricQP:
         e.g. ``[cp.abs(cp.diff(self.U[:, 1])) <= 0.5]`` (a turn-rate change limit)."""
         return []
 
-    def set_nominal(self, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray, U_nom: np.ndarray,
-                    y: np.ndarray | None = None, margins: StageMargins | None = None) -> None:
+    def set_nominal(
+        self,
+        e0: np.ndarray,
+        window: np.ndarray,
+        E_nom: np.ndarray,
+        U_nom: np.ndarray,
+        y: np.ndarray | None = None,
+        margins: StageMargins | None = None,
+    ) -> None:
         """Write the parameters of the QP around ``(E_nom (T+1, 3), U_nom (T, 2))`` along ``window (T+1, 3)``
         (``margins``: chance constraints' tightening, see the module docstring)."""
         sc, T, dt = self.scenario, self.T, self.scenario.dt
@@ -136,7 +161,7 @@ class ParametricQP:
             A = np.where(stopped[:, None, None], A_floor, A_exact)
         correction = np.zeros(T)
         if y is not None:
-            y_next = np.asarray(y, dtype=float)[3:3 * (T + 1)].reshape(T, 3)[:, :2]
+            y_next = np.asarray(y, dtype=float)[3 : 3 * (T + 1)].reshape(T, 3)[:, :2]
             correction = np.einsum("ti,ti->t", (A - A_exact)[:, :2, 2], y_next)
         self.e0.value = np.asarray(e0, dtype=float)
         for i in range(3):
@@ -159,9 +184,12 @@ class ParametricQP:
         r_next = window[1:, :2]
         if self.n_obs:
             heading = E_nom[1:, 2] + window[1:, 2]
-            a, b = tangent_halfspaces(E_nom[1:, :2] + r_next, sc.obstacle_centers,
-                                      sc.obstacle_radii + sc.safety_margin,
-                                      np.column_stack([np.cos(heading), np.sin(heading)]))
+            a, b = tangent_halfspaces(
+                E_nom[1:, :2] + r_next,
+                sc.obstacle_centers,
+                sc.obstacle_radii + sc.safety_margin,
+                np.column_stack([np.cos(heading), np.sin(heading)]),
+            )
             self.normal_x.value, self.normal_y.value = a[:, :, 0], a[:, :, 1]
             offset = b - np.einsum("tik,tk->ti", a, r_next)
             self.offset.value = offset if margins is None else offset + margins.discs
@@ -194,23 +222,42 @@ class ParametricQP:
         y[0] = self.initial.dual_value
         for i, row in enumerate(self.dynamics):
             y[1:, i] = row.dual_value
-        return y.ravel()   # cvxpy's equality duals already follow OSQP's convention
+        return y.ravel()  # cvxpy's equality duals already follow OSQP's convention
 
 
-def linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray, U_nom: np.ndarray,
-                  *, slack_penalty: float = 1e4, heading_reg: float = 1e-3, v_floor: float = 0.05,
-                  y: np.ndarray | None = None, margins: StageMargins | None = None
-                  ) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable]:
+def linearised_qp(
+    scenario: Scenario,
+    e0: np.ndarray,
+    window: np.ndarray,
+    E_nom: np.ndarray,
+    U_nom: np.ndarray,
+    *,
+    slack_penalty: float = 1e4,
+    heading_reg: float = 1e-3,
+    v_floor: float = 0.05,
+    y: np.ndarray | None = None,
+    margins: StageMargins | None = None,
+) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable]:
     """The QP around the nominal ``(E_nom (T+1, 3), U_nom (T, 2))``; returns ``(problem, E, U, S)``."""
     model = ParametricQP(scenario, len(U_nom), slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor)
     model.set_nominal(e0, window, E_nom, U_nom, y=y, margins=margins)
     return model.problem, model.E, model.U, model.S
 
 
-def solve_linearised_qp(scenario: Scenario, e0: np.ndarray, window: np.ndarray, E_nom: np.ndarray,
-                        U_nom: np.ndarray, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3,
-                        v_floor: float = 0.05, y: np.ndarray | None = None, margins: StageMargins | None = None,
-                        solver: str = "CLARABEL") -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def solve_linearised_qp(
+    scenario: Scenario,
+    e0: np.ndarray,
+    window: np.ndarray,
+    E_nom: np.ndarray,
+    U_nom: np.ndarray,
+    *,
+    slack_penalty: float = 1e4,
+    heading_reg: float = 1e-3,
+    v_floor: float = 0.05,
+    y: np.ndarray | None = None,
+    margins: StageMargins | None = None,
+    solver: str = "CLARABEL",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Solve :func:`linearised_qp`; returns ``(E, U, S, objective)`` (objective includes constants)."""
     model = ParametricQP(scenario, len(U_nom), slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor)
     model.set_nominal(e0, window, E_nom, U_nom, y=y, margins=margins)

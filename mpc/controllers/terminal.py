@@ -62,6 +62,7 @@ finite horizon of ``N`` steps: a terminal step beyond the run's end uses stage `
 terminal cost.  :meth:`TerminalValue.stage` is the one place that maps a step to a row of
 the table.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -83,8 +84,8 @@ def _slopes(values: np.ndarray, nodes: np.ndarray, axis: int, periodic: bool) ->
     """Limited three-point slopes along ``axis`` (see the module docstring); one-sided at open ends."""
     A = np.moveaxis(values, axis, -1)
     if periodic:
-        h = np.diff(np.append(nodes, nodes[0] + 2 * math.pi))                  # n cells, the last closes
-        delta = (np.roll(A, -1, axis=-1) - A) / h                              # cell i: node i -> i+1
+        h = np.diff(np.append(nodes, nodes[0] + 2 * math.pi))  # n cells, the last closes
+        delta = (np.roll(A, -1, axis=-1) - A) / h  # cell i: node i -> i+1
         dm, dp, hm, hp = np.roll(delta, 1, axis=-1), delta, np.roll(h, 1), h
     else:
         h = np.diff(nodes)
@@ -98,8 +99,9 @@ def _slopes(values: np.ndarray, nodes: np.ndarray, axis: int, periodic: bool) ->
     return np.moveaxis(d, -1, axis)
 
 
-def _pad(values: np.ndarray, nodes: np.ndarray, axis: int, distance: float, curvature: float,
-         outward_only: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _pad(
+    values: np.ndarray, nodes: np.ndarray, axis: int, distance: float, curvature: float, outward_only: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One node more per side at ``distance`` beyond the ends of an open axis: ``(nodes, values, slopes)``.
 
     The end nodes' slopes become the last cells' outward slopes ``g`` (``outward_only``: never
@@ -113,8 +115,9 @@ def _pad(values: np.ndarray, nodes: np.ndarray, axis: int, distance: float, curv
     if outward_only:
         g_lo, g_hi = np.minimum(g_lo, 0.0), np.maximum(g_hi, 0.0)
     D, a = float(distance), float(curvature)
-    A_out = np.concatenate([(A[..., 0] - g_lo * D + a * D * D)[..., None], A,
-                            (A[..., -1] + g_hi * D + a * D * D)[..., None]], axis=-1)
+    A_out = np.concatenate(
+        [(A[..., 0] - g_lo * D + a * D * D)[..., None], A, (A[..., -1] + g_hi * D + a * D * D)[..., None]], axis=-1
+    )
     d = d.copy()
     d[..., 0], d[..., -1] = g_lo, g_hi
     d_out = np.concatenate([(g_lo - 2 * a * D)[..., None], d, (g_hi + 2 * a * D)[..., None]], axis=-1)
@@ -131,7 +134,7 @@ def _hermite_basis(s: np.ndarray, h: np.ndarray, order: int) -> np.ndarray:
     if order == 1:
         B = [(6 * s2 - 6 * s) / h, 3 * s2 - 4 * s + 1, (-6 * s2 + 6 * s) / h, 3 * s2 - 2 * s]
         return np.stack(B, axis=-1)
-    B = [(12 * s - 6) / h ** 2, (6 * s - 4) / h, (-12 * s + 6) / h ** 2, (6 * s - 2) / h]
+    B = [(12 * s - 6) / h**2, (6 * s - 4) / h, (-12 * s + 6) / h**2, (6 * s - 2) / h]
     return np.stack(B, axis=-1)
 
 
@@ -149,8 +152,7 @@ class HermiteValue:
     Points are errors ``(e_x, e_y, e_theta)`` (last axis), as everywhere in the MPCs.
     """
 
-    def __init__(self, values: np.ndarray, grid, *, curvature: tuple[float, float] = (10.0, 10.0),
-                 far: float = 20.0):
+    def __init__(self, values: np.ndarray, grid, *, curvature: tuple[float, float] = (10.0, 10.0), far: float = 20.0):
         V = np.asarray(values, dtype=float)
         if V.ndim != 4 or V.shape[1:] != grid.stage_shape:
             raise ValueError(f"values {V.shape} do not match the grid's stages {grid.stage_shape}")
@@ -192,11 +194,16 @@ class HermiteValue:
         iy, sy, hy = _locate(self.y_nodes, ys, len(self.y_nodes) - 1)
         two = np.arange(2)
         I_t = np.stack([it, (it + 1) % self.n_theta], axis=1)
-        idx = (t[:, None, None, None, None, None, None], I_t[:, :, None, None, None, None, None],
-               two[None, None, :, None, None, None, None], (ix[:, None] + two)[:, None, None, :, None, None, None],
-               two[None, None, None, None, :, None, None], (iy[:, None] + two)[:, None, None, None, None, :, None],
-               two[None, None, None, None, None, None, :])
-        block = self.table[idx].reshape(n, 4, 4, 4)          # (theta, x, y) each as (f_i, d_i, f_i+1, d_i+1)
+        idx = (
+            t[:, None, None, None, None, None, None],
+            I_t[:, :, None, None, None, None, None],
+            two[None, None, :, None, None, None, None],
+            (ix[:, None] + two)[:, None, None, :, None, None, None],
+            two[None, None, None, None, :, None, None],
+            (iy[:, None] + two)[:, None, None, None, None, :, None],
+            two[None, None, None, None, None, None, :],
+        )
+        block = self.table[idx].reshape(n, 4, 4, 4)  # (theta, x, y) each as (f_i, d_i, f_i+1, d_i+1)
         bt = [_hermite_basis(st, ht, k) for k in range(order + 1)]
         bx = [_hermite_basis(sx, hx, k) for k in range(order + 1)]
         by = [_hermite_basis(sy, hy, k) for k in range(order + 1)]
@@ -217,7 +224,6 @@ class HermiteValue:
         H[:, 1, 2] = H[:, 2, 1] = c(0, 1, 1)
         return v, g.reshape(batch + (3,)), H.reshape(batch + (3, 3))
 
-
     def point(self, stage: int, e) -> tuple[float, np.ndarray, np.ndarray]:
         """``(V, gradient, Hessian)`` at one error: :meth:`evaluate` without its batch overhead
         (the path CasADi's callbacks and the QP take once per evaluation)."""
@@ -228,16 +234,20 @@ class HermiteValue:
         iy, sy, hy = _locate_point(self._y_list, min(max(ey, self._y_list[0]), self._y_list[-1]))
         tab = self.table[int(stage)]
         if it + 1 < self.n_theta:
-            block = tab[it:it + 2, :, ix:ix + 2, :, iy:iy + 2, :]
-        else:   # the cell that closes the circle
-            block = tab[[it, 0]][:, :, ix:ix + 2, :, iy:iy + 2, :]
+            block = tab[it : it + 2, :, ix : ix + 2, :, iy : iy + 2, :]
+        else:  # the cell that closes the circle
+            block = tab[[it, 0]][:, :, ix : ix + 2, :, iy : iy + 2, :]
         # contract theta, then y, then x: C[d_theta, d_x, d_y] holds every derivative up to order 2
         A = (_basis_point(st, ht) @ block.reshape(4, 16)).reshape(3, 4, 4) @ _basis_point(sy, hy).T
         C = _basis_point(sx, hx) @ A
         g = np.array([C[0, 1, 0], C[0, 0, 1], C[1, 0, 0]])
-        H = np.array([[C[0, 2, 0], C[0, 1, 1], C[1, 1, 0]],
-                      [C[0, 1, 1], C[0, 0, 2], C[1, 0, 1]],
-                      [C[1, 1, 0], C[1, 0, 1], C[2, 0, 0]]])
+        H = np.array(
+            [
+                [C[0, 2, 0], C[0, 1, 1], C[1, 1, 0]],
+                [C[0, 1, 1], C[0, 0, 2], C[1, 0, 1]],
+                [C[1, 1, 0], C[1, 0, 1], C[2, 0, 0]],
+            ]
+        )
         return float(C[0, 0, 0]), g, H
 
 
@@ -250,9 +260,13 @@ def _locate_point(nodes: list, x: float) -> tuple[int, float, float]:
 def _basis_point(s: float, h: float) -> np.ndarray:
     """The three rows (orders 0, 1, 2) of :func:`_hermite_basis` at one point."""
     s2, s3 = s * s, s * s * s
-    return np.array([[2 * s3 - 3 * s2 + 1, h * (s3 - 2 * s2 + s), -2 * s3 + 3 * s2, h * (s3 - s2)],
-                     [(6 * s2 - 6 * s) / h, 3 * s2 - 4 * s + 1, (-6 * s2 + 6 * s) / h, 3 * s2 - 2 * s],
-                     [(12 * s - 6) / (h * h), (6 * s - 4) / h, (-12 * s + 6) / (h * h), (6 * s - 2) / h]])
+    return np.array(
+        [
+            [2 * s3 - 3 * s2 + 1, h * (s3 - 2 * s2 + s), -2 * s3 + 3 * s2, h * (s3 - s2)],
+            [(6 * s2 - 6 * s) / h, 3 * s2 - 4 * s + 1, (-6 * s2 + 6 * s) / h, 3 * s2 - 2 * s],
+            [(12 * s - 6) / (h * h), (6 * s - 4) / h, (-12 * s + 6) / (h * h), (6 * s - 2) / h],
+        ]
+    )
 
 
 def psd_part(H: np.ndarray) -> np.ndarray:
@@ -267,11 +281,11 @@ class TerminalValue:
     """The terminal cost ``V(stage(k), e_T)`` of an MPC with horizon ``T`` and its interpolant."""
 
     interpolant: HermiteValue
-    horizon: int                       # the MPC's T
-    period: int                        # rows of the table: P (periodic) or N + 1 (finite horizon)
+    horizon: int  # the MPC's T
+    period: int  # rows of the table: P (periodic) or N + 1 (finite horizon)
     source: str = ""
     info: dict[str, Any] | None = None
-    periodic: bool = True              # False: rows are the finite horizon's V_0..V_N
+    periodic: bool = True  # False: rows are the finite horizon's V_0..V_N
 
     def stage(self, k: int) -> int:
         """The table row of the terminal error of the plan made at step ``k``: ``(k + T) mod P``,
@@ -293,28 +307,31 @@ class TerminalValue:
 
     # -- construction ------------------------------------------------------------
     @classmethod
-    def from_values(cls, values: np.ndarray, grid, scenario: Scenario, *, source: str = "table",
-                    periodic: bool = True) -> TerminalValue:
+    def from_values(
+        cls, values: np.ndarray, grid, scenario: Scenario, *, source: str = "table", periodic: bool = True
+    ) -> TerminalValue:
         """From stage values ``(S, n_theta, n_x, n_y)``: a period's ``V_0..V_{P-1}`` (``periodic``),
         else a finite horizon's ``V_0..V_N``."""
         Q = scenario.cost.Q
-        interp = HermiteValue(values, grid, curvature=(float(Q[0][0]), float(Q[1][1])),
-                              far=2.0 * _workspace_diagonal(scenario))
+        interp = HermiteValue(
+            values, grid, curvature=(float(Q[0][0]), float(Q[1][1])), far=2.0 * _workspace_diagonal(scenario)
+        )
         return cls(interp, scenario.cost.horizon, values.shape[0], source=source, periodic=periodic)
 
     @classmethod
     def from_policy(cls, policy, scenario: Scenario, *, source: str = "policy") -> TerminalValue:
         """From a solved :class:`dp.policy.Policy`, periodic or finite as its horizon says."""
-        return cls.from_values(policy.value, policy.grid, scenario, source=source,
-                               periodic=policy.horizon.periodic)
+        return cls.from_values(policy.value, policy.grid, scenario, source=source, periodic=policy.horizon.periodic)
 
     @classmethod
-    def for_scenario(cls, scenario: Scenario, owner: str, policy: str | None = None,
-                     **gpi_options: Any) -> TerminalValue:
+    def for_scenario(
+        cls, scenario: Scenario, owner: str, policy: str | None = None, **gpi_options: Any
+    ) -> TerminalValue:
         """The scenario's GPI value, solved and cached exactly as ``run --solver gpi`` does
         (``policy``: a policy file instead, refused if solved for another scenario, noise or horizon).
         A non-periodic reference (or a run shorter than the period) gets the finite-horizon values."""
         from dp.controller import GPIController  # the GPI options and cache rules live there, once
+
         if policy:
             gpi_options["policy"] = policy
         try:
@@ -323,8 +340,12 @@ class TerminalValue:
             raise OptionError(f"{owner}: terminal=gpi: {exc}") from None
         pol = gpi.policy
         out = cls.from_policy(pol, scenario, source=policy or "cache")
-        out.info = {"from_cache": bool(getattr(gpi, "from_cache", False)), "gamma": pol.gamma,
-                    "horizon": pol.horizon.to_dict(), "table_mb": out.interpolant.nbytes / 2 ** 20}
+        out.info = {
+            "from_cache": bool(getattr(gpi, "from_cache", False)),
+            "gamma": pol.gamma,
+            "horizon": pol.horizon.to_dict(),
+            "table_mb": out.interpolant.nbytes / 2**20,
+        }
         return out
 
     # -- CasADi ----------------------------------------------------------------------
@@ -371,19 +392,23 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
     import casadi as ca
 
     cache = _PointCache(terminal)
-    keep: list = []   # CasADi holds callbacks by raw pointer: keep the Python objects alive
+    keep: list = []  # CasADi holds callbacks by raw pointer: keep the Python objects alive
 
     class Hess(ca.Callback):
         def __init__(self):
             ca.Callback.__init__(self)
             self.construct(f"{name}_hess", {})
 
-        def get_n_in(self): return 4          # e, stage, V (nominal), grad (nominal)
-        def get_n_out(self): return 2         # d grad / d e, d grad / d stage
+        def get_n_in(self):
+            return 4  # e, stage, V (nominal), grad (nominal)
+
+        def get_n_out(self):
+            return 2  # d grad / d e, d grad / d stage
 
         def get_sparsity_in(self, i):
-            return [ca.Sparsity.dense(3, 1), ca.Sparsity.dense(1, 1), ca.Sparsity.dense(1, 1),
-                    ca.Sparsity.dense(1, 3)][i]
+            return [ca.Sparsity.dense(3, 1), ca.Sparsity.dense(1, 1), ca.Sparsity.dense(1, 1), ca.Sparsity.dense(1, 3)][
+                i
+            ]
 
         def get_sparsity_out(self, i):
             return ca.Sparsity.dense(3, 3) if i == 0 else ca.Sparsity(3, 1)
@@ -397,8 +422,11 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             ca.Callback.__init__(self)
             self.construct(f"{name}_grad", {})
 
-        def get_n_in(self): return 3          # e, stage, V (nominal)
-        def get_n_out(self): return 2         # dV/de (1x3), dV/dstage (zero)
+        def get_n_in(self):
+            return 3  # e, stage, V (nominal)
+
+        def get_n_out(self):
+            return 2  # dV/de (1x3), dV/dstage (zero)
 
         def get_sparsity_in(self, i):
             return ca.Sparsity.dense(3, 1) if i == 0 else ca.Sparsity.dense(1, 1)
@@ -410,7 +438,8 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             _, g, _ = cache(np.asarray(arg[0]).ravel(), float(arg[1]))
             return [ca.DM(g).T, ca.DM(1, 1)]
 
-        def has_jacobian(self): return True
+        def has_jacobian(self):
+            return True
 
         def get_jacobian(self, jname, inames, onames, opts):
             # blocks (output, input): d(dV/de)/{e, stage, V}, d(dV/dstage)/{e, stage, V}; only the first is non-zero
@@ -425,11 +454,14 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
     class Value(ca.Callback):
         def __init__(self):
             ca.Callback.__init__(self)
-            self.keep = keep   # lifetime of the derivative callbacks: as long as this function's
+            self.keep = keep  # lifetime of the derivative callbacks: as long as this function's
             self.construct(name, {})
 
-        def get_n_in(self): return 2
-        def get_n_out(self): return 1
+        def get_n_in(self):
+            return 2
+
+        def get_n_out(self):
+            return 1
 
         def get_sparsity_in(self, i):
             return ca.Sparsity.dense(3, 1) if i == 0 else ca.Sparsity.dense(1, 1)
@@ -441,7 +473,8 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             v, _, _ = cache(np.asarray(arg[0]).ravel(), float(arg[1]))
             return [ca.DM(v)]
 
-        def has_jacobian(self): return True
+        def has_jacobian(self):
+            return True
 
         def get_jacobian(self, jname, inames, onames, opts):
             g = Grad()

@@ -17,6 +17,7 @@ stage ``t``, the last stage repeated), anchored at the new measured error
 (:func:`reanchor_plan`): the next window's heading is unwrapped from a new origin, so the
 plan's headings move by the multiple of ``2 pi`` that keeps them continuous with ``e_0``.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -15,6 +15,7 @@ passage ``w = 2 m + 0.3`` m:
 The rules are cheap (no simulation): a generator checks every draw and redraws
 until they hold.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -49,18 +50,22 @@ def violations(scenario: Scenario) -> list[str]:
     for what, p in (("start", np.asarray(scenario.start[:2])), ("the reference's first point", r0)):
         d = float(scenario.clearance(p))
         if d < m - _TOL:
-            out.append(f"{what} ({p[0]:.3f}, {p[1]:.3f}) is {d:.3f} m from the free-space boundary, "
-                       f"less than the margin {m:g} m")
+            out.append(
+                f"{what} ({p[0]:.3f}, {p[1]:.3f}) is {d:.3f} m from the free-space boundary, "
+                f"less than the margin {m:g} m"
+            )
     ref = scenario.reference_at(np.arange(scenario.steps + 1))[:, :2]
     inside = box_distance(ref, scenario.limits.workspace)
     k = int(np.argmin(inside))
     if inside[k] < m - _TOL:
-        out.append(f"the reference at step {k} ({ref[k, 0]:.3f}, {ref[k, 1]:.3f}) is {inside[k]:.3f} m "
-                   f"inside the box, less than the margin {m:g} m")
+        out.append(
+            f"the reference at step {k} ({ref[k, 0]:.3f}, {ref[k, 1]:.3f}) is {inside[k]:.3f} m "
+            f"inside the box, less than the margin {m:g} m"
+        )
     if len(scenario.obstacles):
         w = min_passage(scenario)
         pair, wall = disc_gaps(scenario)
-        for i, j in zip(*np.nonzero(np.triu(pair < w - _TOL))):
+        for i, j in zip(*np.nonzero(np.triu(pair < w - _TOL)), strict=True):
             out.append(f"discs {i} and {j} leave a {pair[i, j]:.3f} m passage, narrower than {w:.2f} m")
         for i in np.nonzero(wall < w - _TOL)[0]:
             out.append(f"disc {i} leaves a {wall[i]:.3f} m passage to the box, narrower than {w:.2f} m")

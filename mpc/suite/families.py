@@ -19,13 +19,14 @@ the curve (``phi_x + n_x phi``, ``phi_y + n_y phi``) moves the start without
 changing the shape, and negating both frequencies reverses the direction.
 The start of a loop family is the reference's first point, facing along it.
 """
+
 from __future__ import annotations
 
 import difflib
 import math
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -33,7 +34,7 @@ from mpc.errors import MpcTrackError
 from mpc.geometry import wrap_angle
 from mpc.scenario import LissajousReference, Obstacle, Scenario, ScenarioError, WaypointReference
 
-from .checks import min_passage, violations
+from .checks import violations
 
 
 class SuiteError(MpcTrackError, ValueError):
@@ -44,8 +45,8 @@ class UnknownFamilyError(SuiteError):
     pass
 
 
-MAX_DRAWS = 200          # redraws before a generator gives up (none has needed more than a few dozen)
-LOOP_STEPS = 160         # run length of the generated loop families (more than one lap)
+MAX_DRAWS = 200  # redraws before a generator gives up (none has needed more than a few dozen)
+LOOP_STEPS = 160  # run length of the generated loop families (more than one lap)
 _DEFAULT = Scenario.default()
 _BOX = _DEFAULT.limits.workspace
 
@@ -56,18 +57,30 @@ def rng_for(family: str, instance: int) -> np.random.Generator:
     return np.random.default_rng([zlib.crc32(family.encode()), int(instance)])
 
 
-def lissajous(n: tuple[int, int], amplitude: tuple[float, float], center: tuple[float, float], period: int,
-              shift: float = 0.0, reverse: bool = False, phase: tuple[float, float] = (math.pi / 2, 0.0),
-              dt: float = _DEFAULT.dt) -> LissajousReference:
+def lissajous(
+    n: tuple[int, int],
+    amplitude: tuple[float, float],
+    center: tuple[float, float],
+    period: int,
+    shift: float = 0.0,
+    reverse: bool = False,
+    phase: tuple[float, float] = (math.pi / 2, 0.0),
+    dt: float = _DEFAULT.dt,
+) -> LissajousReference:
     """A closed Lissajous curve with ``n`` laps per axis per ``period`` steps, started ``shift`` along it."""
     base = 2 * math.pi / (period * dt) * (-1.0 if reverse else 1.0)
-    return LissajousReference(amplitude=amplitude, frequency=(base * n[0], base * n[1]),
-                              phase=(phase[0] + n[0] * shift, phase[1] + n[1] * shift),
-                              center=center, period_steps=period)
+    return LissajousReference(
+        amplitude=amplitude,
+        frequency=(base * n[0], base * n[1]),
+        phase=(phase[0] + n[0] * shift, phase[1] + n[1] * shift),
+        center=center,
+        period_steps=period,
+    )
 
 
-def random_loop(rng: np.random.Generator, period: int, shapes=("circle", "ellipse", "eight", "lissajous")
-                ) -> LissajousReference:
+def random_loop(
+    rng: np.random.Generator, period: int, shapes=("circle", "ellipse", "eight", "lissajous")
+) -> LissajousReference:
     """A circle, an ellipse, a figure-eight or a (1, 3) Lissajous curve inside the box (1 m or more from it)."""
     shape = shapes[rng.integers(len(shapes))]
     if shape == "circle":
@@ -80,7 +93,7 @@ def random_loop(rng: np.random.Generator, period: int, shapes=("circle", "ellips
         amp, n = (rng.uniform(1.6, 2.0), rng.uniform(1.2, 2.0)), (1, 2)
     else:
         amp, n = (rng.uniform(1.6, 2.0), rng.uniform(1.6, 2.0)), (1, 3)
-    room = [max(0.0, 2.0 - a) for a in amp]          # keeps |c| + A <= 2: 1 m from the box
+    room = [max(0.0, 2.0 - a) for a in amp]  # keeps |c| + A <= 2: 1 m from the box
     center = (rng.uniform(-room[0], room[0]), rng.uniform(-room[1], room[1]))
     return lissajous(n, amp, center, period, shift=rng.uniform(0, 2 * math.pi), reverse=bool(rng.random() < 0.5))
 
@@ -96,15 +109,20 @@ def path_normal(scenario: Scenario, k: int) -> tuple[np.ndarray, np.ndarray]:
     return r[:2], np.array([-math.sin(r[2]), math.cos(r[2])])
 
 
-def add_discs(rng: np.random.Generator, scenario: Scenario, count: int,
-              draw: Callable[[], tuple[np.ndarray, float]], tries: int = 60) -> Scenario:
+def add_discs(
+    rng: np.random.Generator,
+    scenario: Scenario,
+    count: int,
+    draw: Callable[[], tuple[np.ndarray, float]],
+    tries: int = 60,
+) -> Scenario:
     """Add up to ``count`` discs from ``draw()``, each redrawn until the scenario stays valid."""
     for _ in range(count):
         for _ in range(tries):
             c, r = draw()
             try:
                 cand = scenario.replace(obstacles=scenario.obstacles + (Obstacle(tuple(map(float, c)), float(r)),))
-            except ScenarioError:   # the start inside the new disc
+            except ScenarioError:  # the start inside the new disc
                 continue
             if not violations(cand):
                 scenario = cand
@@ -112,13 +130,21 @@ def add_discs(rng: np.random.Generator, scenario: Scenario, count: int,
     return scenario
 
 
-def on_path_disc(rng: np.random.Generator, scenario: Scenario, period: int, radius: tuple[float, float],
-                 offset: float = 0.0, skip: int = 12) -> Callable[[], tuple[np.ndarray, float]]:
+def on_path_disc(
+    rng: np.random.Generator,
+    scenario: Scenario,
+    period: int,
+    radius: tuple[float, float],
+    offset: float = 0.0,
+    skip: int = 12,
+) -> Callable[[], tuple[np.ndarray, float]]:
     """A drawer of discs centred on a random reference point (``skip`` steps clear of the start), moved
     ``offset`` (at most) along the normal."""
+
     def draw():
         p, n = path_normal(scenario, int(rng.integers(skip, period - 4)))
         return p + n * rng.uniform(-offset, offset), rng.uniform(*radius)
+
     return draw
 
 
@@ -130,8 +156,8 @@ class Family:
     name: str
     summary: str
     parameters: str
-    draw: Callable[[np.random.Generator, int], Scenario | None]   # one attempt (None: draw again)
-    layout_fixed: bool = False   # the problem's own layout, taken as it is (not held to the passage rule)
+    draw: Callable[[np.random.Generator, int], Scenario | None]  # one attempt (None: draw again)
+    layout_fixed: bool = False  # the problem's own layout, taken as it is (not held to the passage rule)
 
     def __call__(self, instance: int) -> Scenario:
         """The scenario of ``instance`` (an integer >= 0), valid by :mod:`mpc.suite.checks`."""
@@ -141,7 +167,7 @@ class Family:
         for _ in range(MAX_DRAWS):
             try:
                 sc = self.draw(rng, int(instance))
-            except ScenarioError:   # e.g. the start inside a disc: draw again
+            except ScenarioError:  # e.g. the start inside a disc: draw again
                 continue
             if sc is not None and (self.layout_fixed or not violations(sc)):
                 return sc.replace(name=f"{self.name}-{int(instance)}")
@@ -179,8 +205,9 @@ def _gate(rng, instance):
     k = int(rng.integers(20, period - 10))
     p, n = path_normal(sc, k)
     gap, radius = rng.uniform(0.6, 1.0), rng.uniform(0.3, 0.45)
-    mid = p + n * rng.uniform(-0.3, 0.3) * gap        # the path passes through the gap, off its middle
-    pair = (Obstacle(tuple(mid + n * (gap / 2 + radius)), radius), Obstacle(tuple(mid - n * (gap / 2 + radius)), radius))
+    mid = p + n * rng.uniform(-0.3, 0.3) * gap  # the path passes through the gap, off its middle
+    offset = n * (gap / 2 + radius)
+    pair = (Obstacle(tuple(mid + offset), radius), Obstacle(tuple(mid - offset), radius))
     sc = sc.replace(obstacles=pair)
     if violations(sc):
         return None
@@ -200,14 +227,14 @@ def _crossing(rng, instance):
     sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(crossing,), steps=LOOP_STEPS)
     if violations(sc):
         return None
-    if rng.random() < 0.5:   # sometimes one more disc on a lobe
+    if rng.random() < 0.5:  # sometimes one more disc on a lobe
         sc = add_discs(rng, sc, 1, on_path_disc(rng, sc, period, (0.2, 0.35)))
     return sc
 
 
 # -- waypoints ------------------------------------------------------------------
 WAYPOINT_SHAPES = ("L turn", "zigzag", "spline")
-_INSET = 0.5   # the path keeps this far from the box
+_INSET = 0.5  # the path keeps this far from the box
 
 
 def resample(polyline: np.ndarray, spacing: float) -> np.ndarray:
@@ -245,6 +272,7 @@ def _polyline(rng, shape: str) -> np.ndarray | None:
         pts = np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)])
     else:
         from scipy.interpolate import CubicSpline
+
         xmin, xmax, ymin, ymax = _BOX
         ctrl = rng.uniform([xmin + 1.0, ymin + 1.0], [xmax - 1.0, ymax - 1.0], (int(rng.integers(5, 8)), 2))
         if np.any(np.linalg.norm(np.diff(ctrl, axis=0), axis=1) < 1.2):
@@ -259,10 +287,10 @@ def straight_points(points: np.ndarray, spacing: float, clear: float = 1.0, wind
     """Indices of points where the path is straight (heading changes < 0.05 rad within ``window`` m either
     side) and at least ``clear`` m of path from both ends."""
     heading = np.arctan2(*np.diff(points, axis=0).T[::-1])
-    turn = np.abs(wrap_angle(np.diff(heading)))                       # at interior points 1..n-2
+    turn = np.abs(wrap_angle(np.diff(heading)))  # at interior points 1..n-2
     w = max(1, int(math.ceil(window / spacing)))
     padded = np.concatenate([np.full(w, np.inf), turn, np.full(w, np.inf)])
-    local = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1).max(axis=1)   # points 1..n-2
+    local = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1).max(axis=1)  # points 1..n-2
     idx = np.arange(1, len(points) - 1)
     end = int(math.ceil(clear / spacing))
     return idx[(local < 0.05) & (idx >= end) & (idx <= len(points) - 1 - end)]
@@ -275,7 +303,7 @@ def _waypoints(rng, instance):
         return None
     spacing = rng.uniform(0.15, 0.35)
     pts = resample(line, spacing)[:180]
-    steps = int(np.clip(len(pts) + 20, 60, 200))      # the reference holds its last point for the rest
+    steps = int(np.clip(len(pts) + 20, 60, 200))  # the reference holds its last point for the rest
     if len(pts) < 10:
         return None
     ref = WaypointReference(points=tuple(map(tuple, pts)))
@@ -288,6 +316,7 @@ def _waypoints(rng, instance):
     def draw():
         i = int(rng.choice(straight))
         return pts[i], rng.uniform(0.25, 0.45)
+
     sc = add_discs(rng, sc, n, draw)
     return sc if sc.obstacles else None
 
@@ -302,7 +331,7 @@ def _fast(rng, instance):
     ref = random_loop(rng, period, shapes=("eight", "lissajous"))
     r = ref.sample(np.arange(period + 1), _DEFAULT.dt)[:, :2]
     if np.linalg.norm(np.diff(r, axis=0), axis=1).max() / _DEFAULT.dt <= _DEFAULT.limits.v[1]:
-        return None                                   # never faster than v_max: not this family
+        return None  # never faster than v_max: not this family
     sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(), steps=2 * period)
     return add_discs(rng, sc, int(rng.integers(1, 3)), on_path_disc(rng, sc, period, (0.25, 0.45), offset=0.5))
 
@@ -319,41 +348,85 @@ def _far_start(rng, instance):
     if len(ok) == 0:
         return None
     p = cand[ok[0]]
-    sc = _DEFAULT.replace(reference=ref, start=(float(p[0]), float(p[1]), float(rng.uniform(-math.pi, math.pi))),
-                          obstacles=(), steps=LOOP_STEPS)
+    sc = _DEFAULT.replace(
+        reference=ref,
+        start=(float(p[0]), float(p[1]), float(rng.uniform(-math.pi, math.pi))),
+        obstacles=(),
+        steps=LOOP_STEPS,
+    )
     return add_discs(rng, sc, int(rng.integers(1, 3)), on_path_disc(rng, sc, period, (0.25, 0.45), offset=0.5))
 
 
-FAMILIES: dict[str, Family] = {f.name: f for f in (
-    Family("default", "the problem itself (PROBLEM.md), every instance the same",
+FAMILIES: dict[str, Family] = {
+    f.name: f
+    for f in (
+        Family(
+            "default",
+            "the problem itself (PROBLEM.md), every instance the same",
             "240 steps; the default Lissajous (period 100), discs r = 0.5 at (-2, -2) and (1, 2); "
-            "taken as it is (each disc leaves 0.5 m to the box, under the 0.6 m rule)", _default, layout_fixed=True),
-    Family("on-path", "1-3 discs centred on the reference",
+            "taken as it is (each disc leaves 0.5 m to the box, under the 0.6 m rule)",
+            _default,
+            layout_fixed=True,
+        ),
+        Family(
+            "on-path",
+            "1-3 discs centred on the reference",
             "a circle, ellipse, figure-eight or (1, 3) Lissajous, period 100-130 steps, 160 steps; "
-            "1-3 discs, r 0.25-0.5, centred on reference points", _on_path),
-    Family("field", "4-8 discs scattered near the reference, some on it",
+            "1-3 discs, r 0.25-0.5, centred on reference points",
+            _on_path,
+        ),
+        Family(
+            "field",
+            "4-8 discs scattered near the reference, some on it",
             "random loop as on-path; 4-8 discs, r 0.2-0.45, about a third centred on the path, the rest "
-            "up to 1 m off it", _field),
-    Family("gate", "two discs leaving a 0.6-1.0 m gap that the path goes through, and one more",
+            "up to 1 m off it",
+            _field,
+        ),
+        Family(
+            "gate",
+            "two discs leaving a 0.6-1.0 m gap that the path goes through, and one more",
             "random loop as on-path; gate discs r 0.3-0.45, gap 0.6-1.0 m, its middle up to 0.3 gap "
-            "off the path; one disc r 0.25-0.45 up to 0.8 m off the path elsewhere", _gate),
-    Family("crossing", "a figure-eight with a disc on its self-crossing",
+            "off the path; one disc r 0.25-0.45 up to 0.8 m off the path elsewhere",
+            _gate,
+        ),
+        Family(
+            "crossing",
+            "a figure-eight with a disc on its self-crossing",
             "A 1.8-2.2 m, B 1.2-1.9 m, period 100-130 steps, 160 steps; disc r 0.25-0.45 within 0.1 m of "
-            "the crossing; half the instances one more disc r 0.2-0.35 on a lobe", _crossing),
-    Family("waypoints", "non-periodic waypoint paths: L turn, zigzag, smooth random spline",
+            "the crossing; half the instances one more disc r 0.2-0.35 on a lobe",
+            _crossing,
+        ),
+        Family(
+            "waypoints",
+            "non-periodic waypoint paths: L turn, zigzag, smooth random spline",
             "shape = instance mod 3 (L turn, zigzag, spline); 0.15-0.35 m per step, up to 180 points, "
             "60-200 steps (the reference holds its last point); 1-2 discs r 0.25-0.45 on straight "
-            "stretches, 1 m of path or more from either end", _waypoints),
-    Family("noise", "the default layout at 2x and 3x the default noise",
+            "stretches, 1 m of path or more from either end",
+            _waypoints,
+        ),
+        Family(
+            "noise",
+            "the default layout at 2x and 3x the default noise",
             "even instances 2x, odd 3x the noise std (0.04, 0.04, 0.004); 240 steps; layout as in default",
-            _noise, layout_fixed=True),
-    Family("fast", "a reference whose period is 70-80 steps, faster than v <= 1 on its fast stretches",
+            _noise,
+            layout_fixed=True,
+        ),
+        Family(
+            "fast",
+            "a reference whose period is 70-80 steps, faster than v <= 1 on its fast stretches",
             "figure-eight or (1, 3) Lissajous, period 70-80 steps, peak speed > 1 m/s, 2 periods; "
-            "1-2 discs r 0.25-0.45 up to 0.5 m off the path", _fast),
-    Family("far-start", "the robot starts 1-2 m off the path with a random heading",
+            "1-2 discs r 0.25-0.45 up to 0.5 m off the path",
+            _fast,
+        ),
+        Family(
+            "far-start",
+            "the robot starts 1-2 m off the path with a random heading",
             "random loop as on-path, 160 steps; start 1-2 m from the path, heading uniform; "
-            "1-2 discs r 0.25-0.45 up to 0.5 m off the path", _far_start),
-)}
+            "1-2 discs r 0.25-0.45 up to 0.5 m off the path",
+            _far_start,
+        ),
+    )
+}
 
 
 def family(name: str) -> Family:
@@ -361,8 +434,11 @@ def family(name: str) -> Family:
     if name in FAMILIES:
         return FAMILIES[name]
     hint = difflib.get_close_matches(name, list(FAMILIES), n=1)
-    raise UnknownFamilyError(f"unknown family '{name}'" + (f" (did you mean '{hint[0]}'?)" if hint else "")
-                             + f"; families: {', '.join(FAMILIES)}")
+    raise UnknownFamilyError(
+        f"unknown family '{name}'"
+        + (f" (did you mean '{hint[0]}'?)" if hint else "")
+        + f"; families: {', '.join(FAMILIES)}"
+    )
 
 
 def select(spec: str) -> list[Family]:

@@ -22,12 +22,14 @@ Files: ``suite.json``, ``suite.md`` (one table per family and one overall),
 for the overall rows) and ``suite.png`` (one thumbnail per instance: obstacles,
 reference, each solver's path on the instance's first seed, collisions marked).
 """
+
 from __future__ import annotations
 
 import csv
 import io as _io
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -36,8 +38,8 @@ from mpc.metrics import position_errors
 
 from .runner import SuiteResult, SuiteRun
 
-STALL_ERROR = 1.0      # m
-STALL_FRACTION = 0.1   # share of the steps
+STALL_ERROR = 1.0  # m
+STALL_FRACTION = 0.1  # share of the steps
 OVERALL = "all"
 
 
@@ -67,11 +69,16 @@ def records(result: SuiteResult) -> list[dict[str, Any]]:
             rec.update(status="n/a", reason=run.reason)
         else:
             s = run.result.summary()
-            s["controller"] = s.pop("solver")   # the registered name; ``solver`` is the variant's label
+            s["controller"] = s.pop("solver")  # the registered name; ``solver`` is the variant's label
             frac = stall_fraction(run)
-            rec.update(status="ok", **s, stalled=bool(frac > STALL_FRACTION), stall_fraction=frac,
-                       cost_ratio=s["closed_loop_cost"] / best[run.family, run.instance, run.seed],
-                       step_ms_p99=float(np.percentile(run.result.step_ms, 99)))
+            rec.update(
+                status="ok",
+                **s,
+                stalled=bool(frac > STALL_FRACTION),
+                stall_fraction=frac,
+                cost_ratio=s["closed_loop_cost"] / best[run.family, run.instance, run.seed],
+                step_ms_p99=float(np.percentile(run.result.step_ms, 99)),
+            )
         out.append(rec)
     return out
 
@@ -84,11 +91,15 @@ def aggregate(recs: Sequence[dict[str, Any]], runs: Sequence[SuiteRun]) -> dict[
         return agg
     ratio = np.array([r["cost_ratio"] for r in ok])
     steps = np.concatenate([r.result.step_ms for r in runs if r.applicable])
-    agg.update(runs_with_collision=sum(r["collisions"] > 0 for r in ok), collisions=sum(r["collisions"] for r in ok),
-               stalled_runs=sum(r["stalled"] for r in ok), solver_failures=sum(r["solver_failures"] for r in ok),
-               runs_with_failure=sum(r["solver_failures"] > 0 for r in ok),
-               cost_ratio={"median": float(np.median(ratio)), "p90": float(np.percentile(ratio, 90))},
-               step_ms={"median": float(np.median(steps)), "p99": float(np.percentile(steps, 99))})
+    agg.update(
+        runs_with_collision=sum(r["collisions"] > 0 for r in ok),
+        collisions=sum(r["collisions"] for r in ok),
+        stalled_runs=sum(r["stalled"] for r in ok),
+        solver_failures=sum(r["solver_failures"] for r in ok),
+        runs_with_failure=sum(r["solver_failures"] > 0 for r in ok),
+        cost_ratio={"median": float(np.median(ratio)), "p90": float(np.percentile(ratio, 90))},
+        step_ms={"median": float(np.median(steps)), "p99": float(np.percentile(steps, 99))},
+    )
     return agg
 
 
@@ -105,17 +116,35 @@ def aggregates(result: SuiteResult, recs: Sequence[dict[str, Any]] | None = None
 
 
 # ----------------------------------------------------------------------------- tables
-COLUMNS = ("runs", "n/a", "runs with a collision", "collisions", "stalled runs", "failures (runs)",
-           "cost / best: median", "p90", "step median [ms]", "step p99 [ms]")
+COLUMNS = (
+    "runs",
+    "n/a",
+    "runs with a collision",
+    "collisions",
+    "stalled runs",
+    "failures (runs)",
+    "cost / best: median",
+    "p90",
+    "step median [ms]",
+    "step p99 [ms]",
+)
 
 
 def _cells(a: dict[str, Any]) -> list[str]:
     if not a["runs"]:
         return ["0", str(a["not_applicable"])] + ["n/a"] * (len(COLUMNS) - 2)
-    return [str(a["runs"]), str(a["not_applicable"]), str(a["runs_with_collision"]), str(a["collisions"]),
-            str(a["stalled_runs"]), f"{a['solver_failures']} ({a['runs_with_failure']})",
-            f"{a['cost_ratio']['median']:.3f}", f"{a['cost_ratio']['p90']:.3f}",
-            f"{a['step_ms']['median']:.3f}", f"{a['step_ms']['p99']:.3f}"]
+    return [
+        str(a["runs"]),
+        str(a["not_applicable"]),
+        str(a["runs_with_collision"]),
+        str(a["collisions"]),
+        str(a["stalled_runs"]),
+        f"{a['solver_failures']} ({a['runs_with_failure']})",
+        f"{a['cost_ratio']['median']:.3f}",
+        f"{a['cost_ratio']['p90']:.3f}",
+        f"{a['step_ms']['median']:.3f}",
+        f"{a['step_ms']['p99']:.3f}",
+    ]
 
 
 def _table(rows: dict[str, dict[str, Any]]) -> list[str]:
@@ -127,24 +156,43 @@ def markdown(result: SuiteResult, aggs: dict[str, dict[str, dict]] | None = None
     """The leaderboard: the overall table first, then one per family."""
     aggs = aggregates(result) if aggs is None else aggs
     last = result.first_seed + result.instances * result.seeds - 1
-    lines = [f"# Scenario suite: {', '.join(result.solvers)}", "",
-             f"{len(result.families)} families x {result.instances} instances x {result.seeds} seeds "
-             f"(seeds {result.first_seed}..{last}, {result.seeds} per instance)"
-             + (f", {result.steps} steps each" if result.steps else "") + ". "
-             f"A run is stalled when its position error exceeds {STALL_ERROR:g} m on more than "
-             f"{STALL_FRACTION:.0%} of its steps; cost / best is its closed-loop cost over the lowest any solver "
-             "reached on the same instance and seed; failures: failed solver steps (runs with one); step "
-             "times pooled over all steps; n/a: runs of a solver that does not apply to the scenario.",
-             "", "## All families", "", *_table(aggs[OVERALL])]
+    lines = [
+        f"# Scenario suite: {', '.join(result.solvers)}",
+        "",
+        f"{len(result.families)} families x {result.instances} instances x {result.seeds} seeds "
+        f"(seeds {result.first_seed}..{last}, {result.seeds} per instance)"
+        + (f", {result.steps} steps each" if result.steps else "")
+        + ". "
+        f"A run is stalled when its position error exceeds {STALL_ERROR:g} m on more than "
+        f"{STALL_FRACTION:.0%} of its steps; cost / best is its closed-loop cost over the lowest any solver "
+        "reached on the same instance and seed; failures: failed solver steps (runs with one); step "
+        "times pooled over all steps; n/a: runs of a solver that does not apply to the scenario.",
+        "",
+        "## All families",
+        "",
+        *_table(aggs[OVERALL]),
+    ]
     for fam in result.families:
         lines += ["", f"## {fam}", "", *_table(aggs[fam])]
     return "\n".join(lines) + "\n"
 
 
 def csv_text(aggs: dict[str, dict[str, dict]]) -> str:
-    cols = ["family", "solver", "runs", "not_applicable", "runs_with_collision", "collisions", "stalled_runs",
-            "solver_failures", "runs_with_failure", "cost_ratio_median", "cost_ratio_p90", "step_ms_median",
-            "step_ms_p99"]
+    cols = [
+        "family",
+        "solver",
+        "runs",
+        "not_applicable",
+        "runs_with_collision",
+        "collisions",
+        "stalled_runs",
+        "solver_failures",
+        "runs_with_failure",
+        "cost_ratio_median",
+        "cost_ratio_p90",
+        "step_ms_median",
+        "step_ms_p99",
+    ]
     buf = _io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
@@ -160,10 +208,18 @@ def csv_text(aggs: dict[str, dict[str, dict]]) -> str:
 
 
 def to_dict(result: SuiteResult, recs: Sequence[dict[str, Any]], aggs: dict[str, dict[str, dict]]) -> dict[str, Any]:
-    return {"kind": "suite", "solvers": result.solvers, "families": result.families, "instances": result.instances,
-            "seeds_per_instance": result.seeds, "first_seed": result.first_seed, "steps": result.steps,
-            "stall": {"position_error_m": STALL_ERROR, "fraction_of_steps": STALL_FRACTION},
-            "aggregates": aggs, "records": list(recs)}
+    return {
+        "kind": "suite",
+        "solvers": result.solvers,
+        "families": result.families,
+        "instances": result.instances,
+        "seeds_per_instance": result.seeds,
+        "first_seed": result.first_seed,
+        "steps": result.steps,
+        "stall": {"position_error_m": STALL_ERROR, "fraction_of_steps": STALL_FRACTION},
+        "aggregates": aggs,
+        "records": list(recs),
+    }
 
 
 # ----------------------------------------------------------------------------- figure
@@ -173,6 +229,7 @@ def write_figure(result: SuiteResult, path: Path) -> Path:
     from matplotlib.lines import Line2D
 
     from mpc.plots import draw_run, draw_scene
+
     colors = {s: f"C{i % 10}" for i, s in enumerate(result.solvers)}
     first = {}
     for run in result.runs:
@@ -200,7 +257,7 @@ def write_figure(result: SuiteResult, path: Path) -> Path:
             ax.tick_params(labelsize=5)
     handles = [Line2D([], [], color=c, lw=1.5, label=s) for s, c in colors.items()]
     handles.append(Line2D([], [], ls="none", marker="o", mfc="none", mec="red", label="collision"))
-    per_row = max(1, min(len(handles), int(fig.get_figwidth() / 1.9)))   # variant labels are long
+    per_row = max(1, min(len(handles), int(fig.get_figwidth() / 1.9)))  # variant labels are long
     rows = -(-len(handles) // per_row)
     fig.set_figheight(fig.get_figheight() + 0.2 * (rows - 1))
     fig.legend(handles=handles, loc="upper center", ncol=per_row, fontsize=7, frameon=False)
@@ -213,9 +270,11 @@ def write(result: SuiteResult, out_dir: str | Path, plot: bool = True) -> dict[s
     out = Path(out_dir)
     recs = records(result)
     aggs = aggregates(result, recs)
-    files = {"json": atomic_write_text(out / "suite.json", to_json(to_dict(result, recs, aggs))),
-             "md": atomic_write_text(out / "suite.md", markdown(result, aggs)),
-             "csv": atomic_write_text(out / "suite.csv", csv_text(aggs))}
+    files = {
+        "json": atomic_write_text(out / "suite.json", to_json(to_dict(result, recs, aggs))),
+        "md": atomic_write_text(out / "suite.md", markdown(result, aggs)),
+        "csv": atomic_write_text(out / "suite.csv", csv_text(aggs)),
+    }
     if plot:
         files["figure"] = write_figure(result, out / "suite.png")
     return files

@@ -15,10 +15,11 @@ A solver that cannot run a case (today: GPI on a non-periodic reference) is
 recorded as *not applicable* on each of its seeds, never dropped: see
 :func:`applicable`.
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 from mpc import registry
 from mpc.experiments import RunSettings, Variant, execute, solver_spec, solver_specs
@@ -114,10 +115,19 @@ def cases(families: str | Sequence[Family], instances: int, steps: int | None = 
     return out
 
 
-def run_suite(solvers: str | Sequence[str], families: str | Sequence[Family] = "all",
-              instances: int = DEFAULT_INSTANCES, seeds: int = DEFAULT_SEEDS, first_seed: int = 0, *,
-              workers: int = 1, dask: str | None = None, progress: bool | None = False,
-              steps: int | None = None, max_step_ms: float | None = None) -> SuiteResult:
+def run_suite(
+    solvers: str | Sequence[str],
+    families: str | Sequence[Family] = "all",
+    instances: int = DEFAULT_INSTANCES,
+    seeds: int = DEFAULT_SEEDS,
+    first_seed: int = 0,
+    *,
+    workers: int = 1,
+    dask: str | None = None,
+    progress: bool | None = False,
+    steps: int | None = None,
+    max_step_ms: float | None = None,
+) -> SuiteResult:
     """Run every solver on every case and seed; validated (solvers, families, counts) before any run.
 
     ``solvers``: names, patterns or variants (``"osqp,osqp[terminal=gpi]"``), each labelled by its text.
@@ -136,18 +146,39 @@ def run_suite(solvers: str | Sequence[str], families: str | Sequence[Family] = "
     settings = RunSettings(noise=True, max_step_ms=max_step_ms)
     by_label: dict[str, list[RunResult]] = {}
     for i in range(instances):
-        variants = [Variant(f"{c.family}/{c.instance}/{s}", specs[s].solver, c.scenario, specs[s].options)
-                    for c in suite_cases if c.instance == i for s in names if verdicts[c.family, i, s] is None]
+        variants = [
+            Variant(f"{c.family}/{c.instance}/{s}", specs[s].solver, c.scenario, specs[s].options)
+            for c in suite_cases
+            if c.instance == i
+            for s in names
+            if verdicts[c.family, i, s] is None
+        ]
         if variants:
-            by_label.update(execute(variants, seeds_of(i, seeds, first_seed), settings, workers=workers,
-                                    dask=dask, progress=progress, desc=f"suite {i + 1}/{instances}"))
-    result = SuiteResult(solvers=names, families=list(dict.fromkeys(c.family for c in suite_cases)),
-                         instances=instances, seeds=seeds, first_seed=first_seed, cases=suite_cases, steps=steps)
+            by_label.update(
+                execute(
+                    variants,
+                    seeds_of(i, seeds, first_seed),
+                    settings,
+                    workers=workers,
+                    dask=dask,
+                    progress=progress,
+                    desc=f"suite {i + 1}/{instances}",
+                )
+            )
+    result = SuiteResult(
+        solvers=names,
+        families=list(dict.fromkeys(c.family for c in suite_cases)),
+        instances=instances,
+        seeds=seeds,
+        first_seed=first_seed,
+        cases=suite_cases,
+        steps=steps,
+    )
     for c in suite_cases:
         seed_list = seeds_of(c.instance, seeds, first_seed)
         for s in names:
             reason = verdicts[c.family, c.instance, s]
             runs = by_label.get(f"{c.family}/{c.instance}/{s}", [None] * len(seed_list))
-            for seed, run in zip(seed_list, runs):
+            for seed, run in zip(seed_list, runs, strict=True):
                 result.runs.append(SuiteRun(c.family, c.instance, seed, s, run, reason or ""))
     return result

@@ -4,6 +4,7 @@
 the maths), :mod:`.backends` the solvers (OSQP, qpsolvers, cvxpy) and :mod:`.controller`
 the receding-horizon strategy (RTI, SQP, cold starts) in :class:`ConvexMPC`.
 """
+
 from .controller import ConvexMPC, ConvexOptions
 from .layout import LinearisedQP, ReferenceWindow
 

@@ -19,6 +19,7 @@ convention (``P z + q + A' y = 0``).
 The qpsolvers and cvxpy backends return the duals of the equality rows only (the dynamics),
 which is all the SQP's merit weight and the stopped-stage correction read from them.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -59,8 +60,9 @@ class OSQPBackend:
 
     dual_warm_start = True
 
-    def __init__(self, qp: LinearisedQP, settings: dict[str, Any], *, accept_inaccurate: bool = True,
-                 direct: bool = True):
+    def __init__(
+        self, qp: LinearisedQP, settings: dict[str, Any], *, accept_inaccurate: bool = True, direct: bool = True
+    ):
         import osqp  # type: ignore[import-untyped]
 
         self.qp = qp
@@ -71,29 +73,38 @@ class OSQPBackend:
         needed = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
         self._ext = ext if ext is not None and all(hasattr(ext, a) for a in needed) else None
         statuses = osqp.SolverStatus
-        self.status_words = {int(v): k.removeprefix("OSQP_").lower().replace("_", " ")
-                             for k, v in statuses.__members__.items()}
+        self.status_words = {
+            int(v): k.removeprefix("OSQP_").lower().replace("_", " ") for k, v in statuses.__members__.items()
+        }
         solved = int(statuses.OSQP_SOLVED)
         self.trusted = {solved, int(statuses.OSQP_SOLVED_INACCURATE)} if accept_inaccurate else {solved}
         self._no_duals = np.zeros(qp.m)
         self._settings = self.solver.settings
         self._max_iter = int(self._settings.max_iter)
         self._no_time_limit = float(self._settings.time_limit)
-        self._limits = (self._max_iter, self._no_time_limit)   # what the solver is set to now
+        self._limits = (self._max_iter, self._no_time_limit)  # what the solver is set to now
 
     @property
     def direct(self) -> bool:
         """Whether solves go through the extension object (see the class docstring)."""
         return self._ext is not None
 
-    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None, max_iter: int | None = None,
-              time_limit: float | None = None) -> QPSolution:
+    def solve(
+        self,
+        point: Linearisation,
+        z0: np.ndarray,
+        y0: np.ndarray | None,
+        max_iter: int | None = None,
+        time_limit: float | None = None,
+    ) -> QPSolution:
         """One solve; ``max_iter`` (at most the set-up's) and ``time_limit`` (seconds) bound this one."""
         qp, ext = self.qp, self._ext
         y0 = y0 if y0 is not None else self._no_duals
-        limits = (self._max_iter if max_iter is None else min(int(max_iter), self._max_iter),
-                  self._no_time_limit if time_limit is None else max(float(time_limit), 1e-7))
-        if limits != self._limits:   # a settings update copies a few scalars: no refactorisation
+        limits = (
+            self._max_iter if max_iter is None else min(int(max_iter), self._max_iter),
+            self._no_time_limit if time_limit is None else max(float(time_limit), 1e-7),
+        )
+        if limits != self._limits:  # a settings update copies a few scalars: no refactorisation
             self._limits = limits
             self._settings.max_iter, self._settings.time_limit = limits
             if ext is not None:
@@ -129,21 +140,29 @@ class QpsolversBackend:
         import qpsolvers
 
         if solver not in qpsolvers.available_solvers:
-            raise OptionError(f"backend: qpsolvers backend '{solver}' is not installed; "
-                              f"installed: {', '.join(sorted(qpsolvers.available_solvers))}")
+            raise OptionError(
+                f"backend: qpsolvers backend '{solver}' is not installed; "
+                f"installed: {', '.join(sorted(qpsolvers.available_solvers))}"
+            )
         self.qp, self.solver, self.settings = qp, solver, dict(settings or {})
         self.dense = solver not in qpsolvers.sparse_solvers
         self._qpsolvers = qpsolvers
         # rows as qpsolvers wants them: equalities, then inequalities G z <= h; bounds on variables
         self.eq = np.arange(qp.r_obs)
         self.objective_scale = 10.0 / qp.slack_penalty
-        self.lb = np.full(qp.n, -np.inf)   # variable bounds: controls and slacks (constant)
+        self.lb = np.full(qp.n, -np.inf)  # variable bounds: controls and slacks (constant)
         self.ub = np.full(qp.n, np.inf)
         self.lb[qp.slices["U"]], self.ub[qp.slices["U"]] = np.tile(qp.u_min, qp.T), np.tile(qp.u_max, qp.T)
         self.lb[qp.slices["S"]] = 0.0
 
-    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None, max_iter: int | None = None,
-              time_limit: float | None = None) -> QPSolution:
+    def solve(
+        self,
+        point: Linearisation,
+        z0: np.ndarray,
+        y0: np.ndarray | None,
+        max_iter: int | None = None,
+        time_limit: float | None = None,
+    ) -> QPSolution:
         """One solve (the limits are OSQP's: ignored here; the controller does not honour deadlines)."""
         qp, qps = self.qp, self._qpsolvers
         P, q, A, l, u = qp.matrices()
@@ -181,13 +200,20 @@ class CvxpyBackend:
         from ..qp_cvxpy import ParametricQP
 
         self.qp = qp
-        self.model = ParametricQP(qp.scenario, qp.T, slack_penalty=qp.slack_penalty, heading_reg=qp.heading_reg,
-                                  v_floor=qp.v_floor)
+        self.model = ParametricQP(
+            qp.scenario, qp.T, slack_penalty=qp.slack_penalty, heading_reg=qp.heading_reg, v_floor=qp.v_floor
+        )
         self.solver = solver
         self.trusted = {"optimal", "optimal_inaccurate"} if accept_inaccurate else {"optimal"}
 
-    def solve(self, point: Linearisation, z0: np.ndarray, y0: np.ndarray | None, max_iter: int | None = None,
-              time_limit: float | None = None) -> QPSolution:
+    def solve(
+        self,
+        point: Linearisation,
+        z0: np.ndarray,
+        y0: np.ndarray | None,
+        max_iter: int | None = None,
+        time_limit: float | None = None,
+    ) -> QPSolution:
         """One solve (the limits are OSQP's: ignored here; the controller does not honour deadlines)."""
         import cvxpy as cp
 
@@ -202,7 +228,7 @@ class CvxpyBackend:
             return QPSolution(status, False, np.full(qp.n, np.nan), np.zeros(qp.m), iterations)
         z = qp.pack(*model.solution())
         y = np.zeros(qp.m)
-        y[:qp.nE] = model.dynamics_duals()
+        y[: qp.nE] = model.dynamics_duals()
         return QPSolution(status, status in self.trusted, z, y, iterations)
 
     def restart(self) -> None:

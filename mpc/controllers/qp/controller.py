@@ -16,7 +16,8 @@ backtracking line search (``alpha = 1, 1/2, .. 1/64``) on the L1 merit function 
 (weights just above the QP's multipliers), until ``max |alpha d| <= sqp_tol``.
 
 **Cold starts** (the first step, in :meth:`~mpc.controllers.base.Controller.warm_up` before
-the loop, and the first after a failure) iterate to convergence in RTI mode too, in two phases (:meth:`ConvexMPC._cold_start`): SQP without the obstacle rows
+the loop, and the first after a failure) iterate to convergence in RTI mode too, in two phases
+(:meth:`ConvexMPC._cold_start`): SQP without the obstacle rows
 from the feed-forward rollout, so that the cost, not the guess, decides on which side of a
 disc the plan goes; then SQP with the half-spaces at that plan.  An RTI step whose QP moves
 ``u_0`` by more than ``rti_step_limit`` from the nominal (beyond where the linearisation
@@ -41,6 +42,7 @@ near, the step above is the incumbent (its half-spaces on the side its plan pass
 every other homotopy class gets ``sqp_iters`` QPs of its own on the same matrices and solver
 (:meth:`ConvexMPC._candidates`); the cheapest rolled-out plan wins, with hysteresis.
 """
+
 from __future__ import annotations
 
 import math
@@ -73,55 +75,75 @@ class ConvexOptions(HomotopyControllerOptions):
     # "Candidate plans"); on for IPOPT/fatrop
     homotopy: bool = option(False, "candidate plans: one per homotopy class of the nearby obstacles")
 
-    sqp_iters: int = option(1, "QPs per step: 1 is a real-time iteration, more iterate towards convergence",
-                            minimum=1)
+    sqp_iters: int = option(1, "QPs per step: 1 is a real-time iteration, more iterate towards convergence", minimum=1)
     sqp_tol: float = option(1e-6, "SQP stops when the damped step's largest entry is below this", minimum=0.0)
     backend: str = option("osqp", "'osqp' (OSQP directly), 'cvxpy' (the cvxpy model), or a qpsolvers solver name")
-    slack_penalty: float = option(1e4, "exact-penalty weight per metre of obstacle or workspace violation",
-                                  minimum=0.0, exclusive=True)
-    heading_reg: float = option(1e-3, "proximal weight on each heading (makes P positive definite)",
-                                minimum=0.0, exclusive=True)
-    v_floor: float = option(0.05, "stages planned slower than this get the heading Jacobian of v = v_floor "
-                                  "(0: exact)", minimum=0.0)
+    slack_penalty: float = option(
+        1e4, "exact-penalty weight per metre of obstacle or workspace violation", minimum=0.0, exclusive=True
+    )
+    heading_reg: float = option(
+        1e-3, "proximal weight on each heading (makes P positive definite)", minimum=0.0, exclusive=True
+    )
+    v_floor: float = option(
+        0.05, "stages planned slower than this get the heading Jacobian of v = v_floor (0: exact)", minimum=0.0
+    )
     eps_abs: float | None = option(None, "OSQP's absolute tolerance; None: 1e-3 for RTI, 1e-6 for SQP", minimum=0.0)
     eps_rel: float | None = option(None, "OSQP's relative tolerance; None: 1e-3 for RTI, 1e-6 for SQP", minimum=0.0)
     max_iter: int = option(4000, "OSQP iterations per QP", minimum=1)
     polish: bool = option(False, "OSQP's solution polishing")
     check_termination: int = option(5, "OSQP iterations between termination checks", minimum=0)
-    adaptive_rho_interval: int = option(25, "OSQP iterations between step-size updates (0: time-based, "
-                                            "not reproducible)", minimum=0)
-    adaptive_rho_tolerance: float | None = option(None, "OSQP updates rho when its estimate is this factor off; "
-                                                        "None: 5 for RTI, 20 for the accurate solves", minimum=1.0)
+    adaptive_rho_interval: int = option(
+        25, "OSQP iterations between step-size updates (0: time-based, not reproducible)", minimum=0
+    )
+    adaptive_rho_tolerance: float | None = option(
+        None,
+        "OSQP updates rho when its estimate is this factor off; None: 5 for RTI, 20 for the accurate solves",
+        minimum=1.0,
+    )
     scaling: int = option(0, "OSQP's Ruiz equilibration passes", minimum=0)
     accept_inaccurate: bool = option(True, "trust a 'solved inaccurate' answer (still range-checked)")
-    bound_tol: float = option(1e-2, "controls or slacks further than this outside their bounds: rejected",
-                              minimum=0.0)
-    cold_iters: int = option(30, "most QPs per phase of a cold start and per converged RTI step "
-                                 "(0: a cold start is one plain QP)", minimum=0)
-    cold_tol: float = option(1e-4, "cold starts and converged RTI steps stop when the damped step's largest "
-                                   "entry is below this", minimum=0.0)
+    bound_tol: float = option(1e-2, "controls or slacks further than this outside their bounds: rejected", minimum=0.0)
+    cold_iters: int = option(
+        30, "most QPs per phase of a cold start and per converged RTI step (0: a cold start is one plain QP)", minimum=0
+    )
+    cold_tol: float = option(
+        1e-4, "cold starts and converged RTI steps stop when the damped step's largest entry is below this", minimum=0.0
+    )
     cold_eps: float = option(1e-5, "OSQP tolerances of those accurate solves (RTI mode)", minimum=0.0)
     # off by default: on (e.g. 4 QPs, 600 iterations) the held-out figure-eight collides once and the default
     # scenario's seed 11 costs +1.1 % (docs/design.md, "Bounded steps")
-    step_qps: int = option(0, "QPs per control step in all (RTI, converged re-solve, cold start, candidates); "
-                              "the rest carries over to the next step; 0: unbounded", minimum=0)
+    step_qps: int = option(
+        0,
+        "QPs per control step in all (RTI, converged re-solve, cold start, candidates); "
+        "the rest carries over to the next step; 0: unbounded",
+        minimum=0,
+    )
     step_iters: int = option(0, "OSQP iterations per control step in all; 0: unbounded", minimum=0)
-    rti_step_limit: float = option(0.4, "RTI: a QP moving u_0 further than this from its nominal iterates that "
-                                        "step to convergence (0: never)", minimum=0.0)
+    rti_step_limit: float = option(
+        0.4,
+        "RTI: a QP moving u_0 further than this from its nominal iterates that step to convergence (0: never)",
+        minimum=0.0,
+    )
     # chance constraints (mpc.controllers.chance)
     risk: float | None = risk_option()
     feedback: str | None = feedback_option()
     margin_floor: float | None = margin_floor_option()
 
-    terminal: str = option("quadratic", "terminal cost: 'quadratic' (l_T) or 'gpi' (a convex quadratic model of "
-                                        "the scenario's GPI value, mpc.controllers.terminal)", choices=TERMINALS)
-    terminal_policy: Any = option(None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached "
-                                        "solve of run --solver gpi")
+    terminal: str = option(
+        "quadratic",
+        "terminal cost: 'quadratic' (l_T) or 'gpi' (a convex quadratic model of "
+        "the scenario's GPI value, mpc.controllers.terminal)",
+        choices=TERMINALS,
+    )
+    terminal_policy: Any = option(
+        None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached solve of run --solver gpi"
+    )
 
     def __post_init__(self) -> None:
         if self.terminal != "quadratic" and self.backend == "cvxpy":
-            raise OptionError("terminal: 'gpi' needs the osqp or a qpsolvers backend (the cvxpy model builds "
-                              "its own terminal cost)")
+            raise OptionError(
+                "terminal: 'gpi' needs the osqp or a qpsolvers backend (the cvxpy model builds its own terminal cost)"
+            )
 
 
 #: deadline mode: the time a QP needs beyond OSQP's own (linearise before, checks after) and the least
@@ -139,7 +161,7 @@ class StepBudget:
 
     qps: float
     iterations: float
-    deadline: float | None = None   # perf_counter seconds
+    deadline: float | None = None  # perf_counter seconds
     cut: bool = False
     _part: Any = None
     _part_qps: float = 0.0
@@ -154,8 +176,11 @@ class StepBudget:
 
     def allows_qp(self) -> bool:
         """Whether one more QP may start (else ``cut`` is set)."""
-        ok = self.qps >= 1 and self.iterations >= 1 and (
-            self.deadline is None or self.deadline - time.perf_counter() >= QP_MIN_S + QP_OVERHEAD_S)
+        ok = (
+            self.qps >= 1
+            and self.iterations >= 1
+            and (self.deadline is None or self.deadline - time.perf_counter() >= QP_MIN_S + QP_OVERHEAD_S)
+        )
         self.cut |= not ok
         return ok
 
@@ -172,8 +197,9 @@ class StepBudget:
 
     def half(self) -> StepBudget:
         """A part of this budget with half its QPs (rounded up), to be :meth:`absorb`-ed back."""
-        self._part = StepBudget(self.qps if math.isinf(self.qps) else math.ceil(self.qps / 2), self.iterations,
-                                self.deadline)
+        self._part = StepBudget(
+            self.qps if math.isinf(self.qps) else math.ceil(self.qps / 2), self.iterations, self.deadline
+        )
         self._part_qps = self._part.qps
         return self._part
 
@@ -215,8 +241,14 @@ class ConvexMPC(Controller):
         self.sqp_tol = o.sqp_tol
         self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.terminal_policy)
         chance = ChanceSettings.of(o, heading_reg=o.heading_reg, v_floor=o.v_floor)
-        self.qp = qp = LinearisedQP(chance.planning_scenario(scenario), T, slack_penalty=o.slack_penalty,
-                                    heading_reg=o.heading_reg, v_floor=o.v_floor, terminal_value=self.terminal_value)
+        self.qp = qp = LinearisedQP(
+            chance.planning_scenario(scenario),
+            T,
+            slack_penalty=o.slack_penalty,
+            heading_reg=o.heading_reg,
+            v_floor=o.v_floor,
+            terminal_value=self.terminal_value,
+        )
         if chance.on:
             qp.chance = ChanceModel(scenario, T, chance)
         self._windows: dict[int, ReferenceWindow] = {}
@@ -227,15 +259,17 @@ class ConvexMPC(Controller):
         self.cold_tol = o.cold_tol
         self._rti_step_limit = o.rti_step_limit
         self._step_qps, self._step_iters = o.step_qps, o.step_iters
-        self._bounded = True   # False while warm_up computes the start-up step
-        self.honours_deadline = o.backend == "osqp"   # OSQP takes a time limit; the others cannot be stopped
+        self._bounded = True  # False while warm_up computes the start-up step
+        self.honours_deadline = o.backend == "osqp"  # OSQP takes a time limit; the others cannot be stopped
         tol = o.bound_tol
         self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
         self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
         self._US = slice(qp.nE, qp.n)
         if o.homotopy and o.backend == "cvxpy":
-            raise OptionError(f"{self.name}: homotopy: the cvxpy backend builds its own half-spaces, not a "
-                              "class's sided ones; use another backend or homotopy=false")
+            raise OptionError(
+                f"{self.name}: homotopy: the cvxpy backend builds its own half-spaces, not a "
+                "class's sided ones; use another backend or homotopy=false"
+            )
         self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
@@ -256,14 +290,23 @@ class ConvexMPC(Controller):
         eps_rel = default_eps if o.eps_rel is None else o.eps_rel
 
         def osqp_backend(eps: float, rho_tolerance: float) -> OSQPBackend:
-            return OSQPBackend(qp, {
-                "verbose": False, "warm_starting": True, "polishing": o.polish,
-                "eps_abs": min(eps_abs, eps), "eps_rel": min(eps_rel, eps), "max_iter": o.max_iter,
-                "check_termination": o.check_termination, "scaling": o.scaling,
-                "check_dualgap": False,        # primal and dual residuals decide, as in OSQP 0.6
-                "adaptive_rho_interval": o.adaptive_rho_interval,
-                "adaptive_rho_tolerance": rho_tolerance,
-            }, accept_inaccurate=o.accept_inaccurate)
+            return OSQPBackend(
+                qp,
+                {
+                    "verbose": False,
+                    "warm_starting": True,
+                    "polishing": o.polish,
+                    "eps_abs": min(eps_abs, eps),
+                    "eps_rel": min(eps_rel, eps),
+                    "max_iter": o.max_iter,
+                    "check_termination": o.check_termination,
+                    "scaling": o.scaling,
+                    "check_dualgap": False,  # primal and dual residuals decide, as in OSQP 0.6
+                    "adaptive_rho_interval": o.adaptive_rho_interval,
+                    "adaptive_rho_tolerance": rho_tolerance,
+                },
+                accept_inaccurate=o.accept_inaccurate,
+            )
 
         rho_tol = o.adaptive_rho_tolerance
         tight_rho_tol = 20.0 if rho_tol is None else rho_tol
@@ -279,10 +322,10 @@ class ConvexMPC(Controller):
         repeats a new one's run to the bit (OSQP keeps state across solves that a restart of ``rho``
         alone does not clear; two set-ups cost ~1 ms a run)."""
         super().reset()
-        self._z: np.ndarray | None = None   # last trusted primal solution (the next nominal, shifted)
-        self._y: np.ndarray | None = None   # and its duals
+        self._z: np.ndarray | None = None  # last trusted primal solution (the next nominal, shifted)
+        self._y: np.ndarray | None = None  # and its duals
         # a first linearisation, so the solver is set up with realistic values (the pattern is fixed anyway)
-        if self.terminal_value is not None:   # the stage a fresh controller sets up with
+        if self.terminal_value is not None:  # the stage a fresh controller sets up with
             self.qp.terminal_stage = self.terminal_value.stage(0)
         w0 = self._window(0)
         e0 = window_error(self.scenario.start, w0.ref)
@@ -332,15 +375,14 @@ class ConvexMPC(Controller):
             E, U = feedforward_guess(self.scenario, e0, win.ref)
             return qp.pack(E, U), None, False
         z = self._z[qp.shift_x]
-        reanchor_plan(z[:qp.nE].reshape(self.T + 1, 3), e0)
+        reanchor_plan(z[: qp.nE].reshape(self.T + 1, 3), e0)
         return z, self._y[qp.shift_y], True
 
     def _usable(self, z: np.ndarray, y: np.ndarray) -> bool:
         """A QP iterate may be used (and warm-start the next) only if finite and within bounds."""
         zUS = z[self._US]
         # z.z + y.y is finite exactly when every entry is (or overflows: rejected too, rightly)
-        return bool(math.isfinite(z @ z + y @ y)
-                    and (zUS >= self._bound_lo).all() and (zUS <= self._bound_hi).all())
+        return bool(math.isfinite(z @ z + y @ y) and (zUS >= self._bound_lo).all() and (zUS <= self._bound_hi).all())
 
     # ------------------------------------------------------------------ the step
     def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Decision:
@@ -365,32 +407,36 @@ class ConvexMPC(Controller):
             return self.fallback_decision(f"non-finite state {x.tolist()}")
         z, y, shifted = self._guess(e0, win)
         budget = self._budget()
-        qp.margins = None   # chance constraints: this step's margins come from its first linearisation
+        qp.margins = None  # chance constraints: this step's margins come from its first linearisation
         H = self.homotopy
-        near = H.observe(k, x, win.ref, z[:qp.nE].reshape(self.T + 1, 3)) if H.options.enabled else None
-        sided, blocked = None, False   # the half-spaces on the side the shifted plan passes each nearby disc
+        near = H.observe(k, x, win.ref, z[: qp.nE].reshape(self.T + 1, 3)) if H.options.enabled else None
+        sided, blocked = None, False  # the half-spaces on the side the shifted plan passes each nearby disc
         if near is not None and shifted:
-            E = z[:qp.nE].reshape(self.T + 1, 3)
+            E = z[: qp.nE].reshape(self.T + 1, 3)
             sided = H.halfspaces(H.sides(E[:, :2] + win.ref[:, :2], near), near, win.directions)
             blocked = H.stalled(E, win.ref, near)
-        if blocked:   # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
+        if blocked:  # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
             r = SQPResult(z, None, "blocked, fresh nominals", 0, 0, "blocked by an obstacle")
         elif shifted:
             r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend, budget, halfspaces=sided)
-            i = qp.nE   # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
-            if (self.sqp_iters == 1 and r.failure is None and self._rti_step_limit
-                    and max(abs(r.z[i] - z[i]), abs(r.z[i + 1] - z[i + 1])) > self._rti_step_limit):
+            i = qp.nE  # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
+            if (
+                self.sqp_iters == 1
+                and r.failure is None
+                and self._rti_step_limit
+                and max(abs(r.z[i] - z[i]), abs(r.z[i + 1] - z[i + 1])) > self._rti_step_limit
+            ):
                 # the QP moved the control to apply far from the nominal, beyond where its linearisation
                 # holds: iterate this step to convergence (from the same nominal, damped), as a cold start
                 # within a budget its first QP (the RTI's, at a tighter tolerance) starts from the RTI answer
-                c = self._converge(e0, win, z, y, True, budget, halfspaces=sided,
-                                   qp_start=(r.z, r.y) if budget.bounded else None)
-                best = c if c.failure is None else r   # should converging fail, the RTI answer stands
-                r = SQPResult(best.z, best.y, best.status, r.iterations + c.iterations, r.qp_solves + c.qp_solves,
-                              None)
+                c = self._converge(
+                    e0, win, z, y, True, budget, halfspaces=sided, qp_start=(r.z, r.y) if budget.bounded else None
+                )
+                best = c if c.failure is None else r  # should converging fail, the RTI answer stands
+                r = SQPResult(best.z, best.y, best.status, r.iterations + c.iterations, r.qp_solves + c.qp_solves, None)
         else:
             r = self._cold_start(e0, win, z, budget)
-        margins = qp.margins   # the incumbent's (each candidate fixes its own at its own nominal)
+        margins = qp.margins  # the incumbent's (each candidate fixes its own at its own nominal)
         choice = step_extras(None, 1)
         if near is not None and shifted:
             r, choice = self._candidates(x, e0, win, near, r, budget)
@@ -399,16 +445,17 @@ class ConvexMPC(Controller):
                 # out of budget, not a failure of the problem: apply the previous plan shifted, which stays the
                 # next step's nominal (the work carries over); a plan run down to its last stages starts cold
                 self._z, self._y = z, y
-                return self.fallback_decision(f"budget: {r.failure}", iterations=r.iterations,
-                                              extras={"qp_solves": r.qp_solves})
+                return self.fallback_decision(
+                    f"budget: {r.failure}", iterations=r.iterations, extras={"qp_solves": r.qp_solves}
+                )
             self._z = self._y = None  # never warm-start from a rejected iterate
             return self.fallback_decision(r.failure, iterations=r.iterations, extras={"qp_solves": r.qp_solves})
         E, U, S = qp.unpack(r.z)
-        E[0] = e0                          # exact, where the solver met e_0 = e0 only to its tolerance
-        np.minimum(U, self.u_max, out=U)   # within bound_tol already; make it exact
+        E[0] = e0  # exact, where the solver met e_0 = e0 only to its tolerance
+        np.minimum(U, self.u_max, out=U)  # within bound_tol already; make it exact
         np.maximum(U, self.u_min, out=U)
         self._z, self._y = r.z, r.y
-        self._plan_u, self._plan_age = U, 0   # remember_plan, without its copy: U is ours alone
+        self._plan_u, self._plan_age = U, 0  # remember_plan, without its copy: U is ours alone
         extras = {"slack": float(S.sum()), "qp_solves": r.qp_solves, **choice}
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
@@ -416,8 +463,9 @@ class ConvexMPC(Controller):
         return Decision(u=U[0].copy(), status=status, iterations=r.iterations, plan=E + win.ref, extras=extras)
 
     # ------------------------------------------------------------------ candidate plans (homotopy classes)
-    def _candidates(self, x: np.ndarray, e0: np.ndarray, win: ReferenceWindow, near: Nearby,
-                    r: SQPResult, budget: StepBudget) -> tuple[SQPResult, dict]:
+    def _candidates(
+        self, x: np.ndarray, e0: np.ndarray, win: ReferenceWindow, near: Nearby, r: SQPResult, budget: StepBudget
+    ) -> tuple[SQPResult, dict]:
         """The plan of this step's class choice (:mod:`mpc.controllers.homotopy`) and its extras.
 
         ``r`` (unless it failed): the incumbent, the step as without candidates (from the shifted
@@ -429,21 +477,31 @@ class ConvexMPC(Controller):
         qp, H, dt = self.qp, self.homotopy, self.scenario.dt
         solved, others = H.begin(near, x, win.ref, None if r.failure else qp.unpack(r.z)[0], (r.z, r.y))
         iters, n_qp = r.iterations, r.qp_solves
-        for key in others:   # 1-3 candidates
-            if not budget.allows_qp():   # the rest wait for the next step (each class keeps its memory)
+        for key in others:  # 1-3 candidates
+            if not budget.allows_qp():  # the rest wait for the next step (each class keeps its memory)
                 break
             kept = H.memory.get(key)
             if kept is not None:
                 zc, yc = kept[0][qp.shift_x], kept[1][qp.shift_y]
                 Ec, Uc, _ = qp.unpack(zc)
                 reanchor_plan(Ec, e0)
-                Ec[-1] = error_step(Ec[-2], Uc[-1], win.ref[-2], win.ref[-1], dt)   # what extend_last does
+                Ec[-1] = error_step(Ec[-2], Uc[-1], win.ref[-2], win.ref[-1], dt)  # what extend_last does
             if kept is None or H.stalled(Ec, win.ref, near):
                 Ec, Uc = H.nominal(key, near, e0, win.ref)
                 zc, yc = qp.pack(Ec, Uc), r.y
-            qp.margins = None   # chance constraints: margins at this candidate's own nominal
-            c = self._sqp(e0, win, zc, yc, self.sqp_iters, self.sqp_tol, False, self.backend, budget,
-                          halfspaces=H.halfspaces(key, near, win.directions))
+            qp.margins = None  # chance constraints: margins at this candidate's own nominal
+            c = self._sqp(
+                e0,
+                win,
+                zc,
+                yc,
+                self.sqp_iters,
+                self.sqp_tol,
+                False,
+                self.backend,
+                budget,
+                halfspaces=H.halfspaces(key, near, win.directions),
+            )
             iters, n_qp = iters + c.iterations, n_qp + c.qp_solves
             if c.failure is None:
                 solved[key] = (c.z, c.y)
@@ -455,9 +513,21 @@ class ConvexMPC(Controller):
         z, y = solved[key]
         return SQPResult(z, y, r.status, iters, n_qp, None), step_extras(key, len(solved))
 
-    def _sqp(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None, max_qps: int,
-             tol: float, extend: bool, backend: Backend, budget: StepBudget, obstacles: bool = True,
-             halfspaces: HalfSpaces | None = None, qp_start: tuple | None = None) -> SQPResult:
+    def _sqp(
+        self,
+        e0: np.ndarray,
+        win: ReferenceWindow,
+        z: np.ndarray,
+        y: np.ndarray | None,
+        max_qps: int,
+        tol: float,
+        extend: bool,
+        backend: Backend,
+        budget: StepBudget,
+        obstacles: bool = True,
+        halfspaces: HalfSpaces | None = None,
+        qp_start: tuple | None = None,
+    ) -> SQPResult:
         """Up to ``max_qps`` QPs from the nominal ``z`` (one: RTI), each SQP step damped by the merit,
         within ``budget`` (a QP cut by it counts as failed: the last accepted iterate stands).
 
@@ -475,10 +545,10 @@ class ConvexMPC(Controller):
                     return SQPResult(z, y, status, total_iters, it, None)
                 return SQPResult(z, y, "out of budget", 0, 0, "no QP solved within the step's budget")
             # a shifted plan repeats its last state: extend it by one nonlinear step instead
-            point = qp.linearise(e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y,
-                                 halfspaces=halfspaces)
-            sol = backend.solve(point, *(qp_start if it == 0 and qp_start is not None else (z, y)),
-                                *budget.limits())
+            point = qp.linearise(
+                e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y, halfspaces=halfspaces
+            )
+            sol = backend.solve(point, *(qp_start if it == 0 and qp_start is not None else (z, y)), *budget.limits())
             budget.spend(sol.iterations)
             total_iters += sol.iterations
             if not sol.ok and y is not None and backend.dual_warm_start and budget.allows_qp():
@@ -502,8 +572,8 @@ class ConvexMPC(Controller):
             # QP's multipliers (a weight far above them, e.g. slack_penalty, makes the merit reject good steps:
             # the Maratos effect)
             d = sol.z - z
-            mu = max(mu, 2.0 * float(np.abs(sol.y[:qp.nE]).max()))
-            nu = min(qp.slack_penalty, max(nu, 2.0 * float(np.abs(sol.y[qp.nE:qp.r_u]).max())))
+            mu = max(mu, 2.0 * float(np.abs(sol.y[: qp.nE]).max()))
+            nu = min(qp.slack_penalty, max(nu, 2.0 * float(np.abs(sol.y[qp.nE : qp.r_u]).max())))
             phi0 = qp.merit(e0, win, z, mu, nu, obstacles)
             alpha = 1.0
             while alpha > 1.0 / 64 and qp.merit(e0, win, z + alpha * d, mu, nu, obstacles) > phi0:
@@ -511,7 +581,7 @@ class ConvexMPC(Controller):
             z = z + alpha * d
             y = sol.y
             E, U, _ = qp.unpack(z)
-            if alpha * float(np.abs(d[:qp.nE + qp.nU]).max()) <= tol:
+            if alpha * float(np.abs(d[: qp.nE + qp.nU]).max()) <= tol:
                 break
         return SQPResult(z, y, status, total_iters, it + 1, None)
 
@@ -541,11 +611,19 @@ class ConvexMPC(Controller):
                 return SQPResult(full.z, full.y, full.status, iters + full.iterations, n_qp + full.qp_solves, None)
         return self._sqp(e0, win, z, None, self.sqp_iters, self.sqp_tol, False, self.backend, budget)
 
-    def _converge(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, y: np.ndarray | None,
-                  extend: bool, budget: StepBudget, obstacles: bool = True,
-                  halfspaces: HalfSpaces | None = None, qp_start: tuple | None = None) -> SQPResult:
+    def _converge(
+        self,
+        e0: np.ndarray,
+        win: ReferenceWindow,
+        z: np.ndarray,
+        y: np.ndarray | None,
+        extend: bool,
+        budget: StepBudget,
+        obstacles: bool = True,
+        halfspaces: HalfSpaces | None = None,
+        qp_start: tuple | None = None,
+    ) -> SQPResult:
         """SQP to ``cold_tol`` (at most ``cold_iters`` QPs, or ``sqp_iters`` if more) on the accurate backend."""
         n = max(self.cold_iters, self.sqp_iters)
         tol = min(self.cold_tol, self.sqp_tol) if self.sqp_iters > 1 else self.cold_tol
-        return self._sqp(e0, win, z, y, n, tol, extend, self.accurate_backend, budget, obstacles, halfspaces,
-                         qp_start)
+        return self._sqp(e0, win, z, y, n, tol, extend, self.accurate_backend, budget, obstacles, halfspaces, qp_start)

@@ -62,6 +62,7 @@ function of the nonlinear problem::
 
     phi(z) = plan cost + nu * (distance and box violations) + mu * ||dynamics defects||_1
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -74,8 +75,8 @@ from ...cost import TrackingCost
 from ...dynamics import error_step, unicycle_jacobians
 from ...geometry import box_distance, disc_distances, tangent_halfspaces
 from ...scenario import Scenario
-from ..terminal import TerminalValue
 from ..chance import ChanceModel, StageMargins
+from ..terminal import TerminalValue
 from ..warmstart import shift_plan
 
 INF = 1e30  # OSQP's infinity
@@ -162,11 +163,11 @@ class Linearisation:
 
     e0: np.ndarray
     window: ReferenceWindow
-    E: np.ndarray           # (T+1, 3), its last state extended when asked
-    U: np.ndarray           # (T, 2)
-    y: np.ndarray | None    # the dual estimate, OSQP's convention (stopped-stage correction)
-    obstacles: bool         # False: the obstacle rows are left out (a cold start's first phase)
-    margins: StageMargins | None = None   # chance constraints: the step's margins beyond the floor
+    E: np.ndarray  # (T+1, 3), its last state extended when asked
+    U: np.ndarray  # (T, 2)
+    y: np.ndarray | None  # the dual estimate, OSQP's convention (stopped-stage correction)
+    obstacles: bool  # False: the obstacle rows are left out (a cold start's first phase)
+    margins: StageMargins | None = None  # chance constraints: the step's margins beyond the floor
 
 
 class LinearisedQP:
@@ -176,8 +177,16 @@ class LinearisedQP:
     arrays (``Px``, ``Ax``, ``q``, ``l``, ``u``) that :meth:`linearise` rewrites in place.
     """
 
-    def __init__(self, scenario: Scenario, T: int, *, slack_penalty: float = 1e4, heading_reg: float = 1e-3,
-                 v_floor: float = 0.05, terminal_value: TerminalValue | None = None):
+    def __init__(
+        self,
+        scenario: Scenario,
+        T: int,
+        *,
+        slack_penalty: float = 1e4,
+        heading_reg: float = 1e-3,
+        v_floor: float = 0.05,
+        terminal_value: TerminalValue | None = None,
+    ):
         self.scenario, self.T = scenario, T
         # with a terminal value, the terminal block is V's convex quadratic model at the nominal e_T,
         # at stage terminal_stage (the controller sets it each step)
@@ -207,16 +216,16 @@ class LinearisedQP:
         rng = np.random.default_rng(0)
         xs, us = rng.normal(size=(8, 3)), rng.uniform(0.1, 1.0, size=(8, 2))
         Aj, Bj = unicycle_jacobians(xs, us, self.dt)
-        A_rows, A_cols = np.nonzero(structural_mask(Aj))        # of A_t (3 x 3)
-        B_rows, B_cols = np.nonzero(structural_mask(Bj))        # of B_t (3 x 2)
+        A_rows, A_cols = np.nonzero(structural_mask(Aj))  # of A_t (3 x 3)
+        B_rows, B_cols = np.nonzero(structural_mask(Bj))  # of B_t (3 x 2)
         Js = self.cost.stage_residual_jacobian(rng.normal(size=(8, 3)))
         Jt = self.cost.terminal_residual_jacobian(rng.normal(size=(8, 3)))
         HS = structural_mask(np.einsum("bki,bkj->bij", Js, Js)) | np.eye(5, dtype=bool)
         HT = structural_mask(np.einsum("bki,bkj->bij", Jt, Jt)) | np.eye(3, dtype=bool)
-        if terminal_value is not None:   # V's Hessian model is dense in (e_x, e_y, e_theta)
+        if terminal_value is not None:  # V's Hessian model is dense in (e_x, e_y, e_theta)
             HT = np.ones((3, 3), dtype=bool)
-        hs_rows, hs_cols = np.nonzero(np.triu(HS))              # stage Hessian (e_t, u_t), upper triangle
-        ht_rows, ht_cols = np.nonzero(np.triu(HT))              # terminal Hessian (e_T)
+        hs_rows, hs_cols = np.nonzero(np.triu(HS))  # stage Hessian (e_t, u_t), upper triangle
+        ht_rows, ht_cols = np.nonzero(np.triu(HT))  # terminal Hessian (e_T)
 
         # ---- rows: e_0 = e0 then the dynamics, obstacles, box, u bounds, s >= 0
         self.r_obs = nE
@@ -226,15 +235,15 @@ class LinearisedQP:
         self.m = m = self.r_s + nS
         A = SparsityPattern((m, n))
         dyn_rows = np.arange(nE).reshape(T + 1, 3)
-        A.add(dyn_rows, iE, 1.0)                                        # e_{t+1} (and e_0)
-        ids_A = A.add(dyn_rows[1:][:, A_rows], iE[:-1][:, A_cols])       # -A_t e_t
-        ids_B = A.add(dyn_rows[1:][:, B_rows], iU[:, B_cols])            # -B_t u_t
+        A.add(dyn_rows, iE, 1.0)  # e_{t+1} (and e_0)
+        ids_A = A.add(dyn_rows[1:][:, A_rows], iE[:-1][:, A_cols])  # -A_t e_t
+        ids_B = A.add(dyn_rows[1:][:, B_rows], iU[:, B_cols])  # -B_t u_t
         obs_rows = self.r_obs + np.arange(T * n_obs).reshape(T, n_obs)
-        ids_normals = A.add(obs_rows[:, :, None], iE[1:, None, :2])      # a . p~_{t+1}
-        A.add(obs_rows, iS[:, :n_obs], 1.0)                              # + s_{t,i}
+        ids_normals = A.add(obs_rows[:, :, None], iE[1:, None, :2])  # a . p~_{t+1}
+        A.add(obs_rows, iS[:, :n_obs], 1.0)  # + s_{t,i}
         box_rows = self.r_box + np.arange(4 * T).reshape(T, 4)
         A.add(box_rows, iE[1:][:, [0, 0, 1, 1]], 1.0)
-        A.add(box_rows, iS[:, n_obs:n_obs + 1], np.array([1.0, -1.0, 1.0, -1.0]))
+        A.add(box_rows, iS[:, n_obs : n_obs + 1], np.array([1.0, -1.0, 1.0, -1.0]))
         u_rows = self.r_u + np.arange(nU).reshape(T, 2)
         A.add(u_rows.ravel(), iU.ravel(), 1.0)
         s_rows = self.r_s + np.arange(nS).reshape(T, ns)
@@ -243,21 +252,29 @@ class LinearisedQP:
         # [A_t B_t] as one (T, 3, 5) batch: the flat positions of its structural entries, and their slots in A.data
         self._dynamics = BlockScatter(
             slots=np.concatenate([slot_A[ids_A], slot_A[ids_B]], axis=1),
-            index=np.concatenate([t[:, None] * 15 + A_rows[None] * 5 + A_cols[None],
-                                  t[:, None] * 15 + B_rows[None] * 5 + 3 + B_cols[None]], axis=1))
-        self._normal_slots = slot_A[ids_normals]    # A.data slots of the half-spaces' normals a_{t,i}, (T, n_obs, 2)
+            index=np.concatenate(
+                [
+                    t[:, None] * 15 + A_rows[None] * 5 + A_cols[None],
+                    t[:, None] * 15 + B_rows[None] * 5 + 3 + B_cols[None],
+                ],
+                axis=1,
+            ),
+        )
+        self._normal_slots = slot_A[ids_normals]  # A.data slots of the half-spaces' normals a_{t,i}, (T, n_obs, 2)
         self._dynamics_block = np.zeros((T, 3, 5))
 
         P = SparsityPattern((n, n))
-        stage_vars = np.concatenate([iE[:-1], iU], axis=1)          # (T, 5): e_t, u_t (increasing)
+        stage_vars = np.concatenate([iE[:-1], iU], axis=1)  # (T, 5): e_t, u_t (increasing)
         ids_HS = P.add(stage_vars[:, hs_rows], stage_vars[:, hs_cols])
         ids_HT = P.add(iE[T][ht_rows], iE[T][ht_cols])
         self.P, slot_P = P.build()
         # stage and terminal Hessian blocks live in one (T+1, 5, 5) batch (the terminal one in its 3x3 corner)
         self._hessian = BlockScatter(
             slots=np.concatenate([slot_P[ids_HS].ravel(), slot_P[ids_HT]]),
-            index=np.concatenate([(t[:, None] * 25 + hs_rows[None] * 5 + hs_cols[None]).ravel(),
-                                  T * 25 + ht_rows * 5 + ht_cols]))
+            index=np.concatenate(
+                [(t[:, None] * 25 + hs_rows[None] * 5 + hs_cols[None]).ravel(), T * 25 + ht_rows * 5 + ht_cols]
+            ),
+        )
 
         # ---- vectors: constant parts once
         self.q = np.zeros(n)
@@ -265,18 +282,18 @@ class LinearisedQP:
         self.l = np.zeros(m)
         self.u = np.zeros(m)
         lim = scenario.limits
-        self.u[self.r_obs:self.r_box] = INF
+        self.u[self.r_obs : self.r_box] = INF
         xmin, xmax, ymin, ymax = lim.workspace
         mg = scenario.safety_margin
         self._box_lo = np.array([xmin + mg, ymin + mg])
         self._box_hi = np.array([xmax - mg, ymax - mg])
-        self._workspace = (xmin + mg, xmax - mg, ymin + mg, ymax - mg)   # box rows: set per window (linearise)
-        self.l[self.r_u:self.r_s] = np.tile(lim.u_min, T)
-        self.u[self.r_u:self.r_s] = np.tile(lim.u_max, T)
-        self.l[self.r_s:] = 0.0
-        self.u[self.r_s:] = INF
+        self._workspace = (xmin + mg, xmax - mg, ymin + mg, ymax - mg)  # box rows: set per window (linearise)
+        self.l[self.r_u : self.r_s] = np.tile(lim.u_min, T)
+        self.u[self.r_u : self.r_s] = np.tile(lim.u_max, T)
+        self.l[self.r_s :] = 0.0
+        self.u[self.r_s :] = INF
         self.u_min, self.u_max = lim.u_min, lim.u_max
-        self._two_gamma_t = (2.0 * scenario.cost.gamma ** np.arange(T + 1))[:, None, None]   # t = 0..T
+        self._two_gamma_t = (2.0 * scenario.cost.gamma ** np.arange(T + 1))[:, None, None]  # t = 0..T
         self._heading_prox = np.zeros((1, 5, 5))
         self._heading_prox[0, 2, 2] = 2.0 * self.heading_reg
         self.Px, self.Ax = self.P.data, self.A.data  # the arrays a solver is fed (same memory)
@@ -287,26 +304,30 @@ class LinearisedQP:
 
         # ---- views the hot path writes through
         self._q_E = self.q[:nE].reshape(T + 1, 3)
-        self._q_U = self.q[nE:nE + nU].reshape(T, 2)
+        self._q_U = self.q[nE : nE + nU].reshape(T, 2)
         self._l_dyn = self.l[:nE].reshape(T + 1, 3)
         self._u_dyn = self.u[:nE].reshape(T + 1, 3)
-        self._l_obs = self.l[self.r_obs:self.r_box].reshape(T, n_obs)
-        self._l_box = self.l[self.r_box:self.r_u]
-        self._u_box = self.u[self.r_box:self.r_u]
-        self._nominal = np.zeros((T + 1, 5, 1))     # (e^_t, u^_t), t = 0..T (u^_T = 0)
-        self._jacobian = np.zeros((T + 1, 5, 5))    # residual Jacobians, the terminal one in its 3x3 corner
+        self._l_obs = self.l[self.r_obs : self.r_box].reshape(T, n_obs)
+        self._l_box = self.l[self.r_box : self.r_u]
+        self._u_box = self.u[self.r_box : self.r_u]
+        self._nominal = np.zeros((T + 1, 5, 1))  # (e^_t, u^_t), t = 0..T (u^_T = 0)
+        self._jacobian = np.zeros((T + 1, 5, 5))  # residual Jacobians, the terminal one in its 3x3 corner
         self._residual = np.zeros((T + 1, 5, 1))
 
         # ---- warm starts: the variables and rows of stage t + 1 become those of stage t (the last keeps its own)
         self.shift_x = np.concatenate([shift_plan(iE).ravel(), shift_plan(iU).ravel(), shift_plan(iS).ravel()])
-        self.shift_y = np.concatenate([shift_plan(rows).ravel()
-                                       for rows in (dyn_rows, obs_rows, box_rows, u_rows, s_rows)])
+        self.shift_y = np.concatenate(
+            [shift_plan(rows).ravel() for rows in (dyn_rows, obs_rows, box_rows, u_rows, s_rows)]
+        )
 
     # ------------------------------------------------------------------ layout
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Views ``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` of a decision vector."""
-        return (z[:self.nE].reshape(self.T + 1, 3), z[self.nE:self.nE + self.nU].reshape(self.T, 2),
-                z[self.nE + self.nU:].reshape(self.T, self.n_slack))
+        return (
+            z[: self.nE].reshape(self.T + 1, 3),
+            z[self.nE : self.nE + self.nU].reshape(self.T, 2),
+            z[self.nE + self.nU :].reshape(self.T, self.n_slack),
+        )
 
     def pack(self, E: np.ndarray, U: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
         """The decision vector of ``E``, ``U`` and ``S`` (zero slacks if ``None``)."""
@@ -322,9 +343,17 @@ class LinearisedQP:
         """Everything the QP needs from a reference window ``(T+1, 3)``, precomputed."""
         return ReferenceWindow(window, self._box_lo, self._box_hi)
 
-    def linearise(self, e0: np.ndarray, win: ReferenceWindow, E: np.ndarray, U: np.ndarray,
-                  extend_last: bool = False, obstacles: bool = True, y: np.ndarray | None = None,
-                  halfspaces: HalfSpaces | None = None) -> Linearisation:
+    def linearise(
+        self,
+        e0: np.ndarray,
+        win: ReferenceWindow,
+        E: np.ndarray,
+        U: np.ndarray,
+        extend_last: bool = False,
+        obstacles: bool = True,
+        y: np.ndarray | None = None,
+        halfspaces: HalfSpaces | None = None,
+    ) -> Linearisation:
         """Rewrite ``Px, Ax, q, l, u`` for the QP around the nominal ``(E, U)`` (``E[0]`` is ``e0``).
 
         ``extend_last`` first replaces ``E[-1]`` (in place) by the nonlinear step from
@@ -349,7 +378,7 @@ class LinearisedQP:
             # docstring); the dynamics' values stay exact, the gradient correction below keeps the fixed points
             lift_v = np.maximum(self.v_floor - U[:, 0], 0.0) * self.dt
             th = Et[:, 2] + win.now[:, 2]
-            lift = (-np.sin(th) * lift_v, np.cos(th) * lift_v)    # inexact minus exact A_t[0:2, 2]
+            lift = (-np.sin(th) * lift_v, np.cos(th) * lift_v)  # inexact minus exact A_t[0:2, 2]
             Aj[:, 0, 2] += lift[0]
             Aj[:, 1, 2] += lift[1]
         nominal, AB = self._nominal, self._dynamics_block
@@ -373,7 +402,7 @@ class LinearisedQP:
         H = JT @ J
         H *= self._two_gamma_t
         H += self._heading_prox
-        if self.terminal_value is not None:   # V ~ V^ + g'(e - e^) + 1/2 (e - e^)' H+ (e - e^), weight gamma^T
+        if self.terminal_value is not None:  # V ~ V^ + g'(e - e^) + 1/2 (e - e^)' H+ (e - e^), weight gamma^T
             _, grad_V, hess_V = self.terminal_value.quadratic_model(self.terminal_stage, E[-1])
             H[-1, :3, :3] = 0.5 * self._two_gamma_t[-1] * hess_V + self._heading_prox[0, :3, :3]
         Px[self._hessian.slots] = H.take(self._hessian.index)
@@ -386,15 +415,18 @@ class LinearisedQP:
         self._q_U[:] = g[:-1, 3:, 0]
         if lift is not None and y is not None:
             # adjoint correction q += (A_exact - A_model)' y: the QP's KKT conditions at the nominal are the NLP's
-            y_dyn = y[3:self.nE].reshape(self.T, 3)
+            y_dyn = y[3 : self.nE].reshape(self.T, 3)
             self._q_E[:-1, 2] += lift[0] * y_dyn[:, 0] + lift[1] * y_dyn[:, 1]
         # obstacles: tangent half-spaces at the nominal positions p^_t = e^_t + r_t, t = 1..T
         a = None
         if self.n_obs:
             if obstacles:
                 points = E[1:, :2] + win.next_xy
-                a, b = (tangent_halfspaces(points, self.centers, self.radii, win.directions) if halfspaces is None
-                        else halfspaces(points))
+                a, b = (
+                    tangent_halfspaces(points, self.centers, self.radii, win.directions)
+                    if halfspaces is None
+                    else halfspaces(points)
+                )
                 Ax[self._normal_slots] = a
                 np.subtract(b, (a @ win.next_xy_col)[:, :, 0], out=self._l_obs)
             else:
@@ -406,8 +438,15 @@ class LinearisedQP:
             self._tighten(win, E, Aj, Bj, a, obstacles)
         return Linearisation(e0, win, E, U, y, obstacles, self.margins)
 
-    def _tighten(self, win: ReferenceWindow, E: np.ndarray, Aj: np.ndarray, Bj: np.ndarray,
-                 normals: np.ndarray | None, obstacles: bool) -> None:
+    def _tighten(
+        self,
+        win: ReferenceWindow,
+        E: np.ndarray,
+        Aj: np.ndarray,
+        Bj: np.ndarray,
+        normals: np.ndarray | None,
+        obstacles: bool,
+    ) -> None:
         """Chance constraints: each stage's half-spaces and box faces moved in by its margin.
 
         The margins are those of the step's nominal (its first linearisation, with this model's
@@ -417,8 +456,9 @@ class LinearisedQP:
         if m is None:
             chance = self.chance
             assert chance is not None
-            Sigma = chance.covariances(Aj[:, 0, 2].tolist(), Aj[:, 1, 2].tolist(), Bj[:, 0, 0].tolist(),
-                                       Bj[:, 1, 0].tolist(), self.dt)
+            Sigma = chance.covariances(
+                Aj[:, 0, 2].tolist(), Aj[:, 1, 2].tolist(), Bj[:, 0, 0].tolist(), Bj[:, 1, 0].tolist(), self.dt
+            )
             m = self.margins = chance.margins(Sigma, E[1:, :2] + win.next_xy, win.directions, normals)
         if self.n_obs and obstacles:
             self._l_obs += m.discs
@@ -435,8 +475,9 @@ class LinearisedQP:
         return P_full, self.q.copy(), self.A.copy(), l, u
 
     # ------------------------------------------------------------------ merit (SQP line search)
-    def merit(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, mu: float, nu: float,
-              obstacles: bool = True) -> float:
+    def merit(
+        self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, mu: float, nu: float, obstacles: bool = True
+    ) -> float:
         """L1 merit of a plan: its cost, ``nu`` times distance/box violations, ``mu`` times dynamics defects
         (``obstacles=False``: without the obstacles, as in :meth:`linearise`)."""
         E, U, _ = self.unpack(z)
@@ -446,7 +487,7 @@ class LinearisedQP:
         m = self.margins if self.chance is not None else None
         if m is None:
             viol = np.maximum(-box_distance(p, self._workspace), 0.0).sum()
-        else:   # chance constraints: every stage's faces and discs moved in by its margins
+        else:  # chance constraints: every stage's faces and discs moved in by its margins
             xmin, xmax, ymin, ymax = self._workspace
             mx, my = m.box[:, 0], m.box[:, 1]
             viol = np.maximum(-box_distance(p, (xmin + mx, xmax - mx, ymin + my, ymax - my)), 0.0).sum()
@@ -454,7 +495,7 @@ class LinearisedQP:
             d = disc_distances(p, self.centers, self.radii)
             viol += np.maximum(-(d if m is None else d - m.discs), 0.0).sum()
         cost = self.cost.plan_cost(E, U)
-        if self.terminal_value is not None:   # V in place of l_T, same weight gamma^T
+        if self.terminal_value is not None:  # V in place of l_T, same weight gamma^T
             weight = 0.5 * self._two_gamma_t[-1, 0, 0]
             cost += weight * (self.terminal_value.value(self.terminal_stage, E[-1]) - float(self.cost.terminal(E[-1])))
         return cost + nu * viol + mu * defect
