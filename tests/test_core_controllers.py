@@ -1,5 +1,7 @@
 """The simulator, the baseline and IPOPT CEC, fallbacks, and the CLI's run output."""
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +11,8 @@ from mpc.controllers.base import Controller, Decision
 from mpc.dynamics import error_step
 from mpc.registry import make_controller
 from mpc.simulate import draw_noise, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
 
 SUMMARY_KEYS = {"solver", "scenario", "seed", "steps", "noise", "final_error", "rms_position_error",
                 "max_position_error", "closed_loop_cost", "min_clearance", "collisions", "step_time_ms",
@@ -151,15 +155,31 @@ def test_nlp_pack_unpack_round_trip(default_scenario, ocp_layout):
 
 
 def test_fatrop_gives_ipopts_plans(default_scenario, ipopt_run):
+    """The OCP layout (slacks as stage controls) is the same NLP: fatrop finds IPOPT's optimum, to 1e-6."""
     sc = default_scenario
     for k in (0, 37, 81, 150, 203):
         plans = []
         for plugin in ("ipopt", "fatrop"):
-            ctl = make_controller("ipopt", sc, plugin=plugin, tol=1e-8)
+            ctl = make_controller("ipopt", sc, plugin=plugin, tol=1e-9, homotopy=False)
             d = ctl(k, ipopt_run.states[k])
             assert d.ok, (plugin, d.status)
             plans.append(ctl._plan_u)
-        np.testing.assert_allclose(plans[0], plans[1], atol=1e-3)
+        np.testing.assert_allclose(plans[0], plans[1], atol=1e-6)
+
+
+def test_the_plain_fatrop_ocp_is_the_same_problem(default_scenario, ipopt_run):
+    """examples/benchmark_qp.py's textbook OCP (fatrop's speed reference) gives the project's plan, to 1e-6."""
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        from benchmark_qp import PlainFatropOCP
+    finally:
+        sys.path.remove(str(ROOT / "examples"))
+    sc = default_scenario
+    for k in (37, 150):
+        plain = PlainFatropOCP(sc, sc.cost.horizon, tol=1e-9)
+        ctl = make_controller("fatrop", sc, tol=1e-9, homotopy=False)
+        ctl(k, ipopt_run.states[k])
+        np.testing.assert_allclose(plain.step(k, ipopt_run.states[k]), ctl._plan_u[0], atol=1e-6)
 
 
 def test_missing_qpsolvers_backend_says_how_to_install(capsys):

@@ -24,14 +24,15 @@ With ``terminal="gpi"``, ``l_T(e_T)`` is replaced by the scenario's GPI value
 wrapper of the expanded SX problem; the stage is one more (last) parameter.
 
 Layout.  The vector is ordered stage-wise, ``[x_0, v_0, x_1, v_1, ..., x_T]``
-with stage control ``v_t = (u_t, s_t)`` (``s_t``: the slacks of step ``t + 1``),
-and the constraints follow the same order: each stage's dynamics ("gap
-closing") rows, then its path rows.  With ``ocp_layout=True`` (what fatrop
-needs to detect the structure and solve it by a Riccati recursion) the stage
-state is ``x_t = (e_t, sigma_t)`` with ``sigma_{t+1} = s_t``, so that the
-constraints of every stage, the last included, depend on that stage's
-variables only; otherwise ``x_t = e_t`` and the path rows of step ``t`` use
-``s_{t-1}`` directly, which IPOPT solves faster (docs/design.md).
+with stage state ``x_t = e_t``, and the constraints follow the same order: each
+stage's dynamics ("gap closing") rows, then its path rows.  Without the OCP
+layout the stage control is ``v_t = (u_t, s_t)`` with ``s_t`` the slacks of step
+``t + 1``, so the path rows of step ``t`` use ``s_{t-1}``.  With ``ocp_layout=True``
+(what fatrop needs to detect the structure and solve it by a Riccati recursion)
+every stage's constraints depend on that stage's variables only: the slacks are
+controls of the stage they soften, ``v_0 = u_0``, ``v_t = (u_t, s_t)`` for
+``0 < t < T``, and the last stage has ``s_T`` after ``x_T`` (a control of its own,
+fatrop allows other dimensions at the last stage), i.e. ``[..., x_T, s_T]``.
 """
 from __future__ import annotations
 
@@ -71,9 +72,12 @@ class TrackingNLP:
         cost = TrackingCost.from_weights(sc.cost)
         n_obs = len(sc.obstacles)
         ns = self.n_slack = n_obs + 1  # one per obstacle plus one for the box, per step t = 1..T
-        self.nx, self.nv = 3 + (ns if self.ocp_layout else 0), 2 + ns
-        X = [ca.SX.sym(f"x{t}", self.nx) for t in range(T + 1)]
-        V = [ca.SX.sym(f"v{t}", self.nv) for t in range(T)]
+        X = [ca.SX.sym(f"x{t}", 3) for t in range(T + 1)]
+        if self.ocp_layout:   # v_0 = u_0, v_t = (u_t, s_t), and the last stage's slacks s_T after x_T
+            V = [ca.SX.sym("v0", 2)] + [ca.SX.sym(f"v{t}", 2 + ns) for t in range(1, T)]
+            S_T = ca.SX.sym(f"s{T}", ns)
+        else:                 # v_t = (u_t, s_{t+1})
+            V = [ca.SX.sym(f"v{t}", 2 + ns) for t in range(T)]
         e0 = ca.SX.sym("e0", 3)
         Rw = ca.SX.sym("R", 3, T + 1)
         # chance constraints: per stage t = 1..T, each disc's and each axis's margin beyond the floor
@@ -82,14 +86,19 @@ class TrackingNLP:
         xmin, xmax, ymin, ymax = sc.limits.workspace
         g, lbg, ubg, equality = [], [], [], []
 
+        def slack(t):  # the slacks of stage t >= 1's path rows
+            if not self.ocp_layout:
+                return V[t - 1][2:]
+            return S_T if t == T else V[t][2:]
+
         def rows(expr, lo, hi):
             n = expr.shape[0]
             g.append(expr); lbg.append(np.broadcast_to(lo, n)); ubg.append(np.broadcast_to(hi, n))
             equality.extend([lo == hi] * n)
 
-        def path(t):  # obstacle and box rows of stage t >= 1, softened by that stage's slack state
+        def path(t):  # obstacle and box rows of stage t >= 1, softened by that stage's slacks
             px, py = X[t][0] + Rw[0, t], X[t][1] + Rw[1, t]
-            sig = X[t][3:] if self.ocp_layout else V[t - 1][2:]
+            sig = slack(t)
             if self.stage_margins:
                 obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m + Md[i, t - 1]) ** 2
                        + sig[i] for i, o in enumerate(sc.obstacles)]
@@ -105,18 +114,18 @@ class TrackingNLP:
 
         J = 0
         for t in range(T):  # graph construction, once per build: not a hot path
-            e, u, s = X[t][:3], V[t][:2], V[t][2:]
-            J += sc.cost.gamma ** t * cost.stage(e, u) + self.slack_penalty * ca.sum1(s)
-            e_next = error_step(e, u, Rw[:, t], Rw[:, t + 1], sc.dt)
-            rows(X[t + 1] - (ca.vertcat(e_next, s) if self.ocp_layout else e_next), 0.0, 0.0)
+            e, u = X[t], V[t][:2]
+            J += sc.cost.gamma ** t * cost.stage(e, u) + self.slack_penalty * ca.sum1(slack(t + 1))
+            rows(X[t + 1] - error_step(e, u, Rw[:, t], Rw[:, t + 1], sc.dt), 0.0, 0.0)
             if t == 0:
-                rows(ca.vertcat(e - e0, X[0][3:]), 0.0, 0.0)  # X[0][3:] is empty without the OCP layout
+                rows(e - e0, 0.0, 0.0)
             else:
                 path(t)
         path(T)
         if self.terminal and self.terminal_value is None:
-            J += sc.cost.gamma ** T * cost.terminal(X[T][:3])
-        self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T])
+            J += sc.cost.gamma ** T * cost.terminal(X[T])
+        self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T], *([S_T] if self.ocp_layout else []))
+        self._iT = self.x.shape[0] - (ns if self.ocp_layout else 0) - 3   # where e_T starts
         self.p = ca.vertcat(e0, ca.vec(Rw), *((ca.vec(Md), ca.vec(Mb)) if self.stage_margins else ()))
         self.f = J
         self.g = ca.vertcat(*g)
@@ -126,11 +135,9 @@ class TrackingNLP:
         self.lbg = np.concatenate(lbg).astype(float)
         self.ubg = np.concatenate(ubg).astype(float)
         self.equality = equality
-        lim = sc.limits
-        lo_x, hi_x = np.r_[np.full(3, -np.inf), np.zeros(self.nx - 3)], np.full(self.nx, np.inf)
-        lo_v, hi_v = np.r_[lim.u_min, np.zeros(ns)], np.r_[lim.u_max, np.full(ns, np.inf)]
-        self.lbx = np.r_[np.tile(np.r_[lo_x, lo_v], T), lo_x]
-        self.ubx = np.r_[np.tile(np.r_[hi_x, hi_v], T), hi_x]
+        lim, inf = sc.limits, np.full((T + 1, 3), np.inf)
+        self.lbx = self.pack(-inf, np.tile(lim.u_min, (T, 1)), np.zeros((T, ns)))
+        self.ubx = self.pack(inf, np.tile(lim.u_max, (T, 1)), np.full((T, ns), np.inf))
 
     def _with_terminal_value(self, weight: float) -> None:
         """``f += weight V(stage, e_T)``: the SX graph stays one (expanded) function each for ``f`` and ``g``,
@@ -138,7 +145,7 @@ class TrackingNLP:
         x, p = self.x, self.p
         f_sx, g_sx = ca.Function("f_track", [x, p], [self.f]), ca.Function("g_track", [x, p], [self.g])
         xm, pm = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0] + 1)
-        iT = self.T * (self.nx + self.nv)
+        iT = self._iT
         self._value_fn = self.terminal_value.casadi_function()
         self.x, self.p = xm, pm
         self.f = f_sx(xm, pm[:-1]) + weight * self._value_fn(xm[iT:iT + 3], pm[-1])
@@ -150,20 +157,23 @@ class TrackingNLP:
 
     def pack(self, E: np.ndarray, U: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
         """Flatten ``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` (slacks of steps 1..T) into the vector."""
-        T, ns = self.T, self.n_slack
-        S = np.zeros((T, ns)) if S is None else np.asarray(S, dtype=float)
-        sigma = np.vstack([np.zeros((1, ns)), S])[:, : self.nx - 3]
-        stages = np.hstack([E[:T], sigma[:T], U, S])
-        return np.concatenate([stages.ravel(), E[T], sigma[T]])
+        T = self.T
+        S = np.zeros((T, self.n_slack)) if S is None else np.asarray(S, dtype=float)
+        if not self.ocp_layout:
+            return np.concatenate([np.hstack([E[:T], U, S]).ravel(), E[T]])
+        return np.concatenate([E[0], U[0], np.hstack([E[1:T], U[1:], S[:T - 1]]).ravel(), E[T], S[T - 1]])
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` of a decision vector."""
         x = np.asarray(x, dtype=float).ravel()
-        T, nx = self.T, self.nx
-        stages = x[: T * (nx + self.nv)].reshape(T, nx + self.nv)
-        last = x[T * (nx + self.nv):]
-        E = np.vstack([stages[:, :3], last[:3]])
-        return E, stages[:, nx:nx + 2], stages[:, nx + 2:]
+        T, width = self.T, 5 + self.n_slack
+        if not self.ocp_layout:
+            stages = x[: T * width].reshape(T, width)
+            return np.vstack([stages[:, :3], x[T * width:]]), stages[:, 3:5], stages[:, 5:]
+        inner = x[5: 5 + (T - 1) * width].reshape(T - 1, width)
+        last = x[5 + (T - 1) * width:]
+        E = np.vstack([x[:3], inner[:, :3], last[:3]])
+        return E, np.vstack([x[3:5], inner[:, 3:5]]), np.vstack([inner[:, 5:], last[3:]])
 
     @staticmethod
     def params(e0: np.ndarray, window: np.ndarray, margins: StageMargins | None = None,
