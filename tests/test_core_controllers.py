@@ -112,12 +112,14 @@ def test_faults_are_survived_and_counted(default_scenario, mode):
     assert r.summary()["solver_failures"] == 8
 
 
-def test_time_limit_falls_back(default_scenario):
+@pytest.mark.parametrize("solver, status", [("qpsolvers:clarabel", "time limit"),   # falls back after an overrun
+                                            ("ipopt", "deadline: no time left")])  # honours it: no solve fits
+def test_time_limit_falls_back(default_scenario, solver, status):
     sc = default_scenario.replace(steps=5)
-    c = make_controller("ipopt", sc)
+    c = make_controller(solver, sc)
     r = simulate(sc, c, max_step_ms=1e-6)
-    # step 0 is warm_up's, computed before the loop; every later step overruns and applies that plan, shifted
-    assert r.ok[0] and not r.ok[1:].any() and all(s.startswith("time limit") for s in r.status[1:])
+    # step 0 is warm_up's, computed before the loop; every later step applies that plan, shifted
+    assert r.ok[0] and not r.ok[1:].any() and all(s.startswith(status) for s in r.status[1:])
     assert r.fallback[1:] == [f"previous plan, step +{i}" for i in range(1, 5)]
     np.testing.assert_allclose(r.controls[1:], c._plan_u[1:5])
 

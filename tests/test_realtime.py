@@ -115,3 +115,94 @@ def test_osqp_meets_its_deadline(default_scenario, deadline_ms):
                      max_step_ms=deadline_ms)
         assert r.step_ms.max() <= deadline_ms + DEADLINE_OVERHEAD_MS
         assert r.summary()["collisions"] == 0
+
+
+# ---------------------------------------------------------------- the NLP (ipopt, fatrop) under a deadline
+def test_ipopt_is_stopped_by_its_wall_time_and_the_steps_say_so(default_scenario):
+    """A deadline leaving IPOPT 10 us (``max_wall_time``): every in-loop solve is cut after its first
+    iteration, marked ``deadline``; the step applies the cut iterate where it meets the dynamics, else the
+    previous plan; the run goes on from there (the cut iterate is the next warm start, never a cold start)."""
+    from mpc.controllers.nlp import NLP_STEP_RESERVE_MS
+    sc = default_scenario.replace(steps=8)
+    c = make_controller("ipopt", sc)
+    seen = _decisions(c)
+    r = simulate(sc, c, max_step_ms=NLP_STEP_RESERVE_MS + 0.01)
+    assert c._capped is not None and c._capped[0] == NLP_STEP_RESERVE_MS + 0.01   # built in warm_up
+    assert r.ok[0] and all(s.startswith("deadline") for s in r.status[1:])
+    for d in seen[2:]:
+        if d.ok:   # a feasible iterate: its controls roll out to its plan from the measured error
+            assert "feasible iterate" in d.status
+        else:
+            assert d.fallback.startswith("previous plan")
+    assert c._warm is not None
+
+
+def _fatrop_capped_at(sc, iterations: int, max_step_ms: float = 3.0):
+    """fatrop warmed up for ``max_step_ms``, its capped solver rebuilt for a rate that allows ``iterations``."""
+    from mpc.controllers.nlp import FATROP_ITERATION_MARGIN, NLP_STEP_RESERVE_MS
+    c = make_controller("fatrop", sc, homotopy=False)
+    c.warm_up(np.array(sc.start), max_step_ms)
+    measured = c._ms_per_iteration
+    assert measured > 0 and c._capped[2] == min(100, max(1, int((max_step_ms - NLP_STEP_RESERVE_MS)
+                                                                // (FATROP_ITERATION_MARGIN * measured))))
+    c._capped = None
+    c._ms_per_iteration = (max_step_ms - NLP_STEP_RESERVE_MS) / (FATROP_ITERATION_MARGIN * (iterations + 0.5))
+    c._capped_solver(max_step_ms)
+    assert c._capped[2] == iterations
+    return c
+
+
+def _noise_free_run(sc, c, steps: int, max_step_ms: float):
+    """States, and ``(decision, control plan)`` per step, the robot moved by the mean dynamics (no reset:
+    the warm-up holds)."""
+    from mpc.dynamics import unicycle_step
+    states, out = [np.array(sc.start, dtype=float)], []
+    for k in range(steps):
+        d = c(k, states[-1], max_step_ms=max_step_ms)
+        out.append((d, None if c._plan_u is None else c._plan_u.copy()))
+        states.append(unicycle_step(states[-1], d.u, sc.dt))
+    return states, out
+
+
+def test_fatrops_iteration_cap_comes_from_its_measured_rate_and_cuts_are_marked(default_scenario):
+    c = _fatrop_capped_at(default_scenario, 1)
+    _, run = _noise_free_run(default_scenario, c, 6, 3.0)
+    # fatrop counts its starting point as an iteration: cut at 1, it reports 2
+    assert all(d.status.startswith("deadline") and d.iterations <= 2 for d, _ in run[1:])
+
+
+def test_a_feasible_iterate_cut_by_the_deadline_is_a_plan_of_the_dynamics(default_scenario):
+    """Cut after 6 iterations: where the iterate meets the dynamics it is applied (ok, marked), and its
+    controls rolled out from the measured error give its plan."""
+    from mpc.controllers.warmstart import rollout, window_error
+    sc = default_scenario
+    c = _fatrop_capped_at(sc, 6)
+    states, run = _noise_free_run(sc, c, 20, 3.0)
+    feasible = [(k, d, U) for k, (d, U) in enumerate(run) if "feasible iterate" in d.status]
+    assert feasible and all(d.ok for _, d, _ in feasible)
+    for k, d, U in feasible:
+        window = sc.reference_window(k, c.T + 1)
+        np.testing.assert_allclose(rollout(sc, window_error(states[k], window), U, window), d.plan - window,
+                                   atol=1e-5)
+
+
+def test_no_candidate_plans_past_the_deadline(default_scenario, monkeypatch):
+    """The candidate solves (homotopy) start only where a capped solve still fits: never after a cut."""
+    from mpc.controllers.nlp import NLP_STEP_RESERVE_MS, NonlinearMPC
+    sc = default_scenario.replace(steps=60)
+    calls = []
+    monkeypatch.setattr(NonlinearMPC, "_candidates", lambda self, *a: calls.append(a) or (a[-2], a[-1], {}))
+    c = make_controller("ipopt", sc)
+    simulate(sc, c, max_step_ms=NLP_STEP_RESERVE_MS + 0.01)
+    assert not calls
+    simulate(sc, c)
+    assert calls   # without the deadline they run (a disc is near on this stretch)
+
+
+@pytest.mark.benchmark
+@pytest.mark.parametrize("solver", ["ipopt", "fatrop"])
+def test_the_nlp_meets_its_deadline(default_scenario, solver):
+    for seed in range(10, 15):
+        r = simulate(default_scenario, make_controller(solver, default_scenario), seed=seed, max_step_ms=3.0)
+        assert r.step_ms.max() <= 3.0 + DEADLINE_OVERHEAD_MS
+        assert r.summary()["collisions"] == 0

@@ -41,7 +41,7 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
         "--max-step-ms",
         type=float,
         metavar="MS",
-        help="each step's deadline: osqp and ipopt stop their solver at it (answering within MS + 0.5 ms), "
+        help="each step's deadline: osqp, ipopt and fatrop stop their solver at it (answering within MS + 0.5 ms), "
              "the others fall back to the previous plan after an overrun",
     )
     g.add_argument("--sqp-iters", type=int, metavar="N", help="convex CEC: linearise up to N times per step (1 = RTI)")

@@ -88,6 +88,7 @@ class Controller(ABC):
         self._plan_u: np.ndarray | None = None   # last trusted control plan
         self._plan_age = 0
         self._deadline: float | None = None   # perf_counter seconds by which this step must answer
+        self._step_ms: float | None = None    # this step's max_step_ms (the deadline's length)
         self._first_step: tuple[np.ndarray, Decision] | None = None   # from warm_up
 
     # ------------------------------------------------------------------ interface
@@ -134,13 +135,14 @@ class Controller(ABC):
         saved = (self._plan_u, self._plan_age)
         t0 = time.perf_counter()
         self._deadline = None if max_step_ms is None else t0 + 1e-3 * max_step_ms
+        self._step_ms = max_step_ms
         try:
             d = self.solve(k, x)
         except Exception as exc:  # noqa: BLE001 - a solver that raises must not end the run
             self._forget_warm_start()
             return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
         finally:
-            self._deadline = None
+            self._deadline = self._step_ms = None
         elapsed_ms = 1e3 * (time.perf_counter() - t0)
         if max_step_ms is not None and elapsed_ms > max_step_ms and not self.honours_deadline:
             # A real-time loop could not have used this answer: act as if it never came.

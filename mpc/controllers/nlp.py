@@ -23,6 +23,17 @@ With ``terminal="gpi"``, ``l_T(e_T)`` is replaced by the scenario's GPI value
 ``V((k+T) mod P, e_T)`` (:mod:`mpc.controllers.terminal`), a CasADi callback in an MX
 wrapper of the expanded SX problem; the stage is one more (last) parameter.
 
+Deadlines.  IPOPT's ``max_wall_time`` and fatrop's ``max_iter`` are fixed when CasADi builds
+the solver, so a deadline ``D`` gets a second solver built for it (in ``warm_up``, else on
+first use): IPOPT with ``max_wall_time = D - NLP_STEP_RESERVE_MS``, fatrop with the
+iterations that fit in that time at its measured rate.  A solve that does not fit in what
+is left of the step is not started, and the candidate plans are not solved (each would
+need a full solve's time after the first).  A solve that hits its cap is marked ``deadline: ...``
+in its status; its iterate is the step's plan if it meets every constraint (the dynamics
+from ``e_0``: the path rows are soft) to ``FEASIBLE_TOL``, the best plan so far; otherwise
+the step applies the previous plan's next control and the cut iterate is the next step's
+warm start (the work carries over).
+
 Layout.  The vector is ordered stage-wise, ``[x_0, v_0, x_1, v_1, ..., x_T]``
 with stage state ``x_t = e_t``, and the constraints follow the same order: each
 stage's dynamics ("gap closing") rows, then its path rows.  Without the OCP
@@ -36,6 +47,7 @@ fatrop allows other dimensions at the last stage), i.e. ``[..., x_T, s_T]``.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +65,16 @@ from .terminal import TERMINALS, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+#: deadline mode: the capped solver is given the deadline less this: what the step spends besides its solver
+#: call (the guess before, the unpacking after: ~0.3 ms) and IPOPT's start-up and last iteration past its
+#: max_wall_time (up to ~0.7 ms), less the DEADLINE_OVERHEAD_MS allowed (measured: docs/design.md, "Bounded steps")
+NLP_STEP_RESERVE_MS = 0.8
+#: fatrop has no time limit: its iteration cap is the time it is given over this factor times the measured
+#: CPU time of one iteration (the least over the uncapped solves so far: the warm-up's, at least)
+FATROP_ITERATION_MARGIN = 1.5
+#: a solve cut by the deadline whose iterate meets every constraint to this is used as the step's plan
+FEASIBLE_TOL = 1e-6
+DEADLINE_STATUSES = {"Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"}   # IPOPT's
 
 
 @dataclass
@@ -228,6 +250,7 @@ class NonlinearMPC(Controller):
     name = "ipopt"
     Options = NLPOptions
     options: NLPOptions
+    honours_deadline = True
 
     def __init__(self, scenario: Scenario, **options: Any):
         super().__init__(scenario, **options)
@@ -256,6 +279,9 @@ class NonlinearMPC(Controller):
             opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
                     "fatrop": {"print_level": 0, "max_iter": o.max_iter, "tol": o.tol, "mu_init": 1e-3}}
         self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
+        self._solver_options = opts
+        self._capped: tuple[float, Any, int] | None = None   # (deadline ms, solver, fatrop's iteration cap)
+        self._ms_per_iteration: float | None = None          # fatrop: the least CPU ms per iteration measured
         self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
@@ -263,6 +289,34 @@ class NonlinearMPC(Controller):
         super().reset()
         self.homotopy.reset()
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # x, lam_x, lam_g
+        self._carry: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # a cut solve's last iterate
+
+    def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
+        """The start-up solve (uncapped); with a deadline, the solver capped for it is built here too."""
+        super().warm_up(x0, max_step_ms)
+        if max_step_ms is not None:
+            self._capped_solver(max_step_ms)
+
+    def _capped_solver(self, max_step_ms: float) -> tuple[Any | None, int]:
+        """The solver stopped within ``max_step_ms - NLP_STEP_RESERVE_MS`` (built once per deadline) and
+        its iteration cap (fatrop; IPOPT: the usual ``max_iter``, its wall time is the cap)."""
+        if self._capped is not None and self._capped[0] == max_step_ms:
+            return self._capped[1:]
+        cap_ms = max_step_ms - NLP_STEP_RESERVE_MS
+        if cap_ms <= 0:   # no solve fits (the CLI refuses such deadlines): every step applies the previous plan
+            self._capped = (max_step_ms, None, 0)
+            return None, 0
+        opts = {**self._solver_options}
+        max_iter = self.options.max_iter
+        if self.plugin == "ipopt":
+            opts["ipopt"] = {**opts["ipopt"], "max_wall_time": 1e-3 * cap_ms}
+        else:
+            rate = self._ms_per_iteration or 0.1   # no solve measured yet (no warm_up): an assumed 0.1 ms
+            max_iter = int(min(max_iter, max(1, cap_ms // (FATROP_ITERATION_MARGIN * rate))))
+            opts["fatrop"] = {**opts["fatrop"], "max_iter": max_iter}
+        solver = ca.nlpsol("cec_capped", self.plugin, self.problem.nlp(), opts)
+        self._capped = (max_step_ms, solver, max_iter)
+        return solver, max_iter
 
     def _initial_guess(self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
                        ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
@@ -284,17 +338,20 @@ class NonlinearMPC(Controller):
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
         x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window)
+        self._carry = None if lam_x is None else (x0, lam_x, lam_g)   # a deadline cut goes on from here
         near = self.homotopy.observe(k, x, window, E0) if self.homotopy.options.enabled else None
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
         status, iters, warm, objective = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
         choice = step_extras(None, 1)
-        if near is not None and self._warm is not None:
+        # a candidate is one more full solve: under a deadline there is never time for it after this one
+        if near is not None and self._warm is not None and self._step_ms is None:
             incumbent = warm
             warm, iters, choice = self._candidates(k, x, e0, window, near, warm, iters)
             if incumbent is None and warm is not None:
                 status = f"{status}; another class solved"
         if warm is None:
-            self._warm = None  # a failed iterate is never a warm start
+            # a failed iterate is never a warm start; one cut by the deadline is carried over
+            self._warm = self._carry if status.startswith("deadline") else None
             return self.fallback_decision(status, iterations=iters)
         self._warm = warm
         E, U, S = P.unpack(warm[0])
@@ -303,6 +360,16 @@ class NonlinearMPC(Controller):
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
         return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window, extras=extras)
+
+    def _feasible(self, g: np.ndarray) -> bool:
+        """Whether constraint values ``g`` are within their bounds to ``FEASIBLE_TOL`` (the path rows are soft,
+        so this says the plan follows the dynamics from ``e_0``, its slacks measuring what it violates)."""
+        P = self.problem
+        return bool(np.all(g >= P.lbg - FEASIBLE_TOL) and np.all(g <= P.ubg + FEASIBLE_TOL))
+
+    def _solve_fits(self) -> bool:
+        """Whether a capped solve still fits in this step (always without a deadline)."""
+        return self._step_ms is None or 1e3 * self.time_left() >= self._step_ms - NLP_STEP_RESERVE_MS
 
     def _params(self, k: int, e0: np.ndarray, window: np.ndarray, margins: StageMargins | None) -> np.ndarray:
         """The NLP's parameters at step ``k``: error, window, the chance margins and the terminal value's stage."""
@@ -316,12 +383,30 @@ class NonlinearMPC(Controller):
         args = {"x0": x0, "p": p, "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
-        sol = self.solver(**args)
-        stats = self.solver.stats()
+        solver, max_iter = self.solver, None
+        if self._step_ms is not None:   # deadline mode: the capped solver, started only if its cap fits
+            solver, max_iter = self._capped_solver(self._step_ms)
+            if solver is None or not self._solve_fits():
+                return "deadline: no time left for a solve", 0, None, float("nan")
+        t0 = time.thread_time()   # the rate below: CPU time, which a preempted solve does not inflate
+        sol = solver(**args)
+        elapsed_ms = 1e3 * (time.thread_time() - t0)
+        stats = solver.stats()
         status = solver_status(stats)
         iters = int(stats.get("iter_count", -1))
         xs = np.asarray(sol["x"]).ravel()
-        if status not in TRUSTED_STATUSES or not np.all(np.isfinite(xs)):
+        if max_iter is None and iters > 0:
+            rate = elapsed_ms / iters
+            self._ms_per_iteration = rate if self._ms_per_iteration is None else min(self._ms_per_iteration, rate)
+        finite = bool(np.all(np.isfinite(xs)))
+        cut = status in DEADLINE_STATUSES or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
+        if cut and finite and self._feasible(np.asarray(sol["g"]).ravel()):
+            status = f"deadline: {status}, feasible iterate"   # a plan the robot can follow: the best one so far
+        elif status not in TRUSTED_STATUSES or not finite:
+            if cut:
+                status = f"deadline: {status}"
+                if finite:
+                    self._carry = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
             return status, iters, None, float("nan")
         return status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
 
