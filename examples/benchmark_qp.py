@@ -26,18 +26,17 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-
 import time
 
 import casadi as ca
 import numpy as np
 
+from mpc.controllers.warmstart import feedforward_guess, window_error
 from mpc.cost import TrackingCost
 from mpc.dynamics import error_step
 from mpc.registry import entries, make_controller
 from mpc.scenario import Scenario
 from mpc.simulate import simulate
-from mpc.controllers.warmstart import feedforward_guess, window_error
 
 QPSOLVERS = ("daqp", "piqp", "clarabel", "proxqp")   # add others with --solvers
 
@@ -72,16 +71,21 @@ class PlainFatropOCP:
                     for i, o in enumerate(sc.obstacles)]
             b = s[ns - 1]
             rows += [px - (xmin + m) + b, (xmax - m) - px + b, py - (ymin + m) + b, (ymax - m) - py + b]
-            g.append(ca.vertcat(*rows)); lbg.append(np.zeros(len(rows))); ubg.append(np.full(len(rows), np.inf))
+            g.append(ca.vertcat(*rows))
+            lbg.append(np.zeros(len(rows)))
+            ubg.append(np.full(len(rows), np.inf))
 
         J = 0
         for t in range(T):
             J += sc.cost.gamma ** t * cost.stage(E[t], U[t][:2]) + slack_penalty * ca.sum1(U[t][2:])
-            g.append(E[t + 1] - error_step(E[t], U[t][:2], R[:, t], R[:, t + 1], sc.dt))
-            lbg.append(np.zeros(3)); ubg.append(np.zeros(3))
+            equalities = [E[t + 1] - error_step(E[t], U[t][:2], R[:, t], R[:, t + 1], sc.dt)]
             if t == 0:
-                g.append(E[0] - e0); lbg.append(np.zeros(3)); ubg.append(np.zeros(3))
-            else:
+                equalities.append(E[0] - e0)
+            for row in equalities:
+                g.append(row)
+                lbg.append(np.zeros(3))
+                ubg.append(np.zeros(3))
+            if t > 0:
                 soft_rows(t, U[t][2:])
         soft_rows(T, s_T)
         J += sc.cost.gamma ** T * cost.terminal(E[T]) + slack_penalty * ca.sum1(s_T)
@@ -91,7 +95,8 @@ class PlainFatropOCP:
         self.lbx = np.r_[np.tile(np.r_[np.full(3, -np.inf), lo_u], T), np.full(3, -np.inf), np.zeros(ns)]
         self.ubx = np.r_[np.tile(np.r_[np.full(3, np.inf), hi_u], T), np.full(3, np.inf), np.full(ns, np.inf)]
         equality = [lo == hi for lo, hi in zip(self.lbg, self.ubg, strict=True)]
-        self.solver = ca.nlpsol("plain_ocp", "fatrop", {"x": x, "p": ca.vertcat(e0, ca.vec(R)), "f": J, "g": ca.vertcat(*g)},
+        nlp = {"x": x, "p": ca.vertcat(e0, ca.vec(R)), "f": J, "g": ca.vertcat(*g)}
+        self.solver = ca.nlpsol("plain_ocp", "fatrop", nlp,
                                 {"print_time": False, "expand": True, "error_on_fail": False,
                                  "structure_detection": "auto", "equality": equality,
                                  "fatrop": {"print_level": 0, "max_iter": max_iter, "tol": tol, "mu_init": 1e-3}})
@@ -99,7 +104,8 @@ class PlainFatropOCP:
         self.warm: tuple | None = None
 
     def step(self, k: int, x: np.ndarray) -> np.ndarray:
-        """``u_0`` at step ``k``, state ``x``, from the previous solution shifted one stage (else the cold start)."""
+        """``u_0`` at step ``k``, state ``x``, from the previous solution shifted one stage (else the cold start).
+        The least a control loop does: the solve, its status, the warm start."""
         T, w = self.T, self.width
         window = self.sc.reference_window(k, T + 1)
         e0 = window_error(x, window)
@@ -116,6 +122,9 @@ class PlainFatropOCP:
             args.update(x0=np.r_[shifted.ravel(), z[T * w:]], lam_x0=lam_x, lam_g0=lam_g)
         sol = self.solver(**args)
         z = np.asarray(sol["x"]).ravel()
+        if not self.solver.stats()["success"]:   # a loop has to know: an unconverged solve is no warm start
+            self.warm = None
+            return z[3:5].copy()
         self.warm = (z, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         return z[3:5].copy()
 
@@ -176,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
         print("|---|---|---|---|---|---|")
         for T in args.horizons:
             r = fatrop_reference(T, args.steps, args.seed)
-            print(f"| {T} | {r['fatrop']:.3f} | {r['plain']:.3f} | {r['ratio']:.2f}x | {r['median_du0']:.1e} | {r['steps_apart']} |")
+            print(f"| {T} | {r['fatrop']:.3f} | {r['plain']:.3f} | {r['ratio']:.2f}x | {r['median_du0']:.1e} "
+                  f"| {r['steps_apart']} |")
         print()
 
     head = "| T | " + " | ".join(f"{s} median / p95 (ms)" for s in solvers)

@@ -5,6 +5,7 @@ limits handed to OSQP), never by wall time; the timing checks are ``@pytest.mark
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -206,3 +207,27 @@ def test_the_nlp_meets_its_deadline(default_scenario, solver):
         r = simulate(default_scenario, make_controller(solver, default_scenario), seed=seed, max_step_ms=3.0)
         assert r.step_ms.max() <= 3.0 + DEADLINE_OVERHEAD_MS
         assert r.summary()["collisions"] == 0
+
+
+def test_benchmark_tail_pools_each_familys_steps(capsys):
+    """examples/benchmark_tail.py: one row per family and the pooled row, median <= p99 <= max per cell,
+    the pooled figures those of every run's steps together (counted, not timed)."""
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        import benchmark_tail
+    finally:
+        sys.path.remove(str(ROOT / "examples"))
+    from mpc.suite.runner import run_suite
+    result = run_suite("osqp,ipopt", "default,waypoints", instances=1, seeds=1, steps=6)
+    stats = benchmark_tail.tails(result)
+    for s in ("osqp", "ipopt"):
+        steps = [r.result.step_ms for r in result.runs if r.solver == s]
+        pooled = np.concatenate(steps)
+        assert stats["all", s]["steps"] == pooled.size == 12
+        assert stats["all", s]["max"] == pooled.max() and stats["all", s]["median"] == np.median(pooled)
+        for fam in ("default", "waypoints"):
+            t = stats[fam, s]
+            assert t["median"] <= t["p99"] <= t["max"] and t["steps"] == 6
+    assert benchmark_tail.main(["--families", "default", "--steps", "4"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    assert [r.split("|")[1].strip() for r in rows] == ["family", "default", "all"]
