@@ -1,6 +1,9 @@
 """The simulator, the baseline and IPOPT CEC, fallbacks, and the CLI's run output."""
+
 import json
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,9 +15,24 @@ from mpc.options import Options, option
 from mpc.registry import make_controller
 from mpc.simulate import draw_noise, simulate
 
-SUMMARY_KEYS = {"solver", "scenario", "seed", "steps", "noise", "final_error", "rms_position_error",
-                "max_position_error", "closed_loop_cost", "min_clearance", "collisions", "step_time_ms",
-                "solver_failures", "total_time_s"}
+ROOT = Path(__file__).resolve().parents[1]
+
+SUMMARY_KEYS = {
+    "solver",
+    "scenario",
+    "seed",
+    "steps",
+    "noise",
+    "final_error",
+    "rms_position_error",
+    "max_position_error",
+    "closed_loop_cost",
+    "min_clearance",
+    "collisions",
+    "step_time_ms",
+    "solver_failures",
+    "total_time_s",
+}
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +93,7 @@ def test_no_noise_runs_are_deterministic_rollouts(default_scenario):
     r = simulate(sc, make_controller("baseline", sc), noise=False)
     from mpc.dynamics import unicycle_step
     from mpc.geometry import wrap_angle
+
     for k in range(20):
         x = unicycle_step(r.states[k], r.controls[k], sc.dt)
         np.testing.assert_allclose(r.states[k + 1, :2], x[:2])
@@ -115,12 +134,19 @@ def test_faults_are_survived_and_counted(default_scenario, mode):
     assert r.summary()["solver_failures"] == 8
 
 
-def test_time_limit_falls_back(default_scenario):
+@pytest.mark.parametrize(
+    "solver, status",
+    [
+        ("qpsolvers:clarabel", "time limit"),  # falls back after an overrun
+        ("ipopt", "deadline: no time left"),
+    ],
+)  # honours it: no solve fits
+def test_time_limit_falls_back(default_scenario, solver, status):
     sc = default_scenario.replace(steps=5)
-    c = make_controller("ipopt", sc)
+    c = make_controller(solver, sc)
     r = simulate(sc, c, max_step_ms=1e-6)
-    # step 0 is warm_up's, computed before the loop; every later step overruns and applies that plan, shifted
-    assert r.ok[0] and not r.ok[1:].any() and all(s.startswith("time limit") for s in r.status[1:])
+    # step 0 is warm_up's, computed before the loop; every later step applies that plan, shifted
+    assert r.ok[0] and not r.ok[1:].any() and all(s.startswith(status) for s in r.status[1:])
     assert r.fallback[1:] == [f"previous plan, step +{i}" for i in range(1, 5)]
     np.testing.assert_allclose(r.controls[1:], c._plan_u[1:5])
 
@@ -148,6 +174,7 @@ def test_cli_solvers_lists_registry(capsys):
 @pytest.mark.parametrize("ocp_layout", [False, True])
 def test_nlp_pack_unpack_round_trip(default_scenario, ocp_layout):
     from mpc.controllers.nlp import TrackingNLP
+
     P = TrackingNLP(default_scenario, 6, ocp_layout=ocp_layout)
     rng = np.random.default_rng(0)
     E, U, S = rng.normal(size=(7, 3)), rng.normal(size=(6, 2)), rng.uniform(size=(6, P.n_slack))
@@ -158,15 +185,31 @@ def test_nlp_pack_unpack_round_trip(default_scenario, ocp_layout):
 
 
 def test_fatrop_gives_ipopts_plans(default_scenario, ipopt_run):
+    """The OCP layout (slacks as stage controls) is the same NLP: fatrop finds IPOPT's optimum, to 1e-6."""
     sc = default_scenario
     for k in (0, 37, 81, 150, 203):
         plans = []
         for plugin in ("ipopt", "fatrop"):
-            ctl = make_controller("ipopt", sc, plugin=plugin, tol=1e-8)
+            ctl = make_controller("ipopt", sc, plugin=plugin, tol=1e-9, homotopy=False)
             d = ctl(k, ipopt_run.states[k])
             assert d.ok, (plugin, d.status)
             plans.append(ctl._plan_u)
-        np.testing.assert_allclose(plans[0], plans[1], atol=1e-3)
+        np.testing.assert_allclose(plans[0], plans[1], atol=1e-6)
+
+
+def test_the_plain_fatrop_ocp_is_the_same_problem(default_scenario, ipopt_run):
+    """examples/benchmark_qp.py's textbook OCP (fatrop's speed reference) gives the project's plan, to 1e-6."""
+    sys.path.insert(0, str(ROOT / "examples"))
+    try:
+        from benchmark_qp import PlainFatropOCP
+    finally:
+        sys.path.remove(str(ROOT / "examples"))
+    sc = default_scenario
+    for k in (37, 150):
+        plain = PlainFatropOCP(sc, sc.cost.horizon, tol=1e-9)
+        ctl = make_controller("fatrop", sc, tol=1e-9, homotopy=False)
+        ctl(k, ipopt_run.states[k])
+        np.testing.assert_allclose(plain.step(k, ipopt_run.states[k]), ctl._plan_u[0], atol=1e-6)
 
 
 def test_missing_qpsolvers_backend_says_how_to_install(capsys):

@@ -11,8 +11,8 @@ import pytest
 from mpc import Scenario, make_controller, simulate
 from mpc.cli import gpi as gpi_command
 from mpc.cli import main as cli_main
-from mpc.controllers.base import OptionError
 from mpc.dynamics import error_step
+from mpc.errors import OptionError
 from mpc.geometry import wrap_angle
 
 from dp.grid import Axis, GridError, GridSpec, interpolate, preset

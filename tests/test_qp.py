@@ -291,7 +291,7 @@ class _Answers:
     def __init__(self, qp: LinearisedQP, bad: str):
         self.qp, self.bad = qp, bad
 
-    def solve(self, point, z0, y0, *limits) -> QPSolution:
+    def solve(self, point, z0, y0, max_iter=None, time_limit=None) -> QPSolution:
         z = np.full_like(z0, np.nan) if self.bad == "nan" else np.where(np.arange(len(z0)) == self.qp.nE, 5.0, z0)
         return QPSolution("solved", True, z, np.zeros(self.qp.m), 3)
 

@@ -34,22 +34,28 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_solver_options(p: argparse.ArgumentParser) -> None:
-    """``--max-step-ms``, ``--sqp-iters``, ``--policy``, ``--terminal``, ``--risk`` and ``--opt``; :func:`controller_options`
-    reads them."""
+    """``--max-step-ms``, ``--sqp-iters``, ``--policy``, ``--terminal``, ``--risk`` and ``--opt``;
+    :func:`controller_options` reads them."""
     g = p.add_argument_group("solver options")
     g.add_argument(
         "--max-step-ms",
         type=float,
         metavar="MS",
-        help="each step's deadline: osqp and ipopt stop their solver at it (answering within MS + 0.5 ms), "
-             "the others fall back to the previous plan after an overrun",
+        help="each step's deadline: osqp, ipopt and fatrop stop their solver at it (answering within MS + 0.5 ms), "
+        "the others fall back to the previous plan after an overrun",
     )
     g.add_argument("--sqp-iters", type=int, metavar="N", help="convex CEC: linearise up to N times per step (1 = RTI)")
     g.add_argument("--policy", metavar="FILE.npz", help="gpi: use this solved policy")
-    g.add_argument("--terminal", choices=("quadratic", "gpi"),
-                   help="ipopt/fatrop/osqp/qpsolvers: terminal cost, l_T (default) or the scenario's GPI value")
-    g.add_argument("--risk", metavar="P", help="CECs: chance constraints, per-stage violation probability in "
-                                               "(0, 0.5); 'none': the fixed safety margin")
+    g.add_argument(
+        "--terminal",
+        choices=("quadratic", "gpi"),
+        help="ipopt/fatrop/osqp/qpsolvers: terminal cost, l_T (default) or the scenario's GPI value",
+    )
+    g.add_argument(
+        "--risk",
+        metavar="P",
+        help="CECs: chance constraints, per-stage violation probability in (0, 0.5); 'none': the fixed safety margin",
+    )
     g.add_argument(
         "--opt",
         action="append",
@@ -114,7 +120,7 @@ def controller_options(args: argparse.Namespace) -> dict[str, Any]:
     if getattr(args, "terminal", None) is not None:
         opts["terminal"] = args.terminal
     risk = risk_value(args.risk) if getattr(args, "risk", None) is not None else None
-    if risk is not None:   # 'none': the default (off), so a solver without the option accepts it too
+    if risk is not None:  # 'none': the default (off), so a solver without the option accepts it too
         opts["risk"] = risk
     return opts
 
@@ -125,8 +131,9 @@ def risk_value(text: str) -> float | None:
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < 0.5:
-        raise UsageError(f"--risk: must be a number in (0, 0.5) (a per-stage violation probability) or none, "
-                         f"got {text!r}")
+        raise UsageError(
+            f"--risk: must be a number in (0, 0.5) (a per-stage violation probability) or none, got {text!r}"
+        )
     return float(value)
 
 
@@ -145,8 +152,10 @@ def max_step_ms(args: argparse.Namespace) -> float | None:
     from ..controllers.base import DEADLINE_OVERHEAD_MS
 
     if args.max_step_ms is not None and not args.max_step_ms > DEADLINE_OVERHEAD_MS:
-        raise UsageError(f"--max-step-ms: must be > {DEADLINE_OVERHEAD_MS:g} (the overhead a step may take beyond "
-                         f"its deadline), got {args.max_step_ms:g}")
+        raise UsageError(
+            f"--max-step-ms: must be > {DEADLINE_OVERHEAD_MS:g} (the overhead a step may take beyond "
+            f"its deadline), got {args.max_step_ms:g}"
+        )
     limit: float | None = args.max_step_ms
     return limit
 

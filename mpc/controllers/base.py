@@ -16,6 +16,7 @@ call, so no control step pays for the start-up.  With ``max_step_ms = D`` a cont
 returns within ``D`` plus :data:`DEADLINE_OVERHEAD_MS` the best plan it trusts by then; any
 other controller's answer is discarded after an overrun (it falls back).
 """
+
 from __future__ import annotations
 
 import math
@@ -27,8 +28,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..cost import TrackingCost
-from ..errors import OptionError
-from ..options import Options
+from ..options import Options as BaseOptions
 from ..scenario import Scenario
 
 #: what a deadline-honouring step may take beyond ``max_step_ms``: the solver's last iteration and the
@@ -41,9 +41,9 @@ class Decision:
     """What a controller decided at one step."""
 
     u: np.ndarray
-    status: str = "ok"            # the solver's own status word
-    ok: bool = True               # False: the solver's answer was not trusted, ``u`` is a fallback
-    fallback: str | None = None   # what was applied instead, when ``ok`` is False
+    status: str = "ok"  # the solver's own status word
+    ok: bool = True  # False: the solver's answer was not trusted, ``u`` is a fallback
+    fallback: str | None = None  # what was applied instead, when ``ok`` is False
     iterations: int | None = None
     plan: np.ndarray | None = None  # predicted world-frame states (T+1, 3), for plots and animation
     extras: dict[str, Any] = field(default_factory=dict)
@@ -54,11 +54,11 @@ class Controller(ABC):
 
     name: ClassVar[str] = "controller"
     #: the options a user may pass (CLI ``--opt KEY=VALUE`` or keyword): a frozen dataclass
-    Options: ClassVar[type[Options]] = Options
+    Options: ClassVar[type[BaseOptions]] = BaseOptions
     #: this controller's options, built from ``Options`` and the keywords it was given
-    options: Options
+    options: BaseOptions
     #: True where :meth:`solve` stops its solver by :meth:`time_left` (its answer is then never discarded)
-    honours_deadline: ClassVar[bool] = False
+    honours_deadline: bool = False
 
     def __init__(self, scenario: Scenario, **options: Any):
         self.options = self.Options.build(self.name, options)
@@ -66,10 +66,11 @@ class Controller(ABC):
         self.cost = TrackingCost.from_weights(scenario.cost)
         self.u_min = scenario.limits.u_min
         self.u_max = scenario.limits.u_max
-        self._plan_u: np.ndarray | None = None   # last trusted control plan
+        self._plan_u: np.ndarray | None = None  # last trusted control plan
         self._plan_age = 0
-        self._deadline: float | None = None   # perf_counter seconds by which this step must answer
-        self._first_step: tuple[np.ndarray, Decision] | None = None   # from warm_up
+        self._deadline: float | None = None  # perf_counter seconds by which this step must answer
+        self._step_ms: float | None = None  # this step's max_step_ms (the deadline's length)
+        self._first_step: tuple[np.ndarray, Decision] | None = None  # from warm_up
 
     # ------------------------------------------------------------------ interface
     def reset(self) -> None:
@@ -94,7 +95,7 @@ class Controller(ABC):
             return first[1]
         return None
 
-    def _forget_warm_start(self) -> None:
+    def _forget_warm_start(self) -> None:  # noqa: B027 - a hook: most controllers keep no warm start
         """After a solver raised: forget what the next step would warm-start from (where anything)."""
 
     def time_left(self) -> float:
@@ -115,13 +116,14 @@ class Controller(ABC):
         saved = (self._plan_u, self._plan_age)
         t0 = time.perf_counter()
         self._deadline = None if max_step_ms is None else t0 + 1e-3 * max_step_ms
+        self._step_ms = max_step_ms
         try:
             d = self.solve(k, x)
         except Exception as exc:  # noqa: BLE001 - a solver that raises must not end the run
             self._forget_warm_start()
             return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
         finally:
-            self._deadline = None
+            self._deadline = self._step_ms = None
         elapsed_ms = 1e3 * (time.perf_counter() - t0)
         if max_step_ms is not None and elapsed_ms > max_step_ms and not self.honours_deadline:
             # A real-time loop could not have used this answer: act as if it never came.

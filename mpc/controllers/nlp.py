@@ -24,18 +24,32 @@ With ``terminal="gpi"``, ``l_T(e_T)`` is replaced by the scenario's GPI value
 on a finite horizon), a CasADi callback in an MX wrapper of the expanded SX problem; the stage
 is one more (last) parameter.
 
+Deadlines.  IPOPT's ``max_wall_time`` and fatrop's ``max_iter`` are fixed when CasADi builds
+the solver, so a deadline ``D`` gets a second solver built for it (in ``warm_up``, else on
+first use): IPOPT with ``max_wall_time = D - NLP_STEP_RESERVE_MS``, fatrop with the
+iterations that fit in that time at its measured rate.  A solve that does not fit in what
+is left of the step is not started, and the candidate plans are not solved (each would
+need a full solve's time after the first).  A solve that hits its cap is marked ``deadline: ...``
+in its status; its iterate is the step's plan if it meets every constraint (the dynamics
+from ``e_0``: the path rows are soft) to ``FEASIBLE_TOL``, the best plan so far; otherwise
+the step applies the previous plan's next control and the cut iterate is the next step's
+warm start (the work carries over).
+
 Layout.  The vector is ordered stage-wise, ``[x_0, v_0, x_1, v_1, ..., x_T]``
-with stage control ``v_t = (u_t, s_t)`` (``s_t``: the slacks of step ``t + 1``),
-and the constraints follow the same order: each stage's dynamics ("gap
-closing") rows, then its path rows.  With ``ocp_layout=True`` (what fatrop
-needs to detect the structure and solve it by a Riccati recursion) the stage
-state is ``x_t = (e_t, sigma_t)`` with ``sigma_{t+1} = s_t``, so that the
-constraints of every stage, the last included, depend on that stage's
-variables only; otherwise ``x_t = e_t`` and the path rows of step ``t`` use
-``s_{t-1}`` directly, which IPOPT solves faster (docs/design.md).
+with stage state ``x_t = e_t``, and the constraints follow the same order: each
+stage's dynamics ("gap closing") rows, then its path rows.  Without the OCP
+layout the stage control is ``v_t = (u_t, s_t)`` with ``s_t`` the slacks of step
+``t + 1``, so the path rows of step ``t`` use ``s_{t-1}``.  With ``ocp_layout=True``
+(what fatrop needs to detect the structure and solve it by a Riccati recursion)
+every stage's constraints depend on that stage's variables only: the slacks are
+controls of the stage they soften, ``v_0 = u_0``, ``v_t = (u_t, s_t)`` for
+``0 < t < T``, and the last stage has ``s_T`` after ``x_T`` (a control of its own,
+fatrop allows other dimensions at the last stage), i.e. ``[..., x_T, s_T]``.
 """
+
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +67,16 @@ from .terminal import TERMINALS, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+#: deadline mode: the capped solver is given the deadline less this: what the step spends besides its solver
+#: call (the guess before, the unpacking after: ~0.3 ms) and IPOPT's start-up and last iteration past its
+#: max_wall_time (up to ~0.7 ms), less the DEADLINE_OVERHEAD_MS allowed (measured: docs/design.md, "Bounded steps")
+NLP_STEP_RESERVE_MS = 0.8
+#: fatrop has no time limit: its iteration cap is the time it is given over this factor times the measured
+#: CPU time of one iteration (the least over the uncapped solves so far: the warm-up's, at least)
+FATROP_ITERATION_MARGIN = 1.5
+#: a solve cut by the deadline whose iterate meets every constraint to this is used as the step's plan
+FEASIBLE_TOL = 1e-6
+DEADLINE_STATUSES = {"Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"}  # IPOPT's
 
 
 @dataclass
@@ -65,16 +89,19 @@ class TrackingNLP:
     slack_penalty: float = 1e3
     ocp_layout: bool = False
     terminal_value: Any = None  # a TerminalValue: V(stage, e_T) replaces l_T (the stage is the last parameter)
-    stage_margins: bool = False   # chance constraints: per-stage margins beyond safety_margin as parameters
+    stage_margins: bool = False  # chance constraints: per-stage margins beyond safety_margin as parameters
 
     def __post_init__(self):
         sc, T = self.scenario, self.T
         cost = TrackingCost.from_weights(sc.cost)
         n_obs = len(sc.obstacles)
         ns = self.n_slack = n_obs + 1  # one per obstacle plus one for the box, per step t = 1..T
-        self.nx, self.nv = 3 + (ns if self.ocp_layout else 0), 2 + ns
-        X = [ca.SX.sym(f"x{t}", self.nx) for t in range(T + 1)]
-        V = [ca.SX.sym(f"v{t}", self.nv) for t in range(T)]
+        X = [ca.SX.sym(f"x{t}", 3) for t in range(T + 1)]
+        if self.ocp_layout:  # v_0 = u_0, v_t = (u_t, s_t), and the last stage's slacks s_T after x_T
+            V = [ca.SX.sym("v0", 2)] + [ca.SX.sym(f"v{t}", 2 + ns) for t in range(1, T)]
+            S_T = ca.SX.sym(f"s{T}", ns)
+        else:  # v_t = (u_t, s_{t+1})
+            V = [ca.SX.sym(f"v{t}", 2 + ns) for t in range(T)]
         e0 = ca.SX.sym("e0", 3)
         Rw = ca.SX.sym("R", 3, T + 1)
         # chance constraints: per stage t = 1..T, each disc's and each axis's margin beyond the floor
@@ -83,22 +110,33 @@ class TrackingNLP:
         xmin, xmax, ymin, ymax = sc.limits.workspace
         g, lbg, ubg, equality = [], [], [], []
 
+        def slack(t):  # the slacks of stage t >= 1's path rows
+            if not self.ocp_layout:
+                return V[t - 1][2:]
+            return S_T if t == T else V[t][2:]
+
         def rows(expr, lo, hi):
             n = expr.shape[0]
-            g.append(expr); lbg.append(np.broadcast_to(lo, n)); ubg.append(np.broadcast_to(hi, n))
+            g.append(expr)
+            lbg.append(np.broadcast_to(lo, n))
+            ubg.append(np.broadcast_to(hi, n))
             equality.extend([lo == hi] * n)
 
-        def path(t):  # obstacle and box rows of stage t >= 1, softened by that stage's slack state
+        def path(t):  # obstacle and box rows of stage t >= 1, softened by that stage's slacks
             px, py = X[t][0] + Rw[0, t], X[t][1] + Rw[1, t]
-            sig = X[t][3:] if self.ocp_layout else V[t - 1][2:]
+            sig = slack(t)
             if self.stage_margins:
-                obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m + Md[i, t - 1]) ** 2
-                       + sig[i] for i, o in enumerate(sc.obstacles)]
+                obs = [
+                    (px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m + Md[i, t - 1]) ** 2 + sig[i]
+                    for i, o in enumerate(sc.obstacles)
+                ]
                 lo_x, hi_x = (xmin + m) + Mb[0, t - 1], (xmax - m) - Mb[0, t - 1]
                 lo_y, hi_y = (ymin + m) + Mb[1, t - 1], (ymax - m) - Mb[1, t - 1]
-            else:   # the graph of a fixed margin, exactly as without chance constraints
-                obs = [(px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + sig[i]
-                       for i, o in enumerate(sc.obstacles)]
+            else:  # the graph of a fixed margin, exactly as without chance constraints
+                obs = [
+                    (px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + sig[i]
+                    for i, o in enumerate(sc.obstacles)
+                ]
                 lo_x, hi_x, lo_y, hi_y = xmin + m, xmax - m, ymin + m, ymax - m
             sb = sig[n_obs]
             box = [px - lo_x + sb, hi_x - px + sb, py - lo_y + sb, hi_y - py + sb]
@@ -106,32 +144,30 @@ class TrackingNLP:
 
         J = 0
         for t in range(T):  # graph construction, once per build: not a hot path
-            e, u, s = X[t][:3], V[t][:2], V[t][2:]
-            J += sc.cost.gamma ** t * cost.stage(e, u) + self.slack_penalty * ca.sum1(s)
-            e_next = error_step(e, u, Rw[:, t], Rw[:, t + 1], sc.dt)
-            rows(X[t + 1] - (ca.vertcat(e_next, s) if self.ocp_layout else e_next), 0.0, 0.0)
+            e, u = X[t], V[t][:2]
+            J += sc.cost.gamma**t * cost.stage(e, u) + self.slack_penalty * ca.sum1(slack(t + 1))
+            rows(X[t + 1] - error_step(e, u, Rw[:, t], Rw[:, t + 1], sc.dt), 0.0, 0.0)
             if t == 0:
-                rows(ca.vertcat(e - e0, X[0][3:]), 0.0, 0.0)  # X[0][3:] is empty without the OCP layout
+                rows(e - e0, 0.0, 0.0)
             else:
                 path(t)
         path(T)
         if self.terminal and self.terminal_value is None:
-            J += sc.cost.gamma ** T * cost.terminal(X[T][:3])
-        self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T])
+            J += sc.cost.gamma**T * cost.terminal(X[T])
+        self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T], *([S_T] if self.ocp_layout else []))
+        self._iT = self.x.shape[0] - (ns if self.ocp_layout else 0) - 3  # where e_T starts
         self.p = ca.vertcat(e0, ca.vec(Rw), *((ca.vec(Md), ca.vec(Mb)) if self.stage_margins else ()))
         self.f = J
         self.g = ca.vertcat(*g)
         self.expand = True
         if self.terminal_value is not None:
-            self._with_terminal_value(sc.cost.gamma ** T)
+            self._with_terminal_value(sc.cost.gamma**T)
         self.lbg = np.concatenate(lbg).astype(float)
         self.ubg = np.concatenate(ubg).astype(float)
         self.equality = equality
-        lim = sc.limits
-        lo_x, hi_x = np.r_[np.full(3, -np.inf), np.zeros(self.nx - 3)], np.full(self.nx, np.inf)
-        lo_v, hi_v = np.r_[lim.u_min, np.zeros(ns)], np.r_[lim.u_max, np.full(ns, np.inf)]
-        self.lbx = np.r_[np.tile(np.r_[lo_x, lo_v], T), lo_x]
-        self.ubx = np.r_[np.tile(np.r_[hi_x, hi_v], T), hi_x]
+        lim, inf = sc.limits, np.full((T + 1, 3), np.inf)
+        self.lbx = self.pack(-inf, np.tile(lim.u_min, (T, 1)), np.zeros((T, ns)))
+        self.ubx = self.pack(inf, np.tile(lim.u_max, (T, 1)), np.full((T, ns), np.inf))
 
     def _with_terminal_value(self, weight: float) -> None:
         """``f += weight V(stage, e_T)``: the SX graph stays one (expanded) function each for ``f`` and ``g``,
@@ -139,10 +175,10 @@ class TrackingNLP:
         x, p = self.x, self.p
         f_sx, g_sx = ca.Function("f_track", [x, p], [self.f]), ca.Function("g_track", [x, p], [self.g])
         xm, pm = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0] + 1)
-        iT = self.T * (self.nx + self.nv)
+        iT = self._iT
         self._value_fn = self.terminal_value.casadi_function()
         self.x, self.p = xm, pm
-        self.f = f_sx(xm, pm[:-1]) + weight * self._value_fn(xm[iT:iT + 3], pm[-1])
+        self.f = f_sx(xm, pm[:-1]) + weight * self._value_fn(xm[iT : iT + 3], pm[-1])
         self.g = g_sx(xm, pm[:-1])
         self.expand = False  # a callback cannot be expanded into SX
 
@@ -151,24 +187,28 @@ class TrackingNLP:
 
     def pack(self, E: np.ndarray, U: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
         """Flatten ``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` (slacks of steps 1..T) into the vector."""
-        T, ns = self.T, self.n_slack
-        S = np.zeros((T, ns)) if S is None else np.asarray(S, dtype=float)
-        sigma = np.vstack([np.zeros((1, ns)), S])[:, : self.nx - 3]
-        stages = np.hstack([E[:T], sigma[:T], U, S])
-        return np.concatenate([stages.ravel(), E[T], sigma[T]])
+        T = self.T
+        S = np.zeros((T, self.n_slack)) if S is None else np.asarray(S, dtype=float)
+        if not self.ocp_layout:
+            return np.concatenate([np.hstack([E[:T], U, S]).ravel(), E[T]])
+        return np.concatenate([E[0], U[0], np.hstack([E[1:T], U[1:], S[: T - 1]]).ravel(), E[T], S[T - 1]])
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` of a decision vector."""
         x = np.asarray(x, dtype=float).ravel()
-        T, nx = self.T, self.nx
-        stages = x[: T * (nx + self.nv)].reshape(T, nx + self.nv)
-        last = x[T * (nx + self.nv):]
-        E = np.vstack([stages[:, :3], last[:3]])
-        return E, stages[:, nx:nx + 2], stages[:, nx + 2:]
+        T, width = self.T, 5 + self.n_slack
+        if not self.ocp_layout:
+            stages = x[: T * width].reshape(T, width)
+            return np.vstack([stages[:, :3], x[T * width :]]), stages[:, 3:5], stages[:, 5:]
+        inner = x[5 : 5 + (T - 1) * width].reshape(T - 1, width)
+        last = x[5 + (T - 1) * width :]
+        E = np.vstack([x[:3], inner[:, :3], last[:3]])
+        return E, np.vstack([x[3:5], inner[:, 3:5]]), np.vstack([inner[:, 5:], last[3:]])
 
     @staticmethod
-    def params(e0: np.ndarray, window: np.ndarray, margins: StageMargins | None = None,
-               stage: int | None = None) -> np.ndarray:
+    def params(
+        e0: np.ndarray, window: np.ndarray, margins: StageMargins | None = None, stage: int | None = None
+    ) -> np.ndarray:
         """The parameter vector: ``margins`` (chance constraints) exactly when built with ``stage_margins``;
         ``stage``, the terminal value's stage, exactly when built with ``terminal_value`` (it comes last)."""
         parts = [e0, np.ravel(window)]
@@ -194,14 +234,22 @@ class NLPOptions(HomotopyControllerOptions):
 
     max_iter: int = option(100, "interior-point iterations allowed per step", minimum=1)
     tol: float = option(1e-6, "the solver's convergence tolerance", minimum=0.0, exclusive=True)
-    slack_penalty: float = option(1e3, "exact-penalty weight per unit of softened constraint violation",
-                                  minimum=0.0, exclusive=True)
-    plugin: str = option("ipopt", "'ipopt' (general sparse KKT, MUMPS) or 'fatrop' (Riccati over the stages)",
-                         choices=("ipopt", "fatrop"))
-    terminal: str = option("quadratic", "terminal cost: 'quadratic' (l_T) or 'gpi' (the scenario's GPI value, "
-                                        "mpc.controllers.terminal)", choices=TERMINALS)
-    terminal_policy: Any = option(None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached "
-                                        "solve of run --solver gpi")
+    slack_penalty: float = option(
+        1e3, "exact-penalty weight per unit of softened constraint violation", minimum=0.0, exclusive=True
+    )
+    plugin: str = option(
+        "ipopt",
+        "'ipopt' (general sparse KKT, MUMPS) or 'fatrop' (Riccati over the stages)",
+        choices=("ipopt", "fatrop"),
+    )
+    terminal: str = option(
+        "quadratic",
+        "terminal cost: 'quadratic' (l_T) or 'gpi' (the scenario's GPI value, mpc.controllers.terminal)",
+        choices=TERMINALS,
+    )
+    terminal_policy: Any = option(
+        None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached solve of run --solver gpi"
+    )
     # chance constraints (mpc.controllers.chance)
     risk: float | None = risk_option()
     feedback: str | None = feedback_option()
@@ -219,6 +267,7 @@ class NonlinearMPC(Controller):
     name = "ipopt"
     Options = NLPOptions
     options: NLPOptions
+    honours_deadline = True
 
     def __init__(self, scenario: Scenario, **options: Any):
         super().__init__(scenario, **options)
@@ -228,25 +277,49 @@ class NonlinearMPC(Controller):
         self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.terminal_policy)
         chance = ChanceSettings.of(o)
         self.chance = ChanceModel(scenario, self.T, chance) if chance.on else None
-        self.problem = TrackingNLP(chance.planning_scenario(scenario), self.T, slack_penalty=o.slack_penalty,
-                                   ocp_layout=self.plugin == "fatrop", terminal_value=self.terminal_value,
-                                   stage_margins=chance.on)
+        self.problem = TrackingNLP(
+            chance.planning_scenario(scenario),
+            self.T,
+            slack_penalty=o.slack_penalty,
+            ocp_layout=self.plugin == "fatrop",
+            terminal_value=self.terminal_value,
+            stage_margins=chance.on,
+        )
         common = {"print_time": False, "expand": self.problem.expand, "error_on_fail": False}
         opts: dict[str, Any]
         if self.plugin == "ipopt":
-            opts = {**common,
-                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": o.max_iter, "tol": o.tol,
-                              "acceptable_tol": 1e-4, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
-                              "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3,
-                              # the adaptive barrier takes fewer iterations from a warm start; the problem is
-                              # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing
-                              # (measured: docs/design.md)
-                              "mu_strategy": "adaptive", "nlp_scaling_method": "none",
-                              "mumps_permuting_scaling": 0, "mumps_scaling": 0}}
+            opts = {
+                **common,
+                "ipopt": {
+                    "print_level": 0,
+                    "sb": "yes",
+                    "max_iter": o.max_iter,
+                    "tol": o.tol,
+                    "acceptable_tol": 1e-4,
+                    "warm_start_init_point": "yes",
+                    "warm_start_bound_push": 1e-6,
+                    "warm_start_mult_bound_push": 1e-6,
+                    "mu_init": 1e-3,
+                    # the adaptive barrier takes fewer iterations from a warm start; the problem is
+                    # well scaled, so IPOPT's and MUMPS's scaling passes cost time and buy nothing
+                    # (measured: docs/design.md)
+                    "mu_strategy": "adaptive",
+                    "nlp_scaling_method": "none",
+                    "mumps_permuting_scaling": 0,
+                    "mumps_scaling": 0,
+                },
+            }
         else:
-            opts = {**common, "structure_detection": "auto", "equality": self.problem.equality,
-                    "fatrop": {"print_level": 0, "max_iter": o.max_iter, "tol": o.tol, "mu_init": 1e-3}}
+            opts = {
+                **common,
+                "structure_detection": "auto",
+                "equality": self.problem.equality,
+                "fatrop": {"print_level": 0, "max_iter": o.max_iter, "tol": o.tol, "mu_init": 1e-3},
+            }
         self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
+        self._solver_options = opts
+        self._capped: tuple[float, Any, int] | None = None  # (deadline ms, solver, fatrop's iteration cap)
+        self._ms_per_iteration: float | None = None  # fatrop: the least CPU ms per iteration measured
         self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
@@ -254,9 +327,38 @@ class NonlinearMPC(Controller):
         super().reset()
         self.homotopy.reset()
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # x, lam_x, lam_g
+        self._carry: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # a cut solve's last iterate
 
-    def _initial_guess(self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
-                       ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
+    def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
+        """The start-up solve (uncapped); with a deadline, the solver capped for it is built here too."""
+        super().warm_up(x0, max_step_ms)
+        if max_step_ms is not None:
+            self._capped_solver(max_step_ms)
+
+    def _capped_solver(self, max_step_ms: float) -> tuple[Any | None, int]:
+        """The solver stopped within ``max_step_ms - NLP_STEP_RESERVE_MS`` (built once per deadline) and
+        its iteration cap (fatrop; IPOPT: the usual ``max_iter``, its wall time is the cap)."""
+        if self._capped is not None and self._capped[0] == max_step_ms:
+            return self._capped[1:]
+        cap_ms = max_step_ms - NLP_STEP_RESERVE_MS
+        if cap_ms <= 0:  # no solve fits (the CLI refuses such deadlines): every step applies the previous plan
+            self._capped = (max_step_ms, None, 0)
+            return None, 0
+        opts = {**self._solver_options}
+        max_iter = self.options.max_iter
+        if self.plugin == "ipopt":
+            opts["ipopt"] = {**opts["ipopt"], "max_wall_time": 1e-3 * cap_ms}
+        else:
+            rate = self._ms_per_iteration or 0.1  # no solve measured yet (no warm_up): an assumed 0.1 ms
+            max_iter = int(min(max_iter, max(1, cap_ms // (FATROP_ITERATION_MARGIN * rate))))
+            opts["fatrop"] = {**opts["fatrop"], "max_iter": max_iter}
+        solver = ca.nlpsol("cec_capped", self.plugin, self.problem.nlp(), opts)
+        self._capped = (max_step_ms, solver, max_iter)
+        return solver, max_iter
+
+    def _initial_guess(
+        self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
         """Primal guess and multipliers: the last solution (``warm``, default the controller's) shifted by
         one step, else the feed-forward rollout; and that guess's ``E, U`` (the chance constraints' nominal)."""
         P = self.problem
@@ -275,17 +377,21 @@ class NonlinearMPC(Controller):
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
         x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window)
+        # a deadline cut goes on from here
+        self._carry = None if lam_x is None or lam_g is None else (x0, lam_x, lam_g)
         near = self.homotopy.observe(k, x, window, E0) if self.homotopy.options.enabled else None
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
         status, iters, warm, objective = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
         choice = step_extras(None, 1)
-        if near is not None and self._warm is not None:
+        # a candidate is one more full solve: under a deadline there is never time for it after this one
+        if near is not None and self._warm is not None and self._step_ms is None:
             incumbent = warm
             warm, iters, choice = self._candidates(k, x, e0, window, near, warm, iters)
             if incumbent is None and warm is not None:
                 status = f"{status}; another class solved"
         if warm is None:
-            self._warm = None  # a failed iterate is never a warm start
+            # a failed iterate is never a warm start; one cut by the deadline is carried over
+            self._warm = self._carry if status.startswith("deadline") else None
             return self.fallback_decision(status, iterations=iters)
         self._warm = warm
         E, U, S = P.unpack(warm[0])
@@ -295,29 +401,60 @@ class NonlinearMPC(Controller):
             extras["margin_1"], extras["margin_T"] = margins.first_last()
         return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window, extras=extras)
 
+    def _feasible(self, g: np.ndarray) -> bool:
+        """Whether constraint values ``g`` are within their bounds to ``FEASIBLE_TOL`` (the path rows are soft,
+        so this says the plan follows the dynamics from ``e_0``, its slacks measuring what it violates)."""
+        P = self.problem
+        return bool(np.all(g >= P.lbg - FEASIBLE_TOL) and np.all(g <= P.ubg + FEASIBLE_TOL))
+
+    def _solve_fits(self) -> bool:
+        """Whether a capped solve still fits in this step (always without a deadline)."""
+        return self._step_ms is None or 1e3 * self.time_left() >= self._step_ms - NLP_STEP_RESERVE_MS
+
     def _params(self, k: int, e0: np.ndarray, window: np.ndarray, margins: StageMargins | None) -> np.ndarray:
         """The NLP's parameters at step ``k``: error, window, the chance margins and the terminal value's stage."""
         stage = None if self.terminal_value is None else self.terminal_value.stage(k)
         return self.problem.params(e0, window, margins, stage)
 
-    def _solve_from(self, x0: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None,
-                    p: np.ndarray) -> tuple[str, int, tuple | None, float]:
+    def _solve_from(
+        self, x0: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None, p: np.ndarray
+    ) -> tuple[str, int, tuple | None, float]:
         """One NLP solve: ``(status, iterations, (x, lam_x, lam_g) or None if untrusted, objective)``."""
         P = self.problem
         args = {"x0": x0, "p": p, "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
-        sol = self.solver(**args)
-        stats = self.solver.stats()
+        solver: Any = self.solver
+        max_iter: int | None = None
+        if self._step_ms is not None:  # deadline mode: the capped solver, started only if its cap fits
+            solver, max_iter = self._capped_solver(self._step_ms)
+            if solver is None or not self._solve_fits():
+                return "deadline: no time left for a solve", 0, None, float("nan")
+        t0 = time.thread_time()  # the rate below: CPU time, which a preempted solve does not inflate
+        sol = solver(**args)
+        elapsed_ms = 1e3 * (time.thread_time() - t0)
+        stats = solver.stats()
         status = solver_status(stats)
         iters = int(stats.get("iter_count", -1))
         xs = np.asarray(sol["x"]).ravel()
-        if status not in TRUSTED_STATUSES or not np.all(np.isfinite(xs)):
+        if max_iter is None and iters > 0:
+            rate = elapsed_ms / iters
+            self._ms_per_iteration = rate if self._ms_per_iteration is None else min(self._ms_per_iteration, rate)
+        finite = bool(np.all(np.isfinite(xs)))
+        cut = status in DEADLINE_STATUSES or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
+        if cut and finite and self._feasible(np.asarray(sol["g"]).ravel()):
+            status = f"deadline: {status}, feasible iterate"  # a plan the robot can follow: the best one so far
+        elif status not in TRUSTED_STATUSES or not finite:
+            if cut:
+                status = f"deadline: {status}"
+                if finite:
+                    self._carry = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
             return status, iters, None, float("nan")
         return status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
 
-    def _candidates(self, k: int, x: np.ndarray, e0: np.ndarray, window: np.ndarray, near: Nearby,
-                    warm: tuple | None, iters: int) -> tuple[tuple | None, int, dict]:
+    def _candidates(
+        self, k: int, x: np.ndarray, e0: np.ndarray, window: np.ndarray, near: Nearby, warm: tuple | None, iters: int
+    ) -> tuple[tuple | None, int, dict]:
         """One solve per homotopy class of the nearby obstacles (:mod:`mpc.controllers.homotopy`).
 
         ``warm``: the incumbent's solution (from the shifted plan; None if it failed), in the class its
@@ -328,7 +465,7 @@ class NonlinearMPC(Controller):
         """
         P, H = self.problem, self.homotopy
         solved, others = H.begin(near, x, window, None if warm is None else P.unpack(warm[0])[0], warm)
-        for key in others:   # 1-3 candidates
+        for key in others:  # 1-3 candidates
             kept = H.memory.get(key)
             guess = self._initial_guess(e0, window, kept) if kept is not None else None
             if guess is None or H.stalled(guess[3], window, near):

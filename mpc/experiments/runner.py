@@ -227,7 +227,10 @@ _OPEN, _CLOSE = "([{", ")]}"
 
 def split_top(text: str, sep: str = ",") -> list[str]:
     """``text`` split at ``sep`` outside brackets, braces, parentheses and quotes (items stripped)."""
-    items, depth, quote, cur = [], [], "", []
+    items: list[str] = []
+    depth: list[str] = []
+    cur: list[str] = []
+    quote = ""
     for ch in text:
         if quote:
             quote = "" if ch == quote else quote

@@ -121,7 +121,8 @@ def add_discs(
         for _ in range(tries):
             c, r = draw()
             try:
-                cand = scenario.replace(obstacles=scenario.obstacles + (Obstacle(tuple(map(float, c)), float(r)),))
+                disc = Obstacle((float(c[0]), float(c[1])), float(r))
+                cand = scenario.replace(obstacles=(*scenario.obstacles, disc))
             except ScenarioError:  # the start inside the new disc
                 continue
             if not violations(cand):

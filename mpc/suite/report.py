@@ -45,7 +45,7 @@ OVERALL = "all"
 
 def stall_fraction(run: SuiteRun) -> float:
     """Share of steps ``k = 1..N`` whose position error exceeds :data:`STALL_ERROR`."""
-    r = run.result
+    r = run.outcome
     return float(np.mean(position_errors(r.states, r.references)[1:] > STALL_ERROR))
 
 
@@ -55,7 +55,7 @@ def best_costs(result: SuiteResult) -> dict[tuple[str, int, int], float]:
     for run in result.runs:
         if run.applicable:
             key = (run.family, run.instance, run.seed)
-            best[key] = min(best.get(key, np.inf), run.result.metrics["closed_loop_cost"])
+            best[key] = min(best.get(key, np.inf), run.outcome.metrics["closed_loop_cost"])
     return best
 
 
@@ -68,7 +68,7 @@ def records(result: SuiteResult) -> list[dict[str, Any]]:
         if not run.applicable:
             rec.update(status="n/a", reason=run.reason)
         else:
-            s = run.result.summary()
+            s = run.outcome.summary()
             s["controller"] = s.pop("solver")  # the registered name; ``solver`` is the variant's label
             frac = stall_fraction(run)
             rec.update(
@@ -77,7 +77,7 @@ def records(result: SuiteResult) -> list[dict[str, Any]]:
                 stalled=bool(frac > STALL_FRACTION),
                 stall_fraction=frac,
                 cost_ratio=s["closed_loop_cost"] / best[run.family, run.instance, run.seed],
-                step_ms_p99=float(np.percentile(run.result.step_ms, 99)),
+                step_ms_p99=float(np.percentile(run.outcome.step_ms, 99)),
             )
         out.append(rec)
     return out
@@ -90,7 +90,7 @@ def aggregate(recs: Sequence[dict[str, Any]], runs: Sequence[SuiteRun]) -> dict[
     if not ok:
         return agg
     ratio = np.array([r["cost_ratio"] for r in ok])
-    steps = np.concatenate([r.result.step_ms for r in runs if r.applicable])
+    steps = np.concatenate([r.outcome.step_ms for r in runs if r.applicable])
     agg.update(
         runs_with_collision=sum(r["collisions"] > 0 for r in ok),
         collisions=sum(r["collisions"] for r in ok),
@@ -231,7 +231,7 @@ def write_figure(result: SuiteResult, path: Path) -> Path:
     from mpc.plots import draw_run, draw_scene
 
     colors = {s: f"C{i % 10}" for i, s in enumerate(result.solvers)}
-    first = {}
+    first: dict[tuple[str, int, str], SuiteRun] = {}
     for run in result.runs:
         first.setdefault((run.family, run.instance, run.solver), run)
     nrow, ncol = len(result.families), result.instances
@@ -246,8 +246,8 @@ def write_figure(result: SuiteResult, path: Path) -> Path:
             for s in result.solvers:
                 run = first[fam, i, s]
                 if run.applicable:
-                    draw_run(ax, run.result, color=colors[s], headings=False)
-                    hits = run.result.metrics["collisions"]
+                    draw_run(ax, run.outcome, color=colors[s], headings=False)
+                    hits = run.outcome.metrics["collisions"]
                     marks.append(f"{s} {hits}" if hits else "")
                 else:
                     marks.append(f"{s} n/a")

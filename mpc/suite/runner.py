@@ -56,6 +56,13 @@ class SuiteRun:
     def applicable(self) -> bool:
         return self.result is not None
 
+    @property
+    def outcome(self) -> RunResult:
+        """The run's result; only an applicable run has one."""
+        if self.result is None:
+            raise SuiteError(f"{self.solver} on {self.family}/{self.instance} did not run: {self.reason}")
+        return self.result
+
 
 @dataclass
 class SuiteResult:

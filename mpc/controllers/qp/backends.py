@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp  # type: ignore[import-untyped]
+import scipy.sparse as sp
 
 from ...errors import OptionError
 from .layout import Linearisation, LinearisedQP
@@ -63,7 +63,7 @@ class OSQPBackend:
     def __init__(
         self, qp: LinearisedQP, settings: dict[str, Any], *, accept_inaccurate: bool = True, direct: bool = True
     ):
-        import osqp  # type: ignore[import-untyped]
+        import osqp
 
         self.qp = qp
         self.solver = osqp.OSQP()

@@ -548,7 +548,9 @@ class ConvexMPC(Controller):
             point = qp.linearise(
                 e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y, halfspaces=halfspaces
             )
-            sol = backend.solve(point, *(qp_start if it == 0 and qp_start is not None else (z, y)), *budget.limits())
+            z_start, y_start = qp_start if it == 0 and qp_start is not None else (z, y)
+            max_iter, time_limit = budget.limits()
+            sol = backend.solve(point, z_start, y_start, max_iter=max_iter, time_limit=time_limit)
             budget.spend(sol.iterations)
             total_iters += sol.iterations
             if not sol.ok and y is not None and backend.dual_warm_start and budget.allows_qp():

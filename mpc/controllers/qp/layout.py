@@ -69,7 +69,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp  # type: ignore[import-untyped]
+import scipy.sparse as sp
 
 from ...cost import TrackingCost
 from ...dynamics import error_step, unicycle_jacobians
