@@ -56,3 +56,14 @@ def test_help_lists_every_field_with_its_line():
     names = [n for n, _, _ in Demo.help()]
     assert names == ["iters", "tol", "risk", "polish", "mode", "backend"]
     assert all(doc for _, _, doc in Demo.help())
+
+
+def test_cli_lists_a_solvers_options_with_their_help(capsys):
+    from mpc.cli import main
+
+    assert main(["solvers", "--options", "osqp-sqp"]) == 0
+    out = capsys.readouterr().out
+    assert "sqp_iters" in out and "10" in out.split("sqp_iters", 1)[1].splitlines()[0]  # the entry's own default
+    assert "risk" in out and "terminal" in out and "homotopy" in out
+    assert main(["solvers", "--options", "osqq"]) == 2
+    assert "did you mean 'osqp'" in capsys.readouterr().err

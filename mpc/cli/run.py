@@ -31,7 +31,8 @@ def add_parser(subparsers: Any) -> None:
     run.add_argument("--animate", metavar="FILE.gif", help="write an animation of the run")
     run.add_argument("--progress", action="store_true", help="show a progress bar")
 
-    subparsers.add_parser("solvers", help="list the registered solvers and whether each is available")
+    solvers = subparsers.add_parser("solvers", help="list the registered solvers and whether each is available")
+    solvers.add_argument("--options", metavar="SOLVER", help="list this solver's options: name, default, what it does")
 
     scenario = subparsers.add_parser(
         "scenario", help="print the resolved scenario (defaults plus file and overrides) as JSON"
@@ -95,6 +96,18 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def solvers_command(args: argparse.Namespace) -> int:
+    if args.options:
+        entry = registry.get(args.options)
+        fixed = dict(entry.defaults)
+        rows = [
+            (name, repr(fixed.get(name, default)), doc)
+            for name, default, doc in entry.controller_class().Options.help()
+        ]
+        width = [max(len(r[i]) for r in rows) for i in (0, 1)] if rows else [0, 0]
+        print(f"{entry.name}: options (--opt KEY=VALUE, or {entry.name}[KEY=VALUE,...] in a list of solvers)")
+        for name, default, doc in rows:
+            print(f"  {name:<{width[0]}}  {default:<{width[1]}}  {doc}")
+        return 0
     entries = registry.entries()
     width = max(len(e.name) for e in entries)
     for e in entries:
