@@ -6,6 +6,7 @@ import argparse
 from typing import Any
 
 from .. import registry
+from ..controllers.base import Controller
 from .options import (
     add_scenario_options,
     add_solver_options,
@@ -99,14 +100,13 @@ def solvers_command(args: argparse.Namespace) -> int:
     if args.options:
         entry = registry.get(args.options)
         fixed = dict(entry.defaults)
-        rows = [
-            (name, repr(fixed.get(name, default)), doc)
-            for name, default, doc in entry.controller_class().Options.help()
-        ]
-        width = [max(len(r[i]) for r in rows) for i in (0, 1)] if rows else [0, 0]
+        cls: type[Controller] = entry.controller_class()
+        rows = [(name, repr(fixed.get(name, default)), doc) for name, default, doc in cls.Options.help()]
+        name_width = max((len(r[0]) for r in rows), default=0)
+        default_width = max((len(r[1]) for r in rows), default=0)
         print(f"{entry.name}: options (--opt KEY=VALUE, or {entry.name}[KEY=VALUE,...] in a list of solvers)")
         for name, default, doc in rows:
-            print(f"  {name:<{width[0]}}  {default:<{width[1]}}  {doc}")
+            print(f"  {name:<{name_width}}  {default:<{default_width}}  {doc}")
         return 0
     entries = registry.entries()
     width = max(len(e.name) for e in entries)
