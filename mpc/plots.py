@@ -73,6 +73,50 @@ def draw_run(ax, result: RunResult, color=None, label: str | None = None, headin
     hits = result.scenario.clearance(X[1:, :2]) < 0
     if hits.any():
         ax.plot(X[1:][hits, 0], X[1:][hits, 1], "o", mfc="none", mec="red", ms=7, label=f"{result.solver}: collision")
+    switches = class_switches(result)
+    if len(switches):
+        ax.plot(
+            X[switches, 0],
+            X[switches, 1],
+            "D",
+            mfc="none",
+            mec="tab:purple",
+            ms=6,
+            label=f"{result.solver}: candidate class switch",
+        )
+
+
+def class_switches(result: RunResult) -> np.ndarray:
+    """Steps at which the candidate plans' chosen class changed (``homotopy_class`` in the step extras)."""
+    classes = result.step_extras.get("homotopy_class") or []
+    last, out = "", []
+    for k, c in enumerate(classes):
+        if c != "" and last != "" and c != last:
+            out.append(k)
+        if c != "":
+            last = c
+    return np.array(out, dtype=int)
+
+
+def draw_tightened_discs(ax, result: RunResult) -> None:
+    """The discs as the chance constraints tightened them at the horizon's end, at the largest margin of the
+    run (``margin_T``), where a controller reported margins."""
+    margin = result.margins[:, 1]
+    if not np.isfinite(margin).any():
+        return
+    worst = float(np.nanmax(margin))
+    for i, o in enumerate(result.scenario.obstacles):
+        ax.add_patch(
+            Circle(
+                o.center,
+                o.radius + worst,
+                fill=False,
+                ls=":",
+                ec="tab:orange",
+                lw=1.2,
+                label=f"tightened, largest stage-T margin {worst:.2f} m" if i == 0 else None,
+            )
+        )
 
 
 def plot_trajectory(result: RunResult, path: str | Path, format: str | None = None) -> None:
@@ -80,6 +124,7 @@ def plot_trajectory(result: RunResult, path: str | Path, format: str | None = No
     fig = new_figure(figsize=(6.4, 6.4))
     ax = fig.subplots()
     draw_scene(ax, result.scenario, result.steps)
+    draw_tightened_discs(ax, result)
     draw_run(ax, result)
     m = result.metrics
     ax.set_title(

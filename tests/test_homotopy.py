@@ -178,3 +178,19 @@ def test_trajectory_csv_records_the_choice():
     cls, n = header.index("homotopy_class"), header.index("candidates")
     assert {r[cls] for r in rows[1:-1]} & {"0L", "0R"}
     assert max(int(r[n]) for r in rows[1:-1]) == 2
+
+
+def test_trajectory_figure_marks_class_switches_and_tightened_discs(tmp_path):
+    """The run figure shows where the chosen candidate class changed and, with chance constraints, the discs
+    tightened by the run's largest stage-T margin."""
+    from mpc import load_scenario, make_controller, simulate
+    from mpc.plots import class_switches, plot_trajectory
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "circle_trap.toml").replace(steps=40)
+    run = simulate(sc, make_controller("osqp", sc, homotopy=True, risk=0.01), seed=10)
+    classes = [c for c in run.step_extras["homotopy_class"] if c != ""]
+    expected = sum(1 for a, b in zip(classes, classes[1:], strict=False) if a != b)
+    assert len(class_switches(run)) == expected
+    assert np.isfinite(run.margins[:, 1]).any()
+    plot_trajectory(run, tmp_path / "run.png")
+    assert (tmp_path / "run.png").stat().st_size > 10_000
