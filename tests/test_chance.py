@@ -236,15 +236,7 @@ def test_risk_off_reproduces_reference_figures_quick():
         assert figures == REFERENCE[key], key
 
 
-@pytest.mark.robust
-def test_risk_off_reproduces_reference_figures_every_solver():
-    from mpc import registry
-
-    names = sorted({key.rsplit("/", 1)[0] for key in REFERENCE})
-    available = [n for n in names if registry.get(n).available]
-    assert {"ipopt", "fatrop", "osqp", "osqp-sqp", "gpi"} <= set(available)
-    for key, figures in _reference_runs(available):
-        assert figures == REFERENCE[key], key
+# every other solver with risk off (its default): tests/test_reference.py, with the options it pins
 
 
 # ----------------------------------------------------------------------------- options and the command line
