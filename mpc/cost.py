@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -55,11 +56,13 @@ class TrackingCost:
         ex, ey, eth = components(e, 3)
         return _quad(self.Q, ex, ey) + self.q * (1.0 - m.cos(eth))
 
-    def plan_cost(self, E: np.ndarray, U: np.ndarray) -> float:
-        """Discounted cost of a plan: errors ``E`` ``(T+1, 3)``, controls ``U`` ``(T, 2)`` (numpy)."""
-        T = len(U)
+    def plan_cost(self, E: np.ndarray, U: np.ndarray) -> Any:
+        """Discounted cost of a plan: errors ``E`` ``(T+1, 3)``, controls ``U`` ``(T, 2)`` (numpy); of a
+        batch of plans ``(n, T+1, 3)``, ``(n, T, 2)``, the ``(n,)`` costs.  A float for one plan."""
+        T = U.shape[-2]
         disc = self.gamma ** np.arange(T + 1)
-        return float(disc[:T] @ self.stage(E[:T], U) + disc[T] * self.terminal(E[T]))
+        value = self.stage(E[..., :T, :], U) @ disc[:T] + disc[T] * self.terminal(E[..., T, :])
+        return float(value) if np.ndim(value) == 0 else value
 
     # ------------------------------------------------------------------ least-squares form
     @cached_property

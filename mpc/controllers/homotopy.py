@@ -427,12 +427,10 @@ class HomotopyPlanner:
     ) -> np.ndarray:
         """Cost of each candidate's controls ``U`` ``(n, T, 2)`` rolled out from ``x0`` through the
         dynamics: the tracking cost plus ``penalty`` times the margin discs' and box's violations."""
-        T = U.shape[1]
         X = unicycle_rollout(np.broadcast_to(x0, (len(U), 3)), U, self.dt)
         E = X - window
         E[..., 2] = wrap_angle(E[..., 2])
-        disc = cost.gamma ** np.arange(T + 1)
-        value = cost.stage(E[:, :T], U) @ disc[:T] + disc[T] * cost.terminal(E[:, T])
+        value = cost.plan_cost(E, U)
         p = X[:, 1:, :2]
         viol = np.maximum(-box_distance(p, self.workspace), 0.0).sum(-1)
         if len(self.centers):

@@ -225,25 +225,6 @@ class ParametricQP:
         return y.ravel()  # cvxpy's equality duals already follow OSQP's convention
 
 
-def linearised_qp(
-    scenario: Scenario,
-    e0: np.ndarray,
-    window: np.ndarray,
-    E_nom: np.ndarray,
-    U_nom: np.ndarray,
-    *,
-    slack_penalty: float = 1e4,
-    heading_reg: float = 1e-3,
-    v_floor: float = 0.05,
-    y: np.ndarray | None = None,
-    margins: StageMargins | None = None,
-) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable]:
-    """The QP around the nominal ``(E_nom (T+1, 3), U_nom (T, 2))``; returns ``(problem, E, U, S)``."""
-    model = ParametricQP(scenario, len(U_nom), slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor)
-    model.set_nominal(e0, window, E_nom, U_nom, y=y, margins=margins)
-    return model.problem, model.E, model.U, model.S
-
-
 def solve_linearised_qp(
     scenario: Scenario,
     e0: np.ndarray,
@@ -258,7 +239,8 @@ def solve_linearised_qp(
     margins: StageMargins | None = None,
     solver: str = "CLARABEL",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Solve :func:`linearised_qp`; returns ``(E, U, S, objective)`` (objective includes constants)."""
+    """Solve the QP around the nominal ``(E_nom (T+1, 3), U_nom (T, 2))``; returns ``(E, U, S, objective)``
+    (the objective includes constants)."""
     model = ParametricQP(scenario, len(U_nom), slack_penalty=slack_penalty, heading_reg=heading_reg, v_floor=v_floor)
     model.set_nominal(e0, window, E_nom, U_nom, y=y, margins=margins)
     status, _ = model.solve(solver)
