@@ -7,6 +7,8 @@ A check that fails raises :class:`UsageError` (or the library's error it meets),
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -138,12 +140,24 @@ def risk_value(text: str) -> float | None:
 
 
 def out_dir(path: str | None) -> Path | None:
-    """``--out`` as a path (None when not given); refused if it exists and is not a folder."""
+    """``--out`` as a folder path that can be created or written (None when not given), checked before
+    anything runs; nothing is created."""
     if not path:
         return None
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder; give a folder path")
+    probe = out
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise UsageError(f"--out {out}: {probe} is a file, so no folder can be made there; give a folder path")
+    try:  # a real try (permissions alone do not tell, e.g. for root or on /proc), removed at once
+        os.rmdir(tempfile.mkdtemp(prefix=".mpc-track-probe-", dir=probe))
+    except OSError as exc:
+        raise UsageError(
+            f"--out {out}: cannot write in {probe} ({exc.strerror}); give a folder you can write to"
+        ) from None
     return out
 
 

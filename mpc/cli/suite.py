@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -18,27 +17,6 @@ from ..suite.runner import DEFAULT_INSTANCES, DEFAULT_SEEDS
 from .options import UsageError, max_step_ms, out_dir, scenario_from_args
 
 DEFAULT_SOLVERS = "osqp,ipopt"
-
-
-def writable_out(path: str | None) -> Path | None:
-    """``--out`` as a folder path that can be created or written (None when not given); nothing is created."""
-    out = out_dir(path)
-    if out is None:
-        return None
-    probe = out
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if not probe.is_dir():
-        raise UsageError(f"--out {out}: {probe} is a file, so no folder can be made there; give a folder path")
-    try:  # a real try (permissions alone do not tell, e.g. for root or on /proc), removed at once
-        os.rmdir(tempfile.mkdtemp(prefix=".mpc-track-probe-", dir=probe))
-    except OSError as exc:
-        raise UsageError(
-            f"--out {out}: cannot write in {probe} ({exc.strerror}); give a folder you can write to"
-        ) from None
-    return out
 
 
 def _count(flag: str, value: int, low: int) -> int:
@@ -84,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
                 "--dask needs Dask's distributed scheduler: pip install 'dask[distributed]' "
                 "(or, in the mpc-track checkout, pip install '.[dask]')"
             )
-    out = writable_out(args.out)
+    out = out_dir(args.out)
     solvers = resolve_solvers(args.solvers)
     t0 = time.perf_counter()
     result = run_suite(
