@@ -5,6 +5,9 @@ risk off against today's figures (tests/data/reference_summaries.json), the comm
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +124,97 @@ def test_margins_are_kappa_times_the_normal_spread(scenario):
         np.testing.assert_allclose(m.box[t], model.kappa * np.sqrt(np.diag(Sig)), rtol=1e-12)
     # stage 1: Sigma_1 = W whatever the plan does
     np.testing.assert_allclose(m.box[0], model.kappa * np.array(scenario.noise.std[:2]), rtol=1e-12)
+
+
+def textbook_margins(scenario, model, A, B, normals, feedback):
+    """Stage margins by general-matrix algebra: textbook Riccati, Sigma_{t+1} = F Sigma F' + W, kappa sqrt(n'Sn)."""
+    T, c = len(A), scenario.cost
+    Q, R, g = np.asarray(c.Q, float), np.asarray(c.R, float), c.gamma
+    Q_stage = np.diag([0.0, 0.0, 1e-3])  # heading_reg stands in for the heading's zero Hessian
+    Q_stage[:2, :2] = Q
+    Qt = [2 * g**t * Q_stage for t in range(T)]
+    P_T = np.zeros((3, 3))
+    P_T[:2, :2], P_T[2, 2] = 2 * g**T * Q, g**T * c.q
+    K = riccati_gains(A, B, Qt, [2 * g**t * R for t in range(T)], P_T) if feedback == "lqr" else [np.zeros((2, 3))] * T
+    S, W, out = np.diag(model.W), np.diag(model.W), []
+    for t in range(T):
+        if t:
+            F = A[t] + B[t] @ K[t]
+            S = F @ S @ F.T + W
+        out.append(S[:2, :2])
+    Sp = np.array(out)
+    discs = model.kappa * np.sqrt(np.einsum("toi,tij,toj->to", normals, Sp, normals))
+    box = model.kappa * np.sqrt(np.diagonal(Sp, axis1=1, axis2=2))
+    return discs, box
+
+
+@pytest.mark.parametrize("feedback", ["lqr", "none"])
+@pytest.mark.parametrize("T", [1, 3, 10])
+@pytest.mark.parametrize("discs", [True, False])
+def test_compiled_and_python_margins_agree_with_the_textbook(scenario, feedback, T, discs):
+    """The CasADi function and the Python fallback (used where casadi is missing) give the same margins,
+    and both those of general-matrix Riccati and covariance algebra."""
+    sc = scenario.replace(noise={"std": (0.08, 0.05, 0.02)}) if discs else scenario.replace(obstacles=())
+    settings_ = ChanceSettings(risk=0.01, feedback=feedback)
+    compiled, python = ChanceModel(sc, T, settings_), ChanceModel(sc, T, settings_, compiled=False)
+    assert compiled.compiled and not python.compiled
+    rng = np.random.default_rng(T)
+    for _ in range(5):
+        X, U = nominal(rng, max(T, 4))
+        X, U = X[:T], U[:T]
+        A, B = compiled.jacobians(X, U)
+        normals = rng.normal(size=(T, len(sc.obstacles), 2))
+        normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+        got = [m.stage_margins(A, B, normals) for m in (compiled, python)]
+        for f in ("discs", "box"):
+            np.testing.assert_allclose(getattr(got[0], f), getattr(got[1], f), rtol=1e-12, atol=0)
+        np.testing.assert_allclose(got[0].first_last(), got[1].first_last(), rtol=1e-12, atol=0)
+        want_discs, want_box = textbook_margins(sc, compiled, A, B, normals, feedback)
+        np.testing.assert_allclose(got[0].discs, want_discs, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(got[0].box, want_box, rtol=1e-9)
+        # first_last: the largest total margin at stages 1 and T
+        for stage, value in zip((0, T - 1), got[0].first_last(), strict=True):
+            assert value == pytest.approx(
+                compiled.floor + max(want_discs[stage].max(initial=0.0), want_box[stage].max()), rel=1e-9
+            )
+        # at a nominal plan: the normals from the nominal points (tangent_halfspaces), both paths alike
+        E = np.column_stack([rng.normal(size=(T + 1, 2)) * 0.1, rng.normal(size=T + 1) * 0.1])
+        window = np.column_stack([np.linspace(0, 3, T + 1), np.linspace(0, 2, T + 1), np.full(T + 1, 0.6)])
+        a, b = compiled.at_nominal(E, U, window), python.at_nominal(E, U, window)
+        np.testing.assert_allclose(a.discs, b.discs, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(a.box, b.box, rtol=1e-12, atol=0)
+
+
+_RISK_WITHOUT_CASADI = """
+import json, sys
+sys.modules["casadi"] = None   # "import casadi" now raises ImportError, as where it is not installed
+from mpc import registry
+from mpc.scenario import Scenario
+from mpc.simulate import simulate
+
+sc = Scenario.default()
+ctl = registry.make_controller("osqp", sc, risk=0.005, margin_floor=0.0)
+run = simulate(sc, ctl, steps=40)
+print("RESULT " + json.dumps({"compiled": ctl.qp.chance.compiled, "margins": run.margins.tolist(),
+                               "controls": run.controls.tolist()}))
+"""
+
+
+def test_osqp_with_risk_runs_without_casadi_as_with_it(scenario):
+    """Without casadi the QP's margins come from the Python path: the same run as with the CasADi function."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    done = subprocess.run(
+        [sys.executable, "-c", _RISK_WITHOUT_CASADI], cwd=root, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    line = next(line for line in done.stdout.splitlines() if line.startswith("RESULT "))
+    without = json.loads(line[len("RESULT ") :])
+    ctl = make_controller("osqp", scenario, risk=0.005, margin_floor=0.0)
+    assert ctl.qp.chance.compiled and not without["compiled"]
+    run = simulate(scenario, ctl, steps=40)
+    np.testing.assert_allclose(without["margins"], run.margins, rtol=1e-12)
+    np.testing.assert_allclose(without["controls"], run.controls, rtol=1e-9, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- the QP and the NLP

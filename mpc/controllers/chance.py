@@ -32,12 +32,16 @@ violation probability by ``risk`` (to first order).  Per stage ``t = 1..T``:
 margins are exactly ``floor``.
 
 The Jacobians of the unicycle have a fixed structure, ``A = I + (a, b, 0) e_3'`` and
-``B = [(c, s, 0), (0, 0, d)]``; the recursions use it, in plain floats (``T`` steps of 3x3
-algebra, where numpy's per-call overhead would dominate).
+``B = [(c, s, 0), (0, 0, d)]``; the recursions use it, written once as scalar algebra (``T`` steps
+of 3x3 algebra, where numpy's per-call overhead would dominate).  That one formula runs two ways:
+traced once per model into a CasADi SX function of ``(A_t, B_t, n)`` that returns the margins,
+evaluated through its buffer interface (no per-call conversions), or, where casadi is not
+importable, in plain Python floats and numpy (:meth:`ChanceModel.covariances`, :meth:`ChanceModel.margins`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -126,9 +130,12 @@ class StageMargins:
     discs: np.ndarray  #: (T, n_obs): kappa sqrt(n' Sigma_t^pos n) per disc
     box: np.ndarray  #: (T, 2): kappa sqrt(Sigma_t,xx), kappa sqrt(Sigma_t,yy)
     floor: float  #: the margin at zero spread
+    extremes: np.ndarray | None = None  #: (2,) :meth:`first_last`, where computed with the margins
 
     def first_last(self) -> tuple[float, float]:
         """The largest total margin (any disc or face) at stage 1 and at stage T."""
+        if self.extremes is not None:
+            return float(self.extremes[0]), float(self.extremes[1])
         first = max(self.discs[0].max(initial=0.0), self.box[0].max())
         last = max(self.discs[-1].max(initial=0.0), self.box[-1].max())
         return self.floor + float(first), self.floor + float(last)
@@ -137,7 +144,8 @@ class StageMargins:
 class ChanceModel:
     """Covariance propagation and margins for one scenario and horizon (built once per controller)."""
 
-    def __init__(self, scenario: Scenario, T: int, settings: ChanceSettings):
+    def __init__(self, scenario: Scenario, T: int, settings: ChanceSettings, compiled: bool | None = None):
+        """``compiled``: evaluate the step's margins with the CasADi function (``None``: where casadi imports)."""
         if settings.risk is None:
             raise ValueError("ChanceModel needs a risk (settings.risk is None)")
         self.settings, self.T, self.dt = settings, T, scenario.dt
@@ -150,41 +158,56 @@ class ChanceModel:
         c = scenario.cost
         Q, R, g = np.array(c.Q, float), np.array(c.R, float), c.gamma
         h = settings.heading_reg
-        # weights of stage t (t = 0..T-1) and the terminal one, as plain floats
+        # weights of stage t (t = 0..T-1) and the terminal one, as plain floats (not numpy scalars: slower
+        # in the Python recursion, and they must not take over CasADi's operators when it is traced)
         self._stage = [
-            (
-                2 * g**t * Q[0, 0],
-                2 * g**t * Q[0, 1],
-                2 * g**t * Q[1, 1],
-                2 * g**t * h,
-                2 * g**t * R[0, 0],
-                2 * g**t * R[0, 1],
-                2 * g**t * R[1, 1],
-            )
+            tuple(float(2 * g**t * w) for w in (Q[0, 0], Q[0, 1], Q[1, 1], h, R[0, 0], R[0, 1], R[1, 1]))
             for t in range(T)
         ]
         gT = 2 * g**T  # the terminal heading term q (1 - cos) has Hessian q at zero error
-        self._terminal = (gT * Q[0, 0], gT * Q[0, 1], 0.0, gT * Q[1, 1], 0.0, g**T * c.q)  # p00 p01 p02 p11 p12 p22
+        self._terminal = tuple(
+            float(w) for w in (gT * Q[0, 0], gT * Q[0, 1], 0.0, gT * Q[1, 1], 0.0, g**T * c.q)
+        )  # p00 p01 p02 p11 p12 p22
+        self._kernel: _CompiledMargins | None = None
+        if compiled or compiled is None:
+            try:
+                self._kernel = _CompiledMargins(self)
+            except ImportError:
+                if compiled:
+                    raise
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the per-step margins come from the CasADi function (else Python floats and numpy)."""
+        return self._kernel is not None
 
     # ------------------------------------------------------------------ recursions
+    def jacobians(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The model's ``A_t`` ``(T, 3, 3)``, ``B_t`` ``(T, 3, 2)`` at the nominal world states ``X`` ``(T, 3)``
+        and controls ``U`` ``(T, 2)``: :func:`~mpc.dynamics.unicycle_jacobians` with ``v`` floored."""
+        vf = self.settings.v_floor
+        if vf and U[:, 0].min() < vf:
+            U = U.copy()
+            np.maximum(U[:, 0], vf, out=U[:, 0])
+        return unicycle_jacobians(X, U, self.dt)
+
     def jacobian_entries(
         self, X: np.ndarray, U: np.ndarray
     ) -> tuple[list[float], list[float], list[float], list[float], float]:
         """``(a, b, c, s, d)`` of ``A_t = I + (a, b, 0) e_3'``, ``B_t = [(c, s, 0), (0, 0, d)]`` at the
         nominal world states ``X`` ``(T, 3)`` and controls ``U`` ``(T, 2)`` (``v`` floored)."""
-        Uf = U
-        vf = self.settings.v_floor
-        if vf and U[:, 0].min() < vf:
-            Uf = U.copy()
-            np.maximum(Uf[:, 0], vf, out=Uf[:, 0])
-        A, B = unicycle_jacobians(X, Uf, self.dt)
-        return A[:, 0, 2].tolist(), A[:, 1, 2].tolist(), B[:, 0, 0].tolist(), B[:, 1, 0].tolist(), self.dt
+        return _entries(*self.jacobians(X, U), self.dt)
 
     def covariances(self, a: list[float], b: list[float], c: list[float], s: list[float], d: float) -> np.ndarray:
         """Position blocks ``(Sigma_xx, Sigma_xy, Sigma_yy)`` of ``Sigma_1..Sigma_T``, ``(T, 3)``.
 
         ``K_t``: the time-varying LQR gains (backward Riccati) with ``feedback = "lqr"``, else 0.
         """
+        return np.array(self._recursion(a, b, c, s, d)).reshape(len(a), 3)
+
+    def _recursion(self, a: Sequence[Any], b: Sequence[Any], c: Sequence[Any], s: Sequence[Any], d: float) -> list:
+        """:meth:`covariances` as a flat list ``Sigma_1,xx, Sigma_1,xy, Sigma_1,yy, Sigma_2,xx, ...`` of Python
+        floats, or of CasADi SX scalars when the entries are (the same arithmetic, traced once per model)."""
         T = len(a)
         F: list[tuple[float, ...]] = [(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)] * T  # A_t + B_t K_t, row-major
         if self.lqr:
@@ -249,7 +272,7 @@ class ChanceModel:
             s12 = g10 * f20 + g11 * f21 + g12 * f22
             s22 = g20 * f20 + g21 * f21 + g22 * f22 + w2
             out += (s00, s01, s11)
-        return np.array(out).reshape(T, 3)
+        return out
 
     def propagate(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Position covariances ``(T, 3)`` along the nominal world states ``X_0..X_{T-1}`` and controls ``U``."""
@@ -270,22 +293,127 @@ class ChanceModel:
         sits at a centre).
         """
         k = self.kappa
-        box = k * np.sqrt(np.maximum(Sigma[:, 0::2], 0.0))
+        box = _margin(k, Sigma[:, 0::2], np.sqrt, np.maximum)
         if len(self.centers):
-            if normals is None:
-                if points is None:
-                    raise ValueError("margins: give the discs' normals or the nominal points")
-                normals, _ = tangent_halfspaces(points, self.centers, self.radii, directions)
-            n0, n1 = normals[..., 0], normals[..., 1]
-            spread = n0 * n0 * Sigma[:, :1] + 2.0 * n0 * n1 * Sigma[:, 1:2] + n1 * n1 * Sigma[:, 2:]
-            discs = k * np.sqrt(np.maximum(spread, 0.0))
+            normals = self._normals(normals, points, directions)
+            spread = _spread(normals[..., 0], normals[..., 1], Sigma[:, :1], Sigma[:, 1:2], Sigma[:, 2:])
+            discs = _margin(k, spread, np.sqrt, np.maximum)
         else:
             discs = np.zeros((len(Sigma), 0))
         return StageMargins(discs=discs, box=box, floor=self.floor)
+
+    def stage_margins(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        normals: np.ndarray | None = None,
+        points: np.ndarray | None = None,
+        directions: np.ndarray | None = None,
+    ) -> StageMargins:
+        """One control step's margins from the model's ``A_t`` ``(T, 3, 3)`` and ``B_t`` ``(T, 3, 2)`` (``v``
+        floored, as :meth:`jacobians` gives them) and the discs' normals (``normals``, ``points``,
+        ``directions`` as in :meth:`margins`): :meth:`covariances` then :meth:`margins`, in one call of the
+        compiled function where there is one."""
+        if normals is None and len(self.centers):
+            normals = self._normals(normals, points, directions)
+        if self._kernel is not None:
+            return self._kernel(A, B, normals)
+        return self.margins(self.covariances(*_entries(A, B, self.dt)), normals=normals)
+
+    def _normals(
+        self, normals: np.ndarray | None, points: np.ndarray | None, directions: np.ndarray | None
+    ) -> np.ndarray:
+        if normals is not None:
+            return normals
+        if points is None:
+            raise ValueError("margins: give the discs' normals or the nominal points")
+        return tangent_halfspaces(points, self.centers, self.radii, directions)[0]
 
     def at_nominal(self, E: np.ndarray, U: np.ndarray, window: np.ndarray) -> StageMargins:
         """Margins of a nominal plan: errors ``E`` ``(T+1, 3)``, controls ``U`` ``(T, 2)``, reference ``(T+1, 3)``
         (heading unwrapped); where a nominal point sits at a disc's centre, its normal is the reference heading."""
         X = E + window
         heading = window[1:, 2]
-        return self.margins(self.propagate(X[:-1], U), X[1:, :2], np.column_stack([np.cos(heading), np.sin(heading)]))
+        directions = np.column_stack([np.cos(heading), np.sin(heading)])
+        return self.stage_margins(*self.jacobians(X[:-1], U), None, X[1:, :2], directions)
+
+
+def _entries(
+    A: np.ndarray, B: np.ndarray, d: float
+) -> tuple[list[float], list[float], list[float], list[float], float]:
+    """``(a, b, c, s, d)`` of the Jacobians ``A`` ``(T, 3, 3)``, ``B`` ``(T, 3, 2)`` (see the module docstring)."""
+    return A[:, 0, 2].tolist(), A[:, 1, 2].tolist(), B[:, 0, 0].tolist(), B[:, 1, 0].tolist(), d
+
+
+def _spread(n0: Any, n1: Any, sxx: Any, sxy: Any, syy: Any) -> Any:
+    """``n' Sigma^pos n`` (numpy arrays, broadcast, or CasADi scalars)."""
+    return n0 * n0 * sxx + 2.0 * n0 * n1 * sxy + n1 * n1 * syy
+
+
+def _margin(kappa: float, variance: Any, sqrt: Callable, fmax: Callable) -> Any:
+    """``kappa sqrt(variance)``, a rounding-negative variance read as 0."""
+    return kappa * sqrt(fmax(variance, 0.0))
+
+
+class _CompiledMargins:
+    """A :class:`ChanceModel`'s :meth:`~ChanceModel.stage_margins` as one CasADi SX function, traced once.
+
+    Inputs, row-major float64 buffers: ``A_t`` ``(T, 3, 3)``, ``B_t`` ``(T, 3, 2)`` and the normals
+    ``(T, n_obs, 2)``; one output, ``discs (T, n_obs)``, ``box (T, 2)`` and ``first_last`` ``(2,)``
+    end to end.  Evaluated through the function's buffer interface (``set_arg``/``set_res`` on numpy
+    memory, then ``eval``), which skips the conversions a plain call costs (~30 us here).
+    """
+
+    def __init__(self, model: ChanceModel):
+        import casadi as ca  # only here: the Python path must not need it
+
+        T, n = model.T, len(model.centers)
+        A, B, N = ca.SX.sym("A", 9 * T), ca.SX.sym("B", 6 * T), ca.SX.sym("N", 2 * n * T)
+        S = model._recursion(
+            [A[9 * t + 2] for t in range(T)],
+            [A[9 * t + 5] for t in range(T)],
+            [B[6 * t] for t in range(T)],
+            [B[6 * t + 2] for t in range(T)],
+            model.dt,
+        )
+        k = model.kappa
+        discs = [
+            _margin(k, _spread(N[2 * (n * t + i)], N[2 * (n * t + i) + 1], *S[3 * t : 3 * t + 3]), ca.sqrt, ca.fmax)
+            for t in range(T)
+            for i in range(n)
+        ]
+        box = [_margin(k, S[3 * t + j], ca.sqrt, ca.fmax) for t in range(T) for j in (0, 2)]
+
+        def total(t: int) -> Any:  # StageMargins.first_last's value at stage t + 1
+            largest: Any = 0.0
+            for m in [*discs[n * t : n * (t + 1)], *box[2 * t : 2 * t + 2]]:
+                largest = ca.fmax(largest, m)
+            return model.floor + largest
+
+        self.function = ca.Function("chance_margins", [A, B, N], [ca.vertcat(*discs, *box, total(0), total(T - 1))])
+        self._buffer, self._eval = self.function.buffer()
+        self._T, self._n, self._floor = T, n, model.floor
+        self._no_normals = np.zeros(0)
+
+    def __call__(self, A: np.ndarray, B: np.ndarray, normals: np.ndarray | None) -> StageMargins:
+        # the buffers are read as raw row-major float64 memory, and must stay alive until eval: local names
+        A = np.ascontiguousarray(A, dtype=float)
+        B = np.ascontiguousarray(B, dtype=float)
+        N = self._no_normals if normals is None else np.ascontiguousarray(normals, dtype=float)
+        T, n = self._T, self._n
+        if A.shape != (T, 3, 3) or B.shape != (T, 3, 2) or N.size != 2 * n * T:
+            raise ValueError(f"stage_margins: A {A.shape}, B {B.shape}, normals {N.shape} for T = {T}, {n} discs")
+        out = np.empty((n + 2) * T + 2)
+        buf = self._buffer
+        # the binding takes the buffer alone (its stubs ask for a size too) and checks that it is large enough
+        buf.set_arg(0, A.data)  # type: ignore[call-arg]
+        buf.set_arg(1, B.data)  # type: ignore[call-arg]
+        buf.set_arg(2, N.data)  # type: ignore[call-arg]
+        buf.set_res(0, out.data)  # type: ignore[call-arg]
+        self._eval()
+        return StageMargins(
+            discs=out[: n * T].reshape(T, n),
+            box=out[n * T : (n + 2) * T].reshape(T, 2),
+            floor=self._floor,
+            extremes=out[-2:],
+        )

@@ -310,6 +310,8 @@ class LinearisedQP:
         self._l_obs = self.l[self.r_obs : self.r_box].reshape(T, n_obs)
         self._l_box = self.l[self.r_box : self.r_u]
         self._u_box = self.u[self.r_box : self.r_u]
+        self._l_box_faces = self._l_box.reshape(T, 4)[:, 0::2]  # (T, 2): the lower x and y faces' rows
+        self._u_box_faces = self._u_box.reshape(T, 4)[:, 1::2]  # (T, 2): the upper ones
         self._nominal = np.zeros((T + 1, 5, 1))  # (e^_t, u^_t), t = 0..T (u^_T = 0)
         self._jacobian = np.zeros((T + 1, 5, 5))  # residual Jacobians, the terminal one in its 3x3 corner
         self._residual = np.zeros((T + 1, 5, 1))
@@ -456,15 +458,12 @@ class LinearisedQP:
         if m is None:
             chance = self.chance
             assert chance is not None
-            Sigma = chance.covariances(
-                Aj[:, 0, 2].tolist(), Aj[:, 1, 2].tolist(), Bj[:, 0, 0].tolist(), Bj[:, 1, 0].tolist(), self.dt
-            )
-            m = self.margins = chance.margins(Sigma, E[1:, :2] + win.next_xy, win.directions, normals)
+            points = E[1:, :2] + win.next_xy if normals is None else None  # normals at the nominal, if not given
+            m = self.margins = chance.stage_margins(Aj, Bj, normals, points, win.directions)
         if self.n_obs and obstacles:
             self._l_obs += m.discs
-        l_box, u_box = self._l_box.reshape(self.T, 4), self._u_box.reshape(self.T, 4)
-        l_box[:, 0::2] += m.box
-        u_box[:, 1::2] -= m.box
+        self._l_box_faces += m.box
+        self._u_box_faces -= m.box
 
     def matrices(self) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray]:
         """The current QP as ``(P_full, q, A, l, u)`` copies (``P`` symmetrised, infinities as ``inf``)."""
