@@ -111,7 +111,7 @@ def test_margins_non_decreasing_for_constant_closed_loop(scenario, theta, v, n_a
 
 
 def test_margins_are_kappa_times_the_normal_spread(scenario):
-    model = ChanceModel(scenario, 10, ChanceSettings(risk=0.01))
+    model = ChanceModel(scenario, 10, ChanceSettings(risk=0.01, margin_rule="sum"))
     X, U = nominal(np.random.default_rng(3))
     S = model.propagate(X, U)
     points = np.random.default_rng(4).normal(size=(10, 2))
@@ -124,6 +124,22 @@ def test_margins_are_kappa_times_the_normal_spread(scenario):
         np.testing.assert_allclose(m.box[t], model.kappa * np.sqrt(np.diag(Sig)), rtol=1e-12)
     # stage 1: Sigma_1 = W whatever the plan does
     np.testing.assert_allclose(m.box[0], model.kappa * np.array(scenario.noise.std[:2]), rtol=1e-12)
+
+
+def test_max_rule_margin_is_the_larger_of_floor_and_spread(scenario):
+    """margin_rule 'max' (the default): each stage's total margin is max(floor, kappa sigma) of the 'sum' rule's
+    kappa sigma, at 1x noise (the floor wins at stage 1) and at 3x (the spread wins)."""
+    X, U = nominal(np.random.default_rng(5))
+    points = np.random.default_rng(6).normal(size=(10, 2))
+    for scale in (1.0, 3.0):
+        sc = scenario.replace(noise={"std": tuple(scale * s for s in scenario.noise.std)})
+        spread = ChanceModel(sc, 10, ChanceSettings(risk=0.005, margin_rule="sum", margin_floor=0.0))
+        rule = ChanceModel(sc, 10, ChanceSettings(risk=0.005))
+        assert rule.floor == sc.safety_margin
+        s, m = spread.margins(spread.propagate(X, U), points), rule.margins(rule.propagate(X, U), points)
+        np.testing.assert_allclose(m.floor + m.discs, np.maximum(sc.safety_margin, s.discs), rtol=1e-12)
+        np.testing.assert_allclose(m.floor + m.box, np.maximum(sc.safety_margin, s.box), rtol=1e-12)
+        assert (m.box[0] == 0.0).all() == (scale == 1.0)  # 2.58 x 0.04 m < 0.15 m at 1x; 3x: above
 
 
 def textbook_margins(scenario, model, A, B, normals, feedback):
@@ -145,17 +161,20 @@ def textbook_margins(scenario, model, A, B, normals, feedback):
     Sp = np.array(out)
     discs = model.kappa * np.sqrt(np.einsum("toi,tij,toj->to", normals, Sp, normals))
     box = model.kappa * np.sqrt(np.diagonal(Sp, axis1=1, axis2=2))
+    if model.settings.margin_rule == "max":  # the total margin max(floor, kappa sigma), less the floor
+        discs, box = np.maximum(discs - model.floor, 0.0), np.maximum(box - model.floor, 0.0)
     return discs, box
 
 
 @pytest.mark.parametrize("feedback", ["lqr", "none"])
 @pytest.mark.parametrize("T", [1, 3, 10])
 @pytest.mark.parametrize("discs", [True, False])
-def test_compiled_and_python_margins_agree_with_the_textbook(scenario, feedback, T, discs):
+@pytest.mark.parametrize("rule", ["max", "sum"])
+def test_compiled_and_python_margins_agree_with_the_textbook(scenario, feedback, T, discs, rule):
     """The CasADi function and the Python fallback (used where casadi is missing) give the same margins,
-    and both those of general-matrix Riccati and covariance algebra."""
+    and both those of general-matrix Riccati and covariance algebra, under either margin rule."""
     sc = scenario.replace(noise={"std": (0.08, 0.05, 0.02)}) if discs else scenario.replace(obstacles=())
-    settings_ = ChanceSettings(risk=0.01, feedback=feedback)
+    settings_ = ChanceSettings(risk=0.01, feedback=feedback, margin_rule=rule)
     compiled, python = ChanceModel(sc, T, settings_), ChanceModel(sc, T, settings_, compiled=False)
     assert compiled.compiled and not python.compiled
     rng = np.random.default_rng(T)
@@ -307,7 +326,7 @@ def _figures(result) -> dict:
 )
 def test_zero_noise_margins_are_the_floor_and_runs_identical(scenario, solver):
     sc = scenario.replace(steps=80, noise={"std": (0.0, 0.0, 0.0)})
-    fixed = simulate(sc, make_controller(solver, sc))
+    fixed = simulate(sc, make_controller(solver, sc, risk=None))
     chance = simulate(sc, make_controller(solver, sc, risk=0.01))
     np.testing.assert_array_equal(chance.margins, sc.safety_margin)
     np.testing.assert_array_equal(chance.states, fixed.states)
@@ -319,7 +338,7 @@ def _reference_runs(solvers):
     """As the reference was recorded: one controller per solver, seeds 10 then 11."""
     sc = Scenario.default()
     for solver in solvers:
-        controller = make_controller(solver, sc)
+        controller = make_controller(solver, sc, risk=None)
         for seed in (10, 11):
             key = f"{solver}/{seed}"
             yield key, _figures(simulate(sc, controller, seed=seed))
@@ -330,7 +349,7 @@ def test_risk_off_reproduces_reference_figures_quick():
         assert figures == REFERENCE[key], key
 
 
-# every other solver with risk off (its default): tests/test_reference.py, with the options it pins
+# every other solver with risk off: tests/test_reference.py, with the options it pins
 
 
 # ----------------------------------------------------------------------------- options and the command line
@@ -369,7 +388,9 @@ def test_cli_bad_risk_one_line_exit_2_nothing_written(tmp_path, capsys, argv):
 
 def test_cli_risk_records_margins(tmp_path):
     out = tmp_path / "run"
-    assert main(["run", "--steps", "6", "--risk", "0.01", "--out", str(out), "--no-plot"]) == 0
+    # the 'sum' rule, so that stage 1's margin shows the spread (under 'max', the default, 0.15 wins at 1x)
+    argv = ["run", "--steps", "6", "--risk", "0.01", "--opt", "margin_rule=sum", "--out", str(out), "--no-plot"]
+    assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
     kappa = norm.ppf(0.99)
     assert s["margins"]["stage_1"]["max"] == pytest.approx(0.15 + kappa * 0.04, rel=1e-9)

@@ -32,7 +32,9 @@ def scenario() -> Scenario:
 
 @pytest.fixture(scope="module")
 def rti_run(scenario):
-    return simulate(scenario, make_controller("osqp", scenario))
+    # the states of the fixed-margin run (risk off), where these tests were written (at step 56 of the run with
+    # the chance constraints proxqp, at its default tolerance, does not solve the plain cold-start QP)
+    return simulate(scenario, make_controller("osqp", scenario, risk=None))
 
 
 def random_nominal(scenario: Scenario, rng: np.random.Generator, k: int = 7):
@@ -434,7 +436,7 @@ def test_closed_loop_long_horizon_rti(scenario):
 
 def test_reused_controller_repeats_its_run(scenario, rti_run):
     """A cold start restarts OSQP's adapted step size: a controller run before behaves as a fresh one."""
-    c = make_controller("osqp", scenario)
+    c = make_controller("osqp", scenario, risk=None)  # as rti_run
     simulate(scenario, c, steps=60)
     again = simulate(scenario, c)
     # to OSQP's tolerance (restarting rho does not restore every internal iterate); it used to differ by

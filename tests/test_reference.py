@@ -8,6 +8,8 @@ so the OSQP solvers' seed-11 figures were re-recorded then (osqp 673.005 -> 673.
 The candidate plans (issue 12, ``homotopy``) came after the recording and are on by default for ipopt and
 fatrop, where they change the figures; so every solver that has the option runs with ``homotopy=False``,
 passed explicitly (the recorded behaviour is the single-plan one; tests/test_homotopy.py checks the rest).
+The chance constraints (issue 11, ``risk``) are on by default since session 3 of that issue: every solver
+that has the option runs with ``risk=None`` (the fixed margin, as recorded; tests/test_chance.py checks them).
 GPI's defaults changed after the recording too (issue 13: a larger grid with outer nodes, gamma 0.99,
 collisions charged on the transition); ``preset=compact, gamma=0.95, collision_model=node`` is the
 recorded one (RECORDED_OPTIONS).
@@ -66,7 +68,9 @@ def test_summary_is_the_recorded_one(default_scenario, solver):
     if reason:
         pytest.skip(reason)
     declared = {name for name, _, _ in registry.get(solver).controller_class().Options.help()}
-    options = {"homotopy": False} if "homotopy" in declared else {}
+    options: dict = {"homotopy": False} if "homotopy" in declared else {}
+    if "risk" in declared:
+        options["risk"] = None
     options.update(RECORDED_OPTIONS.get(solver, {}))
     controller = registry.make_controller(solver, default_scenario, **options)
     for seed in SEEDS:

@@ -56,7 +56,8 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--risk",
         metavar="P",
-        help="CECs: chance constraints, per-stage violation probability in (0, 0.5); 'none': the fixed safety margin",
+        help="CECs: chance constraints, per-stage violation probability in (0, 0.5) (default 0.005); "
+        "'none': off, the fixed safety margin",
     )
     g.add_argument(
         "--opt",
@@ -121,9 +122,8 @@ def controller_options(args: argparse.Namespace) -> dict[str, Any]:
         opts["policy"] = args.policy
     if getattr(args, "terminal", None) is not None:
         opts["terminal"] = args.terminal
-    risk = risk_value(args.risk) if getattr(args, "risk", None) is not None else None
-    if risk is not None:  # 'none': the default (off), so a solver without the option accepts it too
-        opts["risk"] = risk
+    if getattr(args, "risk", None) is not None:  # a number, or None for 'none' (off)
+        opts["risk"] = risk_value(args.risk)
     return opts
 
 

@@ -22,14 +22,18 @@ the lateral error is uncontrollable, so the covariance model takes ``A_t`` at
 A constraint ``n' p >= b`` that holds at the nominal with margin ``m`` is violated with probability
 ``Phi(-m / sqrt(n' Sigma^pos n))`` for a Gaussian error, so tightening it by
 ``kappa sqrt(n' Sigma_t^pos n)`` with ``kappa = Phi^{-1}(1 - risk)`` bounds each stage's
-violation probability by ``risk`` (to first order).  Per stage ``t = 1..T``:
+violation probability by ``risk`` (to first order).  Per stage ``t = 1..T``, with the spread
+``sigma = sqrt(n' Sigma_t^pos n)`` (``n``: the unit normal from disc ``i``'s centre to the nominal
+point, :func:`mpc.geometry.tangent_halfspaces`' normal) or ``sqrt(Sigma_t,xx)``, ``sqrt(Sigma_t,yy)``
+for the workspace's x and y faces, the margin is
 
-* disc ``i``: radius ``r_i + floor + kappa sqrt(n' Sigma_t^pos n)``, ``n`` the unit normal from
-  the disc's centre to the nominal point (:func:`mpc.geometry.tangent_halfspaces`' normal);
-* the workspace faces: ``floor + kappa sqrt(Sigma_t,xx)`` (x faces), ``floor + kappa sqrt(Sigma_t,yy)``.
+* ``margin_rule = "max"`` (default): ``max(floor, kappa sigma)``: the fixed margin where the
+  spread asks for less, the spread's where it asks for more;
+* ``margin_rule = "sum"``: ``floor + kappa sigma``;
 
+disc ``i`` keeps its form with radius ``r_i + margin``, a face moves in by ``margin``.
 ``floor`` is ``margin_floor`` (``None``: the scenario's ``safety_margin``).  With zero noise the
-margins are exactly ``floor``.
+margins are exactly ``floor`` under either rule, i.e. today's fixed margin by default.
 
 The Jacobians of the unicycle have a fixed structure, ``A = I + (a, b, 0) e_3'`` and
 ``B = [(c, s, 0), (0, 0, d)]``; the recursions use it, written once as scalar algebra (``T`` steps
@@ -55,14 +59,18 @@ from ..options import option
 from ..scenario import Scenario
 
 FEEDBACKS = ("lqr", "none")
+#: how the floor and the spread's margin combine: ``max(floor, kappa sigma)`` or ``floor + kappa sigma``
+MARGIN_RULES = ("max", "sum")
+#: the default per-stage violation probability (chosen on tuning seeds: docs/design.md, "Chance constraints")
+DEFAULT_RISK = 0.005
 #: the chance-constraint options every CEC declares (fields of its Options, made by the functions below)
-CHANCE_OPTIONS = ("risk", "feedback", "margin_floor")
+CHANCE_OPTIONS = ("risk", "feedback", "margin_floor", "margin_rule")
 
 
 def risk_option() -> Any:
     """The ``risk`` field of a CEC's options."""
     return option(
-        None,
+        DEFAULT_RISK,
         "chance constraints: per-stage violation probability in (0, 0.5); None: off (the fixed safety_margin)",
         minimum=0.0,
         maximum=0.5,
@@ -86,6 +94,15 @@ def margin_floor_option() -> Any:
     )
 
 
+def margin_rule_option() -> Any:
+    """The ``margin_rule`` field of a CEC's options."""
+    return option(
+        "max",
+        "chance constraints: a stage's margin is max(floor, kappa sigma) ('max') or floor + kappa sigma ('sum')",
+        choices=MARGIN_RULES,
+    )
+
+
 @dataclass(frozen=True)
 class ChanceSettings:
     """The chance-constraint options of one controller (checked by its :class:`~mpc.options.Options`)."""
@@ -93,6 +110,7 @@ class ChanceSettings:
     risk: float | None = None  #: per-stage violation probability in (0, 0.5); None: off
     feedback: str | None = "lqr"  #: ancillary feedback of the covariance model, one of FEEDBACKS (None: "none")
     margin_floor: float | None = None  #: margin at zero spread [m]; None: the scenario's safety_margin
+    margin_rule: str = "max"  #: one of MARGIN_RULES: max(floor, kappa sigma) or floor + kappa sigma
     heading_reg: float = 1e-3  #: LQR stage heading weight / 2 (the cost's Hessian there is 0 at zero error)
     v_floor: float = 0.05  #: the covariance model's A_t is taken at max(v, v_floor)
 
@@ -101,6 +119,8 @@ class ChanceSettings:
             object.__setattr__(self, "feedback", "none")
         if self.feedback not in FEEDBACKS:
             raise OptionError(f"feedback: must be one of {', '.join(FEEDBACKS)}, got {self.feedback!r}")
+        if self.margin_rule not in MARGIN_RULES:
+            raise OptionError(f"margin_rule: must be one of {', '.join(MARGIN_RULES)}, got {self.margin_rule!r}")
         if self.risk is not None and not 0.0 < self.risk < 0.5:  # NaN fails too
             raise OptionError(f"risk: must be in (0, 0.5) (a per-stage violation probability), got {self.risk!r}")
 
@@ -151,6 +171,8 @@ class ChanceModel:
         self.settings, self.T, self.dt = settings, T, scenario.dt
         self.kappa = float(norm.ppf(1.0 - settings.risk))
         self.floor = settings.floor(scenario)
+        # the margin beyond the floor is max(kappa sigma - overlap, 0): overlap = floor gives max(floor, kappa sigma)
+        self.overlap = self.floor if settings.margin_rule == "max" else 0.0
         self.centers = scenario.obstacle_centers
         self.radii = scenario.obstacle_radii + self.floor
         self.W = tuple(float(s) ** 2 for s in scenario.noise.std)
@@ -293,11 +315,11 @@ class ChanceModel:
         sits at a centre).
         """
         k = self.kappa
-        box = _margin(k, Sigma[:, 0::2], np.sqrt, np.maximum)
+        box = _margin(k, Sigma[:, 0::2], self.overlap, np.sqrt, np.maximum)
         if len(self.centers):
             normals = self._normals(normals, points, directions)
             spread = _spread(normals[..., 0], normals[..., 1], Sigma[:, :1], Sigma[:, 1:2], Sigma[:, 2:])
-            discs = _margin(k, spread, np.sqrt, np.maximum)
+            discs = _margin(k, spread, self.overlap, np.sqrt, np.maximum)
         else:
             discs = np.zeros((len(Sigma), 0))
         return StageMargins(discs=discs, box=box, floor=self.floor)
@@ -350,9 +372,11 @@ def _spread(n0: Any, n1: Any, sxx: Any, sxy: Any, syy: Any) -> Any:
     return n0 * n0 * sxx + 2.0 * n0 * n1 * sxy + n1 * n1 * syy
 
 
-def _margin(kappa: float, variance: Any, sqrt: Callable, fmax: Callable) -> Any:
-    """``kappa sqrt(variance)``, a rounding-negative variance read as 0."""
-    return kappa * sqrt(fmax(variance, 0.0))
+def _margin(kappa: float, variance: Any, overlap: float, sqrt: Callable, fmax: Callable) -> Any:
+    """The margin beyond the floor, ``kappa sqrt(variance)`` less ``overlap`` (the floor, with the ``max``
+    rule) and never negative; a rounding-negative variance read as 0."""
+    margin = kappa * sqrt(fmax(variance, 0.0))
+    return fmax(margin - overlap, 0.0) if overlap else margin
 
 
 class _CompiledMargins:
@@ -376,13 +400,13 @@ class _CompiledMargins:
             [B[6 * t + 2] for t in range(T)],
             model.dt,
         )
-        k = model.kappa
+        k, o = model.kappa, model.overlap
         discs = [
-            _margin(k, _spread(N[2 * (n * t + i)], N[2 * (n * t + i) + 1], *S[3 * t : 3 * t + 3]), ca.sqrt, ca.fmax)
+            _margin(k, _spread(N[2 * (n * t + i)], N[2 * (n * t + i) + 1], *S[3 * t : 3 * t + 3]), o, ca.sqrt, ca.fmax)
             for t in range(T)
             for i in range(n)
         ]
-        box = [_margin(k, S[3 * t + j], ca.sqrt, ca.fmax) for t in range(T) for j in (0, 2)]
+        box = [_margin(k, S[3 * t + j], o, ca.sqrt, ca.fmax) for t in range(T) for j in (0, 2)]
 
         def total(t: int) -> Any:  # StageMargins.first_last's value at stage t + 1
             largest: Any = 0.0

@@ -61,7 +61,15 @@ from ..dynamics import error_step
 from ..options import option
 from ..scenario import Scenario
 from .base import Controller, Decision
-from .chance import ChanceModel, ChanceSettings, StageMargins, feedback_option, margin_floor_option, risk_option
+from .chance import (
+    ChanceModel,
+    ChanceSettings,
+    StageMargins,
+    feedback_option,
+    margin_floor_option,
+    margin_rule_option,
+    risk_option,
+)
 from .homotopy import HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
 from .terminal import TERMINALS, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
@@ -254,6 +262,7 @@ class NLPOptions(HomotopyControllerOptions):
     risk: float | None = risk_option()
     feedback: str | None = feedback_option()
     margin_floor: float | None = margin_floor_option()
+    margin_rule: str = margin_rule_option()
 
 
 class NonlinearMPC(Controller):
