@@ -3,6 +3,7 @@
     python examples/benchmark_terminal.py traps     # circle_trap, figure8_crossing: 10 seeds each
     python examples/benchmark_terminal.py default   # default scenario, 20 seeds: T = 5 / 10, with and without V
     python examples/benchmark_terminal.py build     # build time and peak memory of a controller with V (policy cached)
+    python examples/benchmark_terminal.py step      # default scenario, seeds 10-11: ipopt, fatrop, with and without V
 
 Runs are sequential, in one process, so the step times of different rows are comparable with
 each other (not with another machine or another load).  One JSON line per row.
@@ -72,6 +73,13 @@ def default() -> None:
         row("default", base.replace(cost={"horizon": T}), "ipopt", seeds, terminal=terminal)
 
 
+def step() -> None:
+    base = load_scenario(None)
+    for solver in ("ipopt", "fatrop"):
+        for terminal in ("quadratic", "gpi"):
+            row("default", base, solver, range(10, 12), terminal=terminal)
+
+
 def build() -> None:
     from dp.policy import peak_memory_mb
 
@@ -94,7 +102,7 @@ def build() -> None:
         )
 
 
-CASES = {"traps": traps, "default": default, "build": build}
+CASES = {"traps": traps, "default": default, "build": build, "step": step}
 
 if __name__ == "__main__":
     if len(sys.argv) != 2 or sys.argv[1] not in CASES:
