@@ -78,6 +78,30 @@ def test_classes_beside_and_behind():
     assert H.nearby(sc.reference_window(12, sc.cost.horizon + 1), None) is None
 
 
+def test_candidates_are_chosen_with_the_controllers_terminal_cost():
+    """rollout_costs: a terminal cost equal to l_T changes nothing; any other replaces l_T with weight gamma^T
+    (terminal=gpi: the candidates are chosen with the cost they were solved for)."""
+    from mpc.cost import TrackingCost
+
+    sc = straight_with_disc()
+    H, T = HomotopyPlanner(sc, HomotopyOptions()), sc.cost.horizon
+    cost = TrackingCost.from_weights(sc.cost)
+    window = sc.reference_window(2, T + 1)
+    U = np.random.default_rng(0).uniform([0.0, -1.0], [1.0, 1.0], size=(3, T, 2))
+    base = H.rollout_costs(window[0], window, U, cost, 1e3)
+    np.testing.assert_allclose(H.rollout_costs(window[0], window, U, cost, 1e3, cost.terminal), base, rtol=1e-12)
+    lifted = H.rollout_costs(window[0], window, U, cost, 1e3, lambda E: cost.terminal(E) + 5.0)
+    np.testing.assert_allclose(lifted - base, 5.0 * cost.gamma**T, rtol=1e-9)
+    # a terminal value that penalises one candidate's terminal error alone makes another the cheapest
+    X = unicycle_rollout(np.broadcast_to(window[0], (3, 3)), U, sc.dt)
+    best = int(np.argmin(base))
+    eT = X[best, T, :2] - window[T, :2]
+    penalised = H.rollout_costs(
+        window[0], window, U, cost, 1e3, lambda E: cost.terminal(E) + 1e6 * (np.abs(E[:, :2] - eT).sum(-1) < 1e-9)
+    )
+    assert int(np.argmin(penalised)) != best
+
+
 def test_fresh_nominals_pass_on_their_side():
     sc = straight_with_disc()
     H = HomotopyPlanner(sc, HomotopyOptions())

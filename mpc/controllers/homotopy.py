@@ -47,7 +47,7 @@ side of the nearest disc is forced for ``stall_steps`` steps.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Hashable, Mapping
+from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -315,10 +315,20 @@ class HomotopyPlanner:
                 self.selector.previous = next(iter(solved))
         return solved, [key for key in self.classes(near, x) if key not in solved]
 
-    def finish(self, x: np.ndarray, window: np.ndarray, solved: dict, U: np.ndarray, cost, penalty: float) -> ClassKey:
+    def finish(
+        self,
+        x: np.ndarray,
+        window: np.ndarray,
+        solved: dict,
+        U: np.ndarray,
+        cost,
+        penalty: float,
+        terminal: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> ClassKey:
         """Choose among the ``solved`` classes (controls ``U`` ``(n, T, 2)`` in their order) and keep
-        every class's solution for the next step; returns the chosen class."""
-        values = self.rollout_costs(x, window, U, cost, penalty)
+        every class's solution for the next step; returns the chosen class (``terminal``: as in
+        :meth:`rollout_costs`)."""
+        values = self.rollout_costs(x, window, U, cost, penalty, terminal)
         key = self.selector.choose(dict(zip(solved, values.tolist(), strict=True)))
         self.memory.replace(solved)
         return key
@@ -423,14 +433,26 @@ class HomotopyPlanner:
         return bool(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() < self.options.stall_ratio * ref_len)
 
     def rollout_costs(
-        self, x0: np.ndarray, window: np.ndarray, U: np.ndarray, cost: TrackingCost, penalty: float
+        self,
+        x0: np.ndarray,
+        window: np.ndarray,
+        U: np.ndarray,
+        cost: TrackingCost,
+        penalty: float,
+        terminal: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> np.ndarray:
         """Cost of each candidate's controls ``U`` ``(n, T, 2)`` rolled out from ``x0`` through the
-        dynamics: the tracking cost plus ``penalty`` times the margin discs' and box's violations."""
+        dynamics: the tracking cost plus ``penalty`` times the margin discs' and box's violations.
+        ``terminal``: the controller's terminal cost of the rolled-out terminal errors ``(n, 3)`` in place
+        of ``l_T``, with ``l_T``'s weight ``gamma^T`` (the GPI value, ``terminal=gpi``), so that the choice
+        is made with the cost each candidate was solved for."""
         X = unicycle_rollout(np.broadcast_to(x0, (len(U), 3)), U, self.dt)
         E = X - window
         E[..., 2] = wrap_angle(E[..., 2])
         value = cost.plan_cost(E, U)
+        if terminal is not None:
+            T = U.shape[-2]
+            value = value + cost.gamma**T * (terminal(E[:, T]) - cost.terminal(E[:, T]))
         p = X[:, 1:, :2]
         viol = np.maximum(-box_distance(p, self.workspace), 0.0).sum(-1)
         if len(self.centers):

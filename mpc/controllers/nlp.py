@@ -489,5 +489,7 @@ class NonlinearMPC(Controller):
             H.memory.clear()
             return None, iters, step_extras(None, 0)
         U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
-        key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty)
+        tv = self.terminal_value
+        terminal = None if tv is None else tv.at_stage(tv.stage(k))
+        key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty, terminal)
         return solved[key], iters, step_extras(key, len(solved))

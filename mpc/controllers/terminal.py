@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -296,6 +297,10 @@ class TerminalValue:
 
     def value(self, stage: int, e) -> float:
         return float(self.interpolant.evaluate(stage, e))
+
+    def at_stage(self, stage: int) -> Callable[[np.ndarray], np.ndarray]:
+        """``V(stage, .)`` of a batch of errors ``(n, 3)``: the terminal cost candidate plans are chosen by."""
+        return lambda E: self.interpolant.evaluate(stage, E)
 
     def derivatives(self, stage: int, e) -> tuple[float, np.ndarray, np.ndarray]:
         return self.interpolant.point(stage, e)

@@ -510,7 +510,9 @@ class ConvexMPC(Controller):
             H.memory.clear()
             return SQPResult(r.z, r.y, r.status, iters, n_qp, r.failure), step_extras(None, 0)
         U_all = np.stack([np.clip(qp.unpack(zs)[1], self.u_min, self.u_max) for zs, _ in solved.values()])
-        key = H.finish(x, win.ref, solved, U_all, self.cost, qp.slack_penalty)
+        tv = self.terminal_value
+        terminal = None if tv is None else tv.at_stage(qp.terminal_stage)
+        key = H.finish(x, win.ref, solved, U_all, self.cost, qp.slack_penalty, terminal)
         z, y = solved[key]
         return SQPResult(z, y, r.status, iters, n_qp, None), step_extras(key, len(solved))
 
