@@ -365,6 +365,10 @@ def test_bad_feedback_is_an_option_error(scenario):
         make_controller("osqp", scenario, risk=0.01, feedback="lqg")
     with pytest.raises(OptionError, match="margin_floor"):
         make_controller("fatrop", scenario, risk=0.01, margin_floor=-1)
+    with pytest.raises(OptionError, match="margin_rule: must be one of max, sum"):
+        make_controller("osqp", scenario, margin_rule="avg")
+    with pytest.raises(OptionError, match="margin_rule"):
+        ChanceSettings(risk=0.01, margin_rule="mean")
 
 
 @pytest.mark.parametrize(
