@@ -16,6 +16,7 @@ Both are sums of squares, which the QP's Gauss-Newton model uses.  With
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -56,12 +57,17 @@ class TrackingCost:
         ex, ey, eth = components(e, 3)
         return _quad(self.Q, ex, ey) + self.q * (1.0 - m.cos(eth))
 
-    def plan_cost(self, E: np.ndarray, U: np.ndarray) -> Any:
+    def plan_cost(self, E: np.ndarray, U: np.ndarray, terminal: Callable[[np.ndarray], Any] | None = None) -> Any:
         """Discounted cost of a plan: errors ``E`` ``(T+1, 3)``, controls ``U`` ``(T, 2)`` (numpy); of a
-        batch of plans ``(n, T+1, 3)``, ``(n, T, 2)``, the ``(n,)`` costs.  A float for one plan."""
+        batch of plans ``(n, T+1, 3)``, ``(n, T, 2)``, the ``(n,)`` costs.  A float for one plan.
+        ``terminal``: another terminal cost of ``e_T`` in place of ``l_T``, with its weight ``gamma^T``
+        (a controller's GPI value, ``terminal=gpi``)."""
         T = U.shape[-2]
         disc = self.gamma ** np.arange(T + 1)
-        value = self.stage(E[..., :T, :], U) @ disc[:T] + disc[T] * self.terminal(E[..., T, :])
+        l_T = self.terminal(E[..., T, :])
+        value = self.stage(E[..., :T, :], U) @ disc[:T] + disc[T] * l_T
+        if terminal is not None:  # as a correction of l_T's term: the arithmetic the recorded runs were made with
+            value = value + disc[T] * (terminal(E[..., T, :]) - l_T)
         return float(value) if np.ndim(value) == 0 else value
 
     # ------------------------------------------------------------------ least-squares form

@@ -147,8 +147,9 @@ class ChanceSettings:
 class StageMargins:
     """Margins beyond the floor, fixed for one control step, stages ``t = 1..T``."""
 
-    discs: np.ndarray  #: (T, n_obs): kappa sqrt(n' Sigma_t^pos n) per disc
-    box: np.ndarray  #: (T, 2): kappa sqrt(Sigma_t,xx), kappa sqrt(Sigma_t,yy)
+    #: (T, n_obs): per disc, kappa sigma ('sum' rule) or max(kappa sigma - floor, 0) ('max'), sigma = sqrt(n' Sigma n)
+    discs: np.ndarray
+    box: np.ndarray  #: (T, 2): the same for the x and y faces, sigma = sqrt(Sigma_t,xx), sqrt(Sigma_t,yy)
     floor: float  #: the margin at zero spread
     extremes: np.ndarray | None = None  #: (2,) :meth:`first_last`, where computed with the margins
 

@@ -449,10 +449,7 @@ class HomotopyPlanner:
         X = unicycle_rollout(np.broadcast_to(x0, (len(U), 3)), U, self.dt)
         E = X - window
         E[..., 2] = wrap_angle(E[..., 2])
-        value = cost.plan_cost(E, U)
-        if terminal is not None:
-            T = U.shape[-2]
-            value = value + cost.gamma**T * (terminal(E[:, T]) - cost.terminal(E[:, T]))
+        value = cost.plan_cost(E, U, terminal)
         p = X[:, 1:, :2]
         viol = np.maximum(-box_distance(p, self.workspace), 0.0).sum(-1)
         if len(self.centers):

@@ -299,7 +299,8 @@ class TerminalValue:
         return float(self.interpolant.evaluate(stage, e))
 
     def at_stage(self, stage: int) -> Callable[[np.ndarray], np.ndarray]:
-        """``V(stage, .)`` of a batch of errors ``(n, 3)``: the terminal cost candidate plans are chosen by."""
+        """``V(stage, .)`` of errors ``(..., 3)``: the terminal cost of :meth:`mpc.cost.TrackingCost.plan_cost`
+        where ``V`` replaces ``l_T`` (the QP's merit, the candidate plans' choice)."""
         return lambda E: self.interpolant.evaluate(stage, E)
 
     def derivatives(self, stage: int, e) -> tuple[float, np.ndarray, np.ndarray]:

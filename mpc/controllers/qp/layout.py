@@ -493,8 +493,6 @@ class LinearisedQP:
         if self.n_obs and obstacles:
             d = disc_distances(p, self.centers, self.radii)
             viol += np.maximum(-(d if m is None else d - m.discs), 0.0).sum()
-        cost = self.cost.plan_cost(E, U)
-        if self.terminal_value is not None:  # V in place of l_T, same weight gamma^T
-            weight = 0.5 * self._two_gamma_t[-1, 0, 0]
-            cost += weight * (self.terminal_value.value(self.terminal_stage, E[-1]) - float(self.cost.terminal(E[-1])))
+        tv = self.terminal_value  # V in place of l_T, same weight gamma^T
+        cost = self.cost.plan_cost(E, U, None if tv is None else tv.at_stage(self.terminal_stage))
         return cost + nu * viol + mu * defect
