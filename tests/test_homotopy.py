@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpc.controllers.homotopy import ClassSelector, HomotopyOptions, HomotopyPlanner, class_label
+from mpc.controllers.homotopy import COLLISION_COST, ClassSelector, HomotopyOptions, HomotopyPlanner, class_label
+from mpc.cost import TrackingCost
 from mpc.dynamics import unicycle_rollout, unicycle_step
 from mpc.errors import OptionError
 from mpc.io import trajectory_csv
@@ -81,8 +82,6 @@ def test_classes_beside_and_behind():
 def test_candidates_are_chosen_with_the_controllers_terminal_cost():
     """rollout_costs: a terminal cost equal to l_T changes nothing; any other replaces l_T with weight gamma^T
     (terminal=gpi: the candidates are chosen with the cost they were solved for)."""
-    from mpc.cost import TrackingCost
-
     sc = straight_with_disc()
     H, T = HomotopyPlanner(sc, HomotopyOptions()), sc.cost.horizon
     cost = TrackingCost.from_weights(sc.cost)
@@ -96,10 +95,26 @@ def test_candidates_are_chosen_with_the_controllers_terminal_cost():
     X = unicycle_rollout(np.broadcast_to(window[0], (3, 3)), U, sc.dt)
     best = int(np.argmin(base))
     eT = X[best, T, :2] - window[T, :2]
-    penalised = H.rollout_costs(
-        window[0], window, U, cost, 1e3, lambda E: cost.terminal(E) + 1e6 * (np.abs(E[:, :2] - eT).sum(-1) < 1e-9)
+    penalised = H.rollout_costs(  # 1e12: above the collision cost of the random rollouts that hit the disc
+        window[0], window, U, cost, 1e3, lambda E: cost.terminal(E) + 1e12 * (np.abs(E[:, :2] - eT).sum(-1) < 1e-9)
     )
     assert int(np.argmin(penalised)) != best
+
+
+def test_a_rollout_into_an_obstacle_costs_its_depth_times_the_collision_cost():
+    """The robot 3 cm inside the margin disc, facing the disc: staying still violates only the margin; driving
+    on at full speed goes through the disc and out of the box.  The depths are computed here independently."""
+    sc = straight_with_disc()  # disc of radius 0.3 at the origin, box [-3, 3]^2, safety margin 0.15
+    H, T = HomotopyPlanner(sc, HomotopyOptions()), sc.cost.horizon
+    cost = TrackingCost.from_weights(sc.cost)
+    window = sc.reference_window(6, T + 1)
+    x0 = np.array([-0.42, 0.0, 0.0])
+    U = np.stack([np.zeros((T, 2)), np.tile([1.0, 0.0], (T, 1))])  # stopped; straight on at 1 m/s
+    costs, depth = H.rollout_costs(x0, window, U, cost, 1e3, with_depth=True)
+    x = x0[0] + sc.dt * np.arange(1, T + 1)  # the second rollout's positions along y = 0
+    expected = np.maximum(0.3 - np.abs(x), 0.0).sum() + np.maximum(x - 3.0, 0.0).sum()
+    np.testing.assert_allclose(depth, [0.0, expected], rtol=1e-12)
+    assert costs[1] - costs[0] > COLLISION_COST * expected * (1 - 1e-9)  # a collision never beats a clean plan
 
 
 def test_fresh_nominals_pass_on_their_side():
@@ -160,6 +175,30 @@ def test_stall_guard_fires_on_a_constructed_stall():
     for k in range(12):
         window = sc.reference_window(k, sc.cost.horizon + 1)
         assert not moving.selector.observe(k, window[0], 0.3, moving.nearby(window, None))
+
+
+def test_a_forced_side_is_not_taken_by_a_colliding_candidate():
+    """The stall guard forces the other side, but that side's only plan goes into the disc: the choice stays
+    with the plan that does not; when every plan collides, the cheapest (the least deep) is taken."""
+    sc = straight_with_disc()
+    H = HomotopyPlanner(sc, HomotopyOptions(stall_steps=5))
+    A, B = ((0, 1),), ((0, -1),)
+    H.selector.previous, H.selector.forced = A, (0, -1, 99)
+    assert H.selector.choose({A: 10.0, B: 12.0}) == B
+    assert H.selector.choose({A: 10.0, B: 12.0}, colliding=frozenset({B})) == A
+    assert H.selector.choose({A: 1e7, B: 1.2e7}, colliding=frozenset({A, B})) == A
+
+
+def test_a_plan_stopped_before_a_disc_is_replaced_by_one_round_it():
+    """A suite case (on-path, instance 11, seed 1000) where ipopt's plan from the shifted one stopped at a disc
+    the reference runs through and spun in place at its margin until a candidate plunged through the disc (3
+    collision steps): the blocked plan is now dropped for the classes' fresh nominals."""
+    from mpc.suite import FAMILIES
+
+    sc = FAMILIES["on-path"](11)
+    run = simulate(sc, make_controller("ipopt", sc), seed=1000)
+    assert run.metrics["collisions"] == 0
+    assert run.summary()["rms_position_error"] < 0.6
 
 
 # ----------------------------------------------------------------------------- plumbing

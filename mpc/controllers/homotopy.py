@@ -36,12 +36,16 @@ before the disc can slide along its half-space's boundary, round the disc.
 
 **Selection** (:class:`ClassSelector`).  A candidate costs its controls rolled out through the dynamics
 from the measured state: the tracking cost plus the slack penalty times the violations of the margin
-discs and box (a QP's tolerance-sized slacks and its linearisation's defects do not decide).  The
-cheapest wins, except that the incumbent (the cheapest candidate consistent with the previous choice
-on the obstacles both know) is kept unless the best is cheaper by the relative ``switch_margin``.
-**Stall guard**: if over ``stall_steps`` steps the robot moved less than ``stall_ratio`` times the
-reference's path length while a disc lies just ahead (before it, its margin within ``d``), the other
-side of the nearest disc is forced for ``stall_steps`` steps.
+discs and box (a QP's tolerance-sized slacks and its linearisation's defects do not decide), plus
+:data:`COLLISION_COST` times how deep the rollout goes into the discs themselves or out of the box.  The
+last term is why a plan stopped a few centimetres inside a margin beats one that plunges through the
+disc: summed over the horizon, the margin's penalty alone can favour the plunge (a local NLP solution
+with large slacks).  The cheapest wins, except that the incumbent (the cheapest candidate consistent
+with the previous choice on the obstacles both know) is kept unless the best is cheaper by the relative
+``switch_margin``.  **Stall guard**: if over ``stall_steps`` steps the robot moved less than
+``stall_ratio`` times the reference's path length while a disc lies just ahead (before it, its margin
+within ``d``), the other side of the nearest disc is forced for ``stall_steps`` steps, by a candidate
+whose rollout does not collide (none: the choice is by cost).
 """
 
 from __future__ import annotations
@@ -62,6 +66,10 @@ from ..scenario import Scenario
 
 #: a homotopy class: ((obstacle index, side), ...) sorted by index; side +1 = left, -1 = right
 ClassKey = tuple
+
+#: a candidate's cost per metre its rollout goes into an obstacle or out of the box (not just into the
+#: safety margin): far above any tracking cost, so a plan that collides never beats one that does not
+COLLISION_COST = 1e7
 
 
 @dataclass(frozen=True)
@@ -257,12 +265,13 @@ class ClassSelector:
         self.stalls += 1
         return True
 
-    def choose(self, costs: Mapping[ClassKey, float]) -> ClassKey:
-        """The class to apply among candidates ``{class: cost}`` (finite costs only)."""
+    def choose(self, costs: Mapping[ClassKey, float], colliding: frozenset = frozenset()) -> ClassKey:
+        """The class to apply among candidates ``{class: cost}`` (finite costs only); a forced side is
+        not taken by a candidate in ``colliding`` (whose rollout enters an obstacle)."""
         self.last_costs = pool = dict(costs)
         if self.forced is not None:
             obstacle, side = self.forced[:2]
-            obeying = {c: v for c, v in pool.items() if dict(c).get(obstacle) == side}
+            obeying = {c: v for c, v in pool.items() if dict(c).get(obstacle) == side and c not in colliding}
             pool = obeying or pool
         best = min(pool, key=pool.__getitem__)
         if self.previous is not None:
@@ -281,10 +290,12 @@ class HomotopyPlanner:
     def __init__(self, scenario: Scenario, options: HomotopyOptions) -> None:
         self.options = options
         self.centers = scenario.obstacle_centers
+        self.obstacle_radii = scenario.obstacle_radii
         self.radii = scenario.obstacle_radii + scenario.safety_margin
         self.u_min, self.u_max, self.dt = scenario.limits.u_min, scenario.limits.u_max, scenario.dt
         m = scenario.safety_margin
         xmin, xmax, ymin, ymax = scenario.limits.workspace
+        self.box = scenario.limits.workspace
         self.workspace = (xmin + m, xmax - m, ymin + m, ymax - m)  # the box the rollouts keep to
         self.memory = ClassMemory()
         self.selector = ClassSelector(options)
@@ -328,8 +339,9 @@ class HomotopyPlanner:
         """Choose among the ``solved`` classes (controls ``U`` ``(n, T, 2)`` in their order) and keep
         every class's solution for the next step; returns the chosen class (``terminal``: as in
         :meth:`rollout_costs`)."""
-        values = self.rollout_costs(x, window, U, cost, penalty, terminal)
-        key = self.selector.choose(dict(zip(solved, values.tolist(), strict=True)))
+        values, depth = self.rollout_costs(x, window, U, cost, penalty, terminal, with_depth=True)
+        colliding = frozenset(key for key, dep in zip(solved, depth, strict=True) if dep > 0.0)
+        key = self.selector.choose(dict(zip(solved, values.tolist(), strict=True)), colliding)
         self.memory.replace(solved)
         return key
 
@@ -440,9 +452,12 @@ class HomotopyPlanner:
         cost: TrackingCost,
         penalty: float,
         terminal: Callable[[np.ndarray], np.ndarray] | None = None,
-    ) -> np.ndarray:
+        with_depth: bool = False,
+    ) -> Any:
         """Cost of each candidate's controls ``U`` ``(n, T, 2)`` rolled out from ``x0`` through the
-        dynamics: the tracking cost plus ``penalty`` times the margin discs' and box's violations.
+        dynamics: the tracking cost plus ``penalty`` times the margin discs' and box's violations plus
+        :data:`COLLISION_COST` times how far the rollout goes into the obstacles and out of the box
+        (``with_depth``: ``(costs, depths)``, the depths summed over stages, m).
         ``terminal``: the controller's terminal cost of the rolled-out terminal errors ``(n, 3)`` in place
         of ``l_T``, with ``l_T``'s weight ``gamma^T`` (the GPI value, ``terminal=gpi``), so that the choice
         is made with the cost each candidate was solved for."""
@@ -452,9 +467,12 @@ class HomotopyPlanner:
         value = cost.plan_cost(E, U, terminal)
         p = X[:, 1:, :2]
         viol = np.maximum(-box_distance(p, self.workspace), 0.0).sum(-1)
+        depth = np.maximum(-box_distance(p, self.box), 0.0).sum(-1)
         if len(self.centers):
             viol += np.maximum(-disc_distances(p, self.centers, self.radii), 0.0).sum((-1, -2))
-        return value + penalty * viol
+            depth += np.maximum(-disc_distances(p, self.centers, self.obstacle_radii), 0.0).sum((-1, -2))
+        costs = value + penalty * viol + COLLISION_COST * depth
+        return (costs, depth) if with_depth else costs
 
     def halfspaces(self, key: ClassKey, near: Nearby, directions: np.ndarray):
         """The ``halfspaces`` callable :meth:`LinearisedQP.linearise` takes, for this class."""

@@ -473,9 +473,13 @@ class NonlinearMPC(Controller):
         out.  Returns ``(solution or None, iterations, extras)``.
         """
         P, H = self.problem, self.homotopy
-        solved, others = H.begin(near, x, window, None if warm is None else P.unpack(warm[0])[0], warm)
-        for key in others:  # 1-3 candidates
-            kept = H.memory.get(key)
+        E_inc = None if warm is None else P.unpack(warm[0])[0]
+        # an incumbent stopped by a disc is dropped (kept only should nothing else solve): every class
+        # then starts from its fresh nominal, which turns the robot and moves it round the disc
+        blocked = E_inc is not None and H.stalled(E_inc, window, near)
+        solved, others = H.begin(near, x, window, None if blocked else E_inc, warm)
+        for key in others:  # 1-4 candidates
+            kept = None if blocked else H.memory.get(key)
             guess = self._initial_guess(e0, window, kept) if kept is not None else None
             if guess is None or H.stalled(guess[3], window, near):
                 E, U = H.nominal(key, near, e0, window)
@@ -487,7 +491,7 @@ class NonlinearMPC(Controller):
                 solved[key] = sol
         if not solved:
             H.memory.clear()
-            return None, iters, step_extras(None, 0)
+            return (warm, iters, step_extras(None, 1)) if blocked else (None, iters, step_extras(None, 0))
         U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
         tv = self.terminal_value
         terminal = None if tv is None else tv.at_stage(tv.stage(k))
