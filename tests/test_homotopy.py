@@ -201,6 +201,29 @@ def test_a_plan_stopped_before_a_disc_is_replaced_by_one_round_it():
     assert run.summary()["rms_position_error"] < 0.6
 
 
+@pytest.mark.parametrize("plugin", ["ipopt", "fatrop"])
+def test_candidate_iters_caps_a_candidates_solve_and_keeps_its_iterate(plugin):
+    """candidate_iters: a candidate's solve stops at the cap, and its iterate is still a candidate (its rollout
+    judges it) and the class's warm start; without the cap the same solve runs on to convergence."""
+    sc = straight_with_disc()
+    capped = make_controller("ipopt", sc, plugin=plugin, candidate_iters=2)
+    free = make_controller("ipopt", sc, plugin=plugin)
+    k, x = 2, np.array([-1.8, 0.0, 0.0])
+    window = sc.reference_window(k, sc.cost.horizon + 1)
+    near = capped.homotopy.nearby(window, None)
+    E, U = capped.homotopy.nominal(((0, -1),), near, x - window[0], window)  # a fresh nominal: no multipliers
+    for c, cap in ((capped, 2), (free, None)):
+        p = c._params(k, x - window[0], window, c.chance.at_nominal(E, U, window))
+        status, iters, sol, _ = c._solve_from(c.problem.pack(E, U), None, None, p, candidate=True)
+        assert sol is not None and np.isfinite(sol[0]).all()
+        if cap:
+            assert cap <= iters <= cap + 1 and status == f"candidate cut at {cap} iterations"  # fatrop: cap + 1
+        else:
+            assert iters > 2 and status == "Solve_Succeeded"
+    with pytest.raises(OptionError):
+        make_controller("ipopt", sc, candidate_iters=-1)
+
+
 # ----------------------------------------------------------------------------- plumbing
 def test_closed_form_rollout_is_the_unicycle_step():
     rng = np.random.default_rng(1)

@@ -35,6 +35,13 @@ from ``e_0``: the path rows are soft) to ``FEASIBLE_TOL``, the best plan so far;
 the step applies the previous plan's next control and the cut iterate is the next step's
 warm start (the work carries over).
 
+Candidate plans (:mod:`mpc.controllers.homotopy`): each class besides the incumbent is one more
+solve, from its own kept plan or a fresh nominal (no multipliers: the long solves).  With
+``candidate_iters`` those solves go through a third solver capped at that many iterations; a
+candidate stopped there is still a candidate (the choice judges every class by its controls rolled
+out through the dynamics, not by the solver's status) and its iterate is the class's warm start
+for the next step, so the work carries over.  A chosen cut candidate is marked in the status.
+
 Layout.  The vector is ordered stage-wise, ``[x_0, v_0, x_1, v_1, ..., x_T]``
 with stage state ``x_t = e_t``, and the constraints follow the same order: each
 stage's dynamics ("gap closing") rows, then its path rows.  Without the OCP
@@ -241,6 +248,12 @@ class NLPOptions(HomotopyControllerOptions):
     """Options of :class:`NonlinearMPC` (the candidate plans' options first, from the base class; on)."""
 
     max_iter: int = option(100, "interior-point iterations allowed per step", minimum=1)
+    candidate_iters: int = option(
+        0,
+        "candidate plans: iterations allowed to each class besides the incumbent (0: max_iter); a candidate "
+        "stopped there is judged by its rollout like the others and goes on from its iterate next step",
+        minimum=0,
+    )
     tol: float = option(1e-6, "the solver's convergence tolerance", minimum=0.0, exclusive=True)
     slack_penalty: float = option(
         1e3, "exact-penalty weight per unit of softened constraint violation", minimum=0.0, exclusive=True
@@ -328,6 +341,7 @@ class NonlinearMPC(Controller):
         self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
         self._solver_options = opts
         self._capped: tuple[float, Any, int] | None = None  # (deadline ms, solver, fatrop's iteration cap)
+        self._candidate_solver: Any = None  # built on the first candidate when candidate_iters caps them
         self._ms_per_iteration: float | None = None  # fatrop: the least CPU ms per iteration measured
         self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
@@ -365,6 +379,17 @@ class NonlinearMPC(Controller):
         self._capped = (max_step_ms, solver, max_iter)
         return solver, max_iter
 
+    def _candidate_cap(self) -> tuple[Any, int] | None:
+        """The solver for candidate plans and its iteration cap, or None where they are not capped."""
+        cap = self.options.candidate_iters
+        if not cap or cap >= self.options.max_iter:
+            return None
+        if self._candidate_solver is None:
+            opts = {**self._solver_options}
+            opts[self.plugin] = {**opts[self.plugin], "max_iter": cap}
+            self._candidate_solver = ca.nlpsol("cec_candidate", self.plugin, self.problem.nlp(), opts)
+        return self._candidate_solver, cap
+
     def _initial_guess(
         self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
@@ -395,9 +420,11 @@ class NonlinearMPC(Controller):
         # a candidate is one more full solve: under a deadline there is never time for it after this one
         if near is not None and self._warm is not None and self._step_ms is None:
             incumbent = warm
-            warm, iters, choice = self._candidates(k, x, e0, window, near, warm, iters)
+            warm, iters, choice, note = self._candidates(k, x, e0, window, near, warm, iters)
             if incumbent is None and warm is not None:
                 status = f"{status}; another class solved"
+            if note:
+                status = f"{status}; the chosen {note}"
         if warm is None:
             # a failed iterate is never a warm start; one cut by the deadline is carried over
             self._warm = self._carry if status.startswith("deadline") else None
@@ -426,9 +453,11 @@ class NonlinearMPC(Controller):
         return self.problem.params(e0, window, margins, stage)
 
     def _solve_from(
-        self, x0: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None, p: np.ndarray
+        self, x0: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None, p: np.ndarray, candidate: bool = False
     ) -> tuple[str, int, tuple | None, float]:
-        """One NLP solve: ``(status, iterations, (x, lam_x, lam_g) or None if untrusted, objective)``."""
+        """One NLP solve: ``(status, iterations, (x, lam_x, lam_g) or None if untrusted, objective)``.
+        ``candidate``: a candidate plan's solve, capped at ``candidate_iters`` (its iterate at the cap is
+        returned: the choice judges it by its rollout)."""
         P = self.problem
         args = {"x0": x0, "p": p, "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
@@ -439,6 +468,9 @@ class NonlinearMPC(Controller):
             solver, max_iter = self._capped_solver(self._step_ms)
             if solver is None or not self._solve_fits():
                 return "deadline: no time left for a solve", 0, None, float("nan")
+        capped = self._candidate_cap() if candidate and self._step_ms is None else None
+        if capped is not None:
+            solver, max_iter = capped
         t0 = time.thread_time()  # the rate below: CPU time, which a preempted solve does not inflate
         sol = solver(**args)
         elapsed_ms = 1e3 * (time.thread_time() - t0)
@@ -450,7 +482,12 @@ class NonlinearMPC(Controller):
             rate = elapsed_ms / iters
             self._ms_per_iteration = rate if self._ms_per_iteration is None else min(self._ms_per_iteration, rate)
         finite = bool(np.all(np.isfinite(xs)))
-        cut = status in DEADLINE_STATUSES or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
+        if capped is not None and finite and iters >= capped[1] and status not in TRUSTED_STATUSES:
+            sol_tuple = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+            return f"candidate cut at {capped[1]} iterations", iters, sol_tuple, float(sol["f"])
+        cut = self._step_ms is not None and (
+            status in DEADLINE_STATUSES or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
+        )
         if cut and finite and self._feasible(np.asarray(sol["g"]).ravel()):
             status = f"deadline: {status}, feasible iterate"  # a plan the robot can follow: the best one so far
         elif status not in TRUSTED_STATUSES or not finite:
@@ -463,14 +500,15 @@ class NonlinearMPC(Controller):
 
     def _candidates(
         self, k: int, x: np.ndarray, e0: np.ndarray, window: np.ndarray, near: Nearby, warm: tuple | None, iters: int
-    ) -> tuple[tuple | None, int, dict]:
+    ) -> tuple[tuple | None, int, dict, str]:
         """One solve per homotopy class of the nearby obstacles (:mod:`mpc.controllers.homotopy`).
 
         ``warm``: the incumbent's solution (from the shifted plan; None if it failed), in the class its
         plan passes.  Each other class is warm-started from its own last solution, shifted, or from
         its fresh nominal (no multipliers) where it has none or that is blocked; with chance constraints
         its margins come from its own nominal.  The selector picks by the cost of the controls rolled
-        out.  Returns ``(solution or None, iterations, extras)``.
+        out.  Returns ``(solution or None, iterations, extras, a note for the status: the chosen class's solve
+        was cut at candidate_iters)``.
         """
         P, H = self.problem, self.homotopy
         E_inc = None if warm is None else P.unpack(warm[0])[0]
@@ -478,6 +516,7 @@ class NonlinearMPC(Controller):
         # then starts from its fresh nominal, which turns the robot and moves it round the disc
         blocked = E_inc is not None and H.stalled(E_inc, window, near)
         solved, others = H.begin(near, x, window, None if blocked else E_inc, warm)
+        cut: dict = {}  # the classes whose solve stopped at candidate_iters
         for key in others:  # 1-4 candidates
             kept = None if blocked else H.memory.get(key)
             guess = self._initial_guess(e0, window, kept) if kept is not None else None
@@ -485,15 +524,17 @@ class NonlinearMPC(Controller):
                 E, U = H.nominal(key, near, e0, window)
                 guess = (P.pack(E, U), None, None, E, U)
             margins = None if self.chance is None else self.chance.at_nominal(guess[3], guess[4], window)
-            _, it, sol, _ = self._solve_from(*guess[:3], self._params(k, e0, window, margins))
+            status, it, sol, _ = self._solve_from(*guess[:3], self._params(k, e0, window, margins), candidate=True)
             iters += max(it, 0)
             if sol is not None:
                 solved[key] = sol
+                if status.startswith("candidate cut"):
+                    cut[key] = status
         if not solved:
             H.memory.clear()
-            return (warm, iters, step_extras(None, 1)) if blocked else (None, iters, step_extras(None, 0))
+            return (warm, iters, step_extras(None, 1), "") if blocked else (None, iters, step_extras(None, 0), "")
         U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
         tv = self.terminal_value
         terminal = None if tv is None else tv.at_stage(tv.stage(k))
         key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty, terminal)
-        return solved[key], iters, step_extras(key, len(solved))
+        return solved[key], iters, step_extras(key, len(solved)), cut.get(key, "")
