@@ -179,6 +179,35 @@ def test_quadratic_value_table_gives_todays_ipopt_plans(scenario):
         np.testing.assert_allclose(b.plan, a.plan, atol=5e-4)
 
 
+class FailingSolver:
+    """A solver that solves but reports IPOPT's iteration limit (what the value's solve met from far starts)."""
+
+    def __init__(self, solver):
+        self.solver = solver
+
+    def __call__(self, **args):
+        return self.solver(**args)
+
+    def stats(self):
+        return {"return_status": "Maximum_Iterations_Exceeded", "iter_count": 100, "success": False}
+
+
+def test_a_failed_solve_with_the_value_is_solved_again_with_l_t(scenario, solved):
+    """terminal=gpi: when the value's solve fails, the step is solved with l_T (today's NLP, from the same
+    guess), applied, and marked; the next step's solve with the value starts from it."""
+    today = make_controller("ipopt", scenario, homotopy=False)
+    with_v = make_controller("ipopt", scenario, homotopy=False, terminal="gpi", terminal_policy=solved[1])
+    working = with_v.solver
+    with_v.solver = FailingSolver(working)
+    x = scenario.reference_at(0) + np.array([0.3, -0.2, 0.2])
+    a, b = today(0, x), with_v(0, x)
+    assert a.ok and b.ok and b.status.endswith("; solved with l_T")
+    np.testing.assert_allclose(b.plan, a.plan, atol=1e-9)
+    with_v.solver = working
+    c = with_v(1, x + np.array([0.25, 0.0, 0.0]))
+    assert c.ok and c.status == "Solve_Succeeded"
+
+
 def test_quadratic_value_table_gives_todays_converged_sqp_plans(scenario):
     tv = TerminalValue.from_values(quadratic_table(scenario, FINE), FINE, scenario)
     opts = dict(sqp_iters=30, sqp_tol=1e-9, eps_abs=1e-9, eps_rel=1e-9, polish=True)

@@ -22,7 +22,10 @@ and the NLP stays feasible when noise pushes the robot inside the margin.
 With ``terminal="gpi"``, ``l_T(e_T)`` is replaced by the scenario's GPI value
 ``V(stage(k), e_T)`` (:mod:`mpc.controllers.terminal`: stage ``(k+T) mod P``, or ``min(k+T, N)``
 on a finite horizon), a CasADi callback in an MX wrapper of the expanded SX problem; the stage
-is one more (last) parameter.
+is one more (last) parameter.  A step whose solve with the value fails (seen from far starts, cold:
+IPOPT's iteration limit) is solved again with ``l_T`` (the same variables and constraints; that NLP
+built on first use) and marked ``solved with l_T``; its solution warm-starts the next step's solve
+with the value.
 
 Deadlines.  IPOPT's ``max_wall_time`` and fatrop's ``max_iter`` are fixed when CasADi builds
 the solver, so a deadline ``D`` gets a second solver built for it (in ``warm_up``, else on
@@ -56,6 +59,7 @@ fatrop allows other dimensions at the last stage), i.e. ``[..., x_T, s_T]``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -342,6 +346,7 @@ class NonlinearMPC(Controller):
         self._solver_options = opts
         self._capped: tuple[float, Any, int] | None = None  # (deadline ms, solver, fatrop's iteration cap)
         self._candidate_solver: Any = None  # built on the first candidate when candidate_iters caps them
+        self._quadratic_solver: Any = None  # terminal=gpi: the same NLP with l_T, built on the first failed solve
         self._ms_per_iteration: float | None = None  # fatrop: the least CPU ms per iteration measured
         self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
@@ -390,6 +395,22 @@ class NonlinearMPC(Controller):
             self._candidate_solver = ca.nlpsol("cec_candidate", self.plugin, self.problem.nlp(), opts)
         return self._candidate_solver, cap
 
+    def _with_quadratic_terminal(
+        self, x0, lam_x, lam_g, k: int, e0: np.ndarray, window: np.ndarray, margins, status: str, iters: int
+    ) -> tuple[str, int, tuple | None]:
+        """``terminal=gpi``, a failed step: solved again with ``l_T`` in place of the value (that NLP and
+        its solver built on first use); ``(status, iterations, solution or None)``."""
+        if self._quadratic_solver is None:
+            plain = dataclasses.replace(self.problem, terminal_value=None)
+            opts = {**self._solver_options, "expand": True}
+            self._quadratic_solver = ca.nlpsol("cec_quadratic", self.plugin, plain.nlp(), opts)
+        p = self._params(k, e0, window, margins)[:-1]  # without the value's stage
+        s, it, sol, _ = self._solve_from(x0, lam_x, lam_g, p, solver=self._quadratic_solver)
+        iters += max(it, 0)
+        if sol is None:
+            return f"{status}; with l_T: {s}", iters, None
+        return f"{status}; solved with l_T", iters, sol
+
     def _initial_guess(
         self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
@@ -425,6 +446,10 @@ class NonlinearMPC(Controller):
                 status = f"{status}; another class solved"
             if note:
                 status = f"{status}; the chosen {note}"
+        if warm is None and self.terminal_value is not None and self._step_ms is None:
+            # the value's solve failed (seen from far starts: IPOPT's iteration limit, cold): the same step with
+            # l_T, whose solution (same variables, same constraints) is the next step's warm start for V's
+            status, iters, warm = self._with_quadratic_terminal(x0, lam_x, lam_g, k, e0, window, margins, status, iters)
         if warm is None:
             # a failed iterate is never a warm start; one cut by the deadline is carried over
             self._warm = self._carry if status.startswith("deadline") else None
@@ -453,16 +478,23 @@ class NonlinearMPC(Controller):
         return self.problem.params(e0, window, margins, stage)
 
     def _solve_from(
-        self, x0: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None, p: np.ndarray, candidate: bool = False
+        self,
+        x0: np.ndarray,
+        lam_x: np.ndarray | None,
+        lam_g: np.ndarray | None,
+        p: np.ndarray,
+        candidate: bool = False,
+        solver: Any = None,
     ) -> tuple[str, int, tuple | None, float]:
         """One NLP solve: ``(status, iterations, (x, lam_x, lam_g) or None if untrusted, objective)``.
         ``candidate``: a candidate plan's solve, capped at ``candidate_iters`` (its iterate at the cap is
-        returned: the choice judges it by its rollout)."""
+        returned: the choice judges it by its rollout).  ``solver``: another solver of the same variables and
+        constraints (default the controller's)."""
         P = self.problem
         args = {"x0": x0, "p": p, "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
-        solver: Any = self.solver
+        solver = self.solver if solver is None else solver
         max_iter: int | None = None
         if self._step_ms is not None:  # deadline mode: the capped solver, started only if its cap fits
             solver, max_iter = self._capped_solver(self._step_ms)
