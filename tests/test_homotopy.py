@@ -224,6 +224,25 @@ def test_candidate_iters_caps_a_candidates_solve_and_keeps_its_iterate(plugin):
         make_controller("ipopt", sc, candidate_iters=-1)
 
 
+def test_unblock_solves_candidates_only_where_the_plan_is_blocked():
+    """osqp with homotopy off and unblock on (a suite case, crossing instance 6, seed 101, where plain osqp
+    stops at a disc and collides 4 times): the candidate plans run at the few blocked steps only, the
+    controls are plain osqp's up to the first of them, and the run gets past the disc."""
+    from mpc.suite import FAMILIES
+
+    sc = FAMILIES["crossing"](6)
+    off = simulate(sc, make_controller("osqp", sc), seed=101)
+    on = simulate(sc, make_controller("osqp", sc, unblock=True), seed=101)
+    n_off, n_on = np.array(off.step_extras["candidates"]), np.array(on.step_extras["candidates"])
+    assert (n_off == 1).all() and 1 <= (n_on > 1).sum() <= 10
+    first = int(np.argmax(n_on > 1))
+    np.testing.assert_array_equal(on.controls[:first], off.controls[:first])
+    assert off.metrics["collisions"] > 0 and on.metrics["collisions"] == 0
+    assert on.summary()["closed_loop_cost"] < 0.5 * off.summary()["closed_loop_cost"]
+    with pytest.raises(OptionError, match="unblock"):
+        make_controller("osqp", sc, unblock=True, backend="cvxpy")
+
+
 # ----------------------------------------------------------------------------- plumbing
 def test_closed_form_rollout_is_the_unicycle_step():
     rng = np.random.default_rng(1)

@@ -34,6 +34,10 @@ is the one at that angle on the class's side (:func:`sided_halfspaces`).  So the
 lie on its side (choosing the class is choosing a convex piece of the free space), and a plan stopped
 before the disc can slide along its half-space's boundary, round the disc.
 
+**Unblock** (``unblock``, with ``homotopy`` off): the obstacles are looked at every step, but the
+candidates are solved only at a step whose shifted plan is blocked; elsewhere the controller takes its
+usual single step, bit for bit, and the classes' memory is cleared (:meth:`HomotopyPlanner.skip`).
+
 **Selection** (:class:`ClassSelector`).  A candidate costs its controls rolled out through the dynamics
 from the measured state: the tracking cost plus the slack penalty times the violations of the margin
 discs and box (a QP's tolerance-sized slacks and its linearisation's defects do not decide), plus
@@ -98,6 +102,11 @@ class HomotopyControllerOptions(Options):
         "candidate plans: no progress over this many steps with an obstacle ahead forces its other side (0: off)",
         minimum=0,
     )
+    unblock: bool = option(
+        False,
+        "with homotopy off: a step whose shifted plan is stopped by a disc (blocked) still solves the "
+        "candidate plans, from fresh nominals",
+    )
 
 
 @dataclass(frozen=True)
@@ -105,6 +114,7 @@ class HomotopyOptions:
     """Settings of the candidate plans; validated when built."""
 
     enabled: bool = True  #: solve one candidate per class of the nearby obstacles (False: one plan)
+    unblock: bool = False  #: with ``enabled`` off: candidates only at a step whose shifted plan is blocked
     K: int = 2  #: at most this many nearest obstacles define the classes (2^K candidates)
     switch_margin: float = 0.1  #: keep the previous class unless another is cheaper by this relative margin
     d: float = 0.3  #: an obstacle matters when its margin disc is within d (m) of window or plan
@@ -113,8 +123,10 @@ class HomotopyOptions:
     push: float = 0.05  #: a new candidate's points are pushed this far (m) beyond the margin disc
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, (bool, np.bool_)):
-            raise OptionError(f"homotopy: must be true or false, got {self.enabled!r}")
+        for name in ("enabled", "unblock"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                label = "homotopy" if name == "enabled" else "unblock"
+                raise OptionError(f"{label}: must be true or false, got {getattr(self, name)!r}")
         for name, low in (("K", 1), ("stall_steps", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
@@ -126,12 +138,18 @@ class HomotopyOptions:
         if self.switch_margin >= 1:
             raise OptionError(f"homotopy switch_margin: must be < 1 (a relative margin), got {self.switch_margin}")
 
+    @property
+    def active(self) -> bool:
+        """Whether a step looks for nearby obstacles at all (every step, or for ``unblock``)."""
+        return bool(self.enabled or self.unblock)
+
     @classmethod
     def from_options(cls, owner: str, options: HomotopyControllerOptions) -> HomotopyOptions:
         """From a controller's options (:class:`HomotopyControllerOptions`' fields); errors name ``owner``."""
         try:
             return cls(
                 enabled=options.homotopy,
+                unblock=options.unblock,
                 K=options.homotopy_k,
                 switch_margin=options.switch_margin,
                 d=options.homotopy_d,
@@ -310,9 +328,14 @@ class HomotopyPlanner:
         near = self.nearby(window, E[:, :2] + window[:, :2])
         self.selector.observe(k, x, float(np.hypot(*(window[1, :2] - window[0, :2]))), near)
         if near is None:
-            self.memory.clear()
-            self.selector.previous = None
+            self.skip()
         return near
+
+    def skip(self) -> None:
+        """This step solves no candidates: the classes' plans and the previous choice are forgotten (a
+        class's memory is shifted by one step when used, so it must be the last step's)."""
+        self.memory.clear()
+        self.selector.previous = None
 
     def begin(
         self, near: Nearby, x: np.ndarray, window: np.ndarray, E: np.ndarray | None, incumbent: Any
@@ -348,7 +371,7 @@ class HomotopyPlanner:
     # ------------------------------------------------------------------ geometry
     def nearby(self, window: np.ndarray, plan_xy: np.ndarray | None) -> Nearby | None:
         """The obstacles that matter for the reference window ``(T+1, 3)`` and plan positions, or None."""
-        if not self.options.enabled or not len(self.centers):
+        if not self.options.active or not len(self.centers):
             return None
         ref_xy = window[1:, :2]
         pts = ref_xy if plan_xy is None else np.vstack([ref_xy, plan_xy[1:]])

@@ -434,11 +434,19 @@ class NonlinearMPC(Controller):
         x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window)
         # a deadline cut goes on from here
         self._carry = None if lam_x is None or lam_g is None else (x0, lam_x, lam_g)
-        near = self.homotopy.observe(k, x, window, E0) if self.homotopy.options.enabled else None
+        H = self.homotopy
+        near = H.observe(k, x, window, E0) if H.options.active else None
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
         status, iters, warm, objective = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
         choice = step_extras(None, 1)
         # a candidate is one more full solve: under a deadline there is never time for it after this one
+        if (
+            near is not None
+            and not H.options.enabled
+            and (warm is None or not H.stalled(P.unpack(warm[0])[0], window, near))
+        ):
+            near = None  # unblock: the candidates only where the incumbent is blocked
+            H.skip()
         if near is not None and self._warm is not None and self._step_ms is None:
             incumbent = warm
             warm, iters, choice, note = self._candidates(k, x, e0, window, near, warm, iters)

@@ -266,12 +266,14 @@ class ConvexMPC(Controller):
         self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
         self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
         self._US = slice(qp.nE, qp.n)
-        if o.homotopy and o.backend == "cvxpy":
+        if (o.homotopy or o.unblock) and o.backend == "cvxpy":
+            name = "homotopy" if o.homotopy else "unblock"
             raise OptionError(
-                f"{self.name}: homotopy: the cvxpy backend builds its own half-spaces, not a "
-                "class's sided ones; use another backend or homotopy=false"
+                f"{self.name}: {name}: the cvxpy backend builds its own half-spaces, not a "
+                f"class's sided ones; use another backend or {name}=false"
             )
-        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
+        hopts = HomotopyOptions.from_options(self.name, o)
+        self.homotopy = HomotopyPlanner(scenario, hopts)
         self.reset()
 
     def _backends(self, o: ConvexOptions) -> tuple[Backend, Backend]:
@@ -410,12 +412,16 @@ class ConvexMPC(Controller):
         budget = self._budget()
         qp.margins = None  # chance constraints: this step's margins come from its first linearisation
         H = self.homotopy
-        near = H.observe(k, x, win.ref, z[: qp.nE].reshape(self.T + 1, 3)) if H.options.enabled else None
+        near = H.observe(k, x, win.ref, z[: qp.nE].reshape(self.T + 1, 3)) if H.options.active else None
         sided, blocked = None, False  # the half-spaces on the side the shifted plan passes each nearby disc
         if near is not None and shifted:
             E = z[: qp.nE].reshape(self.T + 1, 3)
-            sided = H.halfspaces(H.sides(E[:, :2] + win.ref[:, :2], near), near, win.directions)
             blocked = H.stalled(E, win.ref, near)
+            if H.options.enabled:
+                sided = H.halfspaces(H.sides(E[:, :2] + win.ref[:, :2], near), near, win.directions)
+        if near is not None and not H.options.enabled and not blocked:  # unblock: candidates where blocked only
+            near = None
+            H.skip()
         if blocked:  # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
             r = SQPResult(z, None, "blocked, fresh nominals", 0, 0, "blocked by an obstacle")
         elif shifted:
