@@ -87,9 +87,9 @@ def test_candidates_are_chosen_with_the_controllers_terminal_cost():
     cost = TrackingCost.from_weights(sc.cost)
     window = sc.reference_window(2, T + 1)
     U = np.random.default_rng(0).uniform([0.0, -1.0], [1.0, 1.0], size=(3, T, 2))
-    base = H.rollout_costs(window[0], window, U, cost, 1e3)
-    np.testing.assert_allclose(H.rollout_costs(window[0], window, U, cost, 1e3, cost.terminal), base, rtol=1e-12)
-    lifted = H.rollout_costs(window[0], window, U, cost, 1e3, lambda E: cost.terminal(E) + 5.0)
+    base = H.rollout_costs(window[0], window, U, cost, 1e3)[0]
+    np.testing.assert_allclose(H.rollout_costs(window[0], window, U, cost, 1e3, cost.terminal)[0], base, rtol=1e-12)
+    lifted = H.rollout_costs(window[0], window, U, cost, 1e3, lambda E: cost.terminal(E) + 5.0)[0]
     np.testing.assert_allclose(lifted - base, 5.0 * cost.gamma**T, rtol=1e-9)
     # a terminal value that penalises one candidate's terminal error alone makes another the cheapest
     X = unicycle_rollout(np.broadcast_to(window[0], (3, 3)), U, sc.dt)
@@ -97,7 +97,7 @@ def test_candidates_are_chosen_with_the_controllers_terminal_cost():
     eT = X[best, T, :2] - window[T, :2]
     penalised = H.rollout_costs(  # 1e12: above the collision cost of the random rollouts that hit the disc
         window[0], window, U, cost, 1e3, lambda E: cost.terminal(E) + 1e12 * (np.abs(E[:, :2] - eT).sum(-1) < 1e-9)
-    )
+    )[0]
     assert int(np.argmin(penalised)) != best
 
 
@@ -110,7 +110,7 @@ def test_a_rollout_into_an_obstacle_costs_its_depth_times_the_collision_cost():
     window = sc.reference_window(6, T + 1)
     x0 = np.array([-0.42, 0.0, 0.0])
     U = np.stack([np.zeros((T, 2)), np.tile([1.0, 0.0], (T, 1))])  # stopped; straight on at 1 m/s
-    costs, depth = H.rollout_costs(x0, window, U, cost, 1e3, with_depth=True)
+    costs, depth = H.rollout_costs(x0, window, U, cost, 1e3)
     x = x0[0] + sc.dt * np.arange(1, T + 1)  # the second rollout's positions along y = 0
     expected = np.maximum(0.3 - np.abs(x), 0.0).sum() + np.maximum(x - 3.0, 0.0).sum()
     np.testing.assert_allclose(depth, [0.0, expected], rtol=1e-12)

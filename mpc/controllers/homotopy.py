@@ -331,6 +331,14 @@ class HomotopyPlanner:
             self.skip()
         return near
 
+    def for_step(self, near: Nearby | None, blocked: bool) -> Nearby | None:
+        """The obstacles this step solves candidates for: ``near`` with ``homotopy`` on; with ``unblock``
+        alone, ``near`` at a ``blocked`` step, else None (and :meth:`skip`)."""
+        if near is None or self.options.enabled or blocked:
+            return near
+        self.skip()
+        return None
+
     def skip(self) -> None:
         """This step solves no candidates: the classes' plans and the previous choice are forgotten (a
         class's memory is shifted by one step when used, so it must be the last step's)."""
@@ -362,7 +370,7 @@ class HomotopyPlanner:
         """Choose among the ``solved`` classes (controls ``U`` ``(n, T, 2)`` in their order) and keep
         every class's solution for the next step; returns the chosen class (``terminal``: as in
         :meth:`rollout_costs`)."""
-        values, depth = self.rollout_costs(x, window, U, cost, penalty, terminal, with_depth=True)
+        values, depth = self.rollout_costs(x, window, U, cost, penalty, terminal)
         colliding = frozenset(key for key, dep in zip(solved, depth, strict=True) if dep > 0.0)
         key = self.selector.choose(dict(zip(solved, values.tolist(), strict=True)), colliding)
         self.memory.replace(solved)
@@ -475,15 +483,14 @@ class HomotopyPlanner:
         cost: TrackingCost,
         penalty: float,
         terminal: Callable[[np.ndarray], np.ndarray] | None = None,
-        with_depth: bool = False,
-    ) -> Any:
-        """Cost of each candidate's controls ``U`` ``(n, T, 2)`` rolled out from ``x0`` through the
-        dynamics: the tracking cost plus ``penalty`` times the margin discs' and box's violations plus
-        :data:`COLLISION_COST` times how far the rollout goes into the obstacles and out of the box
-        (``with_depth``: ``(costs, depths)``, the depths summed over stages, m).
-        ``terminal``: the controller's terminal cost of the rolled-out terminal errors ``(n, 3)`` in place
-        of ``l_T``, with ``l_T``'s weight ``gamma^T`` (the GPI value, ``terminal=gpi``), so that the choice
-        is made with the cost each candidate was solved for."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(costs, depths)`` of each candidate's controls ``U`` ``(n, T, 2)`` rolled out from ``x0`` through
+        the dynamics.  The depth is how far the rollout goes into the obstacles and out of the box, summed over
+        its stages (m); the cost is the tracking cost plus ``penalty`` times the margin discs' and box's
+        violations plus :data:`COLLISION_COST` times the depth.  ``terminal``: the controller's terminal cost
+        of the rolled-out terminal errors ``(n, 3)`` in place of ``l_T``, with ``l_T``'s weight ``gamma^T``
+        (the GPI value, ``terminal=gpi``), so that the choice is made with the cost each candidate was
+        solved for."""
         X = unicycle_rollout(np.broadcast_to(x0, (len(U), 3)), U, self.dt)
         E = X - window
         E[..., 2] = wrap_angle(E[..., 2])
@@ -494,8 +501,7 @@ class HomotopyPlanner:
         if len(self.centers):
             viol += np.maximum(-disc_distances(p, self.centers, self.radii), 0.0).sum((-1, -2))
             depth += np.maximum(-disc_distances(p, self.centers, self.obstacle_radii), 0.0).sum((-1, -2))
-        costs = value + penalty * viol + COLLISION_COST * depth
-        return (costs, depth) if with_depth else costs
+        return value + penalty * viol + COLLISION_COST * depth, depth
 
     def halfspaces(self, key: ClassKey, near: Nearby, directions: np.ndarray):
         """The ``halfspaces`` callable :meth:`LinearisedQP.linearise` takes, for this class."""

@@ -372,17 +372,23 @@ class NonlinearMPC(Controller):
         if cap_ms <= 0:  # no solve fits (the CLI refuses such deadlines): every step applies the previous plan
             self._capped = (max_step_ms, None, 0)
             return None, 0
-        opts = {**self._solver_options}
         max_iter = self.options.max_iter
         if self.plugin == "ipopt":
-            opts["ipopt"] = {**opts["ipopt"], "max_wall_time": 1e-3 * cap_ms}
+            solver = self._solver_variant("cec_capped", max_wall_time=1e-3 * cap_ms)
         else:
             rate = self._ms_per_iteration or 0.1  # no solve measured yet (no warm_up): an assumed 0.1 ms
             max_iter = int(min(max_iter, max(1, cap_ms // (FATROP_ITERATION_MARGIN * rate))))
-            opts["fatrop"] = {**opts["fatrop"], "max_iter": max_iter}
-        solver = ca.nlpsol("cec_capped", self.plugin, self.problem.nlp(), opts)
+            solver = self._solver_variant("cec_capped", max_iter=max_iter)
         self._capped = (max_step_ms, solver, max_iter)
         return solver, max_iter
+
+    def _solver_variant(self, name: str, problem: TrackingNLP | None = None, **plugin_options: Any) -> Any:
+        """A solver of ``problem`` (default the controller's NLP: the same variables and constraints) with the
+        controller's solver options, ``plugin_options`` replacing some of the plugin's own."""
+        problem = self.problem if problem is None else problem
+        opts = {**self._solver_options, "expand": problem.expand}
+        opts[self.plugin] = {**opts[self.plugin], **plugin_options}
+        return ca.nlpsol(name, self.plugin, problem.nlp(), opts)
 
     def _candidate_cap(self) -> tuple[Any, int] | None:
         """The solver for candidate plans and its iteration cap, or None where they are not capped."""
@@ -390,9 +396,7 @@ class NonlinearMPC(Controller):
         if not cap or cap >= self.options.max_iter:
             return None
         if self._candidate_solver is None:
-            opts = {**self._solver_options}
-            opts[self.plugin] = {**opts[self.plugin], "max_iter": cap}
-            self._candidate_solver = ca.nlpsol("cec_candidate", self.plugin, self.problem.nlp(), opts)
+            self._candidate_solver = self._solver_variant("cec_candidate", max_iter=cap)
         return self._candidate_solver, cap
 
     def _with_quadratic_terminal(
@@ -402,8 +406,7 @@ class NonlinearMPC(Controller):
         its solver built on first use); ``(status, iterations, solution or None)``."""
         if self._quadratic_solver is None:
             plain = dataclasses.replace(self.problem, terminal_value=None)
-            opts = {**self._solver_options, "expand": True}
-            self._quadratic_solver = ca.nlpsol("cec_quadratic", self.plugin, plain.nlp(), opts)
+            self._quadratic_solver = self._solver_variant("cec_quadratic", plain)
         p = self._params(k, e0, window, margins)[:-1]  # without the value's stage
         s, it, sol, _ = self._solve_from(x0, lam_x, lam_g, p, solver=self._quadratic_solver)
         iters += max(it, 0)
@@ -439,17 +442,14 @@ class NonlinearMPC(Controller):
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
         status, iters, warm, objective = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
         choice = step_extras(None, 1)
+        # the incumbent stopped by a disc (blocked) is dropped for the classes' fresh nominals
+        E_inc = None if warm is None or near is None else P.unpack(warm[0])[0]
+        blocked = near is not None and E_inc is not None and H.stalled(E_inc, window, near)
+        near = H.for_step(near, blocked)
         # a candidate is one more full solve: under a deadline there is never time for it after this one
-        if (
-            near is not None
-            and not H.options.enabled
-            and (warm is None or not H.stalled(P.unpack(warm[0])[0], window, near))
-        ):
-            near = None  # unblock: the candidates only where the incumbent is blocked
-            H.skip()
         if near is not None and self._warm is not None and self._step_ms is None:
             incumbent = warm
-            warm, iters, choice, note = self._candidates(k, x, e0, window, near, warm, iters)
+            warm, iters, choice, note = self._candidates(k, x, e0, window, near, warm, E_inc, blocked, iters)
             if incumbent is None and warm is not None:
                 status = f"{status}; another class solved"
             if note:
@@ -539,22 +539,29 @@ class NonlinearMPC(Controller):
         return status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
 
     def _candidates(
-        self, k: int, x: np.ndarray, e0: np.ndarray, window: np.ndarray, near: Nearby, warm: tuple | None, iters: int
+        self,
+        k: int,
+        x: np.ndarray,
+        e0: np.ndarray,
+        window: np.ndarray,
+        near: Nearby,
+        warm: tuple | None,
+        E_inc: np.ndarray | None,
+        blocked: bool,
+        iters: int,
     ) -> tuple[tuple | None, int, dict, str]:
         """One solve per homotopy class of the nearby obstacles (:mod:`mpc.controllers.homotopy`).
 
         ``warm``: the incumbent's solution (from the shifted plan; None if it failed), in the class its
-        plan passes.  Each other class is warm-started from its own last solution, shifted, or from
-        its fresh nominal (no multipliers) where it has none or that is blocked; with chance constraints
-        its margins come from its own nominal.  The selector picks by the cost of the controls rolled
+        plan (errors ``E_inc``) passes; ``blocked``: that plan is stopped by a disc, so it is dropped (kept
+        only should nothing else solve) and every class starts from its fresh nominal.  Otherwise each
+        other class is warm-started from its own last solution, shifted, or from its fresh nominal (no
+        multipliers) where it has none or that is blocked; with chance constraints its margins come from
+        its own nominal.  The selector picks by the cost of the controls rolled
         out.  Returns ``(solution or None, iterations, extras, a note for the status: the chosen class's solve
         was cut at candidate_iters)``.
         """
         P, H = self.problem, self.homotopy
-        E_inc = None if warm is None else P.unpack(warm[0])[0]
-        # an incumbent stopped by a disc is dropped (kept only should nothing else solve): every class
-        # then starts from its fresh nominal, which turns the robot and moves it round the disc
-        blocked = E_inc is not None and H.stalled(E_inc, window, near)
         solved, others = H.begin(near, x, window, None if blocked else E_inc, warm)
         cut: dict = {}  # the classes whose solve stopped at candidate_iters
         for key in others:  # 1-4 candidates

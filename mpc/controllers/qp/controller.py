@@ -272,8 +272,7 @@ class ConvexMPC(Controller):
                 f"{self.name}: {name}: the cvxpy backend builds its own half-spaces, not a "
                 f"class's sided ones; use another backend or {name}=false"
             )
-        hopts = HomotopyOptions.from_options(self.name, o)
-        self.homotopy = HomotopyPlanner(scenario, hopts)
+        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
     def _backends(self, o: ConvexOptions) -> tuple[Backend, Backend]:
@@ -419,9 +418,7 @@ class ConvexMPC(Controller):
             blocked = H.stalled(E, win.ref, near)
             if H.options.enabled:
                 sided = H.halfspaces(H.sides(E[:, :2] + win.ref[:, :2], near), near, win.directions)
-        if near is not None and not H.options.enabled and not blocked:  # unblock: candidates where blocked only
-            near = None
-            H.skip()
+        near = H.for_step(near, blocked)
         if blocked:  # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
             r = SQPResult(z, None, "blocked, fresh nominals", 0, 0, "blocked by an obstacle")
         elif shifted:
