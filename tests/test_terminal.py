@@ -179,6 +179,73 @@ def test_quadratic_value_table_gives_todays_ipopt_plans(scenario):
         np.testing.assert_allclose(b.plan, a.plan, atol=5e-4)
 
 
+def test_ipopts_derivative_functions_match_the_callbacks_derivatives(scenario, solved):
+    """IPOPT's NLP with V: its own gradient and Lagrangian Hessian functions (the tracking part by CasADi, V's
+    3x3 block from the callbacks) against the MX path's automatic derivatives through the callbacks, and the
+    gradient against central differences of the objective, at a random point."""
+    import casadi as ca
+
+    from mpc.controllers.nlp import TrackingNLP
+
+    _, tv = solved
+    sx = TrackingNLP(scenario, scenario.cost.horizon, terminal_value=tv, derivative_functions=True)
+    mx = TrackingNLP(scenario, scenario.cost.horizon, terminal_value=tv)
+    rng = np.random.default_rng(7)
+    n, m = sx.x.shape[0], sx.g.shape[0]
+    x = rng.normal(scale=0.2, size=n)
+    p = np.concatenate([np.zeros(3), np.ravel(scenario.reference_window(5, sx.T + 1)), [9.0]])
+    lam_f, lam_g = 0.7, rng.normal(size=m)
+    f_sx, g_sx = sx.solver_functions["grad_f"](x, p)
+    H_sx = sx.solver_functions["hess_lag"](x, p, lam_f, lam_g)
+    f_mx = ca.Function("f", [mx.x, mx.p], [mx.f])
+    grad_mx = ca.Function("g", [mx.x, mx.p], [ca.gradient(mx.f, mx.x)])
+    lag = lam_f * mx.f + ca.dot(ca.DM(lam_g), mx.g)
+    H_mx = ca.Function("h", [mx.x, mx.p], [ca.triu(ca.hessian(lag, mx.x)[0])])(x, p)
+    assert float(f_sx) == pytest.approx(float(f_mx(x, p)), rel=1e-12)
+    np.testing.assert_allclose(np.asarray(g_sx).ravel(), np.asarray(grad_mx(x, p)).ravel(), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(ca.densify(H_sx)), np.asarray(ca.densify(H_mx)), rtol=1e-9, atol=1e-9)
+    h, fd = 1e-6, np.empty(n)
+    for i in range(n):
+        d = np.zeros(n)
+        d[i] = h
+        fd[i] = (float(f_mx(x + d, p)) - float(f_mx(x - d, p))) / (2 * h)
+    np.testing.assert_allclose(np.asarray(g_sx).ravel(), fd, rtol=1e-5, atol=1e-4)
+
+
+def test_ipopt_and_fatrop_with_the_value_keep_their_plans(scenario, solved):
+    """The two ways V enters the NLP (IPOPT's derivative functions, fatrop's MX graph) solve the same
+    problem: IPOPT on either gives the same plan."""
+    import dataclasses
+
+    _, tv = solved
+    c = make_controller("ipopt", scenario, homotopy=False, terminal="gpi", terminal_policy=tv)
+    assert c.problem.solver_functions
+    mx = dataclasses.replace(c.problem, derivative_functions=False)
+    x = scenario.reference_at(12) + np.array([0.2, -0.1, 0.15])
+    a = c(12, x)
+    c.reset()
+    c.problem, c.solver = mx, c._solver_variant("cec_mx", mx)
+    b = c(12, x)
+    assert a.ok and b.ok
+    np.testing.assert_allclose(a.plan, b.plan, atol=1e-8)
+
+
+def test_buffered_callbacks_equal_the_interpolant(solved):
+    """The callbacks' raw-buffer evaluation (inside an SX function) returns the interpolant's point values."""
+    import casadi as ca
+
+    _, tv = solved
+    value, gradient, hessian = tv.casadi_callbacks()
+    e, st = ca.SX.sym("e", 3), ca.SX.sym("s")
+    f = ca.Function("f", [e, st], [value(e, st), gradient(e, st), hessian(e, st)])
+    for point in random_errors(np.random.default_rng(2), 5, scale=(0.5, 0.5, 3.0)):
+        v, g, H = (np.asarray(out) for out in f(point, 4.0))
+        v0, g0, H0 = tv.derivatives(4, point)
+        assert v.item() == v0
+        np.testing.assert_array_equal(g.ravel(), g0)
+        np.testing.assert_array_equal(H, H0)
+
+
 class FailingSolver:
     """A solver that solves but reports IPOPT's iteration limit (what the value's solve met from far starts)."""
 

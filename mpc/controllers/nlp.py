@@ -109,6 +109,9 @@ class TrackingNLP:
     ocp_layout: bool = False
     terminal_value: Any = None  # a TerminalValue: V(stage, e_T) replaces l_T (the stage is the last parameter)
     stage_margins: bool = False  # chance constraints: per-stage margins beyond safety_margin as parameters
+    derivative_functions: bool = False  # with terminal_value: the solver takes grad_f and hess_lag functions
+    #: the solver's options this NLP needs (its derivative functions), empty for the plain NLP
+    solver_functions: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         sc, T = self.scenario, self.T
@@ -189,17 +192,46 @@ class TrackingNLP:
         self.ubx = self.pack(inf, np.tile(lim.u_max, (T, 1)), np.full((T, ns), np.inf))
 
     def _with_terminal_value(self, weight: float) -> None:
-        """``f += weight V(stage, e_T)``: the SX graph stays one (expanded) function each for ``f`` and ``g``,
-        called from an MX graph that adds the value's callback; the stage is one more parameter."""
-        x, p = self.x, self.p
-        f_sx, g_sx = ca.Function("f_track", [x, p], [self.f]), ca.Function("g_track", [x, p], [self.g])
-        xm, pm = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0] + 1)
-        iT = self._iT
-        self._value_fn = self.terminal_value.casadi_function()
-        self.x, self.p = xm, pm
-        self.f = f_sx(xm, pm[:-1]) + weight * self._value_fn(xm[iT : iT + 3], pm[-1])
-        self.g = g_sx(xm, pm[:-1])
-        self.expand = False  # a callback cannot be expanded into SX
+        """``f += weight V(stage, e_T)``, the stage one more parameter, ``V`` a callback (:mod:`.terminal`).
+
+        With ``derivative_functions`` (IPOPT) the NLP stays SX, the value a call node, and the solver gets
+        the objective's gradient and the Lagrangian's Hessian as SX functions: the tracking part's by
+        CasADi, ``V``'s gradient and 3x3 Hessian (callbacks) added at ``e_T``'s place.  Otherwise (fatrop,
+        whose interface takes no such functions) the tracking NLP stays one expanded SX function each for
+        ``f`` and ``g``, called from an MX graph that adds the value, differentiated through the
+        callback's own derivative callbacks (docs/design.md: the first path's Hessian is ~15x cheaper)."""
+        x: Any = self.x  # SX here; the fatrop path makes them MX
+        p: Any = self.p
+        iT, n = self._iT, x.shape[0]
+        if not self.derivative_functions:
+            f_sx, g_sx = ca.Function("f_track", [x, p], [self.f]), ca.Function("g_track", [x, p], [self.g])
+            xm, pm = ca.MX.sym("x", x.shape[0]), ca.MX.sym("p", p.shape[0] + 1)
+            self._callbacks = (self.terminal_value.casadi_function(),)
+            self.x, self.p = xm, pm
+            self.f = f_sx(xm, pm[:-1]) + weight * self._callbacks[0](xm[iT : iT + 3], pm[-1])
+            self.g = g_sx(xm, pm[:-1])
+            self.expand = False  # a callback cannot be expanded into SX
+            return
+        value, gradient, hessian = self._callbacks = self.terminal_value.casadi_callbacks()
+        stage = ca.SX.sym("stage")
+        e_T = x[iT : iT + 3]
+        f_track = self.f
+        self.f = f_track + weight * value(e_T, stage)
+        grad = ca.gradient(f_track, x)
+        grad[iT : iT + 3] += weight * gradient(e_T, stage)
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.g.shape[0])
+        H = ca.hessian(lam_f * f_track + ca.dot(lam_g, self.g), x)[0]
+        block = ca.SX(n, n)
+        block[iT : iT + 3, iT : iT + 3] = lam_f * weight * hessian(e_T, stage)
+        p_stage = ca.vertcat(p, stage)
+        self.p = p_stage
+        self.solver_functions = {
+            "grad_f": ca.Function("grad_f", [x, p_stage], [self.f, grad]),
+            "hess_lag": ca.Function("hess_lag", [x, p_stage, lam_f, lam_g], [ca.triu(H + block)]),
+            # the multipliers of x and p at the solution would differentiate through the callback
+            "no_nlp_grad": True,
+            "calc_lam_p": False,
+        }
 
     def nlp(self) -> dict:
         return {"x": self.x, "p": self.p, "f": self.f, "g": self.g}
@@ -309,9 +341,10 @@ class NonlinearMPC(Controller):
             slack_penalty=o.slack_penalty,
             ocp_layout=self.plugin == "fatrop",
             terminal_value=self.terminal_value,
+            derivative_functions=self.plugin == "ipopt",
             stage_margins=chance.on,
         )
-        common = {"print_time": False, "expand": self.problem.expand, "error_on_fail": False}
+        common = {"print_time": False, "error_on_fail": False}
         opts: dict[str, Any]
         if self.plugin == "ipopt":
             opts = {
@@ -342,8 +375,8 @@ class NonlinearMPC(Controller):
                 "equality": self.problem.equality,
                 "fatrop": {"print_level": 0, "max_iter": o.max_iter, "tol": o.tol, "mu_init": 1e-3},
             }
-        self.solver = ca.nlpsol("cec", self.plugin, self.problem.nlp(), opts)
         self._solver_options = opts
+        self.solver = self._solver_variant("cec")
         self._capped: tuple[float, Any, int] | None = None  # (deadline ms, solver, fatrop's iteration cap)
         self._candidate_solver: Any = None  # built on the first candidate when candidate_iters caps them
         self._quadratic_solver: Any = None  # terminal=gpi: the same NLP with l_T, built on the first failed solve
@@ -386,7 +419,7 @@ class NonlinearMPC(Controller):
         """A solver of ``problem`` (default the controller's NLP: the same variables and constraints) with the
         controller's solver options, ``plugin_options`` replacing some of the plugin's own."""
         problem = self.problem if problem is None else problem
-        opts = {**self._solver_options, "expand": problem.expand}
+        opts = {**self._solver_options, "expand": problem.expand, **problem.solver_functions}
         opts[self.plugin] = {**opts[self.plugin], **plugin_options}
         return ca.nlpsol(name, self.plugin, problem.nlp(), opts)
 

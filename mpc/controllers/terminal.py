@@ -355,6 +355,10 @@ class TerminalValue:
         return out
 
     # -- CasADi ----------------------------------------------------------------------
+    def casadi_callbacks(self, name: str = "V"):
+        """CasADi callbacks ``(e (3), stage (1)) -> V``, ``-> grad V (3)``, ``-> Hessian (3, 3)``, one point cache."""
+        return _casadi_point_callbacks(self, name)
+
     def casadi_function(self, name: str = "V"):
         """A CasADi function ``(e (3), stage (1)) -> V`` with exact gradient and Hessian (a callback)."""
         return _casadi_value_function(self, name)
@@ -394,6 +398,19 @@ class _PointCache:
         return self.result
 
 
+def _point(arg) -> tuple[np.ndarray, float]:
+    """A callback's ``(e, stage)`` from CasADi's raw float64 input buffers (``eval_buffer``: no DM conversions,
+    which cost ~20 us a call more)."""
+    return np.frombuffer(arg[0], dtype=np.float64), float(np.frombuffer(arg[1], dtype=np.float64)[0])
+
+
+def _write(res, i: int, value) -> None:
+    """Output ``i`` of a callback into its raw buffer (the Hessian is symmetric: column-major is row-major); the
+    other outputs, the derivatives with respect to the stage, stay zero (a structurally empty output has no
+    buffer)."""
+    np.frombuffer(res[i], dtype=np.float64)[:] = np.ravel(value)
+
+
 def _casadi_value_function(terminal: TerminalValue, name: str):
     import casadi as ca
 
@@ -423,6 +440,13 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             _, _, H = cache(np.asarray(arg[0]).ravel(), float(arg[1]))
             return [ca.DM(H), ca.DM(3, 1)]
 
+        def has_eval_buffer(self):
+            return True
+
+        def eval_buffer(self, arg, res):
+            _write(res, 0, cache(*_point(arg))[2])
+            return 0
+
     class Grad(ca.Callback):
         def __init__(self):
             ca.Callback.__init__(self)
@@ -443,6 +467,13 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
         def eval(self, arg):
             _, g, _ = cache(np.asarray(arg[0]).ravel(), float(arg[1]))
             return [ca.DM(g).T, ca.DM(1, 1)]
+
+        def has_eval_buffer(self):
+            return True
+
+        def eval_buffer(self, arg, res):
+            _write(res, 0, cache(*_point(arg))[1])
+            return 0
 
         def has_jacobian(self):
             return True
@@ -479,6 +510,13 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             v, _, _ = cache(np.asarray(arg[0]).ravel(), float(arg[1]))
             return [ca.DM(v)]
 
+        def has_eval_buffer(self):
+            return True
+
+        def eval_buffer(self, arg, res):
+            _write(res, 0, cache(*_point(arg))[0])
+            return 0
+
         def has_jacobian(self):
             return True
 
@@ -491,3 +529,40 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             return ca.Function(jname, x + [out], [de, dt], inames, onames, {})
 
     return Value()
+
+
+def _casadi_point_callbacks(terminal: TerminalValue, name: str):
+    import casadi as ca
+
+    cache = _PointCache(terminal)
+
+    class Part(ca.Callback):
+        def __init__(self, part: int, shape: tuple[int, int]):
+            ca.Callback.__init__(self)
+            self.part, self.shape = part, shape
+            self.construct(f"{name}_{('value', 'grad', 'hess')[part]}", {})
+
+        def get_n_in(self):
+            return 2
+
+        def get_n_out(self):
+            return 1
+
+        def get_sparsity_in(self, i):
+            return ca.Sparsity.dense(3, 1) if i == 0 else ca.Sparsity.dense(1, 1)
+
+        def get_sparsity_out(self, i):
+            return ca.Sparsity.dense(*self.shape)
+
+        def eval(self, arg):
+            out = cache(np.asarray(arg[0]).ravel(), float(arg[1]))[self.part]
+            return [ca.DM(np.reshape(out, self.shape))]
+
+        def has_eval_buffer(self):
+            return True
+
+        def eval_buffer(self, arg, res):
+            _write(res, 0, cache(*_point(arg))[self.part])
+            return 0
+
+    return Part(0, (1, 1)), Part(1, (3, 1)), Part(2, (3, 3))
