@@ -488,34 +488,12 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             zero = [ca.MX(3, 1), ca.MX(3, 1), ca.MX(1, 3), ca.MX(1, 1), ca.MX(1, 1)]
             return ca.Function(jname, x + outs, [H] + zero, inames, onames, {})
 
-    class Value(ca.Callback):
+    Part: Any = _part_callback(cache)
+
+    class Value(Part):
         def __init__(self):
-            ca.Callback.__init__(self)
+            super().__init__(name, 0, (1, 1))
             self.keep = keep  # lifetime of the derivative callbacks: as long as this function's
-            self.construct(name, {})
-
-        def get_n_in(self):
-            return 2
-
-        def get_n_out(self):
-            return 1
-
-        def get_sparsity_in(self, i):
-            return ca.Sparsity.dense(3, 1) if i == 0 else ca.Sparsity.dense(1, 1)
-
-        def get_sparsity_out(self, i):
-            return ca.Sparsity.dense(1, 1)
-
-        def eval(self, arg):
-            v, _, _ = cache(np.asarray(arg[0]).ravel(), float(arg[1]))
-            return [ca.DM(v)]
-
-        def has_eval_buffer(self):
-            return True
-
-        def eval_buffer(self, arg, res):
-            _write(res, 0, cache(*_point(arg))[0])
-            return 0
 
         def has_jacobian(self):
             return True
@@ -532,15 +510,20 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
 
 
 def _casadi_point_callbacks(terminal: TerminalValue, name: str):
+    Part = _part_callback(_PointCache(terminal))
+    return Part(f"{name}_value", 0, (1, 1)), Part(f"{name}_grad", 1, (3, 1)), Part(f"{name}_hess", 2, (3, 3))
+
+
+def _part_callback(cache: _PointCache):
+    """The class of a callback ``(e (3), stage (1))`` -> one part of ``cache``'s point: 0 the value, 1 the
+    gradient, 2 the Hessian."""
     import casadi as ca
 
-    cache = _PointCache(terminal)
-
     class Part(ca.Callback):
-        def __init__(self, part: int, shape: tuple[int, int]):
+        def __init__(self, name: str, part: int, shape: tuple[int, int]):
             ca.Callback.__init__(self)
             self.part, self.shape = part, shape
-            self.construct(f"{name}_{('value', 'grad', 'hess')[part]}", {})
+            self.construct(name, {})
 
         def get_n_in(self):
             return 2
@@ -565,4 +548,4 @@ def _casadi_point_callbacks(terminal: TerminalValue, name: str):
             _write(res, 0, cache(*_point(arg))[self.part])
             return 0
 
-    return Part(0, (1, 1)), Part(1, (3, 1)), Part(2, (3, 3))
+    return Part
