@@ -5,7 +5,8 @@
 
 One fresh controller per seed, ``simulate(..., max_step_ms=D)``; prints the wall-clock step time's
 median / p99 / max, the steps over ``D + DEADLINE_OVERHEAD_MS`` (the stated overhead, 0.5 ms) and the
-largest of them, the steps the deadline cut (``deadline: ...`` in trajectory.csv) and the collisions.
+largest of them, the steps the deadline cut (``deadline: ...`` in trajectory.csv), the collisions and the
+mean closed-loop cost.
 Wall time: run it on a quiet machine.
 """
 
@@ -27,11 +28,12 @@ args = parser.parse_args()
 
 sc = Scenario.default()
 D = args.max_step_ms
-ms, cut, collisions = [], 0, 0
+ms, cut, collisions, costs = [], 0, 0, []
 for seed in range(args.seed0, args.seed0 + args.seeds):
     run = simulate(sc, make_controller(args.solver, sc), seed=seed, max_step_ms=D)
     ms.append(run.step_ms)
     collisions += run.metrics["collisions"]
+    costs.append(run.metrics["closed_loop_cost"])
     cut += sum(status.startswith("deadline") for status in run.status)
 steps = np.concatenate(ms)
 over = np.sort(steps[steps > D + DEADLINE_OVERHEAD_MS])
@@ -39,5 +41,5 @@ print(
     f"{args.solver}, --max-step-ms {D:g}, seeds {args.seed0}-{args.seed0 + args.seeds - 1}: {steps.size} steps, "
     f"median {np.median(steps):.2f} / p99 {np.percentile(steps, 99):.2f} / max {steps.max():.2f} ms; "
     f"{over.size} over {D + DEADLINE_OVERHEAD_MS:g} ms (largest {over[-1] if over.size else float('nan'):.2f}); "
-    f"{cut} cut by the deadline; {collisions} collisions"
+    f"{cut} cut by the deadline; {collisions} collisions; mean cost {np.mean(costs):.1f}"
 )

@@ -139,6 +139,32 @@ def test_ipopt_is_stopped_by_its_wall_time_and_the_steps_say_so(default_scenario
     assert c._warm is not None
 
 
+def test_ipopts_deadline_watch_stops_it_before_an_iteration_that_would_not_fit(default_scenario):
+    """Under a deadline IPOPT's iteration callback stops it (``User_Requested_Stop``, marked ``deadline``)
+    when the time left is less than its next iteration and the step's wrap-up; with time to spare the capped
+    solver gives the uncapped one's plan."""
+    import math
+
+    from mpc.dynamics import unicycle_step
+
+    sc = default_scenario
+    free = make_controller("ipopt", sc, homotopy=False)
+    c = make_controller("ipopt", sc, homotopy=False)
+    x = np.array(sc.start, dtype=float)
+    for controller in (free, c):
+        controller.warm_up(x, None if controller is free else 3.0)
+    assert c._watch is not None
+    c._watch._time_left = lambda: math.inf  # the watch's clock only: every solve still starts
+    for k in range(3):
+        a, b = free(k, x), c(k, x, max_step_ms=3.0)
+        assert a.ok and b.ok and b.status == "Solve_Succeeded"
+        np.testing.assert_allclose(b.plan, a.plan, atol=1e-9)
+        x = unicycle_step(x, a.u, sc.dt) + np.array([0.05, -0.03, 0.04])  # off the plan: the solves iterate
+    c._watch._time_left = lambda: 1e-4  # 0.1 ms left at every iteration: no iteration fits
+    d = c(3, x, max_step_ms=3.0)
+    assert d.status.startswith("deadline: User_Requested_Stop") and d.iterations <= 1
+
+
 def _fatrop_capped_at(sc, iterations: int, max_step_ms: float = 3.0):
     """fatrop warmed up for ``max_step_ms``, its capped solver rebuilt for a rate that allows ``iterations``."""
     from mpc.controllers.nlp import FATROP_ITERATION_MARGIN, NLP_STEP_RESERVE_MS

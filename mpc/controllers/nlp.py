@@ -27,10 +27,12 @@ IPOPT's iteration limit) is solved again with ``l_T`` (the same variables and co
 built on first use) and marked ``solved with l_T``; its solution warm-starts the next step's solve
 with the value.
 
-Deadlines.  IPOPT's ``max_wall_time`` and fatrop's ``max_iter`` are fixed when CasADi builds
-the solver, so a deadline ``D`` gets a second solver built for it (in ``warm_up``, else on
-first use): IPOPT with ``max_wall_time = D - NLP_STEP_RESERVE_MS``, fatrop with the
-iterations that fit in that time at its measured rate.  A solve that does not fit in what
+Deadlines.  A deadline ``D`` gets a second solver built for it (in ``warm_up``, else on first
+use).  IPOPT's has an iteration callback (:class:`DeadlineWatch`) that stops it before an
+iteration not expected to end, with the step's wrap-up, by ``D`` plus the stated overhead (its
+``max_wall_time``, fixed when CasADi builds the solver, stops only after an iteration has crossed
+it, so it is the backstop at ``D``); fatrop's has the iterations that fit in
+``D - NLP_STEP_RESERVE_MS`` at its measured rate.  A solve that does not fit in what
 is left of the step is not started, and the candidate plans are not solved (each would
 need a full solve's time after the first).  A solve that hits its cap is marked ``deadline: ...``
 in its status; its iterate is the step's plan if it meets every constraint (the dynamics
@@ -71,7 +73,7 @@ from ..cost import TrackingCost
 from ..dynamics import error_step
 from ..options import option
 from ..scenario import Scenario
-from .base import Controller, Decision
+from .base import DEADLINE_OVERHEAD_MS, Controller, Decision
 from .chance import (
     ChanceModel,
     ChanceSettings,
@@ -86,16 +88,60 @@ from .terminal import TERMINALS, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
-#: deadline mode: the capped solver is given the deadline less this: what the step spends besides its solver
-#: call (the guess before, the unpacking after: ~0.3 ms) and IPOPT's start-up and last iteration past its
-#: max_wall_time (up to ~0.7 ms), less the DEADLINE_OVERHEAD_MS allowed (measured: docs/design.md, "Bounded steps")
+#: deadline mode: a solve starts only while this much of the step has not gone (the guess before it, the
+#: unpacking after: ~0.3 ms, and a solve's start-up and last iteration, up to ~0.7 ms, less the
+#: DEADLINE_OVERHEAD_MS allowed); fatrop's cap is the deadline less this (measured: docs/design.md, "Bounded steps")
 NLP_STEP_RESERVE_MS = 0.8
 #: fatrop has no time limit: its iteration cap is the time it is given over this factor times the measured
 #: CPU time of one iteration (the least over the uncapped solves so far: the warm-up's, at least)
 FATROP_ITERATION_MARGIN = 1.5
 #: a solve cut by the deadline whose iterate meets every constraint to this is used as the step's plan
 FEASIBLE_TOL = 1e-6
-DEADLINE_STATUSES = {"Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded"}  # IPOPT's
+DEADLINE_STATUSES = {"Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded", "User_Requested_Stop"}  # IPOPT's
+#: deadline mode, IPOPT (:class:`DeadlineWatch`): the next iteration is expected to take this factor times the
+#: last one, and the step to need AFTER_SOLVE_MS after IPOPT stops (IPOPT's wrap-up, ~0.25 ms, and the step's
+#: own); an iteration starts only if both fit before the deadline plus DEADLINE_OVERHEAD_MS.  Chosen on seeds
+#: 1000-1019 of the default scenario at a 3 ms deadline (docs/design.md, "Bounded steps")
+ITERATION_MARGIN = 1.5
+AFTER_SOLVE_MS = 0.4
+
+
+class DeadlineWatch(ca.Callback):
+    """IPOPT's iteration callback in deadline mode: asks IPOPT to stop (``User_Requested_Stop``) once the
+    next iteration is not expected to fit, judged by the last one's wall time (IPOPT's own
+    ``max_wall_time`` stops only after an iteration has crossed it)."""
+
+    def __init__(self, time_left: Any, n_x: int, n_g: int):
+        ca.Callback.__init__(self)
+        self._time_left, self._n_x, self._n_g = time_left, n_x, n_g
+        self.last = 0.0  # perf_counter of the solve's start, then of the last iteration
+        self.construct("deadline_watch", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = {"x": self._n_x, "lam_x": self._n_x, "g": self._n_g, "lam_g": self._n_g, "f": 1}.get(ca.nlpsol_out(i))
+        return ca.Sparsity(0, 0) if n is None else ca.Sparsity.dense(n, 1)
+
+    def has_eval_buffer(self):
+        return True  # the iterate is not read: no conversions
+
+    def eval_buffer(self, arg, res):
+        now = time.perf_counter()
+        iteration_ms, self.last = 1e3 * (now - self.last), now
+        stop = 1e3 * self._time_left() + DEADLINE_OVERHEAD_MS < ITERATION_MARGIN * iteration_ms + AFTER_SOLVE_MS
+        np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
+        return 0
 
 
 @dataclass
@@ -378,6 +424,7 @@ class NonlinearMPC(Controller):
         self._solver_options = opts
         self.solver = self._solver_variant("cec")
         self._capped: tuple[float, Any, int] | None = None  # (deadline ms, solver, fatrop's iteration cap)
+        self._watch: DeadlineWatch | None = None  # IPOPT's iteration callback under a deadline
         self._candidate_solver: Any = None  # built on the first candidate when candidate_iters caps them
         self._quadratic_solver: Any = None  # terminal=gpi: the same NLP with l_T, built on the first failed solve
         self._ms_per_iteration: float | None = None  # fatrop: the least CPU ms per iteration measured
@@ -407,7 +454,9 @@ class NonlinearMPC(Controller):
             return None, 0
         max_iter = self.options.max_iter
         if self.plugin == "ipopt":
-            solver = self._solver_variant("cec_capped", max_wall_time=1e-3 * cap_ms)
+            self._watch = DeadlineWatch(self.time_left, self.problem.x.shape[0], self.problem.g.shape[0])
+            # the watch stops it in time; IPOPT's own limit is the backstop
+            solver = self._solver_variant("cec_capped", callback=self._watch, max_wall_time=1e-3 * max_step_ms)
         else:
             rate = self._ms_per_iteration or 0.1  # no solve measured yet (no warm_up): an assumed 0.1 ms
             max_iter = int(min(max_iter, max(1, cap_ms // (FATROP_ITERATION_MARGIN * rate))))
@@ -415,11 +464,16 @@ class NonlinearMPC(Controller):
         self._capped = (max_step_ms, solver, max_iter)
         return solver, max_iter
 
-    def _solver_variant(self, name: str, problem: TrackingNLP | None = None, **plugin_options: Any) -> Any:
+    def _solver_variant(
+        self, name: str, problem: TrackingNLP | None = None, callback: Any = None, **plugin_options: Any
+    ) -> Any:
         """A solver of ``problem`` (default the controller's NLP: the same variables and constraints) with the
-        controller's solver options, ``plugin_options`` replacing some of the plugin's own."""
+        controller's solver options, ``plugin_options`` replacing some of the plugin's own; ``callback``: an
+        iteration callback."""
         problem = self.problem if problem is None else problem
         opts = {**self._solver_options, "expand": problem.expand, **problem.solver_functions}
+        if callback is not None:
+            opts["iteration_callback"] = callback
         opts[self.plugin] = {**opts[self.plugin], **plugin_options}
         return ca.nlpsol(name, self.plugin, problem.nlp(), opts)
 
@@ -545,6 +599,8 @@ class NonlinearMPC(Controller):
         if capped is not None:
             solver, max_iter = capped
         t0 = time.thread_time()  # the rate below: CPU time, which a preempted solve does not inflate
+        if self._watch is not None:
+            self._watch.last = time.perf_counter()
         sol = solver(**args)
         elapsed_ms = 1e3 * (time.thread_time() - t0)
         stats = solver.stats()
