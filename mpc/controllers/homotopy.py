@@ -79,10 +79,9 @@ COLLISION_COST = 1e7
 @dataclass(frozen=True)
 class HomotopyControllerOptions(Options):
     """The candidate-plan options of a controller (a base of its options dataclass; the controller may
-    redeclare ``homotopy`` with its own default, ``None`` for one it resolves itself); read by
-    :meth:`HomotopyOptions.from_options`."""
+    redeclare ``homotopy`` with its own default); read by :meth:`HomotopyOptions.from_options`."""
 
-    homotopy: bool | None = option(True, "candidate plans: one per homotopy class of the nearby obstacles")
+    homotopy: bool = option(True, "candidate plans: one per homotopy class of the nearby obstacles")
     homotopy_k: int = option(
         2, "candidate plans: at most this many nearest obstacles define the classes (2^K candidates)", minimum=1
     )
@@ -147,8 +146,6 @@ class HomotopyOptions:
     @classmethod
     def from_options(cls, owner: str, options: HomotopyControllerOptions) -> HomotopyOptions:
         """From a controller's options (:class:`HomotopyControllerOptions`' fields); errors name ``owner``."""
-        if options.homotopy is None:  # a default the controller resolves (ipopt: off with terminal=gpi)
-            raise ValueError(f"{owner}: homotopy=None must be resolved by the controller")
         try:
             return cls(
                 enabled=options.homotopy,

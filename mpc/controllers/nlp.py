@@ -327,13 +327,8 @@ def solver_status(stats: dict) -> str:
 
 @dataclass(frozen=True)
 class NLPOptions(HomotopyControllerOptions):
-    """Options of :class:`NonlinearMPC` (the candidate plans' options first, from the base class)."""
+    """Options of :class:`NonlinearMPC` (the candidate plans' options first, from the base class; on)."""
 
-    # with terminal=gpi off by default: the value already knows which side of a disc pays, and on held-out
-    # suite cases the candidates added 3x to the p99 step for no fewer collisions (docs/design.md)
-    homotopy: bool | None = option(
-        None, "candidate plans: one per homotopy class of the nearby obstacles; None: on, off with terminal=gpi"
-    )
     max_iter: int = option(100, "interior-point iterations allowed per step", minimum=1)
     candidate_iters: int = option(
         0,
@@ -433,8 +428,7 @@ class NonlinearMPC(Controller):
         self._candidate_solver: Any = None  # built on the first candidate when candidate_iters caps them
         self._quadratic_solver: Any = None  # terminal=gpi: the same NLP with l_T, built on the first failed solve
         self._ms_per_iteration: float | None = None  # fatrop: the least CPU ms per iteration measured
-        on = o.homotopy if o.homotopy is not None else self.terminal_value is None
-        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o.replace(homotopy=on)))
+        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
         self.reset()
 
     def reset(self) -> None:
