@@ -14,6 +14,7 @@ EXTRA_ARGS = {
     "03_compare_solvers.py": ["--solvers", "baseline,ipopt", "--seeds", "2"],
     "07_margin_study.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2"],
     "08_risk_study.py": ["--seeds", "2", "--risks", "none,0.01", "--floors", "0.05", "--noise", "1,2"],
+    "11_suite_cases.py": ["osqp,ipopt[homotopy=false]", "--families", "on-path,gate", "--instances", "10"],
 }
 
 
