@@ -19,9 +19,8 @@ import numpy as np
 
 from mpc import make_controller, simulate
 from mpc.experiments.runner import solver_specs
-from mpc.metrics import position_errors
 from mpc.suite import FAMILIES
-from mpc.suite.report import STALL_ERROR, STALL_FRACTION
+from mpc.suite.report import STALL_FRACTION, stall_fraction
 
 parser = argparse.ArgumentParser()
 parser.add_argument("solvers", help="comma-separated variants, e.g. 'osqp,osqp[homotopy=true]'")
@@ -45,8 +44,7 @@ for spec in solver_specs(args.solvers):
                 run = simulate(scenario, controller, seed=seed)
                 hit += run.metrics["collisions"] > 0
                 collisions += run.metrics["collisions"]
-                errors = position_errors(run.states, run.references)[1:]
-                stalls += float(np.mean(errors > STALL_ERROR)) > STALL_FRACTION
+                stalls += stall_fraction(run) > STALL_FRACTION
                 costs.append(run.metrics["closed_loop_cost"])
                 ms.append(run.step_ms)
         t = np.concatenate(ms)

@@ -35,6 +35,7 @@ import numpy as np
 
 from mpc.io import atomic_write, atomic_write_text, to_json
 from mpc.metrics import position_errors
+from mpc.simulate import RunResult
 
 from .runner import SuiteResult, SuiteRun
 
@@ -43,9 +44,10 @@ STALL_FRACTION = 0.1  # share of the steps
 OVERALL = "all"
 
 
-def stall_fraction(run: SuiteRun) -> float:
-    """Share of steps ``k = 1..N`` whose position error exceeds :data:`STALL_ERROR`."""
-    r = run.outcome
+def stall_fraction(run: SuiteRun | RunResult) -> float:
+    """Share of steps ``k = 1..N`` whose position error exceeds :data:`STALL_ERROR` (of a suite run, or of
+    one simulation's result)."""
+    r = run.outcome if isinstance(run, SuiteRun) else run
     return float(np.mean(position_errors(r.states, r.references)[1:] > STALL_ERROR))
 
 
