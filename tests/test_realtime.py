@@ -148,20 +148,21 @@ def test_ipopts_deadline_watch_stops_it_before_an_iteration_that_would_not_fit(d
     from mpc.dynamics import unicycle_step
 
     sc = default_scenario
+    deadline = 500.0  # IPOPT's own max_wall_time backstop sits at the deadline: far off, so only the watch cuts
     free = make_controller("ipopt", sc, homotopy=False)
     c = make_controller("ipopt", sc, homotopy=False)
     x = np.array(sc.start, dtype=float)
     for controller in (free, c):
-        controller.warm_up(x, None if controller is free else 3.0)
+        controller.warm_up(x, None if controller is free else deadline)
     assert c._watch is not None
     c._watch._time_left = lambda: math.inf  # the watch's clock only: every solve still starts
     for k in range(3):
-        a, b = free(k, x), c(k, x, max_step_ms=3.0)
+        a, b = free(k, x), c(k, x, max_step_ms=deadline)
         assert a.ok and b.ok and b.status == "Solve_Succeeded"
         np.testing.assert_allclose(b.plan, a.plan, atol=1e-9)
         x = unicycle_step(x, a.u, sc.dt) + np.array([0.05, -0.03, 0.04])  # off the plan: the solves iterate
     c._watch._time_left = lambda: 1e-4  # 0.1 ms left at every iteration: no iteration fits
-    d = c(3, x, max_step_ms=3.0)
+    d = c(3, x, max_step_ms=deadline)
     assert d.status.startswith("deadline: User_Requested_Stop") and d.iterations <= 1
 
 
