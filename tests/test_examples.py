@@ -8,12 +8,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = sorted((ROOT / "examples").glob("0*.py"))
+EXAMPLES = sorted((ROOT / "examples").glob("[0-9][0-9]_*.py"))  # the numbered examples (not the benchmarks)
 # keep the test's own runtime bounded: solvers that may need minutes of set-up (a GPI policy) are left out
 EXTRA_ARGS = {
     "03_compare_solvers.py": ["--solvers", "baseline,ipopt", "--seeds", "2"],
     "07_margin_study.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2"],
     "08_risk_study.py": ["--seeds", "2", "--risks", "none,0.01", "--floors", "0.05", "--noise", "1,2"],
+    "10_two_answers_to_a_trap.py": ["--seeds", "1"],
     "11_suite_cases.py": ["osqp,ipopt[homotopy=false]", "--families", "on-path,gate", "--instances", "10"],
 }
 
@@ -27,6 +28,8 @@ def test_examples_exist():
         "05_qpsolvers_backend.py",
         "06_gpi_policy.py",
         "07_margin_study.py",
+        "10_two_answers_to_a_trap.py",
+        "11_suite_cases.py",
     }
 
 
