@@ -300,8 +300,16 @@ class TerminalValue:
 
     def at_stage(self, stage: int) -> Callable[[np.ndarray], np.ndarray]:
         """``V(stage, .)`` of errors ``(..., 3)``: the terminal cost of :meth:`mpc.cost.TrackingCost.plan_cost`
-        where ``V`` replaces ``l_T`` (the QP's merit, the candidate plans' choice)."""
-        return lambda E: self.interpolant.evaluate(stage, E)
+        where ``V`` replaces ``l_T`` (the QP's merit, the candidate plans' choice).  One error ``(3,)`` (the
+        merit's every line-search trial) takes the interpolant's scalar path, a batch the vectorised one."""
+        interpolant = self.interpolant
+
+        def value(E: np.ndarray) -> Any:
+            if np.shape(E) == (3,):
+                return interpolant.point(stage, E)[0]
+            return interpolant.evaluate(stage, E)
+
+        return value
 
     def derivatives(self, stage: int, e) -> tuple[float, np.ndarray, np.ndarray]:
         return self.interpolant.point(stage, e)
