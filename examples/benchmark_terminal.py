@@ -3,7 +3,7 @@
     python examples/benchmark_terminal.py traps     # circle_trap, figure8_crossing: 10 seeds each
     python examples/benchmark_terminal.py default   # default scenario, 20 seeds: T = 5 / 10, with and without V
     python examples/benchmark_terminal.py build     # build time and peak memory of a controller with V (policy cached)
-    python examples/benchmark_terminal.py step      # default scenario, seeds 10-11: ipopt, fatrop, with and without V
+    python examples/benchmark_terminal.py step  # default scenario, seeds 10-11: ipopt, fatrop, osqp, with or without V
 
 Runs are sequential, in one process, so the step times of different rows are comparable with
 each other (not with another machine or another load).  One JSON line per row.
@@ -75,7 +75,7 @@ def default() -> None:
 
 def step() -> None:
     base = load_scenario(None)
-    for solver in ("ipopt", "fatrop"):
+    for solver in ("ipopt", "fatrop", "osqp"):
         for terminal in ("quadratic", "gpi"):
             row("default", base, solver, range(10, 12), terminal=terminal)
 
