@@ -95,6 +95,10 @@ def test_batch_and_point_evaluation_agree(solved):
         assert vi == pytest.approx(v[i], abs=1e-9)
         np.testing.assert_allclose(gi, g[i], atol=1e-8)
         np.testing.assert_allclose(Hi, H[i], atol=1e-7)
+    # at_stage (the QP's merit and the candidates' choice): one error by the point path, a batch by the other
+    V = tv.at_stage(3)
+    np.testing.assert_allclose(V(e), v, rtol=0, atol=0)
+    np.testing.assert_allclose([V(ei) for ei in e], v, atol=1e-9)
 
 
 def test_interpolant_is_c1_across_cell_faces_and_periodic_in_heading(solved):
