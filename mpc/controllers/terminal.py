@@ -425,10 +425,11 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
     cache = _PointCache(terminal)
     keep: list = []  # CasADi holds callbacks by raw pointer: keep the Python objects alive
 
-    class Hess(ca.Callback):
+    Part: Any = _part_callback(cache)
+
+    class Hess(Part):
         def __init__(self):
-            ca.Callback.__init__(self)
-            self.construct(f"{name}_hess", {})
+            super().__init__(f"{name}_hess", 2, (3, 3))
 
         def get_n_in(self):
             return 4  # e, stage, V (nominal), grad (nominal)
@@ -437,28 +438,14 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             return 2  # d grad / d e, d grad / d stage
 
         def get_sparsity_in(self, i):
-            return [ca.Sparsity.dense(3, 1), ca.Sparsity.dense(1, 1), ca.Sparsity.dense(1, 1), ca.Sparsity.dense(1, 3)][
-                i
-            ]
+            return ca.Sparsity.dense(1, 3) if i == 3 else super().get_sparsity_in(i)
 
         def get_sparsity_out(self, i):
             return ca.Sparsity.dense(3, 3) if i == 0 else ca.Sparsity(3, 1)
 
-        def eval(self, arg):
-            _, _, H = cache(np.asarray(arg[0]).ravel(), float(arg[1]))
-            return [ca.DM(H), ca.DM(3, 1)]
-
-        def has_eval_buffer(self):
-            return True
-
-        def eval_buffer(self, arg, res):
-            _write(res, 0, cache(*_point(arg))[2])
-            return 0
-
-    class Grad(ca.Callback):
+    class Grad(Part):
         def __init__(self):
-            ca.Callback.__init__(self)
-            self.construct(f"{name}_grad", {})
+            super().__init__(f"{name}_grad", 1, (1, 3))
 
         def get_n_in(self):
             return 3  # e, stage, V (nominal)
@@ -466,22 +453,8 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
         def get_n_out(self):
             return 2  # dV/de (1x3), dV/dstage (zero)
 
-        def get_sparsity_in(self, i):
-            return ca.Sparsity.dense(3, 1) if i == 0 else ca.Sparsity.dense(1, 1)
-
         def get_sparsity_out(self, i):
             return ca.Sparsity.dense(1, 3) if i == 0 else ca.Sparsity(1, 1)
-
-        def eval(self, arg):
-            _, g, _ = cache(np.asarray(arg[0]).ravel(), float(arg[1]))
-            return [ca.DM(g).T, ca.DM(1, 1)]
-
-        def has_eval_buffer(self):
-            return True
-
-        def eval_buffer(self, arg, res):
-            _write(res, 0, cache(*_point(arg))[1])
-            return 0
 
         def has_jacobian(self):
             return True
@@ -495,8 +468,6 @@ def _casadi_value_function(terminal: TerminalValue, name: str):
             H = h(x[0], x[1], outs[0][0], outs[0])[0]
             zero = [ca.MX(3, 1), ca.MX(3, 1), ca.MX(1, 3), ca.MX(1, 1), ca.MX(1, 1)]
             return ca.Function(jname, x + outs, [H] + zero, inames, onames, {})
-
-    Part: Any = _part_callback(cache)
 
     class Value(Part):
         def __init__(self):
@@ -524,7 +495,9 @@ def _casadi_point_callbacks(terminal: TerminalValue, name: str):
 
 def _part_callback(cache: _PointCache):
     """The class of a callback ``(e (3), stage (1))`` -> one part of ``cache``'s point: 0 the value, 1 the
-    gradient, 2 the Hessian."""
+    gradient, 2 the Hessian, as an output of ``shape``; a subclass with more inputs (the nominal outputs
+    CasADi passes a derivative callback) or outputs (the derivatives with respect to the stage) declares
+    them, the extra outputs zero."""
     import casadi as ca
 
     class Part(ca.Callback):
@@ -547,7 +520,8 @@ def _part_callback(cache: _PointCache):
 
         def eval(self, arg):
             out = cache(np.asarray(arg[0]).ravel(), float(arg[1]))[self.part]
-            return [ca.DM(np.reshape(out, self.shape))]
+            zeros = [ca.DM(self.get_sparsity_out(i)) for i in range(1, self.get_n_out())]
+            return [ca.DM(np.reshape(out, self.shape))] + zeros
 
         def has_eval_buffer(self):
             return True
