@@ -1,4 +1,7 @@
+import json
+import math
 import os
+from pathlib import Path
 
 import matplotlib
 import pytest
@@ -12,3 +15,43 @@ def default_scenario():
     from mpc.scenario import Scenario
 
     return Scenario.default()
+
+
+#: relative agreement of a recorded float figure (tests/data/reference_summaries.json): the same code on another
+#: CPU gives other last bits in numpy's and the solvers' arithmetic, which 240 closed-loop steps carry to
+#: 1e-15 .. 4e-6 of a figure (measured between the recording machine and an AMD EPYC; proxqp's looser
+#: solves drift most); a changed behaviour moves them more
+REFERENCE_RTOL = 1e-5
+
+
+def figures_differ(got: dict, want: dict) -> dict:
+    """The figures of ``got`` that differ from ``want`` (floats beyond ``REFERENCE_RTOL``, the rest at all),
+    as ``{key: (got, want)}``; ``want``'s ``alternates`` are not figures."""
+    moved = {}
+    for key in sorted(set(got) | set(want) - {"alternates"}):
+        a, b = got.get(key), want.get(key)
+        close = (
+            math.isclose(a, b, rel_tol=REFERENCE_RTOL, abs_tol=1e-12)
+            if isinstance(a, float) and isinstance(b, float)
+            else a == b
+        )
+        if not close:
+            moved[key] = (a, b)
+    return moved
+
+
+@pytest.fixture(scope="session")
+def reference_summaries():
+    return json.loads((Path(__file__).parent / "data" / "reference_summaries.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def assert_reference():
+    """``assert_reference(got, want, label)``: ``got`` matches ``want``, or ``want`` with one of its
+    ``alternates`` (the figures of another recorded path) in place of its own."""
+
+    def check(got: dict, want: dict, label: str) -> None:
+        tries = [figures_differ(got, {**want, **alt}) for alt in ({}, *want.get("alternates", ()))]
+        assert any(not moved for moved in tries), f"{label}: (now, recorded) {tries[0]}"
+
+    return check

@@ -344,9 +344,9 @@ def _reference_runs(solvers):
             yield key, _figures(simulate(sc, controller, seed=seed))
 
 
-def test_risk_off_reproduces_reference_figures_quick():
+def test_risk_off_reproduces_reference_figures_quick(assert_reference):
     for key, figures in _reference_runs(["osqp"]):
-        assert figures == REFERENCE[key], key
+        assert_reference(figures, REFERENCE[key], key)
 
 
 # every other solver with risk off: tests/test_reference.py, with the options it pins

@@ -13,6 +13,10 @@ that has the option runs with ``risk=None`` (the fixed margin, as recorded; test
 GPI's defaults changed after the recording too (issue 13: a larger grid with outer nodes, gamma 0.99,
 collisions charged on the transition); ``preset=compact, gamma=0.95, collision_model=node`` is the
 recorded one (RECORDED_OPTIONS).
+Floats are compared to ``REFERENCE_RTOL`` (tests/conftest.py), not to the last bit: another CPU gives other
+last bits, which the closed loop carries to 1e-15 .. 4e-6 of a figure.  One run takes another path there:
+IPOPT's seed 10 (641.638 on the recording machine; 644.128 on an AMD EPYC, where it follows fatrop's run of
+the same NLP to 3e-4 m), recorded as the entry's ``alternates``.
 A solver whose dependencies do not import here is skipped with the reason.  All runs take ~12 s.
 """
 
@@ -63,7 +67,7 @@ def test_every_recorded_solver_is_checked():
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_summary_is_the_recorded_one(default_scenario, solver):
+def test_summary_is_the_recorded_one(default_scenario, solver, assert_reference):
     reason = _unavailable(solver)
     if reason:
         pytest.skip(reason)
@@ -78,9 +82,7 @@ def test_summary_is_the_recorded_one(default_scenario, solver):
         for key in TIMINGS:
             summary.pop(key)
         got = json.loads(to_json(summary))  # as summary.json holds it
-        want = REFERENCE[f"{solver}/{seed}"]
-        moved = {k: (got.get(k), want.get(k)) for k in sorted(set(got) | set(want)) if got.get(k) != want.get(k)}
-        assert not moved, f"{solver}, seed {seed}: (now, recorded) {moved}"
+        assert_reference(got, REFERENCE[f"{solver}/{seed}"], f"{solver}, seed {seed}")
 
 
 _WITHOUT_CASADI = """
