@@ -28,6 +28,9 @@ import numpy as np
 from .errors import ScenarioError
 from .geometry import box_distance, disc_distances, wrap_angle
 
+PERIOD_TOL = 1e-3
+"""How far (m, and rad of heading) a periodic Lissajous reference may be from its start after ``period_steps``."""
+
 
 # ----------------------------------------------------------------------------- checks
 def _finite(key: str, value: Any) -> float:
@@ -129,6 +132,27 @@ class LissajousReference:
         ry = cy + B * np.sin(b * t + py)
         alpha = np.arctan2(B * b * np.cos(b * t + py), A * a * np.cos(a * t + px))
         return np.stack([rx, ry, alpha], axis=-1)
+
+    def check_period(self, dt: float) -> None:
+        """Refuse a ``period_steps`` after which the curve is not back at its start (the wrap would jump)."""
+        P = self.period_steps
+        if not P:
+            return
+        ends = dataclasses.replace(self, period_steps=0).sample(np.array([0, P]), dt)
+        gap = float(np.hypot(*(ends[1, :2] - ends[0, :2])))
+        turn = abs(float(wrap_angle(ends[1, 2] - ends[0, 2])))
+        if gap > PERIOD_TOL or turn > PERIOD_TOL:
+            laps = ", ".join(
+                f"{2 * math.pi / (abs(f) * dt):.6g}"
+                for a, f in zip(self.amplitude, self.frequency, strict=True)
+                if a and f
+            )
+            raise ScenarioError(
+                "reference.period_steps",
+                f"after {P} steps of dt = {dt:g} s the curve is {gap:.3g} m and {turn:.3g} rad from its start, so "
+                f"the wrap would jump (one lap per axis takes {laps} steps); set period_steps to a whole number "
+                "of laps of every axis, frequencies 2 pi n / (period_steps dt), or 0 for no wrap",
+            )
 
 
 @dataclass(frozen=True)
@@ -273,6 +297,8 @@ class Scenario:
         if m < 0:
             raise ScenarioError("safety_margin", f"must be >= 0, got {m:g}")
         object.__setattr__(self, "safety_margin", m)
+        if isinstance(self.reference, LissajousReference):
+            self.reference.check_period(self.dt)
         d = float(self.clearance(np.array(start[:2])))
         if d < 0:
             raise ScenarioError(

@@ -1,5 +1,6 @@
 """Scenario files: overrides, and every kind of bad input refused with exit 2 and the key named."""
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -86,6 +87,8 @@ BAD = [
     ("[reference]\nkind = 'waypoints'\npoints = [[0, 0]]", "reference.points"),
     ("[reference]\namplitud = [1, 1]", "reference.amplitud"),
     ("[reference]\nperiod_steps = -1", "reference.period_steps"),
+    ("[reference]\nperiod_steps = 80", "reference.period_steps"),  # the default curve is not closed after 80 steps
+    ("dt = 0.25", "reference.period_steps"),  # ... nor after 100 steps of 0.25 s (half a lap)
     ("[limits]\nv = [1.0, 0.0]", "limits.v"),
     ("[limits]\nw = [0.5, 0.5]", "limits.w"),
     ("[limits]\nw = [0.5]", "limits.w"),
@@ -103,6 +106,16 @@ BAD = [
     ("[cost]\nhorizn = 5", "cost.horizn"),
     ("cost = 5", "cost"),
 ]
+
+
+def test_periodic_reference_must_close():
+    # two laps, or no wrap at all, are fine; a wrap after part of a lap would jump
+    sc = Scenario.default()
+    for steps in (200, 0):
+        ref = dataclasses.replace(sc.reference, period_steps=steps)
+        assert sc.replace(reference=ref).reference.period_steps == steps
+    with pytest.raises(ScenarioError, match=r"one lap per axis takes 100, 33.3333 steps"):
+        sc.replace(reference=dataclasses.replace(sc.reference, period_steps=150))
 
 
 @pytest.mark.parametrize("text,key", BAD)
