@@ -1,7 +1,7 @@
 """Solver variants on chosen suite instances and seeds: the tuning and held-out cases no README table uses.
 
     python examples/11_suite_cases.py "ipopt[terminal=gpi],ipopt[terminal=gpi,homotopy=true]" \\
-        --families on-path,field --instances 10,11,12,13 --seeds 1000,1001,1002 [--steps N]
+        --families on-path,field --instances 10,11,12,13 --seeds 1000,1001,1002 [--steps N] [--max-step-ms D]
 
 ``mpc-track suite`` runs instances 0..N-1 (the README's tables); defaults are chosen on other instances
 and seeds (docs/design.md), which this runs.  Per variant and family: runs with a collision (collisions),
@@ -28,6 +28,7 @@ parser.add_argument("--families", default="on-path,field,gate,crossing,waypoints
 parser.add_argument("--instances", default="10,11,12,13")
 parser.add_argument("--seeds", default="1000,1001,1002")
 parser.add_argument("--steps", type=int, default=int(os.environ.get("MPC_EXAMPLE_STEPS", 0)) or None)
+parser.add_argument("--max-step-ms", type=float, default=None, help="deadline mode, as simulate(max_step_ms=D)")
 args = parser.parse_args()
 instances = [int(i) for i in args.instances.split(",")]
 seeds = [int(s) for s in args.seeds.split(",")]
@@ -41,7 +42,7 @@ for spec in solver_specs(args.solvers):
                 scenario = scenario.replace(steps=args.steps)
             controller = make_controller(spec.solver, scenario, **dict(spec.options))
             for seed in seeds:
-                run = simulate(scenario, controller, seed=seed)
+                run = simulate(scenario, controller, seed=seed, max_step_ms=args.max_step_ms)
                 hit += run.metrics["collisions"] > 0
                 collisions += run.metrics["collisions"]
                 stalls += stall_fraction(run) > STALL_FRACTION
