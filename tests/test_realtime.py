@@ -7,6 +7,7 @@ limits handed to OSQP), never by wall time; the timing checks are ``@pytest.mark
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -230,6 +231,76 @@ def test_no_candidate_plans_past_the_deadline(default_scenario, monkeypatch):
     assert not calls
     simulate(sc, c)
     assert calls  # without the deadline they run (a disc is near on this stretch)
+
+
+def test_ipopt_solves_its_candidate_plans_within_the_deadline(default_scenario):
+    """Under a deadline with time to spare IPOPT solves its candidate plans as without one (the same run); with
+    no time for one more solve after the incumbent's, none starts."""
+    from mpc.controllers.nlp import NonlinearMPC
+
+    sc = default_scenario.replace(steps=60)  # a disc is near on this stretch
+    free = simulate(sc, make_controller("ipopt", sc), seed=3)
+    capped = simulate(sc, make_controller("ipopt", sc), seed=3, max_step_ms=500.0)
+    solved = [int(n) for n in capped.step_extras["candidates"] if n != ""]
+    assert max(solved) >= 2  # steps that chose among two classes' plans
+    assert capped.step_extras["candidates"] == free.step_extras["candidates"]
+    np.testing.assert_allclose(capped.states, free.states, atol=1e-6)
+    c = make_controller("ipopt", sc)
+    c.warm_up(np.array(sc.start), 500.0)
+    starts = []
+    original = NonlinearMPC._solve_from
+
+    def solve_from(self, *args, candidate=False, **kwargs):
+        starts.append(candidate)
+        result = original(self, *args, candidate=candidate, **kwargs)
+        if not candidate:  # the incumbent's solve leaves no time: the deadline is 0.5 ms away afterwards
+            self._deadline = time.perf_counter() + 5e-4
+        return result
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(NonlinearMPC, "_solve_from", solve_from)
+        for k in range(40):
+            c(k, free.states[k], max_step_ms=500.0)
+    assert starts and not any(starts)
+
+
+def test_a_candidate_cut_by_the_deadline_is_chosen_only_if_its_rollout_misses_the_discs(trap):
+    """IPOPT's candidate solves stopped after 3 iterations by the watch (as a deadline would): the choice sees
+    a cut plan only where its controls rolled out stay out of every disc, and the run says which it took."""
+    from mpc.controllers import nlp
+    from mpc.controllers.homotopy import HomotopyPlanner
+
+    cut_ids, seen, steps = set(), [], {"cut": 0}
+    watch_eval, solve_from, finish = nlp.DeadlineWatch.eval_buffer, nlp.NonlinearMPC._solve_from, HomotopyPlanner.finish
+
+    def eval_buffer(self, arg, res):
+        self.calls = 0 if self.after_ms == nlp.AFTER_SOLVE_MS else getattr(self, "calls", 0) + 1
+        watch_eval(self, arg, res)
+        if self.calls >= 3:  # a candidate's solve (the watch leaves it room for the choice): stop it now
+            np.frombuffer(res[0], dtype=np.float64)[0] = 1.0
+        return 0
+
+    def solve_from_recorded(self, *args, **kwargs):
+        out = solve_from(self, *args, **kwargs)
+        if out[0].startswith("candidate cut by the deadline"):
+            steps["cut"] += 1
+            cut_ids.add(id(out[2]))
+        return out
+
+    def finish_recorded(self, x, window, solved, U, cost, penalty, terminal=None):
+        cut = [i for i, sol in enumerate(solved.values()) if id(sol) in cut_ids]
+        if cut:
+            seen.append(self.rollout_costs(x, window, U[cut], cost, penalty, terminal)[1])
+        return finish(self, x, window, solved, U, cost, penalty, terminal)
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(nlp.DeadlineWatch, "eval_buffer", eval_buffer)
+        m.setattr(nlp.NonlinearMPC, "_solve_from", solve_from_recorded)
+        m.setattr(HomotopyPlanner, "finish", finish_recorded)
+        run = simulate(trap, make_controller("ipopt", trap), seed=1, max_step_ms=500.0)
+    assert steps["cut"] > 0 and seen  # candidates were cut, and some reached the choice
+    assert all((depth == 0.0).all() for depth in seen)
+    assert any("the chosen candidate cut by the deadline" in s for s in run.status)
 
 
 @pytest.mark.benchmark

@@ -33,8 +33,12 @@ iteration not expected to end, with the step's wrap-up, by ``D`` plus the stated
 ``max_wall_time``, fixed when CasADi builds the solver, stops only after an iteration has crossed
 it, so it is the backstop at ``D``); fatrop's has the iterations that fit in
 ``D - NLP_STEP_RESERVE_MS`` at its measured rate.  A solve that does not fit in what
-is left of the step is not started, and the candidate plans are not solved (each would
-need a full solve's time after the first).  A solve that hits its cap is marked ``deadline: ...``
+is left of the step is not started (fatrop: its whole cap; IPOPT: ``WATCHED_MIN_ITERATIONS``
+iterations).  IPOPT's candidate plans are solved in what is left after the incumbent's solve,
+each stopped by the watch; a cut one's iterate is judged by its rollout like any candidate's
+(and dropped if that rollout enters a disc: a plan cut short is often one through it) and kept
+as its class's warm start (the rest carries over); fatrop's are not solved under a deadline
+(each would need its own cap).  A solve that hits its cap is marked ``deadline: ...``
 in its status; its iterate is the step's plan if it meets every constraint (the dynamics
 from ``e_0``: the path rows are soft) to ``FEASIBLE_TOL``, the best plan so far; otherwise
 the step applies the previous plan's next control and the cut iterate is the next step's
@@ -104,6 +108,12 @@ DEADLINE_STATUSES = {"Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded", "U
 #: 1000-1019 of the default scenario at a 3 ms deadline (docs/design.md, "Bounded steps")
 ITERATION_MARGIN = 1.5
 AFTER_SOLVE_MS = 0.4
+#: deadline mode, IPOPT: a solve (the incumbent's or a candidate plan's) starts only if this many iterations, at
+#: the least measured rate, and NLP_STEP_RESERVE_MS fit in what is left of the step; the watch stops it in time
+WATCHED_MIN_ITERATIONS = 3
+#: deadline mode, IPOPT: a candidate plan's solve leaves this much more than AFTER_SOLVE_MS for the choice among
+#: the classes' plans (their rollouts: 0.4 ms for two classes among a suite layout's discs)
+CHOICE_MS = 0.5
 
 
 class DeadlineWatch(ca.Callback):
@@ -115,6 +125,7 @@ class DeadlineWatch(ca.Callback):
         ca.Callback.__init__(self)
         self._time_left, self._n_x, self._n_g = time_left, n_x, n_g
         self.last = 0.0  # perf_counter of the solve's start, then of the last iteration
+        self.after_ms = AFTER_SOLVE_MS  # what the step needs after IPOPT stops
         self.construct("deadline_watch", {})
 
     def get_n_in(self):
@@ -139,7 +150,7 @@ class DeadlineWatch(ca.Callback):
     def eval_buffer(self, arg, res):
         now = time.perf_counter()
         iteration_ms, self.last = 1e3 * (now - self.last), now
-        stop = 1e3 * self._time_left() + DEADLINE_OVERHEAD_MS < ITERATION_MARGIN * iteration_ms + AFTER_SOLVE_MS
+        stop = 1e3 * self._time_left() + DEADLINE_OVERHEAD_MS < ITERATION_MARGIN * iteration_ms + self.after_ms
         np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
         return 0
 
@@ -533,14 +544,20 @@ class NonlinearMPC(Controller):
         E_inc = None if warm is None or near is None else P.unpack(warm[0])[0]
         blocked = near is not None and E_inc is not None and H.stalled(E_inc, window, near)
         near = H.for_step(near, blocked)
-        # a candidate is one more full solve: under a deadline there is never time for it after this one
-        if near is not None and self._warm is not None and self._step_ms is None:
+        # under a deadline only IPOPT's candidates are solved, in what is left of the step (its watch stops them)
+        if (
+            near is not None
+            and self._warm is not None
+            and (self._step_ms is None or self._watch is not None and self._solve_fits())
+        ):
             incumbent = warm
             warm, iters, choice, note = self._candidates(k, x, e0, window, near, warm, E_inc, blocked, iters)
             if incumbent is None and warm is not None:
                 status = f"{status}; another class solved"
             if note:
                 status = f"{status}; the chosen {note}"
+                if "deadline" in note:  # marked as every step the deadline cut
+                    status = f"deadline: {status}"
         if warm is None and self.terminal_value is not None and self._step_ms is None:
             # the value's solve failed (seen from far starts: IPOPT's iteration limit, cold): the same step with
             # l_T, whose solution (same variables, same constraints) is the next step's warm start for V's
@@ -564,8 +581,15 @@ class NonlinearMPC(Controller):
         return bool(np.all(g >= P.lbg - FEASIBLE_TOL) and np.all(g <= P.ubg + FEASIBLE_TOL))
 
     def _solve_fits(self) -> bool:
-        """Whether a capped solve still fits in this step (always without a deadline)."""
-        return self._step_ms is None or 1e3 * self.time_left() >= self._step_ms - NLP_STEP_RESERVE_MS
+        """Whether a capped solve may start now (always without a deadline): fatrop's, capped at the iterations
+        of ``D - NLP_STEP_RESERVE_MS``, needs that much of the step left; IPOPT's, stopped by its watch, needs
+        ``WATCHED_MIN_ITERATIONS`` of its iterations and ``NLP_STEP_RESERVE_MS`` (at most that much)."""
+        if self._step_ms is None:
+            return True
+        need = self._step_ms - NLP_STEP_RESERVE_MS
+        if self._watch is not None:
+            need = min(need, NLP_STEP_RESERVE_MS + WATCHED_MIN_ITERATIONS * (self._ms_per_iteration or 0.3))
+        return 1e3 * self.time_left() >= need
 
     def _params(self, k: int, e0: np.ndarray, window: np.ndarray, margins: StageMargins | None) -> np.ndarray:
         """The NLP's parameters at step ``k``: error, window, the chance margins and the terminal value's stage."""
@@ -600,6 +624,7 @@ class NonlinearMPC(Controller):
             solver, max_iter = capped
         t0 = time.thread_time()  # the rate below: CPU time, which a preempted solve does not inflate
         if self._watch is not None:
+            self._watch.after_ms = AFTER_SOLVE_MS + (CHOICE_MS if candidate else 0.0)
             self._watch.last = time.perf_counter()
         sol = solver(**args)
         elapsed_ms = 1e3 * (time.thread_time() - t0)
@@ -617,6 +642,9 @@ class NonlinearMPC(Controller):
         cut = self._step_ms is not None and (
             status in DEADLINE_STATUSES or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
         )
+        if cut and candidate and finite:  # as a capped candidate: its iterate is judged by its rollout
+            sol_tuple = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+            return f"candidate cut by the deadline ({status})", iters, sol_tuple, float(sol["f"])
         if cut and finite and self._feasible(np.asarray(sol["g"]).ravel()):
             status = f"deadline: {status}, feasible iterate"  # a plan the robot can follow: the best one so far
         elif status not in TRUSTED_STATUSES or not finite:
@@ -652,8 +680,10 @@ class NonlinearMPC(Controller):
         """
         P, H = self.problem, self.homotopy
         solved, others = H.begin(near, x, window, None if blocked else E_inc, warm)
-        cut: dict = {}  # the classes whose solve stopped at candidate_iters
+        cut: dict = {}  # the classes whose solve stopped at candidate_iters or at the deadline
         for key in others:  # 1-4 candidates
+            if not self._solve_fits():  # under a deadline: the rest wait (each class keeps its memory)
+                break
             kept = None if blocked else H.memory.get(key)
             guess = self._initial_guess(e0, window, kept) if kept is not None else None
             if guess is None or H.stalled(guess[3], window, near):
@@ -666,11 +696,18 @@ class NonlinearMPC(Controller):
                 solved[key] = sol
                 if status.startswith("candidate cut"):
                     cut[key] = status
+        tv = self.terminal_value
+        terminal = None if tv is None else tv.at_stage(tv.stage(k))
+        early = [key for key, note in cut.items() if "deadline" in note]
+        if early:  # a plan cut short by the deadline is a candidate only if its rollout stays out of the discs
+            U_cut = np.stack([P.unpack(solved[key][0])[1] for key in early])
+            _, depth = H.rollout_costs(x, window, U_cut, self.cost, P.slack_penalty, terminal)
+            for key, d in zip(early, depth, strict=True):
+                if d > 0.0:
+                    del solved[key]
         if not solved:
             H.memory.clear()
             return (warm, iters, step_extras(None, 1), "") if blocked else (None, iters, step_extras(None, 0), "")
         U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
-        tv = self.terminal_value
-        terminal = None if tv is None else tv.at_stage(tv.stage(k))
         key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty, terminal)
         return solved[key], iters, step_extras(key, len(solved)), cut.get(key, "")
