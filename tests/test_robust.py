@@ -120,18 +120,22 @@ def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
     assert sum(r.split(",")[11] == "0" for r in rows) == s["solver_failures"]
 
 
-def test_max_step_ms_marks_steps(tmp_path):
-    """ipopt does not honour a deadline: an overrun step falls back, and trajectory.csv says so (how many
-    overrun depends on the machine; step 0 comes from warm_up, before the loop, and never does)."""
+def test_max_step_ms_marks_steps(tmp_path, capsys):
+    """A deadline too short for any IPOPT solve (0.51 ms, less than the step's own reserve): every step after
+    step 0 (warm_up's, before the loop) applies the previous plan, trajectory.csv marks each, and the run
+    says that the deadline cut most of its steps."""
     out = tmp_path / "run"
     argv = ["run", "--solver", "ipopt", "--steps", "10", "--max-step-ms", "0.51", "--out", str(out), "--no-plot"]
     assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
     with (out / "trajectory.csv").open() as f:
         rows = list(csv.DictReader(f))[:10]
-    late = [r for r in rows if r["status"].startswith("time limit")]
-    assert rows[0]["ok"] == "1" and s["solver_failure_kinds"].get("time limit", 0) == len(late)
-    assert all(r["ok"] == "0" and r["fallback"].startswith("previous plan") for r in late)
+    cut = [r for r in rows if r["status"].startswith("deadline")]
+    assert rows[0]["ok"] == "1" and len(cut) == 9 and s["solver_failure_kinds"] == {"deadline": 9}
+    assert all(r["ok"] == "0" and r["fallback"].startswith("previous plan") for r in cut)
+    assert "note: the deadline cut 9 of 10 steps: --max-step-ms 0.51 is shorter than ipopt's usual step" in (
+        capsys.readouterr().out
+    )
 
 
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "0.3", "0.5"])
