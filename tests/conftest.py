@@ -1,7 +1,5 @@
-import json
 import math
 import os
-from pathlib import Path
 
 import matplotlib
 import pytest
@@ -28,7 +26,7 @@ def figures_differ(got: dict, want: dict) -> dict:
     """The figures of ``got`` that differ from ``want`` (floats beyond ``REFERENCE_RTOL``, the rest at all),
     as ``{key: (got, want)}``; ``want``'s ``alternates`` are not figures."""
     moved = {}
-    for key in sorted(set(got) | set(want) - {"alternates"}):
+    for key in sorted(set(got) | (set(want) - {"alternates"})):
         a, b = got.get(key), want.get(key)
         close = (
             math.isclose(a, b, rel_tol=REFERENCE_RTOL, abs_tol=1e-12)
@@ -38,11 +36,6 @@ def figures_differ(got: dict, want: dict) -> dict:
         if not close:
             moved[key] = (a, b)
     return moved
-
-
-@pytest.fixture(scope="session")
-def reference_summaries():
-    return json.loads((Path(__file__).parent / "data" / "reference_summaries.json").read_text())
 
 
 @pytest.fixture(scope="session")
