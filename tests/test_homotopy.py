@@ -132,6 +132,54 @@ def test_fresh_nominals_pass_on_their_side():
         assert abreast.any() and (side * xy[abreast, 1] > 0.3).all()  # beside the disc, on its side
 
 
+@pytest.mark.parametrize("x0", [(-0.42, 0.0, 0.0), (-0.5, 0.02, 0.1), (-0.4, 0.05, -0.2)])
+def test_skirting_nominals_turn_before_a_disc_they_face(x0):
+    """A robot facing the disc at close range: with ``skirt`` each class's nominal turns along the disc's
+    edge on its side and never enters it; without, the pursuit runs through it (what the QP's half-spaces,
+    built at the nominal's points, then failed to stop)."""
+    sc = straight_with_disc()
+    window = sc.reference_window(7, sc.cost.horizon + 1)
+    e0 = np.array(x0) - window[0]
+    for skirt in (True, False):
+        H = HomotopyPlanner(sc, HomotopyOptions(skirt=skirt))
+        near = H.nearby(window, None)
+        depths = []
+        for side in (1, -1):
+            E, U = H.nominal(((0, side),), near, e0, window)
+            X = unicycle_rollout(np.array(x0), U, sc.dt)
+            np.testing.assert_allclose(X[:, :2], E[:, :2] + window[:, :2], atol=1e-12)
+            depths.append(0.3 - np.linalg.norm(X[:, :2], axis=1).min())
+            if skirt:
+                assert H.sides(X[:, :2], near) == ((0, side),)
+                assert np.sign(U[0, 1]) == side  # turns to its side first
+        assert (max(depths) < 1e-9) if skirt else (max(depths) > 0.04)
+
+
+def test_clear_speed_is_the_furthest_step_that_stays_out_of_the_obstacles():
+    """Against sampling the step's segment: no point of it goes deeper into a disc than its start, and a
+    step 1 % longer would."""
+    sc = straight_with_disc()
+    H = HomotopyPlanner(sc, HomotopyOptions(skirt=True))
+    rng = np.random.default_rng(0)
+    limited = 0
+    for _ in range(200):
+        p, a = rng.uniform(-0.8, 0.8, 2), rng.uniform(-np.pi, np.pi)
+        h = np.array([np.cos(a), np.sin(a)])
+        v, j = H._clear_speed(p, h)
+        floor = min(np.linalg.norm(p), 0.3)
+        if np.isfinite(v):
+            limited += 1
+            assert j == 0
+            step = sc.dt * v * np.linspace(0.0, 1.0, 201)[:, None] * h
+            assert np.linalg.norm(p + step, axis=1).min() >= floor - 1e-9
+            if v > 0:
+                assert np.linalg.norm(p + 1.01 * sc.dt * v * h) < floor
+        else:  # unlimited: the whole ray keeps its distance
+            ray = np.linspace(0.0, 5.0, 501)[:, None] * h
+            assert np.linalg.norm(p + ray, axis=1).min() >= floor - 1e-6
+    assert 20 < limited < 180
+
+
 # ----------------------------------------------------------------------------- selection
 def test_hysteresis_holds_a_class_under_small_cost_noise():
     sel = ClassSelector(HomotopyOptions(switch_margin=0.1))
@@ -270,6 +318,8 @@ def test_controllers_declare_the_options_with_their_own_defaults():
     sc = straight_with_disc()
     assert make_controller("osqp", sc).homotopy.options.enabled is False
     assert make_controller("osqp", sc, homotopy="true").homotopy.options.enabled is True
+    assert make_controller("osqp", sc).homotopy.options.skirt is True
+    assert make_controller("ipopt", sc, skirt=True).homotopy.options.skirt is True
     assert make_controller("ipopt", sc).homotopy.options == HomotopyOptions()
     with pytest.raises(OptionError, match="cvxpy"):
         make_controller("osqp", sc, backend="cvxpy", homotopy=True)

@@ -25,7 +25,13 @@ disc ``i`` (``a = max(|along| - lead, 0) < R_i' = R_i + push``, ``lead`` half a 
 the wrong side, or nearer the axis than ``sqrt(R_i'^2 - a^2)``, moved out to that offset on the
 class's side; then followed from the measured state through the dynamics by a pursuit law (speed: the
 way to the next point projected on the heading; turn: towards the point after), so it starts at the
-robot, moves, and passes the disc on the class's side.
+robot, moves, and passes the disc on the class's side.  With ``skirt`` (the QP's default), where the
+straight way to the next point runs into an obstacle (radius without margin) the nominal heads along
+the obstacle's tangent on the class's side instead, and no step goes further along the heading than is
+clear of the obstacles: a robot facing a disc at close range turns before it drives, so the nominal,
+and the QP's half-spaces built at its points, never run through the disc.  (A tangent half-space at a
+point inside the disc faces sideways: it does not penalise driving on into the disc, and a plan from
+such a nominal did.)
 
 **Tangent side (QP).**  The half-space of disc ``i`` at stage ``t`` is tangent at the projection of the
 nominal point, unless that point's direction from the centre is more than ``SIDE_ANGLE`` away from the
@@ -107,6 +113,11 @@ class HomotopyControllerOptions(Options):
         "with homotopy off: a step whose shifted plan is stopped by a disc (blocked) still solves the "
         "candidate plans, from fresh nominals",
     )
+    skirt: bool = option(
+        False,
+        "candidate plans: a fresh nominal whose way runs into an obstacle turns along its edge on the "
+        "class's side instead",
+    )
 
 
 @dataclass(frozen=True)
@@ -121,11 +132,12 @@ class HomotopyOptions:
     stall_steps: int = 8  #: a stall: no progress over this many steps with an obstacle near (0: off)
     stall_ratio: float = 0.25  #: "no progress": moved less than this fraction of the reference's path length
     push: float = 0.05  #: a new candidate's points are pushed this far (m) beyond the margin disc
+    skirt: bool = False  #: a fresh nominal whose way runs into an obstacle turns along its edge instead
 
     def __post_init__(self) -> None:
-        for name in ("enabled", "unblock"):
+        for name in ("enabled", "unblock", "skirt"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
-                label = "homotopy" if name == "enabled" else "unblock"
+                label = "homotopy" if name == "enabled" else name
                 raise OptionError(f"{label}: must be true or false, got {getattr(self, name)!r}")
         for name, low in (("K", 1), ("stall_steps", 0)):
             value = getattr(self, name)
@@ -154,6 +166,7 @@ class HomotopyOptions:
                 switch_margin=options.switch_margin,
                 d=options.homotopy_d,
                 stall_steps=options.stall_steps,
+                skirt=options.skirt,
             )
         except OptionError as exc:
             raise OptionError(f"{owner}: {exc}") from None
@@ -452,17 +465,52 @@ class HomotopyPlanner:
         for t in range(T):  # T steps of one state, fresh nominals only
             # speed: the heading's projection of the way to the next point; turn: so that the heading
             # points from where this step ends to the point after (the position moves along the old heading)
-            gap = xy[t + 1] - X[t, :2]
-            c, s_ = np.cos(X[t, 2]), np.sin(X[t, 2])
-            v = np.clip(max(gap[0] * c + gap[1] * s_, 0.0) / dt, self.u_min[0], self.u_max[0])
-            ahead = xy[t + 2] - (X[t, :2] + dt * v * np.array([c, s_]))
-            w = np.clip(wrap_angle(np.arctan2(ahead[1], ahead[0]) - X[t, 2]) / dt, self.u_min[1], self.u_max[1])
+            p, c, s_ = X[t, :2], np.cos(X[t, 2]), np.sin(X[t, 2])
+            gap = xy[t + 1] - p
+            dist = float(np.hypot(*gap))
+            clear, j = self._clear_speed(p, gap / max(dist, 1e-12)) if self.options.skirt else (np.inf, -1)
+            detour = clear * dt < dist
+            if detour:
+                # the straight way to the next point runs into obstacle j: follow its tangent on the class's
+                # side (the side the way leans to, for a disc the class does not name)
+                r = p - self.centers[j]
+                side = sides.get(j) or (1 if r[1] * gap[0] - r[0] * gap[1] >= 0.0 else -1)
+                heading = np.arctan2(-side * r[0], side * r[1])
+                v = max(float(dist * np.cos(heading - X[t, 2])), 0.0) / dt
+            else:
+                v = max(float(gap[0] * c + gap[1] * s_), 0.0) / dt
+            v = float(np.clip(v, self.u_min[0], self.u_max[0]))
+            if self.options.skirt:
+                v = min(v, self._clear_speed(p, np.array([c, s_]))[0])
+            if not detour:
+                ahead = xy[t + 2] - (p + dt * v * np.array([c, s_]))
+                heading = np.arctan2(ahead[1], ahead[0])
+            w = np.clip(wrap_angle(heading - X[t, 2]) / dt, self.u_min[1], self.u_max[1])
             U[t] = (v, w)
             X[t + 1] = unicycle_step(X[t], U[t], dt)
         E = X - window
         E[:, 2] = np.unwrap(wrap_angle(E[:, 2]))
         E[:, 2] += e0[2] - E[0, 2]
         return E, U
+
+    def _clear_speed(self, p: np.ndarray, h: np.ndarray) -> tuple[float, int]:
+        """The largest speed along the unit heading ``h`` whose step from ``p`` goes no deeper into any
+        obstacle (radius ``r_i``, no margin) than ``p`` is, into none from outside, and the obstacle that
+        limits it (``inf, -1``: none does).  With ``q = p - c_i`` and ``rho_i = min(||q||, r_i)``, the step
+        keeps ``||q + dt v h|| >= rho_i`` for ``dt v`` up to the smaller root of
+        ``(dt v)^2 + 2 (h . q) dt v + ||q||^2 - rho_i^2 = 0`` where ``h . q < 0`` (it heads at the disc) and
+        the roots are real and apart (its line cuts the circle)."""
+        if not len(self.centers):
+            return float("inf"), -1
+        r = p - self.centers
+        dist2 = (r * r).sum(-1)
+        rho2 = np.minimum(dist2, self.obstacle_radii**2)
+        hr = r @ h
+        disc = hr * hr - (dist2 - rho2)
+        # a chord shorter than 2 um (a heading tangent at the boundary, to rounding) does not count
+        reach = np.where((hr < 0.0) & (disc > 1e-12), -hr - np.sqrt(np.maximum(disc, 0.0)), np.inf)
+        j = int(reach.argmin())
+        return max(float(reach[j]), 0.0) / self.dt, j
 
     def stalled(self, E: np.ndarray, window: np.ndarray, near: Nearby) -> bool:
         """A plan blocked by a disc: it ends just before a nearby disc (its margin within ``d``) that the

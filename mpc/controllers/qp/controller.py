@@ -74,6 +74,13 @@ class ConvexOptions(HomotopyControllerOptions):
     # off for the QP: on, the default scenario cost +2.6 % and 3 collisions in 100 seeds (docs/design.md,
     # "Candidate plans"); on for IPOPT/fatrop
     homotopy: bool = option(False, "candidate plans: one per homotopy class of the nearby obstacles")
+    # on for the QP, whose half-spaces are built at the nominal's points (docs/design.md, "Fresh nominals that
+    # skirt the obstacles"); off for IPOPT, whose constraints are exact
+    skirt: bool = option(
+        True,
+        "candidate plans: a fresh nominal whose way runs into an obstacle turns along its edge on the "
+        "class's side instead",
+    )
 
     sqp_iters: int = option(1, "QPs per step: 1 is a real-time iteration, more iterate towards convergence", minimum=1)
     sqp_tol: float = option(1e-6, "SQP stops when the damped step's largest entry is below this", minimum=0.0)
