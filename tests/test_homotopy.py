@@ -117,6 +117,29 @@ def test_a_rollout_into_an_obstacle_costs_its_depth_times_the_collision_cost():
     assert costs[1] - costs[0] > COLLISION_COST * expected * (1 - 1e-9)  # a collision never beats a clean plan
 
 
+def test_the_choice_drops_cut_plans_whose_rollout_collides_and_keeps_other_colliding_ones():
+    """``finish(drop=...)``: a class in ``drop`` (a plan cut by the deadline) whose rollout enters the disc is no
+    candidate (nor kept for the next step); one outside ``drop`` stays a candidate, however dear; None when
+    nothing is left."""
+    sc = straight_with_disc()
+    H, T = HomotopyPlanner(sc, HomotopyOptions()), sc.cost.horizon
+    cost = TrackingCost.from_weights(sc.cost)
+    window = sc.reference_window(6, T + 1)
+    x0 = np.array([-0.42, 0.0, 0.0])
+    U = np.stack([np.zeros((T, 2)), np.tile([1.0, 0.0], (T, 1))])  # stopped (clear); through the disc
+    A, B = ((0, 1),), ((0, -1),)
+    solved = {A: "stopped", B: "through"}
+    assert H.finish(x0, window, solved, U, cost, 1e3, drop=frozenset({B})) == A
+    assert solved == {A: "stopped"} and H.memory.get(B) is None and H.memory.get(A) == "stopped"
+    H.reset()
+    solved = {B: "through", A: "stopped"}
+    assert H.finish(x0, window, solved, U[::-1], cost, 1e3, drop=frozenset({A})) == A  # A is clear: kept
+    solved = {B: "through"}
+    assert H.finish(x0, window, solved, U[1:], cost, 1e3) == B  # colliding, but not cut: still a candidate
+    assert H.finish(x0, window, solved, U[1:], cost, 1e3, drop=frozenset({B})) is None
+    assert solved == {} and len(H.memory) == 0
+
+
 def test_fresh_nominals_pass_on_their_side():
     sc = straight_with_disc()
     H = HomotopyPlanner(sc, HomotopyOptions())

@@ -287,11 +287,13 @@ def test_a_candidate_cut_by_the_deadline_is_chosen_only_if_its_rollout_misses_th
             cut_ids.add(id(out[2]))
         return out
 
-    def finish_recorded(self, x, window, solved, U, cost, penalty, terminal=None):
-        cut = [i for i, sol in enumerate(solved.values()) if id(sol) in cut_ids]
+    def finish_recorded(self, x, window, solved, U, cost, penalty, terminal=None, **kwargs):
+        rows = {key: i for i, key in enumerate(solved)}
+        key = finish(self, x, window, solved, U, cost, penalty, terminal, **kwargs)
+        cut = [rows[k] for k, sol in solved.items() if id(sol) in cut_ids]  # the cut plans the choice saw
         if cut:
             seen.append(self.rollout_costs(x, window, U[cut], cost, penalty, terminal)[1])
-        return finish(self, x, window, solved, U, cost, penalty, terminal)
+        return key
 
     with pytest.MonkeyPatch.context() as m:
         m.setattr(nlp.DeadlineWatch, "eval_buffer", eval_buffer)

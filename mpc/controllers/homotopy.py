@@ -379,13 +379,25 @@ class HomotopyPlanner:
         cost,
         penalty: float,
         terminal: Callable[[np.ndarray], np.ndarray] | None = None,
-    ) -> ClassKey:
+        drop: frozenset = frozenset(),
+    ) -> ClassKey | None:
         """Choose among the ``solved`` classes (controls ``U`` ``(n, T, 2)`` in their order) and keep
         every class's solution for the next step; returns the chosen class (``terminal``: as in
-        :meth:`rollout_costs`)."""
+        :meth:`rollout_costs`).  The classes in ``drop`` (plans cut short by a deadline) whose rollout enters
+        a disc are removed from ``solved`` first; None (and no memory kept) if that leaves none."""
         values, depth = self.rollout_costs(x, window, U, cost, penalty, terminal)
-        colliding = frozenset(key for key, dep in zip(solved, depth, strict=True) if dep > 0.0)
-        key = self.selector.choose(dict(zip(solved, values.tolist(), strict=True)), colliding)
+        costs, colliding = {}, set()
+        for key, value, dep in zip(list(solved), values.tolist(), depth, strict=True):
+            if dep > 0.0 and key in drop:
+                del solved[key]
+                continue
+            costs[key] = value
+            if dep > 0.0:
+                colliding.add(key)
+        if not solved:
+            self.memory.clear()
+            return None
+        key = self.selector.choose(costs, frozenset(colliding))
         self.memory.replace(solved)
         return key
 

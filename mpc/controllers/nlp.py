@@ -698,16 +698,12 @@ class NonlinearMPC(Controller):
                     cut[key] = status
         tv = self.terminal_value
         terminal = None if tv is None else tv.at_stage(tv.stage(k))
-        early = [key for key, note in cut.items() if "deadline" in note]
-        if early:  # a plan cut short by the deadline is a candidate only if its rollout stays out of the discs
-            U_cut = np.stack([P.unpack(solved[key][0])[1] for key in early])
-            _, depth = H.rollout_costs(x, window, U_cut, self.cost, P.slack_penalty, terminal)
-            for key, d in zip(early, depth, strict=True):
-                if d > 0.0:
-                    del solved[key]
-        if not solved:
-            H.memory.clear()
-            return (warm, iters, step_extras(None, 1), "") if blocked else (None, iters, step_extras(None, 0), "")
-        U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
-        key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty, terminal)
-        return solved[key], iters, step_extras(key, len(solved)), cut.get(key, "")
+        # a plan cut short by the deadline is a candidate only if its rollout stays out of the discs
+        early = frozenset(key for key, note in cut.items() if "deadline" in note)
+        if solved:
+            U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
+            key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty, terminal, drop=early)
+            if key is not None:
+                return solved[key], iters, step_extras(key, len(solved)), cut.get(key, "")
+        H.memory.clear()
+        return (warm, iters, step_extras(None, 1), "") if blocked else (None, iters, step_extras(None, 0), "")
