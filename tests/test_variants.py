@@ -150,3 +150,38 @@ def test_cli_bad_variant_is_one_line_exit_2_nothing_written(command, tmp_path, c
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "homotop" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_cli_run_takes_a_variant_whose_options_win_over_opt(tmp_path, capsys, monkeypatch):
+    """``run --solver 'osqp[homotopy=true]'`` builds osqp with ``homotopy=True``, as ``--opt homotopy=true`` does; the
+    bracket wins over ``--opt``; a bad variant, or a pattern naming two solvers, is one line and exit 2 with
+    nothing written."""
+    from mpc import registry
+
+    built = []
+    real = registry.make_controller
+
+    def spy(name, scenario, **options):
+        built.append((name, options))
+        return real(name, scenario, **options)
+
+    monkeypatch.setattr(registry, "make_controller", spy)
+    steps = ["--steps", "3", "--no-noise"]
+    for args in (
+        ["--solver", "osqp[homotopy=true]"],
+        ["--solver", "osqp", "--opt", "homotopy=true"],
+        ["--solver", "osqp[homotopy=true]", "--opt", "homotopy=false", "--opt", "sqp_iters=2"],
+    ):
+        assert main(["run", *args, *steps]) == 0
+    assert built == [
+        ("osqp", {"homotopy": True}),
+        ("osqp", {"homotopy": True}),
+        ("osqp", {"homotopy": True, "sqp_iters": 2}),
+    ]
+    assert capsys.readouterr().out.startswith("osqp[homotopy=true] on ")
+    for bad, word in (("osqp[homotop=true]", "homotop"), ("osqp*", "names 2 solvers")):
+        out = tmp_path / "bad"
+        assert main(["run", "--solver", bad, *steps, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and word in err and "Traceback" not in err
+        assert not out.exists()

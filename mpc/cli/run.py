@@ -24,7 +24,12 @@ from .suite import scenario as scenario_command
 def add_parser(subparsers: Any) -> None:
     """Add ``run``, ``solvers`` and ``scenario``."""
     run = subparsers.add_parser("run", help="run one controller in closed loop and report its metrics")
-    run.add_argument("--solver", default="osqp", help="a registered solver (see 'mpc-track solvers'); default osqp")
+    run.add_argument(
+        "--solver",
+        default="osqp",
+        help="a registered solver (see 'mpc-track solvers') or a variant with its options, "
+        "e.g. 'osqp[homotopy=true]' (its options win over --opt); default osqp",
+    )
     add_scenario_options(run)
     add_solver_options(run)
     run.add_argument("--out", metavar="DIR", help="write summary.json, trajectory.csv and trajectory.png here")
@@ -48,13 +53,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    from ..experiments.runner import solver_spec, variant_options
     from ..simulate import simulate
 
     sc = scenario_from_args(args)
-    options = controller_options(args)
+    spec = solver_spec(args.solver)
+    options = dict(variant_options(spec, controller_options(args)))
     limit_ms = max_step_ms(args)
     out = out_dir(args.out)
-    controller = registry.make_controller(args.solver, sc, **options)
+    controller = registry.make_controller(spec.solver, sc, **options)
     result = simulate(
         sc,
         controller,
@@ -69,7 +76,7 @@ def run_command(args: argparse.Namespace) -> int:
     if s["solver_failures"]:
         failures += f" {s['solver_failure_kinds']}, applied: {', '.join(s['fallbacks_applied'])}"
     print(
-        f"{s['solver']} on '{s['scenario']}', seed {s['seed']}{'' if s['noise'] else ' (no noise)'}, "
+        f"{spec.label} on '{s['scenario']}', seed {s['seed']}{'' if s['noise'] else ' (no noise)'}, "
         f"{s['steps']} steps, T = {s['horizon']}:"
     )
     print_table(
