@@ -285,12 +285,14 @@ def test_candidate_iters_caps_a_candidates_solve_and_keeps_its_iterate(plugin):
     E, U = capped.homotopy.nominal(((0, -1),), near, x - window[0], window)  # a fresh nominal: no multipliers
     for c, cap in ((capped, 2), (free, None)):
         p = c._params(k, x - window[0], window, c.chance.at_nominal(E, U, window))
-        status, iters, sol, _ = c._solve_from(c.problem.pack(E, U), None, None, p, candidate=True)
+        r = c._solve_from(c.problem.pack(E, U), None, None, p, candidate=True)
+        status, iters, sol = r.status, r.iterations, r.solution
         assert sol is not None and np.isfinite(sol[0]).all()
         if cap:
             assert cap <= iters <= cap + 1 and status == f"candidate cut at {cap} iterations"  # fatrop: cap + 1
+            assert r.cut == "cap"
         else:
-            assert iters > 2 and status == "Solve_Succeeded"
+            assert iters > 2 and status == "Solve_Succeeded" and r.cut is None
     with pytest.raises(OptionError):
         make_controller("ipopt", sc, candidate_iters=-1)
 

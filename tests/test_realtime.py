@@ -282,9 +282,9 @@ def test_a_candidate_cut_by_the_deadline_is_chosen_only_if_its_rollout_misses_th
 
     def solve_from_recorded(self, *args, **kwargs):
         out = solve_from(self, *args, **kwargs)
-        if out[0].startswith("candidate cut by the deadline"):
+        if out.cut == "deadline":
             steps["cut"] += 1
-            cut_ids.add(id(out[2]))
+            cut_ids.add(id(out.solution))
         return out
 
     def finish_recorded(self, x, window, solved, U, cost, penalty, terminal=None, **kwargs):

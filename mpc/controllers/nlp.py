@@ -155,6 +155,17 @@ class DeadlineWatch(ca.Callback):
         return 0
 
 
+@dataclass(frozen=True)
+class NLPSolve:
+    """What one NLP solve gave."""
+
+    status: str  #: the solver's status, or what was done instead (the step's status text builds on it)
+    iterations: int  #: solver iterations (0: not started)
+    solution: tuple | None  #: ``(x, lam_x, lam_g)``, or None where it is not to be used
+    objective: float = float("nan")  #: the NLP's objective at ``solution``
+    cut: str | None = None  #: a candidate's iterate returned at its cap: ``"cap"`` (candidate_iters), ``"deadline"``
+
+
 @dataclass
 class TrackingNLP:
     """The NLP's symbolic pieces and index layout, for any horizon ``T``."""
@@ -506,11 +517,11 @@ class NonlinearMPC(Controller):
             plain = dataclasses.replace(self.problem, terminal_value=None)
             self._quadratic_solver = self._solver_variant("cec_quadratic", plain)
         p = self._params(k, e0, window, margins)[:-1]  # without the value's stage
-        s, it, sol, _ = self._solve_from(x0, lam_x, lam_g, p, solver=self._quadratic_solver)
-        iters += max(it, 0)
-        if sol is None:
-            return f"{status}; with l_T: {s}", iters, None
-        return f"{status}; solved with l_T", iters, sol
+        r = self._solve_from(x0, lam_x, lam_g, p, solver=self._quadratic_solver)
+        iters += max(r.iterations, 0)
+        if r.solution is None:
+            return f"{status}; with l_T: {r.status}", iters, None
+        return f"{status}; solved with l_T", iters, r.solution
 
     def _initial_guess(
         self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
@@ -538,7 +549,8 @@ class NonlinearMPC(Controller):
         H = self.homotopy
         near = H.observe(k, x, window, E0) if H.options.active else None
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
-        status, iters, warm, objective = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
+        first = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
+        status, iters, warm, objective = first.status, first.iterations, first.solution, first.objective
         choice = step_extras(None, 1)
         # the incumbent stopped by a disc (blocked) is dropped for the classes' fresh nominals
         E_inc = None if warm is None or near is None else P.unpack(warm[0])[0]
@@ -551,12 +563,12 @@ class NonlinearMPC(Controller):
             and (self._step_ms is None or self._watch is not None and self._solve_fits())
         ):
             incumbent = warm
-            warm, iters, choice, note = self._candidates(k, x, e0, window, near, warm, E_inc, blocked, iters)
+            warm, iters, choice, chosen = self._candidates(k, x, e0, window, near, warm, E_inc, blocked, iters)
             if incumbent is None and warm is not None:
                 status = f"{status}; another class solved"
-            if note:
-                status = f"{status}; the chosen {note}"
-                if "deadline" in note:  # marked as every step the deadline cut
+            if chosen is not None:
+                status = f"{status}; the chosen {chosen.status}"
+                if chosen.cut == "deadline":  # marked as every step the deadline cut
                     status = f"deadline: {status}"
         if warm is None and self.terminal_value is not None and self._step_ms is None:
             # the value's solve failed (seen from far starts: IPOPT's iteration limit, cold): the same step with
@@ -604,10 +616,10 @@ class NonlinearMPC(Controller):
         p: np.ndarray,
         candidate: bool = False,
         solver: Any = None,
-    ) -> tuple[str, int, tuple | None, float]:
-        """One NLP solve: ``(status, iterations, (x, lam_x, lam_g) or None if untrusted, objective)``.
-        ``candidate``: a candidate plan's solve, capped at ``candidate_iters`` (its iterate at the cap is
-        returned: the choice judges it by its rollout).  ``solver``: another solver of the same variables and
+    ) -> NLPSolve:
+        """One NLP solve (its solution None if untrusted).  ``candidate``: a candidate plan's solve, capped at
+        ``candidate_iters`` or stopped by the deadline (its iterate there is returned, marked ``cut``: the
+        choice judges it by its rollout).  ``solver``: another solver of the same variables and
         constraints (default the controller's)."""
         P = self.problem
         args = {"x0": x0, "p": p, "lbx": P.lbx, "ubx": P.ubx, "lbg": P.lbg, "ubg": P.ubg}
@@ -618,7 +630,7 @@ class NonlinearMPC(Controller):
         if self._step_ms is not None:  # deadline mode: the capped solver, started only if its cap fits
             solver, max_iter = self._capped_solver(self._step_ms)
             if solver is None or not self._solve_fits():
-                return "deadline: no time left for a solve", 0, None, float("nan")
+                return NLPSolve("deadline: no time left for a solve", 0, None)
         capped = self._candidate_cap() if candidate and self._step_ms is None else None
         if capped is not None:
             solver, max_iter = capped
@@ -638,13 +650,13 @@ class NonlinearMPC(Controller):
         finite = bool(np.all(np.isfinite(xs)))
         if capped is not None and finite and iters >= capped[1] and status not in TRUSTED_STATUSES:
             sol_tuple = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-            return f"candidate cut at {capped[1]} iterations", iters, sol_tuple, float(sol["f"])
+            return NLPSolve(f"candidate cut at {capped[1]} iterations", iters, sol_tuple, float(sol["f"]), "cap")
         cut = self._step_ms is not None and (
             status in DEADLINE_STATUSES or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
         )
         if cut and candidate and finite:  # as a capped candidate: its iterate is judged by its rollout
             sol_tuple = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-            return f"candidate cut by the deadline ({status})", iters, sol_tuple, float(sol["f"])
+            return NLPSolve(f"candidate cut by the deadline ({status})", iters, sol_tuple, float(sol["f"]), "deadline")
         if cut and finite and self._feasible(np.asarray(sol["g"]).ravel()):
             status = f"deadline: {status}, feasible iterate"  # a plan the robot can follow: the best one so far
         elif status not in TRUSTED_STATUSES or not finite:
@@ -652,8 +664,10 @@ class NonlinearMPC(Controller):
                 status = f"deadline: {status}"
                 if finite:
                     self._carry = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-            return status, iters, None, float("nan")
-        return status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
+            return NLPSolve(status, iters, None)
+        return NLPSolve(
+            status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
+        )
 
     def _candidates(
         self,
@@ -666,7 +680,7 @@ class NonlinearMPC(Controller):
         E_inc: np.ndarray | None,
         blocked: bool,
         iters: int,
-    ) -> tuple[tuple | None, int, dict, str]:
+    ) -> tuple[tuple | None, int, dict, NLPSolve | None]:
         """One solve per homotopy class of the nearby obstacles (:mod:`mpc.controllers.homotopy`).
 
         ``warm``: the incumbent's solution (from the shifted plan; None if it failed), in the class its
@@ -675,12 +689,12 @@ class NonlinearMPC(Controller):
         other class is warm-started from its own last solution, shifted, or from its fresh nominal (no
         multipliers) where it has none or that is blocked; with chance constraints its margins come from
         its own nominal.  The selector picks by the cost of the controls rolled
-        out.  Returns ``(solution or None, iterations, extras, a note for the status: the chosen class's solve
-        was cut at candidate_iters)``.
+        out.  Returns ``(solution or None, iterations, extras, the chosen class's solve where it was cut, at
+        candidate_iters or by the deadline, else None)``.
         """
         P, H = self.problem, self.homotopy
         solved, others = H.begin(near, x, window, None if blocked else E_inc, warm)
-        cut: dict = {}  # the classes whose solve stopped at candidate_iters or at the deadline
+        cut: dict[Any, NLPSolve] = {}  # the classes whose solve stopped at candidate_iters or at the deadline
         for key in others:  # 1-4 candidates
             if not self._solve_fits():  # under a deadline: the rest wait (each class keeps its memory)
                 break
@@ -690,20 +704,20 @@ class NonlinearMPC(Controller):
                 E, U = H.nominal(key, near, e0, window)
                 guess = (P.pack(E, U), None, None, E, U)
             margins = None if self.chance is None else self.chance.at_nominal(guess[3], guess[4], window)
-            status, it, sol, _ = self._solve_from(*guess[:3], self._params(k, e0, window, margins), candidate=True)
-            iters += max(it, 0)
-            if sol is not None:
-                solved[key] = sol
-                if status.startswith("candidate cut"):
-                    cut[key] = status
+            r = self._solve_from(*guess[:3], self._params(k, e0, window, margins), candidate=True)
+            iters += max(r.iterations, 0)
+            if r.solution is not None:
+                solved[key] = r.solution
+                if r.cut is not None:
+                    cut[key] = r
         tv = self.terminal_value
         terminal = None if tv is None else tv.at_stage(tv.stage(k))
         # a plan cut short by the deadline is a candidate only if its rollout stays out of the discs
-        early = frozenset(key for key, note in cut.items() if "deadline" in note)
+        early = frozenset(key for key, r in cut.items() if r.cut == "deadline")
         if solved:
             U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
             key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty, terminal, drop=early)
             if key is not None:
-                return solved[key], iters, step_extras(key, len(solved)), cut.get(key, "")
+                return solved[key], iters, step_extras(key, len(solved)), cut.get(key)
         H.memory.clear()
-        return (warm, iters, step_extras(None, 1), "") if blocked else (None, iters, step_extras(None, 0), "")
+        return (warm, iters, step_extras(None, 1), None) if blocked else (None, iters, step_extras(None, 0), None)
