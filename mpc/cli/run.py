@@ -96,7 +96,7 @@ def run_command(args: argparse.Namespace) -> int:
     if limit_ms is not None and 2 * cut > len(result.status):
         print(
             f"note: the deadline cut {cut} of {len(result.status)} steps: --max-step-ms {limit_ms:g} is shorter than "
-            f"{s['solver']}'s usual step here (run without it to see that step's median), so most plans were cut"
+            f"{spec.label}'s usual step here (run without it to see that step's median), so most plans were cut"
         )
     if out is not None:
         from ..io import write_run

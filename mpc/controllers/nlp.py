@@ -648,26 +648,23 @@ class NonlinearMPC(Controller):
             rate = elapsed_ms / iters
             self._ms_per_iteration = rate if self._ms_per_iteration is None else min(self._ms_per_iteration, rate)
         finite = bool(np.all(np.isfinite(xs)))
+        solution = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         if capped is not None and finite and iters >= capped[1] and status not in TRUSTED_STATUSES:
-            sol_tuple = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-            return NLPSolve(f"candidate cut at {capped[1]} iterations", iters, sol_tuple, float(sol["f"]), "cap")
+            return NLPSolve(f"candidate cut at {capped[1]} iterations", iters, solution, float(sol["f"]), "cap")
         cut = self._step_ms is not None and (
             status in DEADLINE_STATUSES or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
         )
         if cut and candidate and finite:  # as a capped candidate: its iterate is judged by its rollout
-            sol_tuple = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-            return NLPSolve(f"candidate cut by the deadline ({status})", iters, sol_tuple, float(sol["f"]), "deadline")
+            return NLPSolve(f"candidate cut by the deadline ({status})", iters, solution, float(sol["f"]), "deadline")
         if cut and finite and self._feasible(np.asarray(sol["g"]).ravel()):
             status = f"deadline: {status}, feasible iterate"  # a plan the robot can follow: the best one so far
         elif status not in TRUSTED_STATUSES or not finite:
             if cut:
                 status = f"deadline: {status}"
                 if finite:
-                    self._carry = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+                    self._carry = solution
             return NLPSolve(status, iters, None)
-        return NLPSolve(
-            status, iters, (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()), float(sol["f"])
-        )
+        return NLPSolve(status, iters, solution, float(sol["f"]))
 
     def _candidates(
         self,
