@@ -1,0 +1,92 @@
+"""The shipped defaults, recorded: every registered solver's default run, figure for figure.
+
+``tests/data/golden_defaults.json`` holds the ``summary.json`` of each registered solver built with no
+options at all (what a user gets from ``mpc-track run --solver NAME``) on four cases: the default
+scenario at seeds 10 and 11, and the suite instances ``on-path/0`` (a periodic loop with discs on the
+path) and ``waypoints/0`` (a non-periodic path: GPI's finite horizon) at seed 0.  One controller per
+solver and scenario runs its seeds in order, as the recording did.  Floats agree to ``REFERENCE_RTOL``
+(tests/conftest.py); timings are not figures.  Only the recorded keys are compared, so a summary may
+gain keys without a new recording.
+
+``tests/test_reference.py`` pins the older single-plan, fixed-margin settings; this file pins what ships.
+A change that moves a default run must re-record it (``python tests/test_golden.py --record [SOLVER,...]``)
+and say which figures moved and why.  A solver whose dependencies do not import here is skipped.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from mpc import registry
+from mpc.errors import UnknownSolverError
+from mpc.io import to_json
+from mpc.scenario import Scenario
+from mpc.simulate import simulate
+from mpc.suite.families import generate
+
+GOLDEN = Path(__file__).resolve().parent / "data" / "golden_defaults.json"
+#: (family or "default", instance, seed), run in this order by one controller per scenario
+CASES = (("default", None, 10), ("default", None, 11), ("on-path", 0, 0), ("waypoints", 0, 0))
+TIMINGS = ("step_time_ms", "total_time_s")
+
+
+def _scenario(family: str, instance: int | None) -> Scenario:
+    return Scenario.default() if family == "default" else generate(family, int(instance or 0))
+
+
+def default_summaries(solver: str) -> dict[str, dict]:
+    """``{"SOLVER/SCENARIO/SEED": summary}`` of ``solver``'s default runs on :data:`CASES` (timings dropped)."""
+    out: dict[str, dict] = {}
+    controllers: dict[str, object] = {}
+    for family, instance, seed in CASES:
+        sc = _scenario(family, instance)
+        if sc.name not in controllers:
+            controllers[sc.name] = registry.make_controller(solver, sc)
+        summary = simulate(sc, controllers[sc.name], seed=seed).summary()  # type: ignore[arg-type]
+        for key in TIMINGS:
+            summary.pop(key)
+        out[f"{solver}/{sc.name}/{seed}"] = json.loads(to_json(summary))  # as summary.json holds it
+    return out
+
+
+def _recorded() -> dict[str, dict]:
+    return json.loads(GOLDEN.read_text())
+
+
+def _solvers() -> list[str]:
+    return sorted({key.split("/", 1)[0] for key in _recorded()})
+
+
+def test_every_registered_solver_has_a_recording():
+    names = {e.name for e in registry.entries()}
+    missing = sorted(names - set(_solvers()))
+    assert not missing, f"record their shipped defaults: python tests/test_golden.py --record {','.join(missing)}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", _solvers())
+def test_default_run_is_the_recorded_one(solver, assert_reference):
+    try:
+        registry.get(solver).controller_class()
+    except UnknownSolverError as exc:
+        pytest.skip(str(exc))
+    recorded = _recorded()
+    for key, got in default_summaries(solver).items():
+        want = recorded[key]
+        assert_reference({k: got.get(k) for k in want}, want, key)
+
+
+if __name__ == "__main__":  # python tests/test_golden.py --record [SOLVER,...]
+    if len(sys.argv) < 2 or sys.argv[1] != "--record":
+        sys.exit("usage: python tests/test_golden.py --record [SOLVER,...]")
+    chosen = sys.argv[2].split(",") if len(sys.argv) > 2 else [e.name for e in registry.entries() if e.available]
+    data = _recorded() if GOLDEN.exists() else {}
+    for name in chosen:
+        data = {k: v for k, v in data.items() if k.split("/", 1)[0] != name}
+        data.update(default_summaries(name))
+        print(f"recorded {name}")
+    GOLDEN.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
