@@ -122,6 +122,7 @@ class GPIController(Controller):
     name = "gpi"
     Options = GPIOptions
     options: GPIOptions
+    recorded_extras = ("off_grid",)
 
     def __init__(self, scenario: Scenario, **options: Any):
         super().__init__(scenario, **options)

@@ -19,7 +19,7 @@ import argparse
 import numpy as np
 
 from mpc import Scenario, make_controller, simulate
-from mpc.controllers.base import DEADLINE_OVERHEAD_MS
+from mpc.controllers.budget import DEADLINE_OVERHEAD_MS, Cut
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--solver", default="osqp")
@@ -37,7 +37,7 @@ for seed in range(args.seed0, args.seed0 + args.seeds):
     ms.append(run.step_ms)
     collisions += run.metrics["collisions"]
     costs.append(run.metrics["closed_loop_cost"])
-    cut += sum(status.startswith("deadline") for status in run.status)
+    cut += sum(c is Cut.DEADLINE for c in run.cut_by)
 steps = np.concatenate(ms)
 over = np.sort(steps[steps > limit])
 label = "none" if D is None else f"{D:g}"

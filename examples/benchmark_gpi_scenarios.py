@@ -65,7 +65,7 @@ def main(argv=None) -> int:
             m = run.metrics
             err = np.linalg.norm(run.states[:, :2] - run.references[:, :2], axis=1)
             reach = int(np.argmax(err < REACH)) if (err < REACH).any() else -1
-            off = int(run.off_grid.sum()) if run.off_grid is not None else 0
+            off = int(run.column("off_grid", 0.0).sum())
             res.append((m["closed_loop_cost"], m["rms_position_error"], m["collisions"], reach, off))
         rows[name] = np.array(res, dtype=float)
     base = rows[names[-1]]

@@ -17,8 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from .simulate import STEP_EXTRAS, RunResult
+from .simulate import RunResult
 
+#: the columns every trajectory.csv has; the controller's recorded step extras follow them
 TRAJECTORY_COLUMNS = [
     "k",
     "t",
@@ -36,7 +37,8 @@ TRAJECTORY_COLUMNS = [
     "fallback",
     "iterations",
     "clearance",
-    *STEP_EXTRAS,
+    "failure",
+    "cut_by",
 ]
 
 
@@ -118,7 +120,8 @@ def trajectory_csv(result: RunResult) -> str:
     sc = result.scenario
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(TRAJECTORY_COLUMNS)
+    extras = list(result.step_extras)
+    w.writerow(TRAJECTORY_COLUMNS + extras)
     clearance = sc.clearance(result.states[:, :2])
     for k in range(result.steps + 1):  # output formatting, once per run
         x, r = result.states[k], result.references[k]
@@ -136,10 +139,11 @@ def trajectory_csv(result: RunResult) -> str:
         else:
             row += ["", "", "", "", "", "", ""]
         row.append(f"{clearance[k]:.6f}")
-        row += [
-            _cell(result.step_extras.get(key, ())[k]) if k < result.steps and result.step_extras.get(key) else ""
-            for key in STEP_EXTRAS
-        ]
+        if k < result.steps:
+            row += [_text(result.failure[k]), _text(result.cut_by[k])]
+            row += [_cell(result.step_extras[key][k]) for key in extras]
+        else:
+            row += [""] * (2 + len(extras))
         w.writerow(row)
     return buf.getvalue()
 
@@ -156,6 +160,10 @@ def write_run(result: RunResult, out_dir: str | Path, plot: bool = True) -> dict
 
         files["figure"] = atomic_write(out / "trajectory.png", lambda p: plot_trajectory(result, p, format="png"))
     return files
+
+
+def _text(value: Any) -> str:
+    return "" if value is None else str(value)
 
 
 def _cell(value: Any) -> Any:

@@ -101,7 +101,7 @@ def class_switches(result: RunResult) -> np.ndarray:
 def draw_tightened_discs(ax, result: RunResult) -> None:
     """The discs as the chance constraints tightened them at the horizon's end, at the largest margin of the
     run (``margin_T``), where a controller reported margins."""
-    margin = result.margins[:, 1]
+    margin = result.column("margin_T")
     if not np.isfinite(margin).any():
         return
     worst = float(np.nanmax(margin))

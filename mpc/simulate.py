@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .controllers.base import Controller
+from .controllers.base import Controller, Cut, Failure
 from .dynamics import unicycle_step
 from .geometry import wrap_angle
 from .metrics import compute_metrics, step_time_stats
@@ -43,28 +43,29 @@ class RunResult:
     controls: np.ndarray  # (N, 2)
     step_ms: np.ndarray  # (N,) wall time of each control computation
     ok: np.ndarray  # (N,) the solver's answer was trusted
-    status: list[str]  # (N,) the solver's status word
-    fallback: list[str | None]  # (N,) what was applied instead, where not ok
+    status: list[str]  # (N,) the solver's status text (for the record)
+    fallback: list[str | None]  # (N,) what was applied instead, where not ok (Fallback's text)
     iterations: np.ndarray  # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
-    #: (N,) per :data:`STEP_EXTRAS` key, the value each step's ``Decision.extras`` reported ("" where none)
+    #: (N,) per key the controller records (``Controller.recorded_extras``), the value each step's
+    #: ``Decision.extras`` reported ("" where none)
     step_extras: dict[str, list] = field(default_factory=dict)
     total_time_s: float = 0.0
+    failure: list[Failure | None] = field(default_factory=list)  #: (N,) why a step's answer was not used
+    cut_by: list[Cut | None] = field(default_factory=list)  #: (N,) what cut a step's solve short
+    #: what the controller adds to the summary from its step extras (``Controller.summarize_extras``)
+    extras_summary: dict[str, Any] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
         return len(self.controls)
 
-    @property
-    def off_grid(self) -> np.ndarray:
-        """(N,) the controller's error grid did not cover the error (gpi)."""
-        return np.array([bool(v) for v in self.step_extras.get("off_grid", [""] * self.steps)], dtype=bool)
-
-    @property
-    def margins(self) -> np.ndarray:
-        """(N, 2) the chance constraints' margins at stages 1 and T (nan where none was reported)."""
-        cols = [self.step_extras.get(key, [""] * self.steps) for key in ("margin_1", "margin_T")]
-        return np.array([[np.nan if v == "" else float(v) for v in col] for col in cols]).T.reshape(self.steps, 2)
+    def column(self, key: str, missing: float = np.nan) -> np.ndarray:
+        """(N,) the step extra ``key`` as numbers (flags as 0/1; ``missing`` where a step reported none)."""
+        values = self.step_extras.get(key)
+        if values is None:
+            return np.full(self.steps, missing)
+        return np.array([missing if v == "" or v is None else float(v) for v in values], dtype=float)
 
     @property
     def metrics(self) -> dict[str, Any]:
@@ -75,8 +76,12 @@ class RunResult:
         failures = [k for k in range(self.steps) if not self.ok[k]]
         kinds: dict[str, int] = {}
         for k in failures:
-            word = self.status[k].split(":")[0]
-            kinds[word] = kinds.get(word, 0) + 1
+            kind = str(self.failure[k]) if self.failure else "unknown"
+            kinds[kind] = kinds.get(kind, 0) + 1
+        cuts: dict[str, int] = {}
+        for cut in self.cut_by:
+            if cut is not None:
+                cuts[str(cut)] = cuts.get(str(cut), 0) + 1
         return {
             "solver": self.solver,
             "scenario": self.scenario.name,
@@ -92,28 +97,11 @@ class RunResult:
             "step_time_ms": step_time_stats(self.step_ms),
             "solver_failures": len(failures),
             "solver_failure_kinds": kinds,
+            "steps_cut": cuts,
             "fallbacks_applied": sorted({f for f in self.fallback if f}),
             "total_time_s": self.total_time_s,
-            **self._margin_summary(),
+            **self.extras_summary,
         }
-
-    def _margin_summary(self) -> dict[str, Any]:
-        """Chance constraints' margins at stages 1 and T over the run (only when a controller reported them)."""
-        margins = self.margins
-        if not np.isfinite(margins).any():
-            return {}
-        m = margins[np.isfinite(margins).all(axis=1)]
-        return {
-            "margins": {
-                name: {"mean": float(col.mean()), "max": float(col.max())}
-                for name, col in (("stage_1", m[:, 0]), ("stage_T", m[:, 1]))
-            }
-        }
-
-
-#: ``Decision.extras`` recorded per step, as trajectory.csv columns: GPI's off-grid flag, the chance
-#: constraints' margins at stages 1 and T, the candidate plans' class and count
-STEP_EXTRAS = ("off_grid", "margin_1", "margin_T", "homotopy_class", "candidates")
 
 
 def simulate(
@@ -147,8 +135,10 @@ def simulate(
     iters = np.full(steps, -1, dtype=int)
     status: list[str] = []
     fallback: list[str | None] = []
+    failure: list[Failure | None] = []
+    cut_by: list[Cut | None] = []
     plans: list[np.ndarray | None] = []
-    extras: dict[str, list] = {key: [] for key in STEP_EXTRAS}
+    extras: dict[str, list] = {key: [] for key in controller.recorded_extras}
     controller.reset()
     controller.warm_up(X[0], max_step_ms)  # step 0's start-up solve, outside the step timing
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
@@ -160,7 +150,9 @@ def simulate(
         U[k] = d.u
         ok[k] = d.ok
         status.append(d.status)
-        fallback.append(d.fallback)
+        fallback.append(None if d.fallback is None else str(d.fallback))
+        failure.append(d.failure)
+        cut_by.append(d.cut_by)
         iters[k] = -1 if d.iterations is None else d.iterations
         for key, column in extras.items():
             column.append(d.extras.get(key, ""))
@@ -187,4 +179,7 @@ def simulate(
         plans=plans,
         total_time_s=time.perf_counter() - t_run,
         step_extras=extras,
+        failure=failure,
+        cut_by=cut_by,
+        extras_summary=controller.summarize_extras(extras),
     )

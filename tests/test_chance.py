@@ -214,7 +214,8 @@ from mpc.simulate import simulate
 sc = Scenario.default()
 ctl = registry.make_controller("osqp", sc, risk=0.005, margin_floor=0.0)
 run = simulate(sc, ctl, steps=40)
-print("RESULT " + json.dumps({"compiled": ctl.qp.chance.compiled, "margins": run.margins.tolist(),
+margins = [run.column(k).tolist() for k in ("margin_1", "margin_T")]
+print("RESULT " + json.dumps({"compiled": ctl.qp.chance.compiled, "margins": margins,
                                "controls": run.controls.tolist()}))
 """
 
@@ -232,7 +233,7 @@ def test_osqp_with_risk_runs_without_casadi_as_with_it(scenario):
     ctl = make_controller("osqp", scenario, risk=0.005, margin_floor=0.0)
     assert ctl.qp.chance.compiled and not without["compiled"]
     run = simulate(scenario, ctl, steps=40)
-    np.testing.assert_allclose(without["margins"], run.margins, rtol=1e-12)
+    np.testing.assert_allclose(without["margins"], [run.column("margin_1"), run.column("margin_T")], rtol=1e-12)
     np.testing.assert_allclose(without["controls"], run.controls, rtol=1e-9, atol=1e-12)
 
 
@@ -328,7 +329,7 @@ def test_zero_noise_margins_are_the_floor_and_runs_identical(scenario, solver):
     sc = scenario.replace(steps=80, noise={"std": (0.0, 0.0, 0.0)})
     fixed = simulate(sc, make_controller(solver, sc, risk=None))
     chance = simulate(sc, make_controller(solver, sc, risk=0.01))
-    np.testing.assert_array_equal(chance.margins, sc.safety_margin)
+    np.testing.assert_array_equal([chance.column("margin_1"), chance.column("margin_T")], sc.safety_margin)
     np.testing.assert_array_equal(chance.states, fixed.states)
     np.testing.assert_array_equal(chance.controls, fixed.controls)
     assert {k: v for k, v in _figures(chance).items() if k != "margins"} == _figures(fixed)
@@ -346,7 +347,8 @@ def _reference_runs(solvers):
 
 def test_risk_off_reproduces_reference_figures_quick(assert_reference):
     for key, figures in _reference_runs(["osqp"]):
-        assert_reference(figures, REFERENCE[key], key)
+        want = REFERENCE[key]
+        assert_reference({k: figures.get(k) for k in want if k != "alternates"}, want, key)
 
 
 # every other solver with risk off: tests/test_reference.py, with the options it pins

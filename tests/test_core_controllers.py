@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mpc.cli import main
-from mpc.controllers.base import Controller, Decision
+from mpc.controllers.base import Controller, Decision, Failure
 from mpc.dynamics import error_step
 from mpc.options import Options, option
 from mpc.registry import make_controller
@@ -135,18 +135,18 @@ def test_faults_are_survived_and_counted(default_scenario, mode):
 
 
 @pytest.mark.parametrize(
-    "solver, status",
+    "solver, failure",
     [
-        ("qpsolvers:clarabel", "time limit"),  # falls back after an overrun
-        ("ipopt", "deadline: no time left"),
+        ("qpsolvers:clarabel", Failure.OVERRUN),  # falls back after an overrun
+        ("ipopt", Failure.DEADLINE),  # honours it: no solve fits
     ],
-)  # honours it: no solve fits
-def test_time_limit_falls_back(default_scenario, solver, status):
+)
+def test_time_limit_falls_back(default_scenario, solver, failure):
     sc = default_scenario.replace(steps=5)
     c = make_controller(solver, sc)
     r = simulate(sc, c, max_step_ms=1e-6)
     # step 0 is warm_up's, computed before the loop; every later step applies that plan, shifted
-    assert r.ok[0] and not r.ok[1:].any() and all(s.startswith(status) for s in r.status[1:])
+    assert r.ok[0] and not r.ok[1:].any() and r.failure[1:] == [failure] * 4
     assert r.fallback[1:] == [f"previous plan, step +{i}" for i in range(1, 5)]
     np.testing.assert_allclose(r.controls[1:], c._plan_u[1:5])
 

@@ -182,9 +182,10 @@ def test_off_grid_errors_are_reported_not_hidden(corner, corner_policy):
     assert d.ok and d.extras["off_grid"] and d.extras["off_grid_m"] == pytest.approx(0.4, abs=1e-9)
     assert not ctrl(0, np.array(corner.start)).extras["off_grid"]
     run = simulate(corner, ctrl, seed=0)
-    assert run.off_grid.shape == (corner.steps,) and not run.off_grid.any()
+    assert run.column("off_grid").shape == (corner.steps,) and not run.column("off_grid").any()
     off = simulate(corner.replace(start=tuple(x)), ctrl, seed=0)  # same policy: the start is not part of it
-    assert off.off_grid[0] and off.off_grid.sum() < 10 and off.metrics["collisions"] == 0
+    off_grid = off.column("off_grid")
+    assert off_grid[0] and off_grid.sum() < 10 and off.metrics["collisions"] == 0
     rows = [r.split(",") for r in trajectory_csv(off).splitlines()]
     col = rows[0].index("off_grid")
     assert rows[1][col] == "1" and rows[-1][col] == ""

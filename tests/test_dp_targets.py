@@ -81,7 +81,9 @@ def test_far_start_reaches_the_path_without_collision(controller):
     for seed in range(5):
         run = simulate(sc, controller, seed=seed)
         err = np.linalg.norm(run.states[:, :2] - run.references[:, :2], axis=1)
-        assert run.metrics["collisions"] == 0 and int(np.argmax(err < 0.3)) <= 30 and not run.off_grid.any()
+        assert (
+            run.metrics["collisions"] == 0 and int(np.argmax(err < 0.3)) <= 30 and not run.column("off_grid", 0.0).any()
+        )
 
 
 @pytest.mark.robust

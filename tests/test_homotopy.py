@@ -290,9 +290,9 @@ def test_candidate_iters_caps_a_candidates_solve_and_keeps_its_iterate(plugin):
         assert sol is not None and np.isfinite(sol[0]).all()
         if cap:
             assert cap <= iters <= cap + 1 and status == f"candidate cut at {cap} iterations"  # fatrop: cap + 1
-            assert r.cut == "cap"
+            assert r.capped and r.cut is None
         else:
-            assert iters > 2 and status == "Solve_Succeeded" and r.cut is None
+            assert iters > 2 and status == "Solve_Succeeded" and r.cut is None and not r.capped
     with pytest.raises(OptionError):
         make_controller("ipopt", sc, candidate_iters=-1)
 
@@ -371,6 +371,6 @@ def test_trajectory_figure_marks_class_switches_and_tightened_discs(tmp_path):
     classes = [c for c in run.step_extras["homotopy_class"] if c != ""]
     expected = sum(1 for a, b in zip(classes, classes[1:], strict=False) if a != b)
     assert len(class_switches(run)) == expected
-    assert np.isfinite(run.margins[:, 1]).any()
+    assert np.isfinite(run.column("margin_T")).any()
     plot_trajectory(run, tmp_path / "run.png")
     assert (tmp_path / "run.png").stat().st_size > 10_000

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mpc.controllers.base import Failure
 from mpc.controllers.qp import ConvexMPC, LinearisedQP
 from mpc.controllers.qp.backends import OSQPBackend, QPSolution
 from mpc.controllers.qp_cvxpy import ParametricQP, solve_linearised_qp
@@ -276,7 +277,7 @@ def test_failed_solve_falls_back_and_the_next_step_recovers(scenario, rti_run):
         assert c(k, X[k]).ok
     c.backend.solver.update_settings(max_iter=1)  # OSQP cannot finish: "maximum iterations reached"
     d = c(10, X[10])
-    assert not d.ok and "max iter" in d.status and d.fallback == "previous plan, step +1"
+    assert d.failure is Failure.SOLVER and "max iter" in d.status and str(d.fallback) == "previous plan, step +1"
     c.backend.solver.update_settings(max_iter=TIGHT["max_iter"])
     d = c(11, X[11])
     fresh = make_controller("osqp", scenario, **TIGHT)(11, X[11])  # a cold start at the same state
@@ -293,7 +294,7 @@ class _Answers:
     def __init__(self, qp: LinearisedQP, bad: str):
         self.qp, self.bad = qp, bad
 
-    def solve(self, point, z0, y0, max_iter=None, time_limit=None) -> QPSolution:
+    def solve(self, point, z0, y0, max_iter=None, time_limit_ms=None) -> QPSolution:
         z = np.full_like(z0, np.nan) if self.bad == "nan" else np.where(np.arange(len(z0)) == self.qp.nE, 5.0, z0)
         return QPSolution("solved", True, z, np.zeros(self.qp.m), 3)
 
@@ -310,7 +311,7 @@ def test_rejected_iterate_is_never_a_warm_start(scenario, rti_run):
     for k, bad in ((5, "nan"), (6, "out of bounds")):
         c.backend = c.accurate_backend = _Answers(c.qp, bad)
         d = c(k, X[k])
-        assert not d.ok and "rejected" in d.status and np.all(d.u <= c.u_max)
+        assert d.failure is Failure.REJECTED and "rejected" in d.status and np.all(d.u <= c.u_max)
         c.backend, c.accurate_backend = good
         d = c(k + 2, X[k + 2])  # the next step starts cold: no rejected warm start
         assert d.ok and d.extras["qp_solves"] > 1
@@ -320,7 +321,7 @@ def test_non_finite_state_falls_back(scenario, rti_run):
     c = make_controller("osqp", scenario)
     c(0, rti_run.states[0])
     d = c(1, np.array([np.nan, 0.0, 0.0]))
-    assert not d.ok and "non-finite" in d.status
+    assert d.failure is Failure.STATE and "non-finite" in d.status
     assert c(2, rti_run.states[2]).ok
 
 

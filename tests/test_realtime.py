@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpc.controllers.base import DEADLINE_OVERHEAD_MS
+from mpc.controllers.base import Failure, FallbackKind
+from mpc.controllers.budget import DEADLINE_OVERHEAD_MS, Cut
 from mpc.controllers.qp.backends import OSQPBackend
 from mpc.registry import make_controller
 from mpc.scenario import load_scenario
@@ -70,7 +71,7 @@ def test_step_qps_bounds_every_step_and_the_rest_carries_over(trap):
     seen = _decisions(bounded)
     r = simulate(trap, bounded, seed=10)
     assert max(d.extras.get("qp_solves", 0) for d in seen[2:]) <= 3
-    assert any("budget" in s for s in r.status)  # and trajectory.csv says where
+    assert Cut.BUDGET in r.cut_by  # and trajectory.csv says where
     assert r.summary()["collisions"] == 0
 
 
@@ -86,16 +87,16 @@ def test_the_deadline_reaches_osqp_as_its_time_limit(default_scenario, monkeypat
     limits = []
     solve = OSQPBackend.solve
 
-    def spy(self, point, z0, y0, max_iter=None, time_limit=None):
-        limits.append(time_limit)
-        return solve(self, point, z0, y0, max_iter, time_limit)
+    def spy(self, point, z0, y0, max_iter=None, time_limit_ms=None):
+        limits.append(time_limit_ms)
+        return solve(self, point, z0, y0, max_iter, time_limit_ms)
 
     monkeypatch.setattr(OSQPBackend, "solve", spy)
     c = make_controller("osqp", sc)
     assert c.honours_deadline and not make_controller("qpsolvers:clarabel", sc).honours_deadline
     simulate(sc, c, max_step_ms=50.0)
     in_loop = [t for t in limits if t is not None]
-    assert in_loop and all(0 < t < 50e-3 for t in in_loop)
+    assert in_loop and all(0 < t < 50.0 for t in in_loop)
     assert None in limits  # the start-up solve (warm_up) has no deadline
 
 
@@ -105,7 +106,7 @@ def test_a_deadline_cut_applies_the_previous_plan_and_keeps_it_as_the_nominal(de
     c = make_controller("osqp", sc, step_iters=1)  # every in-loop QP is cut after one iteration
     r = simulate(sc, c)
     assert r.ok[0] and not r.ok[1:].any()
-    assert all(s.startswith("budget") for s in r.status[1:])
+    assert r.failure[1:] == [Failure.BUDGET] * 7 and r.cut_by[1:] == [Cut.BUDGET] * 7
     assert r.fallback[1:] == [f"previous plan, step +{i}" for i in range(1, 8)]
     assert c._z is not None  # carried over, never a cold start while the plan lasts
 
@@ -124,19 +125,19 @@ def test_ipopt_is_stopped_by_its_wall_time_and_the_steps_say_so(default_scenario
     """A deadline leaving IPOPT 10 us (``max_wall_time``): every in-loop solve is cut after its first
     iteration, marked ``deadline``; the step applies the cut iterate where it meets the dynamics, else the
     previous plan; the run goes on from there (the cut iterate is the next warm start, never a cold start)."""
-    from mpc.controllers.nlp import NLP_STEP_RESERVE_MS
+    from mpc.controllers.budget import NLP_STEP_RESERVE_MS
 
     sc = default_scenario.replace(steps=8)
     c = make_controller("ipopt", sc)
     seen = _decisions(c)
     r = simulate(sc, c, max_step_ms=NLP_STEP_RESERVE_MS + 0.01)
     assert c._capped is not None and c._capped[0] == NLP_STEP_RESERVE_MS + 0.01  # built in warm_up
-    assert r.ok[0] and all(s.startswith("deadline") for s in r.status[1:])
+    assert r.ok[0] and r.cut_by[1:] == [Cut.DEADLINE] * 7
     for d in seen[2:]:
         if d.ok:  # a feasible iterate: its controls roll out to its plan from the measured error
             assert "feasible iterate" in d.status
         else:
-            assert d.fallback.startswith("previous plan")
+            assert d.failure is Failure.DEADLINE and d.fallback.kind is FallbackKind.PREVIOUS_PLAN
     assert c._warm is not None
 
 
@@ -156,20 +157,20 @@ def test_ipopts_deadline_watch_stops_it_before_an_iteration_that_would_not_fit(d
     for controller in (free, c):
         controller.warm_up(x, None if controller is free else deadline)
     assert c._watch is not None
-    c._watch._time_left = lambda: math.inf  # the watch's clock only: every solve still starts
+    c._watch._time_left_ms = lambda: math.inf  # the watch's clock only: every solve still starts
     for k in range(3):
         a, b = free(k, x), c(k, x, max_step_ms=deadline)
         assert a.ok and b.ok and b.status == "Solve_Succeeded"
         np.testing.assert_allclose(b.plan, a.plan, atol=1e-9)
         x = unicycle_step(x, a.u, sc.dt) + np.array([0.05, -0.03, 0.04])  # off the plan: the solves iterate
-    c._watch._time_left = lambda: 1e-4  # 0.1 ms left at every iteration: no iteration fits
+    c._watch._time_left_ms = lambda: 0.1  # 0.1 ms left at every iteration: no iteration fits
     d = c(3, x, max_step_ms=deadline)
-    assert d.status.startswith("deadline: User_Requested_Stop") and d.iterations <= 1
+    assert d.cut_by is Cut.DEADLINE and d.status.startswith("User_Requested_Stop") and d.iterations <= 1
 
 
 def _fatrop_capped_at(sc, iterations: int, max_step_ms: float = 3.0):
     """fatrop warmed up for ``max_step_ms``, its capped solver rebuilt for a rate that allows ``iterations``."""
-    from mpc.controllers.nlp import FATROP_ITERATION_MARGIN, NLP_STEP_RESERVE_MS
+    from mpc.controllers.budget import FATROP_ITERATION_MARGIN, NLP_STEP_RESERVE_MS
 
     c = make_controller("fatrop", sc, homotopy=False)
     c.warm_up(np.array(sc.start), max_step_ms)
@@ -201,7 +202,7 @@ def test_fatrops_iteration_cap_comes_from_its_measured_rate_and_cuts_are_marked(
     c = _fatrop_capped_at(default_scenario, 1)
     _, run = _noise_free_run(default_scenario, c, 6, 3.0)
     # fatrop counts its starting point as an iteration: cut at 1, it reports 2
-    assert all(d.status.startswith("deadline") and d.iterations <= 2 for d, _ in run[1:])
+    assert all(d.cut_by is Cut.DEADLINE and d.iterations <= 2 for d, _ in run[1:])
 
 
 def test_a_feasible_iterate_cut_by_the_deadline_is_a_plan_of_the_dynamics(default_scenario):
@@ -221,7 +222,8 @@ def test_a_feasible_iterate_cut_by_the_deadline_is_a_plan_of_the_dynamics(defaul
 
 def test_no_candidate_plans_past_the_deadline(default_scenario, monkeypatch):
     """The candidate solves (homotopy) start only where a capped solve still fits: never after a cut."""
-    from mpc.controllers.nlp import NLP_STEP_RESERVE_MS, NonlinearMPC
+    from mpc.controllers.budget import NLP_STEP_RESERVE_MS
+    from mpc.controllers.nlp import NonlinearMPC
 
     sc = default_scenario.replace(steps=60)
     calls = []

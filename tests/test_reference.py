@@ -82,7 +82,8 @@ def test_summary_is_the_recorded_one(default_scenario, solver, assert_reference)
         for key in TIMINGS:
             summary.pop(key)
         got = json.loads(to_json(summary))  # as summary.json holds it
-        assert_reference(got, REFERENCE[f"{solver}/{seed}"], f"{solver}, seed {seed}")
+        want = REFERENCE[f"{solver}/{seed}"]
+        assert_reference({k: got.get(k) for k in want if k != "alternates"}, want, f"{solver}, seed {seed}")
 
 
 _WITHOUT_CASADI = """

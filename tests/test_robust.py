@@ -115,9 +115,12 @@ def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
     argv = ["run", "--solver", "ipopt", "--steps", "15", "--opt", "max_iter=1", "--out", str(out), "--no-plot"]
     assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["solver_failures"] > 0 and "Maximum_Iterations_Exceeded" in s["solver_failure_kinds"]
-    rows = (out / "trajectory.csv").read_text().splitlines()[1:-1]
-    assert sum(r.split(",")[11] == "0" for r in rows) == s["solver_failures"]
+    assert s["solver_failures"] > 0 and s["solver_failure_kinds"] == {"solver": s["solver_failures"]}
+    with (out / "trajectory.csv").open() as f:
+        rows = list(csv.DictReader(f))[:-1]
+    failed = [r for r in rows if r["ok"] == "0"]
+    assert len(failed) == s["solver_failures"]
+    assert all(r["failure"] == "solver" and r["status"] == "Maximum_Iterations_Exceeded" for r in failed)
 
 
 def test_max_step_ms_marks_steps(tmp_path, capsys):
@@ -130,9 +133,9 @@ def test_max_step_ms_marks_steps(tmp_path, capsys):
     s = json.loads((out / "summary.json").read_text())
     with (out / "trajectory.csv").open() as f:
         rows = list(csv.DictReader(f))[:10]
-    cut = [r for r in rows if r["status"].startswith("deadline")]
+    cut = [r for r in rows if r["cut_by"] == "deadline"]
     assert rows[0]["ok"] == "1" and len(cut) == 9 and s["solver_failure_kinds"] == {"deadline": 9}
-    assert all(r["ok"] == "0" and r["fallback"].startswith("previous plan") for r in cut)
+    assert all(r["ok"] == "0" and r["failure"] == "deadline" and r["fallback"].startswith("previous plan") for r in cut)
     assert "note: the deadline cut 9 of 10 steps: --max-step-ms 0.51 is shorter than ipopt's usual step" in (
         capsys.readouterr().out
     )

@@ -163,7 +163,7 @@ def out_dir(path: str | None) -> Path | None:
 
 def max_step_ms(args: argparse.Namespace) -> float | None:
     """``--max-step-ms``, refused unless above the stated overhead of an honoured deadline (nan refused too)."""
-    from ..controllers.base import DEADLINE_OVERHEAD_MS
+    from ..controllers.budget import DEADLINE_OVERHEAD_MS
 
     if args.max_step_ms is not None and not args.max_step_ms > DEADLINE_OVERHEAD_MS:
         raise UsageError(

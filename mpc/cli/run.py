@@ -92,10 +92,10 @@ def run_command(args: argparse.Namespace) -> int:
             ("total_time", f"{s['total_time_s']:.2f} s"),
         ]
     )
-    cut = sum(status.startswith("deadline") for status in result.status)
-    if limit_ms is not None and 2 * cut > len(result.status):
+    cut = s["steps_cut"].get("deadline", 0)
+    if limit_ms is not None and 2 * cut > result.steps:
         print(
-            f"note: the deadline cut {cut} of {len(result.status)} steps: --max-step-ms {limit_ms:g} is shorter than "
+            f"note: the deadline cut {cut} of {result.steps} steps: --max-step-ms {limit_ms:g} is shorter than "
             f"{spec.label}'s usual step here (run without it to see that step's median), so most plans were cut"
         )
     if out is not None:

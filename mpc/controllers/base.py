@@ -1,26 +1,27 @@
-"""The one interface every controller implements, and the shared fallback rule.
+"""The one interface every controller implements, its typed step result, and the shared fallback rule.
 
 A controller is built for a scenario (``Controller(scenario, **options)``),
 then called once per step with the step index and the measured state.  It
-returns a :class:`Decision`: the control to apply, whether its solver trusted
-the answer, and, for MPCs, the predicted plan.  Solver failures are reported
-in the decision, never raised: the controller applies :meth:`Controller.fallback`
-(the next control of its last trusted plan, else the safest bounded control)
-and says so.
+returns a :class:`Decision`: the control to apply, what the step was (trusted, cut short by
+the deadline or the budget, or a fallback and why), and, for MPCs, the predicted plan.  Solver
+failures are reported in the decision, never raised: the controller applies
+:meth:`Controller.fallback` (the next control of its last trusted plan, else a stop) and says so
+in typed fields (:class:`Failure`, :class:`Fallback`, :class:`~mpc.controllers.budget.Cut`); the
+solver's own status stays in ``Decision.status`` as text, for the record only: no code branches on it.
 
 **Start-up and deadlines.**  The simulator calls :meth:`Controller.warm_up` with the
 initial state after :meth:`Controller.reset` and before step 0, outside the step timing:
 step 0's decision is computed there (a cold, convergent solve) and returned by the first
 call, so no control step pays for the start-up.  With ``max_step_ms = D`` a controller that
-``honours_deadline`` is given the absolute deadline (:meth:`Controller.time_left`) and
-returns within ``D`` plus :data:`DEADLINE_OVERHEAD_MS` the best plan it trusts by then; any
+``honours_deadline`` is given the step's :class:`~mpc.controllers.budget.Deadline`
+(:meth:`Controller.time_left_ms`) and returns within ``D`` plus
+:data:`~mpc.controllers.budget.DEADLINE_OVERHEAD_MS` the best plan it trusts by then; any
 other controller's answer is discarded after an overrun (it falls back).
 """
 
 from __future__ import annotations
 
-import math
-import time
+import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -30,23 +31,66 @@ import numpy as np
 from ..cost import TrackingCost
 from ..options import Options as BaseOptions
 from ..scenario import Scenario
+from .budget import DEADLINE_OVERHEAD_MS, Cut, Deadline, now_ms, time_left_ms
 
-#: what a deadline-honouring step may take beyond ``max_step_ms``: the solver's last iteration and the
-#: bookkeeping after it (measured in docs/design.md, "Bounded steps"); a smaller deadline is refused
-DEADLINE_OVERHEAD_MS = 0.5
+__all__ = ["DEADLINE_OVERHEAD_MS", "Controller", "Cut", "Decision", "Failure", "Fallback", "FallbackKind"]
+
+
+class Failure(enum.StrEnum):
+    """Why a step's solver answer was not applied (the step applied a :class:`Fallback` instead)."""
+
+    SOLVER = "solver"  #: the solver reported that it did not solve the problem (its status says how)
+    REJECTED = "rejected"  #: an answer came, but non-finite or outside the control (or slack) bounds
+    ERROR = "error"  #: the solver raised an exception
+    OVERRUN = "overrun"  #: the answer came after the step's deadline, from a solver that cannot be stopped
+    DEADLINE = "deadline"  #: the deadline stopped the solve before it had a plan to trust
+    BUDGET = "budget"  #: the step's QP or iteration budget ran out before a plan to trust
+    STATE = "state"  #: the measured state was not finite
+    BLOCKED = "blocked"  #: candidate plans: the plan is stopped by a disc and no candidate solved
+
+
+class FallbackKind(enum.StrEnum):
+    """What a step applied when its solver's answer was not used."""
+
+    PREVIOUS_PLAN = "previous plan"  #: the next control of the last trusted plan
+    SAFE_STOP = "safe stop"  #: no plan left: ``v = v_min``, ``w = 0`` (clipped to the bounds)
+
+
+@dataclass(frozen=True, slots=True)
+class Fallback:
+    """The applied fallback: its kind, and for the previous plan how many steps old that plan is."""
+
+    kind: FallbackKind
+    age: int = 0
+
+    def __str__(self) -> str:
+        return f"{self.kind}, step +{self.age}" if self.kind is FallbackKind.PREVIOUS_PLAN else str(self.kind)
 
 
 @dataclass
 class Decision:
-    """What a controller decided at one step."""
+    """What a controller decided at one step.
+
+    ``failure`` is ``None`` when the solver's answer was trusted and applied (``ok``); otherwise it
+    says why not, and ``fallback`` what was applied instead.  ``cut_by`` says that the step's solve
+    was cut short (by the deadline or the step's budget): an ``ok`` step then applied the best plan
+    it trusted by then, and the rest of the work carries over to the next step.  ``status`` is the
+    solver's own status text, for the record (trajectory.csv); no code branches on it.
+    """
 
     u: np.ndarray
-    status: str = "ok"  # the solver's own status word
-    ok: bool = True  # False: the solver's answer was not trusted, ``u`` is a fallback
-    fallback: str | None = None  # what was applied instead, when ``ok`` is False
+    status: str = "ok"  #: the solver's status text (for the record only)
+    failure: Failure | None = None  #: why the solver's answer was not used (None: it was)
+    fallback: Fallback | None = None  #: what was applied instead, when ``failure`` is set
+    cut_by: Cut | None = None  #: what cut the step's solve short, if anything
     iterations: int | None = None
-    plan: np.ndarray | None = None  # predicted world-frame states (T+1, 3), for plots and animation
+    plan: np.ndarray | None = None  #: predicted world-frame states (T+1, 3), for plots and animation
     extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """Whether the solver's answer was trusted and applied."""
+        return self.failure is None
 
 
 class Controller(ABC):
@@ -57,8 +101,10 @@ class Controller(ABC):
     Options: ClassVar[type[BaseOptions]] = BaseOptions
     #: this controller's options, built from ``Options`` and the keywords it was given
     options: BaseOptions
-    #: True where :meth:`solve` stops its solver by :meth:`time_left` (its answer is then never discarded)
+    #: True where :meth:`solve` stops its solver by :meth:`time_left_ms` (its answer is then never discarded)
     honours_deadline: bool = False
+    #: the keys of ``Decision.extras`` the simulator records per step (trajectory.csv columns), in order
+    recorded_extras: tuple[str, ...] = ()
 
     def __init__(self, scenario: Scenario, **options: Any):
         self.options = self.Options.build(self.name, options)
@@ -68,8 +114,7 @@ class Controller(ABC):
         self.u_max = scenario.limits.u_max
         self._plan_u: np.ndarray | None = None  # last trusted control plan
         self._plan_age = 0
-        self._deadline: float | None = None  # perf_counter seconds by which this step must answer
-        self._step_ms: float | None = None  # this step's max_step_ms (the deadline's length)
+        self._deadline: Deadline | None = None  # this step's deadline, while it runs
         self._first_step: tuple[np.ndarray, Decision] | None = None  # from warm_up
 
     # ------------------------------------------------------------------ interface
@@ -95,12 +140,16 @@ class Controller(ABC):
             return first[1]
         return None
 
+    def summarize_extras(self, extras: dict[str, list]) -> dict[str, Any]:
+        """What a run's ``summary.json`` gains from the recorded step extras (``{key: per-step values}``)."""
+        return {}
+
     def _forget_warm_start(self) -> None:  # noqa: B027 - a hook: most controllers keep no warm start
         """After a solver raised: forget what the next step would warm-start from (where anything)."""
 
-    def time_left(self) -> float:
-        """Seconds until this step's deadline (``inf`` without one)."""
-        return math.inf if self._deadline is None else self._deadline - time.perf_counter()
+    def time_left_ms(self) -> float:
+        """Milliseconds until this step's deadline (``inf`` without one)."""
+        return time_left_ms(self._deadline)
 
     @abstractmethod
     def solve(self, k: int, x: np.ndarray) -> Decision:
@@ -114,26 +163,25 @@ class Controller(ABC):
         if warm is not None:
             return warm
         saved = (self._plan_u, self._plan_age)
-        t0 = time.perf_counter()
-        self._deadline = None if max_step_ms is None else t0 + 1e-3 * max_step_ms
-        self._step_ms = max_step_ms
+        t0 = now_ms()
+        self._deadline = None if max_step_ms is None else Deadline(t0 + max_step_ms, float(max_step_ms))
         try:
             d = self.solve(k, x)
         except Exception as exc:  # noqa: BLE001 - a solver that raises must not end the run
             self._forget_warm_start()
-            return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
+            return self.fallback_decision(Failure.ERROR, f"{type(exc).__name__}: {exc}")
         finally:
-            self._deadline = self._step_ms = None
-        elapsed_ms = 1e3 * (time.perf_counter() - t0)
+            self._deadline = None
+        elapsed_ms = now_ms() - t0
         if max_step_ms is not None and elapsed_ms > max_step_ms and not self.honours_deadline:
             # A real-time loop could not have used this answer: act as if it never came.
             self._plan_u, self._plan_age = saved
-            return self.fallback_decision(f"time limit: {elapsed_ms:.2f} ms > {max_step_ms:g} ms")
+            return self.fallback_decision(Failure.OVERRUN, f"{elapsed_ms:.2f} ms > {max_step_ms:g} ms")
         u = np.asarray(d.u, dtype=float)
         if u.shape != (2,) or not np.all(np.isfinite(u)):
-            return self.fallback_decision(f"non-finite control {u.tolist()}")
+            return self.fallback_decision(Failure.REJECTED, f"non-finite control {u.tolist()}")
         if np.any(u < self.u_min - 1e-6) or np.any(u > self.u_max + 1e-6):
-            return self.fallback_decision(f"control {u.round(4).tolist()} outside its bounds")
+            return self.fallback_decision(Failure.REJECTED, f"control {u.round(4).tolist()} outside its bounds")
         d.u = np.clip(u, self.u_min, self.u_max)
         return d
 
@@ -143,14 +191,18 @@ class Controller(ABC):
         self._plan_u = np.array(U, dtype=float)
         self._plan_age = 0
 
-    def fallback(self) -> tuple[np.ndarray, str]:
+    def fallback(self) -> tuple[np.ndarray, Fallback]:
         """The next control of the last trusted plan, else stop (``v = v_min``, ``w = 0`` clipped)."""
         if self._plan_u is not None and self._plan_age + 1 < len(self._plan_u):
             self._plan_age += 1
-            return self._plan_u[self._plan_age].copy(), f"previous plan, step +{self._plan_age}"
+            return self._plan_u[self._plan_age].copy(), Fallback(FallbackKind.PREVIOUS_PLAN, self._plan_age)
         safe = np.clip(np.zeros(2), self.u_min, self.u_max)
-        return safe, "safe stop"
+        return safe, Fallback(FallbackKind.SAFE_STOP)
 
-    def fallback_decision(self, status: str, **kw: Any) -> Decision:
+    def fallback_decision(self, failure: Failure, status: str, **kw: Any) -> Decision:
+        """The fallback's decision for a step whose answer was not used (``failure``: why; ``status``: the
+        solver's text for the record)."""
         u, how = self.fallback()
-        return Decision(u=u, status=status, ok=False, fallback=how, **kw)
+        if failure in (Failure.DEADLINE, Failure.BUDGET):
+            kw.setdefault("cut_by", Cut(failure.value))
+        return Decision(u=u, status=status, failure=failure, fallback=how, **kw)

@@ -442,3 +442,23 @@ class _CompiledMargins:
             floor=self._floor,
             extremes=out[-2:],
         )
+
+
+#: the step extras a chance-constrained controller records: the largest margin at stages 1 and T
+MARGIN_EXTRAS = ("margin_1", "margin_T")
+
+
+def margin_summary(extras: dict[str, list]) -> dict[str, Any]:
+    """``{"margins": {"stage_1": {mean, max}, "stage_T": {mean, max}}}`` over the steps that reported both
+    margins (``MARGIN_EXTRAS``), or ``{}`` where none did (the chance constraints off)."""
+    cols = [extras.get(key, ()) for key in MARGIN_EXTRAS]
+    rows = [(float(a), float(b)) for a, b in zip(*cols, strict=True) if a != "" and b != ""]
+    if not rows:
+        return {}
+    m = np.array(rows)
+    return {
+        "margins": {
+            name: {"mean": float(col.mean()), "max": float(col.max())}
+            for name, col in (("stage_1", m[:, 0]), ("stage_T", m[:, 1]))
+        }
+    }

@@ -573,6 +573,10 @@ class HomotopyPlanner:
         return build
 
 
+#: the step extras a controller with candidate plans records: the chosen class and how many candidates solved
+CANDIDATE_EXTRAS = ("homotopy_class", "candidates")
+
+
 def step_extras(key: ClassKey | None, n_candidates: int) -> dict[str, Hashable]:
     """What a decision records of the choice (``Decision.extras``; trajectory.csv columns)."""
     return {"homotopy_class": class_label(key or ()), "candidates": int(n_candidates)}

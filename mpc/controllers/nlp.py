@@ -38,7 +38,7 @@ iterations).  IPOPT's candidate plans are solved in what is left after the incum
 each stopped by the watch; a cut one's iterate is judged by its rollout like any candidate's
 (and dropped if that rollout enters a disc: a plan cut short is often one through it) and kept
 as its class's warm start (the rest carries over); fatrop's are not solved under a deadline
-(each would need its own cap).  A solve that hits its cap is marked ``deadline: ...``
+(each would need its own cap).  A solve that hits its cap is marked ``cut_by = deadline``
 in its status; its iterate is the step's plan if it meets every constraint (the dynamics
 from ``e_0``: the path rows are soft) to ``FEASIBLE_TOL``, the best plan so far; otherwise
 the step applies the previous plan's next control and the cut iterate is the next step's
@@ -77,43 +77,39 @@ from ..cost import TrackingCost
 from ..dynamics import error_step
 from ..options import option
 from ..scenario import Scenario
-from .base import DEADLINE_OVERHEAD_MS, Controller, Decision
+from .base import Controller, Decision, Failure
+from .budget import (
+    AFTER_SOLVE_MS,
+    CHOICE_MS,
+    DEADLINE_OVERHEAD_MS,
+    FATROP_ITERATION_MARGIN,
+    ITERATION_MARGIN,
+    NLP_STEP_RESERVE_MS,
+    WATCHED_MIN_ITERATIONS,
+    Cut,
+    now_ms,
+)
 from .chance import (
+    MARGIN_EXTRAS,
     ChanceModel,
     ChanceSettings,
     StageMargins,
     feedback_option,
     margin_floor_option,
     margin_rule_option,
+    margin_summary,
     risk_option,
 )
-from .homotopy import HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
+from .homotopy import CANDIDATE_EXTRAS, HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
 from .terminal import TERMINALS, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
+#: IPOPT's return statuses of a solve it trusts, and of one stopped by a limit of time (the deadline): the one
+#: place its status text is read (:func:`solver_outcome`)
 TRUSTED_STATUSES = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
-#: deadline mode: a solve starts only while this much of the step has not gone (the guess before it, the
-#: unpacking after: ~0.3 ms, and a solve's start-up and last iteration, up to ~0.7 ms, less the
-#: DEADLINE_OVERHEAD_MS allowed); fatrop's cap is the deadline less this (measured: docs/design.md, "Bounded steps")
-NLP_STEP_RESERVE_MS = 0.8
-#: fatrop has no time limit: its iteration cap is the time it is given over this factor times the measured
-#: CPU time of one iteration (the least over the uncapped solves so far: the warm-up's, at least)
-FATROP_ITERATION_MARGIN = 1.5
+DEADLINE_STATUSES = {"Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded", "User_Requested_Stop"}
 #: a solve cut by the deadline whose iterate meets every constraint to this is used as the step's plan
 FEASIBLE_TOL = 1e-6
-DEADLINE_STATUSES = {"Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded", "User_Requested_Stop"}  # IPOPT's
-#: deadline mode, IPOPT (:class:`DeadlineWatch`): the next iteration is expected to take this factor times the
-#: last one, and the step to need AFTER_SOLVE_MS after IPOPT stops (IPOPT's wrap-up, ~0.25 ms, and the step's
-#: own); an iteration starts only if both fit before the deadline plus DEADLINE_OVERHEAD_MS.  Chosen on seeds
-#: 1000-1019 of the default scenario at a 3 ms deadline (docs/design.md, "Bounded steps")
-ITERATION_MARGIN = 1.5
-AFTER_SOLVE_MS = 0.4
-#: deadline mode, IPOPT: a solve (the incumbent's or a candidate plan's) starts only if this many iterations, at
-#: the least measured rate, and NLP_STEP_RESERVE_MS fit in what is left of the step; the watch stops it in time
-WATCHED_MIN_ITERATIONS = 3
-#: deadline mode, IPOPT: a candidate plan's solve leaves this much more than AFTER_SOLVE_MS for the choice among
-#: the classes' plans (their rollouts: 0.4 ms for two classes among a suite layout's discs)
-CHOICE_MS = 0.5
 
 
 class DeadlineWatch(ca.Callback):
@@ -121,10 +117,10 @@ class DeadlineWatch(ca.Callback):
     next iteration is not expected to fit, judged by the last one's wall time (IPOPT's own
     ``max_wall_time`` stops only after an iteration has crossed it)."""
 
-    def __init__(self, time_left: Any, n_x: int, n_g: int):
+    def __init__(self, time_left_ms: Any, n_x: int, n_g: int):
         ca.Callback.__init__(self)
-        self._time_left, self._n_x, self._n_g = time_left, n_x, n_g
-        self.last = 0.0  # perf_counter of the solve's start, then of the last iteration
+        self._time_left_ms, self._n_x, self._n_g = time_left_ms, n_x, n_g
+        self.last = 0.0  # now_ms() of the solve's start, then of the last iteration
         self.after_ms = AFTER_SOLVE_MS  # what the step needs after IPOPT stops
         self.construct("deadline_watch", {})
 
@@ -148,9 +144,9 @@ class DeadlineWatch(ca.Callback):
         return True  # the iterate is not read: no conversions
 
     def eval_buffer(self, arg, res):
-        now = time.perf_counter()
-        iteration_ms, self.last = 1e3 * (now - self.last), now
-        stop = 1e3 * self._time_left() + DEADLINE_OVERHEAD_MS < ITERATION_MARGIN * iteration_ms + self.after_ms
+        now = now_ms()
+        iteration_ms, self.last = now - self.last, now
+        stop = self._time_left_ms() + DEADLINE_OVERHEAD_MS < ITERATION_MARGIN * iteration_ms + self.after_ms
         np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
         return 0
 
@@ -163,7 +159,8 @@ class NLPSolve:
     iterations: int  #: solver iterations (0: not started)
     solution: tuple | None  #: ``(x, lam_x, lam_g)``, or None where it is not to be used
     objective: float = float("nan")  #: the NLP's objective at ``solution``
-    cut: str | None = None  #: a candidate's iterate returned at its cap: ``"cap"`` (candidate_iters), ``"deadline"``
+    cut: Cut | None = None  #: the deadline stopped the solve (or left no time to start it)
+    capped: bool = False  #: a candidate's iterate returned at ``candidate_iters``
 
 
 @dataclass
@@ -347,6 +344,13 @@ def solver_status(stats: dict) -> str:
     return "Solve_Succeeded" if stats.get("success") else f"fatrop_status_{status}"
 
 
+def solver_outcome(stats: dict) -> tuple[bool, bool]:
+    """``(trusted, stopped by a time limit)`` of a solve's statistics: the one place the solver's status
+    text is read (IPOPT reports its outcome as a word; fatrop as a success flag, and is never stopped by time)."""
+    status = solver_status(stats)
+    return status in TRUSTED_STATUSES, status in DEADLINE_STATUSES
+
+
 @dataclass(frozen=True)
 class NLPOptions(HomotopyControllerOptions):
     """Options of :class:`NonlinearMPC` (the candidate plans' options first, from the base class; on)."""
@@ -394,6 +398,11 @@ class NonlinearMPC(Controller):
     Options = NLPOptions
     options: NLPOptions
     honours_deadline = True
+    recorded_extras = (*MARGIN_EXTRAS, *CANDIDATE_EXTRAS)
+
+    def summarize_extras(self, extras: dict[str, list]) -> dict[str, Any]:
+        """The chance constraints' margins over the run (none when they are off)."""
+        return margin_summary(extras)
 
     def __init__(self, scenario: Scenario, **options: Any):
         super().__init__(scenario, **options)
@@ -476,7 +485,7 @@ class NonlinearMPC(Controller):
             return None, 0
         max_iter = self.options.max_iter
         if self.plugin == "ipopt":
-            self._watch = DeadlineWatch(self.time_left, self.problem.x.shape[0], self.problem.g.shape[0])
+            self._watch = DeadlineWatch(self.time_left_ms, self.problem.x.shape[0], self.problem.g.shape[0])
             # the watch stops it in time; IPOPT's own limit is the backstop
             solver = self._solver_variant("cec_capped", callback=self._watch, max_wall_time=1e-3 * max_step_ms)
         else:
@@ -551,6 +560,7 @@ class NonlinearMPC(Controller):
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
         first = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
         status, iters, warm, objective = first.status, first.iterations, first.solution, first.objective
+        cut_by = first.cut
         choice = step_extras(None, 1)
         # the incumbent stopped by a disc (blocked) is dropped for the classes' fresh nominals
         E_inc = None if warm is None or near is None else P.unpack(warm[0])[0]
@@ -560,7 +570,7 @@ class NonlinearMPC(Controller):
         if (
             near is not None
             and self._warm is not None
-            and (self._step_ms is None or self._watch is not None and self._solve_fits())
+            and (self._deadline is None or self._watch is not None and self._solve_fits())
         ):
             incumbent = warm
             warm, iters, choice, chosen = self._candidates(k, x, e0, window, near, warm, E_inc, blocked, iters)
@@ -568,23 +578,25 @@ class NonlinearMPC(Controller):
                 status = f"{status}; another class solved"
             if chosen is not None:
                 status = f"{status}; the chosen {chosen.status}"
-                if chosen.cut == "deadline":  # marked as every step the deadline cut
-                    status = f"deadline: {status}"
-        if warm is None and self.terminal_value is not None and self._step_ms is None:
+                if chosen.cut is not None:  # marked as every step the deadline cut
+                    cut_by = chosen.cut
+        if warm is None and self.terminal_value is not None and self._deadline is None:
             # the value's solve failed (seen from far starts: IPOPT's iteration limit, cold): the same step with
             # l_T, whose solution (same variables, same constraints) is the next step's warm start for V's
             status, iters, warm = self._with_quadratic_terminal(x0, lam_x, lam_g, k, e0, window, margins, status, iters)
         if warm is None:
             # a failed iterate is never a warm start; one cut by the deadline is carried over
-            self._warm = self._carry if status.startswith("deadline") else None
-            return self.fallback_decision(status, iterations=iters)
+            self._warm = self._carry if first.cut is not None else None
+            return self.fallback_decision(
+                Failure.SOLVER if first.cut is None else Failure.DEADLINE, status, iterations=iters
+            )
         self._warm = warm
         E, U, S = P.unpack(warm[0])
         self.remember_plan(U)
         extras = {"slack": float(S.sum()), "objective": objective, **choice}
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
-        return Decision(u=U[0].copy(), status=status, iterations=iters, plan=E + window, extras=extras)
+        return Decision(u=U[0].copy(), status=status, cut_by=cut_by, iterations=iters, plan=E + window, extras=extras)
 
     def _feasible(self, g: np.ndarray) -> bool:
         """Whether constraint values ``g`` are within their bounds to ``FEASIBLE_TOL`` (the path rows are soft,
@@ -596,12 +608,12 @@ class NonlinearMPC(Controller):
         """Whether a capped solve may start now (always without a deadline): fatrop's, capped at the iterations
         of ``D - NLP_STEP_RESERVE_MS``, needs that much of the step left; IPOPT's, stopped by its watch, needs
         ``WATCHED_MIN_ITERATIONS`` of its iterations and ``NLP_STEP_RESERVE_MS`` (at most that much)."""
-        if self._step_ms is None:
+        if self._deadline is None:
             return True
-        need = self._step_ms - NLP_STEP_RESERVE_MS
+        need = self._deadline.length_ms - NLP_STEP_RESERVE_MS
         if self._watch is not None:
             need = min(need, NLP_STEP_RESERVE_MS + WATCHED_MIN_ITERATIONS * (self._ms_per_iteration or 0.3))
-        return 1e3 * self.time_left() >= need
+        return self.time_left_ms() >= need
 
     def _params(self, k: int, e0: np.ndarray, window: np.ndarray, margins: StageMargins | None) -> np.ndarray:
         """The NLP's parameters at step ``k``: error, window, the chance margins and the terminal value's stage."""
@@ -627,17 +639,17 @@ class NonlinearMPC(Controller):
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         solver = self.solver if solver is None else solver
         max_iter: int | None = None
-        if self._step_ms is not None:  # deadline mode: the capped solver, started only if its cap fits
-            solver, max_iter = self._capped_solver(self._step_ms)
+        if self._deadline is not None:  # deadline mode: the capped solver, started only if its cap fits
+            solver, max_iter = self._capped_solver(self._deadline.length_ms)
             if solver is None or not self._solve_fits():
-                return NLPSolve("deadline: no time left for a solve", 0, None)
-        capped = self._candidate_cap() if candidate and self._step_ms is None else None
+                return NLPSolve("no time left for a solve", 0, None, cut=Cut.DEADLINE)
+        capped = self._candidate_cap() if candidate and self._deadline is None else None
         if capped is not None:
             solver, max_iter = capped
         t0 = time.thread_time()  # the rate below: CPU time, which a preempted solve does not inflate
         if self._watch is not None:
             self._watch.after_ms = AFTER_SOLVE_MS + (CHOICE_MS if candidate else 0.0)
-            self._watch.last = time.perf_counter()
+            self._watch.last = now_ms()
         sol = solver(**args)
         elapsed_ms = 1e3 * (time.thread_time() - t0)
         stats = solver.stats()
@@ -649,21 +661,22 @@ class NonlinearMPC(Controller):
             self._ms_per_iteration = rate if self._ms_per_iteration is None else min(self._ms_per_iteration, rate)
         finite = bool(np.all(np.isfinite(xs)))
         solution = (xs, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-        if capped is not None and finite and iters >= capped[1] and status not in TRUSTED_STATUSES:
-            return NLPSolve(f"candidate cut at {capped[1]} iterations", iters, solution, float(sol["f"]), "cap")
-        cut = self._step_ms is not None and (
-            status in DEADLINE_STATUSES or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
+        trusted, stopped = solver_outcome(stats)
+        if capped is not None and finite and iters >= capped[1] and not trusted:
+            return NLPSolve(f"candidate cut at {capped[1]} iterations", iters, solution, float(sol["f"]), capped=True)
+        cut = self._deadline is not None and (
+            stopped or (max_iter is not None and self.plugin == "fatrop" and iters >= max_iter)
         )
         if cut and candidate and finite:  # as a capped candidate: its iterate is judged by its rollout
-            return NLPSolve(f"candidate cut by the deadline ({status})", iters, solution, float(sol["f"]), "deadline")
+            text = f"candidate cut by the deadline ({status})"
+            return NLPSolve(text, iters, solution, float(sol["f"]), cut=Cut.DEADLINE)
         if cut and finite and self._feasible(np.asarray(sol["g"]).ravel()):
-            status = f"deadline: {status}, feasible iterate"  # a plan the robot can follow: the best one so far
-        elif status not in TRUSTED_STATUSES or not finite:
-            if cut:
-                status = f"deadline: {status}"
-                if finite:
-                    self._carry = solution
-            return NLPSolve(status, iters, None)
+            # a plan the robot can follow: the best one so far
+            return NLPSolve(f"{status}, feasible iterate", iters, solution, float(sol["f"]), cut=Cut.DEADLINE)
+        if not trusted or not finite:
+            if cut and finite:
+                self._carry = solution
+            return NLPSolve(status, iters, None, cut=Cut.DEADLINE if cut else None)
         return NLPSolve(status, iters, solution, float(sol["f"]))
 
     def _candidates(
@@ -705,12 +718,12 @@ class NonlinearMPC(Controller):
             iters += max(r.iterations, 0)
             if r.solution is not None:
                 solved[key] = r.solution
-                if r.cut is not None:
+                if r.capped or r.cut is not None:
                     cut[key] = r
         tv = self.terminal_value
         terminal = None if tv is None else tv.at_stage(tv.stage(k))
         # a plan cut short by the deadline is a candidate only if its rollout stays out of the discs
-        early = frozenset(key for key, r in cut.items() if r.cut == "deadline")
+        early = frozenset(key for key, r in cut.items() if r.cut is not None)
         if solved:
             U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
             key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty, terminal, drop=early)

@@ -30,22 +30,22 @@ import numpy as np
 import scipy.sparse as sp
 
 from ...errors import OptionError
+from ..budget import Cut
 from .layout import Linearisation, LinearisedQP
 
 
 @dataclass(frozen=True, slots=True)
 class QPSolution:
-    """One QP solve: the solver's status word, whether it is trusted, primal, duals, solver iterations."""
+    """One QP solve: the solver's status text, whether it is trusted, primal, duals, solver iterations, and
+    ``cut``: the solve was stopped by its time limit (``deadline``) or iteration cap (``budget``), not by
+    the problem."""
 
     status: str
     ok: bool
     z: np.ndarray
     y: np.ndarray
     iterations: int
-
-
-#: status words of a solve stopped by its iteration cap or time limit (not by the problem)
-CUT_STATUSES = frozenset({"max iter reached", "time limit reached"})
+    cut: Cut | None = None
 
 
 class OSQPBackend:
@@ -78,6 +78,11 @@ class OSQPBackend:
         }
         solved = int(statuses.OSQP_SOLVED)
         self.trusted = {solved, int(statuses.OSQP_SOLVED_INACCURATE)} if accept_inaccurate else {solved}
+        #: the codes of a solve stopped by its limits rather than by the problem
+        self.cuts = {
+            int(statuses.OSQP_TIME_LIMIT_REACHED): Cut.DEADLINE,
+            int(statuses.OSQP_MAX_ITER_REACHED): Cut.BUDGET,
+        }
         self._no_duals = np.zeros(qp.m)
         self._settings = self.solver.settings
         self._max_iter = int(self._settings.max_iter)
@@ -95,14 +100,14 @@ class OSQPBackend:
         z0: np.ndarray,
         y0: np.ndarray | None,
         max_iter: int | None = None,
-        time_limit: float | None = None,
+        time_limit_ms: float | None = None,
     ) -> QPSolution:
-        """One solve; ``max_iter`` (at most the set-up's) and ``time_limit`` (seconds) bound this one."""
+        """One solve; ``max_iter`` (at most the set-up's) and ``time_limit_ms`` bound this one."""
         qp, ext = self.qp, self._ext
         y0 = y0 if y0 is not None else self._no_duals
         limits = (
             self._max_iter if max_iter is None else min(int(max_iter), self._max_iter),
-            self._no_time_limit if time_limit is None else max(float(time_limit), 1e-7),
+            self._no_time_limit if time_limit_ms is None else max(1e-3 * float(time_limit_ms), 1e-7),  # OSQP: seconds
         )
         if limits != self._limits:  # a settings update copies a few scalars: no refactorisation
             self._limits = limits
@@ -123,7 +128,9 @@ class OSQPBackend:
             self.solver.warm_start(x=z0, y=y0)
             res = self.solver.solve(raise_error=False)
             code, z, y, iterations = int(res.info.status_val), res.x, res.y, int(res.info.iter)
-        return QPSolution(self.status_words.get(code, str(code)), code in self.trusted, z, y, iterations)
+        return QPSolution(
+            self.status_words.get(code, str(code)), code in self.trusted, z, y, iterations, self.cuts.get(code)
+        )
 
     def restart(self) -> None:
         """Forget what OSQP adapted during earlier solves (its step size ``rho``), so that a cold
@@ -161,7 +168,7 @@ class QpsolversBackend:
         z0: np.ndarray,
         y0: np.ndarray | None,
         max_iter: int | None = None,
-        time_limit: float | None = None,
+        time_limit_ms: float | None = None,
     ) -> QPSolution:
         """One solve (the limits are OSQP's: ignored here; the controller does not honour deadlines)."""
         qp, qps = self.qp, self._qpsolvers
@@ -212,7 +219,7 @@ class CvxpyBackend:
         z0: np.ndarray,
         y0: np.ndarray | None,
         max_iter: int | None = None,
-        time_limit: float | None = None,
+        time_limit_ms: float | None = None,
     ) -> QPSolution:
         """One solve (the limits are OSQP's: ignored here; the controller does not honour deadlines)."""
         import cvxpy as cp

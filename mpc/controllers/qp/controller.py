@@ -46,7 +46,6 @@ every other homotopy class gets ``sqp_iters`` QPs of its own on the same matrice
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,12 +55,29 @@ from ...dynamics import error_step
 from ...errors import OptionError
 from ...options import option
 from ...scenario import Scenario
-from ..base import Controller, Decision
-from ..chance import ChanceModel, ChanceSettings, feedback_option, margin_floor_option, margin_rule_option, risk_option
-from ..homotopy import HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
+from ..base import Controller, Decision, Failure
+from ..budget import Cut, StepBudget
+from ..chance import (
+    MARGIN_EXTRAS,
+    ChanceModel,
+    ChanceSettings,
+    feedback_option,
+    margin_floor_option,
+    margin_rule_option,
+    margin_summary,
+    risk_option,
+)
+from ..homotopy import (
+    CANDIDATE_EXTRAS,
+    HomotopyControllerOptions,
+    HomotopyOptions,
+    HomotopyPlanner,
+    Nearby,
+    step_extras,
+)
 from ..terminal import TERMINALS, resolve_terminal
 from ..warmstart import feedforward_guess, reanchor_plan, window_error
-from .backends import CUT_STATUSES, CvxpyBackend, OSQPBackend, QpsolversBackend
+from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
 from .layout import HalfSpaces, LinearisedQP, ReferenceWindow
 
 Backend = OSQPBackend | QpsolversBackend | CvxpyBackend
@@ -154,84 +170,18 @@ class ConvexOptions(HomotopyControllerOptions):
             )
 
 
-#: deadline mode: the time a QP needs beyond OSQP's own (linearise before, checks after) and the least
-#: worth starting one with, seconds (measured: docs/design.md, "Bounded steps")
-QP_OVERHEAD_S = 6e-5
-QP_MIN_S = 1e-4
-
-
-@dataclass(slots=True)
-class StepBudget:
-    """What one control step may still spend: QPs, OSQP iterations, and (deadline mode) time.
-
-    ``cut`` records that something was left undone for lack of budget (the step's status says so).
-    """
-
-    qps: float
-    iterations: float
-    deadline: float | None = None  # perf_counter seconds
-    cut: bool = False
-    _part: Any = None
-    _part_qps: float = 0.0
-
-    @classmethod
-    def unbounded(cls) -> StepBudget:
-        return cls(math.inf, math.inf)
-
-    @property
-    def bounded(self) -> bool:
-        return self.deadline is not None or not math.isinf(self.iterations)
-
-    def allows_qp(self) -> bool:
-        """Whether one more QP may start (else ``cut`` is set)."""
-        ok = (
-            self.qps >= 1
-            and self.iterations >= 1
-            and (self.deadline is None or self.deadline - time.perf_counter() >= QP_MIN_S + QP_OVERHEAD_S)
-        )
-        self.cut |= not ok
-        return ok
-
-    def limits(self) -> tuple[int | None, float | None]:
-        """The next QP's iteration cap and time limit (seconds); None: the solver's own."""
-        cap = None if math.isinf(self.iterations) else int(self.iterations)
-        if self.deadline is None:
-            return cap, None
-        return cap, self.deadline - time.perf_counter() - QP_OVERHEAD_S
-
-    def spend(self, iterations: int) -> None:
-        self.qps -= 1
-        self.iterations -= max(iterations, 0)
-
-    def half(self) -> StepBudget:
-        """A part of this budget with half its QPs (rounded up), to be :meth:`absorb`-ed back."""
-        self._part = StepBudget(
-            self.qps if math.isinf(self.qps) else math.ceil(self.qps / 2), self.iterations, self.deadline
-        )
-        self._part_qps = self._part.qps
-        return self._part
-
-    def absorb(self) -> None:
-        """Spend what the part from :meth:`half` spent."""
-        part = self._part
-        if not math.isinf(self.qps):
-            self.qps -= self._part_qps - part.qps
-        self.iterations = part.iterations
-        self.cut |= part.cut
-
-
 @dataclass(frozen=True, slots=True)
 class SQPResult:
     """What a run of QPs from one nominal gave: the last accepted iterate and its duals, the status
-    word, solver iterations and QPs in all, and ``failure``: the status to report when the first
-    QP gave nothing usable (``None`` otherwise)."""
+    text, solver iterations and QPs in all, and ``failure``: why the first QP gave nothing usable
+    (``None`` otherwise; ``status`` then says how)."""
 
     z: np.ndarray
     y: np.ndarray | None
     status: str
     iterations: int
     qp_solves: int
-    failure: str | None
+    failure: Failure | None
 
 
 class ConvexMPC(Controller):
@@ -240,6 +190,11 @@ class ConvexMPC(Controller):
     name = "osqp"
     Options = ConvexOptions
     options: ConvexOptions
+    recorded_extras = (*MARGIN_EXTRAS, *CANDIDATE_EXTRAS)
+
+    def summarize_extras(self, extras: dict[str, list]) -> dict[str, Any]:
+        """The chance constraints' margins over the run (none when they are off)."""
+        return margin_summary(extras)
 
     def __init__(self, scenario: Scenario, **options: Any):
         super().__init__(scenario, **options)
@@ -403,7 +358,7 @@ class ConvexMPC(Controller):
             return self.solve(k, np.asarray(x, dtype=float))
         except Exception as exc:  # noqa: BLE001 - a solver that raises must not end the run
             self._z = self._y = None
-            return self.fallback_decision(f"error: {type(exc).__name__}: {exc}")
+            return self.fallback_decision(Failure.ERROR, f"{type(exc).__name__}: {exc}")
 
     def solve(self, k: int, x: np.ndarray) -> Decision:
         qp = self.qp
@@ -413,7 +368,7 @@ class ConvexMPC(Controller):
         e0 = window_error(x, win.ref)
         if not np.isfinite(e0).all():
             self._z = self._y = None
-            return self.fallback_decision(f"non-finite state {x.tolist()}")
+            return self.fallback_decision(Failure.STATE, f"non-finite state {x.tolist()}")
         z, y, shifted = self._guess(e0, win)
         budget = self._budget()
         qp.margins = None  # chance constraints: this step's margins come from its first linearisation
@@ -427,7 +382,7 @@ class ConvexMPC(Controller):
                 sided = H.halfspaces(H.sides(E[:, :2] + win.ref[:, :2], near), near, win.directions)
         near = H.for_step(near, blocked)
         if blocked:  # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
-            r = SQPResult(z, None, "blocked, fresh nominals", 0, 0, "blocked by an obstacle")
+            r = SQPResult(z, None, "blocked by an obstacle", 0, 0, Failure.BLOCKED)
         elif shifted:
             r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend, budget, halfspaces=sided)
             i = qp.nE  # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
@@ -452,15 +407,17 @@ class ConvexMPC(Controller):
         if near is not None and shifted:
             r, choice = self._candidates(x, e0, win, near, r, budget)
         if r.failure is not None:
-            if budget.cut and shifted and self._plan_age + 2 < self.T:
-                # out of budget, not a failure of the problem: apply the previous plan shifted, which stays the
-                # next step's nominal (the work carries over); a plan run down to its last stages starts cold
+            if budget.cut is not None and shifted and self._plan_age + 2 < self.T:
+                # out of budget or time, not a failure of the problem: apply the previous plan shifted, which stays
+                # the next step's nominal (the work carries over); a plan run down to its last stages starts cold
                 self._z, self._y = z, y
                 return self.fallback_decision(
-                    f"budget: {r.failure}", iterations=r.iterations, extras={"qp_solves": r.qp_solves}
+                    Failure(budget.cut.value), r.status, iterations=r.iterations, extras={"qp_solves": r.qp_solves}
                 )
             self._z = self._y = None  # never warm-start from a rejected iterate
-            return self.fallback_decision(r.failure, iterations=r.iterations, extras={"qp_solves": r.qp_solves})
+            return self.fallback_decision(
+                r.failure, r.status, iterations=r.iterations, cut_by=budget.cut, extras={"qp_solves": r.qp_solves}
+            )
         E, U, S = qp.unpack(r.z)
         E[0] = e0  # exact, where the solver met e_0 = e0 only to its tolerance
         np.minimum(U, self.u_max, out=U)  # within bound_tol already; make it exact
@@ -470,8 +427,10 @@ class ConvexMPC(Controller):
         extras = {"slack": float(S.sum()), "qp_solves": r.qp_solves, **choice}
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
-        status = f"{r.status}; budget: carried over" if budget.cut else r.status
-        return Decision(u=U[0].copy(), status=status, iterations=r.iterations, plan=E + win.ref, extras=extras)
+        status = r.status if budget.cut is None else f"{r.status}; {budget.cut}: carried over"
+        return Decision(
+            u=U[0].copy(), status=status, cut_by=budget.cut, iterations=r.iterations, plan=E + win.ref, extras=extras
+        )
 
     # ------------------------------------------------------------------ candidate plans (homotopy classes)
     def _candidates(
@@ -556,14 +515,14 @@ class ConvexMPC(Controller):
             if not budget.allows_qp():
                 if it > 0:
                     return SQPResult(z, y, status, total_iters, it, None)
-                return SQPResult(z, y, "out of budget", 0, 0, "no QP solved within the step's budget")
+                return SQPResult(z, y, "no QP solved within the step's budget", 0, 0, Failure(budget.cut or Cut.BUDGET))
             # a shifted plan repeats its last state: extend it by one nonlinear step instead
             point = qp.linearise(
                 e0, win, E, U, extend_last=(it == 0 and extend), obstacles=obstacles, y=y, halfspaces=halfspaces
             )
             z_start, y_start = qp_start if it == 0 and qp_start is not None else (z, y)
-            max_iter, time_limit = budget.limits()
-            sol = backend.solve(point, z_start, y_start, max_iter=max_iter, time_limit=time_limit)
+            max_iter, time_limit_ms = budget.limits()
+            sol = backend.solve(point, z_start, y_start, max_iter=max_iter, time_limit_ms=time_limit_ms)
             budget.spend(sol.iterations)
             total_iters += sol.iterations
             if not sol.ok and y is not None and backend.dual_warm_start and budget.allows_qp():
@@ -573,13 +532,16 @@ class ConvexMPC(Controller):
                 sol = backend.solve(point, z, None, *budget.limits())
                 budget.spend(sol.iterations)
                 total_iters += sol.iterations
-            budget.cut |= budget.bounded and sol.status in CUT_STATUSES
+            if budget.bounded:
+                budget.mark(sol.cut)
             if not sol.ok or not self._usable(sol.z, sol.y):
                 if it > 0:
                     # a later SQP iteration failed: keep the last accepted iterate (it came from trusted QPs)
                     return SQPResult(z, y, f"{status}; stopped at QP {it + 1}: {sol.status}", total_iters, it, None)
-                failure = sol.status if not sol.ok else f"{sol.status}: rejected iterate (non-finite or out of bounds)"
-                return SQPResult(z, y, sol.status, total_iters, 1, failure)
+                if not sol.ok:
+                    return SQPResult(z, y, sol.status, total_iters, 1, Failure.SOLVER)
+                text = f"{sol.status}: rejected iterate (non-finite or out of bounds)"
+                return SQPResult(z, y, text, total_iters, 1, Failure.REJECTED)
             status = sol.status
             if max_qps == 1:
                 return SQPResult(sol.z, sol.y, status, total_iters, 1, None)
