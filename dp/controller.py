@@ -106,6 +106,21 @@ class GPIOptions(Options):
             grid = GridSpec.from_dict({**grid.to_dict(), **over})
         return grid
 
+    def solved_policy(self, scenario: Scenario, owner: str = "gpi") -> tuple[Policy, bool]:
+        """The policy these options name for ``scenario``: the file ``policy`` (refused if solved for another
+        scenario or horizon), else the cached solve (solving once if needed); ``(policy, from_cache)``.
+        Bad grids, files and models raise :class:`~mpc.errors.OptionError` naming ``owner``."""
+        try:
+            if self.policy:
+                return load_policy(self.policy, scenario), False
+            grid, model = self.grid_spec(), self.model_options()
+            check_model(scenario, grid, model)
+            return cached_solve(
+                scenario, grid, model, method=self.method, tol=self.tol, progress=self.progress, use_cache=self.cache
+            )
+        except (GridError, PolicyFileError, TypeError) as exc:
+            raise OptionError(f"{owner}: {exc}") from exc
+
     def model_options(self) -> ModelOptions:
         return ModelOptions(
             gamma=self.gamma,
@@ -128,18 +143,7 @@ class GPIController(Controller):
         super().__init__(scenario, **options)
         o = self.options
         self.mode = o.mode
-        try:
-            if o.policy:
-                pol = load_policy(o.policy, scenario)
-                self.from_cache = False
-            else:
-                grid, model = o.grid_spec(), o.model_options()
-                check_model(scenario, grid, model)
-                pol, self.from_cache = cached_solve(
-                    scenario, grid, model, method=o.method, tol=o.tol, progress=o.progress, use_cache=o.cache
-                )
-        except (GridError, PolicyFileError, TypeError) as exc:
-            raise OptionError(f"gpi: {exc}") from exc
+        pol, self.from_cache = o.solved_policy(scenario, self.name)
         self.load(pol)
         self.fine_controls = control_grid(scenario, o.lookahead_v, o.lookahead_w)
         self.fine_control_cost = self.cost.stage(np.zeros(3), self.fine_controls)

@@ -2,7 +2,9 @@
 
 An entry names its class by import path, so listing solvers imports nothing
 heavy, and it is *available* only if the modules it needs import.  A family
-(``qpsolvers:NAME``) expands into one entry per installed backend.
+(``qpsolvers:NAME``) expands into one entry per installed backend.  The core's own
+controllers are registered here; a plugin (:mod:`mpc.plugins`, e.g. ``dp`` for ``gpi``)
+registers its own with :func:`register` when it is loaded, before any lookup.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .errors import UnknownSolverError
+from .plugins import load_plugins
 from .scenario import Scenario
 
 
@@ -70,7 +73,8 @@ def register_family(prefix: str, expand: Callable[[], list[SolverEntry]]) -> Non
 
 
 def entries() -> list[SolverEntry]:
-    """All registered solvers, families expanded."""
+    """All registered solvers (the plugins' included), families expanded."""
+    load_plugins()
     out = list(_ENTRIES.values())
     for expand in _FAMILIES.values():
         out.extend(expand())
@@ -78,6 +82,8 @@ def entries() -> list[SolverEntry]:
 
 
 def get(name: str) -> SolverEntry:
+    """The entry registered as ``name`` (a clear error, with the closest name, where none is)."""
+    load_plugins()
     if name in _ENTRIES:
         return _ENTRIES[name]
     prefix = name.split(":", 1)[0]
@@ -159,16 +165,6 @@ register(
         defaults=(("backend", "cvxpy"),),
     )
 )
-register(
-    SolverEntry(
-        "gpi",
-        "dp.controller:GPIController",
-        "generalised policy iteration on a grid of the error state (stochastic, infinite horizon)",
-        requires=("scipy",),
-    )
-)
-
-
 def _qpsolvers_entries() -> list[SolverEntry]:
     """One ``qpsolvers:NAME`` entry per backend that qpsolvers finds installed."""
     if importlib.util.find_spec("qpsolvers") is None:

@@ -1,4 +1,5 @@
-"""The layout's rules: no import cycles in mpc and dp, the CLI imported only by itself, no backend forced."""
+"""The layout's rules: the layers point one way (mpc's core, then dp, then the CLI), no import cycles in mpc and
+dp, the CLI imported only by itself, the simulator knows no controller's extras, no backend forced."""
 
 from __future__ import annotations
 
@@ -91,6 +92,63 @@ def test_no_import_cycles_in_mpc_and_dp():
         graph["mpc.cli"].add(module)
     cycle = find_cycle(graph)
     assert cycle is None, " -> ".join(cycle or [])
+
+
+#: the layers, lowest first: a module may import its own layer and the ones below it, never one above
+LAYERS = ("mpc", "dp", "mpc.cli")
+
+
+def layer_of(module: str) -> str:
+    """The layer a module of the packages belongs to (the longest matching prefix of :data:`LAYERS`;
+    ``python -m mpc``'s entry point is the CLI's)."""
+    if module == "mpc.__main__":
+        return "mpc.cli"
+    return max((name for name in LAYERS if module == name or module.startswith(name + ".")), key=len)
+
+
+def test_layers_point_one_way():
+    """Package-level edges as well as module edges: nothing in mpc below mpc.cli imports dp (dp builds on mpc;
+    mpc reaches dp only through the plugin registries, mpc.plugins), and neither imports the CLI."""
+    rank = {name: i for i, name in enumerate(LAYERS)}
+    upward = sorted(
+        f"{module} -> {target}"
+        for module, targets in import_graph().items()
+        for target in targets
+        if rank[layer_of(target)] > rank[layer_of(module)]
+    )
+    assert upward == []
+    assert {"dp"} <= {layer_of(t) for t in import_graph()["mpc.cli.gpi"]}  # the check sees a real edge
+
+
+def _strings(path: Path) -> set[str]:
+    return {
+        n.value
+        for n in ast.walk(ast.parse(path.read_text()))
+        if isinstance(n, ast.Constant) and isinstance(n.value, str)
+    }
+
+
+def test_the_core_names_no_dp_module_even_as_text():
+    """No lazy import by name either (a registry target "dp.controller:Class", importlib.import_module("dp"))."""
+    named = {
+        f"{module}: {text!r}"
+        for module, path in _modules().items()
+        if layer_of(module) == "mpc"
+        for text in _strings(path)
+        if text == "dp" or text.startswith(("dp.", "dp:"))
+    }
+    assert named == set()
+
+
+def test_the_simulator_knows_no_controllers_extras():
+    from mpc import registry
+
+    keys = set()
+    for entry in registry.entries():
+        if entry.available:
+            keys |= set(entry.controller_class().recorded_extras)
+    assert {"off_grid", "margin_1", "homotopy_class"} <= keys  # what GPI and the MPCs record
+    assert keys & _strings(ROOT / "mpc" / "simulate.py") == set()
 
 
 def test_only_the_cli_imports_the_cli():

@@ -38,8 +38,8 @@ iterations).  IPOPT's candidate plans are solved in what is left after the incum
 each stopped by the watch; a cut one's iterate is judged by its rollout like any candidate's
 (and dropped if that rollout enters a disc: a plan cut short is often one through it) and kept
 as its class's warm start (the rest carries over); fatrop's are not solved under a deadline
-(each would need its own cap).  A solve that hits its cap is marked ``cut_by = deadline``
-in its status; its iterate is the step's plan if it meets every constraint (the dynamics
+(each would need its own cap).  A solve that hits its cap is marked ``cut_by = deadline``;
+its iterate is the step's plan if it meets every constraint (the dynamics
 from ``e_0``: the path rows are soft) to ``FEASIBLE_TOL``, the best plan so far; otherwise
 the step applies the previous plan's next control and the cut iterate is the next step's
 warm start (the work carries over).

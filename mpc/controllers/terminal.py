@@ -73,8 +73,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import OptionError
 from ..geometry import wrap_angle
+from ..plugins import provider
 from ..scenario import Scenario
 
 TERMINALS = ("quadratic", "gpi")
@@ -337,31 +337,6 @@ class TerminalValue:
         """From a solved :class:`dp.policy.Policy`, periodic or finite as its horizon says."""
         return cls.from_values(policy.value, policy.grid, scenario, source=source, periodic=policy.horizon.periodic)
 
-    @classmethod
-    def for_scenario(
-        cls, scenario: Scenario, owner: str, policy: str | None = None, **gpi_options: Any
-    ) -> TerminalValue:
-        """The scenario's GPI value, solved and cached exactly as ``run --solver gpi`` does
-        (``policy``: a policy file instead, refused if solved for another scenario, noise or horizon).
-        A non-periodic reference (or a run shorter than the period) gets the finite-horizon values."""
-        from dp.controller import GPIController  # the GPI options and cache rules live there, once
-
-        if policy:
-            gpi_options["policy"] = policy
-        try:
-            gpi = GPIController(scenario, **gpi_options)
-        except (OptionError, ValueError) as exc:
-            raise OptionError(f"{owner}: terminal=gpi: {exc}") from None
-        pol = gpi.policy
-        out = cls.from_policy(pol, scenario, source=policy or "cache")
-        out.info = {
-            "from_cache": bool(getattr(gpi, "from_cache", False)),
-            "gamma": pol.gamma,
-            "horizon": pol.horizon.to_dict(),
-            "table_mb": out.interpolant.nbytes / 2**20,
-        }
-        return out
-
     # -- CasADi ----------------------------------------------------------------------
     def casadi_callbacks(self, name: str = "V"):
         """CasADi callbacks ``(e (3), stage (1)) -> V``, ``-> grad V (3)``, ``-> Hessian (3, 3)``, one point cache."""
@@ -379,14 +354,17 @@ def _workspace_diagonal(scenario: Scenario) -> float:
 
 def resolve_terminal(owner: str, scenario: Scenario, terminal: Any, source: Any = None) -> TerminalValue | None:
     """A controller's options ``terminal`` / ``terminal_policy`` read: ``None`` for ``l_T``, else the
-    :class:`TerminalValue` (``source``: a policy file, a ready ``TerminalValue``, or ``None`` for the cache)."""
-    if str(terminal) not in TERMINALS:
-        raise OptionError(f"{owner}: terminal must be one of {', '.join(TERMINALS)}, got {terminal!r}")
+    :class:`TerminalValue` (``source``: a policy file, a ready ``TerminalValue``, or ``None`` for the cache).
+
+    ``terminal="gpi"`` asks the ``terminal`` provider of that name (:mod:`mpc.plugins`; the ``dp`` plugin
+    solves or loads the scenario's GPI policy exactly as ``--solver gpi`` does)."""
     if terminal == "quadratic":
         return None
     if isinstance(source, TerminalValue):
         return source
-    return TerminalValue.for_scenario(scenario, owner, source)
+    factory = provider("terminal", str(terminal), owner)
+    value: TerminalValue = factory(scenario, owner, policy=source)
+    return value
 
 
 # ----------------------------------------------------------------------------- CasADi callbacks

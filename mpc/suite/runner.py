@@ -11,9 +11,8 @@ on Dask, one controller built per variant and job), one call per instance index
 (the variants of all families at that index share its seeds).  The numbers do
 not depend on how the runs are spread; only the step times do.
 
-A solver that cannot run a case (today: GPI on a non-periodic reference) is
-recorded as *not applicable* on each of its seeds, never dropped: see
-:func:`applicable`.
+A solver that says it cannot run a case (a controller class's ``applicable`` hook) is
+recorded as *not applicable* on each of its seeds, never dropped: see :func:`applicable`.
 """
 
 from __future__ import annotations
@@ -86,27 +85,14 @@ def seeds_of(instance: int, seeds: int, first_seed: int) -> list[int]:
 def applicable(solver: str, scenario: Scenario) -> str | None:
     """``None`` if ``solver`` (a name or a variant, ``ipopt[terminal=gpi]``) can run ``scenario``, else why not.
 
-    A controller class may say so itself with ``applicable(scenario) -> str | None``.
-    Otherwise every solver runs periodic references, and on a non-periodic one
-    the controller is built once: an error that names a periodic reference
-    (GPI's time axis is ``k mod period``) means "not applicable"; any other error
-    is raised.  So a controller that learns non-periodic references is run on
-    them without a change here.
+    A controller class says so itself with a class method ``applicable(scenario) -> str | None``; one
+    without it runs every scenario (every registered controller does today: GPI solves a finite horizon
+    where the reference is not periodic).  A controller that cannot be built for a case is an error, not
+    a verdict: it is raised when the suite builds it.
     """
-    spec = solver_spec(solver)
-    cls = registry.get(spec.solver).controller_class()
+    cls = registry.get(solver_spec(solver).solver).controller_class()
     hook = getattr(cls, "applicable", None)
-    if callable(hook):
-        return hook(scenario)
-    if getattr(scenario.reference, "period_steps", 0):
-        return None
-    try:
-        registry.make_controller(spec.solver, scenario, **dict(spec.options))
-    except Exception as exc:  # noqa: BLE001 - only the periodic-reference refusal is a verdict
-        if "periodic" in str(exc):
-            return str(exc)
-        raise
-    return None
+    return hook(scenario) if callable(hook) else None
 
 
 def cases(families: str | Sequence[Family], instances: int, steps: int | None = None) -> list[Case]:

@@ -1,0 +1,49 @@
+"""What ``dp`` adds to the toolkit, registered when :mod:`mpc.plugins` loads it (the entry point in pyproject.toml).
+
+* the controller ``gpi`` (:class:`dp.controller.GPIController`);
+* the ``terminal`` provider ``gpi``: the scenario's GPI value as the MPCs' terminal cost
+  (:class:`mpc.controllers.terminal.TerminalValue`), from the same policy ``--solver gpi`` uses
+  (the same cache and fingerprint rules, one solve per scenario and noise).
+
+Importing this module is cheap: the classes are named by import path and built on first use.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mpc.plugins import register_provider
+from mpc.registry import SolverEntry, register
+from mpc.scenario import Scenario
+
+
+def terminal_value(scenario: Scenario, owner: str, policy: str | None = None, **gpi_options: Any):
+    """The ``terminal=gpi`` value of ``scenario``: its GPI policy's ``V`` (``policy``: a policy file instead of
+    the cache), as a :class:`~mpc.controllers.terminal.TerminalValue` for an MPC of the scenario's horizon."""
+    from mpc.controllers.terminal import TerminalValue
+
+    from .controller import GPIOptions
+
+    if policy:
+        gpi_options["policy"] = policy
+    options = GPIOptions.build(f"{owner}: terminal=gpi", gpi_options)
+    pol, from_cache = options.solved_policy(scenario, f"{owner}: terminal=gpi")
+    out = TerminalValue.from_policy(pol, scenario, source=policy or "cache")
+    out.info = {
+        "from_cache": bool(from_cache),
+        "gamma": pol.gamma,
+        "horizon": pol.horizon.to_dict(),
+        "table_mb": out.interpolant.nbytes / 2**20,
+    }
+    return out
+
+
+register(
+    SolverEntry(
+        "gpi",
+        "dp.controller:GPIController",
+        "generalised policy iteration on a grid of the error state (stochastic, infinite horizon)",
+        requires=("scipy",),
+    )
+)
+register_provider("terminal", "gpi", terminal_value)
