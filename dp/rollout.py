@@ -107,8 +107,8 @@ def _control_set(controls: np.ndarray, cost: np.ndarray, n_v: int, n_w: int, dt:
     U = np.asarray(controls, dtype=float)
     v, w = U[::n_w, 0].copy(), U[:n_w, 1].copy()
     grid = np.column_stack([np.repeat(v, n_w), np.tile(w, n_v)])
-    if U.shape != (n_v * n_w, 2) or not np.array_equal(grid, U):
-        raise ValueError(f"the look-ahead's controls are not a {n_v} x {n_w} tensor grid with w fastest")
+    if U.shape != (n_v * n_w, 2) or not np.array_equal(grid, U) or (np.diff(v) <= 0).any() or (np.diff(w) <= 0).any():
+        raise ValueError(f"the look-ahead's controls are not an increasing {n_v} x {n_w} tensor grid, w fastest")
     return _ControlSet(v, w, dt * w, np.ascontiguousarray(np.asarray(cost, dtype=float).reshape(n_v, n_w)))
 
 
@@ -270,6 +270,7 @@ def _rollout_kernel(
     T,
     ref,
     ref_period,
+    ref_start,
     n_stages,
     periodic,
     W,
@@ -296,8 +297,8 @@ def _rollout_kernel(
     nodes_x,
     nodes_y,
 ):
-    """The whole rollout (see the module docstring); ``ref`` holds the references by step (modulo
-    ``ref_period`` where that is > 0)."""
+    """The whole rollout (see the module docstring); row ``i`` of ``ref`` is the reference at step
+    ``i`` modulo ``ref_period`` where that is > 0, else at step ``ref_start + i``."""
     X = np.empty((T + 1, 3))
     U = np.empty((T, 2))
     Q = np.empty(T)
@@ -310,8 +311,8 @@ def _rollout_kernel(
         else:
             s = min(k, n_stages - 1)
             s_next = s + 1
-        i0 = k % ref_period if ref_period > 0 else k
-        i1 = (k + 1) % ref_period if ref_period > 0 else k + 1
+        i0 = k % ref_period if ref_period > 0 else k - ref_start
+        i1 = (k + 1) % ref_period if ref_period > 0 else k + 1 - ref_start
         r0, r1 = ref[i0], ref[i1]
         x = X[t]
         if t == 0 or not lookup_after:
@@ -401,23 +402,36 @@ class PolicyRollout:
         self.n_stages = c.horizon.stages
         self.periodic = bool(c.horizon.periodic)
         self.ref_period = int(getattr(sc.reference, "period_steps", 0) or 0)
+        self._ref_cap = 4 * sc.steps + 256  # rows of the table of a reference without a period
+        self._ref_start = 0
         self._ref = np.zeros((0, 3))
         self._ref_rows: list[tuple[float, float, float]] = []
-        self._ensure_reference(self.ref_period or 2)
+        if self.ref_period:
+            self._set_reference(0, self.ref_period)
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario, *, backend: str = "auto", after: str = "fine", **gpi_options: Any):
+    def from_scenario(
+        cls, scenario: Scenario, *, backend: str = "auto", after: str = "fine", **gpi_options: Any
+    ) -> PolicyRollout:
         """The rollout of ``GPIController(scenario, **gpi_options)`` (e.g. ``policy="FILE.npz"``, ``preset=``)."""
         return cls(GPIController(scenario, **gpi_options), backend=backend, after=after)
 
     # -- references: one table, by step (modulo the reference's period where it has one)
-    def _ensure_reference(self, n: int) -> None:
-        if len(self._ref) >= n:
-            return
-        if not self.ref_period:
-            n = max(n, 2 * len(self._ref), 64)
-        self._ref = np.ascontiguousarray(self.scenario.reference_at(np.arange(n)))
+    def _set_reference(self, start: int, n: int) -> None:
+        self._ref = np.ascontiguousarray(self.scenario.reference_at(np.arange(start, start + n)))
         self._ref_rows = [(float(r[0]), float(r[1]), float(r[2])) for r in self._ref]
+        self._ref_start = start
+
+    def _cover(self, k: int, T: int) -> None:
+        """Make the table of a reference without a period hold steps ``k .. k + T + 1``: from step 0, grown
+        by doubling up to a few runs' length, else (a step far past the run) a window for this call."""
+        if self.ref_period or (self._ref_start <= k and k + T + 2 <= self._ref_start + len(self._ref)):
+            return
+        end = k + T + 2
+        if end <= self._ref_cap:
+            self._set_reference(0, min(max(end, 2 * len(self._ref), 64), self._ref_cap))
+        else:
+            self._set_reference(k, T + 2)
 
     def _stages(self, k: int) -> int:
         """The value stage after step ``k`` (``GPIController.stages(k)[1]``)."""
@@ -439,13 +453,12 @@ class PolicyRollout:
         x0 = np.asarray(x, dtype=float)
         if x0.shape != (3,):
             raise ValueError(f"the state must be (x, y, theta), got shape {x0.shape}")
-        if not self.ref_period:
-            self._ensure_reference(k + T + 2)
         if self.backend == "numba":
             return RolloutPlan(*self._kernel(k, x0, T))
         return self._numpy(k, x0, T)
 
     def _kernel(self, k: int, x0: np.ndarray, T: int):
+        self._cover(k, T)
         ext_th, ext_x, ext_y = self.ext
         nth, nx, ny = self.nodes
         f, t = self.fine, self.tail
@@ -455,6 +468,7 @@ class PolicyRollout:
             T,
             self._ref,
             self.ref_period,
+            self._ref_start,
             self.n_stages,
             self.periodic,
             self.W,
@@ -482,6 +496,7 @@ class PolicyRollout:
 
     # -- numpy: one vectorised look-ahead per stage
     def _numpy(self, k: int, x0: np.ndarray, T: int) -> RolloutPlan:
+        self._cover(k, T)
         X = np.empty((T + 1, 3))
         U = np.empty((T, 2))
         Q = np.empty(T)
@@ -503,9 +518,11 @@ class PolicyRollout:
         return RolloutPlan(X, U, Q)
 
     def _refs(self, j: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        P = self.ref_period
-        rows = self._ref_rows
-        return (rows[j % P], rows[(j + 1) % P]) if P else (rows[j], rows[j + 1])
+        P, rows = self.ref_period, self._ref_rows
+        if P:
+            return rows[j % P], rows[(j + 1) % P]
+        i = j - self._ref_start
+        return rows[i], rows[i + 1]
 
     def _lookahead_numpy(self, j: int, px: float, py: float, th: float, cs: _ControlSet) -> tuple[float, float, float]:
         """The look-ahead at step ``j`` over ``cs``: ``(v, w, q)``.  Each array holds one value per speed

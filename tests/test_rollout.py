@@ -74,7 +74,8 @@ def test_past_a_finite_horizon_the_last_stage_is_reused(backend):
     assert not ctrl.horizon.periodic
     ro = PolicyRollout(ctrl, backend=backend)
     N = ctrl.horizon.stages
-    for k in (N - 3, N, N + 40):
+    far = 5 * ctrl.scenario.steps + 300  # past the rows the rollout keeps: a window of its own
+    for k in (N - 3, N, N + 40, far, far + 1, 2):
         x = ctrl.scenario.reference_at(k) + np.array([0.3, -0.2, 0.5])
         assert_same_plan(ro.plan(k, x, 10), reference_rollout(ctrl, k, x, 10))
 
