@@ -7,8 +7,9 @@ Plans start from the states of a closed-loop GPI run (seed 10), one call per sta
 Every variant is warmed up first (numba compiles, or loads its cache, on its first call); its first-call,
 compile and import times are measured in fresh processes (``--no-compile`` skips them).  The distances
 are those of each variant's plan from the exact one (numba's, else numpy's; both are the controller's own
-plan to the bit): the position at stage ``T``, whether stage 0's control differs, whether any does.  Prints
-markdown tables; runs in well under a minute.
+plan to the bit): the position at stage ``T`` (mean and max over the plans), at any stage (max), how often
+stage 0's control differs and the share of stages whose control does.  Prints markdown tables; runs in
+well under a minute.
 """
 
 from __future__ import annotations
@@ -141,24 +142,25 @@ def main(argv: list[str] | None = None) -> int:
     print(f"scenario {sc.name}, preset {args.preset}, {ctrl.W.shape[0]} value stages of {ctrl.W.shape[1:]},")
     print(f"look-ahead {len(ctrl.fine_controls)} controls, policy grid {len(ctrl.controls)}; CPU: {cpu_name()}")
     print(f"{args.calls} calls per row at the states of a closed-loop run (seed 10); times in microseconds\n")
-    head = ["variant", "T", "median", "p99", "per stage (median)", "mean dp_T (m)", "max dp_T (m)", "u_0 differs"]
-    print("| " + " | ".join([*head, "any u differs"]) + " |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    head = ["variant", "T", "median", "p99", "per stage (median)", "mean dp_T (m)", "max dp_T (m)", "max dp_t (m)"]
+    print("| " + " | ".join([*head, "u_0 differs", "stages whose u differs"]) + " |")
+    print("|---" * (len(head) + 2) + "|")
     for T in horizons:
         ref = [exact.plan(k, x, T) for k, x in starts]
         t = timings({"solve": lambda k, x, T: reference_rollout(ctrl, k, x, T)}, starts[: args.solve_calls], T)
         t = t["solve"]
         print(f"| controller.solve loop | {T} | {np.median(t):.0f} | {np.percentile(t, 99):.0f} | "
-              f"{np.median(t) / T:.1f} | 0 | 0 | 0 | 0 |")  # fmt: skip
+              f"{np.median(t) / T:.1f} | 0 | 0 | 0 | 0 | 0 |")  # fmt: skip
         times = timings({label: ro.plan for label, ro in rollouts.items()}, starts, T)
         for label, ro in rollouts.items():
             t = times[label]
             plans = [ro.plan(k, x, T) for k, x in starts]
             d = np.array([np.hypot(*(pl.X[T, :2] - r.X[T, :2])) for pl, r in zip(plans, ref, strict=True)])
             u0 = np.mean([not np.array_equal(pl.U[0], r.U[0]) for pl, r in zip(plans, ref, strict=True)])
-            anyu = np.mean([not np.array_equal(pl.U, r.U) for pl, r in zip(plans, ref, strict=True)])
+            stages = np.mean([(pl.U != r.U).any(axis=1).mean() for pl, r in zip(plans, ref, strict=True)])
+            dmax = max(float(np.hypot(*(pl.X[:, :2] - r.X[:, :2]).T).max()) for pl, r in zip(plans, ref, strict=True))
             print(f"| {label} | {T} | {np.median(t):.0f} | {np.percentile(t, 99):.0f} | {np.median(t) / T:.1f} | "
-                  f"{d.mean():.3g} | {d.max():.3g} | {u0:.1%} | {anyu:.1%} |")  # fmt: skip
+                  f"{d.mean():.3g} | {d.max():.3g} | {dmax:.3g} | {u0:.1%} | {stages:.1%} |")  # fmt: skip
 
     if HAVE_NUMBA and not args.no_compile:
         print("\nnumba in a fresh process (default scenario, this preset): seconds")
