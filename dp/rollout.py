@@ -22,11 +22,12 @@ control (``q_t = Decision.extras["q"]`` of the controller at ``(k + t, x_t)``).
 
 Structure used
 --------------
-``U_f`` is a tensor grid ``{v_a} x {w_b}`` and the mean next error separates:
+``U_f`` is a tensor grid ``{v_a} x {w_b}`` (both increasing) and, with ``r = (r_x, r_y, alpha)`` the
+reference at step ``j`` and ``r'`` at ``j + 1``, the mean next error separates:
 
-    m_x - r'_x = (e_x + r_x) + dt cos(e_theta + alpha) v - r'_x         (v only)
-    m_y - r'_y = (e_y + r_y) + dt sin(e_theta + alpha) v - r'_y         (v only)
-    m_theta    = wrap(e_theta + alpha + dt w - alpha')                 (w only)
+    m_x     = (e_x + r_x) + dt cos(e_theta + alpha) v - r'_x             (v only)
+    m_y     = (e_y + r_y) + dt sin(e_theta + alpha) v - r'_y             (v only)
+    m_theta = wrap(e_theta + alpha + dt w - alpha')                     (w only)
 
 so the position cells, ``excess`` and ``F`` are evaluated for the ``n_v`` speeds, the heading cells
 for the ``n_w`` turn rates, and only the eight-corner sum of ``I`` for all ``n_v n_w`` pairs.  Every
@@ -36,13 +37,19 @@ control (the first minimiser, like :func:`numpy.argmin`) is the same.
 
 Backends and variants
 ---------------------
-``backend="numba"`` runs the whole rollout in one compiled kernel (numba ``@njit``, cached on disk
-next to this file or in numba's user cache directory; without a writable one it is compiled in
-every process); ``"numpy"`` is a lean per-stage numpy implementation, ``"auto"`` (default) the first
-of the two that is installed.  ``after`` picks the law after stage 0: ``"fine"`` (the exact plan),
-``"coarse"`` (the look-ahead over the policy's own control grid ``n_v x n_w``) or ``"lookup"`` (the
-stored greedy control of the nearest grid node, ``mode="lookup"``; its ``q`` is NaN).  Stage 0 is
-always the fine look-ahead, the control the controller applies.
+``backend="numba"`` runs the whole rollout in one compiled kernel (numba ``@njit``); ``"numpy"`` is a
+lean per-stage numpy implementation, ``"auto"`` (default) the first of the two that is installed.  Both
+give the same bits.  For ``T = 10`` on the default scenario and preset they take a median 0.07 ms and
+0.85 ms (one AMD EPYC core; ``python benchmarks/rollout.py``), the controller's ``solve`` stage by stage
+5.4 ms.  numba compiles the kernel on its first call (about 3 s) and caches it on disk (loading takes
+0.25 s): in ``$NUMBA_CACHE_DIR`` if set, else in ``__pycache__`` beside this file if that is writable,
+else in numba's user cache directory (``~/.cache/numba``); where none is writable it compiles in every
+process (a read-only ``__pycache__`` is not read either).
+
+``after`` picks the law after stage 0: ``"fine"`` (the exact plan), ``"coarse"`` (the look-ahead over
+the policy's own control grid ``n_v x n_w``) or ``"lookup"`` (the stored greedy control of the nearest
+grid node, ``mode="lookup"``; its ``q`` is NaN).  Stage 0 is always the fine look-ahead, the control
+the controller applies.
 """
 
 from __future__ import annotations
