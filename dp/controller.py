@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -65,6 +65,9 @@ MODES = ("lookahead", "lookup")
 class GPIOptions(Options):
     """The gpi controller's options (``--opt KEY=VALUE``)."""
 
+    GROUP: ClassVar[str] = "GPI"
+    ALIASES: ClassVar[dict[str, str]] = {"tol": "value_tol"}
+
     policy: str | None = option(None, "policy file (.npz) to use; none: solve, or reuse the cache")
     mode: str = option(
         "lookahead", "lookahead: one-step look-ahead through the value; lookup: stored control", choices=MODES
@@ -73,7 +76,7 @@ class GPIOptions(Options):
     grid: dict | str | None = option(None, "GridSpec fields overriding the preset: a dict or its JSON text")
     gamma: float = option(DEFAULT_GAMMA, "discount in (0, 1]; 1 only on a finite horizon (non-periodic reference)")
     method: str = option("gpi", "solver: vi, pi or gpi", choices=METHODS)
-    tol: float = option(1e-2, "guaranteed sup-norm accuracy ||V - V*|| of the solve", minimum=0.0, exclusive=True)
+    value_tol: float = option(1e-2, "guaranteed sup-norm accuracy ||V - V*|| of the solve", minimum=0.0, exclusive=True)
     collision_penalty: float = option(
         DEFAULT_COLLISION_PENALTY, "cost of a grid state within the safety margin", minimum=0.0
     )
@@ -90,6 +93,15 @@ class GPIOptions(Options):
     lookahead_w: int = option(21, "turn rates in the look-ahead's control set", minimum=2)
     cache: bool = option(True, "reuse and store solves in the cache ($MPC_TRACK_CACHE)")
     progress: bool = option(False, "progress bar while solving")
+
+    def validate(self) -> None:
+        super().validate()
+        self.inert(("lookahead_v", "lookahead_w"), self.mode == "lookahead", "with mode=lookup", "use mode=lookahead")
+        solving = ("preset", "grid", "gamma", "method", "value_tol")
+        penalties = ("collision_penalty", "exit_penalty", "contact_penalty", "collision_model")
+        self.inert(
+            solving + penalties, not self.policy, "with a policy file (the file's solve decides it)", "drop policy"
+        )
 
     def grid_spec(self) -> GridSpec:
         """The preset with ``grid``'s overrides (raises GridError naming a bad field)."""
@@ -116,7 +128,13 @@ class GPIOptions(Options):
             grid, model = self.grid_spec(), self.model_options()
             check_model(scenario, grid, model)
             return cached_solve(
-                scenario, grid, model, method=self.method, tol=self.tol, progress=self.progress, use_cache=self.cache
+                scenario,
+                grid,
+                model,
+                method=self.method,
+                tol=self.value_tol,
+                progress=self.progress,
+                use_cache=self.cache,
             )
         except (GridError, PolicyFileError, TypeError) as exc:
             raise OptionError(f"{owner}: {exc}") from exc

@@ -20,9 +20,9 @@ scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "ci
 if args.steps:
     scenario = scenario.replace(steps=args.steps)
 variants = {  # label: (registered solver, its options)
-    f"{args.solver}, plain": (args.solver, {"homotopy": False}),
-    f"{args.solver}, candidate plans": (args.solver, {"homotopy": True}),
-    f"{args.solver}, GPI terminal value": (args.solver, {"homotopy": False, "terminal": "gpi"}),
+    f"{args.solver}, plain": (args.solver, {"candidates": False}),
+    f"{args.solver}, candidate plans": (args.solver, {"candidates": True}),
+    f"{args.solver}, GPI terminal value": (args.solver, {"candidates": False, "terminal": "gpi"}),
     "gpi alone": ("gpi", {}),
 }
 for label, (name, options) in variants.items():

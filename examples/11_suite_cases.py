@@ -1,6 +1,6 @@
 """Solver variants on chosen suite instances and seeds: the tuning and held-out cases no README table uses.
 
-    python examples/11_suite_cases.py "ipopt[terminal=gpi],ipopt[terminal=gpi,homotopy=true]" \\
+    python examples/11_suite_cases.py "ipopt[terminal=gpi],ipopt[terminal=gpi,candidates=true]" \\
         --families on-path,field --instances 10,11,12,13 --seeds 1000,1001,1002 [--steps N] [--max-step-ms D]
 
 ``mpc-track suite`` runs instances 0..N-1 (the README's tables); defaults are chosen on other instances
@@ -23,7 +23,7 @@ from mpc.suite import FAMILIES
 from mpc.suite.report import STALL_FRACTION, stall_fraction
 
 parser = argparse.ArgumentParser()
-parser.add_argument("solvers", help="comma-separated variants, e.g. 'osqp,osqp[homotopy=true]'")
+parser.add_argument("solvers", help="comma-separated variants, e.g. 'osqp,osqp[candidates=true]'")
 parser.add_argument("--families", default="on-path,field,gate,crossing,waypoints")
 parser.add_argument("--instances", default="10,11,12,13")
 parser.add_argument("--seeds", default="1000,1001,1002")

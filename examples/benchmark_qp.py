@@ -144,7 +144,7 @@ class PlainFatropOCP:
 def fatrop_reference(T: int, steps: int, seed: int) -> dict:
     """The project's fatrop (single plan) in closed loop, then :class:`PlainFatropOCP` on the states it visited."""
     sc = Scenario.default().replace(cost={"horizon": T})
-    controller = make_controller("fatrop", sc, homotopy=False, risk=None)  # the plain OCP: fixed margin
+    controller = make_controller("fatrop", sc, candidates=False, risk=None)  # the plain OCP: fixed margin
     simulate(sc, controller, seed=seed, steps=min(steps, 20))  # warm-up
     run = simulate(sc, controller, seed=seed, steps=steps)
     plain = PlainFatropOCP(sc, T)

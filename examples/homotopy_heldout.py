@@ -50,7 +50,7 @@ def crossing(figure8):
 
 
 def measure(solver: str, scenario, seeds, homotopy: bool) -> dict:
-    c = make_controller(solver, scenario, homotopy=homotopy)
+    c = make_controller(solver, scenario, candidates=homotopy)
     runs = [simulate(scenario, c, seed=s) for s in seeds]
     ms = np.concatenate([r.step_ms for r in runs])
     summaries = [r.summary() for r in runs]

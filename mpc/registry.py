@@ -165,6 +165,8 @@ register(
         defaults=(("backend", "cvxpy"),),
     )
 )
+
+
 def _qpsolvers_entries() -> list[SolverEntry]:
     """One ``qpsolvers:NAME`` entry per backend that qpsolvers finds installed."""
     if importlib.util.find_spec("qpsolvers") is None:

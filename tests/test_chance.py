@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from scipy.stats import norm
 
 from mpc.cli import main
-from mpc.controllers.chance import ChanceModel, ChanceSettings
+from mpc.controllers.chance import ChanceModel, ChanceOptions
 from mpc.controllers.qp import ConvexMPC, LinearisedQP
 from mpc.controllers.qp_cvxpy import solve_linearised_qp
 from mpc.dynamics import unicycle_jacobians
@@ -54,7 +54,7 @@ def nominal(rng, T=10):
 # ----------------------------------------------------------------------------- covariance and kappa
 @pytest.mark.parametrize("risk", [0.2, 0.05, 0.01, 1e-3, 1e-5])
 def test_kappa_is_the_normal_quantile(scenario, risk):
-    kappa = ChanceModel(scenario, 10, ChanceSettings(risk=risk)).kappa
+    kappa = ChanceModel(scenario, 10, ChanceOptions(risk=risk)).kappa
     assert kappa == pytest.approx(norm.ppf(1 - risk), rel=1e-12)
     assert norm.sf(kappa) == pytest.approx(risk, rel=1e-9)  # one-sided: P(N(0,1) > kappa) = risk
 
@@ -63,7 +63,7 @@ def test_kappa_is_the_normal_quantile(scenario, risk):
 def test_covariance_matches_monte_carlo_of_the_linearised_closed_loop(scenario, feedback):
     T, n = 10, 20_000
     model = ChanceModel(
-        scenario.replace(noise={"std": (0.08, 0.05, 0.02)}), T, ChanceSettings(risk=0.01, feedback=feedback)
+        scenario.replace(noise={"std": (0.08, 0.05, 0.02)}), T, ChanceOptions(risk=0.01, feedback=feedback)
     )
     X, U = nominal(np.random.default_rng(1), T)
     Uf = U.copy()
@@ -101,7 +101,7 @@ def test_covariance_matches_monte_carlo_of_the_linearised_closed_loop(scenario, 
 def test_margins_non_decreasing_for_constant_closed_loop(scenario, theta, v, n_angle, std):
     """With A + B K constant (here K = 0, A_t the same every stage) Sigma_{t+1} - Sigma_t is PSD."""
     T = 12
-    model = ChanceModel(scenario.replace(noise={"std": std}), T, ChanceSettings(risk=0.01, feedback="none"))
+    model = ChanceModel(scenario.replace(noise={"std": std}), T, ChanceOptions(risk=0.01, feedback="none"))
     X = np.tile([0.3, -0.2, theta], (T, 1))
     U = np.tile([v, 0.2], (T, 1))
     normals = np.tile([np.cos(n_angle), np.sin(n_angle)], (T, len(scenario.obstacles), 1))
@@ -111,7 +111,7 @@ def test_margins_non_decreasing_for_constant_closed_loop(scenario, theta, v, n_a
 
 
 def test_margins_are_kappa_times_the_normal_spread(scenario):
-    model = ChanceModel(scenario, 10, ChanceSettings(risk=0.01, margin_rule="sum"))
+    model = ChanceModel(scenario, 10, ChanceOptions(risk=0.01, margin_rule="sum"))
     X, U = nominal(np.random.default_rng(3))
     S = model.propagate(X, U)
     points = np.random.default_rng(4).normal(size=(10, 2))
@@ -133,8 +133,8 @@ def test_max_rule_margin_is_the_larger_of_floor_and_spread(scenario):
     points = np.random.default_rng(6).normal(size=(10, 2))
     for scale in (1.0, 3.0):
         sc = scenario.replace(noise={"std": tuple(scale * s for s in scenario.noise.std)})
-        spread = ChanceModel(sc, 10, ChanceSettings(risk=0.005, margin_rule="sum", margin_floor=0.0))
-        rule = ChanceModel(sc, 10, ChanceSettings(risk=0.005))
+        spread = ChanceModel(sc, 10, ChanceOptions(risk=0.005, margin_rule="sum", margin_floor=0.0))
+        rule = ChanceModel(sc, 10, ChanceOptions(risk=0.005))
         assert rule.floor == sc.safety_margin
         s, m = spread.margins(spread.propagate(X, U), points), rule.margins(rule.propagate(X, U), points)
         np.testing.assert_allclose(m.floor + m.discs, np.maximum(sc.safety_margin, s.discs), rtol=1e-12)
@@ -174,7 +174,7 @@ def test_compiled_and_python_margins_agree_with_the_textbook(scenario, feedback,
     """The CasADi function and the Python fallback (used where casadi is missing) give the same margins,
     and both those of general-matrix Riccati and covariance algebra, under either margin rule."""
     sc = scenario.replace(noise={"std": (0.08, 0.05, 0.02)}) if discs else scenario.replace(obstacles=())
-    settings_ = ChanceSettings(risk=0.01, feedback=feedback, margin_rule=rule)
+    settings_ = ChanceOptions(risk=0.01, feedback=feedback, margin_rule=rule)
     compiled, python = ChanceModel(sc, T, settings_), ChanceModel(sc, T, settings_, compiled=False)
     assert compiled.compiled and not python.compiled
     rng = np.random.default_rng(T)
@@ -247,7 +247,7 @@ def test_tightened_qp_matches_cvxpy(scenario, k):
         eps_abs=1e-9,
         eps_rel=1e-9,
         polish=True,
-        max_iter=200000,
+        qp_max_iter=200000,
         cold_iters=0,
         rti_step_limit=0,
         risk=0.01,
@@ -370,7 +370,7 @@ def test_bad_feedback_is_an_option_error(scenario):
     with pytest.raises(OptionError, match="margin_rule: must be one of max, sum"):
         make_controller("osqp", scenario, margin_rule="avg")
     with pytest.raises(OptionError, match="margin_rule"):
-        ChanceSettings(risk=0.01, margin_rule="mean")
+        ChanceOptions(risk=0.01, margin_rule="mean")
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,7 @@ EXTRA_ARGS = {
     "07_margin_study.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2"],
     "08_risk_study.py": ["--seeds", "2", "--risks", "none,0.01", "--floors", "0.05", "--noise", "1,2"],
     "10_two_answers_to_a_trap.py": ["--seeds", "1"],
-    "11_suite_cases.py": ["osqp,ipopt[homotopy=false]", "--families", "on-path,gate", "--instances", "10"],
+    "11_suite_cases.py": ["osqp,ipopt[candidates=false]", "--families", "on-path,gate", "--instances", "10"],
 }
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpc.controllers.homotopy import COLLISION_COST, ClassSelector, HomotopyOptions, HomotopyPlanner, class_label
+from mpc.controllers.homotopy import COLLISION_COST, CandidateOptions, ClassSelector, HomotopyPlanner, class_label
 from mpc.cost import TrackingCost
 from mpc.dynamics import unicycle_rollout, unicycle_step
 from mpc.errors import OptionError
@@ -38,8 +38,8 @@ def straight_with_disc(radius: float = 0.3) -> Scenario:
 def test_no_obstacle_near_means_the_same_plans_as_off(solver):
     """The circle with its one disc moved to a corner of the workspace, far from the path."""
     sc = load_scenario(ROOT / "scenarios" / "circle.toml").replace(obstacles=(Obstacle((2.6, -2.6), 0.2),), steps=60)
-    on = simulate(sc, make_controller(solver, sc, homotopy=True), seed=3, record_plans=True)
-    off = simulate(sc, make_controller(solver, sc, homotopy=False), seed=3, record_plans=True)
+    on = simulate(sc, make_controller(solver, sc, candidates=True), seed=3, record_plans=True)
+    off = simulate(sc, make_controller(solver, sc, candidates=False), seed=3, record_plans=True)
     assert set(on.step_extras["candidates"]) == {1} and set(on.step_extras["homotopy_class"]) == {""}
     np.testing.assert_array_equal(on.controls, off.controls)
     for a, b in zip(on.plans, off.plans, strict=True):
@@ -53,7 +53,7 @@ def test_a_disc_on_a_straight_reference_has_two_sides_of_equal_cost(solver, tol,
     two classes' plans are mirror images and cost the same (an independent check of both).  Converged
     solvers only: RTI's one QP per class and step is not (see docs/design.md, "Candidate plans")."""
     sc = straight_with_disc()
-    c = make_controller(solver, sc, homotopy=True)
+    c = make_controller(solver, sc, candidates=True)
     for k in range(5):  # on the reference: each class's plan converges over the steps (RTI)
         d = c(k, np.array([-2.4 + 0.3 * k, 0.0, 0.0]))
     costs = c.homotopy.selector.last_costs
@@ -70,7 +70,7 @@ def test_a_disc_on_a_straight_reference_has_two_sides_of_equal_cost(solver, tol,
 def test_classes_beside_and_behind():
     """A disc the robot is beside has one class; a disc the window has passed none."""
     sc = straight_with_disc()
-    H = HomotopyPlanner(sc, HomotopyOptions())
+    H = HomotopyPlanner(sc, CandidateOptions())
     window = sc.reference_window(4, sc.cost.horizon + 1)
     near = H.nearby(window, None)
     assert near is not None and list(near.index) == [0]
@@ -83,7 +83,7 @@ def test_candidates_are_chosen_with_the_controllers_terminal_cost():
     """rollout_costs: a terminal cost equal to l_T changes nothing; any other replaces l_T with weight gamma^T
     (terminal=gpi: the candidates are chosen with the cost they were solved for)."""
     sc = straight_with_disc()
-    H, T = HomotopyPlanner(sc, HomotopyOptions()), sc.cost.horizon
+    H, T = HomotopyPlanner(sc, CandidateOptions()), sc.cost.horizon
     cost = TrackingCost.from_weights(sc.cost)
     window = sc.reference_window(2, T + 1)
     U = np.random.default_rng(0).uniform([0.0, -1.0], [1.0, 1.0], size=(3, T, 2))
@@ -105,7 +105,7 @@ def test_a_rollout_into_an_obstacle_costs_its_depth_times_the_collision_cost():
     """The robot 3 cm inside the margin disc, facing the disc: staying still violates only the margin; driving
     on at full speed goes through the disc and out of the box.  The depths are computed here independently."""
     sc = straight_with_disc()  # disc of radius 0.3 at the origin, box [-3, 3]^2, safety margin 0.15
-    H, T = HomotopyPlanner(sc, HomotopyOptions()), sc.cost.horizon
+    H, T = HomotopyPlanner(sc, CandidateOptions()), sc.cost.horizon
     cost = TrackingCost.from_weights(sc.cost)
     window = sc.reference_window(6, T + 1)
     x0 = np.array([-0.42, 0.0, 0.0])
@@ -122,7 +122,7 @@ def test_the_choice_drops_cut_plans_whose_rollout_collides_and_keeps_other_colli
     candidate (nor kept for the next step); one outside ``drop`` stays a candidate, however dear; None when
     nothing is left."""
     sc = straight_with_disc()
-    H, T = HomotopyPlanner(sc, HomotopyOptions()), sc.cost.horizon
+    H, T = HomotopyPlanner(sc, CandidateOptions()), sc.cost.horizon
     cost = TrackingCost.from_weights(sc.cost)
     window = sc.reference_window(6, T + 1)
     x0 = np.array([-0.42, 0.0, 0.0])
@@ -142,7 +142,7 @@ def test_the_choice_drops_cut_plans_whose_rollout_collides_and_keeps_other_colli
 
 def test_fresh_nominals_pass_on_their_side():
     sc = straight_with_disc()
-    H = HomotopyPlanner(sc, HomotopyOptions())
+    H = HomotopyPlanner(sc, CandidateOptions())
     window = sc.reference_window(2, sc.cost.horizon + 1)
     near = H.nearby(window, None)
     for side in (1, -1):
@@ -164,7 +164,7 @@ def test_skirting_nominals_turn_before_a_disc_they_face(x0):
     window = sc.reference_window(7, sc.cost.horizon + 1)
     e0 = np.array(x0) - window[0]
     for skirt in (True, False):
-        H = HomotopyPlanner(sc, HomotopyOptions(skirt=skirt))
+        H = HomotopyPlanner(sc, CandidateOptions(skirt=skirt))
         near = H.nearby(window, None)
         depths = []
         for side in (1, -1):
@@ -182,7 +182,7 @@ def test_clear_speed_is_the_furthest_step_that_stays_out_of_the_obstacles():
     """Against sampling the step's segment: no point of it goes deeper into a disc than its start, and a
     step 1 % longer would."""
     sc = straight_with_disc()
-    H = HomotopyPlanner(sc, HomotopyOptions(skirt=True))
+    H = HomotopyPlanner(sc, CandidateOptions(skirt=True))
     rng = np.random.default_rng(0)
     limited = 0
     for _ in range(200):
@@ -205,21 +205,21 @@ def test_clear_speed_is_the_furthest_step_that_stays_out_of_the_obstacles():
 
 # ----------------------------------------------------------------------------- selection
 def test_hysteresis_holds_a_class_under_small_cost_noise():
-    sel = ClassSelector(HomotopyOptions(switch_margin=0.1))
+    sel = ClassSelector(CandidateOptions(switch_margin=0.1))
     A, B = ((0, 1),), ((0, -1),)
     rng = np.random.default_rng(0)
     chosen = [sel.choose({A: 10.0, B: 10.0 * (1 + rng.uniform(-0.08, 0.08))}) for _ in range(200)]
     assert len(set(chosen)) == 1  # never switches within the margin
     assert sel.choose({A: 10.0, B: 8.5}) == B  # a 15 % cheaper class wins
     assert sel.choose({A: 9.5, B: 10.0}) == B  # and is held in its turn
-    without = ClassSelector(HomotopyOptions(switch_margin=0.0))
+    without = ClassSelector(CandidateOptions(switch_margin=0.0))
     rng = np.random.default_rng(0)
     flips = [without.choose({A: 10.0, B: 10.0 * (1 + rng.uniform(-0.08, 0.08))}) for _ in range(200)]
     assert len(set(flips)) == 2  # without it, the choice chatters
 
 
 def test_hysteresis_keeps_the_side_when_another_obstacle_joins():
-    sel = ClassSelector(HomotopyOptions(switch_margin=0.1))
+    sel = ClassSelector(CandidateOptions(switch_margin=0.1))
     sel.choose({((0, 1),): 10.0, ((0, -1),): 10.5})
     costs = {((0, 1), (1, 1)): 10.0, ((0, 1), (1, -1)): 9.5, ((0, -1), (1, 1)): 9.2, ((0, -1), (1, -1)): 9.9}
     assert sel.choose(costs) == ((0, 1), (1, -1))  # consistent with the previous choice
@@ -229,7 +229,7 @@ def test_stall_guard_fires_on_a_constructed_stall():
     """The robot held still in front of a disc while the reference runs on: after stall_steps steps
     the other side of the disc is forced, even though its cost is higher."""
     sc = straight_with_disc()
-    opts = HomotopyOptions(stall_steps=5)
+    opts = CandidateOptions(stall_steps=5)
     H = HomotopyPlanner(sc, opts)
     A, B = ((0, 1),), ((0, -1),)
     held = np.array([-0.5, 0.0, 0.0])
@@ -252,7 +252,7 @@ def test_a_forced_side_is_not_taken_by_a_colliding_candidate():
     """The stall guard forces the other side, but that side's only plan goes into the disc: the choice stays
     with the plan that does not; when every plan collides, the cheapest (the least deep) is taken."""
     sc = straight_with_disc()
-    H = HomotopyPlanner(sc, HomotopyOptions(stall_steps=5))
+    H = HomotopyPlanner(sc, CandidateOptions(stall_steps=5))
     A, B = ((0, 1),), ((0, -1),)
     H.selector.previous, H.selector.forced = A, (0, -1, 99)
     assert H.selector.choose({A: 10.0, B: 12.0}) == B
@@ -328,31 +328,38 @@ def test_closed_form_rollout_is_the_unicycle_step():
 
 @pytest.mark.parametrize(
     "bad",
-    [{"K": 0}, {"switch_margin": 1.0}, {"d": -0.1}, {"stall_steps": -1}, {"enabled": "maybe"}, {"d": float("nan")}],
+    [
+        {"candidate_discs": 0},
+        {"switch_margin": 1.0},
+        {"candidate_distance": -0.1},
+        {"stall_steps": -1},
+        {"candidates": "maybe"},
+        {"candidate_distance": float("nan")},
+    ],
 )
 def test_bad_options_are_refused(bad):
-    ((name, value),) = bad.items()
     with pytest.raises(OptionError):
-        HomotopyOptions(**bad)
-    key = {"K": "homotopy_k", "d": "homotopy_d", "enabled": "homotopy"}.get(name, name)
+        CandidateOptions.build("candidates", bad)
     with pytest.raises(OptionError, match=r"^osqp: "):
-        make_controller("osqp", straight_with_disc(), **{key: value})
+        make_controller("osqp", straight_with_disc(), **{"candidates": True, **bad})
 
 
 def test_controllers_declare_the_options_with_their_own_defaults():
     sc = straight_with_disc()
-    assert make_controller("osqp", sc).homotopy.options.enabled is False
-    assert make_controller("osqp", sc, homotopy="true").homotopy.options.enabled is True
+    assert make_controller("osqp", sc).homotopy.options.candidates is False
+    assert make_controller("osqp", sc, candidates="true").homotopy.options.candidates is True
     assert make_controller("osqp", sc).homotopy.options.skirt is True
     assert make_controller("ipopt", sc, skirt=True).homotopy.options.skirt is True
-    assert make_controller("ipopt", sc).homotopy.options == HomotopyOptions()
+    defaults = CandidateOptions()
+    ipopt = make_controller("ipopt", sc).homotopy.options
+    assert all(getattr(ipopt, name) == getattr(defaults, name) for name, _, _ in CandidateOptions.help())
     with pytest.raises(OptionError, match="cvxpy"):
-        make_controller("osqp", sc, backend="cvxpy", homotopy=True)
+        make_controller("osqp", sc, backend="cvxpy", candidates=True)
 
 
 def test_trajectory_csv_records_the_choice():
     sc = straight_with_disc()
-    run = simulate(sc, make_controller("osqp", sc, homotopy=True), seed=0)
+    run = simulate(sc, make_controller("osqp", sc, candidates=True), seed=0)
     rows = [r.split(",") for r in trajectory_csv(run).splitlines()]
     header = rows[0]
     cls, n = header.index("homotopy_class"), header.index("candidates")
@@ -367,7 +374,7 @@ def test_trajectory_figure_marks_class_switches_and_tightened_discs(tmp_path):
     from mpc.plots import class_switches, plot_trajectory
 
     sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "circle_trap.toml").replace(steps=40)
-    run = simulate(sc, make_controller("osqp", sc, homotopy=True, risk=0.01), seed=10)
+    run = simulate(sc, make_controller("osqp", sc, candidates=True, risk=0.01), seed=10)
     classes = [c for c in run.step_extras["homotopy_class"] if c != ""]
     expected = sum(1 for a, b in zip(classes, classes[1:], strict=False) if a != b)
     assert len(class_switches(run)) == expected

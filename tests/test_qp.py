@@ -22,7 +22,7 @@ from mpc.scenario import Scenario
 from mpc.simulate import simulate
 
 # accuracy checks, not real-time runs: no step budget (step_iters=0)
-TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 200000, "step_iters": 0}
+TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "qp_max_iter": 200000, "step_iters": 0}
 STATES = (0, 30, 56, 120, 199)  # along the default run; 56 is beside the obstacle at (1, 2)
 
 
@@ -278,7 +278,7 @@ def test_failed_solve_falls_back_and_the_next_step_recovers(scenario, rti_run):
     c.backend.solver.update_settings(max_iter=1)  # OSQP cannot finish: "maximum iterations reached"
     d = c(10, X[10])
     assert d.failure is Failure.SOLVER and "max iter" in d.status and str(d.fallback) == "previous plan, step +1"
-    c.backend.solver.update_settings(max_iter=TIGHT["max_iter"])
+    c.backend.solver.update_settings(max_iter=TIGHT["qp_max_iter"])
     d = c(11, X[11])
     fresh = make_controller("osqp", scenario, **TIGHT)(11, X[11])  # a cold start at the same state
     assert d.ok and d.extras["qp_solves"] > 1  # the unfinished iterate was not a warm start

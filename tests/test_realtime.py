@@ -151,8 +151,8 @@ def test_ipopts_deadline_watch_stops_it_before_an_iteration_that_would_not_fit(d
 
     sc = default_scenario
     deadline = 500.0  # IPOPT's own max_wall_time backstop sits at the deadline: far off, so only the watch cuts
-    free = make_controller("ipopt", sc, homotopy=False)
-    c = make_controller("ipopt", sc, homotopy=False)
+    free = make_controller("ipopt", sc, candidates=False)
+    c = make_controller("ipopt", sc, candidates=False)
     x = np.array(sc.start, dtype=float)
     for controller in (free, c):
         controller.warm_up(x, None if controller is free else deadline)
@@ -172,7 +172,7 @@ def _fatrop_capped_at(sc, iterations: int, max_step_ms: float = 3.0):
     """fatrop warmed up for ``max_step_ms``, its capped solver rebuilt for a rate that allows ``iterations``."""
     from mpc.controllers.budget import FATROP_ITERATION_MARGIN, NLP_STEP_RESERVE_MS
 
-    c = make_controller("fatrop", sc, homotopy=False)
+    c = make_controller("fatrop", sc, candidates=False)
     c.warm_up(np.array(sc.start), max_step_ms)
     measured = c._ms_per_iteration
     assert measured > 0 and c._capped[2] == min(

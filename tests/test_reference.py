@@ -1,18 +1,12 @@
-"""Behaviour kept: every solver's ``summary.json`` on the default scenario, seeds 10 and 11, is the one recorded
-before the restructuring (tests/data/reference_summaries.json), figure for figure, timings aside.
+"""Behaviour kept: every solver's ``summary.json`` on the default scenario, seeds 10 and 11, as recorded with the
+early settings (tests/data/reference_summaries.json), figure for figure, timings aside.
 
-The figures were recorded with one controller per solver running seed 10, then seed 11, and these runs do
-the same; since ``ConvexMPC.reset`` sets its solvers up afresh, a reused controller repeats a fresh one's run,
-so the OSQP solvers' seed-11 figures were re-recorded then (osqp 673.005 -> 673.027, osqp-sqp 651.966 ->
-651.965: the old ones carried seed 10's OSQP state).
-The candidate plans (issue 12, ``homotopy``) came after the recording and are on by default for ipopt and
-fatrop, where they change the figures; so every solver that has the option runs with ``homotopy=False``,
-passed explicitly (the recorded behaviour is the single-plan one; tests/test_homotopy.py checks the rest).
-The chance constraints (issue 11, ``risk``) are on by default since session 3 of that issue: every solver
-that has the option runs with ``risk=None`` (the fixed margin, as recorded; tests/test_chance.py checks them).
-GPI's defaults changed after the recording too (issue 13: a larger grid with outer nodes, gamma 0.99,
-collisions charged on the transition); ``preset=compact, gamma=0.95, collision_model=node`` is the
-recorded one (RECORDED_OPTIONS).
+The figures were recorded with one controller per solver running seed 10, then seed 11, and these runs do the
+same (``ConvexMPC.reset`` sets its solvers up afresh, so a reused controller repeats a fresh one's run).  Three
+defaults changed after the recording, and each is pinned back here so that the early behaviour stays checked:
+the candidate plans (``candidates``, on for ipopt and fatrop) are off, the chance constraints (``risk``) are
+off (the fixed margin), and GPI uses the compact grid, ``gamma = 0.95`` and the node collision model
+(RECORDED_OPTIONS).  What ships by default is pinned by tests/test_golden.py.
 Floats are compared to ``REFERENCE_RTOL`` (tests/conftest.py), not to the last bit: another CPU gives other
 last bits, which the closed loop carries to 1e-15 .. 4e-6 of a figure.  One run takes another path there:
 IPOPT's seed 10 (641.638 on the recording machine; 644.128 on an AMD EPYC, where it follows fatrop's run of
@@ -72,7 +66,7 @@ def test_summary_is_the_recorded_one(default_scenario, solver, assert_reference)
     if reason:
         pytest.skip(reason)
     declared = {name for name, _, _ in registry.get(solver).controller_class().Options.help()}
-    options: dict = {"homotopy": False} if "homotopy" in declared else {}
+    options: dict = {"candidates": False} if "candidates" in declared else {}
     if "risk" in declared:
         options["risk"] = None
     options.update(RECORDED_OPTIONS.get(solver, {}))

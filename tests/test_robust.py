@@ -89,7 +89,7 @@ def _broken_solver(mode: str):
 @pytest.mark.parametrize("mode", ["raise", "nan"])
 def test_ipopt_faults_survived(default_scenario, mode):
     sc = default_scenario.replace(steps=30)
-    ctl = make_controller("ipopt", sc, homotopy=False)  # one solve per step: every 4th fails
+    ctl = make_controller("ipopt", sc, candidates=False)  # one solve per step: every 4th fails
     real = ctl.solver
 
     class Flaky:

@@ -142,7 +142,7 @@ def test_quadratic_model_hessian_is_psd(solved):
 
 def test_qp_terminal_block_uses_the_model(scenario):
     tv = TerminalValue.from_values(quadratic_table(scenario, GRID), GRID, scenario)
-    c = make_controller("osqp", scenario, terminal="gpi", terminal_policy=tv)
+    c = make_controller("osqp", scenario, terminal="gpi", policy=tv)
     c(0, np.array(scenario.start))
     qp = c.qp
     P_full, _, _, _, _ = qp.matrices()
@@ -161,10 +161,10 @@ def test_reused_controller_with_the_value_repeats_a_fresh_run(scenario, solved):
 
     _, tv = solved
     sc = scenario.replace(steps=25)
-    reused = make_controller("osqp", sc, terminal="gpi", terminal_policy=tv)
+    reused = make_controller("osqp", sc, terminal="gpi", policy=tv)
     simulate(sc.replace(noise={"seed": 3}), reused)
     again = simulate(sc, reused)
-    fresh = simulate(sc, make_controller("osqp", sc, terminal="gpi", terminal_policy=tv))
+    fresh = simulate(sc, make_controller("osqp", sc, terminal="gpi", policy=tv))
     np.testing.assert_array_equal(again.states, fresh.states)
 
 
@@ -172,7 +172,7 @@ def test_reused_controller_with_the_value_repeats_a_fresh_run(scenario, solved):
 def test_quadratic_value_table_gives_todays_ipopt_plans(scenario):
     tv = TerminalValue.from_values(quadratic_table(scenario, FINE), FINE, scenario)
     today = make_controller("ipopt", scenario)
-    with_v = make_controller("ipopt", scenario, terminal="gpi", terminal_policy=tv)
+    with_v = make_controller("ipopt", scenario, terminal="gpi", policy=tv)
     rng = np.random.default_rng(4)
     for k in (0, 30, 56):
         x = scenario.reference_at(k) + rng.normal(scale=[0.1, 0.1, 0.1])
@@ -222,7 +222,7 @@ def test_ipopt_and_fatrop_with_the_value_keep_their_plans(scenario, solved):
     import dataclasses
 
     _, tv = solved
-    c = make_controller("ipopt", scenario, homotopy=False, terminal="gpi", terminal_policy=tv)
+    c = make_controller("ipopt", scenario, candidates=False, terminal="gpi", policy=tv)
     assert c.problem.solver_functions
     mx = dataclasses.replace(c.problem, derivative_functions=False)
     x = scenario.reference_at(12) + np.array([0.2, -0.1, 0.15])
@@ -266,8 +266,8 @@ class FailingSolver:
 def test_a_failed_solve_with_the_value_is_solved_again_with_l_t(scenario, solved):
     """terminal=gpi: when the value's solve fails, the step is solved with l_T (today's NLP, from the same
     guess), applied, and marked; the next step's solve with the value starts from it."""
-    today = make_controller("ipopt", scenario, homotopy=False)
-    with_v = make_controller("ipopt", scenario, homotopy=False, terminal="gpi", terminal_policy=solved[1])
+    today = make_controller("ipopt", scenario, candidates=False)
+    with_v = make_controller("ipopt", scenario, candidates=False, terminal="gpi", policy=solved[1])
     working = with_v.solver
     with_v.solver = FailingSolver(working)
     x = scenario.reference_at(0) + np.array([0.3, -0.2, 0.2])
@@ -283,7 +283,7 @@ def test_quadratic_value_table_gives_todays_converged_sqp_plans(scenario):
     tv = TerminalValue.from_values(quadratic_table(scenario, FINE), FINE, scenario)
     opts = dict(sqp_iters=30, sqp_tol=1e-9, eps_abs=1e-9, eps_rel=1e-9, polish=True)
     today = make_controller("osqp-sqp", scenario, **opts)
-    with_v = make_controller("osqp-sqp", scenario, terminal="gpi", terminal_policy=tv, **opts)
+    with_v = make_controller("osqp-sqp", scenario, terminal="gpi", policy=tv, **opts)
     x = scenario.reference_at(30) + np.array([0.1, -0.1, 0.1])
     a, b = today(30, x), with_v(30, x)
     assert a.ok and b.ok
@@ -298,7 +298,7 @@ def test_terminal_option_is_checked(scenario):
 
 def test_cvxpy_backend_refuses_the_value(scenario, solved):
     with pytest.raises(OptionError, match="cvxpy"):
-        make_controller("osqp", scenario, terminal="gpi", terminal_policy=solved[1], backend="cvxpy")
+        make_controller("osqp", scenario, terminal="gpi", policy=solved[1], backend="cvxpy")
 
 
 def test_policy_of_another_scenario_is_refused(scenario, solved, tmp_path):
@@ -308,7 +308,7 @@ def test_policy_of_another_scenario_is_refused(scenario, solved, tmp_path):
     path = save_policy(policy, tmp_path / "p.npz")
     noisier = scenario.replace(noise={"std": [0.08, 0.08, 0.008]})
     with pytest.raises(OptionError, match="another scenario"):
-        make_controller("osqp", noisier, terminal="gpi", terminal_policy=str(path))
+        make_controller("osqp", noisier, terminal="gpi", policy=str(path))
 
 
 def test_cli_refuses_a_foreign_policy_in_one_line(solved, tmp_path, capsys):
@@ -325,7 +325,7 @@ def test_cli_refuses_a_foreign_policy_in_one_line(solved, tmp_path, capsys):
             "--terminal",
             "gpi",
             "--opt",
-            f"terminal_policy={path}",
+            f"policy={path}",
             "--Q",
             "20",
             "--steps",
@@ -390,7 +390,7 @@ def test_cecs_with_finite_horizon_values_run_a_waypoint_path(finite, solver):
     from mpc.simulate import simulate
 
     sc, _, path, _ = finite
-    c = make_controller(solver, sc, terminal="gpi", terminal_policy=str(path))
+    c = make_controller(solver, sc, terminal="gpi", policy=str(path))
     assert not c.terminal_value.periodic and c.terminal_value.stage(sc.steps - 1) == sc.steps
     summary = simulate(sc, c).summary()
     assert summary["solver_failures"] == 0, summary["solver_failure_kinds"]
@@ -400,4 +400,4 @@ def test_cecs_with_finite_horizon_values_run_a_waypoint_path(finite, solver):
 def test_finite_horizon_policy_of_another_run_length_is_refused(finite):
     sc, _, path, _ = finite
     with pytest.raises(OptionError, match="finite horizon of 14 steps"):
-        make_controller("osqp", sc.replace(steps=20), terminal="gpi", terminal_policy=str(path))
+        make_controller("osqp", sc.replace(steps=20), terminal="gpi", policy=str(path))

@@ -12,7 +12,7 @@ from mpc.geometry import wrap_angle
 from mpc.suite.report import aggregates, records
 from mpc.suite.runner import applicable, run_suite
 
-SIX = "ipopt,ipopt[terminal=gpi],osqp,osqp[homotopy=true],osqp[terminal=gpi],gpi"
+SIX = "ipopt,ipopt[terminal=gpi],osqp,osqp[candidates=true],osqp[terminal=gpi],gpi"
 
 
 def test_split_respects_brackets_braces_and_quotes():
@@ -20,7 +20,7 @@ def test_split_respects_brackets_braces_and_quotes():
         "ipopt",
         "ipopt[terminal=gpi]",
         "osqp",
-        "osqp[homotopy=true]",
+        "osqp[candidates=true]",
         "osqp[terminal=gpi]",
         "gpi",
     ]
@@ -40,9 +40,9 @@ def test_specs_name_solvers_with_options_converted_by_their_own_options():
     specs = solver_specs(SIX)
     assert [s.label for s in specs] == split_top(SIX) == resolve_solvers(SIX)
     assert [s.solver for s in specs] == ["ipopt", "ipopt", "osqp", "osqp", "osqp", "gpi"]
-    assert specs[3].options == (("homotopy", True),)  # text 'true' -> bool, by ConvexOptions.build
-    nested = solver_spec("osqp[homotopy=true, risk=0.005 ,sqp_iters=2]")
-    assert nested.options == (("homotopy", True), ("risk", 0.005), ("sqp_iters", 2))
+    assert specs[3].options == (("candidates", True),)  # text 'true' -> bool, by ConvexOptions.build
+    nested = solver_spec("osqp[candidates=true, risk=0.005 ,sqp_iters=2]")
+    assert nested.options == (("candidates", True), ("risk", 0.005), ("sqp_iters", 2))
     assert isinstance(dict(nested.options)["sqp_iters"], int)
     assert solver_spec("osqp[risk=none]").options == (("risk", None),)
     assert solver_spec("fatrop[terminal=gpi]").solver == "fatrop"
@@ -53,14 +53,14 @@ def test_specs_name_solvers_with_options_converted_by_their_own_options():
 @pytest.mark.parametrize(
     "spec, words",
     [
-        ("osqp[homotop=true]", ["osqp[homotop=true]", "unknown option(s) homotop", "known: homotopy"]),
+        ("osqp[homotop=true]", ["osqp[homotop=true]", "unknown option(s) homotop", "known: "]),
         ("osqp[risk=0.7]", ["osqp[risk=0.7]: risk", "< 0.5"]),
         ("ipopt[terminal=foo]", ["ipopt[terminal=foo]: terminal", "quadratic, gpi"]),
         ("osqp[sqp_iters=two]", ["sqp_iters", "integer"]),
-        ("osqp[homotopy]", ["'homotopy' is not KEY=VALUE"]),
+        ("osqp[candidates]", ["'candidates' is not KEY=VALUE"]),
         ("osqp[]", ["empty brackets"]),
         ("osqp[sqp_iters=2,sqp_iters=3]", ["sqp_iters given twice"]),
-        ("osqp[homotopy=true", ["unclosed"]),
+        ("osqp[candidates=true", ["unclosed"]),
     ],
 )
 def test_bad_specs_raise_option_errors_naming_the_item_and_option(spec, words):
@@ -71,7 +71,7 @@ def test_bad_specs_raise_option_errors_naming_the_item_and_option(spec, words):
 
 def test_unknown_solver_in_a_variant():
     with pytest.raises(UnknownSolverError, match="did you mean 'osqp'"):
-        solver_specs("opsq[homotopy=true]")
+        solver_specs("opsq[candidates=true]")
     with pytest.raises(UnknownSolverError, match="no available solver matches 'nothing:\\*'"):
         solver_specs("nothing:*[sqp_iters=2]")
 
@@ -92,15 +92,15 @@ def test_compare_two_osqp_variants_labels_and_the_option_reaching_the_controller
 
     monkeypatch.setattr(runner, "build", spy)
     sc = default_scenario.replace(steps=30)
-    result = compare(sc, "osqp,osqp[sqp_iters=3,homotopy=true]", seeds=[3, 4], options={"osqp": {"eps_abs": 1e-4}})
-    labels = ["osqp", "osqp[sqp_iters=3,homotopy=true]"]
+    result = compare(sc, "osqp,osqp[sqp_iters=3,candidates=true]", seeds=[3, 4], options={"osqp": {"eps_abs": 1e-4}})
+    labels = ["osqp", "osqp[sqp_iters=3,candidates=true]"]
     assert list(result.runs) == list(result.solvers) == labels
     plain, variant = (built[lab].options for lab in labels)
-    assert (plain.sqp_iters, plain.homotopy, plain.eps_abs) == (1, False, 1e-4)
-    assert (variant.sqp_iters, variant.homotopy) == (3, True)
-    assert result.solvers[labels[1]]["options"] == {"homotopy": True, "sqp_iters": 3}
+    assert (plain.sqp_iters, plain.candidates, plain.eps_abs) == (1, False, 1e-4)
+    assert (variant.sqp_iters, variant.candidates) == (3, True)
+    assert result.solvers[labels[1]]["options"] == {"candidates": True, "sqp_iters": 3}
     assert all(a["solver"] == "osqp" for a in result.solvers.values())
-    assert "| osqp[sqp_iters=3,homotopy=true] |" in result.markdown()
+    assert "| osqp[sqp_iters=3,candidates=true] |" in result.markdown()
     for a, b in zip(*result.runs.values(), strict=True):  # the same seeds, so the same noise, and different plans
         assert a.seed == b.seed
         np.testing.assert_allclose(_noise_of(a), _noise_of(b), atol=1e-12)
@@ -111,8 +111,8 @@ def test_compare_two_osqp_variants_labels_and_the_option_reaching_the_controller
 
 def test_sweep_takes_a_variant_and_a_solver_axis_of_variants(default_scenario):
     sc = default_scenario.replace(steps=8)
-    assert parse_grid(["solver=osqp,osqp[homotopy=true,sqp_iters=2]"]) == {
-        "solver": ["osqp", "osqp[homotopy=true,sqp_iters=2]"]
+    assert parse_grid(["solver=osqp,osqp[candidates=true,sqp_iters=2]"]) == {
+        "solver": ["osqp", "osqp[candidates=true,sqp_iters=2]"]
     }
     res = sweep(sc, "osqp[sqp_iters=2]", {"horizon": [5]}, seeds=[1])
     (v,) = res.variants
@@ -153,8 +153,8 @@ def test_cli_bad_variant_is_one_line_exit_2_nothing_written(command, tmp_path, c
 
 
 def test_cli_run_takes_a_variant_whose_options_win_over_opt(tmp_path, capsys, monkeypatch):
-    """``run --solver 'osqp[homotopy=true]'`` builds osqp with ``homotopy=True``, as ``--opt homotopy=true`` does; the
-    bracket wins over ``--opt``; a bad variant, or a pattern naming two solvers, is one line and exit 2 with
+    """``run --solver 'osqp[candidates=true]'`` builds osqp with ``candidates=True``, as ``--opt candidates=true``
+    does; the bracket wins over ``--opt``; a bad variant, or a pattern naming two solvers, is one line and exit 2 with
     nothing written."""
     from mpc import registry
 
@@ -168,17 +168,17 @@ def test_cli_run_takes_a_variant_whose_options_win_over_opt(tmp_path, capsys, mo
     monkeypatch.setattr(registry, "make_controller", spy)
     steps = ["--steps", "3", "--no-noise"]
     for args in (
-        ["--solver", "osqp[homotopy=true]"],
-        ["--solver", "osqp", "--opt", "homotopy=true"],
-        ["--solver", "osqp[homotopy=true]", "--opt", "homotopy=false", "--opt", "sqp_iters=2"],
+        ["--solver", "osqp[candidates=true]"],
+        ["--solver", "osqp", "--opt", "candidates=true"],
+        ["--solver", "osqp[candidates=true]", "--opt", "candidates=false", "--opt", "sqp_iters=2"],
     ):
         assert main(["run", *args, *steps]) == 0
     assert built == [
-        ("osqp", {"homotopy": True}),
-        ("osqp", {"homotopy": True}),
-        ("osqp", {"homotopy": True, "sqp_iters": 2}),
+        ("osqp", {"candidates": True}),
+        ("osqp", {"candidates": True}),
+        ("osqp", {"candidates": True, "sqp_iters": 2}),
     ]
-    assert capsys.readouterr().out.startswith("osqp[homotopy=true] on ")
+    assert capsys.readouterr().out.startswith("osqp[candidates=true] on ")
     for bad, word in (("osqp[homotop=true]", "homotop"), ("osqp*", "names 2 solvers")):
         out = tmp_path / "bad"
         assert main(["run", "--solver", bad, *steps, "--out", str(out)]) == 2

@@ -49,7 +49,7 @@ def add_parser(subparsers: Any) -> None:
         "--solvers",
         default="all",
         help="comma-separated registered solvers, glob patterns (e.g. 'qpsolvers:*') or variants with options "
-        "in brackets, labelled by their text: 'osqp,osqp[terminal=gpi],ipopt[homotopy=false,risk=0.01]' "
+        "in brackets, labelled by their text: 'osqp,osqp[terminal=gpi],ipopt[candidates=false,risk=0.01]' "
         "(quote it for the shell; --opt/--terminal/--risk apply to every solver that knows them, a "
         "variant's own options win); default 'all': every available solver outside the qpsolvers family",
     )

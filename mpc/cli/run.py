@@ -28,7 +28,7 @@ def add_parser(subparsers: Any) -> None:
         "--solver",
         default="osqp",
         help="a registered solver (see 'mpc-track solvers') or a variant with its options, "
-        "e.g. 'osqp[homotopy=true]' (its options win over --opt); default osqp",
+        "e.g. 'osqp[candidates=true]' (its options win over --opt); default osqp",
     )
     add_scenario_options(run)
     add_solver_options(run)
@@ -114,12 +114,22 @@ def solvers_command(args: argparse.Namespace) -> int:
         entry = registry.get(args.options)
         fixed = dict(entry.defaults)
         cls: type[Controller] = entry.controller_class()
-        rows = [(name, repr(fixed.get(name, default)), doc) for name, default, doc in cls.Options.help()]
+        groups = {
+            group: [(name, repr(fixed.get(name, default)), doc) for name, default, doc in rows]
+            for group, rows in cls.Options.groups().items()
+        }
+        rows = [row for group in groups.values() for row in group]
         name_width = max((len(r[0]) for r in rows), default=0)
         default_width = max((len(r[1]) for r in rows), default=0)
         print(f"{entry.name}: options (--opt KEY=VALUE, or {entry.name}[KEY=VALUE,...] in a list of solvers)")
-        for name, default, doc in rows:
-            print(f"  {name:<{name_width}}  {default:<{default_width}}  {doc}")
+        for group, members in groups.items():
+            print(f"\n  {group}:")
+            for name, default, doc in members:
+                print(f"    {name:<{name_width}}  {default:<{default_width}}  {doc}")
+        aliases = cls.Options.all_aliases()
+        if aliases:
+            renamed = ", ".join(f"{old} -> {new}" for old, new in sorted(aliases.items()))
+            print(f"\n  renamed (the old names still read, for one release): {renamed}")
         return 0
     entries = registry.entries()
     width = max(len(e.name) for e in entries)

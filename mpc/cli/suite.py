@@ -100,7 +100,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--solvers",
         default=DEFAULT_SOLVERS,
         help="comma-separated registered solvers, glob patterns or variants with options in brackets, "
-        "labelled by their text, e.g. 'osqp,osqp[homotopy=true],ipopt[terminal=gpi]' (quote it "
+        "labelled by their text, e.g. 'osqp,osqp[candidates=true],ipopt[terminal=gpi]' (quote it "
         f"for the shell); default {DEFAULT_SOLVERS}",
     )
     p.add_argument("--families", default="all", metavar="all|F1,F2", help="families to run (default all)")

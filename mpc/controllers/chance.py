@@ -47,15 +47,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.stats import norm
 
 from ..dynamics import unicycle_jacobians
-from ..errors import OptionError
 from ..geometry import tangent_halfspaces
-from ..options import option
+from ..options import Options, option
 from ..scenario import Scenario
 
 FEEDBACKS = ("lqr", "none")
@@ -63,82 +62,55 @@ FEEDBACKS = ("lqr", "none")
 MARGIN_RULES = ("max", "sum")
 #: the default per-stage violation probability (chosen on tuning seeds: docs/design.md, "Chance constraints")
 DEFAULT_RISK = 0.005
-#: the chance-constraint options every CEC declares (fields of its Options, made by the functions below)
-CHANCE_OPTIONS = ("risk", "feedback", "margin_floor", "margin_rule")
 
 
-def risk_option() -> Any:
-    """The ``risk`` field of a CEC's options."""
-    return option(
+@dataclass(frozen=True)
+class ChanceOptions(Options):
+    """The chance constraints' options, a group of every CEC's options (the module docstring's maths)."""
+
+    GROUP: ClassVar[str] = "chance constraints"
+
+    risk: float | None = option(
         DEFAULT_RISK,
-        "chance constraints: per-stage violation probability in (0, 0.5); None: off (the fixed safety_margin)",
+        "per-stage violation probability in (0, 0.5); None: off (the fixed safety_margin)",
         minimum=0.0,
         maximum=0.5,
         exclusive=True,
     )
-
-
-def feedback_option() -> Any:
-    """The ``feedback`` field of a CEC's options."""
-    return option(
+    feedback: str | None = option(
         "lqr",
-        "chance constraints: ancillary feedback of the covariance model, 'lqr' or 'none' (None reads as 'none')",
+        "ancillary feedback of the covariance model, 'lqr' or 'none' (None reads as 'none')",
         choices=FEEDBACKS,
     )
-
-
-def margin_floor_option() -> Any:
-    """The ``margin_floor`` field of a CEC's options."""
-    return option(
-        None, "chance constraints: margin at zero spread [m]; None: the scenario's safety_margin", minimum=0.0
+    margin_floor: float | None = option(
+        None, "margin at zero spread [m]; None: the scenario's safety_margin", minimum=0.0
     )
-
-
-def margin_rule_option() -> Any:
-    """The ``margin_rule`` field of a CEC's options."""
-    return option(
+    margin_rule: str = option(
         "max",
-        "chance constraints: a stage's margin is max(floor, kappa sigma) ('max') or floor + kappa sigma ('sum')",
+        "a stage's margin is max(floor, kappa sigma) ('max') or floor + kappa sigma ('sum')",
         choices=MARGIN_RULES,
     )
 
-
-@dataclass(frozen=True)
-class ChanceSettings:
-    """The chance-constraint options of one controller (checked by its :class:`~mpc.options.Options`)."""
-
-    risk: float | None = None  #: per-stage violation probability in (0, 0.5); None: off
-    feedback: str | None = "lqr"  #: ancillary feedback of the covariance model, one of FEEDBACKS (None: "none")
-    margin_floor: float | None = None  #: margin at zero spread [m]; None: the scenario's safety_margin
-    margin_rule: str = "max"  #: one of MARGIN_RULES: max(floor, kappa sigma) or floor + kappa sigma
-    heading_reg: float = 1e-3  #: LQR stage heading weight / 2 (the cost's Hessian there is 0 at zero error)
-    v_floor: float = 0.05  #: the covariance model's A_t is taken at max(v, v_floor)
-
-    def __post_init__(self):
-        if self.feedback is None:  # the command line's --opt feedback=none reads as None
-            object.__setattr__(self, "feedback", "none")
-        if self.feedback not in FEEDBACKS:
-            raise OptionError(f"feedback: must be one of {', '.join(FEEDBACKS)}, got {self.feedback!r}")
-        if self.margin_rule not in MARGIN_RULES:
-            raise OptionError(f"margin_rule: must be one of {', '.join(MARGIN_RULES)}, got {self.margin_rule!r}")
-        if self.risk is not None and not 0.0 < self.risk < 0.5:  # NaN fails too
-            raise OptionError(f"risk: must be in (0, 0.5) (a per-stage violation probability), got {self.risk!r}")
-
-    @classmethod
-    def of(cls, options: Any, **extra: Any) -> ChanceSettings:
-        """The settings of a controller's options (any object with the CHANCE_OPTIONS attributes)."""
-        return cls(**{k: getattr(options, k) for k in CHANCE_OPTIONS}, **extra)
-
     @property
-    def on(self) -> bool:
+    def chance_on(self) -> bool:
         return self.risk is not None
 
+    def validate(self) -> None:
+        super().validate()
+        self.inert(
+            ("feedback", "margin_floor", "margin_rule"),
+            self.chance_on,
+            "with the chance constraints off (risk=none)",
+            "set a risk",
+        )
+
     def floor(self, scenario: Scenario) -> float:
+        """The margin at zero spread: ``margin_floor``, else the scenario's ``safety_margin``."""
         return scenario.safety_margin if self.margin_floor is None else self.margin_floor
 
     def planning_scenario(self, scenario: Scenario) -> Scenario:
         """The scenario the controller plans with: its margin replaced by the floor when on."""
-        if not self.on or self.floor(scenario) == scenario.safety_margin:
+        if not self.chance_on or self.floor(scenario) == scenario.safety_margin:
             return scenario
         return scenario.replace(safety_margin=self.floor(scenario))
 
@@ -165,11 +137,24 @@ class StageMargins:
 class ChanceModel:
     """Covariance propagation and margins for one scenario and horizon (built once per controller)."""
 
-    def __init__(self, scenario: Scenario, T: int, settings: ChanceSettings, compiled: bool | None = None):
-        """``compiled``: evaluate the step's margins with the CasADi function (``None``: where casadi imports)."""
+    def __init__(
+        self,
+        scenario: Scenario,
+        T: int,
+        settings: ChanceOptions,
+        compiled: bool | None = None,
+        *,
+        heading_reg: float = 1e-3,
+        v_floor: float = 0.05,
+    ):
+        """``settings``: the controller's chance options (``risk`` set); ``compiled``: evaluate the step's
+        margins with the CasADi function (``None``: where casadi imports); ``heading_reg``: the LQR stage heading
+        weight over 2 (the cost's Hessian is 0 there at zero error); ``v_floor``: the model's ``A_t`` is taken at
+        ``max(v, v_floor)`` (the QP's own values of both)."""
         if settings.risk is None:
             raise ValueError("ChanceModel needs a risk (settings.risk is None)")
         self.settings, self.T, self.dt = settings, T, scenario.dt
+        self.heading_reg, self.v_floor = float(heading_reg), float(v_floor)
         self.kappa = float(norm.ppf(1.0 - settings.risk))
         self.floor = settings.floor(scenario)
         # the margin beyond the floor is max(kappa sigma - overlap, 0): overlap = floor gives max(floor, kappa sigma)
@@ -177,10 +162,10 @@ class ChanceModel:
         self.centers = scenario.obstacle_centers
         self.radii = scenario.obstacle_radii + self.floor
         self.W = tuple(float(s) ** 2 for s in scenario.noise.std)
-        self.lqr = settings.feedback == "lqr"
+        self.lqr = settings.feedback == "lqr"  # None reads as "none"
         c = scenario.cost
         Q, R, g = np.array(c.Q, float), np.array(c.R, float), c.gamma
-        h = settings.heading_reg
+        h = self.heading_reg
         # weights of stage t (t = 0..T-1) and the terminal one, as plain floats (not numpy scalars: slower
         # in the Python recursion, and they must not take over CasADi's operators when it is traced)
         self._stage = [
@@ -208,7 +193,7 @@ class ChanceModel:
     def jacobians(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The model's ``A_t`` ``(T, 3, 3)``, ``B_t`` ``(T, 3, 2)`` at the nominal world states ``X`` ``(T, 3)``
         and controls ``U`` ``(T, 2)``: :func:`~mpc.dynamics.unicycle_jacobians` with ``v`` floored."""
-        vf = self.settings.v_floor
+        vf = self.v_floor
         if vf and U[:, 0].min() < vf:
             U = U.copy()
             np.maximum(U[:, 0], vf, out=U[:, 0])

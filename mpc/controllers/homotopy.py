@@ -3,8 +3,9 @@
 A local CEC passes an obstacle on whichever side its warm start favours.  Here, at each step:
 
 **Obstacles that matter.**  Disc ``i`` (centre ``c_i``, radius plus safety margin ``R_i``) matters when
-its boundary comes within ``d`` of the reference window or of the nominal plan (points ``t >= 1``),
-``min_t ||p_t - c_i|| - R_i <= d``, and the window has not already passed it; the ``K`` nearest are kept.
+its boundary comes within ``d`` (``candidate_distance``) of the reference window or of the nominal plan
+(points ``t >= 1``), ``min_t ||p_t - c_i|| - R_i <= d``, and the window has not already passed it; the
+``K`` (``candidate_discs``) nearest are kept.
 With none, the controller takes its usual single step, unchanged.
 
 **Classes.**  Beside disc ``i`` the reference runs along ``t_i`` (the unit heading of the window point
@@ -40,7 +41,7 @@ is the one at that angle on the class's side (:func:`sided_halfspaces`).  So the
 lie on its side (choosing the class is choosing a convex piece of the free space), and a plan stopped
 before the disc can slide along its half-space's boundary, round the disc.
 
-**Unblock** (``unblock``, with ``homotopy`` off): the obstacles are looked at every step, but the
+**Unblock** (``unblock``, with ``candidates`` off): the obstacles are looked at every step, but the
 candidates are solved only at a step whose shifted plan is blocked; elsewhere the controller takes its
 usual single step, bit for bit, and the classes' memory is cleared (:meth:`HomotopyPlanner.skip`).
 
@@ -63,13 +64,12 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Hashable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ..cost import TrackingCost
 from ..dynamics import unicycle_rollout, unicycle_step
-from ..errors import OptionError
 from ..geometry import box_distance, disc_distances, tangent_halfspaces, wrap_angle
 from ..options import Options, option
 from ..scenario import Scenario
@@ -82,94 +82,70 @@ ClassKey = tuple
 COLLISION_COST = 1e7
 
 
-@dataclass(frozen=True)
-class HomotopyControllerOptions(Options):
-    """The candidate-plan options of a controller (a base of its options dataclass; the controller may
-    redeclare ``homotopy`` with its own default); read by :meth:`HomotopyOptions.from_options`."""
+#: "no progress" for the stall guard and a blocked plan: moved less than this fraction of the reference's path length
+STALL_RATIO = 0.25
+#: a fresh nominal's points are pushed this far (m) beyond the margin disc
+PUSH = 0.05
 
-    homotopy: bool = option(True, "candidate plans: one per homotopy class of the nearby obstacles")
-    homotopy_k: int = option(
-        2, "candidate plans: at most this many nearest obstacles define the classes (2^K candidates)", minimum=1
+
+@dataclass(frozen=True)
+class CandidateOptions(Options):
+    """The candidate plans' options (one per homotopy class of the nearby discs; the module docstring).
+
+    A group of a controller's options: the controller's class inherits it (and may redeclare
+    ``candidates`` or ``skirt`` with its own default); :class:`HomotopyPlanner` reads these fields.
+    """
+
+    GROUP: ClassVar[str] = "candidate plans"
+    ALIASES: ClassVar[dict[str, str]] = {
+        "homotopy": "candidates",
+        "homotopy_k": "candidate_discs",
+        "homotopy_d": "candidate_distance",
+    }
+
+    candidates: bool = option(True, "one per side of each nearby disc, the cheapest rolled out kept")
+    candidate_discs: int = option(2, "at most this many nearest discs define the classes (2^K candidates)", minimum=1)
+    candidate_distance: float = option(
+        0.3,
+        "a disc matters when its margin disc is within this distance (m) of the reference window or the plan",
+        minimum=0.0,
     )
     switch_margin: float = option(
         0.1,
-        "candidate plans: keep the previous class unless another is cheaper by this relative margin (< 1)",
+        "keep the previous class unless another is cheaper by this relative margin (< 1)",
         minimum=0.0,
         maximum=1.0,
-    )
-    homotopy_d: float = option(
-        0.3,
-        "candidate plans: an obstacle matters when its margin disc is within this "
-        "distance (m) of the reference window or the plan",
-        minimum=0.0,
+        exclusive="maximum",
     )
     stall_steps: int = option(
         8,
-        "candidate plans: no progress over this many steps with an obstacle ahead forces its other side (0: off)",
+        "no progress over this many steps with a disc ahead forces its other side (0: off)",
         minimum=0,
     )
     unblock: bool = option(
         False,
-        "with homotopy off: a step whose shifted plan is stopped by a disc (blocked) still solves the "
+        "with candidates off: a step whose shifted plan is stopped by a disc (blocked) still solves the "
         "candidate plans, from fresh nominals",
     )
     skirt: bool = option(
         False,
-        "candidate plans: a fresh nominal whose way runs into an obstacle turns along its edge on the "
-        "class's side instead",
+        "a fresh nominal whose way runs into a disc turns along its edge on the class's side",
     )
 
-
-@dataclass(frozen=True)
-class HomotopyOptions:
-    """Settings of the candidate plans; validated when built."""
-
-    enabled: bool = True  #: solve one candidate per class of the nearby obstacles (False: one plan)
-    unblock: bool = False  #: with ``enabled`` off: candidates only at a step whose shifted plan is blocked
-    K: int = 2  #: at most this many nearest obstacles define the classes (2^K candidates)
-    switch_margin: float = 0.1  #: keep the previous class unless another is cheaper by this relative margin
-    d: float = 0.3  #: an obstacle matters when its margin disc is within d (m) of window or plan
-    stall_steps: int = 8  #: a stall: no progress over this many steps with an obstacle near (0: off)
-    stall_ratio: float = 0.25  #: "no progress": moved less than this fraction of the reference's path length
-    push: float = 0.05  #: a new candidate's points are pushed this far (m) beyond the margin disc
-    skirt: bool = False  #: a fresh nominal whose way runs into an obstacle turns along its edge instead
-
-    def __post_init__(self) -> None:
-        for name in ("enabled", "unblock", "skirt"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                label = "homotopy" if name == "enabled" else name
-                raise OptionError(f"{label}: must be true or false, got {getattr(self, name)!r}")
-        for name, low in (("K", 1), ("stall_steps", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise OptionError(f"homotopy {name}: must be an integer >= {low}, got {value!r}")
-        for name in ("switch_margin", "d", "stall_ratio", "push"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
-                raise OptionError(f"homotopy {name}: must be a finite number >= 0, got {value!r}")
-        if self.switch_margin >= 1:
-            raise OptionError(f"homotopy switch_margin: must be < 1 (a relative margin), got {self.switch_margin}")
-
     @property
-    def active(self) -> bool:
-        """Whether a step looks for nearby obstacles at all (every step, or for ``unblock``)."""
-        return bool(self.enabled or self.unblock)
+    def candidates_active(self) -> bool:
+        """Whether a step looks for nearby discs at all (every step, or for ``unblock``)."""
+        return bool(self.candidates or self.unblock)
 
-    @classmethod
-    def from_options(cls, owner: str, options: HomotopyControllerOptions) -> HomotopyOptions:
-        """From a controller's options (:class:`HomotopyControllerOptions`' fields); errors name ``owner``."""
-        try:
-            return cls(
-                enabled=options.homotopy,
-                unblock=options.unblock,
-                K=options.homotopy_k,
-                switch_margin=options.switch_margin,
-                d=options.homotopy_d,
-                stall_steps=options.stall_steps,
-                skirt=options.skirt,
-            )
-        except OptionError as exc:
-            raise OptionError(f"{owner}: {exc}") from None
+    def validate(self) -> None:
+        super().validate()
+        self.inert(
+            ("candidate_discs", "candidate_distance", "switch_margin", "stall_steps", "skirt"),
+            self.candidates_active,
+            "without candidate plans",
+            "set candidates=true (or unblock=true)",
+        )
+        self.inert("unblock", not self.candidates, "with candidates on (they are solved every step)", "drop it")
 
 
 @dataclass(frozen=True)
@@ -254,7 +230,7 @@ class ClassMemory:
 class ClassSelector:
     """The choice among candidates: lowest cost with hysteresis, and the stall guard."""
 
-    def __init__(self, options: HomotopyOptions) -> None:
+    def __init__(self, options: CandidateOptions) -> None:
         self.options = options
         self.reset()
 
@@ -269,7 +245,9 @@ class ClassSelector:
     def blocked(self, position: np.ndarray, near: Nearby) -> bool:
         """Whether a nearby disc lies just ahead of ``position``: before it, its margin within ``d``."""
         along, lat = near.frame(np.asarray(position[:2], dtype=float)[None])
-        return bool(((along[0] < 0.0) & (np.hypot(along[0], lat[0]) - near.radii <= self.options.d)).any())
+        return bool(
+            ((along[0] < 0.0) & (np.hypot(along[0], lat[0]) - near.radii <= self.options.candidate_distance)).any()
+        )
 
     def observe(self, k: int, position: np.ndarray, ref_step: float, near: Nearby | None) -> bool:
         """Record step ``k``; returns True (and forces the other side of the nearest obstacle) on a stall."""
@@ -284,7 +262,7 @@ class ClassSelector:
             return False
         (p_old, s_old), (p_now, s_now) = self._track[0], self._track[-1]
         travelled_ref = s_now - s_old
-        if travelled_ref <= 1e-9 or np.linalg.norm(p_now - p_old) >= self.options.stall_ratio * travelled_ref:
+        if travelled_ref <= 1e-9 or np.linalg.norm(p_now - p_old) >= STALL_RATIO * travelled_ref:
             return False
         nearest = int(near.index[0])
         side = dict(self.previous or ()).get(nearest)
@@ -318,7 +296,7 @@ class ClassSelector:
 class HomotopyPlanner:
     """Per-step geometry of the classes for one scenario, with the memory and the selector."""
 
-    def __init__(self, scenario: Scenario, options: HomotopyOptions) -> None:
+    def __init__(self, scenario: Scenario, options: CandidateOptions) -> None:
         self.options = options
         self.centers = scenario.obstacle_centers
         self.obstacle_radii = scenario.obstacle_radii
@@ -347,7 +325,7 @@ class HomotopyPlanner:
     def for_step(self, near: Nearby | None, blocked: bool) -> Nearby | None:
         """The obstacles this step solves candidates for: ``near`` with ``homotopy`` on; with ``unblock``
         alone, ``near`` at a ``blocked`` step, else None (and :meth:`skip`)."""
-        if near is None or self.options.enabled or blocked:
+        if near is None or self.options.candidates or blocked:
             return near
         self.skip()
         return None
@@ -404,14 +382,14 @@ class HomotopyPlanner:
     # ------------------------------------------------------------------ geometry
     def nearby(self, window: np.ndarray, plan_xy: np.ndarray | None) -> Nearby | None:
         """The obstacles that matter for the reference window ``(T+1, 3)`` and plan positions, or None."""
-        if not self.options.active or not len(self.centers):
+        if not self.options.candidates_active or not len(self.centers):
             return None
         ref_xy = window[1:, :2]
         pts = ref_xy if plan_xy is None else np.vstack([ref_xy, plan_xy[1:]])
         rel = pts[:, None, :] - self.centers  # (N, n_obs, 2)
         dist = np.sqrt((rel * rel).sum(-1))
         gap = (dist - self.radii).min(axis=0)
-        candidates = np.flatnonzero(gap <= self.options.d)
+        candidates = np.flatnonzero(gap <= self.options.candidate_distance)
         if not candidates.size:
             return None
         nearest_ref = dist[: len(ref_xy), candidates].argmin(axis=0)
@@ -422,7 +400,7 @@ class HomotopyPlanner:
         keep = np.flatnonzero(ahead)
         if not keep.size:
             return None
-        keep = keep[np.argsort(gap[candidates[keep]], kind="stable")][: self.options.K]
+        keep = keep[np.argsort(gap[candidates[keep]], kind="stable")][: self.options.candidate_discs]
         idx = candidates[keep]
         order = np.argsort(idx)  # canonical order of a class's pairs
         idx, tangent = idx[order], tangent[keep][order]
@@ -444,7 +422,7 @@ class HomotopyPlanner:
     def classes(self, near: Nearby, position: np.ndarray) -> list[ClassKey]:
         """Every class of the nearby discs, one side only for a disc the robot is already beside."""
         along, lat = near.frame(np.asarray(position[:2], dtype=float)[None])
-        beside = (np.abs(along[0]) < near.radii + self.options.push) & (np.abs(lat[0]) >= near.radii)
+        beside = (np.abs(along[0]) < near.radii + PUSH) & (np.abs(lat[0]) >= near.radii)
         options = [((int(np.sign(lat[0, j])) or 1,) if beside[j] else (1, -1)) for j in range(len(near.index))]
         grids = np.meshgrid(*[np.array(o) for o in options], indexing="ij")
         sides = np.stack([g.ravel() for g in grids], axis=1)
@@ -456,7 +434,7 @@ class HomotopyPlanner:
         law (steer at the next pushed point, speed to reach it, both clipped) through the dynamics."""
         xy = window[:, :2].copy()
         sides = dict(key)
-        reach = near.radii + self.options.push
+        reach = near.radii + PUSH
         lead = 0.5 * self.u_max[0] * self.dt  # the circle's arc starts this much early: the pursuit lags a step
         for j, i in enumerate(near.index):  # k <= K nearby discs
             s = sides[int(i)]
@@ -529,11 +507,15 @@ class HomotopyPlanner:
         reference window has passed, having moved less than ``stall_ratio`` times the window's path."""
         xy = E[:, :2] + window[:, :2]
         along, lat = near.frame(np.vstack([xy[-1:], window[-1:, :2]]))
-        blocked = (along[0] < 0.0) & (np.hypot(along[0], lat[0]) - near.radii <= self.options.d) & (along[1] > 0.0)
+        blocked = (
+            (along[0] < 0.0)
+            & (np.hypot(along[0], lat[0]) - near.radii <= self.options.candidate_distance)
+            & (along[1] > 0.0)
+        )
         if not blocked.any():
             return False
         ref_len = np.linalg.norm(np.diff(window[:, :2], axis=0), axis=1).sum()
-        return bool(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() < self.options.stall_ratio * ref_len)
+        return bool(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() < STALL_RATIO * ref_len)
 
     def rollout_costs(
         self,

@@ -68,7 +68,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
@@ -89,19 +89,9 @@ from .budget import (
     Cut,
     now_ms,
 )
-from .chance import (
-    MARGIN_EXTRAS,
-    ChanceModel,
-    ChanceSettings,
-    StageMargins,
-    feedback_option,
-    margin_floor_option,
-    margin_rule_option,
-    margin_summary,
-    risk_option,
-)
-from .homotopy import CANDIDATE_EXTRAS, HomotopyControllerOptions, HomotopyOptions, HomotopyPlanner, Nearby, step_extras
-from .terminal import TERMINALS, resolve_terminal
+from .chance import MARGIN_EXTRAS, ChanceModel, ChanceOptions, StageMargins, margin_summary
+from .homotopy import CANDIDATE_EXTRAS, CandidateOptions, HomotopyPlanner, Nearby, step_extras
+from .terminal import TerminalOptions, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
 
 #: IPOPT's return statuses of a solve it trusts, and of one stopped by a limit of time (the deadline): the one
@@ -352,38 +342,40 @@ def solver_outcome(stats: dict) -> tuple[bool, bool]:
 
 
 @dataclass(frozen=True)
-class NLPOptions(HomotopyControllerOptions):
-    """Options of :class:`NonlinearMPC` (the candidate plans' options first, from the base class; on)."""
+class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions):
+    """Options of :class:`NonlinearMPC`: the NLP and its solver, and the groups it inherits (candidate plans on)."""
 
-    max_iter: int = option(100, "interior-point iterations allowed per step", minimum=1)
-    candidate_iters: int = option(
-        0,
-        "candidate plans: iterations allowed to each class besides the incumbent (0: max_iter); a candidate "
-        "stopped there is judged by its rollout like the others and goes on from its iterate next step",
-        minimum=0,
-    )
-    tol: float = option(1e-6, "the solver's convergence tolerance", minimum=0.0, exclusive=True)
-    slack_penalty: float = option(
-        1e3, "exact-penalty weight per unit of softened constraint violation", minimum=0.0, exclusive=True
-    )
+    GROUP: ClassVar[str] = "exact CEC"
+    ALIASES: ClassVar[dict[str, str]] = {"slack_penalty": "nlp_slack_penalty"}
+
     plugin: str = option(
         "ipopt",
         "'ipopt' (general sparse KKT, MUMPS) or 'fatrop' (Riccati over the stages)",
         choices=("ipopt", "fatrop"),
     )
-    terminal: str = option(
-        "quadratic",
-        "terminal cost: 'quadratic' (l_T) or 'gpi' (the scenario's GPI value, mpc.controllers.terminal)",
-        choices=TERMINALS,
+    max_iter: int = option(100, "interior-point iterations allowed per solve", minimum=1)
+    tol: float = option(1e-6, "the interior-point solver's convergence tolerance", minimum=0.0, exclusive=True)
+    nlp_slack_penalty: float = option(
+        1e3,
+        "exact-penalty weight per unit of slack: the disc rows' in squared metres (||p - c||^2 >= R^2), the box "
+        "rows' in metres",
+        minimum=0.0,
+        exclusive=True,
     )
-    terminal_policy: Any = option(
-        None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached solve of run --solver gpi"
+    candidate_iters: int = option(
+        0,
+        "iterations allowed to each class besides the incumbent (0: max_iter); a candidate "
+        "stopped there is judged by its rollout like the others and goes on from its iterate next step",
+        minimum=0,
     )
-    # chance constraints (mpc.controllers.chance)
-    risk: float | None = risk_option()
-    feedback: str | None = feedback_option()
-    margin_floor: float | None = margin_floor_option()
-    margin_rule: str = margin_rule_option()
+
+    @classmethod
+    def group_of(cls, name: str) -> str:
+        return "candidate plans" if name == "candidate_iters" else super().group_of(name)
+
+    def validate(self) -> None:
+        super().validate()
+        self.inert("candidate_iters", self.candidates_active, "without candidate plans", "set candidates=true")
 
 
 class NonlinearMPC(Controller):
@@ -409,17 +401,16 @@ class NonlinearMPC(Controller):
         o = self.options
         self.T = scenario.cost.horizon
         self.plugin = o.plugin
-        self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.terminal_policy)
-        chance = ChanceSettings.of(o)
-        self.chance = ChanceModel(scenario, self.T, chance) if chance.on else None
+        self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.policy)
+        self.chance = ChanceModel(scenario, self.T, o) if o.chance_on else None
         self.problem = TrackingNLP(
-            chance.planning_scenario(scenario),
+            o.planning_scenario(scenario),
             self.T,
-            slack_penalty=o.slack_penalty,
+            slack_penalty=o.nlp_slack_penalty,
             ocp_layout=self.plugin == "fatrop",
             terminal_value=self.terminal_value,
             derivative_functions=self.plugin == "ipopt",
-            stage_margins=chance.on,
+            stage_margins=o.chance_on,
         )
         common = {"print_time": False, "error_on_fail": False}
         opts: dict[str, Any]
@@ -459,7 +450,7 @@ class NonlinearMPC(Controller):
         self._candidate_solver: Any = None  # built on the first candidate when candidate_iters caps them
         self._quadratic_solver: Any = None  # terminal=gpi: the same NLP with l_T, built on the first failed solve
         self._ms_per_iteration: float | None = None  # fatrop: the least CPU ms per iteration measured
-        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
+        self.homotopy = HomotopyPlanner(scenario, o)
         self.reset()
 
     def reset(self) -> None:
@@ -556,7 +547,7 @@ class NonlinearMPC(Controller):
         # a deadline cut goes on from here
         self._carry = None if lam_x is None or lam_g is None else (x0, lam_x, lam_g)
         H = self.homotopy
-        near = H.observe(k, x, window, E0) if H.options.active else None
+        near = H.observe(k, x, window, E0) if H.options.candidates_active else None
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
         first = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
         status, iters, warm, objective = first.status, first.iterations, first.solution, first.objective

@@ -69,15 +69,50 @@ import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from ..errors import OptionError
 from ..geometry import wrap_angle
-from ..plugins import provider
+from ..options import Options, option
+from ..plugins import provider, provider_names
 from ..scenario import Scenario
 
 TERMINALS = ("quadratic", "gpi")
+
+
+@dataclass(frozen=True)
+class PolicySourceOptions(Options):
+    """Where an MPC's GPI services (``terminal=gpi``, ``guide=gpi``) take the scenario's policy from."""
+
+    GROUP: ClassVar[str] = "GPI policy"
+    ALIASES: ClassVar[dict[str, str]] = {"terminal_policy": "policy"}
+
+    policy: Any = option(
+        None,
+        "the GPI policy file the GPI services use (a ready TerminalValue also serves terminal=gpi); "
+        "None: the cached solve of --solver gpi",
+    )
+
+
+@dataclass(frozen=True)
+class TerminalOptions(PolicySourceOptions):
+    """The terminal cost's option, a group of every MPC's options."""
+
+    GROUP: ClassVar[str] = "terminal value"
+
+    terminal: str = option(
+        "quadratic",
+        "terminal cost: 'quadratic' (l_T), or a terminal provider: 'gpi' (the scenario's GPI value; the QP takes "
+        "its convex quadratic model)",
+    )
+
+    def validate(self) -> None:
+        super().validate()
+        if self.terminal != "quadratic" and self.terminal not in provider_names("terminal"):
+            known = ", ".join(["quadratic", *provider_names("terminal")])
+            raise OptionError(f"terminal: must be one of {known}, got {self.terminal!r}")
 
 
 # ----------------------------------------------------------------------------- 1-D pieces

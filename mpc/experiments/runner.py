@@ -12,7 +12,7 @@ This module also resolves solver specifications and routes options to the solver
 that declare them.  A specification is a comma-separated list of items, each a
 registered name, a glob pattern (``qpsolvers:*``) or ``all``, optionally followed by
 options in brackets: ``NAME[KEY=VALUE,KEY=VALUE]`` (``ipopt[terminal=gpi]``,
-``osqp[homotopy=true,risk=0.005]``).  Commas split only outside brackets, braces,
+``osqp[candidates=true,risk=0.005]``).  Commas split only outside brackets, braces,
 parentheses and quotes, so a value may hold a list or JSON text.  The values are
 converted and checked by the solver's own ``Options.build``; the item's text (the
 name it expands to, for a pattern) is the variant's label in every table and figure.
@@ -283,7 +283,8 @@ def _option_values(label: str, solver: str, text: str) -> tuple[tuple[str, Any],
     entry = registry.get(solver)
     cls: type[Controller] = entry.controller_class()
     built = cls.Options.build(label, {**dict(entry.defaults), **pairs})
-    return tuple(sorted((k, getattr(built, k)) for k in pairs))
+    aliases = cls.Options.all_aliases()  # an old name given: its value under the new one
+    return tuple(sorted((aliases.get(k, k), getattr(built, aliases.get(k, k))) for k in pairs))
 
 
 def solver_specs(spec: str | Sequence[str]) -> list[SolverSpec]:
@@ -342,7 +343,7 @@ def option_names(solver: str) -> tuple[str, ...]:
 
     ``solver``: a registered name or a variant label (``ipopt[terminal=gpi]``)."""
     cls: type[Controller] = registry.get(solver_spec(solver).solver).controller_class()
-    return tuple(name for name, _, _ in cls.Options.help())
+    return tuple(name for name, _, _ in cls.Options.help()) + tuple(cls.Options.all_aliases())
 
 
 def route_options(solvers: Sequence[str], options: Mapping[str, Any]) -> dict[str, dict[str, Any]]:

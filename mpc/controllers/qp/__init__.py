@@ -5,7 +5,8 @@ the maths), :mod:`.backends` the solvers (OSQP, qpsolvers, cvxpy) and :mod:`.con
 the receding-horizon strategy (RTI, SQP, cold starts) in :class:`ConvexMPC`.
 """
 
-from .controller import ConvexMPC, ConvexOptions
+from .controller import ConvexMPC
 from .layout import LinearisedQP, ReferenceWindow
+from .options import ConvexOptions
 
 __all__ = ["ConvexMPC", "ConvexOptions", "LinearisedQP", "ReferenceWindow"]

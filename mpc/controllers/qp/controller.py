@@ -53,121 +53,27 @@ import numpy as np
 
 from ...dynamics import error_step
 from ...errors import OptionError
-from ...options import option
 from ...scenario import Scenario
 from ..base import Controller, Decision, Failure
 from ..budget import Cut, StepBudget
 from ..chance import (
     MARGIN_EXTRAS,
     ChanceModel,
-    ChanceSettings,
-    feedback_option,
-    margin_floor_option,
-    margin_rule_option,
     margin_summary,
-    risk_option,
 )
 from ..homotopy import (
     CANDIDATE_EXTRAS,
-    HomotopyControllerOptions,
-    HomotopyOptions,
     HomotopyPlanner,
     Nearby,
     step_extras,
 )
-from ..terminal import TERMINALS, resolve_terminal
+from ..terminal import resolve_terminal
 from ..warmstart import feedforward_guess, reanchor_plan, window_error
 from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
 from .layout import HalfSpaces, LinearisedQP, ReferenceWindow
+from .options import ConvexOptions
 
 Backend = OSQPBackend | QpsolversBackend | CvxpyBackend
-
-
-@dataclass(frozen=True)
-class ConvexOptions(HomotopyControllerOptions):
-    """Options of :class:`ConvexMPC` (the candidate plans' options first, from the base class)."""
-
-    # off for the QP: on, the default scenario cost +2.6 % and 3 collisions in 100 seeds (docs/design.md,
-    # "Candidate plans"); on for IPOPT/fatrop
-    homotopy: bool = option(False, "candidate plans: one per homotopy class of the nearby obstacles")
-    # on for the QP, whose half-spaces are built at the nominal's points (docs/design.md, "Fresh nominals that
-    # skirt the obstacles"); off for IPOPT, whose constraints are exact
-    skirt: bool = option(
-        True,
-        "candidate plans: a fresh nominal whose way runs into an obstacle turns along its edge on the "
-        "class's side instead",
-    )
-
-    sqp_iters: int = option(1, "QPs per step: 1 is a real-time iteration, more iterate towards convergence", minimum=1)
-    sqp_tol: float = option(1e-6, "SQP stops when the damped step's largest entry is below this", minimum=0.0)
-    backend: str = option("osqp", "'osqp' (OSQP directly), 'cvxpy' (the cvxpy model), or a qpsolvers solver name")
-    slack_penalty: float = option(
-        1e4, "exact-penalty weight per metre of obstacle or workspace violation", minimum=0.0, exclusive=True
-    )
-    heading_reg: float = option(
-        1e-3, "proximal weight on each heading (makes P positive definite)", minimum=0.0, exclusive=True
-    )
-    v_floor: float = option(
-        0.05, "stages planned slower than this get the heading Jacobian of v = v_floor (0: exact)", minimum=0.0
-    )
-    eps_abs: float | None = option(None, "OSQP's absolute tolerance; None: 1e-3 for RTI, 1e-6 for SQP", minimum=0.0)
-    eps_rel: float | None = option(None, "OSQP's relative tolerance; None: 1e-3 for RTI, 1e-6 for SQP", minimum=0.0)
-    max_iter: int = option(4000, "OSQP iterations per QP", minimum=1)
-    polish: bool = option(False, "OSQP's solution polishing")
-    check_termination: int = option(5, "OSQP iterations between termination checks", minimum=0)
-    adaptive_rho_interval: int = option(
-        25, "OSQP iterations between step-size updates (0: time-based, not reproducible)", minimum=0
-    )
-    adaptive_rho_tolerance: float | None = option(
-        None,
-        "OSQP updates rho when its estimate is this factor off; None: 5 for RTI, 20 for the accurate solves",
-        minimum=1.0,
-    )
-    scaling: int = option(0, "OSQP's Ruiz equilibration passes", minimum=0)
-    accept_inaccurate: bool = option(True, "trust a 'solved inaccurate' answer (still range-checked)")
-    bound_tol: float = option(1e-2, "controls or slacks further than this outside their bounds: rejected", minimum=0.0)
-    cold_iters: int = option(
-        30, "most QPs per phase of a cold start and per converged RTI step (0: a cold start is one plain QP)", minimum=0
-    )
-    cold_tol: float = option(
-        1e-4, "cold starts and converged RTI steps stop when the damped step's largest entry is below this", minimum=0.0
-    )
-    cold_eps: float = option(1e-5, "OSQP tolerances of those accurate solves (RTI mode)", minimum=0.0)
-    # off by default: on (e.g. 4 QPs, 600 iterations) the held-out figure-eight collides once and the default
-    # scenario's seed 11 costs +1.1 % (docs/design.md, "Bounded steps")
-    step_qps: int = option(
-        0,
-        "QPs per control step in all (RTI, converged re-solve, cold start, candidates); "
-        "the rest carries over to the next step; 0: unbounded",
-        minimum=0,
-    )
-    step_iters: int = option(0, "OSQP iterations per control step in all; 0: unbounded", minimum=0)
-    rti_step_limit: float = option(
-        0.4,
-        "RTI: a QP moving u_0 further than this from its nominal iterates that step to convergence (0: never)",
-        minimum=0.0,
-    )
-    # chance constraints (mpc.controllers.chance)
-    risk: float | None = risk_option()
-    feedback: str | None = feedback_option()
-    margin_floor: float | None = margin_floor_option()
-    margin_rule: str = margin_rule_option()
-
-    terminal: str = option(
-        "quadratic",
-        "terminal cost: 'quadratic' (l_T) or 'gpi' (a convex quadratic model of "
-        "the scenario's GPI value, mpc.controllers.terminal)",
-        choices=TERMINALS,
-    )
-    terminal_policy: Any = option(
-        None, "terminal=gpi: a policy file or a ready TerminalValue; None: the cached solve of run --solver gpi"
-    )
-
-    def __post_init__(self) -> None:
-        if self.terminal != "quadratic" and self.backend == "cvxpy":
-            raise OptionError(
-                "terminal: 'gpi' needs the osqp or a qpsolvers backend (the cvxpy model builds its own terminal cost)"
-            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,18 +108,17 @@ class ConvexMPC(Controller):
         self.T = T = scenario.cost.horizon
         self.sqp_iters = o.sqp_iters
         self.sqp_tol = o.sqp_tol
-        self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.terminal_policy)
-        chance = ChanceSettings.of(o, heading_reg=o.heading_reg, v_floor=o.v_floor)
+        self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.policy)
         self.qp = qp = LinearisedQP(
-            chance.planning_scenario(scenario),
+            o.planning_scenario(scenario),
             T,
             slack_penalty=o.slack_penalty,
             heading_reg=o.heading_reg,
             v_floor=o.v_floor,
             terminal_value=self.terminal_value,
         )
-        if chance.on:
-            qp.chance = ChanceModel(scenario, T, chance)
+        if o.chance_on:
+            qp.chance = ChanceModel(scenario, T, o, heading_reg=o.heading_reg, v_floor=o.v_floor)
         self._windows: dict[int, ReferenceWindow] = {}
         self._period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         for k in range(self._period or min(scenario.steps + 1, 2000)):
@@ -228,13 +133,7 @@ class ConvexMPC(Controller):
         self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
         self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
         self._US = slice(qp.nE, qp.n)
-        if (o.homotopy or o.unblock) and o.backend == "cvxpy":
-            name = "homotopy" if o.homotopy else "unblock"
-            raise OptionError(
-                f"{self.name}: {name}: the cvxpy backend builds its own half-spaces, not a "
-                f"class's sided ones; use another backend or {name}=false"
-            )
-        self.homotopy = HomotopyPlanner(scenario, HomotopyOptions.from_options(self.name, o))
+        self.homotopy = HomotopyPlanner(scenario, o)
         self.reset()
 
     def _backends(self, o: ConvexOptions) -> tuple[Backend, Backend]:
@@ -262,7 +161,7 @@ class ConvexMPC(Controller):
                     "polishing": o.polish,
                     "eps_abs": min(eps_abs, eps),
                     "eps_rel": min(eps_rel, eps),
-                    "max_iter": o.max_iter,
+                    "max_iter": o.qp_max_iter,
                     "check_termination": o.check_termination,
                     "scaling": o.scaling,
                     "check_dualgap": False,  # primal and dual residuals decide, as in OSQP 0.6
@@ -373,12 +272,12 @@ class ConvexMPC(Controller):
         budget = self._budget()
         qp.margins = None  # chance constraints: this step's margins come from its first linearisation
         H = self.homotopy
-        near = H.observe(k, x, win.ref, z[: qp.nE].reshape(self.T + 1, 3)) if H.options.active else None
+        near = H.observe(k, x, win.ref, z[: qp.nE].reshape(self.T + 1, 3)) if H.options.candidates_active else None
         sided, blocked = None, False  # the half-spaces on the side the shifted plan passes each nearby disc
         if near is not None and shifted:
             E = z[: qp.nE].reshape(self.T + 1, 3)
             blocked = H.stalled(E, win.ref, near)
-            if H.options.enabled:
+            if H.options.candidates:
                 sided = H.halfspaces(H.sides(E[:, :2] + win.ref[:, :2], near), near, win.directions)
         near = H.for_step(near, blocked)
         if blocked:  # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
