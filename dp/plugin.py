@@ -2,8 +2,12 @@
 
 * the controller ``gpi`` (:class:`dp.controller.GPIController`);
 * the ``terminal`` provider ``gpi``: the scenario's GPI value as the MPCs' terminal cost
-  (:class:`mpc.controllers.terminal.TerminalValue`), from the same policy ``--solver gpi`` uses
-  (the same cache and fingerprint rules, one solve per scenario and noise).
+  (:class:`mpc.controllers.terminal.TerminalValue`);
+* the ``guide`` provider ``gpi``: the GPI policy's own ``T``-step plan from the measured state
+  (:class:`dp.rollout.PolicyRollout`), for an MPC to linearise around (:mod:`mpc.controllers.guide`);
+
+each from the same policy ``--solver gpi`` uses (the same cache and fingerprint rules, one solve per
+scenario and noise), or from the ``policy`` file given.
 
 Importing this module is cheap: the classes are named by import path and built on first use.
 """
@@ -38,6 +42,36 @@ def terminal_value(scenario: Scenario, owner: str, policy: str | None = None, **
     return out
 
 
+class GPIGuide:
+    """The ``guide=gpi`` guide: :meth:`plan` is the GPI look-ahead policy rolled out through the mean dynamics."""
+
+    def __init__(self, rollout: Any):
+        self.rollout = rollout
+
+    def plan(self, k: int, x, T: int):
+        from mpc.controllers.guide import GuidePlan
+
+        X, U, _ = self.rollout.plan(k, x, T)
+        return GuidePlan(X, U)
+
+
+def guide(scenario: Scenario, owner: str, policy: str | None = None, **gpi_options: Any) -> GPIGuide:
+    """The ``guide=gpi`` guide of ``scenario`` (``policy``: a policy file instead of the cache); a scenario GPI
+    cannot serve is one :class:`~mpc.errors.OptionError` naming ``owner``'s option."""
+    from mpc.errors import OptionError
+
+    from .controller import GPIController
+    from .rollout import PolicyRollout
+
+    if policy:
+        gpi_options["policy"] = policy
+    try:
+        gpi = GPIController(scenario, **gpi_options)
+    except OptionError as exc:
+        raise OptionError(f"{owner}: guide=gpi: {str(exc).removeprefix('gpi: ')}") from None
+    return GPIGuide(PolicyRollout(gpi))
+
+
 register(
     SolverEntry(
         "gpi",
@@ -47,3 +81,4 @@ register(
     )
 )
 register_provider("terminal", "gpi", terminal_value)
+register_provider("guide", "gpi", guide)

@@ -47,6 +47,7 @@ class RunResult:
     fallback: list[str | None]  # (N,) what was applied instead, where not ok (Fallback's text)
     iterations: np.ndarray  # (N,) solver iterations (-1 where not reported)
     plans: list[np.ndarray | None] = field(default_factory=list)  # predicted states, when recorded
+    guide_plans: list[np.ndarray | None] = field(default_factory=list)  # a guide's proposed states, when recorded
     #: (N,) per key the controller records (``Controller.recorded_extras``), the value each step's
     #: ``Decision.extras`` reported ("" where none)
     step_extras: dict[str, list] = field(default_factory=dict)
@@ -138,6 +139,7 @@ def simulate(
     failure: list[Failure | None] = []
     cut_by: list[Cut | None] = []
     plans: list[np.ndarray | None] = []
+    guides: list[np.ndarray | None] = []
     extras: dict[str, list] = {key: [] for key in controller.recorded_extras}
     controller.reset()
     controller.warm_up(X[0], max_step_ms)  # step 0's start-up solve, outside the step timing
@@ -158,6 +160,7 @@ def simulate(
             column.append(d.extras.get(key, ""))
         if record_plans:
             plans.append(None if d.plan is None else np.array(d.plan))
+            guides.append(None if d.guide is None else np.array(d.guide))
         x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
         x_next[2] = wrap_angle(x_next[2])
         X[k + 1] = x_next
@@ -177,6 +180,7 @@ def simulate(
         fallback=fallback,
         iterations=iters,
         plans=plans,
+        guide_plans=guides,
         total_time_s=time.perf_counter() - t_run,
         step_extras=extras,
         failure=failure,

@@ -85,6 +85,7 @@ class Decision:
     cut_by: Cut | None = None  #: what cut the step's solve short, if anything
     iterations: int | None = None
     plan: np.ndarray | None = None  #: predicted world-frame states (T+1, 3), for plots and animation
+    guide: np.ndarray | None = None  #: the world-frame states a guide proposed for this step, for plots
     extras: dict[str, Any] = field(default_factory=dict)
 
     @property

@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -398,8 +399,14 @@ def resolve_terminal(owner: str, scenario: Scenario, terminal: Any, source: Any 
     if isinstance(source, TerminalValue):
         return source
     factory = provider("terminal", str(terminal), owner)
-    value: TerminalValue = factory(scenario, owner, policy=source)
+    value: TerminalValue = factory(scenario, owner, policy=policy_file(source))
     return value
+
+
+def policy_file(source: Any) -> str | None:
+    """The ``policy`` option as a file for a provider: a path's text, else None (a ready object of another
+    service, e.g. a guide, leaves this one to the cache)."""
+    return str(source) if isinstance(source, (str, os.PathLike)) else None
 
 
 # ----------------------------------------------------------------------------- CasADi callbacks

@@ -61,6 +61,7 @@ from ..chance import (
     ChanceModel,
     margin_summary,
 )
+from ..guide import GUIDE_EXTRAS, GuidePlan, guide_errors, resolve_guide
 from ..homotopy import (
     CANDIDATE_EXTRAS,
     HomotopyPlanner,
@@ -96,7 +97,7 @@ class ConvexMPC(Controller):
     name = "osqp"
     Options = ConvexOptions
     options: ConvexOptions
-    recorded_extras = (*MARGIN_EXTRAS, *CANDIDATE_EXTRAS)
+    recorded_extras = (*MARGIN_EXTRAS, *CANDIDATE_EXTRAS, *GUIDE_EXTRAS)
 
     def summarize_extras(self, extras: dict[str, list]) -> dict[str, Any]:
         """The chance constraints' margins over the run (none when they are off)."""
@@ -109,6 +110,7 @@ class ConvexMPC(Controller):
         self.sqp_iters = o.sqp_iters
         self.sqp_tol = o.sqp_tol
         self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.policy)
+        self.guide = resolve_guide(self.name, scenario, o.guide, o.policy)
         self.qp = qp = LinearisedQP(
             o.planning_scenario(scenario),
             T,
@@ -231,21 +233,37 @@ class ConvexMPC(Controller):
             w = self._windows[key] = self.qp.window(self.scenario.reference_window(k, self.T + 1))
         return w
 
-    def _guess(self, e0: np.ndarray, win: ReferenceWindow) -> tuple[np.ndarray, np.ndarray | None, bool]:
-        """Nominal primal/dual: the shifted previous solution, else a feed-forward rollout."""
+    def _guess(
+        self, k: int, x: np.ndarray, e0: np.ndarray, win: ReferenceWindow
+    ) -> tuple[np.ndarray, np.ndarray | None, bool, GuidePlan | None]:
+        """Nominal primal/dual and whether it is a warm start: the guide's plan with the shifted duals (a guided
+        step), else the shifted previous solution; a feed-forward rollout where there is no solution to go on
+        from (a cold start); and the guide's plan where it gave the nominal."""
         qp = self.qp
         if self._z is None or self._y is None:
             E, U = feedforward_guess(self.scenario, e0, win.ref)
-            return qp.pack(E, U), None, False
+            return qp.pack(E, U), None, False, None
+        y = self._y[qp.shift_y]
+        if self.guide is not None:
+            plan = self.guide.plan(k, x, self.T)
+            return qp.pack(guide_errors(plan, win.ref, e0), plan.U), y, True, plan
         z = self._z[qp.shift_x]
         reanchor_plan(z[: qp.nE].reshape(self.T + 1, 3), e0)
-        return z, self._y[qp.shift_y], True
+        return z, y, True, None
 
     def _usable(self, z: np.ndarray, y: np.ndarray) -> bool:
         """A QP iterate may be used (and warm-start the next) only if finite and within bounds."""
         zUS = z[self._US]
         # z.z + y.y is finite exactly when every entry is (or overflows: rejected too, rightly)
         return bool(math.isfinite(z @ z + y @ y) and (zUS >= self._bound_lo).all() and (zUS <= self._bound_hi).all())
+
+    def _guide_extras(self, guided: GuidePlan, plan: np.ndarray, window: np.ndarray, e0: np.ndarray) -> dict:
+        """What the guide did this step: its plan's cost under this controller's cost, and whether the applied
+        plan (world states ``(T+1, 3)``) passes a nearby disc on the other side than the guide's."""
+        tv = self.terminal_value
+        terminal = None if tv is None else tv.at_stage(self.qp.terminal_stage)
+        cost = self.cost.plan_cost(guide_errors(guided, window, e0), guided.U, terminal)
+        return {"guide_cost": float(cost), "left_guide": self.homotopy.passes_apart(window, guided.X, plan)}
 
     # ------------------------------------------------------------------ the step
     def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Decision:
@@ -268,7 +286,8 @@ class ConvexMPC(Controller):
         if not np.isfinite(e0).all():
             self._z = self._y = None
             return self.fallback_decision(Failure.STATE, f"non-finite state {x.tolist()}")
-        z, y, shifted = self._guess(e0, win)
+        z, y, shifted, guided = self._guess(k, x, e0, win)
+        extend = guided is None  # a shifted plan repeats its last state: the first linearisation extends it
         budget = self._budget()
         qp.margins = None  # chance constraints: this step's margins come from its first linearisation
         H = self.homotopy
@@ -283,7 +302,7 @@ class ConvexMPC(Controller):
         if blocked:  # the shifted plan is stopped by a disc: only the candidates, from fresh nominals
             r = SQPResult(z, None, "blocked by an obstacle", 0, 0, Failure.BLOCKED)
         elif shifted:
-            r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, True, self.backend, budget, halfspaces=sided)
+            r = self._sqp(e0, win, z, y, self.sqp_iters, self.sqp_tol, extend, self.backend, budget, halfspaces=sided)
             i = qp.nE  # u_0 = (z[i], z[i + 1]): the control applied now (scalar reads: this is the hot path)
             if (
                 self.sqp_iters == 1
@@ -295,7 +314,7 @@ class ConvexMPC(Controller):
                 # holds: iterate this step to convergence (from the same nominal, damped), as a cold start
                 # within a budget its first QP (the RTI's, at a tighter tolerance) starts from the RTI answer
                 c = self._converge(
-                    e0, win, z, y, True, budget, halfspaces=sided, qp_start=(r.z, r.y) if budget.bounded else None
+                    e0, win, z, y, extend, budget, halfspaces=sided, qp_start=(r.z, r.y) if budget.bounded else None
                 )
                 best = c if c.failure is None else r  # should converging fail, the RTI answer stands
                 r = SQPResult(best.z, best.y, best.status, r.iterations + c.iterations, r.qp_solves + c.qp_solves, None)
@@ -326,9 +345,17 @@ class ConvexMPC(Controller):
         extras = {"slack": float(S.sum()), "qp_solves": r.qp_solves, **choice}
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
+        if guided is not None:
+            extras.update(self._guide_extras(guided, E + win.ref, win.ref, e0))
         status = r.status if budget.cut is None else f"{r.status}; {budget.cut}: carried over"
         return Decision(
-            u=U[0].copy(), status=status, cut_by=budget.cut, iterations=r.iterations, plan=E + win.ref, extras=extras
+            u=U[0].copy(),
+            status=status,
+            cut_by=budget.cut,
+            iterations=r.iterations,
+            plan=E + win.ref,
+            guide=None if guided is None else guided.X,
+            extras=extras,
         )
 
     # ------------------------------------------------------------------ candidate plans (homotopy classes)

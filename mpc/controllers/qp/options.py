@@ -14,6 +14,7 @@ from typing import ClassVar
 from ...errors import OptionError
 from ...options import Options, option
 from ..chance import ChanceOptions
+from ..guide import GuideOptions
 from ..homotopy import CandidateOptions
 from ..terminal import TerminalOptions
 
@@ -62,7 +63,7 @@ class StepBudgetOptions(Options):
 
 
 @dataclass(frozen=True)
-class ConvexOptions(StepBudgetOptions, OSQPSettings, TerminalOptions, ChanceOptions, CandidateOptions):
+class ConvexOptions(StepBudgetOptions, OSQPSettings, TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions):
     """Options of :class:`~mpc.controllers.qp.ConvexMPC`: the QP and its strategy, and the groups it inherits."""
 
     GROUP: ClassVar[str] = "convex CEC"
@@ -106,6 +107,8 @@ class ConvexOptions(StepBudgetOptions, OSQPSettings, TerminalOptions, ChanceOpti
     def validate(self) -> None:
         super().validate()
         if self.backend == "cvxpy":
+            if self.guided:
+                raise OptionError(f"guide: '{self.guide}' needs the osqp or a qpsolvers backend")
             if self.terminal != "quadratic":
                 raise OptionError(
                     f"terminal: '{self.terminal}' needs the osqp or a qpsolvers backend (the cvxpy model builds its "

@@ -1,0 +1,103 @@
+r"""Guides: a plan from elsewhere for an MPC to linearise around ("the DP proposes, the MPC refines").
+
+A local MPC starts every step from its own previous plan, shifted; once that plan sits on the wrong side
+of a disc, or has stopped before one, the linearisation cannot see the way out.  With a *guide* the step's
+nominal comes from a :class:`Guide` instead: the plan it proposes from the measured state,
+
+    (X^, U^) = guide.plan(k, x_k, T),      X^ = (x^_0 = x_k, ..., x^_T),   U^ = (u^_0, ..., u^_{T-1})
+
+and the MPC solves its usual problem around it: the QP's linearisation point (dynamics, Gauss-Newton
+cost, tangent half-spaces, the chance constraints' margins), the NLP's initial guess.  The
+multipliers are still the last solve's, shifted by one step (a guide proposes a plan, not duals).  With
+``guide = "gpi"`` the plan is the scenario's GPI policy rolled out through the mean dynamics
+(:mod:`dp.rollout`, from the same cached policy as ``--solver gpi``): the DP's plan already passes each
+disc on the side its value prefers, and the MPC refines it against the exact cost and constraints.
+
+The plan in the MPC's error coordinates (:func:`guide_errors`) is ``e^_t = x^_t - r_t`` with the heading
+difference wrapped and then made continuous along the plan from the measured ``e_0`` (the window's
+heading is unwrapped), so ``E^[0] = e_0`` exactly.
+
+What a guide did is recorded per step (:data:`GUIDE_EXTRAS`): the guide plan's cost under the MPC's own
+cost (``guide_cost``, its terminal term included) and whether the applied plan passes some nearby disc
+on the other side than the guide's plan (``left_guide``).  A guide is found by name among the plugins'
+``guide`` providers (:mod:`mpc.plugins`); where it cannot serve a scenario (no policy can be built for
+it) the controller is not built: one :class:`~mpc.errors.OptionError`, never a silent unguided run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple, Protocol
+
+import numpy as np
+
+from ..errors import OptionError
+from ..geometry import wrap_angle
+from ..options import option
+from ..plugins import provider, provider_names
+from ..scenario import Scenario
+from .terminal import PolicySourceOptions, policy_file
+
+#: the step extras a guided MPC records: the guide plan's cost and whether the applied plan left its class
+GUIDE_EXTRAS = ("guide_cost", "left_guide")
+
+
+class GuidePlan(NamedTuple):
+    """A guide's proposal: world states ``X`` ``(T+1, 3)`` from the measured state, controls ``U`` ``(T, 2)``."""
+
+    X: np.ndarray
+    U: np.ndarray
+
+
+class Guide(Protocol):
+    """What an MPC asks a guide (a ``guide`` provider's factory returns one)."""
+
+    def plan(self, k: int, x: np.ndarray, T: int) -> GuidePlan:
+        """The plan from state ``x`` at step ``k`` over ``T`` steps."""
+        ...
+
+
+@dataclass(frozen=True)
+class GuideOptions(PolicySourceOptions):
+    """The guide's option, a group of every MPC's options."""
+
+    GROUP: ClassVar[str] = "guide"
+
+    guide: str = option(
+        "none",
+        "where each step's nominal comes from: 'none' (the MPC's own plan, shifted) or a guide provider: 'gpi' "
+        "(the scenario's GPI policy rolled out T steps from the measured state)",
+    )
+
+    @property
+    def guided(self) -> bool:
+        return self.guide != "none"
+
+    def validate(self) -> None:
+        super().validate()
+        if self.guided and self.guide not in provider_names("guide"):
+            known = ", ".join(["none", *provider_names("guide")])
+            raise OptionError(f"guide: must be one of {known}, got {self.guide!r}")
+
+
+def resolve_guide(owner: str, scenario: Scenario, guide: str, source: Any = None) -> Guide | None:
+    """A controller's ``guide`` option read: ``None`` without one, else the provider's :class:`Guide` for
+    ``scenario`` (``source``: the ``policy`` option, a GPI policy file, or a ready :class:`Guide`)."""
+    if guide == "none":
+        return None
+    if source is not None and hasattr(source, "plan"):
+        ready: Guide = source
+        return ready
+    factory = provider("guide", guide, owner)
+    made: Guide = factory(scenario, owner, policy=policy_file(source))
+    return made
+
+
+def guide_errors(plan: GuidePlan, window: np.ndarray, e0: np.ndarray) -> np.ndarray:
+    """The plan's states as errors ``(T+1, 3)`` against the reference ``window`` (heading unwrapped), starting at
+    exactly ``e0``: position differences, and heading differences wrapped, then continuous from ``e0``."""
+    E = np.asarray(plan.X, dtype=float) - window
+    E[:, 2] = wrap_angle(E[:, 2])
+    E[0] = e0
+    E[1:, 2] = e0[2] + np.cumsum(wrap_angle(np.diff(E[:, 2])))
+    return E
