@@ -30,6 +30,7 @@ COMMAND_MODULES = (
     "mpc.cli.experiments",  # compare, oracle, sweep
     "mpc.cli.gpi",  # gpi solve, gpi info
     "mpc.cli.suite",  # suite (and the scenario command's --family/--instance/--write)
+    "mpc.cli.results",  # results: every published table, one page
 )
 
 

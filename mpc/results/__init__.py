@@ -1,0 +1,46 @@
+"""One command that regenerates every published result: the parts, the page, the README snippets.
+
+- :mod:`~mpc.results.core`: :class:`Part`, :class:`PartOutput`, :class:`Context`, the registry
+  (:func:`register_part`, :func:`parts`) and the markdown helpers;
+- :mod:`~mpc.results.parts`: the core parts, one per README table (registered on import);
+- :mod:`~mpc.results.page`: :func:`run_results` (``out/index.md``, ``out/results.json``) and
+  :func:`replace_snippets` (``<!-- results:NAME -->`` markers);
+- :mod:`~mpc.results.stamp`: the commit, machine, versions and settings a page is stamped with;
+- :mod:`~mpc.results.horizon`, :mod:`~mpc.results.plain_rti`, :mod:`~mpc.results.plain_fatrop`:
+  the step-time study and its two hand-written references.
+
+Parts that need :mod:`dp` itself (the GPI solve benchmark) are in :mod:`dp.results`, registered
+by its ``register()``; nothing here imports :mod:`dp`.
+"""
+
+from . import parts as _parts  # noqa: F401 - registers the core parts
+from .core import (
+    Context,
+    Part,
+    PartOutput,
+    ResultsError,
+    Snippet,
+    parts,
+    register_part,
+    register_snippet,
+    select_parts,
+    snippets,
+)
+from .page import ResultsRun, check_readme, replace_snippets, run_results
+
+__all__ = [
+    "Context",
+    "Part",
+    "PartOutput",
+    "ResultsError",
+    "ResultsRun",
+    "Snippet",
+    "check_readme",
+    "parts",
+    "register_part",
+    "register_snippet",
+    "replace_snippets",
+    "run_results",
+    "select_parts",
+    "snippets",
+]

@@ -1,0 +1,407 @@
+"""Step time against horizon (the ``horizon`` part): the QP's backends and the NLP's, and two plain references.
+
+For each horizon ``T`` the default scenario (one seed) runs in closed loop once to warm up
+(build, first factorisations, caches), then once timed: a step is the controller call alone,
+as :func:`mpc.simulate.simulate` records it (step 0's start-up solve is done by ``warm_up``
+before the loop).  The timed run repeats a fresh controller's run (a cold start restarts what
+OSQP adapted), so its first steps are those of a new run.
+
+Two references for what the project's bookkeeping costs, each side by side in one process:
+:func:`~mpc.results.plain_fatrop.fatrop_reference` (a plain fatrop OCP against ``fatrop``) and
+:func:`rti_reference` (:class:`~mpc.results.plain_rti.PlainRTI` against ``osqp`` with and without
+its chance constraints, repetitions alternating).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..registry import entries, make_controller
+from ..scenario import Scenario
+from ..simulate import simulate
+from .core import pct, ratio, table
+
+#: the solvers the table always has
+HORIZON_SOLVERS = ("osqp", "ipopt", "fatrop")
+#: the qpsolvers backends added when installed
+HORIZON_QPSOLVERS = ("daqp", "piqp", "clarabel", "proxqp")
+HORIZONS = (5, 10, 20, 40, 80)
+QUICK_HORIZONS = (5, 10)
+#: the RTI reference's side-by-side runs: label -> (solver, options); None: the plain RTI itself
+RTI_REFERENCE_RUNS: dict[str, tuple[str, dict[str, Any]] | None] = {
+    "plain RTI (reference)": None,
+    "osqp[risk=none]": ("osqp", {"risk": None}),
+    "osqp": ("osqp", {}),
+}
+RTI_REPETITIONS = 3
+
+
+def horizon_solvers() -> list[str]:
+    """:data:`HORIZON_SOLVERS` and the installed backends of :data:`HORIZON_QPSOLVERS`.
+
+    Returns
+    -------
+    list of str
+        Registered solver names.
+    """
+    installed = {e.name for e in entries() if e.available}
+    return list(HORIZON_SOLVERS) + [f"qpsolvers:{b}" for b in HORIZON_QPSOLVERS if f"qpsolvers:{b}" in installed]
+
+
+def measure(solver: str, T: int, steps: int, seed: int) -> dict[str, Any]:
+    """One solver at horizon ``T``: a warm-up run, then a timed one.
+
+    Parameters
+    ----------
+    solver : str
+        A registered name or a variant.
+    T : int
+        The horizon.
+    steps : int
+        The timed run's length (the warm-up runs ``min(steps, 20)``).
+    seed : int
+        The noise seed.
+
+    Returns
+    -------
+    dict
+        ``median`` and ``p95`` step (ms), ``cost``, ``collisions``, ``failures``.
+    """
+    from ..experiments import solver_spec
+
+    spec = solver_spec(solver)
+    sc = Scenario.default().replace(cost={"horizon": T})
+    controller = make_controller(spec.solver, sc, **dict(spec.options))
+    simulate(sc, controller, seed=seed, steps=min(steps, 20))
+    run = simulate(sc, controller, seed=seed, steps=steps)
+    s = run.summary()
+    return {
+        "median": float(np.median(run.step_ms)),
+        "p95": float(np.percentile(run.step_ms, 95)),
+        "cost": s["closed_loop_cost"],
+        "collisions": s["collisions"],
+        "failures": s["solver_failures"],
+    }
+
+
+def sweep_horizons(
+    solvers: Sequence[str], horizons: Sequence[int], steps: int, seed: int
+) -> dict[str, dict[int, dict[str, Any]]]:
+    """:func:`measure` for every horizon and solver (horizon by horizon, solvers side by side).
+
+    Parameters
+    ----------
+    solvers : sequence of str
+        The solvers.
+    horizons : sequence of int
+        The horizons.
+    steps, seed : int
+        The runs' length and noise seed.
+
+    Returns
+    -------
+    dict
+        ``{solver: {T: measure(...)}}``.
+    """
+    out: dict[str, dict[int, dict[str, Any]]] = {s: {} for s in solvers}
+    for T in horizons:
+        for s in solvers:
+            out[s][T] = measure(s, T, steps, seed)
+    return out
+
+
+def time_table(results: Mapping[str, Mapping[int, Mapping[str, Any]]]) -> str:
+    """Median / p95 step per solver and horizon, and ipopt's median over osqp's where both ran.
+
+    Parameters
+    ----------
+    results : mapping
+        :func:`sweep_horizons`'s result.
+
+    Returns
+    -------
+    str
+        The markdown table.
+    """
+    solvers = list(results)
+    horizons = list(next(iter(results.values())))
+    both = "osqp" in results and "ipopt" in results
+    head = ["T", *(f"{s} median / p95 (ms)" for s in solvers)] + (["ipopt / osqp (median)"] if both else [])
+    rows = []
+    for T in horizons:
+        cells = [f"{results[s][T]['median']:.3f} / {results[s][T]['p95']:.3f}" for s in solvers]
+        if both:
+            cells.append(ratio(results["ipopt"][T]["median"], results["osqp"][T]["median"], 1))
+        rows.append([T, *cells])
+    return table(head, rows)
+
+
+def cost_table(results: Mapping[str, Mapping[int, Mapping[str, Any]]]) -> str:
+    """Closed-loop cost (collisions) per solver and horizon.
+
+    Parameters
+    ----------
+    results : mapping
+        :func:`sweep_horizons`'s result.
+
+    Returns
+    -------
+    str
+        The markdown table.
+    """
+    solvers = list(results)
+    horizons = list(next(iter(results.values())))
+    rows = [[T, *(f"{results[s][T]['cost']:.2f} ({results[s][T]['collisions']})" for s in solvers)] for T in horizons]
+    return table(["T", *(f"{s} cost (collisions)" for s in solvers)], rows)
+
+
+def reading(results: Mapping[str, Mapping[int, Mapping[str, Any]]]) -> str:
+    """What the two tables say, from their numbers.
+
+    Parameters
+    ----------
+    results : mapping
+        :func:`sweep_horizons`'s result.
+
+    Returns
+    -------
+    str
+        One paragraph.
+    """
+    horizons = list(next(iter(results.values())))
+    lo, hi = horizons[0], horizons[-1]
+    growth = [
+        f"{s} {results[s][lo]['median']:.3f} -> {results[s][hi]['median']:.3f} ms "
+        f"({ratio(results[s][hi]['median'], results[s][lo]['median'], 1)})"
+        for s in results
+    ]
+    text = f"Median step from T = {lo} to T = {hi} ({hi / lo:g}x the horizon): " + "; ".join(growth) + "."
+    if "osqp" in results and "ipopt" in results:
+        gaps = ", ".join(f"T = {T}: {pct(results['osqp'][T]['cost'], results['ipopt'][T]['cost'])}" for T in horizons)
+        text += f" osqp's closed-loop cost against ipopt's: {gaps}."
+    fails = {s: sum(r["failures"] for r in by_T.values()) for s, by_T in results.items()}
+    failed = [f"{s} {n}" for s, n in fails.items() if n]
+    text += f" Failed steps: {', '.join(failed) if failed else 'none'}."
+    return text
+
+
+def scaling_figure(results: Mapping[str, Mapping[int, Mapping[str, Any]]], seed: int, path: Path) -> Path:
+    """Log-log median step time against horizon (a band up to p95), one line per solver.
+
+    Parameters
+    ----------
+    results : mapping
+        :func:`sweep_horizons`'s result.
+    seed : int
+        The runs' seed (for the title).
+    path : Path
+        The PNG to write (atomically).
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    from ..experiments.report import save_figure
+    from ..plots import new_figure
+
+    horizons = list(next(iter(results.values())))
+    fig = new_figure(figsize=(6, 4.2))
+    ax = fig.subplots()
+    for s, by_T in results.items():
+        med = [by_T[T]["median"] for T in horizons]
+        p95 = [by_T[T]["p95"] for T in horizons]
+        (line,) = ax.loglog(horizons, med, "o-", label=s)
+        ax.fill_between(horizons, med, p95, color=line.get_color(), alpha=0.15)
+    ax.set_xticks(horizons, [str(T) for T in horizons])
+    ax.minorticks_off()
+    ax.set_xlabel("horizon T (steps)")
+    ax.set_ylabel("step time (ms): median, band to p95")
+    ax.set_title(f"controller step time, default scenario, seed {seed}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+# ----------------------------------------------------------------------------- the plain references
+def fatrop_rows(horizons: Sequence[int], steps: int, seed: int) -> dict[int, dict[str, Any]]:
+    """:func:`~mpc.results.plain_fatrop.fatrop_reference` at each horizon.
+
+    Parameters
+    ----------
+    horizons : sequence of int
+        The horizons.
+    steps, seed : int
+        The runs' length and noise seed.
+
+    Returns
+    -------
+    dict
+        ``{T: fatrop_reference(T, steps, seed)}``.
+    """
+    from .plain_fatrop import fatrop_reference
+
+    return {T: fatrop_reference(T, steps, seed) for T in horizons}
+
+
+def fatrop_table(rows: Mapping[int, Mapping[str, Any]]) -> str:
+    """The fatrop reference's table.
+
+    Parameters
+    ----------
+    rows : mapping
+        :func:`fatrop_rows`'s result.
+
+    Returns
+    -------
+    str
+        The markdown table.
+    """
+    head = [
+        "T",
+        "fatrop median (ms)",
+        "plain fatrop OCP median (ms)",
+        "ratio",
+        "median abs u_0 difference",
+        "steps with u_0 apart > 1e-3",
+    ]
+    body = [
+        [T, f"{r['fatrop']:.3f}", f"{r['plain']:.3f}", f"{r['ratio']:.2f}x", f"{r['median_du0']:.1e}", r["steps_apart"]]
+        for T, r in rows.items()
+    ]
+    return table(head, body)
+
+
+def fatrop_reading(rows: Mapping[int, Mapping[str, Any]]) -> str:
+    """What the fatrop reference's table says.
+
+    Parameters
+    ----------
+    rows : mapping
+        :func:`fatrop_rows`'s result.
+
+    Returns
+    -------
+    str
+        One paragraph.
+    """
+    ratios = [r["ratio"] for r in rows.values()]
+    apart = sum(r["steps_apart"] for r in rows.values())
+    return (
+        f"The project's fatrop takes {min(ratios):.2f}x-{max(ratios):.2f}x the plain OCP's median step over "
+        f"T = {', '.join(map(str, rows))}; the first controls agree to a median of at most "
+        f"{max(r['median_du0'] for r in rows.values()):.1e}, with {apart} step(s) in all where they differ by more "
+        "than 1e-3 (the same solver on the same states: what is left is the controller's own bookkeeping)."
+    )
+
+
+def rti_reference(steps: int, seed: int, repetitions: int = RTI_REPETITIONS) -> dict[str, dict[str, Any]]:
+    """The plain RTI, ``osqp[risk=none]`` and ``osqp`` in closed loop, repetitions alternating, one process.
+
+    Parameters
+    ----------
+    steps : int
+        Each run's length (default scenario, ``T = 10``).
+    seed : int
+        The noise seed.
+    repetitions : int
+        Runs of each controller, taken in turn (``plain, osqp[risk=none], osqp, plain, ...``).
+
+    Returns
+    -------
+    dict
+        Per label: ``median`` (ms, over every timed step of every repetition), ``rep_medians``, ``ratio``
+        (median over the reference's), ``cost``, ``collisions``, ``failures``.
+    """
+    from .plain_rti import PlainRTI
+
+    sc = Scenario.default().replace(steps=steps)
+    controllers = {}
+    for label, how in RTI_REFERENCE_RUNS.items():
+        controllers[label] = PlainRTI(sc) if how is None else make_controller(how[0], sc, **how[1])
+    for c in controllers.values():  # warm-up: caches, first factorisations
+        simulate(sc, c, seed=seed, steps=min(steps, 20))
+    times: dict[str, list[np.ndarray]] = {label: [] for label in controllers}
+    last: dict[str, dict[str, Any]] = {}
+    for _ in range(repetitions):
+        for label, c in controllers.items():
+            run = simulate(sc, c, seed=seed)
+            times[label].append(run.step_ms)
+            last[label] = run.summary()
+    ref_label = next(iter(controllers))
+    ref = float(np.median(np.concatenate(times[ref_label])))
+    out = {}
+    for label, ts in times.items():
+        med = float(np.median(np.concatenate(ts)))
+        out[label] = {
+            "median": med,
+            "rep_medians": [float(np.median(t)) for t in ts],
+            "ratio": med / ref,
+            "cost": last[label]["closed_loop_cost"],
+            "collisions": last[label]["collisions"],
+            "failures": last[label]["solver_failures"],
+        }
+    return out
+
+
+def rti_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
+    """The RTI reference's table.
+
+    Parameters
+    ----------
+    rows : mapping
+        :func:`rti_reference`'s result.
+
+    Returns
+    -------
+    str
+        The markdown table.
+    """
+    head = ["controller", "median step (ms)", "per repetition (ms)", "/ reference", "closed-loop cost", "collisions"]
+    body = [
+        [
+            label,
+            f"{r['median']:.3f}",
+            " / ".join(f"{m:.3f}" for m in r["rep_medians"]),
+            f"{r['ratio']:.2f}x",
+            f"{r['cost']:.2f}",
+            r["collisions"],
+        ]
+        for label, r in rows.items()
+    ]
+    return table(head, body)
+
+
+def rti_reading(rows: Mapping[str, Mapping[str, Any]]) -> str:
+    """What the RTI reference's table says.
+
+    Parameters
+    ----------
+    rows : mapping
+        :func:`rti_reference`'s result.
+
+    Returns
+    -------
+    str
+        One paragraph.
+    """
+    labels = list(rows)
+    ref = rows[labels[0]]
+    parts = [
+        f"{label} takes {r['ratio']:.2f}x its median step ({r['median']:.3f} against {ref['median']:.3f} ms) "
+        f"and costs {pct(r['cost'], ref['cost'])} against it"
+        for label, r in rows.items()
+        if label != labels[0]
+    ]
+    reps = len(ref["rep_medians"])
+    return (
+        f"Against the plain hand-written RTI of the same QP ({reps} alternating repetitions in one process): "
+        + "; ".join(parts)
+        + ". The reference has none of the project's machinery (chance constraints, converged re-solves, the "
+        "stopped-stage correction, candidate plans), and calls OSQP through its public Python API."
+    )
