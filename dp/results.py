@@ -37,7 +37,14 @@ FINITE_SCENARIO, FINITE_STEPS = "gpi/s_curve.toml", 240
 CLOSED_LOOP_SEED = 10
 
 
-def course_benchmark(grid: Any, gamma: float, tol: float, repeat: int, qe: bool = True) -> dict[str, Any]:
+def course_benchmark(
+    grid: Any,
+    gamma: float,
+    tol: float,
+    repeat: int,
+    qe: bool = True,
+    qe_methods: Sequence[tuple[str, str]] = QE_METHODS,
+) -> dict[str, Any]:
     """Our solvers, then QuantEcon's, on the default scenario's MDP over ``grid``.
 
     Parameters
@@ -52,6 +59,8 @@ def course_benchmark(grid: Any, gamma: float, tol: float, repeat: int, qe: bool 
         Best of ``repeat`` for our solves.
     qe : bool
         Also QuantEcon, when it is installed.
+    qe_methods : sequence of (str, str)
+        QuantEcon's ``DiscreteDP.solve`` methods to run, with their labels.
 
     Returns
     -------
@@ -104,7 +113,7 @@ def course_benchmark(grid: Any, gamma: float, tol: float, repeat: int, qe: bool 
     out["export_s"] = time.perf_counter() - t0
     ref = best["pi"].value.reshape(-1).astype(float)
     fastest = min(r.time_s for r in best.values())
-    for name, label in QE_METHODS:
+    for name, label in qe_methods:
         t0 = time.perf_counter()
         res = ddp.solve(method=name, epsilon=2 * tol, max_iter=100_000)
         el = time.perf_counter() - t0

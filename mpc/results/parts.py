@@ -704,35 +704,22 @@ def _reach(r: Mapping[str, Any]) -> str:
     return text + (f" ({r['never']} never)" if r["never"] else "")
 
 
-def run_gpi_scenarios(ctx: Context) -> PartOutput:
-    """The ``gpi-scenarios`` part: GPI against IPOPT on every scenario the README lists, far starts included.
+def gpi_scenarios_table(rows: Mapping[str, Mapping[str, Any]], solvers: Sequence[str]) -> tuple[str, str]:
+    """The ``gpi-scenarios`` table and its reading.
 
     Parameters
     ----------
-    ctx : Context
-        The run's context.
+    rows : mapping
+        Per scenario name: ``seeds`` and ``solvers`` (:func:`scenario_runs`' result).
+    solvers : sequence of str
+        The columns; the ratios are the first's over the last's.
 
     Returns
     -------
-    PartOutput
-        The table and its reading.
+    tuple of str
+        The markdown table and its reading.
     """
-    solvers = GPI_SCENARIO_SOLVERS
     first, last = solvers[0], solvers[-1]
-    rows: dict[str, dict[str, Any]] = {}
-    cmds = []
-    for name, n in GPI_SCENARIOS:
-        sc = load_scenario(None if name is None else scenario_file(name))
-        if ctx.quick:
-            sc = sc.replace(steps=min(sc.steps, QUICK_STEPS))
-        seeds = list(range(0, _seed_count(ctx, n)))
-        res = scenario_runs(sc, solvers, seeds, ctx.workers)
-        rows[name or "default"] = {"seeds": seeds, "steps": sc.steps, "solvers": res}
-        flag = "" if name is None else f" --scenario scenarios/{name}"
-        cmds.append(
-            f"python benchmarks/benchmark_gpi_scenarios.py{flag} --seed 0 --seeds {len(seeds)} "
-            f"--solvers {_labels(solvers)}{steps_flag(ctx)}"
-        )
     head = [
         "scenario",
         "seeds",
@@ -767,7 +754,39 @@ def run_gpi_scenarios(ctx: Context) -> PartOutput:
         + f"; steps off {first}'s grid: {off}. 'reach' counts the steps until the position error is first below "
         f"{REACH_M:g} m (the largest over the seeds)."
     )
-    return PartOutput(blocks=(block(table(head, body), reading),), commands=tuple(cmds), data={"scenarios": rows})
+    return table(head, body), reading
+
+
+def run_gpi_scenarios(ctx: Context) -> PartOutput:
+    """The ``gpi-scenarios`` part: GPI against IPOPT on every scenario the README lists, far starts included.
+
+    Parameters
+    ----------
+    ctx : Context
+        The run's context.
+
+    Returns
+    -------
+    PartOutput
+        The table and its reading.
+    """
+    solvers = GPI_SCENARIO_SOLVERS
+    rows: dict[str, dict[str, Any]] = {}
+    cmds = []
+    for name, n in GPI_SCENARIOS:
+        sc = load_scenario(None if name is None else scenario_file(name))
+        if ctx.quick:
+            sc = sc.replace(steps=min(sc.steps, QUICK_STEPS))
+        seeds = list(range(0, _seed_count(ctx, n)))
+        res = scenario_runs(sc, solvers, seeds, ctx.workers)
+        rows[name or "default"] = {"seeds": seeds, "steps": sc.steps, "solvers": res}
+        flag = "" if name is None else f" --scenario scenarios/{name}"
+        cmds.append(
+            f"python benchmarks/benchmark_gpi_scenarios.py{flag} --seed 0 --seeds {len(seeds)} "
+            f"--solvers {_labels(solvers)}{steps_flag(ctx)}"
+        )
+    md, reading = gpi_scenarios_table(rows, solvers)
+    return PartOutput(blocks=(block(md, reading),), commands=tuple(cmds), data={"scenarios": rows})
 
 
 # ----------------------------------------------------------------------------- reliability
@@ -1257,6 +1276,49 @@ def chance_overhead(solver: str, scenario: Scenario, seeds: Sequence[int]) -> di
     }
 
 
+def chance_table(rows: Mapping[str, Mapping[str, Any]]) -> tuple[str, str]:
+    """The chance constraints' step-time table and its reading.
+
+    Parameters
+    ----------
+    rows : mapping
+        Per solver, :func:`chance_overhead`'s result.
+
+    Returns
+    -------
+    tuple of str
+        The markdown table and its reading.
+    """
+    md = table(
+        [
+            "solver",
+            "seeds",
+            "median step off / on (ms, median over seeds)",
+            "on / off (median; min-max)",
+            "cost off / on",
+        ],
+        [
+            [
+                s,
+                seeds_text(r["seeds"]),
+                f"{np.median(r['off']):.3f} / {np.median(r['on']):.3f}",
+                f"{r['ratio']:.3f} ({min(r['ratios']):.3f}-{max(r['ratios']):.3f})",
+                f"{r['cost_off']:.1f} / {r['cost_on']:.1f} ({pct(r['cost_on'], r['cost_off'])})",
+            ]
+            for s, r in rows.items()
+        ],
+    )
+    reading = (
+        "The chance constraints (on by default, risk 0.005) against the fixed margin alone (risk=none), each seed "
+        "run with both in turn: median step "
+        + ", ".join(f"{s} {pct(r['ratio'], 1.0)}" for s, r in rows.items())
+        + "; mean cost "
+        + ", ".join(f"{s} {pct(r['cost_on'], r['cost_off'])}" for s, r in rows.items())
+        + "."
+    )
+    return md, reading
+
+
 def run_chance(ctx: Context) -> PartOutput:
     """The ``chance`` part: the chance constraints' step-time overhead, and their effect family by family.
 
@@ -1276,33 +1338,7 @@ def run_chance(ctx: Context) -> PartOutput:
     first, n = CHANCE_SEEDS[0], _seed_count(ctx, CHANCE_SEEDS[1], 2)
     seeds = list(range(first, first + n))
     rows = {s: chance_overhead(s, sc, seeds) for s in CHANCE_SOLVERS}
-    t1 = table(
-        [
-            "solver",
-            "seeds",
-            "median step off / on (ms, median over seeds)",
-            "on / off (median; min-max)",
-            "cost off / on",
-        ],
-        [
-            [
-                s,
-                seeds_text(r["seeds"]),
-                f"{np.median(r['off']):.3f} / {np.median(r['on']):.3f}",
-                f"{r['ratio']:.3f} ({min(r['ratios']):.3f}-{max(r['ratios']):.3f})",
-                f"{r['cost_off']:.1f} / {r['cost_on']:.1f} ({pct(r['cost_on'], r['cost_off'])})",
-            ]
-            for s, r in rows.items()
-        ],
-    )
-    r1 = (
-        "The chance constraints (on by default, risk 0.005) against the fixed margin alone (risk=none), each seed "
-        "run with both in turn: median step "
-        + ", ".join(f"{s} {pct(r['ratio'], 1.0)}" for s, r in rows.items())
-        + "; mean cost "
-        + ", ".join(f"{s} {pct(r['cost_on'], r['cost_off'])}" for s, r in rows.items())
-        + "."
-    )
+    t1, r1 = chance_table(rows)
     instances, fseeds = ctx.pick((CHANCE_FAMILY_INSTANCES, CHANCE_FAMILY_SEEDS), (1, 1))
     steps = ctx.pick(None, QUICK_STEPS)
     suite = run_suite(list(CHANCE_FAMILY_SOLVERS), "all", instances, fseeds, workers=ctx.workers, steps=steps)
@@ -1402,14 +1438,19 @@ def run_margins(ctx: Context) -> PartOutput:
         reading += f"; from {lo['margin']:.2f} to {hi['margin']:.2f} m the mean cost moves {move}"
     worst = {scale: min(r["worst_clearance"] for r in rows.values() if r["noise"] == scale) for scale, _ in cells}
     reading += "; worst clearance per noise level: " + ", ".join(f"{k}x {v:+.3f} m" for k, v in worst.items()) + "."
-    margins = ",".join(sorted({f"{m:g}" for _, m in cells}, key=float))
-    noise = ",".join(sorted({f"{s:g}" for s, _ in cells}, key=float))
+    by_margins: dict[str, list[str]] = {}  # the example runs every margin at every noise level: group the cells
+    for scale in dict.fromkeys(sc for sc, _ in cells):
+        key = ",".join(f"{m:g}" for s_, m in cells if s_ == scale)
+        by_margins.setdefault(key, []).append(f"{scale:g}")
+    solver = spec.solver
+    cmds = tuple(
+        f"python examples/07_margins_and_risk.py --solver {solver} --risks none --margins {m} --noise {','.join(n)} "
+        f"--seeds {len(seeds)} --seed0 0{steps_flag(ctx)}"
+        for m, n in by_margins.items()
+    )
     return PartOutput(
         blocks=(block(t, reading),),
-        commands=(
-            f"python examples/07_margins_and_risk.py --solver fatrop --risks none --margins {margins} --noise {noise} "
-            f"--seeds {len(seeds)}{steps_flag(ctx)}",
-        ),
+        commands=cmds,
         data={"solver": MARGIN_SOLVER, "seeds": seeds, "cells": rows},
     )
 
