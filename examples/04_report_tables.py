@@ -1,7 +1,8 @@
 """Reproduce the course report's Tables II-V (effect of T, Q, q, R) with the sweep API, beside its numbers.
 
 The report solved a CasADi Opti problem rebuilt every step; we build the NLP once and warm-start,
-so our step times are not comparable in kind, only in order of magnitude.
+so our step times are not comparable in kind, only in order of magnitude.  The published table is
+``mpc-track results --parts course``.
 
     python examples/04_report_tables.py [--steps N] [--seeds N] [--workers N] [--out DIR]
 """
@@ -11,16 +12,9 @@ import os
 
 from mpc import Scenario
 from mpc.experiments import sweep
+from mpc.results.parts import COURSE_REPORT  # the report's numbers, as the results page prints them
 
-# PROBLEM.md: (Q, q, R, T) -> (report's average step [ms], report's final error); Q = 30 made IPOPT fail there.
-REPORT = {
-    (10, 10, 5, 10): (184.35, 103.03),
-    (10, 10, 5, 15): (426.16, 102.30),
-    (10, 10, 5, 25): (1313.36, 103.10),
-    (20, 10, 5, 10): (194.69, 81.24),
-    (10, 80, 5, 10): (192.08, 87.09),
-    (10, 30, 15, 10): (172.65, 154.03),
-}
+REPORT = COURSE_REPORT  # (Q, q, R, T) -> (report's average step [ms], final error); Q = 30 made IPOPT fail
 TABLES = {
     "II (horizon T)": {"horizon": [10, 15, 25]},
     "III (Q)": {"Q": [10, 20, 30]},

@@ -2,6 +2,9 @@
 the disc) and the GPI value as the MPC's terminal cost, against the plain MPC and GPI alone.
 
     python examples/10_two_answers_to_a_trap.py [--solver ipopt|osqp] [--seeds 3] [--steps N]
+
+``benchmarks/trap_layouts.py`` runs the same answers on more layouts; ``mpc-track results --parts traps``
+on the suite's trap families.
 """
 
 import argparse

@@ -1,9 +1,7 @@
 """The simulator, the baseline and IPOPT CEC, fallbacks, and the CLI's run output."""
 
 import json
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,8 +12,6 @@ from mpc.dynamics import error_step
 from mpc.options import Options, option
 from mpc.registry import make_controller
 from mpc.simulate import draw_noise, simulate
-
-ROOT = Path(__file__).resolve().parents[1]
 
 SUMMARY_KEYS = {
     "solver",
@@ -198,12 +194,9 @@ def test_fatrop_gives_ipopts_plans(default_scenario, ipopt_run):
 
 
 def test_the_plain_fatrop_ocp_is_the_same_problem(default_scenario, ipopt_run):
-    """examples/benchmark_qp.py's textbook OCP (fatrop's speed reference) gives the project's plan, to 1e-6."""
-    sys.path.insert(0, str(ROOT / "examples"))
-    try:
-        from benchmark_qp import PlainFatropOCP
-    finally:
-        sys.path.remove(str(ROOT / "examples"))
+    """The textbook OCP (mpc.results.plain_fatrop: fatrop's speed reference) gives the project's plan, to 1e-6."""
+    from mpc.results.plain_fatrop import PlainFatropOCP
+
     sc = default_scenario
     for k in (37, 150):
         plain = PlainFatropOCP(sc, sc.cost.horizon, tol=1e-9)

@@ -1,4 +1,4 @@
-"""Every example runs headless on a short run (MPC_EXAMPLE_STEPS) and exits 0."""
+"""Every example runs headless on a short run (MPC_EXAMPLE_STEPS) and exits 0; every benchmark script starts."""
 
 import os
 import subprocess
@@ -8,46 +8,74 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = sorted((ROOT / "examples").glob("[0-9][0-9]_*.py"))  # the numbered examples (not the benchmarks)
+EXAMPLES = sorted((ROOT / "examples").glob("[0-9][0-9]_*.py"))  # the numbered one-idea examples
+BENCHMARKS = sorted(p for p in (ROOT / "benchmarks").glob("*.py") if not p.name.startswith("_"))
 # keep the test's own runtime bounded: solvers that may need minutes of set-up (a GPI policy) are left out
 EXTRA_ARGS = {
     "03_compare_solvers.py": ["--solvers", "baseline,ipopt", "--seeds", "2"],
-    "07_margin_study.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2"],
-    "08_risk_study.py": ["--seeds", "2", "--risks", "none,0.01", "--floors", "0.05", "--noise", "1,2"],
+    "07_margins_and_risk.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2", "--risks", "none,0.01"],
+    "09_suite_instance.py": ["--solvers", "osqp,ipopt[homotopy=false]", "--family", "gate"],
     "10_two_answers_to_a_trap.py": ["--seeds", "1"],
-    "11_suite_cases.py": ["osqp,ipopt[homotopy=false]", "--families", "on-path,gate", "--instances", "10"],
+}
+#: benchmark scripts run for real (tiny) besides ``--help``: those no results part covers
+BENCHMARK_RUNS = {
+    "benchmark_terminal.py": ["build"],
+    "trap_layouts.py": ["--seeds", "1", "--layouts", "corner-straight", "--solvers", "osqp", "--no-gpi"],
+    "suite_cases.py": ["osqp", "--families", "gate", "--instances", "10", "--seeds", "1"],
 }
 
 
+def _env() -> dict:
+    return {
+        **os.environ,
+        "MPC_EXAMPLE_STEPS": "12",
+        "MPLBACKEND": "Agg",
+        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
+
+
 def test_examples_exist():
-    assert {p.name for p in EXAMPLES} >= {
+    assert {p.name for p in EXAMPLES} == {
         "01_track_default.py",
         "02_custom_scenario_waypoints.py",
         "03_compare_solvers.py",
         "04_report_tables.py",
         "05_qpsolvers_backend.py",
         "06_gpi_policy.py",
-        "07_margin_study.py",
+        "07_margins_and_risk.py",
+        "09_suite_instance.py",
         "10_two_answers_to_a_trap.py",
-        "11_suite_cases.py",
     }
+    assert not list((ROOT / "examples").glob("benchmark_*.py")), "the benchmarks live in benchmarks/"
+    names = {p.name for p in BENCHMARKS}
+    assert {"benchmark_qp.py", "benchmark_tail.py", "benchmark_gpi.py", "trap_layouts.py"} <= names
 
 
 @pytest.mark.parametrize("example", EXAMPLES, ids=[p.stem for p in EXAMPLES])
 def test_example_runs_headless(example, tmp_path):
-    env = {
-        **os.environ,
-        "MPC_EXAMPLE_STEPS": "12",
-        "MPLBACKEND": "Agg",
-        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
-    }
     proc = subprocess.run(
         [sys.executable, str(example), *EXTRA_ARGS.get(example.name, [])],
         cwd=tmp_path,
-        env=env,
+        env=_env(),
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert proc.stdout.strip()
+
+
+@pytest.mark.parametrize("script", BENCHMARKS, ids=[p.stem for p in BENCHMARKS])
+def test_benchmark_starts(script, tmp_path):
+    runs = [["--help"]] + ([BENCHMARK_RUNS[script.name]] if script.name in BENCHMARK_RUNS else [])
+    for args in runs:
+        proc = subprocess.run(
+            [sys.executable, str(script), *args],
+            cwd=tmp_path,
+            env=_env(),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        assert proc.stdout.strip()

@@ -315,17 +315,18 @@ def test_the_nlp_meets_its_deadline(default_scenario, solver):
 
 
 def test_benchmark_tail_pools_each_familys_steps(capsys):
-    """examples/benchmark_tail.py: one row per family and the pooled row, median <= p99 <= max per cell,
-    the pooled figures those of every run's steps together (counted, not timed)."""
-    sys.path.insert(0, str(ROOT / "examples"))
+    """benchmarks/benchmark_tail.py (the tails part's code): one row per family and the pooled row, median <= p99
+    <= max per cell, the pooled figures those of every run's steps together (counted, not timed)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
     try:
         import benchmark_tail
     finally:
-        sys.path.remove(str(ROOT / "examples"))
+        sys.path.remove(str(ROOT / "benchmarks"))
+    from mpc.results.parts import tail_stats
     from mpc.suite.runner import run_suite
 
     result = run_suite("osqp,ipopt", "default,waypoints", instances=1, seeds=1, steps=6)
-    stats = benchmark_tail.tails(result)
+    stats = tail_stats(result)
     for s in ("osqp", "ipopt"):
         steps = [r.result.step_ms for r in result.runs if r.solver == s]
         pooled = np.concatenate(steps)
