@@ -31,11 +31,12 @@ HORIZON_SOLVERS = ("osqp", "ipopt", "fatrop")
 HORIZON_QPSOLVERS = ("daqp", "piqp", "clarabel", "proxqp")
 HORIZONS = (5, 10, 20, 40, 80)
 QUICK_HORIZONS = (5, 10)
-#: the RTI reference's side-by-side runs: label -> (solver, options); None: the plain RTI itself
-RTI_REFERENCE_RUNS: dict[str, tuple[str, dict[str, Any]] | None] = {
-    "plain RTI (reference)": None,
+#: the RTI reference's side-by-side runs: label -> (solver, options); "plain": PlainRTI with those options
+RTI_REFERENCE_RUNS: dict[str, tuple[str, dict[str, Any]]] = {
+    "plain RTI (reference)": ("plain", {}),
     "osqp[risk=none]": ("osqp", {"risk": None}),
     "osqp": ("osqp", {}),
+    "plain RTI, OSQP's extension object": ("plain", {"direct": True}),
 }
 RTI_REPETITIONS = 3
 
@@ -310,20 +311,21 @@ def rti_reference(steps: int, seed: int, repetitions: int = RTI_REPETITIONS) -> 
     seed : int
         The noise seed.
     repetitions : int
-        Runs of each controller, taken in turn (``plain, osqp[risk=none], osqp, plain, ...``).
+        Runs of each controller, taken in turn (``plain, osqp[risk=none], osqp, plain (direct), plain, ...``).
 
     Returns
     -------
     dict
-        Per label: ``median`` (ms, over every timed step of every repetition), ``rep_medians``, ``ratio``
-        (median over the reference's), ``cost``, ``collisions``, ``failures``.
+        Per label: ``median`` (ms, over every timed step of every repetition), ``rep_medians`` (per repetition),
+        ``rep_ratios`` (each repetition's median over the reference's in the same repetition, so both met the
+        same machine load), ``ratio`` (the median of those), ``cost``, ``collisions``, ``failures``.
     """
     from .plain_rti import PlainRTI
 
     sc = Scenario.default().replace(steps=steps)
     controllers = {}
-    for label, how in RTI_REFERENCE_RUNS.items():
-        controllers[label] = PlainRTI(sc) if how is None else make_controller(how[0], sc, **how[1])
+    for label, (solver, options) in RTI_REFERENCE_RUNS.items():
+        controllers[label] = PlainRTI(sc, **options) if solver == "plain" else make_controller(solver, sc, **options)
     for c in controllers.values():  # warm-up: caches, first factorisations
         simulate(sc, c, seed=seed, steps=min(steps, 20))
     times: dict[str, list[np.ndarray]] = {label: [] for label in controllers}
@@ -334,14 +336,16 @@ def rti_reference(steps: int, seed: int, repetitions: int = RTI_REPETITIONS) -> 
             times[label].append(run.step_ms)
             last[label] = run.summary()
     ref_label = next(iter(controllers))
-    ref = float(np.median(np.concatenate(times[ref_label])))
+    ref_reps = [float(np.median(t)) for t in times[ref_label]]
     out = {}
     for label, ts in times.items():
-        med = float(np.median(np.concatenate(ts)))
+        reps = [float(np.median(t)) for t in ts]
+        ratios = [a / b for a, b in zip(reps, ref_reps, strict=True)]  # within a repetition: the same load
         out[label] = {
-            "median": med,
-            "rep_medians": [float(np.median(t)) for t in ts],
-            "ratio": med / ref,
+            "median": float(np.median(np.concatenate(ts))),
+            "rep_medians": reps,
+            "rep_ratios": ratios,
+            "ratio": float(np.median(ratios)),
             "cost": last[label]["closed_loop_cost"],
             "collisions": last[label]["collisions"],
             "failures": last[label]["solver_failures"],
@@ -362,13 +366,20 @@ def rti_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
     str
         The markdown table.
     """
-    head = ["controller", "median step (ms)", "per repetition (ms)", "/ reference", "closed-loop cost", "collisions"]
+    head = [
+        "controller",
+        "median step (ms)",
+        "per repetition (ms)",
+        "/ reference (median; per repetition)",
+        "closed-loop cost",
+        "collisions",
+    ]
     body = [
         [
             label,
             f"{r['median']:.3f}",
             " / ".join(f"{m:.3f}" for m in r["rep_medians"]),
-            f"{r['ratio']:.2f}x",
+            f"{r['ratio']:.2f}x ({' / '.join(f'{x:.2f}' for x in r['rep_ratios'])})",
             f"{r['cost']:.2f}",
             r["collisions"],
         ]
@@ -393,8 +404,8 @@ def rti_reading(rows: Mapping[str, Mapping[str, Any]]) -> str:
     labels = list(rows)
     ref = rows[labels[0]]
     parts = [
-        f"{label} takes {r['ratio']:.2f}x its median step ({r['median']:.3f} against {ref['median']:.3f} ms) "
-        f"and costs {pct(r['cost'], ref['cost'])} against it"
+        f"{label} takes {r['ratio']:.2f}x its median step ({min(r['rep_ratios']):.2f}-{max(r['rep_ratios']):.2f}x "
+        f"over the repetitions) and costs {pct(r['cost'], ref['cost'])} against it"
         for label, r in rows.items()
         if label != labels[0]
     ]
@@ -403,5 +414,6 @@ def rti_reading(rows: Mapping[str, Mapping[str, Any]]) -> str:
         f"Against the plain hand-written RTI of the same QP ({reps} alternating repetitions in one process): "
         + "; ".join(parts)
         + ". The reference has none of the project's machinery (chance constraints, converged re-solves, the "
-        "stopped-stage correction, candidate plans), and calls OSQP through its public Python API."
+        "stopped-stage correction, candidate plans) and calls OSQP through its public Python API; its last row "
+        "calls OSQP's extension object directly, as the project does."
     )

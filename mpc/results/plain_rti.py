@@ -16,12 +16,15 @@ stopped-stage correction, no budgets, no deadline):
   ``slack_penalty`` per metre;
 * one OSQP object set up once; each step rewrites the matrices' values in place (the COO
   entries in a fixed order, permuted into CSC once), calls ``OSQP.update`` and warm-starts
-  primal and dual from the shifted solution; OSQP settings as ``ConvexMPC``'s RTI (eps 1e-3);
+  primal and dual from the shifted solution; OSQP settings as ``ConvexMPC``'s RTI (eps 1e-3).
+  ``direct=True`` instead drives the extension object behind osqp 1.x's wrapper
+  (``OSQP._solver``), as :class:`mpc.controllers.qp.backends.OSQPBackend` does: the same solve
+  without the wrapper's per-call copies and result namespace (to tell that cost apart);
 * a cold first step (and the first after a failed solve): ``cold_iters`` undamped SQP iterations
   from the reference's feed-forward controls.
 
-The reference windows are computed once per step index, as ``ConvexMPC`` does (sampling the
-reference is not the QP's work).
+The reference windows are computed once per step index (modulo the period), up front, as
+``ConvexMPC`` does (sampling the reference is not the QP's work).
 """
 
 from __future__ import annotations
@@ -74,8 +77,10 @@ class PlainRTI(Controller):
         cold_iters: int = 5,
         slack_penalty: float = 1e4,
         heading_reg: float = 1e-3,
+        direct: bool = False,
     ):
         super().__init__(scenario)
+        self.direct = direct
         sc = scenario
         self.T = T = sc.cost.horizon
         self.cold_iters, self.slack_penalty = cold_iters, slack_penalty
@@ -160,13 +165,17 @@ class PlainRTI(Controller):
         u_rows, s_rows = self.r_u + np.arange(nU).reshape(T, 2), self.r_s + np.arange(nS).reshape(T, ns)
         self.shift_y = np.concatenate([shift_plan(r).ravel() for r in (dyn, obs, box, u_rows, s_rows)])
         self._windows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._period = int(getattr(sc.reference, "period_steps", 0) or 0)
+        for k in range(self._period or min(sc.steps + 1, 2000)):  # up front, as ConvexMPC does
+            self.window(k)
         self.solver: Any = None
         self.reset()
 
     # ------------------------------------------------------------------ the QP around a nominal
     def window(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The reference window ``r_k..r_{k+T}`` (heading unwrapped) and the box rows' bounds around it,
-        computed once per ``k``."""
+        computed once per ``k`` (``k`` modulo the period of a periodic reference)."""
+        k = k % self._period if self._period else k
         w = self._windows.get(k)
         if w is None:
             ref = self.scenario.reference_window(k, self.T + 1)
@@ -216,12 +225,22 @@ class PlainRTI(Controller):
 
     def qp_solve(self, z0: np.ndarray, y0: np.ndarray | None) -> tuple[bool, np.ndarray, np.ndarray]:
         """One OSQP solve of the current values, warm-started; ``(trusted, z, y)``."""
-        s = self.solver
-        s.update(q=self.q, l=self.l, u=self.u, Px=self.P.data, Ax=self.A.data)
-        s.warm_start(x=z0, y=np.zeros(self.m) if y0 is None else y0)
-        res = s.solve(raise_error=False)
-        ok = res.info.status_val in (1, 2) and np.isfinite(res.x).all()  # solved, solved inaccurate
-        return bool(ok), res.x, res.y
+        y0 = np.zeros(self.m) if y0 is None else y0
+        if self.direct:
+            ext = self.solver._solver
+            ext.update_data_vec(q=self.q, l=self.l, u=self.u)
+            ext.update_data_mat(P_x=self.P.data, P_i=None, A_x=self.A.data, A_i=None)
+            ext.warm_start(z0, y0)
+            ext.solve()
+            status, x, y = int(ext.info.status_val), ext.solution.x, ext.solution.y
+        else:
+            s = self.solver
+            s.update(q=self.q, l=self.l, u=self.u, Px=self.P.data, Ax=self.A.data)
+            s.warm_start(x=z0, y=y0)
+            res = s.solve(raise_error=False)
+            status, x, y = res.info.status_val, res.x, res.y
+        ok = status in (1, 2) and np.isfinite(x).all()  # solved, solved inaccurate
+        return bool(ok), np.array(x), np.array(y)
 
     # ------------------------------------------------------------------ the controller
     def reset(self) -> None:
