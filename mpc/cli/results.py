@@ -25,7 +25,13 @@ def _register() -> None:
 
 
 def add_parser(subparsers: Any) -> None:
-    """Add ``results``."""
+    """Add ``results``.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The ``mpc-track`` parser's subcommands.
+    """
     p = subparsers.add_parser(
         "results",
         help="regenerate every published result (the README's tables) into one stamped page",
@@ -45,7 +51,18 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """The ``results`` command."""
+    """The ``results`` command.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed flags.
+
+    Returns
+    -------
+    int
+        0, or 1 when a part failed (bad input raises :class:`UsageError`: exit 2).
+    """
     _register()
     from ..results import check_readme, parts, replace_snippets, run_results, select_parts, snippets
     from ..results.core import ResultsError
@@ -69,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     assert out is not None
     readme = check_readme(args.readme) if args.readme else None
 
-    def report(record: Any) -> None:
+    def report(record: Any) -> None:  # one line per part as it finishes
         state = "ok" if record.ok else f"FAILED: {record.error}"
         print(f"  {record.part.name:<14} {record.wall_s:7.1f} s  {state}", flush=True)
 

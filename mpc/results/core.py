@@ -44,11 +44,33 @@ class Context:
         return self.out / self.part if self.part else self.out
 
     def for_part(self, name: str) -> Context:
-        """This context for the part ``name``."""
+        """This context for the part ``name``.
+
+        Parameters
+        ----------
+        name : str
+            The part's name.
+
+        Returns
+        -------
+        Context
+            A copy with :attr:`part` set.
+        """
         return replace(self, part=name)
 
     def pick(self, full: Any, quick: Any) -> Any:
-        """``quick`` in a quick run, else ``full``."""
+        """``quick`` in a quick run, else ``full``.
+
+        Parameters
+        ----------
+        full, quick : Any
+            The two settings.
+
+        Returns
+        -------
+        Any
+            The one for this run.
+        """
         return quick if self.quick else full
 
 

@@ -50,7 +50,13 @@ class ResultsRun:
         return all(r.ok for r in self.records)
 
     def snippets(self) -> dict[str, str]:
-        """The README snippets of the parts that ran: each part's own, then the composed ones."""
+        """The README snippets of the parts that ran: each part's own, then the composed ones.
+
+        Returns
+        -------
+        dict
+            Snippet name -> markdown (a composed snippet only when all its parts ran without an error).
+        """
         done = {r.part.name: r.output for r in self.records if r.output is not None}
         out: dict[str, str] = {}
         for output in done.values():
@@ -259,7 +265,7 @@ def replace_snippets(path: str | Path, offered: Mapping[str, str]) -> list[str]:
             continue
         body = snippet.strip()
 
-        def fill(m: re.Match[str], body: str = body) -> str:
+        def fill(m: re.Match[str], body: str = body) -> str:  # the markers kept, the text between replaced
             return f"{m.group(1)}\n{body}\n{m.group(3)}"
 
         new, count = pattern.subn(fill, new)

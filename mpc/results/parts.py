@@ -243,7 +243,9 @@ def run_compare(ctx: Context) -> PartOutput:
     md = result.markdown().strip()
     return PartOutput(
         blocks=(block(md, compare_reading(rows)),),
-        commands=(f"mpc-track compare --solvers {_labels(COMPARE_SOLVERS)} --seeds {n}{steps_flag(ctx)} --out DIR",),
+        commands=(
+            f"mpc-track compare --solvers {_labels(COMPARE_SOLVERS)} --seeds {n}{steps_flag(ctx)} --out compare",
+        ),
         data={"scenario": sc.name, "steps": sc.steps, "seeds": result.seeds, "solvers": rows},
         figures=tuple(files[k] for k in ("trajectories", "position_error", "step_times", "tradeoff")),
         snippets={"compare": md},
@@ -371,8 +373,8 @@ def run_horizon(ctx: Context) -> PartOutput:
         ),
         commands=(
             f"python benchmarks/benchmark_qp.py --solvers {_labels(solvers)} {common} --plot scaling.png",
-            f"python benchmarks/benchmark_qp.py --solvers fatrop {common} --fatrop-reference",
-            f"python benchmarks/benchmark_qp.py --horizons 10 --steps {steps} --seed {seed} --rti-reference",
+            f"python benchmarks/benchmark_qp.py {common} --fatrop-reference --references-only",
+            f"python benchmarks/benchmark_qp.py --steps {steps} --seed {seed} --rti-reference --references-only",
         ),
         data={
             "steps": steps,
@@ -934,7 +936,7 @@ def run_suite_part(ctx: Context) -> PartOutput:
                 "step median [ms]:",
             ),
         ),
-        commands=(f"mpc-track suite --solvers {_labels(SUITE_SOLVERS)}{flags} --workers {ctx.workers} --out DIR",),
+        commands=(f"mpc-track suite --solvers {_labels(SUITE_SOLVERS)}{flags} --workers {ctx.workers} --out suite",),
         data={"instances": instances, "seeds": seeds, "steps": steps, "aggregates": aggs},
         figures=(files["figure"],),
     )
@@ -1187,7 +1189,7 @@ def run_course(ctx: Context) -> PartOutput:
             "report_failed": (Q, q, R, T) in COURSE_FAILED,
         }
 
-    def rep_err(r: Mapping[str, Any]) -> str:
+    def rep_err(r: Mapping[str, Any]) -> str:  # the report's final error, or that its IPOPT failed
         if r["report_failed"]:
             return "IPOPT failed"
         return "" if r["report_final_error"] is None else f"{r['report_final_error']:.2f}"

@@ -43,7 +43,7 @@ class PlainFatropOCP:
         e0, R = ca.SX.sym("e0", 3), ca.SX.sym("R", 3, T + 1)
         g, lbg, ubg = [], [], []
 
-        def soft_rows(t, s):
+        def soft_rows(t, s):  # stage t's obstacle and box rows, softened by its slacks s
             px, py = E[t][0] + R[0, t], E[t][1] + R[1, t]
             rows = [
                 (px - o.center[0]) ** 2 + (py - o.center[1]) ** 2 - (o.radius + m) ** 2 + s[i]
@@ -94,7 +94,21 @@ class PlainFatropOCP:
 
     def step(self, k: int, x: np.ndarray) -> np.ndarray:
         """``u_0`` at step ``k``, state ``x``, from the previous solution shifted one stage (else the cold start).
-        The least a control loop does: the solve, its status, the warm start."""
+
+        The least a control loop does: the solve, its status, the warm start.
+
+        Parameters
+        ----------
+        k : int
+            The step.
+        x : numpy.ndarray
+            The measured state.
+
+        Returns
+        -------
+        numpy.ndarray
+            The first control of the solution.
+        """
         T, w = self.T, self.width
         window = self.sc.reference_window(k, T + 1)
         e0 = window_error(x, window)

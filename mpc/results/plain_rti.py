@@ -173,8 +173,20 @@ class PlainRTI(Controller):
 
     # ------------------------------------------------------------------ the QP around a nominal
     def window(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The reference window ``r_k..r_{k+T}`` (heading unwrapped) and the box rows' bounds around it,
-        computed once per ``k`` (``k`` modulo the period of a periodic reference)."""
+        """The reference window ``r_k..r_{k+T}`` (heading unwrapped) and the box rows' bounds around it.
+
+        Computed once per ``k`` (``k`` modulo the period of a periodic reference).
+
+        Parameters
+        ----------
+        k : int
+            The step.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            The window ``(T+1, 3)`` and the box rows' lower and upper bounds ``(4 T,)``.
+        """
         k = k % self._period if self._period else k
         w = self._windows.get(k)
         if w is None:
@@ -186,7 +198,17 @@ class PlainRTI(Controller):
         return w
 
     def fill(self, e0: np.ndarray, window: tuple, E: np.ndarray, U: np.ndarray) -> None:
-        """Rewrite ``P``, ``q``, ``A``, ``l``, ``u`` for the QP around the nominal ``(E, U)``."""
+        """Rewrite ``P``, ``q``, ``A``, ``l``, ``u`` for the QP around the nominal ``(E, U)``.
+
+        Parameters
+        ----------
+        e0 : numpy.ndarray
+            The measured error.
+        window : tuple
+            :meth:`window`'s result for the step.
+        E, U : numpy.ndarray
+            The nominal errors ``(T+1, 3)`` and controls ``(T, 2)``.
+        """
         win, box_l, box_u = window
         cost, Et = self.cost, E[:-1]
         # dynamics: e_{t+1} - A_t e_t - B_t u_t = f(e^_t + r_t, u^_t) - r_{t+1} - A_t e^_t - B_t u^_t
@@ -224,7 +246,20 @@ class PlainRTI(Controller):
         self.P.data[:] = self.P_vals[self.P_order]
 
     def qp_solve(self, z0: np.ndarray, y0: np.ndarray | None) -> tuple[bool, np.ndarray, np.ndarray]:
-        """One OSQP solve of the current values, warm-started; ``(trusted, z, y)``."""
+        """One OSQP solve of the current values, warm-started.
+
+        Parameters
+        ----------
+        z0 : numpy.ndarray
+            The primal warm start.
+        y0 : numpy.ndarray or None
+            The dual warm start (None: zeros).
+
+        Returns
+        -------
+        tuple
+            ``(trusted, z, y)``: whether OSQP solved it (accurately or not) to finite values, primal, duals.
+        """
         y0 = np.zeros(self.m) if y0 is None else y0
         if self.direct:
             ext = self.solver._solver
@@ -257,7 +292,20 @@ class PlainRTI(Controller):
         self.solver.setup(self.P, self.q, self.A, self.l, self.u, **OSQP_SETTINGS)
 
     def solve(self, k: int, x: np.ndarray) -> Decision:
-        """One RTI step (or the cold start's SQP iterations)."""
+        """One RTI step (or the cold start's SQP iterations).
+
+        Parameters
+        ----------
+        k : int
+            The step.
+        x : numpy.ndarray
+            The measured state.
+
+        Returns
+        -------
+        Decision
+            The first control of the plan, or the fallback when OSQP did not solve.
+        """
         nE, nU, T = self.nE, self.nU, self.T
         window = self.window(k)
         win = window[0]
