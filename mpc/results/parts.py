@@ -46,6 +46,8 @@ TAILS_BUDGETED = ("osqp[step_qps=4,step_iters=600]",)
 DEADLINES: tuple[tuple[str, float | None], ...] = (("osqp", None), ("osqp", 1.0), ("fatrop", 3.0), ("ipopt", 3.0))
 DEADLINE_SEEDS = (10, 20)  # first seed, count
 DEADLINE_FREE_LIMIT_MS = 5.0
+#: a deadline on the trap families (5 instances x 10 seeds, one process): solver, --max-step-ms
+DEADLINE_SUITE: tuple[str, float] = ("ipopt", 8.0)
 GPI_SCENARIO_SOLVERS = ("gpi", "ipopt")
 #: (scenario file under scenarios/ or None for the default, seeds from 0)
 GPI_SCENARIOS: tuple[tuple[str | None, int], ...] = (
@@ -68,6 +70,9 @@ TRAP_FAMILIES = ("on-path", "field", "gate", "crossing", "waypoints")
 TRAP_COST_FAMILIES = ("on-path", "field", "gate", "crossing")
 TRAP_INSTANCES, TRAP_SEEDS = 5, 10
 TRAP_YARDSTICK = "gpi"
+#: an option to know, on the same runs, in a table of its own beside osqp[terminal=gpi] and gpi: two QPs a step
+TRAP_OPTIONS = ("osqp[terminal=gpi,sqp_iters=2,eps_abs=0.001,eps_rel=0.001]",)
+TRAP_OPTIONS_BESIDE = ("osqp[terminal=gpi]", "gpi")
 #: the course report's (Q, q, R, T) -> (average step [ms], final error); Q = 30 made its IPOPT fail
 COURSE_REPORT: dict[tuple[int, int, int, int], tuple[float, float]] = {
     (10, 10, 5, 10): (184.35, 103.03),
@@ -626,6 +631,7 @@ def run_deadline(ctx: Context) -> PartOutput:
         The table and its reading.
     """
     from ..controllers.base import DEADLINE_OVERHEAD_MS
+    from ..suite.runner import run_suite
 
     sc = default_scenario(ctx)
     first, n = DEADLINE_SEEDS[0], _seed_count(ctx, DEADLINE_SEEDS[1])
@@ -648,7 +654,36 @@ def run_deadline(ctx: Context) -> PartOutput:
         f"--seed0 {first} --seeds {n}{sf}"
         for s, d in DEADLINES
     )
-    return PartOutput(blocks=(block(deadline_table(rows), reading),), commands=cmds, data={"rows": rows})
+    solver, limit = DEADLINE_SUITE
+    instances, fseeds = ctx.pick((TRAP_INSTANCES, TRAP_SEEDS), (1, 1))
+    suite = run_suite(
+        [solver], list_families(TRAP_FAMILIES), instances, fseeds, steps=ctx.pick(None, QUICK_STEPS), max_step_ms=limit
+    )  # one process: a deadline's outcome depends on the load
+    md2, data2 = family_table(suite, TRAP_FAMILIES, None, ())
+    cut = sum(sum(st.startswith("deadline") for st in r.result.status) for r in suite.runs if r.result is not None)
+    steps_all = sum(r.result.steps for r in suite.runs if r.result is not None)
+    d2 = data2[solver]
+    reading2 = (
+        f"{solver} at {limit:g} ms on the trap families ({instances} instance(s) x {fseeds} seed(s) each): "
+        f"{d2['runs_with_collision']} of {d2['runs']} runs with a collision ({d2['collisions']} collisions), "
+        f"{d2['stalled_runs']} stalled, {cut} of {steps_all} steps cut by the deadline."
+    )
+    cmds += (
+        f"mpc-track suite --solvers {solver} --families {_labels(TRAP_FAMILIES)} --instances {instances} "
+        f"--seeds {fseeds} --max-step-ms {limit:g}{sf}",
+    )
+    return PartOutput(
+        blocks=(
+            block(deadline_table(rows), reading),
+            block(
+                md2,
+                reading2,
+                "Under a deadline on the trap families: runs with a collision (collisions), stalls · mean cost:",
+            ),
+        ),
+        commands=cmds,
+        data={"rows": rows, "trap_families": {"solver": solver, "max_step_ms": limit, "cut": cut, **d2}},
+    )
 
 
 # ----------------------------------------------------------------------------- gpi-scenarios
@@ -999,7 +1034,11 @@ def cost_over(result: Any, solver: str, yardstick: str, families: Sequence[str])
 
 
 def family_table(
-    result: Any, families: Sequence[str], yardstick: str | None, cost_families: Sequence[str]
+    result: Any,
+    families: Sequence[str],
+    yardstick: str | None,
+    cost_families: Sequence[str],
+    solvers: Sequence[str] | None = None,
 ) -> tuple[str, dict[str, Any]]:
     """Per solver: each family's cell, stalled runs, mean cost over the yardstick's, pooled step median / p99.
 
@@ -1013,6 +1052,8 @@ def family_table(
         The solver whose mean cost the others are divided by (None: mean cost per family in the cells).
     cost_families : sequence of str
         The families that ratio is taken over.
+    solvers : sequence of str, optional
+        The rows (default: every solver of the result).
 
     Returns
     -------
@@ -1023,7 +1064,7 @@ def family_table(
 
     aggs = report.aggregates(result)
     rows, data = [], {}
-    for s in result.solvers:
+    for s in solvers or result.solvers:
         overall = aggs[report.OVERALL][s]
         runs = [r for r in result.runs if r.solver == s and r.result is not None]
         costs = {
@@ -1084,11 +1125,25 @@ def run_traps(ctx: Context) -> PartOutput:
 
     instances, seeds = ctx.pick((TRAP_INSTANCES, TRAP_SEEDS), (1, 1))
     steps = ctx.pick(None, QUICK_STEPS)
-    result = run_suite(
-        list(TRAP_SOLVERS), list_families(TRAP_FAMILIES), instances, seeds, workers=ctx.workers, steps=steps
-    )
+    everyone = list(dict.fromkeys([*TRAP_SOLVERS, *TRAP_OPTIONS]))
+    result = run_suite(everyone, list_families(TRAP_FAMILIES), instances, seeds, workers=ctx.workers, steps=steps)
     yard = TRAP_YARDSTICK if TRAP_YARDSTICK in result.solvers else result.solvers[0]
-    md, data = family_table(result, TRAP_FAMILIES, yard, TRAP_COST_FAMILIES)
+    md, data = family_table(result, TRAP_FAMILIES, yard, TRAP_COST_FAMILIES, TRAP_SOLVERS)
+    beside = [s for s in TRAP_OPTIONS_BESIDE if s in result.solvers and s not in TRAP_OPTIONS]
+    md2, data2 = family_table(
+        result, TRAP_FAMILIES, yard, TRAP_COST_FAMILIES, [*beside[:1], *TRAP_OPTIONS, *beside[1:]]
+    )
+    reading2 = (
+        "On the same runs: "
+        + "; ".join(
+            f"{s}: {d['runs_with_collision']} runs with a collision, {d['stalled_runs']} stalled, "
+            f"{d['cost_over_yardstick']:.3f} of {yard}'s cost, step median / p99 {d['step_ms']['median']:.2f} / "
+            f"{d['step_ms']['p99']:.1f} ms"
+            for s, d in data2.items()
+            if s != yard
+        )
+        + "."
+    )
     clean = [s for s, d in data.items() if not d["runs_with_collision"] and not d["stalled_runs"]]
     reading = (
         f"{instances} instance(s) x {seeds} seed(s) per family, {data[yard]['runs']} runs per solver. Runs with a "
@@ -1100,16 +1155,27 @@ def run_traps(ctx: Context) -> PartOutput:
         + "."
     )
     flags = f" --steps {QUICK_STEPS}" if ctx.quick else ""
-    cmd = (
-        f'mpc-track suite --solvers "{_labels(TRAP_SOLVERS)}" --families {_labels(TRAP_FAMILIES)} '
-        f"--instances {instances} --seeds {seeds}{flags} --workers {ctx.workers}"
+    common = (
+        f"--families {_labels(TRAP_FAMILIES)} --instances {instances} --seeds {seeds}{flags} --workers {ctx.workers}"
+    )
+    cmds = (
+        f'mpc-track suite --solvers "{_labels(TRAP_SOLVERS)}" {common}',
+        f'mpc-track suite --solvers "{_labels([*beside[:1], *TRAP_OPTIONS, *beside[1:]])}" {common}',
     )
     return PartOutput(
         blocks=(
             block(md, reading, "Runs with a collision (collisions), stalls if any, per family; step times pooled:"),
+            block(md2, reading2, "An option to know, on the same runs: osqp with the GPI value and two QPs a step:"),
         ),
-        commands=(cmd,),
-        data={"instances": instances, "seeds": seeds, "steps": steps, "yardstick": yard, "solvers": data},
+        commands=cmds,
+        data={
+            "instances": instances,
+            "seeds": seeds,
+            "steps": steps,
+            "yardstick": yard,
+            "solvers": data,
+            "options": data2,
+        },
         snippets={"traps": md},
     )
 
@@ -1482,12 +1548,12 @@ def which_controller(outputs: Mapping[str, PartOutput]) -> str:
         rows.append(
             [
                 s,
-                "" if c is None else f"{pct(c['cost'], cmp[yard_c]['cost'])}",
+                "" if c is None else ("(yardstick)" if s == yard_c else pct(c["cost"], cmp[yard_c]["cost"])),
                 "" if c is None else f"{c['step_median_ms']:.3f}",
                 "" if c is None else c["collisions"],
                 "" if t is None else f"{t['runs_with_collision']} of {t['runs']}",
                 "" if t is None else t["stalled_runs"],
-                "" if t is None or s == yard_t else f"{t['cost_over_yardstick']:.2f}x",
+                "" if t is None else ("(yardstick)" if s == yard_t else f"{t['cost_over_yardstick']:.2f}x"),
             ]
         )
     head = [
@@ -1521,7 +1587,7 @@ CORE_PARTS = (
     Part("oracle", "The yardstick: the whole-run optimum", run_oracle, "the oracle and noise-free cost / oracle"),
     Part("horizon", "Step time against horizon", run_horizon, "T = 5..80, the fatrop and plain-RTI references"),
     Part("tails", "The worst step, per suite family", run_tails, "median / p99 / max step per family"),
-    Part("deadline", "Deadline mode", run_deadline, "osqp at 1 ms, fatrop and ipopt at 3 ms"),
+    Part("deadline", "Deadline mode", run_deadline, "osqp at 1 ms, fatrop and ipopt at 3 ms, ipopt at 8 ms on traps"),
     Part("gpi-scenarios", "GPI on every scenario, far starts", run_gpi_scenarios, "gpi against ipopt per scenario"),
     Part("reliability", "Reliability: 1x, 2x and 3x the noise", run_reliability, "100 seeds per noise level"),
     Part("margins", "The default safety margin", run_margins, "fatrop with the fixed margin, 0-0.25 m"),
