@@ -91,7 +91,7 @@ def test_one_section_per_part_with_its_reproduce_line_and_a_table(quick_page):
     assert list(sections) == [p.title for p in registered]
     for part in registered:
         body = sections[part.title]
-        assert f"Reproduce: `mpc-track results --parts {part.name}`" in body
+        assert f"Reproduce: `mpc-track results --parts {part.name} --quick`" in body
         assert "Underlying command" in body and "\n    " in body  # the command(s), as a code block
         assert re.search(r"^\|---", body, flags=re.M), f"{part.name}: no table"
         assert "This part failed" not in body

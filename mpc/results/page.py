@@ -156,8 +156,9 @@ def render_page(run: ResultsRun) -> str:
             "runs; its numbers are not the published ones.*",
             "",
         ]
+    quick = " --quick" if run.stamp["settings"]["mode"] == "quick" else ""
     for r in run.records:
-        lines += [f"## {r.part.title}", "", f"Reproduce: `mpc-track results --parts {r.part.name}`"]
+        lines += [f"## {r.part.title}", "", f"Reproduce: `mpc-track results --parts {r.part.name}{quick}`"]
         if r.output is not None:
             lines += ["", "Underlying command" + ("s" if len(r.output.commands) > 1 else "") + ":", ""]
             lines += [f"    {c}" for c in r.output.commands]
