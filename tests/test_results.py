@@ -143,6 +143,7 @@ def test_replace_snippets_on_a_temp_file(tmp_path):
     notes = replace_snippets(plain, {"compare": "x"})
     assert plain.read_text() == "no markers here\n" and plain.stat().st_mtime_ns == before
     assert notes == [f"{plain}: no <!-- results:compare --> markers; unchanged there"]
+    assert replace_snippets(plain, {}) == [f"{plain}: the parts run offer no snippets; unchanged"]
 
 
 @pytest.mark.parametrize(

@@ -274,6 +274,8 @@ def replace_snippets(path: str | Path, offered: Mapping[str, str]) -> list[str]:
     for name in dict.fromkeys(_ANY_MARKER.findall(text)):
         if name not in offered:
             notes.append(f"{p}: markers results:{name} have no snippet in this run (its part did not run); unchanged")
+    if not offered:
+        notes.append(f"{p}: the parts run offer no snippets; unchanged")
     if new != text:
         atomic_write_text(p, new)
     return notes
