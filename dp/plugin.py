@@ -7,7 +7,8 @@
   (:class:`dp.rollout.PolicyRollout`), for an MPC to linearise around (:mod:`mpc.controllers.guide`);
 
 each from the same policy ``--solver gpi`` uses (the same cache and fingerprint rules, one solve per
-scenario and noise), or from the ``policy`` file given.
+scenario and noise), or from the ``policy`` file given; and the results part ``gpi`` (:mod:`dp.results`:
+the solve benchmark against QuantEcon, and the closed loop).
 
 Importing this module is cheap: the classes are named by import path and built on first use.
 """
@@ -18,6 +19,7 @@ from typing import Any
 
 from mpc.plugins import register_provider
 from mpc.registry import SolverEntry, register
+from mpc.results.core import Context, Part, PartOutput, register_part
 from mpc.scenario import Scenario
 
 
@@ -82,3 +84,15 @@ register(
 )
 register_provider("terminal", "gpi", terminal_value)
 register_provider("guide", "gpi", guide)
+
+
+def _gpi_results(ctx: Context) -> PartOutput:
+    from .results import run_gpi
+
+    return run_gpi(ctx)
+
+
+register_part(
+    Part("gpi", "GPI: the solve benchmark and the closed loop", _gpi_results, "GPI solves against QuantEcon"),
+    after="deadline",
+)
