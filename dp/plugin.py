@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from mpc.plugins import register_provider
 from mpc.registry import SolverEntry, register
 from mpc.results.core import Context, Part, PartOutput, register_part
@@ -71,7 +73,9 @@ def guide(scenario: Scenario, owner: str, policy: str | None = None, **gpi_optio
         gpi = GPIController(scenario, **gpi_options)
     except OptionError as exc:
         raise OptionError(f"{owner}: guide=gpi: {str(exc).removeprefix('gpi: ')}") from None
-    return GPIGuide(PolicyRollout(gpi))
+    made = GPIGuide(PolicyRollout(gpi))
+    made.plan(0, np.asarray(scenario.start, dtype=float), 1)  # compiles (or loads) the kernel now, not in a step
+    return made
 
 
 register(
@@ -82,6 +86,34 @@ register(
         requires=("scipy",),
     )
 )
+#: the guided MPCs' settings, chosen on the tuning cases (suite instances 10-13 of the trap families, seeds
+#: 1000-1002; docs/design.md, "Guides"): the RTI's QP solved to 3e-4 (its usual 1e-3 stops at the guide's plan,
+#: which the warm start already meets) with no converged re-solve; three SQP iterations at 1e-4
+GUIDED_PRESETS = (
+    (
+        "osqp-gpi",
+        "mpc.controllers.qp:ConvexMPC",
+        "convex CEC guided by GPI: one QP a step (RTI) around the GPI policy's T-step plan",
+        ("osqp", "scipy"),
+        (("guide", "gpi"), ("eps_abs", 3e-4), ("eps_rel", 3e-4), ("rti_step_limit", 0.0)),
+    ),
+    (
+        "osqp-sqp-gpi",
+        "mpc.controllers.qp:ConvexMPC",
+        "convex CEC guided by GPI: three SQP iterations from the GPI policy's T-step plan",
+        ("osqp", "scipy"),
+        (("guide", "gpi"), ("sqp_iters", 3), ("eps_abs", 1e-4), ("eps_rel", 1e-4)),
+    ),
+    (
+        "ipopt-gpi",
+        "mpc.controllers.nlp:NonlinearMPC",
+        "exact CEC guided by GPI: IPOPT from the GPI policy's T-step plan (no candidate plans)",
+        ("casadi",),
+        (("guide", "gpi"), ("candidates", False)),
+    ),
+)
+for name, target, description, needs, defaults in GUIDED_PRESETS:
+    register(SolverEntry(name, target, description, requires=needs, defaults=defaults))
 register_provider("terminal", "gpi", terminal_value)
 register_provider("guide", "gpi", guide)
 

@@ -2,7 +2,8 @@
 
 Each frame shows the scene (workspace, obstacles with their safety margin, the
 reference path), the robot's trail and pose, the current reference point and,
-for MPC solvers (runs simulated with ``record_plans=True``), the predicted plan.
+for MPC solvers (runs simulated with ``record_plans=True``), the predicted plan, and for a guided MPC
+the guide's plan beside it (dashed).
 :func:`still_frame` writes one such frame as a PNG.
 """
 
@@ -103,6 +104,8 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFi
     X, R, sc = result.states, result.references, result.scenario
     plans = result.plans if len(result.plans) == result.steps else []
     has_plans = any(p is not None for p in plans)
+    guides = result.guide_plans if len(result.guide_plans) == result.steps else []
+    has_guides = any(p is not None for p in guides)
 
     fig = new_figure(figsize=(5.5, 5.5), dpi=settings.dpi)
     ax = fig.subplots()
@@ -110,6 +113,9 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFi
     (trail,) = ax.plot([], [], color="tab:blue", lw=1.2, label=result.solver, animated=True)
     (plan_line,) = ax.plot(
         [], [], color="tab:green", lw=1.5, marker=".", ms=3, animated=True, label="predicted plan" if has_plans else "_"
+    )
+    (guide_line,) = ax.plot(
+        [], [], color="tab:orange", lw=1.2, ls="--", animated=True, label="guide's plan" if has_guides else "_"
     )
     (ref_dot,) = ax.plot([], [], "o", color="0.3", ms=5, label="reference now", animated=True)
     robot = Polygon(_robot_triangle(X[0], settings.robot_size), closed=True, color="tab:blue", animated=True)
@@ -130,7 +136,7 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFi
     fig.tight_layout()
     fig.canvas.draw()
     background = fig.canvas.copy_from_bbox(fig.bbox)
-    moving = (trail, plan_line, ref_dot, robot, status)
+    moving = (trail, guide_line, plan_line, ref_dot, robot, status)
 
     def draw(k: int) -> None:
         trail.set_data(X[: k + 1, 0], X[: k + 1, 1])
@@ -138,6 +144,8 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFi
         ref_dot.set_data([R[k, 0]], [R[k, 1]])
         plan = plans[k] if k < len(plans) else None
         plan_line.set_data(*(plan[:, :2].T if plan is not None else ([], [])))
+        guided = guides[k] if k < len(guides) else None
+        guide_line.set_data(*(guided[:, :2].T if guided is not None else ([], [])))
         bad = k < result.steps and not result.ok[k]
         status.set_text(
             f"t = {k * sc.dt:5.1f} s, ||p - r|| = {np.linalg.norm(X[k, :2] - R[k, :2]):.3f} m"

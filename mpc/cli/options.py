@@ -36,7 +36,7 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_solver_options(p: argparse.ArgumentParser) -> None:
-    """``--max-step-ms``, ``--sqp-iters``, ``--policy``, ``--terminal``, ``--risk`` and ``--opt``;
+    """``--max-step-ms``, ``--sqp-iters``, ``--policy``, ``--terminal``, ``--guide``, ``--risk`` and ``--opt``;
     :func:`controller_options` reads them."""
     g = p.add_argument_group("solver options")
     g.add_argument(
@@ -47,11 +47,22 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
         "the others fall back to the previous plan after an overrun",
     )
     g.add_argument("--sqp-iters", type=int, metavar="N", help="convex CEC: linearise up to N times per step (1 = RTI)")
-    g.add_argument("--policy", metavar="FILE.npz", help="gpi: use this solved policy")
+    g.add_argument(
+        "--policy",
+        metavar="FILE.npz",
+        help="a solved GPI policy: gpi's, and the MPCs' GPI services' (--terminal gpi, --guide gpi); "
+        "default: the cached solve for the scenario",
+    )
     g.add_argument(
         "--terminal",
-        choices=("quadratic", "gpi"),
-        help="ipopt/fatrop/osqp/qpsolvers: terminal cost, l_T (default) or the scenario's GPI value",
+        metavar="NAME",
+        help="the MPCs' terminal cost: quadratic (l_T, the default) or gpi (the scenario's GPI value)",
+    )
+    g.add_argument(
+        "--guide",
+        metavar="NAME",
+        help="what the MPCs linearise around each step: none (their own plan, shifted; the default) or gpi "
+        "(the GPI policy's plan from the measured state)",
     )
     g.add_argument(
         "--risk",
@@ -107,7 +118,8 @@ def parse_value(text: str) -> Any:
 
 
 def controller_options(args: argparse.Namespace) -> dict[str, Any]:
-    """Keyword options for the controller from ``--opt KEY=VALUE``, ``--sqp-iters``, ``--policy``, ``--terminal``."""
+    """Keyword options for the controller from ``--opt KEY=VALUE``, ``--sqp-iters``, ``--policy``, ``--terminal``,
+    ``--guide`` and ``--risk``."""
     opts: dict[str, Any] = {}
     for item in args.opt:
         key, sep, value = item.partition("=")
@@ -120,8 +132,9 @@ def controller_options(args: argparse.Namespace) -> dict[str, Any]:
         opts["sqp_iters"] = args.sqp_iters
     if args.policy is not None:
         opts["policy"] = args.policy
-    if getattr(args, "terminal", None) is not None:
-        opts["terminal"] = args.terminal
+    for name in ("terminal", "guide"):
+        if getattr(args, name, None) is not None:
+            opts[name] = getattr(args, name)
     if getattr(args, "risk", None) is not None:  # a number, or None for 'none' (off)
         opts["risk"] = risk_value(args.risk)
     return opts

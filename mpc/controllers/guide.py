@@ -63,30 +63,33 @@ class GuideOptions(PolicySourceOptions):
 
     GROUP: ClassVar[str] = "guide"
 
-    guide: str = option(
+    guide: Any = option(
         "none",
         "where each step's nominal comes from: 'none' (the MPC's own plan, shifted) or a guide provider: 'gpi' "
-        "(the scenario's GPI policy rolled out T steps from the measured state)",
+        "(the scenario's GPI policy rolled out T steps from the measured state); from Python, a ready Guide",
     )
 
     @property
     def guided(self) -> bool:
-        return self.guide != "none"
+        return not (isinstance(self.guide, str) and self.guide == "none")
 
     def validate(self) -> None:
         super().validate()
-        if self.guided and self.guide not in provider_names("guide"):
-            known = ", ".join(["none", *provider_names("guide")])
-            raise OptionError(f"guide: must be one of {known}, got {self.guide!r}")
+        if isinstance(self.guide, str):
+            if self.guided and self.guide not in provider_names("guide"):
+                known = ", ".join(["none", *provider_names("guide")])
+                raise OptionError(f"guide: must be one of {known}, got {self.guide!r}")
+        elif not callable(getattr(self.guide, "plan", None)):
+            raise OptionError(f"guide: must be a guide's name or an object with plan(k, x, T), got {self.guide!r}")
 
 
-def resolve_guide(owner: str, scenario: Scenario, guide: str, source: Any = None) -> Guide | None:
-    """A controller's ``guide`` option read: ``None`` without one, else the provider's :class:`Guide` for
-    ``scenario`` (``source``: the ``policy`` option, a GPI policy file, or a ready :class:`Guide`)."""
-    if guide == "none":
+def resolve_guide(owner: str, scenario: Scenario, guide: Any, source: Any = None) -> Guide | None:
+    """A controller's ``guide`` option read: ``None`` without one, a ready :class:`Guide` as it is, else the
+    named provider's guide for ``scenario`` (``source``: the ``policy`` option, a GPI policy file or None)."""
+    if isinstance(guide, str) and guide == "none":
         return None
-    if source is not None and hasattr(source, "plan"):
-        ready: Guide = source
+    if not isinstance(guide, str):
+        ready: Guide = guide
         return ready
     factory = provider("guide", guide, owner)
     made: Guide = factory(scenario, owner, policy=policy_file(source))

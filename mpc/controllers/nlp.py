@@ -90,6 +90,7 @@ from .budget import (
     now_ms,
 )
 from .chance import MARGIN_EXTRAS, ChanceModel, ChanceOptions, StageMargins, margin_summary
+from .guide import GUIDE_EXTRAS, GuideOptions, GuidePlan, guide_errors, resolve_guide
 from .homotopy import CANDIDATE_EXTRAS, CandidateOptions, HomotopyPlanner, Nearby, step_extras
 from .terminal import TerminalOptions, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
@@ -342,7 +343,7 @@ def solver_outcome(stats: dict) -> tuple[bool, bool]:
 
 
 @dataclass(frozen=True)
-class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions):
+class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions):
     """Options of :class:`NonlinearMPC`: the NLP and its solver, and the groups it inherits (candidate plans on)."""
 
     GROUP: ClassVar[str] = "exact CEC"
@@ -390,7 +391,7 @@ class NonlinearMPC(Controller):
     Options = NLPOptions
     options: NLPOptions
     honours_deadline = True
-    recorded_extras = (*MARGIN_EXTRAS, *CANDIDATE_EXTRAS)
+    recorded_extras = (*MARGIN_EXTRAS, *CANDIDATE_EXTRAS, *GUIDE_EXTRAS)
 
     def summarize_extras(self, extras: dict[str, list]) -> dict[str, Any]:
         """The chance constraints' margins over the run (none when they are off)."""
@@ -402,6 +403,7 @@ class NonlinearMPC(Controller):
         self.T = scenario.cost.horizon
         self.plugin = o.plugin
         self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.policy)
+        self.guide = resolve_guide(self.name, scenario, o.guide, o.policy)
         self.chance = ChanceModel(scenario, self.T, o) if o.chance_on else None
         self.problem = TrackingNLP(
             o.planning_scenario(scenario),
@@ -524,10 +526,12 @@ class NonlinearMPC(Controller):
         return f"{status}; solved with l_T", iters, r.solution
 
     def _initial_guess(
-        self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None
+        self, e0: np.ndarray, window: np.ndarray, warm: tuple | None = None, guided: GuidePlan | None = None
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
         """Primal guess and multipliers: the last solution (``warm``, default the controller's) shifted by
-        one step, else the feed-forward rollout; and that guess's ``E, U`` (the chance constraints' nominal)."""
+        one step, else the feed-forward rollout; and that guess's ``E, U`` (the chance constraints' nominal).
+        ``guided``: a guide's plan, which replaces the shifted errors and controls (the slacks and multipliers
+        stay the shifted solution's)."""
         P = self.problem
         warm = self._warm if warm is None else warm
         if warm is None:
@@ -535,6 +539,9 @@ class NonlinearMPC(Controller):
             return P.pack(E, U), None, None, E, U
         x, lam_x, lam_g = warm
         E, U, S = (shift_plan(a) for a in P.unpack(x))
+        if guided is not None:
+            E, U = guide_errors(guided, window, e0), np.array(guided.U, dtype=float)
+            return P.pack(E, U, S), lam_x, lam_g, E, U
         reanchor_plan(E, e0)
         E[-1] = error_step(E[-2], U[-1], window[-2], window[-1], self.scenario.dt)
         return P.pack(E, U, S), lam_x, lam_g, E, U
@@ -543,7 +550,8 @@ class NonlinearMPC(Controller):
         P = self.problem
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
-        x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window)
+        guided = None if self.guide is None or self._warm is None else self.guide.plan(k, x, self.T)
+        x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window, guided=guided)
         # a deadline cut goes on from here
         self._carry = None if lam_x is None or lam_g is None else (x0, lam_x, lam_g)
         H = self.homotopy
@@ -585,6 +593,11 @@ class NonlinearMPC(Controller):
         E, U, S = P.unpack(warm[0])
         self.remember_plan(U)
         extras = {"slack": float(S.sum()), "objective": objective, **choice}
+        if guided is not None:
+            tv = self.terminal_value
+            terminal = None if tv is None else tv.at_stage(tv.stage(k))
+            extras["guide_cost"] = float(self.cost.plan_cost(E0, U0, terminal))
+            extras["left_guide"] = self.homotopy.passes_apart(window, guided.X, E + window)
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
         return Decision(u=U[0].copy(), status=status, cut_by=cut_by, iterations=iters, plan=E + window, extras=extras)

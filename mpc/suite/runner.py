@@ -17,11 +17,12 @@ recorded as *not applicable* on each of its seeds, never dropped: see :func:`app
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from mpc import registry
-from mpc.experiments import RunSettings, Variant, execute, solver_spec, solver_specs
+from mpc.experiments import RunSettings, SolverSpec, Variant, execute, solver_spec, solver_specs, variant_options
 from mpc.scenario import Scenario
 from mpc.simulate import RunResult
 
@@ -120,12 +121,23 @@ def run_suite(
     progress: bool | None = False,
     steps: int | None = None,
     max_step_ms: float | None = None,
+    options: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> SuiteResult:
     """Run every solver on every case and seed; validated (solvers, families, counts) before any run.
 
     ``solvers``: names, patterns or variants (``"osqp,osqp[terminal=gpi]"``), each labelled by its text.
+    ``options``: per label, keyword options for its controller (a variant's own bracketed options win), as
+    :func:`mpc.experiments.compare` takes them.
     """
     specs = {spec.label: spec for spec in solver_specs(solvers)}
+    options = options or {}
+    for name in options:
+        if name not in specs:
+            raise SuiteError(f"options given for '{name}', which is not among the solvers {', '.join(specs)}")
+    specs = {
+        label: SolverSpec(label, spec.solver, variant_options(spec, options.get(label)))
+        for label, spec in specs.items()
+    }
     names = list(specs)
     for spec in specs.values():
         registry.get(spec.solver).controller_class()

@@ -243,12 +243,14 @@ class ConvexMPC(Controller):
         if self._z is None or self._y is None:
             E, U = feedforward_guess(self.scenario, e0, win.ref)
             return qp.pack(E, U), None, False, None
-        y = self._y[qp.shift_y]
-        if self.guide is not None:
+        z, y = self._z[qp.shift_x], self._y[qp.shift_y]
+        E, U, _ = qp.unpack(z)
+        if self.guide is not None:  # the guide's errors and controls; the slacks stay the shifted solution's
             plan = self.guide.plan(k, x, self.T)
-            return qp.pack(guide_errors(plan, win.ref, e0), plan.U), y, True, plan
-        z = self._z[qp.shift_x]
-        reanchor_plan(z[: qp.nE].reshape(self.T + 1, 3), e0)
+            E[:] = guide_errors(plan, win.ref, e0)
+            U[:] = plan.U
+            return z, y, True, plan
+        reanchor_plan(E, e0)
         return z, y, True, None
 
     def _usable(self, z: np.ndarray, y: np.ndarray) -> bool:

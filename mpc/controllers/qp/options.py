@@ -107,8 +107,6 @@ class ConvexOptions(StepBudgetOptions, OSQPSettings, TerminalOptions, ChanceOpti
     def validate(self) -> None:
         super().validate()
         if self.backend == "cvxpy":
-            if self.guided:
-                raise OptionError(f"guide: '{self.guide}' needs the osqp or a qpsolvers backend")
             if self.terminal != "quadratic":
                 raise OptionError(
                     f"terminal: '{self.terminal}' needs the osqp or a qpsolvers backend (the cvxpy model builds its "
