@@ -179,7 +179,7 @@ def test_cli_run_takes_a_variant_whose_options_win_over_opt(tmp_path, capsys, mo
         ("osqp", {"candidates": True, "sqp_iters": 2}),
     ]
     assert capsys.readouterr().out.startswith("osqp[candidates=true] on ")
-    for bad, word in (("osqp[homotop=true]", "homotop"), ("osqp*", "names 2 solvers")):
+    for bad, word in (("osqp[homotop=true]", "homotop"), ("osqp-sqp*", "names 2 solvers")):
         out = tmp_path / "bad"
         assert main(["run", "--solver", bad, *steps, "--out", str(out)]) == 2
         err = capsys.readouterr().err.strip()
