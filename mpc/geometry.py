@@ -68,3 +68,19 @@ def tangent_halfspaces(
     a = np.where(degenerate, fallback, d / np.where(degenerate, 1.0, norm))
     b = np.einsum("nok,ok->no", a, centers) + radii[None, :]
     return a, b
+
+
+def discs_between(path_a: np.ndarray, path_b: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Which disc centres lie between two paths from the same start: ``(n_discs,)`` booleans.
+
+    The paths ``(N, 2)`` and ``(M, 2)`` are closed into one polygon (``a`` forward, then ``b`` backward
+    from its end, so the segment from ``a``'s end to ``b``'s closes it) and a centre is between them where
+    the polygon's winding number about it is not zero: the sum of the signed angles its edges subtend,
+    over ``2 pi``.  Two paths pass every disc on the same side (are in the same homotopy class of the
+    punctured plane) exactly when no centre is between them.  A centre on the polygon counts as between.
+    """
+    ring = np.concatenate([np.asarray(path_a, dtype=float), np.asarray(path_b, dtype=float)[::-1]])
+    rel = ring[None, :, :] - np.asarray(centers, dtype=float)[:, None, :]  # (n_discs, N + M, 2)
+    angle = np.arctan2(rel[..., 1], rel[..., 0])
+    turn = wrap_angle(np.diff(angle, axis=1, append=angle[:, :1])).sum(axis=1)
+    return np.abs(turn) > np.pi

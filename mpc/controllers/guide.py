@@ -18,21 +18,24 @@ difference wrapped and then made continuous along the plan from the measured ``e
 heading is unwrapped), so ``E^[0] = e_0`` exactly.
 
 What a guide did is recorded per step (:data:`GUIDE_EXTRAS`): the guide plan's cost under the MPC's own
-cost (``guide_cost``, its terminal term included) and whether the applied plan passes some nearby disc
-on the other side than the guide's plan (``left_guide``).  A guide is found by name among the plugins'
-``guide`` providers (:mod:`mpc.plugins`); where it cannot serve a scenario (no policy can be built for
-it) the controller is not built: one :class:`~mpc.errors.OptionError`, never a silent unguided run.
+cost (``guide_cost``, its terminal term included) and whether the applied plan passes some disc on the
+other side than the guide's plan (``left_guide``: a disc centre lies between the two, :func:`guide_extras`).
+A guide is found by name among the plugins' ``guide`` providers (:mod:`mpc.plugins`); where it cannot
+serve a scenario (no policy can be built for it) the controller is not built: one
+:class:`~mpc.errors.OptionError`, never a silent unguided run.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
+from ..cost import TrackingCost
 from ..errors import OptionError
-from ..geometry import wrap_angle
+from ..geometry import discs_between, wrap_angle
 from ..options import option
 from ..plugins import provider, provider_names
 from ..scenario import Scenario
@@ -104,3 +107,19 @@ def guide_errors(plan: GuidePlan, window: np.ndarray, e0: np.ndarray) -> np.ndar
     E[0] = e0
     E[1:, 2] = e0[2] + np.cumsum(wrap_angle(np.diff(E[:, 2])))
     return E
+
+
+def guide_extras(
+    cost: TrackingCost,
+    E: np.ndarray,
+    U: np.ndarray,
+    guide_X: np.ndarray,
+    plan_X: np.ndarray,
+    centers: np.ndarray,
+    terminal: Callable[[np.ndarray], Any] | None = None,
+) -> dict[str, Any]:
+    """A guided step's :data:`GUIDE_EXTRAS`: the guide plan's cost (errors ``E``, controls ``U``; ``terminal``: the
+    MPC's terminal cost where it is not ``l_T``) and whether a disc centre lies between the guide's states
+    ``guide_X`` and the applied plan's ``plan_X`` (:func:`mpc.geometry.discs_between`: they left its class)."""
+    left = bool(len(centers)) and bool(discs_between(guide_X[:, :2], plan_X[:, :2], centers).any())
+    return {"guide_cost": float(cost.plan_cost(E, U, terminal)), "left_guide": left}

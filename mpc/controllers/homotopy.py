@@ -380,16 +380,9 @@ class HomotopyPlanner:
         return key
 
     # ------------------------------------------------------------------ geometry
-    def passes_apart(self, window: np.ndarray, X_a: np.ndarray, X_b: np.ndarray) -> bool:
-        """Whether two plans (world states ``(T+1, 3)``) pass some disc near either on different sides (are in
-        different homotopy classes), whether or not candidate plans are on."""
-        near = self.nearby(window, np.vstack([X_a[:, :2], X_b[1:, :2]]), always=True)
-        return near is not None and self.sides(X_a[:, :2], near) != self.sides(X_b[:, :2], near)
-
-    def nearby(self, window: np.ndarray, plan_xy: np.ndarray | None, always: bool = False) -> Nearby | None:
-        """The obstacles that matter for the reference window ``(T+1, 3)`` and plan positions, or None
-        (``always``: even with candidate plans off)."""
-        if not (always or self.options.candidates_active) or not len(self.centers):
+    def nearby(self, window: np.ndarray, plan_xy: np.ndarray | None) -> Nearby | None:
+        """The obstacles that matter for the reference window ``(T+1, 3)`` and plan positions, or None."""
+        if not self.options.candidates_active or not len(self.centers):
             return None
         ref_xy = window[1:, :2]
         pts = ref_xy if plan_xy is None else np.vstack([ref_xy, plan_xy[1:]])

@@ -90,7 +90,7 @@ from .budget import (
     now_ms,
 )
 from .chance import MARGIN_EXTRAS, ChanceModel, ChanceOptions, StageMargins, margin_summary
-from .guide import GUIDE_EXTRAS, GuideOptions, GuidePlan, guide_errors, resolve_guide
+from .guide import GUIDE_EXTRAS, GuideOptions, GuidePlan, guide_errors, guide_extras, resolve_guide
 from .homotopy import CANDIDATE_EXTRAS, CandidateOptions, HomotopyPlanner, Nearby, step_extras
 from .terminal import TerminalOptions, resolve_terminal
 from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
@@ -596,8 +596,9 @@ class NonlinearMPC(Controller):
         if guided is not None:
             tv = self.terminal_value
             terminal = None if tv is None else tv.at_stage(tv.stage(k))
-            extras["guide_cost"] = float(self.cost.plan_cost(E0, U0, terminal))
-            extras["left_guide"] = self.homotopy.passes_apart(window, guided.X, E + window)
+            extras.update(
+                guide_extras(self.cost, E0, U0, guided.X, E + window, self.scenario.obstacle_centers, terminal)
+            )
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
         return Decision(u=U[0].copy(), status=status, cut_by=cut_by, iterations=iters, plan=E + window, extras=extras)

@@ -61,7 +61,7 @@ from ..chance import (
     ChanceModel,
     margin_summary,
 )
-from ..guide import GUIDE_EXTRAS, GuidePlan, guide_errors, resolve_guide
+from ..guide import GUIDE_EXTRAS, GuidePlan, guide_errors, guide_extras, resolve_guide
 from ..homotopy import (
     CANDIDATE_EXTRAS,
     HomotopyPlanner,
@@ -249,6 +249,7 @@ class ConvexMPC(Controller):
             plan = self.guide.plan(k, x, self.T)
             E[:] = guide_errors(plan, win.ref, e0)
             U[:] = plan.U
+            self._guided = (E.copy(), U.copy())  # the guide's plan as errors (a solve may change the nominal)
             return z, y, True, plan
         reanchor_plan(E, e0)
         return z, y, True, None
@@ -258,14 +259,6 @@ class ConvexMPC(Controller):
         zUS = z[self._US]
         # z.z + y.y is finite exactly when every entry is (or overflows: rejected too, rightly)
         return bool(math.isfinite(z @ z + y @ y) and (zUS >= self._bound_lo).all() and (zUS <= self._bound_hi).all())
-
-    def _guide_extras(self, guided: GuidePlan, plan: np.ndarray, window: np.ndarray, e0: np.ndarray) -> dict:
-        """What the guide did this step: its plan's cost under this controller's cost, and whether the applied
-        plan (world states ``(T+1, 3)``) passes a nearby disc on the other side than the guide's."""
-        tv = self.terminal_value
-        terminal = None if tv is None else tv.at_stage(self.qp.terminal_stage)
-        cost = self.cost.plan_cost(guide_errors(guided, window, e0), guided.U, terminal)
-        return {"guide_cost": float(cost), "left_guide": self.homotopy.passes_apart(window, guided.X, plan)}
 
     # ------------------------------------------------------------------ the step
     def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Decision:
@@ -348,7 +341,12 @@ class ConvexMPC(Controller):
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
         if guided is not None:
-            extras.update(self._guide_extras(guided, E + win.ref, win.ref, e0))
+            tv = self.terminal_value
+            terminal = None if tv is None else tv.at_stage(qp.terminal_stage)
+            Eg, Ug = self._guided
+            extras.update(
+                guide_extras(self.cost, Eg, Ug, guided.X, E + win.ref, self.scenario.obstacle_centers, terminal)
+            )
         status = r.status if budget.cut is None else f"{r.status}; {budget.cut}: carried over"
         return Decision(
             u=U[0].copy(),
