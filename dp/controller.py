@@ -150,7 +150,26 @@ class GPIOptions(Options):
 
 
 class GPIController(Controller):
-    """Generalised policy iteration on a grid of the error state, applied by look-ahead or lookup."""
+    """Generalised policy iteration on a grid of the error state, applied by look-ahead or lookup.
+
+    Building the controller loads its policy: the file ``policy``, else the cached solve for the
+    scenario, solving it once where the cache has none (:func:`dp.policy.cached_solve`; seconds for
+    the default grid).
+
+    Parameters
+    ----------
+    scenario
+        The problem; a periodic reference gives the infinite-horizon policy, any other the run's
+        finite horizon.
+    **options
+        :class:`GPIOptions` fields as keywords.
+
+    Raises
+    ------
+    OptionError
+        A bad option, grid or policy file (solved for another scenario or horizon, truncated, or of
+        another format version).
+    """
 
     name = "gpi"
     Options = GPIOptions

@@ -124,7 +124,41 @@ def solve_policy(
     eval_sweeps: int = 5,
     progress: bool = False,
 ) -> tuple[Policy, SolveResult]:
-    """Build the grid MDP of the scenario's horizon and solve it; returns the policy and the solver's result."""
+    """Build the grid MDP of the scenario's horizon and solve it.
+
+    The horizon is the scenario's (:func:`dp.model.horizon_of`): periodic where the reference
+    repeats and the run lasts at least one period, else the run's finite horizon.
+
+    Parameters
+    ----------
+    scenario
+        The problem.
+    grid
+        The state and control grids (:func:`dp.grid.preset` gives the presets).
+    model
+        Discount, penalties, collision model and noise cutoff; ``None``: the defaults.
+    method
+        ``vi``, ``pi`` or ``gpi`` (:func:`dp.solvers.solve`).
+    tol
+        The guaranteed sup-norm accuracy of the value.
+    max_iter
+        The most improvement sweeps.
+    eval_sweeps
+        ``gpi``: fixed-policy sweeps per improvement.
+    progress
+        Show a progress bar.
+
+    Returns
+    -------
+    tuple[Policy, SolveResult]
+        The policy (value as float32, controls as indices, and the solve's figures in ``info``) and
+        the solver's full result.
+
+    Raises
+    ------
+    GridError
+        A grid or model that cannot make an MDP for this scenario.
+    """
     model = model or ModelOptions()
     t0 = time.perf_counter()
     mdp = GridMDP(scenario, grid, model).prepare()
@@ -153,7 +187,20 @@ def solve_policy(
 
 # ----------------------------------------------------------------------------- files
 def save_policy(policy: Policy, path: str | Path) -> Path:
-    """Write ``policy`` to ``path`` (``.npz``), atomically."""
+    """Write ``policy`` to ``path`` in the policy file format (module docstring), atomically.
+
+    Parameters
+    ----------
+    policy
+        The solved policy.
+    path
+        The ``.npz`` file; its folder is made if needed.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
     arrays: dict[str, Any] = {
         "kind": np.array(KIND),
         "format_version": np.array(FORMAT_VERSION),
@@ -175,7 +222,27 @@ def save_policy(policy: Policy, path: str | Path) -> Path:
 
 
 def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
-    """Read a policy file; with ``scenario``, refuse one solved for another scenario."""
+    """Read a policy file (no pickle), checking it as it is read.
+
+    Parameters
+    ----------
+    path
+        The ``.npz`` file.
+    scenario
+        If given, the scenario the policy must serve: a policy solved for another problem (by the
+        fingerprint) or another horizon is refused.
+
+    Returns
+    -------
+    Policy
+        The policy.
+
+    Raises
+    ------
+    PolicyFileError
+        A missing, truncated or foreign file, another format version, arrays that do not match the
+        grid and horizon, or (with ``scenario``) a policy for another scenario or horizon.
+    """
     path = Path(path)
     if not path.is_file():
         raise PolicyFileError(f"policy file {path} does not exist")
@@ -237,6 +304,7 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
 
 # ----------------------------------------------------------------------------- the cache
 def cache_dir() -> Path:
+    """The cache's folder: ``$MPC_TRACK_CACHE``, else ``$XDG_CACHE_HOME/mpc-track``, else ``~/.cache/mpc-track``."""
     env = os.environ.get("MPC_TRACK_CACHE")
     if env:
         return Path(env)
@@ -245,6 +313,7 @@ def cache_dir() -> Path:
 
 
 def cache_path(scenario: Scenario, grid: GridSpec, model: ModelOptions, tol: float) -> Path:
+    """The cache file of a solve: ``gpi-<policy fingerprint>-<hash of grid, model, tol, format>.npz``."""
     key = json.dumps(
         {"grid": grid.to_dict(), "model": model.to_dict(), "tol": float(tol), "format_version": FORMAT_VERSION},
         sort_keys=True,
@@ -263,7 +332,33 @@ def cached_solve(
     progress: bool = False,
     use_cache: bool = True,
 ) -> tuple[Policy, bool]:
-    """A solved policy for this scenario and grid, from the cache if there; ``(policy, from_cache)``."""
+    """A solved policy for this scenario and grid, from the cache if it is there, else solved and stored.
+
+    An unreadable cache entry is solved again and replaced; a cache that cannot be written is not
+    an error (the solve is still returned).
+
+    Parameters
+    ----------
+    scenario
+        The problem.
+    grid
+        The state and control grids.
+    model
+        Discount, penalties, collision model and noise cutoff; ``None``: the defaults.
+    method
+        ``vi``, ``pi`` or ``gpi``, where a solve is needed.
+    tol
+        The value's guaranteed accuracy; part of the cache key.
+    progress
+        Show a progress bar while solving.
+    use_cache
+        ``False`` solves without reading or writing the cache.
+
+    Returns
+    -------
+    tuple[Policy, bool]
+        The policy, and whether it came from the cache.
+    """
     model = model or ModelOptions()
     path = cache_path(scenario, grid, model, tol)
     if use_cache and path.is_file():

@@ -44,8 +44,8 @@ the greedy policy is then ``2 gamma tol / (1 - gamma)``-optimal (Puterman, Thm 6
 records the bound actually achieved (``error_bound``).  ``max_iter`` caps the number of
 improvement sweeps; hitting it returns ``converged=False`` with the bound reached so far.
 
-Methods
--------
+The three methods
+-----------------
 - ``vi``: repeat optimal sweeps.
 - ``pi``: improvement sweep (greedy policy), then evaluate that policy to convergence
   (``spsolve`` for a one-stage tabular MDP, else fixed-policy sweeps until their residual is
@@ -101,9 +101,11 @@ class SolveResult:
 
     @property
     def residual(self) -> float:
+        """The last improvement sweep's residual ``d`` (``inf`` before any)."""
         return self.residuals[-1] if self.residuals else float("inf")
 
     def summary(self) -> dict[str, Any]:
+        """The solve's figures as plain data (a policy file stores them)."""
         return {
             "method": self.method,
             "gamma": self.gamma,
@@ -239,10 +241,42 @@ def solve(
     V0: np.ndarray | None = None,
     progress: bool = False,
 ) -> SolveResult:
-    """Solve ``model`` so that ``||V - V*||_inf <= tol`` (see the module docstring).
+    """Solve ``model`` so that ``||V - V*||_inf <= tol`` (the module docstring's stopping rule).
 
-    ``method``: ``vi``, ``pi`` or ``gpi``; ``max_iter`` caps improvement sweeps; ``eval_sweeps``
-    is GPI's number of fixed-policy sweeps per improvement; ``order``: ``backward`` or ``jacobi``.
+    A finite-horizon model (``cyclic = False``) is solved exactly by one backward sweep, whatever
+    the method.  BLAS runs single-threaded meanwhile.
+
+    Parameters
+    ----------
+    model
+        A staged model: the tracking MDP (:class:`dp.model.GridMDP`) or a tabular one
+        (:class:`SparseMDP`).
+    method
+        ``vi`` (value iteration), ``pi`` (policy iteration) or ``gpi`` (generalised, or modified,
+        policy iteration).
+    tol
+        The guaranteed sup-norm accuracy of the returned value, ``> 0``.
+    max_iter
+        The most improvement sweeps; reaching it returns ``converged=False`` with the bound reached.
+    eval_sweeps
+        ``gpi``: fixed-policy sweeps per improvement.
+    order
+        ``backward`` (Gauss-Seidel over the stages, contracting by ``gamma^P`` on a cycle of ``P``) or
+        ``jacobi`` (every stage from the previous sweep, contracting by ``gamma``).
+    V0
+        A starting value ``(n_stages, *stage_shape)``; ``None``: the model's initial value.
+    progress
+        Show a progress bar with the residual.
+
+    Returns
+    -------
+    SolveResult
+        The value, the greedy policy, the sweeps taken and ``error_bound``, the accuracy reached.
+
+    Raises
+    ------
+    ValueError
+        An unknown method or order, ``tol <= 0`` or ``max_iter < 1``.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")

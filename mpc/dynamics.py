@@ -6,7 +6,7 @@ The error ``e = x - r`` (angle wrapped) evolves, with the noise at its mean, as
 
     e[k+1] = f(e[k] + r[k], u[k]) - r[k+1]
 
-which is PROBLEM.md's error dynamics written through the same ``f``.  Both
+which is the error dynamics of docs/problem.md written through the same ``f``.  Both
 functions accept numpy arrays (last axis = components, any leading batch
 shape) and CasADi symbols (column vectors), so IPOPT, the QP linearisation,
 GPI and the simulator all use this single definition.  Angles are *not*

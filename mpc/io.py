@@ -65,10 +65,13 @@ def _umask() -> int:
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically."""
     return atomic_write(path, lambda p: p.write_text(text))
 
 
 def to_json(obj: Any) -> str:
+    """Indented JSON text of ``obj``, numpy scalars and arrays and tuples as plain numbers and lists."""
+
     def default(o):
         if isinstance(o, np.generic):
             return o.item()
@@ -117,6 +120,11 @@ def to_toml(data: Mapping[str, Any]) -> str:
 
 
 def trajectory_csv(result: RunResult) -> str:
+    """The ``trajectory.csv`` text: :data:`TRAJECTORY_COLUMNS`, then the controller's recorded extras.
+
+    One row per step ``k = 0..N``; the last row holds the final state and its clearance, its
+    control and step columns empty.
+    """
     sc = result.scenario
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -149,7 +157,22 @@ def trajectory_csv(result: RunResult) -> str:
 
 
 def write_run(result: RunResult, out_dir: str | Path, plot: bool = True) -> dict[str, Path]:
-    """Write ``summary.json``, ``trajectory.csv`` and (``plot``) ``trajectory.png`` into ``out_dir``."""
+    """Write a run's files into ``out_dir``, each atomically.
+
+    Parameters
+    ----------
+    result
+        The run.
+    out_dir
+        The folder (made if needed).
+    plot
+        Also draw ``trajectory.png``.
+
+    Returns
+    -------
+    dict
+        ``{"summary": path, "trajectory": path, "figure": path}`` (``figure`` with ``plot``).
+    """
     out = Path(out_dir)
     files = {
         "summary": atomic_write_text(out / "summary.json", to_json(result.summary())),

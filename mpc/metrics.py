@@ -1,4 +1,4 @@
-"""PROBLEM.md's metrics, computed from a run's arrays.
+"""The metrics of docs/problem.md, computed from a run's arrays.
 
 For states ``x[0..N]`` and references ``r[0..N]``:
 
@@ -21,6 +21,7 @@ from .scenario import Scenario
 
 
 def final_error(states: np.ndarray, refs: np.ndarray) -> float:
+    """``sum_{k<N} ||(p[k+1] - r_xy(k), wrap(theta[k+1] - alpha(k)))||``: next state against current reference."""
     d = states[1:] - refs[:-1]
     d[:, 2] = wrap_angle(d[:, 2])
     return float(np.linalg.norm(d, axis=1).sum())
@@ -32,6 +33,7 @@ def position_errors(states: np.ndarray, refs: np.ndarray) -> np.ndarray:
 
 
 def step_time_stats(step_ms: np.ndarray) -> dict[str, float]:
+    """``median``, ``p95``, ``max`` and ``mean`` of step times (NaN for none)."""
     t = np.asarray(step_ms, dtype=float)
     if t.size == 0:
         return {"median": float("nan"), "p95": float("nan"), "max": float("nan"), "mean": float("nan")}
@@ -44,7 +46,25 @@ def step_time_stats(step_ms: np.ndarray) -> dict[str, float]:
 
 
 def compute_metrics(scenario: Scenario, states: np.ndarray, refs: np.ndarray, controls: np.ndarray) -> dict:
-    """The tracking metrics of one run (no timing)."""
+    """The tracking metrics of one run (no timing), from its arrays alone.
+
+    Parameters
+    ----------
+    scenario
+        Gives the cost weights and the free space.
+    states
+        ``x[0..N]``, ``(N + 1, 3)``.
+    refs
+        ``r[0..N]``, ``(N + 1, 3)``.
+    controls
+        ``u[0..N-1]``, ``(N, 2)``.
+
+    Returns
+    -------
+    dict
+        ``final_error``, ``rms_position_error``, ``max_position_error``, ``closed_loop_cost``,
+        ``min_clearance`` and ``collisions``, as the module docstring defines them.
+    """
     cost = TrackingCost.from_weights(scenario.cost)
     err = states - refs
     err[:, 2] = wrap_angle(err[:, 2])

@@ -63,6 +63,7 @@ _FAMILIES: dict[str, Callable[[], list[SolverEntry]]] = {}
 
 
 def register(entry: SolverEntry) -> SolverEntry:
+    """Add ``entry`` to the registry (replacing one of the same name) and return it."""
     _ENTRIES[entry.name] = entry
     return entry
 
@@ -109,7 +110,33 @@ def get(name: str) -> SolverEntry:
 
 
 def make_controller(name: str, scenario: Scenario, **options: Any):
-    """Build the controller registered as ``name`` for ``scenario``."""
+    """Build the controller registered as ``name`` for ``scenario``.
+
+    Parameters
+    ----------
+    name
+        A registered solver (``mpc-track solvers`` lists them): ``osqp``, ``osqp-sqp``, ``ipopt``,
+        ``fatrop``, ``cvxpy``, ``qpsolvers:NAME``, ``baseline``, ``gpi`` (from the ``dp`` plugin), or
+        one a plugin registered.  A variant's text (``osqp[candidates=true]``) is parsed by
+        :func:`mpc.experiments.solver_spec`, not here.
+    scenario
+        The problem the controller is built for.
+    **options
+        The controller's options as keywords (its ``Options`` class: ``mpc-track solvers --options
+        NAME``); text values are converted, as from the command line.
+
+    Returns
+    -------
+    Controller
+        The controller, named ``name`` (its runs are labelled so).
+
+    Raises
+    ------
+    UnknownSolverError
+        No such solver, or one whose dependencies are not installed (the message says what to install).
+    OptionError
+        An unknown option, a value out of its bounds, or an option set where it has no effect.
+    """
     return get(name).build(scenario, **options)
 
 

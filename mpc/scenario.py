@@ -2,8 +2,8 @@
 
 A :class:`Scenario` holds everything that defines a run: time step, length,
 start state, reference, limits, obstacles (with a safety margin), noise, cost
-weights and horizon.  :meth:`Scenario.default` is PROBLEM.md's problem to the
-digit; :func:`load_scenario` reads a TOML file whose keys override it.
+weights and horizon.  :meth:`Scenario.default` is the problem of docs/problem.md to
+the digit; :func:`load_scenario` reads a TOML file whose keys override it.
 
 Every constructor validates its arguments and raises :class:`ScenarioError`,
 whose message names the offending key and says how to fix it.
@@ -98,9 +98,30 @@ def _spd(key: str, value: Any) -> tuple[tuple[float, float], tuple[float, float]
 # ----------------------------------------------------------------------------- references
 @dataclass(frozen=True)
 class LissajousReference:
-    """``r(k) = c + (A sin(a k dt + phi_x), B sin(b k dt + phi_y))``, heading along the tangent.
+    """A Lissajous curve sampled at the steps: ``r(k) = c + (A sin(a k dt + phi_x), B sin(b k dt + phi_y))``.
 
-    ``k`` is taken modulo ``period_steps`` (0: not periodic).
+    The heading is the tangent's direction,
+    ``alpha(k) = atan2(B b cos(b k dt + phi_y), A a cos(a k dt + phi_x))``, and ``k`` is taken
+    modulo ``period_steps`` (0: not periodic).  The defaults are the problem's curve.
+
+    Parameters
+    ----------
+    amplitude
+        ``(A, B)``, metres.
+    frequency
+        ``(a, b)``, rad/s; by default ``a = 2 pi / 50`` and ``b = 3 a``.
+    phase
+        ``(phi_x, phi_y)``, rad.
+    center
+        ``c``, the curve's centre, metres.
+    period_steps
+        The period in steps: the curve must be back at its start after it (within :data:`PERIOD_TOL`),
+        or the scenario is refused; 0 for a reference that does not wrap.
+
+    Raises
+    ------
+    ScenarioError
+        A value of the wrong form, or a curve that does not move.
     """
 
     amplitude: tuple[float, float] = (2.0, 2.0)
@@ -157,10 +178,23 @@ class LissajousReference:
 
 @dataclass(frozen=True)
 class WaypointReference:
-    """One point per step; the heading points to the next point.
+    """A reference given point by point, one per step; the heading points to the next point.
 
-    After the last point the reference stays there with its last heading,
-    unless ``period_steps > 0``, in which case ``k`` is taken modulo it.
+    After the last point the reference stays there with its last heading, unless
+    ``period_steps > 0``, in which case ``k`` is taken modulo it.  A point equal to the next
+    keeps the heading of the last point that moved.
+
+    Parameters
+    ----------
+    points
+        ``[(x, y), ...]``, at least two, metres.
+    period_steps
+        ``k`` is taken modulo this (0: the reference holds its last point after the end).
+
+    Raises
+    ------
+    ScenarioError
+        Fewer than two points, or a point of the wrong form.
     """
 
     points: tuple[tuple[float, float], ...] = ()
@@ -187,6 +221,7 @@ class WaypointReference:
         return np.column_stack([p, heading])
 
     def sample(self, k, dt: float) -> np.ndarray:
+        """Reference ``(rx, ry, alpha)`` at integer steps ``k`` (any shape), shape ``k.shape + (3,)``."""
         k = np.asarray(k)
         if self.period_steps:
             k = np.mod(k, self.period_steps)
@@ -198,6 +233,18 @@ Reference = LissajousReference | WaypointReference
 
 @dataclass(frozen=True)
 class Limits:
+    """The control bounds and the workspace.
+
+    Parameters
+    ----------
+    v
+        ``(v_min, v_max)``, the forward speed's bounds, m/s.
+    w
+        ``(w_min, w_max)``, the turn rate's bounds, rad/s.
+    workspace
+        ``(xmin, xmax, ymin, ymax)``, the box the robot must stay in, metres.
+    """
+
     v: tuple[float, float] = (0.0, 1.0)
     w: tuple[float, float] = (-1.0, 1.0)
     workspace: tuple[float, float, float, float] = (-3.0, 3.0, -3.0, 3.0)
@@ -214,15 +261,27 @@ class Limits:
 
     @property
     def u_min(self) -> np.ndarray:
+        """``(v_min, w_min)``."""
         return np.array([self.v[0], self.w[0]])
 
     @property
     def u_max(self) -> np.ndarray:
+        """``(v_max, w_max)``."""
         return np.array([self.v[1], self.w[1]])
 
 
 @dataclass(frozen=True)
 class Obstacle:
+    """A disc the robot must stay out of.
+
+    Parameters
+    ----------
+    center
+        ``(x, y)``, metres.
+    radius
+        Metres, ``> 0``; the controllers keep the scenario's ``safety_margin`` beyond it.
+    """
+
     center: tuple[float, float]
     radius: float
 
@@ -233,7 +292,15 @@ class Obstacle:
 
 @dataclass(frozen=True)
 class Noise:
-    """Independent zero-mean Gaussian motion noise with these standard deviations."""
+    """Independent zero-mean Gaussian motion noise, added to every step's state.
+
+    Parameters
+    ----------
+    std
+        Standard deviations of the ``(x, y, theta)`` components (m, m, rad), each ``>= 0``.
+    seed
+        The seed a run uses when it is given none (:func:`mpc.simulate.simulate`).
+    """
 
     std: tuple[float, float, float] = (0.04, 0.04, 0.004)
     seed: int = 10
@@ -249,7 +316,25 @@ class Noise:
 
 @dataclass(frozen=True)
 class CostWeights:
-    """``l(e, u) = p~' Q p~ + q (1 - cos e_theta)^2 + u' R u``; ``horizon`` is the CEC's ``T``."""
+    """The tracking cost's weights and the MPCs' horizon.
+
+    The stage cost is ``l(e, u) = p~' Q p~ + q (1 - cos e_theta)^2 + u' R u`` and the terminal cost
+    ``l_T(e) = p~' Q p~ + q (1 - cos e_theta)`` (:class:`mpc.cost.TrackingCost`).
+
+    Parameters
+    ----------
+    Q
+        Position weight: a number (that multiple of the identity) or a symmetric positive definite
+        2x2 matrix.
+    q
+        Heading weight, ``> 0``.
+    R
+        Control weight, like ``Q``.
+    gamma
+        Discount per step, in ``(0, 1]``.
+    horizon
+        The receding-horizon controllers' ``T``, in steps.
+    """
 
     Q: Any = 10.0
     q: float = 10.0
@@ -274,6 +359,49 @@ DEFAULT_SAFETY_MARGIN = 0.15
 
 @dataclass(frozen=True)
 class Scenario:
+    """Everything that defines a run: time step, length, start, reference, limits, obstacles, noise, cost.
+
+    Frozen and validated: every field is checked when the scenario is made, and a bad value raises
+    :class:`ScenarioError` naming its key (``cost.Q``, ``reference.period_steps``) and how to fix it.
+    ``Scenario()`` (or :meth:`default`) is the problem of docs/problem.md.
+
+    Parameters
+    ----------
+    name
+        A non-empty name, used in every table.
+    dt
+        Time step, seconds.
+    steps
+        Control steps of a run.
+    start
+        Initial state ``(px, py, theta)``; must lie in the free space.
+    reference
+        The path to follow: a :class:`LissajousReference` or a :class:`WaypointReference`.
+    limits
+        Control bounds and workspace.
+    obstacles
+        Discs the robot must stay out of.
+    safety_margin
+        The margin (m) the controllers keep round the discs and inside the box when they plan;
+        collisions are always counted against the free space itself.
+    noise
+        The motion noise and the default seed.
+    cost
+        Cost weights and horizon.
+
+    Raises
+    ------
+    ScenarioError
+        A value of the wrong form or out of range, a periodic reference that does not close, or a
+        start outside the free space.
+
+    Examples
+    --------
+    >>> sc = Scenario.default().replace(cost={"horizon": 15}, safety_margin=0.2)
+    >>> sc.cost.horizon, sc.safety_margin
+    (15, 0.2)
+    """
+
     name: str = "default"
     dt: float = 0.5
     steps: int = 240
@@ -311,20 +439,37 @@ class Scenario:
     # -- the default ----------------------------------------------------------
     @classmethod
     def default(cls) -> Scenario:
-        """PROBLEM.md's problem, every constant as stated there."""
+        """The problem of docs/problem.md, every constant as stated there (the same as ``Scenario()``)."""
         return cls()
 
     # -- derived quantities -----------------------------------------------------
     @cached_property
     def obstacle_centers(self) -> np.ndarray:
+        """The discs' centres, ``(n_obs, 2)``."""
         return np.array([o.center for o in self.obstacles], dtype=float).reshape(-1, 2)
 
     @cached_property
     def obstacle_radii(self) -> np.ndarray:
+        """The discs' radii, ``(n_obs,)``."""
         return np.array([o.radius for o in self.obstacles], dtype=float)
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance to the free-space boundary (negative inside an obstacle or outside the box)."""
+        """Signed distance to the free space's boundary.
+
+        ``d(p) = min(p_x - xmin, xmax - p_x, p_y - ymin, ymax - p_y, min_i ||p - c_i|| - r_i)``: positive
+        in the free space, negative inside a disc or outside the box.  The safety margin is not
+        subtracted.
+
+        Parameters
+        ----------
+        points
+            Positions ``(..., 2)``, any leading shape.
+
+        Returns
+        -------
+        numpy.ndarray
+            Distances, shape ``points.shape[:-1]``, metres.
+        """
         p = np.asarray(points, dtype=float)
         d = box_distance(p, self.limits.workspace)
         if len(self.obstacles):
@@ -332,23 +477,63 @@ class Scenario:
         return d
 
     def reference_at(self, k) -> np.ndarray:
-        """Reference ``(rx, ry, alpha)`` at step(s) ``k``; alpha wrapped to ``[-pi, pi)``."""
+        """The reference at integer step(s) ``k``.
+
+        Parameters
+        ----------
+        k
+            A step index or an array of them (any shape); a periodic reference takes it modulo its
+            period, a waypoint reference holds its last point after the end.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(rx, ry, alpha)``, shape ``np.shape(k) + (3,)``, with ``alpha`` wrapped to ``[-pi, pi)``.
+        """
         r = np.array(self.reference.sample(k, self.dt), dtype=float)
         r[..., 2] = wrap_angle(r[..., 2])
         return r
 
     def reference_window(self, k: int, n: int) -> np.ndarray:
-        """``n`` reference samples from step ``k`` with the heading unwrapped (continuous) from ``alpha(k)``.
+        """``n`` reference samples from step ``k``, the heading unwrapped (continuous) from ``alpha(k)``.
 
-        Controllers use this so that heading differences along a plan are small
+        Controllers plan against this window, so that heading differences along a plan stay small
         even where ``alpha`` jumps by ``2 pi``.
+
+        Parameters
+        ----------
+        k
+            The first step.
+        n
+            The number of samples (``T + 1`` for a plan of horizon ``T``).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(n, 3)``: ``(rx, ry, alpha)`` at steps ``k .. k + n - 1``; the first heading is wrapped to
+            ``[-pi, pi)``, the others differ from their neighbours by less than ``pi``.
         """
         r = self.reference_at(np.arange(k, k + n))
         r[:, 2] = np.unwrap(r[:, 2])
         return r
 
     def error(self, x: np.ndarray, k) -> np.ndarray:
-        """Error state ``e = (p - r, wrap(theta - alpha))`` of state(s) ``x`` at step(s) ``k``."""
+        """The tracking error of state(s) ``x`` at step(s) ``k``.
+
+        ``e = (px - rx, py - ry, wrap(theta - alpha))`` against :meth:`reference_at`.
+
+        Parameters
+        ----------
+        x
+            States ``(..., 3)``.
+        k
+            Step index or indices, broadcasting with ``x``'s leading shape.
+
+        Returns
+        -------
+        numpy.ndarray
+            Errors, the broadcast shape ``(..., 3)``, the heading error in ``[-pi, pi)``.
+        """
         x = np.asarray(x, dtype=float)
         r = self.reference_at(k)
         e = x - r
@@ -358,8 +543,16 @@ class Scenario:
     def fingerprint(self, exclude: Sequence[str] = ()) -> str:
         """A short hash of everything that defines the problem except the noise seed.
 
-        ``exclude`` names further (dotted) keys that do not matter to the caller,
-        e.g. a GPI policy does not depend on ``steps`` or ``cost.horizon``.
+        Parameters
+        ----------
+        exclude
+            Further (dotted) keys that do not matter to the caller: a GPI policy, for one, does not
+            depend on ``steps`` or ``cost.horizon``.
+
+        Returns
+        -------
+        str
+            16 hexadecimal digits of the SHA-256 of :meth:`to_dict` without those keys.
         """
         d = self.to_dict()
         for key in ("noise.seed", *exclude):
@@ -368,14 +561,31 @@ class Scenario:
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     def replace(self, **changes) -> Scenario:
-        """A copy with top-level fields replaced; ``cost=`` etc. accept dicts of overrides too."""
+        """A copy with some fields replaced, validated like a new scenario.
+
+        Parameters
+        ----------
+        **changes
+            Top-level fields and their new values.  ``limits``, ``noise`` and ``cost`` also accept
+            a dict of the fields to change in that section: ``replace(cost={"horizon": 15})``.
+
+        Returns
+        -------
+        Scenario
+            The new scenario (this one is frozen and unchanged).
+
+        Raises
+        ------
+        ScenarioError
+            A new value is invalid.
+        """
         for section in ("limits", "noise", "cost"):
             if isinstance(changes.get(section), Mapping):
                 changes[section] = dataclasses.replace(getattr(self, section), **changes[section])
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
-        """The TOML-shaped dictionary of this scenario (``scenario_from_dict`` inverts it)."""
+        """The TOML-shaped dictionary of this scenario, every key given (:func:`scenario_from_dict` inverts it)."""
         ref = {"kind": self.reference.kind}
         ref.update(
             {
@@ -431,7 +641,31 @@ def _table(key: str, value: Any) -> Mapping:
 
 
 def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
-    """Build a scenario from a TOML-shaped mapping; missing keys keep ``base`` (default: PROBLEM.md's)."""
+    """Build a scenario from a TOML-shaped mapping; a key it leaves out keeps ``base``'s value.
+
+    The mapping has the top-level keys ``name``, ``dt``, ``steps``, ``start``, ``safety_margin``,
+    ``obstacles`` (a list, which replaces the base's list), and the sections ``reference``, ``limits``,
+    ``noise`` and ``cost`` (tables whose keys override the base's one by one).  A ``reference.kind``
+    other than the base's starts from that kind's defaults.
+
+    Parameters
+    ----------
+    data
+        The mapping, as ``tomllib`` reads a scenario file or as :meth:`Scenario.to_dict` writes one.
+    base
+        The scenario the mapping overrides; ``None``: the default scenario.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    ScenarioError
+        An unknown key (with the closest known one), a value of the wrong form, or a scenario that
+        does not validate.
+    """
     base = base or Scenario.default()
     _check_keys("", _table("scenario", data), _TOP_KEYS)
     changes: dict[str, Any] = {k: data[k] for k in ("name", "dt", "steps", "start", "safety_margin") if k in data}
@@ -479,7 +713,24 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
 
 
 def load_scenario(path: str | Path | None) -> Scenario:
-    """Read a TOML scenario file (``None``: the default scenario)."""
+    """Read a TOML scenario file whose keys override the default scenario's (:func:`scenario_from_dict`).
+
+    Parameters
+    ----------
+    path
+        The file; ``None`` gives the default scenario.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    ScenarioError
+        The file cannot be read, is not valid TOML, or does not describe a valid scenario; the
+        message names the key and the file.
+    """
     if path is None:
         return Scenario.default()
     p = Path(path)

@@ -24,7 +24,22 @@ from .scenario import Scenario
 
 
 def draw_noise(scenario: Scenario, seed: int | None = None, steps: int | None = None) -> np.ndarray:
-    """The run's motion noise, ``(steps, 3)``: ``default_rng(seed).standard_normal * std``."""
+    """The run's motion noise: ``default_rng(seed).standard_normal((steps, 3)) * std``.
+
+    Parameters
+    ----------
+    scenario
+        Gives the standard deviations, and the seed and run length where they are not given.
+    seed
+        The noise seed; ``None``: the scenario's.
+    steps
+        The run length; ``None``: the scenario's.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(steps, 3)``: the noise added to each step's ``(x, y, theta)``.
+    """
     steps = scenario.steps if steps is None else steps
     seed = scenario.noise.seed if seed is None else seed
     return np.random.default_rng(seed).standard_normal((steps, 3)) * np.asarray(scenario.noise.std)
@@ -32,7 +47,11 @@ def draw_noise(scenario: Scenario, seed: int | None = None, steps: int | None = 
 
 @dataclass
 class RunResult:
-    """Everything one closed-loop run recorded."""
+    """Everything one closed-loop run recorded, step by step (``N`` steps, states ``0..N``).
+
+    :func:`simulate` makes it; :meth:`summary` is the ``summary.json`` object and
+    :func:`mpc.io.write_run` writes it with ``trajectory.csv``.
+    """
 
     scenario: Scenario
     solver: str
@@ -59,6 +78,7 @@ class RunResult:
 
     @property
     def steps(self) -> int:
+        """The number of control steps ``N``."""
         return len(self.controls)
 
     def column(self, key: str, missing: float = np.nan) -> np.ndarray:
@@ -70,10 +90,25 @@ class RunResult:
 
     @property
     def metrics(self) -> dict[str, Any]:
+        """The tracking metrics of the run (:func:`mpc.metrics.compute_metrics`)."""
         return compute_metrics(self.scenario, self.states, self.references, self.controls)
 
     def summary(self) -> dict[str, Any]:
-        """The ``summary.json`` object."""
+        """The run's record, the ``summary.json`` object.
+
+        Returns
+        -------
+        dict
+            What ran (``solver``, ``scenario``, ``scenario_fingerprint``, ``seed``, ``steps``, ``noise``,
+            ``noise_std``, ``horizon``, ``cost_weights``, ``safety_margin``); the metrics
+            (``final_error``, ``rms_position_error``, ``max_position_error``, ``closed_loop_cost``,
+            ``min_clearance``, ``collisions``: :mod:`mpc.metrics`); ``step_time_ms`` (``median``,
+            ``p95``, ``max``, ``mean``); the step outcomes (``solver_failures``, the steps whose answer
+            was not applied; ``solver_failure_kinds``, their count per :class:`Failure` kind;
+            ``steps_cut``, per :class:`Cut` kind; ``fallbacks_applied``, the fallbacks' texts);
+            ``total_time_s``; and what the controller adds (``margins`` with the chance
+            constraints on).
+        """
         failures = [k for k in range(self.steps) if not self.ok[k]]
         kinds: dict[str, int] = {}
         for k in failures:
@@ -118,10 +153,38 @@ def simulate(
 ) -> RunResult:
     """Run ``controller`` in closed loop on ``scenario`` and record everything.
 
-    ``x[k+1] = f(x[k], u[k]) + noise[k]`` with ``theta`` wrapped to ``[-pi, pi)``.
-    ``max_step_ms``: each step's deadline (see :class:`Controller`: honoured by the solvers that can
-    stop at it, a fallback after an overrun for the others).  Step 0's start-up solve runs in
+    From ``x[0] = scenario.start``, each step asks the controller for ``u[k]`` and applies
+    ``x[k+1] = f(x[k], u[k]) + noise[k]`` with ``theta`` wrapped to ``[-pi, pi)``.  The noise is drawn
+    up front (:func:`draw_noise`), so every controller run with the same seed meets the same
+    disturbances.  The controller is reset first, and step 0's start-up solve runs in
     :meth:`Controller.warm_up`, before the loop: its time is not a step's.
+
+    Parameters
+    ----------
+    scenario
+        The problem.
+    controller
+        A controller built for it (:func:`mpc.registry.make_controller`).
+    seed
+        The noise seed; ``None``: the scenario's (``noise.seed``).
+    noise
+        ``False`` runs without motion noise.
+    steps
+        The run length; ``None``: the scenario's.
+    max_step_ms
+        Each step's deadline in milliseconds: a controller that ``honours_deadline`` (osqp, ipopt,
+        fatrop) stops its solver at it; any other's answer is discarded after an overrun and the step
+        falls back.  ``None``: no deadline.
+    record_plans
+        Keep each step's predicted plan (and a guide's) in :attr:`RunResult.plans`, for figures and
+        animations.
+    progress
+        Show a progress bar.
+
+    Returns
+    -------
+    RunResult
+        Every state, reference, control, step time and step outcome of the run.
     """
     steps = scenario.steps if steps is None else int(steps)
     seed = scenario.noise.seed if seed is None else int(seed)

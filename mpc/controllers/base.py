@@ -95,7 +95,16 @@ class Decision:
 
 
 class Controller(ABC):
-    """Base class.  Subclasses set ``name`` and implement :meth:`solve`."""
+    """Base class.  Subclasses set ``name`` and implement :meth:`solve`.
+
+    Parameters
+    ----------
+    scenario
+        The problem the controller is built for.
+    **options
+        The fields of the subclass's ``Options`` as keywords, converted and checked by
+        :meth:`mpc.options.Options.build`.
+    """
 
     name: ClassVar[str] = "controller"
     #: the options a user may pass (CLI ``--opt KEY=VALUE`` or keyword): a frozen dataclass

@@ -25,6 +25,16 @@ class BaselineOptions(Options):
 
 
 class ProportionalController(Controller):
+    """The proportional law of the module docstring, ``baseline`` in the registry.
+
+    Parameters
+    ----------
+    scenario
+        The problem (its reference and control bounds).
+    **options
+        :class:`BaselineOptions` fields as keywords.
+    """
+
     name = "baseline"
     Options = BaselineOptions
     options: BaselineOptions

@@ -383,7 +383,20 @@ class NonlinearMPC(Controller):
 
     ``plugin="ipopt"`` (interior point, general sparse KKT via MUMPS) or
     ``plugin="fatrop"`` (interior point exploiting the stage structure); both
-    solve the very same :class:`TrackingNLP`.
+    solve the very same :class:`TrackingNLP`.  The registered solvers ``ipopt`` and ``fatrop`` are
+    this class.
+
+    Parameters
+    ----------
+    scenario
+        The problem; the horizon is ``scenario.cost.horizon``.
+    **options
+        :class:`NLPOptions` fields as keywords.
+
+    Raises
+    ------
+    OptionError
+        An unknown option, a value out of bounds, or an option set where it has no effect.
     """
 
     name = "ipopt"

@@ -168,14 +168,49 @@ def compare(
     progress: bool | None = False,
     oracle: bool | None = None,
 ) -> ComparisonResult:
-    """Run ``solvers`` on ``scenario`` for every seed (the same noise for each solver).
+    """Run ``solvers`` on ``scenario`` for every seed, every solver on the same noise.
 
-    ``solvers``: names, patterns or variants with options (``"osqp,osqp[terminal=gpi]"``,
-    :func:`~mpc.experiments.runner.solver_specs`), each labelled by its text.
-    ``seeds``: a count (seeds ``s0 .. s0 + n - 1`` from the scenario's seed) or a list.
-    ``options``: per label, keyword options for its controller (a variant's own
-    bracketed options win).  Without noise one seed is run and (``oracle``,
-    default: when there is no noise) each solver's cost is divided by the oracle's.
+    Everything (solver names, options, seeds) is checked before anything runs.
+
+    Parameters
+    ----------
+    scenario
+        The problem every solver runs on.
+    solvers
+        Names, patterns or variants with options, as text (``"osqp,osqp[terminal=gpi]"``) or a list
+        (:func:`~mpc.experiments.runner.solver_specs`); each is labelled by its text.
+    seeds
+        A count ``n`` (the seeds ``s0 .. s0 + n - 1`` from the scenario's seed ``s0``) or a list of
+        seeds.
+    noise
+        ``False`` runs without motion noise: then every seed is the same run, so one is run.
+    options
+        Per label, keyword options for its controller; a variant's own bracketed options win.
+    max_step_ms
+        Each step's deadline in milliseconds (:func:`mpc.simulate.simulate`).
+    workers
+        Local worker processes (1: serially).
+    dask
+        A Dask scheduler's address (``tcp://host:port``, or ``"local"`` to start one); the numbers are
+        the same serially, on processes and on Dask.
+    progress
+        Show a progress bar (``None``: on a terminal only).
+    oracle
+        Solve the noise-free whole-run optimum and divide each cost by it; ``None``: when there is
+        no noise.
+
+    Returns
+    -------
+    ComparisonResult
+        The runs per label and their aggregates; :meth:`ComparisonResult.write` writes
+        ``compare.json``, ``compare.md``, ``compare.csv`` and the figures.
+
+    Raises
+    ------
+    OptionError
+        An unknown option, or options given for a label that is not among the solvers.
+    UnknownSolverError
+        A solver that is not registered or cannot be loaded.
     """
     specs = solver_specs(solvers)
     for spec in specs:

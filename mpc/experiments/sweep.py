@@ -151,16 +151,54 @@ def sweep(
     progress: bool | None = False,
     oracle: bool | None = None,
 ) -> SweepResult:
-    """Run ``solver`` (options ``options``) at every point of ``grid`` on every seed.
+    """Run ``solver`` at every point of ``grid`` on every seed.
 
-    ``solver`` (and each value of a ``solver`` axis) may be a variant, ``ipopt[terminal=gpi]``
-    (:func:`~mpc.experiments.runner.solver_specs`); its bracketed options sit under the grid's.
+    The points are the cartesian product of the axes' values, in the order given.  Everything
+    (solver, axes, every point's scenario and options) is validated before anything runs.
 
-    ``grid`` maps axis names (see the module docstring) to values; points are
-    the cartesian product in the order given.  Everything is validated (solver,
-    axes, every point's scenario) before anything runs.  Without noise, one seed
-    is run and (``oracle``, default: when there is no noise) each point's cost is
-    divided by its own oracle's (its weights define the problem).
+    Parameters
+    ----------
+    scenario
+        The problem each point changes.
+    solver
+        A registered solver or a variant (``ipopt[terminal=gpi]``,
+        :func:`~mpc.experiments.runner.solver_specs`); its bracketed options sit under the grid's.
+        Ignored where ``grid`` has a ``solver`` axis.
+    grid
+        ``{axis: [values]}``.  Axes: the cost keys ``Q``, ``q``, ``R``, ``gamma``, ``horizon`` (or
+        ``T``); ``margin`` (the safety margin) and ``steps``; ``solver`` (solvers or variants); any
+        option of the solver's controller.
+    seeds
+        A count (from the scenario's seed) or a list of seeds; every point runs every seed.
+    noise
+        ``False`` runs without motion noise (one seed).
+    options
+        Keyword options for the controller at every point; the variant's and the grid's win.
+    max_step_ms
+        Each step's deadline in milliseconds.
+    workers
+        Local worker processes.
+    dask
+        A Dask scheduler's address, or ``"local"``.
+    progress
+        Show a progress bar (``None``: on a terminal only).
+    oracle
+        Divide each point's cost by its own noise-free optimum (its weights define the problem);
+        ``None``: when there is no noise.
+
+    Returns
+    -------
+    SweepResult
+        The runs and aggregates per point, labelled ``"KEY=VALUE ..."``; :meth:`SweepResult.write`
+        writes ``sweep.json``, ``sweep.md``, ``sweep.csv``, the figures and, for two axes,
+        ``heatmap.png``.
+
+    Raises
+    ------
+    ExperimentError
+        No axis, an axis without values, or an axis that is neither a scenario key nor an option.
+    OptionError
+        An option the solver does not know, or a value it refuses.
     """
     if not grid:
         raise ExperimentError("grid: give at least one axis")

@@ -121,9 +121,49 @@ def run_suite(
     steps: int | None = None,
     max_step_ms: float | None = None,
 ) -> SuiteResult:
-    """Run every solver on every case and seed; validated (solvers, families, counts) before any run.
+    """Run every solver on every case of the suite and every seed of the case.
 
-    ``solvers``: names, patterns or variants (``"osqp,osqp[terminal=gpi]"``), each labelled by its text.
+    Instance ``i`` of each family runs the seeds ``first_seed + i * seeds .. first_seed + (i + 1) *
+    seeds - 1``, the same for every solver.  Solvers, families and counts are validated before any
+    run.
+
+    Parameters
+    ----------
+    solvers
+        Names, patterns or variants (``"osqp,osqp[terminal=gpi]"``), each labelled by its text.
+    families
+        ``"all"``, a comma-separated list of family names (``mpc-track suite --list``), or
+        :class:`~mpc.suite.families.Family` objects.
+    instances
+        Instances per family, ``0 .. instances - 1``.
+    seeds
+        Noise seeds per instance.
+    first_seed
+        The first seed of instance 0.
+    workers
+        Local worker processes.
+    dask
+        A Dask scheduler's address, or ``"local"``.
+    progress
+        Show a progress bar (``None``: on a terminal only).
+    steps
+        Override every scenario's number of steps.
+    max_step_ms
+        Each step's deadline in milliseconds.
+
+    Returns
+    -------
+    SuiteResult
+        Every run in (family, instance, seed, solver) order; a solver that does not apply to a case
+        is recorded as such on each of its seeds.  :func:`mpc.suite.report.write` writes the
+        leaderboard.
+
+    Raises
+    ------
+    SuiteError
+        An unknown family or a count out of range.
+    UnknownSolverError
+        A solver that is not registered or cannot be loaded.
     """
     specs = {spec.label: spec for spec in solver_specs(solvers)}
     names = list(specs)

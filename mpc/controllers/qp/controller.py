@@ -92,7 +92,25 @@ class SQPResult:
 
 
 class ConvexMPC(Controller):
-    """Linearised CEC: one sparse QP per step (RTI) or several (SQP), OSQP, a qpsolvers backend or cvxpy."""
+    """Linearised CEC: one sparse QP per step (RTI) or several (SQP), OSQP, a qpsolvers backend or cvxpy.
+
+    The registered solvers ``osqp`` (RTI), ``osqp-sqp`` (``sqp_iters=10``), ``cvxpy``
+    (``backend="cvxpy"``) and ``qpsolvers:NAME`` (``backend=NAME``) are this class.  The QP is
+    :class:`~mpc.controllers.qp.layout.LinearisedQP`; the strategy (RTI, SQP, cold starts, budgets)
+    is the module docstring's.
+
+    Parameters
+    ----------
+    scenario
+        The problem; the horizon is ``scenario.cost.horizon``.
+    **options
+        :class:`~mpc.controllers.qp.options.ConvexOptions` fields as keywords.
+
+    Raises
+    ------
+    OptionError
+        An unknown option, a value out of bounds, or an option set where it has no effect.
+    """
 
     name = "osqp"
     Options = ConvexOptions
