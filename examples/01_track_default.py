@@ -1,4 +1,4 @@
-"""Track PROBLEM.md's default scenario with the exact CEC (IPOPT) and write its files and an animation.
+"""Track the default scenario (docs/problem.md) with the exact CEC (IPOPT) and write its files and an animation.
 
 python examples/01_track_default.py [--steps N] [--solver NAME] [--out DIR]
 """

@@ -1,4 +1,5 @@
-"""Reference, dynamics, cost and metrics against PROBLEM.md's formulas and independent computations."""
+"""Reference, dynamics, cost and metrics against the problem statement's formulas (docs/problem.md) and
+independent computations."""
 
 import math
 
@@ -16,7 +17,7 @@ from mpc.scenario import Scenario
 
 
 def problem_md_reference(k):
-    """PROBLEM.md's formulas, typed in independently of mpc.scenario."""
+    """The formulas of docs/problem.md, typed in independently of mpc.scenario."""
     dt, a = 0.5, 2 * math.pi / 50
     b, A, B, delta = 3 * a, 2.0, 2.0, math.pi / 2
     k = np.asarray(k) % 100
@@ -82,7 +83,7 @@ def test_error_dynamics_agree_with_state_simulation(default_scenario):
         r_now, r_next = sc.reference_at(k), sc.reference_at(k + 1)
         e = sc.error(x, k)
         x = unicycle_step(x, u, sc.dt)
-        # the error dynamics exactly as PROBLEM.md writes them
+        # the error dynamics exactly as docs/problem.md writes them
         th = e[2] + r_now[2]
         e_md = e + sc.dt * np.array([np.cos(th) * u[0], np.sin(th) * u[0], u[1]]) + (r_now - r_next)
         e_next = error_step(e, u, r_now, r_next, sc.dt)

@@ -38,10 +38,12 @@ from .core import (
 QUICK_STEPS = 30
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
-COMPARE_SOLVERS = ("baseline", "ipopt", "fatrop", "osqp", "osqp-sqp", "gpi")
+#: the MPCs guided by GPI (mpc.controllers.guide; registered by the dp plugin)
+GUIDED = ("osqp-gpi", "osqp-sqp-gpi", "ipopt-gpi")
+COMPARE_SOLVERS = ("baseline", "ipopt", "fatrop", "osqp", "osqp-sqp", "gpi", *GUIDED)
 COMPARE_SEEDS = 20
 ORACLE_SOLVERS = COMPARE_SOLVERS
-TAILS_SOLVERS = ("osqp", "ipopt")
+TAILS_SOLVERS = ("osqp", "ipopt", *GUIDED)
 TAILS_BUDGETED = ("osqp[step_qps=4,step_iters=600]",)
 #: (solver, --max-step-ms): None runs without a deadline and counts the steps over 5 ms
 DEADLINES: tuple[tuple[str, float | None], ...] = (("osqp", None), ("osqp", 1.0), ("fatrop", 3.0), ("ipopt", 3.0))
@@ -62,11 +64,20 @@ GPI_SCENARIOS: tuple[tuple[str | None, int], ...] = (
     ("gpi/far_2m.toml", 10),
 )
 REACH_M = 0.3
-RELIABILITY_SOLVERS = ("ipopt", "osqp", "gpi")
+RELIABILITY_SOLVERS = ("ipopt", "osqp", "gpi", *GUIDED)
 RELIABILITY_NOISE: tuple[tuple[str, str | None], ...] = (("1x", None), ("2x", "noise_2x.toml"), ("3x", "noise_3x.toml"))
 RELIABILITY_SEEDS = 100  # from seed 0
-SUITE_SOLVERS = ("osqp", "ipopt", "gpi")
-TRAP_SOLVERS = ("gpi", "osqp", "ipopt", "osqp[terminal=gpi]", "ipopt[terminal=gpi]")
+SUITE_SOLVERS = ("osqp", "ipopt", "gpi", *GUIDED)
+#: the trap table; osqp-gpi[candidates=true] says what candidate plans add to a guide
+TRAP_SOLVERS = (
+    "gpi",
+    "osqp",
+    "ipopt",
+    "osqp[terminal=gpi]",
+    "ipopt[terminal=gpi]",
+    *GUIDED,
+    "osqp-gpi[candidates=true]",
+)
 TRAP_FAMILIES = ("on-path", "field", "gate", "crossing", "waypoints")
 TRAP_COST_FAMILIES = ("on-path", "field", "gate", "crossing")
 TRAP_INSTANCES, TRAP_SEEDS = 5, 10
@@ -74,7 +85,7 @@ TRAP_YARDSTICK = "gpi"
 #: an option to know, on the same runs, in a table of its own beside osqp[terminal=gpi] and gpi: two QPs a step
 TRAP_OPTIONS = ("osqp[terminal=gpi,sqp_iters=2,eps_abs=0.001,eps_rel=0.001]",)
 TRAP_OPTIONS_BESIDE = ("osqp[terminal=gpi]", "gpi")
-#: the course report's (Q, q, R, T) -> (average step [ms], final error); Q = 30 made its IPOPT fail
+#: the course report's (docs/problem.md) (Q, q, R, T) -> (average step [ms], final error); Q = 30 made its IPOPT fail
 COURSE_REPORT: dict[tuple[int, int, int, int], tuple[float, float]] = {
     (10, 10, 5, 10): (184.35, 103.03),
     (10, 10, 5, 15): (426.16, 102.30),
@@ -1212,7 +1223,7 @@ COURSE_POINTS = (
 
 
 def run_course(ctx: Context) -> PartOutput:
-    """The ``course`` part: the course report's IPOPT table (effect of T, Q, q, R), beside its numbers.
+    """The ``course`` part: the course report's IPOPT table (docs/problem.md; effect of T, Q, q, R), beside its numbers.
 
     Parameters
     ----------
@@ -1595,7 +1606,12 @@ CORE_PARTS = (
     Part("suite", "The scenario suite (leaderboard)", run_suite_part, "nine families, the leaderboard"),
     Part("traps", "The trap families on more runs", run_traps, "five families x 5 instances x 10 seeds", ("traps",)),
     Part("chance", "The chance constraints: step time and families", run_chance, "overhead and family table"),
-    Part("course", "The course report's tables, reproduced", run_course, "ipopt over the report's (Q, q, R, T)"),
+    Part(
+        "course",
+        "The course's tables (docs/problem.md), reproduced",
+        run_course,
+        "ipopt over the report's (Q, q, R, T)",
+    ),
 )
 
 for _part in CORE_PARTS:

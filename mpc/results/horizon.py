@@ -26,7 +26,7 @@ from ..simulate import simulate
 from .core import pct, ratio, table
 
 #: the solvers the table always has
-HORIZON_SOLVERS = ("osqp", "ipopt", "fatrop")
+HORIZON_SOLVERS = ("osqp", "ipopt", "fatrop", "osqp-gpi")
 #: the qpsolvers backends added when installed
 HORIZON_QPSOLVERS = ("daqp", "piqp", "clarabel", "proxqp")
 HORIZONS = (5, 10, 20, 40, 80)

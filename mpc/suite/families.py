@@ -363,7 +363,7 @@ FAMILIES: dict[str, Family] = {
     for f in (
         Family(
             "default",
-            "the problem itself (PROBLEM.md), every instance the same",
+            "the problem itself (docs/problem.md), every instance the same",
             "240 steps; the default Lissajous (period 100), discs r = 0.5 at (-2, -2) and (1, 2); "
             "taken as it is (each disc leaves 0.5 m to the box, under the 0.6 m rule)",
             _default,
