@@ -214,3 +214,31 @@ def test_the_plain_rti_solves_the_same_qp(default_scenario):
     # the runs part a little; the same QP keeps them close
     np.testing.assert_allclose(plain.controls, project.controls, atol=0.1)
     assert abs(plain.metrics["closed_loop_cost"] / project.metrics["closed_loop_cost"] - 1) < 0.03
+
+
+def test_a_part_run_alone_keeps_the_other_sections_of_the_page(tmp_path, monkeypatch):
+    """``--parts B`` on a page made before: A's section stays (its own stamp, in page order); ``--fresh`` drops it."""
+    calls = {"n": 0}
+
+    def numbered(title: str):
+        def run(ctx: Context) -> PartOutput:
+            calls["n"] += 1
+            return PartOutput(blocks=(f"| {title} |\n|---|\n| {calls['n']} |",), commands=("true",), snippets={})
+
+        return run
+
+    parts()  # the core's and the plugins' registered first, so that only the two below are on the page
+    monkeypatch.setattr("mpc.results.core._PARTS", [])
+    register_part(Part("a", "Part A", numbered("a")))
+    register_part(Part("b", "Part B", numbered("b")))
+    assert main(["results", "--out", str(tmp_path)]) == 0  # a: 1, b: 2
+    assert main(["results", "--parts", "b", "--out", str(tmp_path)]) == 0  # b: 3, a kept
+    index = (tmp_path / "index.md").read_text()
+    assert index.index("## Part A") < index.index("## Part B") and "| 1 |" in index and "| 3 |" in index
+    assert "| 2 |" not in index
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert set(data["parts"]) == {"a", "b"} and data["parts"]["a"]["stamp"]["commit"]
+    assert main(["results", "--parts", "b", "--fresh", "--out", str(tmp_path)]) == 0
+    assert "## Part A" not in (tmp_path / "index.md").read_text()
+    assert main(["results", "--quick", "--parts", "b", "--out", str(tmp_path)]) == 0  # another mode: nothing kept
+    assert "## Part A" not in (tmp_path / "index.md").read_text()

@@ -45,6 +45,12 @@ def add_parser(subparsers: Any) -> None:
         "--workers", type=int, default=1, metavar="N", help="worker processes for the parts without timing tables"
     )
     p.add_argument("--readme", metavar="FILE", help="fill the <!-- results:NAME --> markers of this file")
+    p.add_argument(
+        "--fresh",
+        action="store_true",
+        help="with --parts: write a page of these parts only (default: keep the other parts' sections of the "
+        "page in --out, made by an earlier run of the same mode, each with its own stamp)",
+    )
     p.add_argument("--list", action="store_true", help="list the parts and the README snippets, and exit")
 
 
@@ -90,7 +96,9 @@ def run(args: argparse.Namespace) -> int:
 
     mode = "quick" if args.quick else "full"
     print(f"results ({mode}, {len(selected)} part{'s' if len(selected) > 1 else ''}) -> {out}", flush=True)
-    result = run_results(selected, out, quick=args.quick, workers=args.workers, on_part=report)
+    # --parts on a page made before: the other parts' sections stay, with their own stamps (--fresh: not)
+    keep = [] if args.fresh or args.parts is None else [p for p in parts() if p not in selected]
+    result = run_results(selected, out, quick=args.quick, workers=args.workers, on_part=report, keep=keep)
     total = sum(r.wall_s for r in result.records)
     print(f"wrote {result.files['index']}, {result.files['json']} ({total:.1f} s in all)")
     if readme is not None:

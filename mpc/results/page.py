@@ -17,18 +17,19 @@ from pathlib import Path
 from typing import Any
 
 from ..io import atomic_write_text, to_json
-from .core import Context, Part, PartOutput, ResultsError, snippets
+from .core import Context, Part, PartOutput, ResultsError, parts, snippets
 from .stamp import stamp as make_stamp
 
 
 @dataclass
 class PartRecord:
-    """One part's outcome in a run: its output, or the error it raised."""
+    """One part's outcome in a run: its output, or the error it raised, and where and when it ran."""
 
     part: Part
     wall_s: float
     output: PartOutput | None = None
     error: str | None = None
+    stamp: dict[str, Any] = field(default_factory=dict)  #: the stamp of the run that made it (kept parts: theirs)
 
     @property
     def ok(self) -> bool:
@@ -67,6 +68,38 @@ class ResultsRun:
         return out
 
 
+def _kept_records(out: Path, keep: Sequence[Part], mode: str) -> dict[str, PartRecord]:
+    """The records of ``keep`` as an earlier run of the same mode wrote them to ``out/results.json``."""
+    import json
+
+    path = out / "results.json"
+    if not path.is_file():
+        return {}
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    if old.get("stamp", {}).get("settings", {}).get("mode") != mode:
+        return {}
+    records = {}
+    for part in keep:
+        entry = old.get("parts", {}).get(part.name)
+        if entry is None or "blocks" not in entry:
+            continue
+        output = None
+        if entry.get("ok", True):
+            output = PartOutput(
+                blocks=tuple(entry.get("blocks", ())),
+                commands=tuple(entry.get("commands", ())),
+                data=entry.get("data", {}),
+                figures=tuple(out / f for f in entry.get("figures", ())),
+                snippets=entry.get("snippets", {}),
+            )
+        stamp = entry.get("stamp") or old.get("stamp", {})
+        records[part.name] = PartRecord(part, float(entry.get("wall_s", 0.0)), output, entry.get("error"), stamp)
+    return records
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
@@ -79,13 +112,14 @@ def run_results(
     quick: bool = False,
     workers: int = 1,
     on_part: Callable[[PartRecord], None] | None = None,
+    keep: Sequence[Part] = (),
 ) -> ResultsRun:
     """Run ``selected`` in order and write ``out/index.md`` and ``out/results.json``.
 
     Parameters
     ----------
     selected : sequence of Part
-        The parts, in page order.
+        The parts to run, in page order.
     out : Path
         The page's folder (created if needed).
     quick : bool
@@ -94,6 +128,10 @@ def run_results(
         Worker processes the parts may use.
     on_part : callable, optional
         Called with each part's record as it finishes (progress).
+    keep : sequence of Part
+        Parts not run now whose sections an existing ``out/results.json`` of the same mode (quick or
+        full) holds: they stay on the page as they were, with their own stamps (``--parts`` on a page
+        made before).  The page lists the parts in page order (the registry's, :func:`parts`).
 
     Returns
     -------
@@ -102,16 +140,21 @@ def run_results(
     """
     run = ResultsRun(out=Path(out), stamp=make_stamp(quick, workers))
     base = Context(quick=quick, out=Path(out), workers=workers)
+    ran: dict[str, PartRecord] = {}
     for part in selected:
         t0 = time.perf_counter()
         try:
             output = part.run(base.for_part(part.name))
-            record = PartRecord(part, time.perf_counter() - t0, output=output)
+            record = PartRecord(part, time.perf_counter() - t0, output=output, stamp=run.stamp)
         except Exception as exc:  # noqa: BLE001 - one part's failure is reported in its section
-            record = PartRecord(part, time.perf_counter() - t0, error=_one_line(exc))
-        run.records.append(record)
+            record = PartRecord(part, time.perf_counter() - t0, error=_one_line(exc), stamp=run.stamp)
+        ran[part.name] = record
         if on_part is not None:
             on_part(record)
+    kept = _kept_records(run.out, keep, "quick" if quick else "full") if keep else {}
+    page = {p.name: i for i, p in enumerate(parts())}
+    order = sorted(dict.fromkeys([p.name for p in keep] + [p.name for p in selected]), key=lambda n: page.get(n, 1e9))
+    run.records = [ran.get(name) or kept[name] for name in order if name in ran or name in kept]
     run.files["index"] = atomic_write_text(run.out / "index.md", render_page(run))
     run.files["json"] = atomic_write_text(run.out / "results.json", to_json(results_dict(run)))
     return run
@@ -125,7 +168,17 @@ def _stamp_lines(s: Mapping[str, Any], records: Sequence[PartRecord]) -> list[st
     walls = ", ".join(f"{r.part.name} {r.wall_s:.1f} s" for r in records)
     total = sum(r.wall_s for r in records)
     st = s["settings"]
+    earlier = [r for r in records if r.stamp and r.stamp.get("date") != s["date"]]
+    kept = (
+        [
+            "- parts kept from earlier runs (their own commit and date): "
+            + "; ".join(f"{r.part.name}: `{r.stamp.get('commit')}`, {r.stamp.get('date')}" for r in earlier)
+        ]
+        if earlier
+        else []
+    )
     return [
+        *kept,
         f"- commit: `{s['commit']}`{dirty}",
         f"- date: {s['date']}",
         f"- machine: {s['cpu']}, {s['cores']} cores; {s['os']}",
@@ -201,6 +254,8 @@ def results_dict(run: ResultsRun) -> dict[str, Any]:
             "figures": [Path(os.path.relpath(f, run.out)).as_posix() for f in o.figures] if o else [],
             "data": dict(o.data) if o else {},
             "blocks": list(o.blocks) if o else [],
+            "snippets": dict(o.snippets) if o else {},
+            "stamp": r.stamp or run.stamp,
         }
     return {"stamp": run.stamp, "parts": parts, "snippets": run.snippets()}
 
