@@ -1,4 +1,4 @@
-"""Benchmark: the GPI value as the MPCs' terminal cost (docs/design.md, "GPI value as terminal cost").
+"""Benchmark: the GPI value as the MPCs' terminal cost (docs/design.md, "GPI terminal value").
 
     python benchmarks/benchmark_terminal.py default  # default scenario, 20 seeds: T = 5 / 10, with and without V
     python benchmarks/benchmark_terminal.py build    # build time, peak memory of a controller with V (policy cached)

@@ -12,7 +12,7 @@ recorded as the step's :class:`Cut` (``deadline`` or ``budget``) and carries ove
 
 Every time here is in milliseconds on the ``time.perf_counter`` clock; a solver that wants
 seconds (OSQP's ``time_limit``) is given ``1e-3`` times the figure at its own call, nowhere else.
-The constants were measured (docs/design.md, "Bounded steps"): each is what a part of a step takes
+The constants were measured (docs/design.md, "Bounded steps and deadlines"): each is what a part of a step takes
 on the development machine, with room to spare.
 """
 
