@@ -46,6 +46,9 @@ class TrackingCost:
     # ------------------------------------------------------------------ values
     def stage(self, e, u):
         """``l(e, u)``; numpy batches (last axis components) or CasADi columns."""
+        if type(e) is np.ndarray and type(u) is np.ndarray:  # no dispatch on the hot paths, the same arithmetic
+            ex, ey, eth, v, w = e[..., 0], e[..., 1], e[..., 2], u[..., 0], u[..., 1]
+            return _quad(self.Q, ex, ey) + self.q * (1.0 - np.cos(eth)) ** 2 + _quad(self.R, v, w)
         m = math_for(e, u)
         ex, ey, eth = components(e, 3)
         v, w = components(u, 2)
@@ -53,6 +56,8 @@ class TrackingCost:
 
     def terminal(self, e):
         """``l_T(e)``."""
+        if type(e) is np.ndarray:
+            return _quad(self.Q, e[..., 0], e[..., 1]) + self.q * (1.0 - np.cos(e[..., 2]))
         m = math_for(e)
         ex, ey, eth = components(e, 3)
         return _quad(self.Q, ex, ey) + self.q * (1.0 - m.cos(eth))

@@ -24,6 +24,13 @@ from .symbolic import components, math_for, stack
 
 def unicycle_step(x, u, dt: float):
     """``x + dt (cos(theta) v, sin(theta) v, w)``."""
+    if type(x) is np.ndarray and type(u) is np.ndarray:  # the hot path (every QP step): no dispatch, same arithmetic
+        th, v = x[..., 2], u[..., 0]
+        out = np.empty(np.broadcast_shapes(x.shape, u.shape[:-1] + (3,)))
+        out[..., 0] = x[..., 0] + dt * np.cos(th) * v
+        out[..., 1] = x[..., 1] + dt * np.sin(th) * v
+        out[..., 2] = th + dt * u[..., 1]
+        return out
     m = math_for(x, u)
     px, py, th = components(x, 3)
     v, w = components(u, 2)
