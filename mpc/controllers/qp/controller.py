@@ -71,7 +71,7 @@ from ..homotopy import (
 from ..terminal import resolve_terminal
 from ..warmstart import feedforward_guess, reanchor_plan, window_error
 from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
-from .layout import HalfSpaces, LinearisedQP, ReferenceWindow
+from .layout import HalfSpaces, LinearisedQP, ReferenceWindow, merit_value
 from .options import ConvexOptions
 
 Backend = OSQPBackend | QpsolversBackend | CvxpyBackend
@@ -455,6 +455,7 @@ class ConvexMPC(Controller):
         qp = self.qp
         E, U, _ = qp.unpack(z)
         total_iters, mu, nu, status = 0, 1.0, 1.0, ""
+        parts: tuple[float, float, float] | None = None  # the merit parts of z, once a line search accepted it
         for it in range(max_qps):
             if not budget.allows_qp():
                 if it > 0:
@@ -495,9 +496,13 @@ class ConvexMPC(Controller):
             d = sol.z - z
             mu = max(mu, 2.0 * float(np.abs(sol.y[: qp.nE]).max()))
             nu = min(qp.slack_penalty, max(nu, 2.0 * float(np.abs(sol.y[qp.nE : qp.r_u]).max())))
-            phi0 = qp.merit(e0, win, z, mu, nu, obstacles)
-            alpha = 1.0
-            while alpha > 1.0 / 64 and qp.merit(e0, win, z + alpha * d, mu, nu, obstacles) > phi0:
+            phi0 = merit_value(parts if parts is not None else qp.merit_parts(e0, win, z, obstacles), mu, nu)
+            alpha, parts = 1.0, None  # parts: the accepted plan's merit parts, the next iteration's phi0
+            while alpha > 1.0 / 64:
+                trial = qp.merit_parts(e0, win, z + alpha * d, obstacles)
+                if not merit_value(trial, mu, nu) > phi0:
+                    parts = trial
+                    break
                 alpha *= 0.5
             z = z + alpha * d
             y = sol.y

@@ -479,6 +479,13 @@ class LinearisedQP:
     ) -> float:
         """L1 merit of a plan: its cost, ``nu`` times distance/box violations, ``mu`` times dynamics defects
         (``obstacles=False``: without the obstacles, as in :meth:`linearise`)."""
+        return merit_value(self.merit_parts(e0, win, z, obstacles), mu, nu)
+
+    def merit_parts(
+        self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, obstacles: bool = True
+    ) -> tuple[float, float, float]:
+        """``(plan cost, distance and box violations, dynamics defects)`` of :meth:`merit`, which a line search
+        keeps for the accepted plan (the next iteration's merit there, with its own weights, costs no work)."""
         E, U, _ = self.unpack(z)
         F = error_step(E[:-1], U, win.now, win.next, self.dt)
         defect = np.abs(E[1:] - F).sum() + np.abs(E[0] - e0).sum()
@@ -495,4 +502,10 @@ class LinearisedQP:
             viol += np.maximum(-(d if m is None else d - m.discs), 0.0).sum()
         tv = self.terminal_value  # V in place of l_T, same weight gamma^T
         cost = self.cost.plan_cost(E, U, None if tv is None else tv.at_stage(self.terminal_stage))
-        return cost + nu * viol + mu * defect
+        return cost, viol, defect
+
+
+def merit_value(parts: tuple[float, float, float], mu: float, nu: float) -> float:
+    """The merit ``cost + nu * violations + mu * defects`` of :meth:`LinearisedQP.merit_parts`' parts."""
+    cost, viol, defect = parts
+    return cost + nu * viol + mu * defect
