@@ -42,6 +42,8 @@ SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 GUIDED = ("osqp-gpi", "osqp-sqp-gpi", "ipopt-gpi")
 COMPARE_SOLVERS = ("baseline", "ipopt", "fatrop", "osqp", "osqp-sqp", "gpi", *GUIDED)
 COMPARE_SEEDS = 20
+#: the README's picture: this solver's run at the first seed, the frame at this step (beside the first disc)
+STILL_SOLVER, STILL_STEP = "osqp-gpi", 54
 ORACLE_SOLVERS = COMPARE_SOLVERS
 TAILS_SOLVERS = ("osqp", "ipopt", *GUIDED)
 TAILS_BUDGETED = ("osqp[step_qps=4,step_iters=600]",)
@@ -256,6 +258,7 @@ def run_compare(ctx: Context) -> PartOutput:
     n = _seed_count(ctx, COMPARE_SEEDS, 2)
     result = compare(sc, list(COMPARE_SOLVERS), n)  # serial: the step-time columns compare within the table
     files = result.write(ctx.folder)
+    files["still"] = _still(sc, STILL_SOLVER, result.seeds[0], ctx.folder / "still.png")
     rows = {label: _slim(a) for label, a in result.solvers.items()}
     md = result.markdown().strip()
     return PartOutput(
@@ -264,9 +267,19 @@ def run_compare(ctx: Context) -> PartOutput:
             f"mpc-track compare --solvers {_labels(COMPARE_SOLVERS)} --seeds {n}{steps_flag(ctx)} --out compare",
         ),
         data={"scenario": sc.name, "steps": sc.steps, "seeds": result.seeds, "solvers": rows},
-        figures=tuple(files[k] for k in ("trajectories", "position_error", "step_times", "tradeoff")),
+        figures=tuple(files[k] for k in ("still", "trajectories", "position_error", "step_times", "tradeoff")),
         snippets={"compare": md},
     )
+
+
+def _still(sc: Scenario, solver: str, seed: int, path: Path) -> Path:
+    """One frame of ``solver``'s run on ``sc`` at ``seed`` (its plan, and a guide's beside it): the README's picture."""
+    from ..animate import still_frame
+    from ..registry import make_controller
+    from ..simulate import simulate
+
+    run = simulate(sc, make_controller(solver, sc), seed=seed, record_plans=True)
+    return still_frame(run, path, step=min(STILL_STEP, run.steps))
 
 
 # ----------------------------------------------------------------------------- oracle
