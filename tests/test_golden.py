@@ -9,12 +9,16 @@ solver and scenario runs its seeds in order, as the recording did.  Floats agree
 gain keys without a new recording.
 
 ``tests/test_reference.py`` pins the older single-plan, fixed-margin settings; this file pins what ships.
+A ``qpsolvers:NAME`` backend's answers depend on its own release (a first-order solver such as SCS stops at
+a loose tolerance), so the version each was recorded with is kept (``_versions``) and a backend installed at
+another version is skipped with both versions named; the project's own solvers are always compared.
 A change that moves a default run must re-record it (``python tests/test_golden.py --record [SOLVER,...]``)
 and say which figures moved and why.  A solver whose dependencies do not import here is skipped.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import sys
 from pathlib import Path
@@ -32,6 +36,30 @@ GOLDEN = Path(__file__).resolve().parent / "data" / "golden_defaults.json"
 #: (family or "default", instance, seed), run in this order by one controller per scenario
 CASES = (("default", None, 10), ("default", None, 11), ("on-path", 0, 0), ("waypoints", 0, 0))
 TIMINGS = ("step_time_ms", "total_time_s")
+#: the distribution behind each qpsolvers backend (its answers change with its release)
+BACKEND_PACKAGES = {
+    "clarabel": "clarabel",
+    "daqp": "daqp",
+    "highs": "highspy",
+    "osqp": "osqp",
+    "piqp": "piqp",
+    "proxqp": "proxsuite",
+    "scs": "scs",
+    "cvxopt": "cvxopt",
+    "ecos": "ecos",
+    "quadprog": "quadprog",
+}
+
+
+def backend_version(solver: str) -> str | None:
+    """The installed version of a ``qpsolvers:NAME`` solver's backend (None for the project's own solvers)."""
+    if not solver.startswith("qpsolvers:"):
+        return None
+    package = BACKEND_PACKAGES.get(solver.split(":", 1)[1], solver.split(":", 1)[1])
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return None
 
 
 def _scenario(family: str, instance: int | None) -> Scenario:
@@ -54,7 +82,11 @@ def default_summaries(solver: str) -> dict[str, dict]:
 
 
 def _recorded() -> dict[str, dict]:
-    return json.loads(GOLDEN.read_text())
+    return {k: v for k, v in json.loads(GOLDEN.read_text()).items() if k != "_versions"}
+
+
+def _versions() -> dict[str, str]:
+    return json.loads(GOLDEN.read_text()).get("_versions", {})
 
 
 def _solvers() -> list[str]:
@@ -74,6 +106,9 @@ def test_default_run_is_the_recorded_one(solver, assert_reference):
         registry.get(solver).controller_class()
     except UnknownSolverError as exc:
         pytest.skip(str(exc))
+    want, have = _versions().get(solver), backend_version(solver)
+    if want is not None and have != want:
+        pytest.skip(f"{solver} was recorded with its backend at {want}; {have} is installed")
     recorded = _recorded()
     for key, got in default_summaries(solver).items():
         want = recorded[key]
@@ -85,8 +120,12 @@ if __name__ == "__main__":  # python tests/test_golden.py --record [SOLVER,...]
         sys.exit("usage: python tests/test_golden.py --record [SOLVER,...]")
     chosen = sys.argv[2].split(",") if len(sys.argv) > 2 else [e.name for e in registry.entries() if e.available]
     data = _recorded() if GOLDEN.exists() else {}
+    versions = _versions() if GOLDEN.exists() else {}
     for name in chosen:
         data = {k: v for k, v in data.items() if k.split("/", 1)[0] != name}
         data.update(default_summaries(name))
+        version = backend_version(name)
+        if version is not None:
+            versions[name] = version
         print(f"recorded {name}")
-    GOLDEN.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+    GOLDEN.write_text(json.dumps({**data, "_versions": versions}, indent=1, sort_keys=True) + "\n")
