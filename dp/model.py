@@ -421,6 +421,13 @@ class GridMDP:
     def q_values(self, t: int, V_next: np.ndarray) -> np.ndarray:
         """``Q[i_th, v, x, w, y]`` of stage ``t`` given the next stage's values ``(n_th, n_x, n_y)``,
         without the control-independent part :meth:`stage_cost_const`."""
+        A = self.expected_next(t, V_next)
+        i_th, i_v, i_x, i_w, i_y = self._backup_grid
+        return self.add_control_cost(A, t, i_th, i_v, i_w, i_x, i_y)
+
+    def expected_next(self, t: int, V_next: np.ndarray) -> np.ndarray:
+        """``gamma I[B V_{t+1}](m(t, e, u))`` for every node and control of stage ``t``, laid out
+        ``(n_th, n_v, n_x, n_w, n_y)``: the expectation part of the backup (a new array)."""
         nth, nx, ny = self.stage_shape
         nv, nw = self.grid.n_v, self.grid.n_w
         W = self.blur(np.asarray(V_next, dtype=self.dtype))
@@ -431,9 +438,7 @@ class GridMDP:
         # x: (n_th, n_v*n_x, n_x) @ (n_th, n_x, n_w*n_y)  ->  (n_th, n_v, n_x, n_w, n_y)
         A = np.matmul(Mx.reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
         # y: (n_th, n_v, n_x*n_w, n_y) @ (n_th, n_v, n_y, n_y)
-        A = np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT).reshape(nth, nv, nx, nw, ny)
-        i_th, i_v, i_x, i_w, i_y = self._backup_grid
-        return self.add_control_cost(A, t, i_th, i_v, i_w, i_x, i_y)
+        return np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT).reshape(nth, nv, nx, nw, ny)
 
     @cached_property
     def _backup_grid(self) -> tuple[np.ndarray, ...]:
