@@ -13,6 +13,12 @@ File format (``FORMAT_VERSION`` 2), every entry a plain numpy array (strings as 
     value             float32 (P, n_theta, n_x, n_y), or (N + 1, ...) on a finite horizon
     policy            uint16  (P, n_theta, n_x, n_y), or (N, ...); control index (w fastest)
 
+and, optionally (the shield's failure probability, :mod:`dp.safety`; a file without them is read as before
+and its ``F`` solved on demand, so the format version stays 2):
+
+    risk              float32, the shape of ``value``: F, the least failure probability (in [0, 1])
+    risk_info         RiskTable's description as JSON (look-ahead H, discount, tolerance, the solve's summary)
+
 Version 1 (periodic only, no ``horizon``) is refused with a message to solve again.
 :func:`load_policy` reads a file with ``allow_pickle=False`` and raises :class:`PolicyFileError`
 for a missing, truncated or foreign file, another format version, arrays that do not match the
@@ -69,6 +75,27 @@ def policy_fingerprint(scenario: Scenario, horizon: Horizon | None = None) -> st
 
 
 @dataclass
+class RiskTable:
+    """The failure probability ``F`` of :mod:`dp.safety` on a policy's grid, and how it was solved."""
+
+    value: np.ndarray  # float32, the shape of Policy.value
+    horizon: int  # H, the shield's look-ahead (mean steps)
+    gamma: float  # 1 - 1/H
+    tol: float  # the solve's guaranteed sup-norm accuracy
+    version: int = 1  # dp.safety.RISK_VERSION it was solved with
+    info: dict[str, Any] = field(default_factory=dict)  # sweeps, error bound, build/solve times, memory
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "horizon": self.horizon,
+            "gamma": self.gamma,
+            "tol": self.tol,
+            "version": self.version,
+            "info": self.info,
+        }
+
+
+@dataclass
 class Policy:
     """A solved policy and what it was solved for."""
 
@@ -80,6 +107,7 @@ class Policy:
     horizon: Horizon
     info: dict[str, Any] = field(default_factory=dict)  # solve summary, build/solve times, memory
     scenario_json: str = ""
+    risk: RiskTable | None = None  # the shield's F, where it was solved (dp.safety)
 
     @property
     def gamma(self) -> float:
@@ -166,6 +194,9 @@ def save_policy(policy: Policy, path: str | Path) -> Path:
         "value": np.asarray(policy.value, dtype=np.float32),
         "policy": np.asarray(policy.policy, dtype=np.uint16),
     }
+    if policy.risk is not None:
+        arrays["risk"] = np.asarray(policy.risk.value, dtype=np.float32)
+        arrays["risk_info"] = np.array(json.dumps(policy.risk.describe(), sort_keys=True, default=float))
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
@@ -196,6 +227,8 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
             if missing:
                 raise PolicyFileError(f"{path} is not a GPI policy file (missing {', '.join(missing)})")
             d = {k: z[k] for k in _KEYS}
+            if "risk" in z.files and "risk_info" in z.files:
+                d["risk"], d["risk_info"] = z["risk"], z["risk_info"]
     except PolicyFileError:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
@@ -229,10 +262,31 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
         horizon=horizon,
         info=info,
         scenario_json=str(d["scenario"]),
+        risk=_risk_table(path, d, value.shape) if "risk" in d else None,
     )
     if scenario is not None:
         policy.check_scenario(scenario, source=str(path))
     return policy
+
+
+def _risk_table(path: Path, d: dict[str, Any], shape: tuple[int, ...]) -> RiskTable:
+    """The optional ``risk`` arrays of a policy file, checked: the shape of ``value``, finite, in ``[0, 1]``."""
+    F = d["risk"]
+    try:
+        meta = json.loads(str(d["risk_info"]))
+        table = RiskTable(
+            value=F,
+            horizon=int(meta["horizon"]),
+            gamma=float(meta["gamma"]),
+            tol=float(meta["tol"]),
+            version=int(meta.get("version", 0)),
+            info=dict(meta.get("info", {})),
+        )
+    except (ValueError, TypeError, KeyError) as exc:
+        raise PolicyFileError(f"{path}: unreadable risk description ({exc}); solve the policy again") from None
+    if F.shape != shape or not np.all(np.isfinite(F)) or F.size and not (F.min() >= 0.0 and F.max() <= 1.0 + 1e-6):
+        raise PolicyFileError(f"{path}: its risk array is not a probability of the value's shape {shape}")
+    return table
 
 
 # ----------------------------------------------------------------------------- the cache

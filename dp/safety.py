@@ -1,0 +1,624 @@
+r"""The failure probability on the GPI grid, and the risk model the safety shield filters by (``shield=dp``).
+
+Failure
+-------
+A step *fails* when the noisy next position leaves the free space (enters a disc at its true radius, or
+leaves the workspace: ``Scenario.clearance < 0``, what the metrics count as a collision).  With
+``m = m(t, e, u)`` the mean next error (:func:`mpc.dynamics.error_step`) and ``w`` the position noise,
+
+    p_hit(t, e, u) = P( clearance(m_xy + r_{t+1} + w) < 0 ),      w ~ N(0, diag(sigma_x^2, sigma_y^2))
+
+which is :class:`dp.collision.CollisionField` with the margin's penalty 0 and the contact penalty 1 (the
+grid MDP's own contact term, without its price): the grid MDP built with those two penalties
+(:func:`risk_mdp`) holds ``p_hit`` for every stage, node and speed (``GridMDP.next_collision``).
+
+The recursion
+-------------
+On the policy's stages, grid, noise kernels ``B`` and multilinear interpolation ``I`` (:mod:`dp.model`),
+
+    F_t(e)    = min_u Q_t(e, u)
+    Q_t(e, u) = p_hit(t, e, u) + (1 - p_hit(t, e, u)) * gamma * I[B F_{t+1}](m(t, e, u))        (m on the grid)
+              = 1                                                                          (m off the grid)
+
+with ``gamma = 1 - 1/H`` for the shield's look-ahead ``H`` (``shield_horizon``).  ``F_t(e)`` is the least
+probability, over all policies, of a failure before the run's end (a finite horizon, ``F_N = 0``) or before
+an independent random end time ``tau`` with ``P(tau >= j) = gamma^(j - 1)`` (mean ``H`` steps): the
+probability that is killed with probability ``1 - gamma`` after each step.  ``H = 1`` (``gamma = 0``) is
+the next step's own ``min_u p_hit``.
+
+*Why this discounted fixed point, and not the H-step recursion* ``F^0 = 0, F^h_t = min_u [p_hit + (1 -
+p_hit) I[B F^{h-1}_{t+1}](m)]`` (:func:`finite_risk`, kept to measure): the shield needs ``F^{H-1}_t`` at
+every stage, and each of the ``H - 1`` layers needs the one before at every stage, so the H-step table costs
+``(H - 1) P`` backups: 19 sweeps of the cycle for ``H = 20``, against about 3 for the discounted fixed point
+(the backward sweep contracts by ``gamma^P = 0.95^100 = 0.006``), and ``(H - 1) N`` against ``N`` on a
+finite horizon, where the policy itself is one sweep.  Both weigh the near future alike (a failure ``j``
+steps ahead counts ``gamma^(j-1)``: 1 at the next step, ``e^-1`` at ``H``), both are probabilities that a
+Monte Carlo run checks (runs of ``H`` steps, or of a geometric length), and the shield's rule only needs a
+risk that grows with what the noise can do within a few seconds.  Measured on the default grid:
+benchmarks/benchmark_shield.py and the results page's ``shield`` part.
+
+*Off the grid.*  A mean next error beyond the position axes counts as a failure (``Q = 1``): the grid
+cannot say what happens there, so the shield treats it as the worst.  On the default grid (axes out to the
+workspace's size) no error of a robot inside the workspace is off it; on a smaller grid the shield keeps
+the robot where its grid reaches, and a state already off it has ``F* = 1`` (every control alike: the
+proposal passes).
+
+*Numerics.*  The backup is the Bellman backup's expectation (:meth:`dp.model.GridMDP.expected_next`: two
+batched matrix products a stage) on ``(gamma / gamma_policy) F_{t+1}``; ``p_hit`` and the off-grid flag do
+not depend on the turn rate, so the minimum over ``w`` is taken first, then ``Q`` formed and minimised over
+``v``.  The fixed point is solved by :func:`dp.solvers.solve` (value iteration, backward sweeps, stopped
+with the guarantee ``||F - F*||_inf <= tol``; a finite horizon by one backward sweep), the table kept in
+float32 and saved with the policy (:class:`dp.policy.RiskTable`).
+
+At a continuous state
+---------------------
+The shield (:mod:`mpc.shield`) asks ``Q_F(x, u)`` at the robot's state, as the GPI controller's look-ahead
+does for its value: ``e = Scenario.error(x, k)``, ``(t, t') = GPIController.stages(k)``, ``m`` from the
+continuous ``e`` (:func:`dp.model.next_mean`),
+
+    Q_F(x, u) = p_hit(m_xy + r_{k+1}) + (1 - p_hit) * gamma * I[B F_{t'}](m)        (1 with m off the grid)
+
+``p_hit`` read bilinearly from the collision field's raster, ``I`` trilinear on ``B F`` (kept for every
+stage).  :class:`GridRisk` evaluates it in one compiled kernel (numba, as :mod:`dp.rollout`: a few tens of
+nanoseconds a control), :meth:`GridRisk.q_reference` in plain numpy (the same numbers, for tests).
+
+Calibration
+-----------
+:func:`failure_runs` simulates the safest policy (``argmin_u Q_F`` over the fine set at every step) from a
+state under the scenario's own noise, each run ended after a geometric number of steps (mean ``H``), and
+counts the runs that fail: the observed frequency estimates the ``F*`` the shield reads.
+:func:`chain_runs` does the same on the grid MDP itself (nodes sampled from the transition rows), which
+checks the recursion exactly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from mpc.dynamics import unicycle_step
+from mpc.errors import GridError, OptionError, PolicyFileError
+from mpc.geometry import wrap_angle
+from mpc.scenario import Scenario
+
+from ._blas import single_threaded_blas
+from .collision import CollisionField
+from .grid import GridSpec, control_grid, interpolate
+from .model import DEFAULT_NOISE_CUTOFF, GridMDP, Horizon, ModelOptions, apply_kernels, next_mean, noise_kernels
+from .policy import Policy, RiskTable, cache_path, peak_memory_mb, save_policy
+from .rollout import _cell, _clip, _jit, _wrap
+from .solvers import SolveResult, optimal_sweep, solve
+
+#: bumped when the recursion changes: a stored table of another version is solved again
+RISK_VERSION = 3
+#: the guaranteed accuracy of a solved table
+RISK_TOL = 1e-4
+#: the fine control set the shield minimises over (as GPI's look-ahead)
+FINE_V, FINE_W = 21, 21
+
+
+def horizon_gamma(horizon: int) -> float:
+    """``gamma = 1 - 1/H``: the discount of a look-ahead of ``H`` steps (mean of the geometric end time)."""
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise GridError(f"the shield's horizon must be an integer >= 1, got {horizon!r}")
+    return 1.0 - 1.0 / float(horizon)
+
+
+def risk_mdp(
+    scenario: Scenario,
+    grid: GridSpec,
+    horizon: Horizon | None = None,
+    noise_cutoff: float = DEFAULT_NOISE_CUTOFF,
+    dtype: Any = np.float32,
+) -> GridMDP:
+    """The grid MDP of ``grid`` and ``horizon`` (default: the scenario's, :func:`dp.model.horizon_of`) whose
+    collision term is ``p_hit`` itself (margin penalty 0, contact penalty 1) and whose exit term flags a mean
+    off the grid (penalty 1 a metre); its discount is GPI's default (the recursion rescales it)."""
+    options = ModelOptions(
+        collision_penalty=0.0, exit_penalty=1.0, noise_cutoff=noise_cutoff, collision_model="next", contact_penalty=1.0
+    )
+    return GridMDP(scenario, grid, options, dtype=dtype, horizon=horizon)
+
+
+class RiskMDP:
+    """The recursion of the module docstring as a staged model for :func:`dp.solvers.solve`.
+
+    Parameters
+    ----------
+    mdp : GridMDP
+        Built by :func:`risk_mdp` (its collision term is ``p_hit``).
+    gamma : float
+        The recursion's discount in ``[0, 1]`` (1: the H-step recursion's undiscounted backup).
+    """
+
+    def __init__(self, mdp: GridMDP, gamma: float):
+        if not 0.0 <= gamma <= 1.0:
+            raise GridError(f"the risk's discount must be in [0, 1], got {gamma!r}")
+        self.mdp = mdp
+        self.gamma = float(gamma)
+        self.n_stages = mdp.n_stages
+        self.n_values = mdp.n_values
+        self.cyclic = mdp.cyclic
+        self.stage_shape = mdp.stage_shape
+        self.dtype = mdp.dtype
+        self._scale = np.asarray(self.gamma / mdp.gamma, dtype=mdp.dtype)  # expected_next has the policy's gamma
+        self._nodes = np.ogrid[: self.stage_shape[0], : self.stage_shape[1], : self.stage_shape[2]]
+        self._off_x = mdp.costs.exit_x > 0.0  # (S, n_th, n_v, n_x): the mean leaves the x axis
+        self._off_y = mdp.costs.exit_y > 0.0  # (S, n_th, n_v, n_y)
+        if self.cyclic:  # the model's table of every stage (its own, from risk_mdp) becomes p_fail, in place
+            for t in range(self.n_stages):  # one stage at a time keeps the temporaries small
+                self._to_p_fail(t, self._p_hit(t))
+
+    def next_stage(self, t: int) -> int:
+        return self.mdp.next_stage(t)
+
+    def initial_value(self) -> np.ndarray:
+        """Zeros: no failure yet (and none after a finite horizon's last step)."""
+        return np.zeros((self.n_values,) + self.stage_shape, dtype=self.dtype)
+
+    def _p_hit(self, t: int) -> np.ndarray:
+        p = self.mdp.next_collision(t)
+        assert p is not None  # risk_mdp builds the "next" collision model
+        return p
+
+    def _to_p_fail(self, t: int, p: np.ndarray) -> np.ndarray:
+        np.clip(p, 0.0, 1.0, out=p)
+        p[self._off_x[t][..., :, None] | self._off_y[t][..., None, :]] = 1.0
+        return p
+
+    def p_fail(self, t: int) -> np.ndarray:
+        """``p_hit`` of stage ``t``, 1 where the mean leaves the grid, ``(n_th, n_v, n_x, n_y)`` float32 (the
+        periodic model's is kept for every stage; do not change it)."""
+        p = self._p_hit(t)
+        return p if self.cyclic else self._to_p_fail(t, p)
+
+    def q_values(self, t: int, F_next: np.ndarray) -> np.ndarray:
+        """``Q[i_th, v, x, w, y]`` of stage ``t`` (the module docstring's ``Q_t``, every node and control)."""
+        A = self.mdp.expected_next(t, np.asarray(F_next, dtype=self.dtype) * self._scale)
+        p = self.p_fail(t)[:, :, :, None, :]
+        return p + (1.0 - p) * A
+
+    def backup(self, t: int, F_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(F_t, safest control index)`` of stage ``t``, each ``(n_th, n_x, n_y)``."""
+        nw = self.mdp.grid.n_w
+        A = self.mdp.expected_next(t, np.asarray(F_next, dtype=self.dtype) * self._scale)  # (th, v, x, w, y)
+        Q = A.min(axis=3)  # p_fail does not depend on w: the least future first, (th, v, x, y)
+        p = self.p_fail(t)
+        Q *= 1.0 - p
+        Q += p
+        iv = Q.argmin(axis=1)  # (th, x, y)
+        F = np.take_along_axis(Q, iv[:, None], axis=1)[:, 0]
+        th, x, y = self._nodes
+        iw = A[th, iv, x, :, y].argmin(axis=-1)  # the turn rate of the chosen speed only
+        return np.minimum(F, 1.0).astype(self.dtype), (iv * nw + iw).astype(np.int32)
+
+    def evaluator(self, policy: np.ndarray) -> Any:
+        raise NotImplementedError("the failure probability is solved by value iteration (method 'vi')")
+
+    def transition_rows(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stage ``t``'s transition rows per axis (interpolation, then the node kernel; dense over the next
+        nodes): heading ``(n_th, n_w, n_th')``, x ``(n_th, n_v, n_x, n_x')``, y ``(n_th, n_v, n_y, n_y')``.  The
+        row of ``(e, u)`` is their product; for tests and the grid chain's Monte Carlo (small grids)."""
+        Rth, Rx, Ry = self.mdp._axis_rows()
+        return Rth[t], Rx[t], Ry[t]
+
+
+def finite_risk(model: RiskMDP, H: int) -> np.ndarray:
+    """The H-step recursion ``F^0 = 0, F^h_t = min_u [p_hit + (1 - p_hit) I[B F^{h-1}_{t+1}](m)]`` for every
+    stage: ``F^H`` ``(n_values, n_theta, n_x, n_y)`` (``model`` undiscounted, ``gamma = 1``); ``H`` sweeps of
+    every stage (module docstring: what the shield does not use, and why)."""
+    F = model.initial_value()
+    with single_threaded_blas():
+        for _ in range(int(H)):  # each layer needs the previous one at every stage
+            new = F.copy()
+            for t in range(model.n_stages):
+                new[t] = model.backup(t, F[model.next_stage(t)])[0]
+            F = new
+    return F
+
+
+def solve_risk(
+    scenario: Scenario, policy: Policy, horizon: int, tol: float = RISK_TOL
+) -> tuple[RiskTable, SolveResult]:
+    """Solve the failure probability of ``policy``'s grid for the look-ahead ``horizon``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario the policy was solved for.
+    policy : Policy
+        Its grid, stages and noise cutoff are used (not its value).
+    horizon : int
+        ``H >= 1``: the discount ``1 - 1/H``.
+    tol : float
+        The guaranteed accuracy ``||F - F*||_inf``.
+
+    Returns
+    -------
+    (RiskTable, SolveResult)
+        The table (float32, in ``[0, 1]``; its ``info`` has the sweeps, bound, build and solve times and the
+        peak memory) and the solver's result (with the safest grid policy).
+    """
+    gamma = horizon_gamma(horizon)
+    t0 = time.perf_counter()
+    mdp = risk_mdp(scenario, policy.grid, policy.horizon, policy.model.noise_cutoff).prepare()
+    build_s = time.perf_counter() - t0
+    model = RiskMDP(mdp, gamma)
+    if gamma == 0.0:  # one step: Q does not depend on F_{t+1}, one sweep is exact
+        t1 = time.perf_counter()
+        with single_threaded_blas():
+            V, pol, _ = optimal_sweep(model, model.initial_value(), "backward")
+        res = SolveResult(
+            value=V,
+            policy=pol[: model.n_stages],
+            method="one step",
+            gamma=0.0,
+            tol=0.0,
+            iterations=1,
+            eval_sweeps=0,
+            converged=True,
+            error_bound=0.0,
+            time_s=time.perf_counter() - t1,
+        )
+    else:
+        res = solve(model, "vi", tol=tol, max_iter=500)
+    info = {
+        "sweeps": res.iterations,
+        "error_bound": res.error_bound,
+        "converged": res.converged,
+        "build_s": build_s,
+        "solve_s": res.time_s,
+        "peak_memory_mb": peak_memory_mb(),
+        "table_mb": res.value.astype(np.float32).nbytes / 2**20,
+    }
+    value = np.clip(res.value, 0.0, 1.0).astype(np.float32)
+    return RiskTable(value, int(horizon), gamma, float(tol), RISK_VERSION, info), res
+
+
+def stored_risk(policy: Policy, horizon: int, tol: float = RISK_TOL) -> RiskTable | None:
+    """``policy``'s stored table if it was solved for this look-ahead, to this accuracy, by this version."""
+    r = policy.risk
+    if r is None or r.horizon != int(horizon) or r.version != RISK_VERSION or r.tol > tol:
+        return None
+    return r
+
+
+# ----------------------------------------------------------------------------- the compiled Q_F
+@_jit
+def _risk_q(x, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0, ch, U, out):
+    """``Q_F(x, u)`` for each row of ``U`` into ``out`` (module docstring), with ``BF`` one stage's ``B F``."""
+    n_th, n_x, n_y = BF.shape[0], BF.shape[1], BF.shape[2]
+    eth = _wrap(x[2] - r0[2])
+    X0 = (x[0] - r0[0]) + r0[0]
+    Y0 = (x[1] - r0[1]) + r0[1]
+    TH = eth + r0[2]
+    c = dt * np.cos(TH)
+    s = dt * np.sin(TH)
+    x_lo, x_hi, y_lo, y_hi = ext_x[0], ext_x[n_x - 1], ext_y[0], ext_y[n_y - 1]
+    th0 = ext_th[0]
+    top_x, top_y = coll.shape[0] - 1.000001, coll.shape[1] - 1.000001
+    for i in range(U.shape[0]):
+        v = U[i, 0]
+        mx = (X0 + c * v) - r1[0]
+        my = (Y0 + s * v) - r1[1]
+        if not (x_lo <= mx <= x_hi and y_lo <= my <= y_hi):  # off the grid: a failure
+            out[i] = 1.0
+            continue
+        mth = _wrap(_wrap((TH + dt * U[i, 1]) - r1[2]))
+        if mth < th0:
+            mth = mth + 2.0 * np.pi
+        ix, fx = _cell(ext_x, mx, n_x - 1)
+        iy, fy = _cell(ext_y, my, n_y - 1)
+        it, ft = _cell(ext_th, mth, n_th)
+        jt = (it + 1) % n_th
+        gx0, gy0, g0 = 1.0 - fx, 1.0 - fy, 1.0 - ft
+        acc = 0.0
+        acc += g0 * gx0 * gy0 * BF[it, ix, iy]
+        acc += ft * gx0 * gy0 * BF[jt, ix, iy]
+        acc += g0 * fx * gy0 * BF[it, ix + 1, iy]
+        acc += ft * fx * gy0 * BF[jt, ix + 1, iy]
+        acc += g0 * gx0 * fy * BF[it, ix, iy + 1]
+        acc += ft * gx0 * fy * BF[jt, ix, iy + 1]
+        acc += g0 * fx * fy * BF[it, ix + 1, iy + 1]
+        acc += ft * fx * fy * BF[jt, ix + 1, iy + 1]
+        # the collision field's bilinear read, in its float32 arithmetic
+        gx = _clip(((mx + r1[0]) - cx0) / ch, 0.0, top_x)
+        gy = _clip(((my + r1[1]) - cy0) / ch, 0.0, top_y)
+        jx, jy = int(gx), int(gy)
+        hx, hy = np.float32(gx - jx), np.float32(gy - jy)
+        t00, t10, t01, t11 = coll[jx, jy], coll[jx + 1, jy], coll[jx, jy + 1], coll[jx + 1, jy + 1]
+        pa = t00 + hx * (t10 - t00)
+        pb = t01 + hx * (t11 - t01)
+        p = np.float64(pa + hy * (pb - pa))
+        p = _clip(p, 0.0, 1.0)
+        q = p + (1.0 - p) * gamma * acc
+        out[i] = q if q < 1.0 else 1.0
+
+
+@_jit
+def _safest_batch(X, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0, ch, U, out_u, out_q):
+    """For each state ``X[j]`` (one step's references ``r0``, ``r1``): the safest control of ``U`` and its ``Q_F``."""
+    q = np.empty(U.shape[0])
+    for j in range(X.shape[0]):
+        _risk_q(X[j], r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0, ch, U, q)
+        i = int(np.argmin(q))
+        out_u[j, 0], out_u[j, 1] = U[i, 0], U[i, 1]
+        out_q[j] = q[i]
+
+
+class GridRisk:
+    """The risk model of ``shield=dp`` (:class:`mpc.shield.RiskModel`): ``Q_F`` on a solved :class:`RiskTable`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario the policy was solved for.
+    policy : Policy
+        Its grid, stages and noise cutoff.
+    table : RiskTable
+        ``F`` on that grid.
+    fine_v, fine_w : int
+        The fine control set ``U_f`` (uniform over the bounds, ``w`` fastest).
+    """
+
+    def __init__(
+        self, scenario: Scenario, policy: Policy, table: RiskTable, fine_v: int = FINE_V, fine_w: int = FINE_W
+    ):
+        policy.check_scenario(scenario)
+        self.scenario, self.policy, self.table = scenario, policy, table
+        self.horizon, self.gamma = table.horizon, float(table.gamma)
+        self.periodic, self.n_stages = policy.horizon.periodic, policy.horizon.stages
+        grid = policy.grid
+        self.axes = (grid.theta_axis, grid.x_axis, grid.y_axis)
+        self.ext = tuple(np.ascontiguousarray(a._ext, dtype=float) for a in self.axes)
+        self.controls = control_grid(scenario, fine_v, fine_w)
+        self.dt = float(scenario.dt)
+        kernels = noise_kernels(scenario, grid, policy.model.noise_cutoff)
+        with single_threaded_blas():  # B F_t for every stage, once: the look-ahead interpolates it
+            self.BF = np.ascontiguousarray(
+                np.stack([apply_kernels(kernels, f.astype(np.float64)) for f in table.value])
+            )
+        self.field = CollisionField(scenario, 0.0, 1.0)
+        self.coll = np.ascontiguousarray(self.field.table, dtype=np.float32)
+        self._origin = (float(self.field.x0), float(self.field.y0), float(self.field.h))
+        period = int(getattr(scenario.reference, "period_steps", 0) or 0)
+        self._period = period
+        self._refs = scenario.reference_at(np.arange((period or scenario.steps + 1) + 1))
+        self._q = np.empty(len(self.controls) + 1)
+        self.q(0, np.asarray(scenario.start, dtype=float), self.controls[:1])  # compiles (or loads) the kernel now
+
+    def stages(self, k: int) -> tuple[int, int]:
+        """``(t, t')``: the stage of step ``k`` and the value stage after it (as :meth:`GPIController.stages`)."""
+        S = self.n_stages
+        if self.periodic:
+            return k % S, (k + 1) % S
+        t = min(k, S - 1)
+        return t, t + 1
+
+    def _ref(self, k: int) -> np.ndarray:
+        if self._period:
+            return self._refs[k % self._period]
+        return self._refs[k] if k < len(self._refs) else self.scenario.reference_at(k)
+
+    def q(self, k: int, x: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """``Q_F(x, u)`` at step ``k`` for each row of ``U`` ``(m, 2)`` (compiled; module docstring).
+
+        Parameters
+        ----------
+        k : int
+            The step.
+        x : ndarray
+            ``(3,)`` the state.
+        U : ndarray
+            ``(m, 2)`` controls.
+
+        Returns
+        -------
+        ndarray
+            ``(m,)`` probabilities in ``[0, 1]``.
+        """
+        U = np.ascontiguousarray(U, dtype=float)
+        out = self._q[: len(U)] if len(U) <= len(self._q) else np.empty(len(U))
+        _risk_q(np.asarray(x, dtype=float), *self._tables(k), U, out)
+        return out.copy()
+
+    def _tables(self, k: int) -> tuple:
+        """The kernels' arguments of step ``k`` between the state and the controls."""
+        _, tn = self.stages(k)
+        th, xx, yy = self.ext
+        cx0, cy0, ch = self._origin
+        return self._ref(k), self._ref(k + 1), self.BF[tn], th, xx, yy, self.gamma, self.dt, self.coll, cx0, cy0, ch
+
+    def q_reference(self, k: int, x: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """:meth:`q` in plain numpy (the GPI look-ahead's own functions): the same numbers, for tests."""
+        sc = self.scenario
+        e = sc.error(np.asarray(x, dtype=float), k)
+        _, tn = self.stages(k)
+        m = next_mean(sc, k, e, np.asarray(U, dtype=float))
+        _, ax_x, ax_y = self.axes
+        off = (ax_x.excess(m[:, 0]) + ax_y.excess(m[:, 1])) > 0.0
+        future = interpolate(self.BF[tn], self.axes, m[:, [2, 0, 1]])
+        r1 = sc.reference_at(k + 1)
+        p = np.clip(self.field(m[:, 0] + r1[0], m[:, 1] + r1[1]).astype(float), 0.0, 1.0)
+        return np.where(off, 1.0, np.minimum(p + (1.0 - p) * self.gamma * future, 1.0))
+
+    def least(self, k: int, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``(F*(x), u_s)``: the least ``Q_F`` over the fine set and its control."""
+        q = self.q(k, x, self.controls)
+        i = int(np.argmin(q))
+        return float(q[i]), self.controls[i].copy()
+
+    def safest(self, k: int, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For a batch of states ``X`` ``(n, 3)`` at step ``k``: the safest controls ``(n, 2)`` and ``F*`` ``(n,)``."""
+        X = np.ascontiguousarray(X, dtype=float)
+        u, q = np.empty((len(X), 2)), np.empty(len(X))
+        _safest_batch(X, *self._tables(k), self.controls, u, q)
+        return u, q
+
+
+# ----------------------------------------------------------------------------- the provider
+def risk_model(
+    scenario: Scenario, owner: str, policy: Any = None, horizon: int = 20, tol: float = RISK_TOL, **gpi_options: Any
+) -> GridRisk:
+    """The ``shield=dp`` risk model of ``scenario``: ``F`` on the scenario's GPI policy (the file ``policy``, or the
+    cached solve of ``--solver gpi``), from the policy where it holds one for ``horizon``, else solved now (and
+    stored in the cache's policy file; a user's file is never rewritten).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    owner : str
+        The controller's name, for error messages.
+    policy : str or Policy, optional
+        A policy file (or a loaded policy); None: the cache.
+    horizon : int
+        The shield's look-ahead ``H``.
+    tol : float
+        The accuracy of a table solved now.
+    **gpi_options
+        :class:`~dp.controller.GPIOptions` of the policy (grid, penalties, ...), where not the defaults.
+
+    Returns
+    -------
+    GridRisk
+
+    Raises
+    ------
+    OptionError
+        One line naming ``owner``'s ``shield`` where no policy can be built for the scenario.
+    """
+    from .controller import GPIOptions
+
+    where = f"{owner}: shield=dp"
+    if isinstance(policy, Policy):
+        pol, options = policy, None
+    else:
+        if policy:
+            gpi_options["policy"] = str(policy)
+        options = GPIOptions.build(where, gpi_options)
+        pol, _ = options.solved_policy(scenario, where)
+    table = stored_risk(pol, horizon, tol)
+    if table is None:
+        try:
+            table, _ = solve_risk(scenario, pol, horizon, tol)
+        except GridError as exc:
+            raise OptionError(f"{where}: {exc}") from None
+        pol.risk = table
+        if options is not None and not options.policy and options.cache:
+            _store(pol, lambda: cache_path(scenario, options.grid_spec(), options.model_options(), options.value_tol))
+    try:
+        return GridRisk(scenario, pol, table)
+    except PolicyFileError as exc:
+        raise OptionError(f"{where}: {exc}") from None
+
+
+def _store(policy: Policy, path: Callable[[], Any]) -> None:
+    """Save ``policy`` (now with its table) over its cache entry; a read-only cache is not an error."""
+    with contextlib.suppress(OSError):
+        save_policy(policy, path())
+
+
+# ----------------------------------------------------------------------------- Monte Carlo
+def failure_runs(
+    risk: GridRisk, k0: int, x0: np.ndarray, runs: int, rng: np.random.Generator, max_steps: int | None = None
+) -> tuple[int, int]:
+    """Simulate the safest policy from state ``x0`` at step ``k0`` under the scenario's noise, ``runs`` times,
+    each run ended after a geometric number of steps (``P(length >= j) = gamma^(j-1)``, mean ``H``).
+
+    Parameters
+    ----------
+    risk : GridRisk
+        The model whose safest policy (``argmin Q_F`` over the fine set) is applied.
+    k0 : int
+        The first step.
+    x0 : ndarray
+        ``(3,)`` the start.
+    runs : int
+        How many runs.
+    rng : numpy.random.Generator
+        The noise and the lengths.
+    max_steps : int, optional
+        A cap on the length (default: the longest drawn).
+
+    Returns
+    -------
+    (int, int)
+        The runs that failed (a next position with ``clearance < 0``), and the runs.
+    """
+    sc = risk.scenario
+    std = np.asarray(sc.noise.std, dtype=float)
+    gamma = risk.gamma
+    lengths = np.ones(runs, dtype=int) if gamma == 0.0 else rng.geometric(1.0 - gamma, size=runs)
+    if max_steps is not None:
+        lengths = np.minimum(lengths, max_steps)
+    X = np.tile(np.asarray(x0, dtype=float), (runs, 1))
+    alive = np.ones(runs, dtype=bool)
+    failed = np.zeros(runs, dtype=bool)
+    for j in range(int(lengths.max())):  # steps of the runs, each vectorised over the runs still going
+        idx = np.flatnonzero(alive & (lengths > j))
+        if not len(idx):
+            break
+        u, _ = risk.safest(k0 + j, X[idx])
+        nxt = unicycle_step(X[idx], u, risk.dt) + rng.standard_normal((len(idx), 3)) * std
+        nxt[:, 2] = wrap_angle(nxt[:, 2])
+        X[idx] = nxt
+        hit = sc.clearance(nxt[:, :2]) < 0.0
+        failed[idx[hit]] = True
+        alive[idx[hit]] = False
+    return int(failed.sum()), runs
+
+
+def chain_runs(
+    model: RiskMDP, policy: np.ndarray, t0: int, node: tuple[int, int, int], runs: int, rng: np.random.Generator
+) -> tuple[int, int]:
+    """The grid MDP's own chain under a grid policy: from ``node`` ``(i_th, i_x, i_y)`` at stage ``t0``, each step
+    fails with ``p_fail`` (the rows' ``p_hit``, 1 off the grid), else moves to a node drawn from the transition
+    row (one draw per axis: the row is their product); runs end after a geometric number of steps (``gamma``)
+    or at a finite horizon's end.  Small grids only (dense rows).
+
+    Returns
+    -------
+    (int, int)
+        The runs that failed, and the runs.
+    """
+    nw = model.mdp.grid.n_w
+    rows = {t: model.transition_rows(t) for t in range(model.n_stages)}
+    pf = {t: model.p_fail(t) for t in range(model.n_stages)}
+    lengths = np.ones(runs, dtype=int) if model.gamma == 0.0 else rng.geometric(1.0 - model.gamma, size=runs)
+    state = np.tile(np.array(node), (runs, 1))
+    t = np.full(runs, t0)
+    alive = np.ones(runs, dtype=bool)
+    failed = np.zeros(runs, dtype=bool)
+    for j in range(int(lengths.max())):  # steps, each vectorised over the runs still going
+        go = alive & (lengths > j) & (t < model.n_stages)
+        for s in np.unique(t[go]):  # the runs at one stage at a time (one stage on a periodic cycle's step)
+            idx = np.flatnonzero(go & (t == s))
+            th, x, y = state[idx].T
+            a = policy[s][th, x, y]
+            iv, iw = np.divmod(a, nw)
+            hit = rng.random(len(idx)) < pf[s][th, iv, x, y]
+            failed[idx[hit]], alive[idx[hit]] = True, False
+            Rth, Rx, Ry = rows[s]
+            for axis, R in enumerate((Rth[th, iw], Rx[th, iv, x], Ry[th, iv, y])):
+                cdf = np.cumsum(R, axis=1)
+                draw = (rng.random(len(idx))[:, None] * cdf[:, -1:] > cdf).sum(axis=1)
+                state[idx, axis] = np.minimum(draw, R.shape[1] - 1)
+            t[idx] = model.next_stage(int(s))
+    return int(failed.sum()), runs
+
+
+def wilson(hits: int, n: int, z: float = 3.0) -> tuple[float, float]:
+    """The Wilson score interval of a binomial frequency (``z`` standard deviations; 3 by default)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = hits / n
+    d = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, centre - half), min(1.0, centre + half)
