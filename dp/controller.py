@@ -37,8 +37,9 @@ import numpy as np
 from mpc.controllers.base import Controller, Decision
 from mpc.errors import GridError, OptionError, PolicyFileError
 from mpc.geometry import wrap_angle
-from mpc.options import Options, option
+from mpc.options import option
 from mpc.scenario import Scenario
+from mpc.shield import ShieldOptions
 
 from ._blas import single_threaded_blas
 from .collision import CollisionField
@@ -62,7 +63,7 @@ MODES = ("lookahead", "lookup")
 
 
 @dataclass(frozen=True)
-class GPIOptions(Options):
+class GPIOptions(ShieldOptions):
     """The gpi controller's options (``--opt KEY=VALUE``)."""
 
     GROUP: ClassVar[str] = "GPI"

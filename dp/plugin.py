@@ -5,6 +5,8 @@
   (:class:`mpc.controllers.terminal.TerminalValue`);
 * the ``guide`` provider ``gpi``: the GPI policy's own ``T``-step plan from the measured state
   (:class:`dp.rollout.PolicyRollout`), for an MPC to linearise around (:mod:`mpc.controllers.guide`);
+* the ``shield`` provider ``dp``: the failure probability on the GPI grid (:class:`dp.safety.GridRisk`), which
+  the safety shield of every controller filters by (:mod:`mpc.shield`);
 
 each from the same policy ``--solver gpi`` uses (the same cache and fingerprint rules, one solve per
 scenario and noise), or from the ``policy`` file given; and the results part ``gpi`` (:mod:`dp.results`:
@@ -84,6 +86,17 @@ register(
 )
 register_provider("terminal", "gpi", terminal_value)
 register_provider("guide", "gpi", guide)
+
+
+def shield(scenario: Scenario, owner: str, policy: str | None = None, **options: Any):
+    """The ``shield=dp`` risk model of ``scenario`` (:func:`dp.safety.risk_model`: ``horizon``, the policy file
+    ``policy`` or the cache); a scenario no policy can be built for is one :class:`~mpc.errors.OptionError`."""
+    from .safety import risk_model
+
+    return risk_model(scenario, owner, policy=policy, **options)
+
+
+register_provider("shield", "dp", shield)
 
 
 def _gpi_results(ctx: Context) -> PartOutput:

@@ -19,6 +19,7 @@ from typing import Any
 from .errors import UnknownSolverError
 from .plugins import load_plugins
 from .scenario import Scenario
+from .shield import shield_controller
 
 
 @dataclass(frozen=True)
@@ -53,9 +54,11 @@ class SolverEntry:
             raise UnknownSolverError(f"solver '{self.name}' is registered but cannot be loaded ({exc})") from None
 
     def build(self, scenario: Scenario, **options: Any):
+        """The entry's controller for ``scenario``; wrapped in its safety shield where its options ask for one
+        (``shield != "none"``, :mod:`mpc.shield`)."""
         controller = self.controller_class()(scenario, **{**dict(self.defaults), **options})
         controller.name = self.name  # runs are labelled by the registered name
-        return controller
+        return shield_controller(controller)
 
 
 _ENTRIES: dict[str, SolverEntry] = {}

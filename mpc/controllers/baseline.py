@@ -8,17 +8,21 @@ It ignores obstacles; it is the floor every MPC should beat.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from ..geometry import wrap_angle
-from ..options import Options, option
+from ..options import option
+from ..shield import ShieldOptions
 from .base import Controller, Decision
 
 
 @dataclass(frozen=True)
-class BaselineOptions(Options):
+class BaselineOptions(ShieldOptions):
     """Options of :class:`ProportionalController`."""
+
+    GROUP: ClassVar[str] = "proportional controller"
 
     k_v: float = option(0.55, "speed per metre of distance to the reference point", minimum=0.0)
     k_w: float = option(1.0, "turn rate per radian of heading error", minimum=0.0)

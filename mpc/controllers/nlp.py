@@ -77,6 +77,7 @@ from ..cost import TrackingCost
 from ..dynamics import error_step
 from ..options import option
 from ..scenario import Scenario
+from ..shield import ShieldOptions
 from .base import Controller, Decision, Failure
 from .budget import (
     AFTER_SOLVE_MS,
@@ -92,7 +93,7 @@ from .budget import (
 from .chance import MARGIN_EXTRAS, ChanceModel, ChanceOptions, StageMargins, margin_summary
 from .homotopy import CANDIDATE_EXTRAS, CandidateOptions, HomotopyPlanner, Nearby, step_extras
 from .terminal import TerminalOptions, resolve_terminal
-from .warmstart import feedforward_guess, reanchor_plan, shift_plan, window_error
+from .warmstart import applied_plan, feedforward_guess, reanchor_plan, shift_plan, window_error
 
 #: IPOPT's return statuses of a solve it trusts, and of one stopped by a limit of time (the deadline): the one
 #: place its status text is read (:func:`solver_outcome`)
@@ -342,7 +343,7 @@ def solver_outcome(stats: dict) -> tuple[bool, bool]:
 
 
 @dataclass(frozen=True)
-class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions):
+class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions, ShieldOptions):
     """Options of :class:`NonlinearMPC`: the NLP and its solver, and the groups it inherits (candidate plans on)."""
 
     GROUP: ClassVar[str] = "exact CEC"
@@ -588,6 +589,20 @@ class NonlinearMPC(Controller):
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
         return Decision(u=U[0].copy(), status=status, cut_by=cut_by, iterations=iters, plan=E + window, extras=extras)
+
+    def applied(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """A shield applied ``u`` instead of this step's ``u_0``: the warm start becomes the plan that starts with
+        ``u``, its errors rolled from the measured error, slacks and multipliers kept; returns its world states."""
+        if self._warm is None:
+            return None
+        P, window = self.problem, self.scenario.reference_window(k, self.T + 1)
+        xs, lam_x, lam_g = self._warm
+        _, U, S = P.unpack(xs)
+        U[0] = u
+        E = applied_plan(window_error(x, window), U, window, self.scenario.dt)
+        self._warm = (P.pack(E, U, S), lam_x, lam_g)
+        self.remember_plan(U)
+        return E + window
 
     def _feasible(self, g: np.ndarray) -> bool:
         """Whether constraint values ``g`` are within their bounds to ``FEASIBLE_TOL`` (the path rows are soft,

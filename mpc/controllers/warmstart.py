@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..dynamics import error_step
+from ..dynamics import error_step, unicycle_rollout
 from ..geometry import wrap_angle
 from ..scenario import Scenario
 
@@ -50,6 +50,14 @@ def rollout(scenario: Scenario, e0: np.ndarray, U: np.ndarray, window: np.ndarra
     for t in range(len(U)):  # a recursion (each state needs the previous one); cold starts only
         E[t + 1] = error_step(E[t], U[t], window[t], window[t + 1], scenario.dt)
     return E
+
+
+def applied_plan(e0: np.ndarray, U: np.ndarray, window: np.ndarray, dt: float) -> np.ndarray:
+    """The errors ``(len(U) + 1, 3)`` of the controls ``U`` from the measured ``e0`` along ``window`` (heading
+    unwrapped): :func:`rollout`'s recursion in closed form (:func:`mpc.dynamics.unicycle_rollout` from the world
+    state ``e0 + r_0``, minus the window), for the plan that starts with a control a shield applied instead."""
+    x0 = np.asarray(e0, dtype=float) + window[0]
+    return unicycle_rollout(x0, U, dt) - window
 
 
 def shift_plan(plan: np.ndarray) -> np.ndarray:

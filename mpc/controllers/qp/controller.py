@@ -69,7 +69,7 @@ from ..homotopy import (
     step_extras,
 )
 from ..terminal import resolve_terminal
-from ..warmstart import feedforward_guess, reanchor_plan, window_error
+from ..warmstart import applied_plan, feedforward_guess, reanchor_plan, window_error
 from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
 from .layout import HalfSpaces, LinearisedQP, ReferenceWindow
 from .options import ConvexOptions
@@ -357,6 +357,19 @@ class ConvexMPC(Controller):
             guide=None if guided is None else guided.X,
             extras=extras,
         )
+
+    def applied(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+        """A shield applied ``u`` instead of this step's ``u_0``: the stored solution (the next step's nominal,
+        shifted) becomes the plan that starts with ``u``, its errors rolled from the measured error, the duals
+        kept; returns its world states."""
+        if self._z is None:
+            return None
+        qp, win = self.qp, self._window(k)
+        E, U, _ = qp.unpack(self._z)  # views: the stored solution changes in place
+        U[0] = u
+        E[:] = applied_plan(window_error(x, win.ref), U, win.ref, self.scenario.dt)
+        self._plan_u, self._plan_age = U, 0
+        return E + win.ref
 
     # ------------------------------------------------------------------ candidate plans (homotopy classes)
     def _candidates(

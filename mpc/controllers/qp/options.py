@@ -13,6 +13,7 @@ from typing import ClassVar
 
 from ...errors import OptionError
 from ...options import Options, option
+from ...shield import ShieldOptions
 from ..chance import ChanceOptions
 from ..guide import GuideOptions
 from ..homotopy import CandidateOptions
@@ -63,7 +64,9 @@ class StepBudgetOptions(Options):
 
 
 @dataclass(frozen=True)
-class ConvexOptions(StepBudgetOptions, OSQPSettings, TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions):
+class ConvexOptions(
+    StepBudgetOptions, OSQPSettings, TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions, ShieldOptions
+):
     """Options of :class:`~mpc.controllers.qp.ConvexMPC`: the QP and its strategy, and the groups it inherits."""
 
     GROUP: ClassVar[str] = "convex CEC"
