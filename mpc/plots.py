@@ -70,6 +70,17 @@ def draw_run(ax, result: RunResult, color=None, label: str | None = None, headin
     bad = ~result.ok
     if bad.any():
         ax.plot(X[:-1][bad, 0], X[:-1][bad, 1], "x", color="k", ms=5, label=f"{result.solver}: fallback")
+    shielded = result.column("shielded", 0.0) > 0  # a safety shield replaced the proposed control (mpc.shield)
+    if shielded.any():
+        ax.plot(
+            X[:-1][shielded, 0],
+            X[:-1][shielded, 1],
+            "s",
+            mfc="none",
+            mec="tab:green",
+            ms=5,
+            label=f"{result.solver}: shielded ({int(shielded.sum())} steps)",
+        )
     hits = result.scenario.clearance(X[1:, :2]) < 0
     if hits.any():
         ax.plot(X[1:][hits, 0], X[1:][hits, 1], "o", mfc="none", mec="red", ms=7, label=f"{result.solver}: collision")
@@ -134,5 +145,59 @@ def plot_trajectory(result: RunResult, path: str | Path, format: str | None = No
         fontsize=9,
     )
     ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, format=format, dpi=110)
+
+
+def plot_risk_map(
+    scenario: Scenario,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    risk: np.ndarray,
+    step: int,
+    path: str | Path,
+    title: str = "",
+    levels: tuple[float, ...] = (1e-3, 1e-2, 1e-1),
+    format: str | None = None,
+) -> None:
+    """A failure probability over the workspace: ``risk[i, j]`` at ``(xs[i], ys[j])`` (log colour scale from
+    ``1e-6``), the discs and the reference drawn, the reference's point at ``step`` marked with its heading.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scene.
+    xs, ys : ndarray
+        The raster's axes.
+    risk : ndarray
+        ``(len(xs), len(ys))`` probabilities.
+    step : int
+        The step the map is for.
+    path : str or Path
+        The image file.
+    title : str
+        The figure's title.
+    levels : tuple of float
+        Contour levels drawn and labelled.
+    format : str, optional
+        The image format (default: from ``path``'s suffix).
+    """
+    from matplotlib.colors import LogNorm
+
+    fig = new_figure(figsize=(6.8, 6.0))
+    ax = fig.subplots()
+    floor = 1e-6
+    mesh = ax.pcolormesh(
+        xs, ys, np.clip(risk, floor, 1.0).T, norm=LogNorm(vmin=floor, vmax=1.0), cmap="magma_r", shading="nearest"
+    )
+    cs = ax.contour(xs, ys, risk.T, levels=list(levels), colors="tab:blue", linewidths=0.8)
+    ax.clabel(cs, fmt="%g", fontsize=7)
+    fig.colorbar(mesh, ax=ax, label="least failure probability F*", shrink=0.85)
+    draw_scene(ax, scenario, int(getattr(scenario.reference, "period_steps", 0) or scenario.steps))
+    r = scenario.reference_at(step)
+    ax.quiver([r[0]], [r[1]], [np.cos(r[2])], [np.sin(r[2])], color="tab:green", angles="xy", scale=12, width=0.006)
+    ax.plot([r[0]], [r[1]], "o", color="tab:green", ms=5, label=f"reference at step {step}")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, format=format, dpi=110)

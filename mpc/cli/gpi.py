@@ -1,8 +1,14 @@
-"""``mpc-track gpi solve|info``: solve a grid policy for the gpi controller and write it to disk.
+"""``mpc-track gpi solve|info|risk``: solve a grid policy for the gpi controller and write it to disk; draw
+the safety shield's failure probability.
 
     mpc-track gpi solve [--scenario FILE] [--preset NAME] [grid options] [--method vi|pi|gpi]
                         [--gamma G] [--tol T] --out FILE.npz
     mpc-track gpi info FILE.npz [--scenario FILE]
+    mpc-track gpi risk --step K --out FILE.png [--scenario FILE] [--policy FILE.npz] [--horizon H]
+
+``risk`` draws ``F*`` (:mod:`dp.safety`: the least probability of a collision within the shield's look-ahead)
+over the workspace for a robot on the reference's heading at step ``K``, the discs drawn; the scenario's
+policy comes from ``--policy`` or the cache (solved once if needed, as ``--solver gpi`` does).
 
 ``solve`` writes the policy (``FILE.npz``, see :mod:`dp.policy`) and ``FILE.json`` with the keys
 ``states``, ``controls``, ``method``, ``gamma``, ``iterations``, ``residual``, ``converged``,
@@ -21,14 +27,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dp.grid import PRESETS, GridSpec, preset
 from dp.model import ModelOptions, check_model
 from dp.policy import load_policy, policy_fingerprint, save_policy, solve_policy
 from dp.solvers import METHODS
 
 from ..errors import GridError
-from ..io import atomic_write_text
+from ..io import atomic_write, atomic_write_text
 from ..scenario import load_scenario
+from ..shield import DEFAULT_HORIZON, MAX_HORIZON
 from .options import UsageError
 
 _GRID_OPTS = (
@@ -50,7 +59,7 @@ def add_parser(subparsers: Any) -> None:
         help="solve grid policies for the gpi controller (dynamic programming)",
         description="Generalised policy iteration on a grid of the error state.",
     )
-    sub = p.add_subparsers(dest="gpi_command", metavar="{solve,info}")
+    sub = p.add_subparsers(dest="gpi_command", metavar="{solve,info,risk}")
     sub.required = True
 
     s = sub.add_parser(
@@ -93,9 +102,24 @@ def add_parser(subparsers: Any) -> None:
     i.add_argument("file", metavar="FILE.npz")
     i.add_argument("--scenario", metavar="FILE", help="also check the policy against this scenario")
 
+    r = sub.add_parser(
+        "risk",
+        help="draw the safety shield's failure probability over the workspace at a step",
+        description="F* (the least probability of a collision within the shield's look-ahead, dp.safety) over the "
+        "workspace for a robot on the reference's heading at step K; the discs and the reference drawn.",
+    )
+    r.add_argument("--step", type=int, required=True, metavar="K", help="the step (its reference heading and stage)")
+    r.add_argument("--out", required=True, metavar="FILE.png", help="the image to write")
+    r.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the default scenario)")
+    r.add_argument("--policy", metavar="FILE.npz", help="the GPI policy (default: the cache, solved if needed)")
+    r.add_argument(
+        "--horizon", type=int, default=DEFAULT_HORIZON, help="the look-ahead H in steps (default: %(default)s)"
+    )
+    r.add_argument("--resolution", type=float, default=0.05, help="raster spacing in metres (default: %(default)s)")
+
 
 def run(args: argparse.Namespace) -> int:
-    commands = {"solve": solve_command, "info": info_command}
+    commands = {"solve": solve_command, "info": info_command, "risk": risk_command}
     return commands[args.gpi_command](args)
 
 
@@ -185,4 +209,44 @@ def info_command(args: argparse.Namespace) -> int:
         "solve": pol.info,
     }
     print(json.dumps(summary, indent=2))
+    return 0
+
+
+def risk_command(args: argparse.Namespace) -> int:
+    from dp.safety import risk_model
+
+    from ..plots import plot_risk_map
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise UsageError(f"--out must name a .png, .pdf or .svg file, got {args.out}")
+    if out.is_dir() or not out.parent.is_dir():
+        raise UsageError(f"--out {out}: cannot write a file there; give a file path in an existing folder")
+    if args.step < 0:
+        raise UsageError(f"--step: must be >= 0, got {args.step}")
+    if not 1 <= args.horizon <= MAX_HORIZON:
+        raise UsageError(f"--horizon: must be in [1, {MAX_HORIZON}], got {args.horizon}")
+    if not 0.005 <= args.resolution <= 1.0:
+        raise UsageError(f"--resolution: must be in [0.005, 1] metres, got {args.resolution:g}")
+    risk = risk_model(scenario, "gpi risk", policy=args.policy, horizon=args.horizon)
+    xmin, xmax, ymin, ymax = scenario.limits.workspace
+    xs = np.arange(xmin, xmax + 1e-9, args.resolution)
+    ys = np.arange(ymin, ymax + 1e-9, args.resolution)
+    heading = scenario.reference_at(args.step)[2]
+    X = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    _, F = risk.safest(args.step, np.column_stack([X, np.full(len(X), heading)]))
+    F = F.reshape(len(xs), len(ys))
+    F[scenario.clearance(X).reshape(F.shape) < 0] = 1.0  # inside a disc: failed already
+    title = (
+        f"{scenario.name}: least failure probability within H = {args.horizon} steps, step {args.step}, "
+        f"heading {np.degrees(heading):.0f} deg"
+    )
+    _write(
+        out,
+        lambda: atomic_write(
+            out, lambda tmp: plot_risk_map(scenario, xs, ys, F, args.step, tmp, title, format=out.suffix[1:].lower())
+        ),
+    )
+    print(f"gpi risk: F* in [{F.min():.2g}, {F.max():.2g}] over {F.size:,} points at step {args.step} -> {out}")
     return 0

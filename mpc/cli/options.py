@@ -59,6 +59,22 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
         help="CECs: chance constraints, per-stage violation probability in (0, 0.5) (default 0.005); "
         "'none': off, the fixed safety margin",
     )
+    add_shield_option(g)
+    add_opt_option(g)
+
+
+def add_shield_option(g: Any) -> None:
+    """``--shield NAME``: every controller's safety shield (:mod:`mpc.shield`)."""
+    g.add_argument(
+        "--shield",
+        metavar="NAME",
+        help="every controller: a safety shield on the applied control, 'dp' (the GPI grid's failure probability) "
+        "or 'none' (default); tune it with --opt shield_eps=P, shield_slack=P, shield_horizon=H",
+    )
+
+
+def add_opt_option(g: Any) -> None:
+    """``--opt KEY=VALUE`` (repeatable); :func:`opt_values` reads it."""
     g.add_argument(
         "--opt",
         action="append",
@@ -66,6 +82,17 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="any other controller option (repeatable), e.g. --opt tol=1e-8",
     )
+
+
+def opt_values(items: Sequence[str]) -> dict[str, Any]:
+    """``--opt KEY=VALUE`` items as keyword options (values through :func:`parse_value`)."""
+    opts: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--opt {item!r}: expected KEY=VALUE, e.g. --opt tol=1e-8")
+        opts[key.strip().replace("-", "_")] = parse_value(value)
+    return opts
 
 
 def scenario_from_args(args: argparse.Namespace, base: Scenario | None = None) -> Scenario:
@@ -108,12 +135,9 @@ def parse_value(text: str) -> Any:
 
 def controller_options(args: argparse.Namespace) -> dict[str, Any]:
     """Keyword options for the controller from ``--opt KEY=VALUE``, ``--sqp-iters``, ``--policy``, ``--terminal``."""
-    opts: dict[str, Any] = {}
-    for item in args.opt:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise UsageError(f"--opt {item!r}: expected KEY=VALUE, e.g. --opt tol=1e-8")
-        opts[key.strip().replace("-", "_")] = parse_value(value)
+    opts = opt_values(args.opt)
+    if getattr(args, "shield", None) is not None:
+        opts["shield"] = args.shield
     if args.sqp_iters is not None:
         if args.sqp_iters < 1:
             raise UsageError(f"--sqp-iters: must be >= 1, got {args.sqp_iters}")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..suite.families import FAMILIES, UnknownFamilyError, family
 from ..suite.runner import DEFAULT_INSTANCES, DEFAULT_SEEDS
-from .options import UsageError, max_step_ms, out_dir, scenario_from_args
+from .options import UsageError, add_opt_option, add_shield_option, max_step_ms, opt_values, out_dir, scenario_from_args
 
 DEFAULT_SOLVERS = "osqp,ipopt"
 
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         print(list_families(), end="")
         return 0
-    from ..experiments import resolve_solvers
+    from ..experiments import resolve_solvers, route_options
     from ..suite.families import select
     from ..suite.report import markdown, write
     from ..suite.runner import run_suite
@@ -64,6 +64,9 @@ def run(args: argparse.Namespace) -> int:
             )
     out = out_dir(args.out)
     solvers = resolve_solvers(args.solvers)
+    options = opt_values(args.opt)
+    if args.shield is not None:
+        options["shield"] = args.shield
     t0 = time.perf_counter()
     result = run_suite(
         solvers,
@@ -76,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         progress=False if args.no_progress else None,
         steps=steps,
         max_step_ms=limit_ms,
+        options=route_options(solvers, options) if options else None,
     )
     wall = time.perf_counter() - t0
     print(markdown(result), end="")
@@ -126,6 +130,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="MS",
         help="a step whose solve takes longer falls back to the previous plan",
     )
+    add_shield_option(p)
+    add_opt_option(p)
     par = p.add_mutually_exclusive_group()
     par.add_argument("--workers", type=int, default=1, metavar="N", help="local worker processes (default 1)")
     par.add_argument("--dask", metavar="ADDRESS", help="a Dask scheduler tcp://host:port, or 'local'")

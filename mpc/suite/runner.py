@@ -17,11 +17,12 @@ recorded as *not applicable* on each of its seeds, never dropped: see :func:`app
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from mpc import registry
-from mpc.experiments import RunSettings, Variant, execute, solver_spec, solver_specs
+from mpc.experiments import RunSettings, Variant, execute, solver_spec, solver_specs, variant_options
 from mpc.scenario import Scenario
 from mpc.simulate import RunResult
 
@@ -120,10 +121,13 @@ def run_suite(
     progress: bool | None = False,
     steps: int | None = None,
     max_step_ms: float | None = None,
+    options: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> SuiteResult:
     """Run every solver on every case and seed; validated (solvers, families, counts) before any run.
 
     ``solvers``: names, patterns or variants (``"osqp,osqp[terminal=gpi]"``), each labelled by its text.
+    ``options``: per label, keyword options for its controller (``--shield``, ``--opt``; a variant's own
+    bracketed options win), as :func:`mpc.experiments.route_options` gives them.
     """
     specs = {spec.label: spec for spec in solver_specs(solvers)}
     names = list(specs)
@@ -140,7 +144,12 @@ def run_suite(
     by_label: dict[str, list[RunResult]] = {}
     for i in range(instances):
         variants = [
-            Variant(f"{c.family}/{c.instance}/{s}", specs[s].solver, c.scenario, specs[s].options)
+            Variant(
+                f"{c.family}/{c.instance}/{s}",
+                specs[s].solver,
+                c.scenario,
+                variant_options(specs[s], (options or {}).get(s)),
+            )
             for c in suite_cases
             if c.instance == i
             for s in names
