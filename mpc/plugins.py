@@ -92,3 +92,11 @@ def provider(kind: str, name: str, owner: str = "") -> Callable[..., Any]:
             + (hint if plugin_errors() else "")
         )
     return factory
+
+
+def check_provider(kind: str, name: str, option: str, none: str = "none") -> None:
+    """Refuse an option naming a provider of ``kind`` that no plugin registered (``none``: the option's value
+    without one): one :class:`OptionError` naming ``option`` and the known values."""
+    if name != none and name not in provider_names(kind):
+        known = ", ".join([none, *provider_names(kind)])
+        raise OptionError(f"{option}: must be one of {known}, got {name!r}")

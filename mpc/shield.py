@@ -52,9 +52,8 @@ import numpy as np
 
 from .controllers.base import Controller, Decision
 from .controllers.terminal import policy_file
-from .errors import OptionError
 from .options import Options, option
-from .plugins import provider, provider_names
+from .plugins import check_provider, provider
 
 #: the defaults, chosen on the tuning cases (docs/design.md, "The safety shield")
 DEFAULT_EPS = 0.02
@@ -107,9 +106,7 @@ class ShieldOptions(Options):
 
     def validate(self) -> None:
         super().validate()
-        if self.shielded and self.shield not in provider_names("shield"):
-            known = ", ".join(["none", *provider_names("shield")])
-            raise OptionError(f"shield: must be one of {known}, got {self.shield!r}")
+        check_provider("shield", self.shield, "shield")
         self.inert(
             ("shield_eps", "shield_slack", "shield_horizon", "shield_policy"),
             self.shielded,

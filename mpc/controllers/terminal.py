@@ -74,10 +74,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import OptionError
 from ..geometry import wrap_angle
 from ..options import Options, option
-from ..plugins import provider, provider_names
+from ..plugins import check_provider, provider
 from ..scenario import Scenario
 
 TERMINALS = ("quadratic", "gpi")
@@ -111,9 +110,7 @@ class TerminalOptions(PolicySourceOptions):
 
     def validate(self) -> None:
         super().validate()
-        if self.terminal != "quadratic" and self.terminal not in provider_names("terminal"):
-            known = ", ".join(["quadratic", *provider_names("terminal")])
-            raise OptionError(f"terminal: must be one of {known}, got {self.terminal!r}")
+        check_provider("terminal", self.terminal, "terminal", none="quadratic")
 
 
 # ----------------------------------------------------------------------------- 1-D pieces
