@@ -13,11 +13,11 @@ File format (``FORMAT_VERSION`` 2), every entry a plain numpy array (strings as 
     value             float32 (P, n_theta, n_x, n_y), or (N + 1, ...) on a finite horizon
     policy            uint16  (P, n_theta, n_x, n_y), or (N, ...); control index (w fastest)
 
-and, optionally (the shield's failure probability, :mod:`dp.safety`; a file without them is read as before
-and its ``F`` solved on demand, so the format version stays 2):
+and, optionally, per look-ahead ``H`` the shield's failure probability (:mod:`dp.safety`; a file without
+them is read as before and its ``F`` solved on demand, so the format version stays 2):
 
-    risk              float32, the shape of ``value``: F, the least failure probability (in [0, 1])
-    risk_info         RiskTable's description as JSON (look-ahead H, discount, tolerance, the solve's summary)
+    risk_H            float32, the shape of ``value``: F for look-ahead H, the least failure probability in [0, 1]
+    risk_H_info       RiskTable's description as JSON (look-ahead H, discount, tolerance, the solve's summary)
 
 Version 1 (periodic only, no ``horizon``) is refused with a message to solve again.
 :func:`load_policy` reads a file with ``allow_pickle=False`` and raises :class:`PolicyFileError`
@@ -107,7 +107,7 @@ class Policy:
     horizon: Horizon
     info: dict[str, Any] = field(default_factory=dict)  # solve summary, build/solve times, memory
     scenario_json: str = ""
-    risk: RiskTable | None = None  # the shield's F, where it was solved (dp.safety)
+    risks: dict[int, RiskTable] = field(default_factory=dict)  # the shield's F by look-ahead H (dp.safety)
 
     @property
     def gamma(self) -> float:
@@ -194,9 +194,9 @@ def save_policy(policy: Policy, path: str | Path) -> Path:
         "value": np.asarray(policy.value, dtype=np.float32),
         "policy": np.asarray(policy.policy, dtype=np.uint16),
     }
-    if policy.risk is not None:
-        arrays["risk"] = np.asarray(policy.risk.value, dtype=np.float32)
-        arrays["risk_info"] = np.array(json.dumps(policy.risk.describe(), sort_keys=True, default=float))
+    for H, table in sorted(policy.risks.items()):
+        arrays[f"risk_{int(H)}"] = np.asarray(table.value, dtype=np.float32)
+        arrays[f"risk_{int(H)}_info"] = np.array(json.dumps(table.describe(), sort_keys=True, default=float))
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as fh:
@@ -227,8 +227,7 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
             if missing:
                 raise PolicyFileError(f"{path} is not a GPI policy file (missing {', '.join(missing)})")
             d = {k: z[k] for k in _KEYS}
-            if "risk" in z.files and "risk_info" in z.files:
-                d["risk"], d["risk_info"] = z["risk"], z["risk_info"]
+            risks = {k: (z[k], z[f"{k}_info"]) for k in z.files if k.startswith("risk_") and f"{k}_info" in z.files}
     except PolicyFileError:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
@@ -262,18 +261,17 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
         horizon=horizon,
         info=info,
         scenario_json=str(d["scenario"]),
-        risk=_risk_table(path, d, value.shape) if "risk" in d else None,
+        risks={t.horizon: t for t in (_risk_table(path, name, *arrays, value.shape) for name, arrays in risks.items())},
     )
     if scenario is not None:
         policy.check_scenario(scenario, source=str(path))
     return policy
 
 
-def _risk_table(path: Path, d: dict[str, Any], shape: tuple[int, ...]) -> RiskTable:
-    """The optional ``risk`` arrays of a policy file, checked: the shape of ``value``, finite, in ``[0, 1]``."""
-    F = d["risk"]
+def _risk_table(path: Path, name: str, F: np.ndarray, info: np.ndarray, shape: tuple[int, ...]) -> RiskTable:
+    """An optional ``risk_H`` array of a policy file, checked: the shape of ``value``, finite, in ``[0, 1]``."""
     try:
-        meta = json.loads(str(d["risk_info"]))
+        meta = json.loads(str(info))
         table = RiskTable(
             value=F,
             horizon=int(meta["horizon"]),
@@ -283,9 +281,11 @@ def _risk_table(path: Path, d: dict[str, Any], shape: tuple[int, ...]) -> RiskTa
             info=dict(meta.get("info", {})),
         )
     except (ValueError, TypeError, KeyError) as exc:
-        raise PolicyFileError(f"{path}: unreadable risk description ({exc}); solve the policy again") from None
+        raise PolicyFileError(f"{path}: unreadable {name} description ({exc}); solve the policy again") from None
     if F.shape != shape or not np.all(np.isfinite(F)) or F.size and not (F.min() >= 0.0 and F.max() <= 1.0 + 1e-6):
-        raise PolicyFileError(f"{path}: its risk array is not a probability of the value's shape {shape}")
+        raise PolicyFileError(f"{path}: its {name} array is not a probability of the value's shape {shape}")
+    if name != f"risk_{table.horizon}":
+        raise PolicyFileError(f"{path}: {name} describes the look-ahead {table.horizon}")
     return table
 
 

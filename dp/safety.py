@@ -282,8 +282,8 @@ def solve_risk(
 
 def stored_risk(policy: Policy, horizon: int, tol: float = RISK_TOL) -> RiskTable | None:
     """``policy``'s stored table if it was solved for this look-ahead, to this accuracy, by this version."""
-    r = policy.risk
-    if r is None or r.horizon != int(horizon) or r.version != RISK_VERSION or r.tol > tol:
+    r = policy.risks.get(int(horizon))
+    if r is None or r.version != RISK_VERSION or r.tol > tol:
         return None
     return r
 
@@ -509,7 +509,7 @@ def risk_model(
             table, _ = solve_risk(scenario, pol, horizon, tol)
         except GridError as exc:
             raise OptionError(f"{where}: {exc}") from None
-        pol.risk = table
+        pol.risks[table.horizon] = table
         if options is not None and not options.policy and options.cache:
             _store(pol, lambda: cache_path(scenario, options.grid_spec(), options.model_options(), options.value_tol))
     try:

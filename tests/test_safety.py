@@ -108,23 +108,23 @@ def small():
     sc = Scenario.default()
     pol, _ = solve_policy(sc, preset("small"))
     table, res = solve_risk(sc, pol, 10)
-    pol.risk = table
+    pol.risks[10] = table
     return sc, pol, GridRisk(sc, pol, table)
 
 
 def test_the_table_is_a_probability_saved_with_the_policy(small, tmp_path):
     sc, pol, risk = small
-    F = pol.risk.value
+    F = pol.risks[10].value
     assert F.shape == pol.value.shape and F.dtype == np.float32 and F.min() >= 0.0 and F.max() <= 1.0
-    assert pol.risk.info["converged"] and pol.risk.info["error_bound"] <= 1e-4
+    assert pol.risks[10].info["converged"] and pol.risks[10].info["error_bound"] <= 1e-4
     back = load_policy(save_policy(pol, tmp_path / "p.npz"), sc)
-    np.testing.assert_array_equal(back.risk.value, F)
+    np.testing.assert_array_equal(back.risks[10].value, F)
     assert stored_risk(back, 10) is not None and stored_risk(back, 20) is None
-    pol.risk, keep = None, pol.risk
+    pol.risks, keep = {}, pol.risks
     try:  # a file without F is still read
-        assert load_policy(save_policy(pol, tmp_path / "q.npz"), sc).risk is None
+        assert load_policy(save_policy(pol, tmp_path / "q.npz"), sc).risks == {}
     finally:
-        pol.risk = keep
+        pol.risks = keep
 
 
 def test_the_compiled_q_is_the_numpy_one(small):

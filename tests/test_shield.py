@@ -35,14 +35,14 @@ def small(sc, tmp_path_factory):
     pol, _ = solve_policy(sc, preset("small"))
     folder = tmp_path_factory.mktemp("shield")
     bare = save_policy(pol, folder / "bare.npz")
-    pol.risk, _ = solve_risk(sc, pol, 20)
+    pol.risks[20], _ = solve_risk(sc, pol, 20)
     return pol, str(save_policy(pol, folder / "small.npz")), str(bare)
 
 
 @pytest.fixture(scope="module")
 def risk(sc, small):
     pol = small[0]
-    return GridRisk(sc, pol, pol.risk)
+    return GridRisk(sc, pol, pol.risks[20])
 
 
 def own_options(solver: str, path: str) -> dict:
