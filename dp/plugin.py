@@ -9,8 +9,8 @@
   the safety shield of every controller filters by (:mod:`mpc.shield`);
 
 each from the same policy ``--solver gpi`` uses (the same cache and fingerprint rules, one solve per
-scenario and noise), or from the ``policy`` file given; and the results part ``gpi`` (:mod:`dp.results`:
-the solve benchmark against QuantEcon, and the closed loop).
+scenario and noise), or from the ``policy`` file given; and the results parts ``gpi`` (:mod:`dp.results`:
+the solve benchmark against QuantEcon, and the closed loop) and ``shield`` (:mod:`dp.shield_study`).
 
 Importing this module is cheap: the classes are named by import path and built on first use.
 """
@@ -108,4 +108,21 @@ def _gpi_results(ctx: Context) -> PartOutput:
 register_part(
     Part("gpi", "GPI: the solve benchmark and the closed loop", _gpi_results, "GPI solves against QuantEcon"),
     after="deadline",
+)
+
+
+def _shield_results(ctx: Context) -> PartOutput:
+    from .shield_study import run_shield
+
+    return run_shield(ctx)
+
+
+register_part(
+    Part(
+        "shield",
+        "The safety shield: the failure probability on the GPI grid, and a least-restrictive filter",
+        _shield_results,
+        "every controller shielded: collisions, cost, overhead, F's solve and its calibration",
+    ),
+    after="traps",
 )

@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 
 from mpc.experiments import RunSettings, Variant, execute
-from mpc.scenario import Scenario
+from mpc.results.core import Context, PartOutput
+from mpc.scenario import Scenario, load_scenario
 from mpc.simulate import RunResult
 from mpc.suite.report import STALL_FRACTION, stall_fraction
 
@@ -296,3 +297,353 @@ def calibration(risk: Any, step: int, states: Sequence[np.ndarray], runs: int, s
         lo, hi = wilson(hits, n)
         out.append({"F": F, "observed": hits / n, "lo": lo, "hi": hi, "runs": n, "x": x[0], "y": x[1], "theta": x[2]})
     return out
+
+
+# ----------------------------------------------------------------------------- the results page's part
+#: the controllers the part shields, each beside its unshielded self
+PART_SOLVERS = ("osqp", "ipopt", "baseline")
+TRAP_FAMILIES = ("on-path", "field", "gate", "crossing", "waypoints")
+TRAP_INSTANCES, TRAP_SEEDS = 5, 10
+ALL_INSTANCES, ALL_SEEDS = 5, 4
+#: the default scenario at 2x and 3x its noise, 100 seeds from 0: the CECs shielded against GPI
+NOISE_LEVELS = (("2x", "noise_2x.toml"), ("3x", "noise_3x.toml"))
+NOISE_SOLVERS, NOISE_SEEDS = ("osqp", "ipopt"), 100
+OVERHEAD_SEEDS = (10, 5)  # first seed, count: one process, side by side
+CALIBRATION_STEPS = (11, 54)  # the reference passes the disc at (1, 2), then runs into the one at (-2, -2)
+CALIBRATION_RUNS, CALIBRATION_STATES = 10_000, 6
+QUICK_FAMILIES = ("waypoints",)  # a finite horizon: its F is one backward sweep
+
+
+def suite_records(result: Any) -> list[dict[str, Any]]:
+    """A suite's runs as :func:`summarize`'s records: ``X[shield=dp...]`` is the shielded member of ``X``'s pair."""
+    from mpc.experiments import solver_spec
+
+    out = []
+    for run in result.runs:
+        if not run.applicable:
+            continue
+        spec = solver_spec(run.solver)
+        shielded = dict(spec.options).get("shield", "none") != "none"
+        base = spec.solver if shielded else run.solver
+        setting = run.solver if shielded else UNSHIELDED
+        out.append(
+            {
+                "case": f"{run.family}/{run.instance}",
+                "seed": run.seed,
+                "solver": base,
+                "setting": setting,
+                **record(run.outcome),
+            }
+        )
+    return out
+
+
+def _pair_rows(summary: Sequence[Mapping[str, Any]]) -> list[list[Any]]:
+    rows = []
+    for r in summary:
+        shielded = r["setting"] != UNSHIELDED
+        rows.append(
+            [
+                r["solver"] if not shielded else r["setting"],
+                r["runs"],
+                r["runs_with_collision"],
+                r["stalled"],
+                f"{r['interventions_per_run']:.1f}" if shielded else "",
+                _increase(r) if shielded else "",
+                f"{r['untouched']} ({'unchanged' if r['untouched_same_run'] else 'CHANGED'})" if shielded else "",
+            ]
+        )
+    return rows
+
+
+def _increase(r: Mapping[str, Any]) -> str:
+    if not np.isfinite(r["cost_increase_mean"]):
+        return "n/a (every unshielded run collided)"
+    return f"{100 * r['cost_increase_mean']:+.2f} % / {100 * r['cost_increase_max']:+.1f} %"
+
+
+PAIR_HEAD = [
+    "controller",
+    "runs",
+    "runs with a collision",
+    "stalled",
+    "interventions / run",
+    "cost vs unshielded, mean / largest (runs it did not collide on)",
+    "runs never shielded (their runs)",
+]
+
+
+def _reading(summary: Sequence[Mapping[str, Any]]) -> str:
+    by = {(r["solver"], r["setting"] != UNSHIELDED): r for r in summary}
+    parts = []
+    for (solver, shielded), r in by.items():
+        if not shielded:
+            continue
+        plain = by.get((solver, False))
+        was = f"{plain['runs_with_collision']} -> " if plain else ""
+        parts.append(
+            f"{solver}: runs with a collision {was}{r['runs_with_collision']}, stalled "
+            f"{plain['stalled'] if plain else '?'} -> {r['stalled']}, cost {_increase(r).split(' / ')[0]} on average "
+            f"({r['interventions_per_run']:.1f} interventions a run)"
+        )
+    return "; ".join(parts) + "."
+
+
+def calibration_figure(rows: Sequence[Mapping[str, Any]], path: Any) -> None:
+    """Predicted ``F*`` against the observed frequency (3-sigma Wilson intervals), the diagonal drawn."""
+    from mpc.plots import new_figure
+
+    fig = new_figure(figsize=(5.2, 5.0))
+    ax = fig.subplots()
+    F = np.array([r["F"] for r in rows])
+    obs = np.array([r["observed"] for r in rows])
+    lo, hi = np.array([r["lo"] for r in rows]), np.array([r["hi"] for r in rows])
+    floor = 1e-4
+    ax.errorbar(
+        F,
+        np.maximum(obs, floor),
+        yerr=[np.maximum(obs, floor) - np.maximum(lo, floor / 2), hi - obs],
+        fmt="o",
+        ms=4,
+        capsize=2,
+        label="observed (3-sigma interval)",
+    )
+    grid = np.geomspace(floor, 1.0, 50)
+    ax.plot(grid, grid, color="0.5", ls="--", lw=1, label="observed = predicted")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(floor, 1.0)
+    ax.set_ylim(floor / 2, 1.0)
+    ax.set_xlabel("predicted F* (the grid's least failure probability)")
+    ax.set_ylabel("observed failure frequency of the safest policy")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(f"calibration, {int(rows[0]['runs']) if rows else 0} runs per state", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def run_shield(ctx: Context) -> PartOutput:
+    """The ``shield`` part (module docstring): the shield on the trap families and on every family, the default
+    scenario at 2x and 3x noise against GPI, the overhead per step, F's solve against the policy's, the
+    calibration (figure) and a risk map.
+
+    Parameters
+    ----------
+    ctx : mpc.results.core.Context
+        The run's context.
+
+    Returns
+    -------
+    PartOutput
+        The tables, their readings and the figures.
+    """
+    from mpc import make_controller, simulate
+    from mpc.plots import plot_risk_map
+    from mpc.results.core import block, seeds_text, table
+    from mpc.results.core_parts import QUICK_STEPS, scenario_file
+    from mpc.shield import DEFAULT_HORIZON
+    from mpc.suite.runner import run_suite
+
+    from .safety import risk_model
+
+    folder = ctx.folder
+    folder.mkdir(parents=True, exist_ok=True)
+    steps = ctx.pick(None, QUICK_STEPS)
+    labels = [x for s in PART_SOLVERS for x in (s, f"{s}[shield=dp]")]
+    sflag = f" --steps {QUICK_STEPS}" if ctx.quick else ""
+    blocks: list[str] = []
+    cmds: list[str] = []
+    data: dict[str, Any] = {}
+    figures: list[Any] = []
+    # -- the suites
+    suites = ctx.pick(
+        (("traps", ",".join(TRAP_FAMILIES), TRAP_INSTANCES, TRAP_SEEDS), ("families", "all", ALL_INSTANCES, ALL_SEEDS)),
+        (("traps", ",".join(QUICK_FAMILIES), 1, 1),),
+    )
+    for name, fams, instances, seeds in suites:
+        result = run_suite(labels, fams, instances, seeds, workers=ctx.workers, steps=steps)
+        summary = summarize(suite_records(result))
+        data[name] = {"families": fams, "instances": instances, "seeds": seeds, "summary": summary}
+        cmd = (
+            f'mpc-track suite --solvers "{",".join(labels)}" --families {fams} --instances {instances} '
+            f"--seeds {seeds}{sflag} --workers {ctx.workers}"
+        )
+        cmds.append(cmd)
+        title = "the trap families" if name == "traps" else "every family"
+        caption = f"The shield on {title} ({fams}), {instances} instance(s) x {seeds} seed(s), paired run by run:"
+        blocks.append(block(table(PAIR_HEAD, _pair_rows(summary)), _reading(summary), caption))
+    # -- the default scenario at 2x and 3x noise, against GPI
+    nseeds = ctx.pick(NOISE_SEEDS, 2)
+    rows, noise = [], {}
+    for level, file in NOISE_LEVELS[: ctx.pick(len(NOISE_LEVELS), 1)]:
+        sc = load_scenario(scenario_file(file))
+        recs = paired_runs([Case(level, sc, tuple(range(nseeds)))], [*NOISE_SOLVERS, "gpi"], [{}], ctx.workers, steps)
+        summ = [r for r in summarize(recs) if r["solver"] != "gpi" or r["setting"] == UNSHIELDED]
+        noise[level] = summ
+        for r in summ:
+            label = r["setting"] if r["setting"] != UNSHIELDED else r["solver"]
+            rows.append([level, label, r["runs"], r["runs_with_collision"], r["stalled"]])
+        cmds.append(
+            f'mpc-track compare --solvers "{",".join(x for s in NOISE_SOLVERS for x in (s, s + "[shield=dp]"))},gpi" '
+            f"--scenario scenarios/{file} --seed 0 --seeds {nseeds}{sflag} --workers {ctx.workers}"
+        )
+    data["noise"] = noise
+    gpi_hits = {lv: next(r["runs_with_collision"] for r in s if r["solver"] == "gpi") for lv, s in noise.items()}
+    reading = (
+        "Runs with a collision at "
+        + "; ".join(
+            f"{lv}: "
+            + ", ".join(
+                f"{r['setting'] if r['setting'] != UNSHIELDED else r['solver']} {r['runs_with_collision']}" for r in s
+            )
+            + f" (gpi {gpi_hits[lv]})"
+            for lv, s in noise.items()
+        )
+        + f", of {nseeds} seeds (from 0) each."
+    )
+    blocks.append(
+        block(
+            table(["noise", "controller", "runs", "runs with a collision", "stalled"], rows),
+            reading,
+            "The default scenario at 2x and 3x its noise:",
+        )
+    )
+    # -- the overhead per step, side by side in this process
+    first, count = OVERHEAD_SEEDS
+    oseeds = list(range(first, first + ctx.pick(count, 1)))
+    sc = Scenario.default() if steps is None else Scenario.default().replace(steps=steps)
+    over_rows, over = [], {}
+    for s in PART_SOLVERS:
+        med = {}
+        for label, opts in ((s, {}), (f"{s}[shield=dp]", {"shield": "dp"})):
+            c = make_controller(s, sc, **opts)
+            med[label] = float(np.median(np.concatenate([simulate(sc, c, seed=x).step_ms for x in oseeds])))
+        alone = decide_overhead(sc, oseeds, s)
+        over[s] = {"step_median_ms": med, "filter": alone}
+        over_rows.append(
+            [
+                s,
+                f"{med[s]:.3f}",
+                f"{med[f'{s}[shield=dp]']:.3f}",
+                f"{med[f'{s}[shield=dp]'] - med[s]:+.3f}",
+                f"{alone['median_us'] / 1e3:.3f}",
+                f"{alone['p90_us'] / 1e3:.3f}",
+                f"{alone['intervened_median_us'] / 1e3:.3f}",
+            ]
+        )
+    data["overhead"] = over
+    worst = max(v["filter"]["median_us"] for v in over.values()) / 1e3
+    blocks.append(
+        block(
+            table(
+                [
+                    "controller",
+                    "step median [ms]",
+                    "shielded [ms]",
+                    "difference",
+                    "filter alone, median [ms]",
+                    "p90",
+                    "median where it intervened",
+                ],
+                over_rows,
+            ),
+            f"The filter alone takes a median {worst:.3f} ms a step at most (timed at every step of the shielded "
+            f"runs, seeds {seeds_text(oseeds)}, one process); the step medians side by side include the runs' own "
+            "differences (the shield changes the runs where it intervenes).",
+            "Overhead per step (default scenario, one process, side by side):",
+        )
+    )
+    # -- F's solve against the policy's
+    sc0 = Scenario.default()
+    risk = risk_model(sc0, "results", horizon=DEFAULT_HORIZON)
+    if ctx.quick:  # the stored solves' own figures (measured in other processes, at other times)
+        costs = {
+            "policy": {
+                "total_s": risk.policy.info.get("build_s", 0.0) + risk.policy.info.get("solve_s", 0.0),
+                "peak_mb": risk.policy.info.get("peak_memory_mb"),
+            },
+            "risk": {
+                "total_s": risk.table.info["build_s"] + risk.table.info["solve_s"],
+                "peak_mb": risk.table.info.get("peak_memory_mb"),
+            },
+            "finite": None,
+        }
+    else:
+        costs = solve_costs_alone(None, DEFAULT_HORIZON) or {}
+    data["solve"] = costs
+    pol, rsk, fin = costs.get("policy"), costs.get("risk"), costs.get("finite")
+    srows = []
+    if pol and rsk:
+        srows = [
+            ["policy (V and its greedy controls)", f"{pol['total_s']:.2f} s", f"{pol['peak_mb'] or 0:.0f} MiB"],
+            [
+                f"F, H = {DEFAULT_HORIZON} (discounted fixed point)",
+                f"{rsk['total_s']:.2f} s ({rsk['total_s'] / pol['total_s']:.2f}x)",
+                f"{rsk['peak_mb'] or 0:.0f} MiB ({(rsk['peak_mb'] or 0) / (pol['peak_mb'] or 1):.2f}x)",
+            ],
+        ]
+        if fin:
+            srows.append(
+                [
+                    f"the H-step recursion, H = {DEFAULT_HORIZON} (not used)",
+                    f"{fin['solve_s']:.2f} s ({fin['solve_s'] / pol['total_s']:.1f}x)",
+                    f"{fin['peak_mb']:.0f} MiB",
+                ]
+            )
+    where = "the stored solves' own figures" if ctx.quick else "each in a fresh process, build and solve"
+    blocks.append(
+        block(
+            table(["default scenario, default grid", "time", "peak memory"], srows),
+            f"F against the policy ({where}).",
+            "The failure probability's solve:",
+        )
+    )
+    cmds.append(f"python benchmarks/benchmark_shield.py solve --horizon {DEFAULT_HORIZON}")
+    # -- calibration
+    cal = []
+    runs = ctx.pick(CALIBRATION_RUNS, 200)
+    for k in CALIBRATION_STEPS[: ctx.pick(2, 1)]:
+        states = calibration_states(risk, k, count=ctx.pick(CALIBRATION_STATES, 2))
+        cal += [{**r, "step": k} for r in calibration(risk, k, states, runs, seed=k)]
+    data["calibration"] = cal
+    path = folder / "calibration.png"
+    calibration_figure(cal, path)
+    figures.append(path)
+    inside = [r for r in cal if r["lo"] <= r["F"] <= r["hi"]]
+    above = [r for r in cal if r["F"] > r["hi"]]
+    ratio = [r["F"] / r["observed"] for r in cal if r["observed"] > 0]
+    blocks.append(
+        block(
+            table(
+                ["step", "F*", "observed", "3-sigma interval", "F* / observed"],
+                [
+                    [
+                        r["step"],
+                        f"{r['F']:.4f}",
+                        f"{r['observed']:.4f}",
+                        f"[{r['lo']:.4f}, {r['hi']:.4f}]",
+                        f"{r['F'] / r['observed']:.2f}" if r["observed"] else "inf",
+                    ]
+                    for r in cal
+                ],
+            ),
+            f"{len(inside)} of {len(cal)} states within the Monte Carlo interval, {len(above)} above it "
+            + (f"(F* / observed {min(ratio):.2f}-{max(ratio):.2f})" if ratio else "")
+            + f"; {runs:,} runs of the safest policy from each (geometric lengths, mean H = {DEFAULT_HORIZON}).",
+            f"Calibration on the default grid (figure: {path.name}):",
+        )
+    )
+    # -- a risk map
+    k = CALIBRATION_STEPS[-1]
+    xmin, xmax, ymin, ymax = sc0.limits.workspace
+    res = ctx.pick(0.05, 0.2)
+    xs, ys = np.arange(xmin, xmax + 1e-9, res), np.arange(ymin, ymax + 1e-9, res)
+    P = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    _, F = risk.safest(k, np.column_stack([P, np.full(len(P), sc0.reference_at(k)[2])]))
+    F = F.reshape(len(xs), len(ys))
+    F[sc0.clearance(P).reshape(F.shape) < 0] = 1.0
+    rmap = folder / "risk_map.png"
+    plot_risk_map(sc0, xs, ys, F, k, rmap, f"default scenario: F* within H = {DEFAULT_HORIZON} steps at step {k}")
+    figures.append(rmap)
+    cmds.append(f"mpc-track gpi risk --step {k} --out {rmap.name}")
+    return PartOutput(blocks=tuple(blocks), commands=tuple(cmds), data=data, figures=tuple(figures))
