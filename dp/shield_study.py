@@ -163,27 +163,33 @@ def summarize(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 
 def decide_overhead(scenario: Scenario, seeds: Sequence[int], solver: str = "osqp", **shield: Any) -> dict[str, float]:
-    """The shield's own time per step, in this process: each step of shielded runs of ``solver``, the filter
-    (:meth:`mpc.shield.Shield.decide`) timed on its own at the run's states and proposals.
+    """The shield's own time per step, in this process: the filter (:meth:`mpc.shield.Shield.decide`) timed at
+    every step of shielded runs of ``solver``, on the controller's own proposals.
 
     Returns
     -------
     dict
         ``median_us``, ``p90_us``, ``max_us`` of the filter per step, ``steps``, and ``intervened_median_us`` (the
-        steps it replaced the control at).
+        steps it replaced the control at; NaN where it never did).
     """
     from mpc import make_controller, simulate
 
     c = make_controller(solver, scenario, shield="dp", **shield)
-    times, hit = [], []
+    filt = c.shield
+    decide = filt.decide
+    times: list[float] = []
+    hit: list[bool] = []
+
+    def timed(k: int, x: np.ndarray, u: np.ndarray) -> Any:
+        t0 = time.perf_counter()
+        choice = decide(k, x, u)
+        times.append(time.perf_counter() - t0)
+        hit.append(choice.shielded)
+        return choice
+
+    filt.decide = timed
     for seed in seeds:
-        run = simulate(scenario, c, seed=int(seed))
-        proposals = run.controls.copy()
-        for k in range(run.steps):
-            t0 = time.perf_counter()
-            choice = c.shield.decide(k, run.states[k], proposals[k])
-            times.append(time.perf_counter() - t0)
-            hit.append(choice.shielded)
+        simulate(scenario, c, seed=int(seed))
     us = 1e6 * np.array(times)
     hit_arr = np.array(hit, dtype=bool)
     return {
@@ -191,13 +197,15 @@ def decide_overhead(scenario: Scenario, seeds: Sequence[int], solver: str = "osq
         "p90_us": float(np.percentile(us, 90)),
         "max_us": float(us.max()),
         "steps": int(us.size),
+        "interventions": int(hit_arr.sum()),
         "intervened_median_us": float(np.median(us[hit_arr])) if hit_arr.any() else float("nan"),
     }
 
 
-def solve_costs_alone(scenario_toml: str | None, horizon: int, timeout: float = 900.0) -> dict[str, Any] | None:
-    """The policy's solve and F's, each in a fresh process (time and peak memory), and the H-step recursion's
-    time for comparison: ``{"policy": {...}, "risk": {...}, "finite": {...}}`` or None where a process failed.
+def solve_costs_alone(scenario_toml: str | None, horizon: int, timeout: float = 900.0) -> dict[str, Any]:
+    """The policy's solve and F's, each in a fresh process (time and peak memory; F's process loads the policy from
+    the cache, ``policy_cached``, else its peak is the policy's solve), and the H-step recursion's time for
+    comparison: ``{"policy": {...}, "risk": {...}, "finite": {...}}``, an entry None where its process failed.
 
     Parameters
     ----------
@@ -221,12 +229,13 @@ def solve_costs_alone(scenario_toml: str | None, horizon: int, timeout: float = 
         "policy": head + "t = time.perf_counter(); pol, res = solve_policy(sc, preset('default'))\n"
         "print(json.dumps({'build_s': pol.info['build_s'], 'solve_s': res.time_s, "
         f"'total_s': time.perf_counter() - t, 'peak_mb': {peak}}}))\n",
-        "risk": head + "from dp.safety import solve_risk\n"
-        "pol, _ = solve_policy(sc, preset('default'))\n"
+        "risk": head + "from dp.policy import cached_solve\n"
+        "from dp.safety import solve_risk\n"
+        "pol, cached = cached_solve(sc, preset('default'))\n"
         f"before = {peak}\n"
         f"t = time.perf_counter(); table, _ = solve_risk(sc, pol, {int(horizon)})\n"
         "print(json.dumps({'build_s': table.info['build_s'], 'solve_s': table.info['solve_s'], "
-        f"'total_s': time.perf_counter() - t, 'peak_mb': {peak}, 'peak_before_mb': before, "
+        f"'total_s': time.perf_counter() - t, 'peak_mb': {peak}, 'peak_before_mb': before, 'policy_cached': cached, "
         "'sweeps': table.info['sweeps'], 'table_mb': table.info['table_mb']}))\n",
         "finite": head + "from dp.safety import RiskMDP, finite_risk, risk_mdp\n"
         "mdp = risk_mdp(sc, preset('default')).prepare()\n"
@@ -241,6 +250,22 @@ def solve_costs_alone(scenario_toml: str | None, horizon: int, timeout: float = 
         except (OSError, subprocess.SubprocessError, ValueError, IndexError):
             out[name] = None
     return out
+
+
+def solve_costs_side_by_side(scenario: Scenario, grid: str, horizon: int) -> dict[str, Any]:
+    """The policy's solve and F's on the preset ``grid``, one after the other in this process (time; the peak
+    memory is this process's so far, for both): the quick run's stand-in for :func:`solve_costs_alone`."""
+    from .grid import preset
+    from .policy import peak_memory_mb, solve_policy
+    from .safety import solve_risk
+
+    t0 = time.perf_counter()
+    pol, _ = solve_policy(scenario, preset(grid))
+    t1 = time.perf_counter()
+    solve_risk(scenario, pol, horizon)
+    t2 = time.perf_counter()
+    peak = peak_memory_mb()
+    return {"policy": {"total_s": t1 - t0, "peak_mb": peak}, "risk": {"total_s": t2 - t1, "peak_mb": peak}}
 
 
 def calibration_states(risk: Any, step: int, lo: float = 1e-3, hi: float = 0.5, count: int = 8) -> list[np.ndarray]:
@@ -556,20 +581,11 @@ def run_shield(ctx: Context) -> PartOutput:
     # -- F's solve against the policy's
     sc0 = Scenario.default()
     risk = risk_model(sc0, "results", horizon=DEFAULT_HORIZON)
-    if ctx.quick:  # the stored solves' own figures (measured in other processes, at other times)
-        costs = {
-            "policy": {
-                "total_s": risk.policy.info.get("build_s", 0.0) + risk.policy.info.get("solve_s", 0.0),
-                "peak_mb": risk.policy.info.get("peak_memory_mb"),
-            },
-            "risk": {
-                "total_s": risk.table.info["build_s"] + risk.table.info["solve_s"],
-                "peak_mb": risk.table.info.get("peak_memory_mb"),
-            },
-            "finite": None,
-        }
-    else:
-        costs = solve_costs_alone(None, DEFAULT_HORIZON) or {}
+    costs = (
+        solve_costs_side_by_side(sc0, "small", DEFAULT_HORIZON)
+        if ctx.quick
+        else solve_costs_alone(None, DEFAULT_HORIZON)
+    )
     data["solve"] = costs
     pol, rsk, fin = costs.get("policy"), costs.get("risk"), costs.get("finite")
     srows = []
@@ -590,10 +606,10 @@ def run_shield(ctx: Context) -> PartOutput:
                     f"{fin['peak_mb']:.0f} MiB",
                 ]
             )
-    where = "the stored solves' own figures" if ctx.quick else "each in a fresh process, build and solve"
+    where = "the small grid, in this process (quick run)" if ctx.quick else "each in a fresh process, build and solve"
     blocks.append(
         block(
-            table(["default scenario, default grid", "time", "peak memory"], srows),
+            table([f"default scenario, {ctx.pick('default', 'small')} grid", "time", "peak memory"], srows),
             f"F against the policy ({where}).",
             "The failure probability's solve:",
         )

@@ -56,8 +56,8 @@ from .options import Options, option
 from .plugins import check_provider, provider
 
 #: the defaults, chosen on the tuning cases (docs/design.md, "The safety shield")
-DEFAULT_EPS = 0.02
-DEFAULT_SLACK = 0.02
+DEFAULT_EPS = 0.001
+DEFAULT_SLACK = 0.001
 DEFAULT_HORIZON = 20
 #: the most look-ahead steps (the failure probability's solve slows as gamma^P nears 1)
 MAX_HORIZON = 200
