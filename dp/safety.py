@@ -37,6 +37,15 @@ Monte Carlo run checks (runs of ``H`` steps, or of a geometric length), and the 
 risk that grows with what the noise can do within a few seconds.  Measured on the default grid:
 benchmarks/benchmark_shield.py and the results page's ``shield`` part.
 
+*An upper bound.*  The form treats "a failure now" and "the next state's risk" as independent; near a disc
+they are not (the noise that does not hit lands on the far side, where the risk is lower), so the near-disc
+noise is counted twice and ``F`` is conservative: measured against the Monte Carlo of :func:`failure_runs`
+on the default grid, 1.4-2.4 times the observed frequency near the reference for ``F`` in ``[0.01, 0.46]``,
+far more on the coarse outer cells (docs/shield.md).
+Conditioning the continuation on not having hit (the nodes inside a disc masked) removes most of it on
+fine cells, but on the coarse outer cells it underestimates, and the safest policy drives into the
+underestimate: not used.
+
 *Off the grid.*  A mean next error beyond the position axes counts as a failure (``Q = 1``): the grid
 cannot say what happens there, so the shield treats it as the worst.  On the default grid (axes out to the
 workspace's size) no error of a robot inside the workspace is off it; on a smaller grid the shield keeps
@@ -85,6 +94,7 @@ from mpc.dynamics import unicycle_step
 from mpc.errors import GridError, OptionError, PolicyFileError
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
+from mpc.shield import DEFAULT_HORIZON
 
 from ._blas import single_threaded_blas
 from .collision import CollisionField
@@ -463,7 +473,12 @@ class GridRisk:
 
 # ----------------------------------------------------------------------------- the provider
 def risk_model(
-    scenario: Scenario, owner: str, policy: Any = None, horizon: int = 20, tol: float = RISK_TOL, **gpi_options: Any
+    scenario: Scenario,
+    owner: str,
+    policy: Any = None,
+    horizon: int = DEFAULT_HORIZON,
+    tol: float = RISK_TOL,
+    **gpi_options: Any,
 ) -> GridRisk:
     """The ``shield=dp`` risk model of ``scenario``: ``F`` on the scenario's GPI policy (the file ``policy``, or the
     cached solve of ``--solver gpi``), from the policy where it holds one for ``horizon``, else solved now (and

@@ -17,6 +17,7 @@ from mpc.geometry import wrap_angle
 from mpc.options import Options, option
 from mpc.oracle import OracleSettings, solve_oracle
 from mpc.registry import entries
+from mpc.shield import ShieldOptions
 
 METRIC_KEYS = ("final_error", "rms_position_error", "closed_loop_cost", "collisions", "solver_failures")
 
@@ -148,7 +149,8 @@ def test_options_routed_to_the_solvers_that_declare_them(monkeypatch):
         lambda n: SimpleNamespace(controller_class=lambda: Dummy) if n == "dummy" else real_get(n),
     )
     assert option_names("dummy") == ("horizon_scale",)
-    assert option_names("baseline") == ("k_v", "k_w")
+    shield = tuple(name for name, _, _ in ShieldOptions.help())  # every controller's safety shield, first
+    assert option_names("baseline") == (*shield, "k_v", "k_w")
     routed = route_options(["dummy", "baseline"], {"horizon_scale": 2.0, "k_v": 0.3})
     assert routed == {"dummy": {"horizon_scale": 2.0}, "baseline": {"k_v": 0.3}}
     with pytest.raises(OptionError, match="'bogus' is not an option of dummy, baseline"):
