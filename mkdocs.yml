@@ -30,6 +30,7 @@ nav:
   - User guide: guide.md
   - The problem: problem.md
   - Controllers: controllers.md
+  - Safety shield: shield.md
   - Results: results/index.md
   - Design record: design.md
   - API reference:

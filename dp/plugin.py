@@ -5,10 +5,12 @@
   (:class:`mpc.controllers.terminal.TerminalValue`);
 * the ``guide`` provider ``gpi``: the GPI policy's own ``T``-step plan from the measured state
   (:class:`dp.rollout.PolicyRollout`), for an MPC to linearise around (:mod:`mpc.controllers.guide`);
+* the ``shield`` provider ``dp``: the failure probability on the GPI grid (:class:`dp.safety.GridRisk`), which
+  the safety shield of every controller filters by (:mod:`mpc.shield`);
 
 each from the same policy ``--solver gpi`` uses (the same cache and fingerprint rules, one solve per
-scenario and noise), or from the ``policy`` file given; and the results part ``gpi`` (:mod:`dp.results`:
-the solve benchmark against QuantEcon, and the closed loop).
+scenario and noise), or from the ``policy`` file given; and the results parts ``gpi`` (:mod:`dp.results`:
+the solve benchmark against QuantEcon, and the closed loop) and ``shield`` (:mod:`dp.shield_study`).
 
 Importing this module is cheap: the classes are named by import path and built on first use.
 """
@@ -118,6 +120,17 @@ register_provider("terminal", "gpi", terminal_value)
 register_provider("guide", "gpi", guide)
 
 
+def shield(scenario: Scenario, owner: str, policy: str | None = None, **options: Any):
+    """The ``shield=dp`` risk model of ``scenario`` (:func:`dp.safety.risk_model`: ``horizon``, the policy file
+    ``policy`` or the cache); a scenario no policy can be built for is one :class:`~mpc.errors.OptionError`."""
+    from .safety import risk_model
+
+    return risk_model(scenario, owner, policy=policy, **options)
+
+
+register_provider("shield", "dp", shield)
+
+
 def _gpi_results(ctx: Context) -> PartOutput:
     from .results import run_gpi
 
@@ -127,4 +140,21 @@ def _gpi_results(ctx: Context) -> PartOutput:
 register_part(
     Part("gpi", "GPI: the solve benchmark and the closed loop", _gpi_results, "GPI solves against QuantEcon"),
     after="deadline",
+)
+
+
+def _shield_results(ctx: Context) -> PartOutput:
+    from .shield_study import run_shield
+
+    return run_shield(ctx)
+
+
+register_part(
+    Part(
+        "shield",
+        "The safety shield: the failure probability on the GPI grid, and a least-restrictive filter",
+        _shield_results,
+        "every controller shielded: collisions, cost, overhead, F's solve and its calibration",
+    ),
+    after="traps",
 )

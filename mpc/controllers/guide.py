@@ -37,7 +37,7 @@ from ..cost import TrackingCost
 from ..errors import OptionError
 from ..geometry import discs_between, wrap_angle
 from ..options import option
-from ..plugins import provider, provider_names
+from ..plugins import check_provider, provider
 from ..scenario import Scenario
 from .terminal import PolicySourceOptions, policy_file
 
@@ -79,9 +79,7 @@ class GuideOptions(PolicySourceOptions):
     def validate(self) -> None:
         super().validate()
         if isinstance(self.guide, str):
-            if self.guided and self.guide not in provider_names("guide"):
-                known = ", ".join(["none", *provider_names("guide")])
-                raise OptionError(f"guide: must be one of {known}, got {self.guide!r}")
+            check_provider("guide", self.guide, "guide")
         elif not callable(getattr(self.guide, "plan", None)):
             raise OptionError(f"guide: must be a guide's name or an object with plan(k, x, T), got {self.guide!r}")
 
