@@ -325,8 +325,8 @@ def calibration(risk: Any, step: int, states: Sequence[np.ndarray], runs: int, s
 
 
 # ----------------------------------------------------------------------------- the results page's part
-#: the controllers the part shields, each beside its unshielded self
-PART_SOLVERS = ("osqp", "ipopt", "baseline")
+#: the controllers the part shields, each beside its unshielded self (a guided one too: the shield wraps any)
+PART_SOLVERS = ("osqp", "ipopt", "baseline", "osqp-gpi")
 TRAP_FAMILIES = ("on-path", "field", "gate", "crossing", "waypoints")
 TRAP_INSTANCES, TRAP_SEEDS = 5, 10
 ALL_INSTANCES, ALL_SEEDS = 5, 4
