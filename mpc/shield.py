@@ -55,7 +55,7 @@ from .controllers.terminal import policy_file
 from .options import Options, option
 from .plugins import check_provider, provider
 
-#: the defaults, chosen on the tuning cases (docs/shield.md, "How the defaults were chosen")
+#: the defaults, chosen on the tuning cases (docs/design.md, "Safety shield")
 DEFAULT_EPS = 0.001
 DEFAULT_SLACK = 0.001
 DEFAULT_HORIZON = 20
