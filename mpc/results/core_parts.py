@@ -1003,32 +1003,10 @@ def run_suite_part(ctx: Context) -> PartOutput:
 
 
 def report_cells(a: Mapping[str, Any]) -> list[str]:
-    """The leaderboard's cells of one aggregate (in :data:`mpc.suite.report.COLUMNS`' order).
+    """The leaderboard's cells of one aggregate (:func:`mpc.suite.report.cells`, in its ``COLUMNS``' order)."""
+    from ..suite.report import cells
 
-    Parameters
-    ----------
-    a : mapping
-        One aggregate.
-
-    Returns
-    -------
-    list of str
-        The cells.
-    """
-    if not a.get("runs"):
-        return ["0", str(a.get("not_applicable", 0))] + ["n/a"] * 8
-    return [
-        str(a["runs"]),
-        str(a["not_applicable"]),
-        str(a["runs_with_collision"]),
-        str(a["collisions"]),
-        str(a["stalled_runs"]),
-        f"{a['solver_failures']} ({a['runs_with_failure']})",
-        f"{a['cost_ratio']['median']:.3f}",
-        f"{a['cost_ratio']['p90']:.3f}",
-        f"{a['step_ms']['median']:.3f}",
-        f"{a['step_ms']['p99']:.3f}",
-    ]
+    return cells(a)
 
 
 def cost_over(result: Any, solver: str, yardstick: str, families: Sequence[str]) -> float:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import csv
 import io as _io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -132,9 +132,10 @@ COLUMNS = (
 )
 
 
-def _cells(a: dict[str, Any]) -> list[str]:
-    if not a["runs"]:
-        return ["0", str(a["not_applicable"])] + ["n/a"] * (len(COLUMNS) - 2)
+def cells(a: Mapping[str, Any]) -> list[str]:
+    """The leaderboard's cells of one aggregate, in :data:`COLUMNS`' order ("n/a" where nothing ran)."""
+    if not a.get("runs"):
+        return ["0", str(a.get("not_applicable", 0))] + ["n/a"] * (len(COLUMNS) - 2)
     return [
         str(a["runs"]),
         str(a["not_applicable"]),
@@ -151,7 +152,7 @@ def _cells(a: dict[str, Any]) -> list[str]:
 
 def _table(rows: dict[str, dict[str, Any]]) -> list[str]:
     lines = ["| solver | " + " | ".join(COLUMNS) + " |", "|" + "---|" * (len(COLUMNS) + 1)]
-    return lines + [f"| {s} | " + " | ".join(_cells(a)) + " |" for s, a in rows.items()]
+    return lines + [f"| {s} | " + " | ".join(cells(a)) + " |" for s, a in rows.items()]
 
 
 def markdown(result: SuiteResult, aggs: dict[str, dict[str, dict]] | None = None) -> str:
