@@ -11,7 +11,7 @@ validation:
   unrecognized_links: warn
   anchors: warn
 
-# run outputs kept beside the pages (compare and suite tables, also under results/): not pages of the site
+# the results page's run outputs (results/compare/ and results/suite/ tables): not pages of the site
 exclude_docs: |
   compare/
   suite/

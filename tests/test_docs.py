@@ -40,8 +40,8 @@ def test_nav_names_pages_that_exist():
 
 def test_every_page_is_in_the_nav():
     pages = set(nav_pages())
-    # run outputs kept under docs/ (compare/, suite/, and the results page's own), excluded from the site by
-    # mkdocs.yml's exclude_docs, which matches those folders at any depth
+    # the results page's run outputs (its compare/ and suite/ tables), excluded from the site by mkdocs.yml's
+    # exclude_docs, which matches those folders at any depth
     excluded = {"compare", "suite"}
     stray = [
         str(p.relative_to(DOCS))
