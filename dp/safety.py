@@ -39,9 +39,9 @@ benchmarks/benchmark_shield.py and the results page's ``shield`` part.
 
 *An upper bound.*  The form treats "a failure now" and "the next state's risk" as independent; near a disc
 they are not (the noise that does not hit lands on the far side, where the risk is lower), so the near-disc
-noise is counted twice and ``F`` is conservative: measured against the Monte Carlo of :func:`failure_runs`
-on the default grid, 1.4-2.4 times the observed frequency near the reference for ``F`` in ``[0.01, 0.46]``,
-far more on the coarse outer cells (docs/shield.md).
+noise is counted twice and ``F`` is conservative: against the Monte Carlo of :func:`failure_runs` on the
+default grid it is above the observed frequency at most states, by a factor of up to a few near the
+reference and far more on the coarse outer cells (the results page's ``shield`` part; docs/shield.md).
 Conditioning the continuation on not having hit (the nodes inside a disc masked) removes most of it on
 fine cells, but on the coarse outer cells it underestimates, and the safest policy drives into the
 underestimate: not used.
