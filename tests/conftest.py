@@ -22,18 +22,24 @@ def default_scenario():
 REFERENCE_RTOL = 1e-5
 
 
+def _close(a, b) -> bool:
+    """``a`` and ``b`` agree: floats to ``REFERENCE_RTOL``, dicts and lists item by item, the rest exactly."""
+    if isinstance(a, float) and isinstance(b, float):
+        return math.isclose(a, b, rel_tol=REFERENCE_RTOL, abs_tol=1e-12)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
 def figures_differ(got: dict, want: dict) -> dict:
-    """The figures of ``got`` that differ from ``want`` (floats beyond ``REFERENCE_RTOL``, the rest at all),
-    as ``{key: (got, want)}``; ``want``'s ``alternates`` are not figures."""
+    """The figures of ``got`` that differ from ``want`` (floats beyond ``REFERENCE_RTOL``, also inside nested
+    dicts and lists, the rest at all), as ``{key: (got, want)}``; ``want``'s ``alternates`` are not figures."""
     moved = {}
     for key in sorted(set(got) | (set(want) - {"alternates"})):
         a, b = got.get(key), want.get(key)
-        close = (
-            math.isclose(a, b, rel_tol=REFERENCE_RTOL, abs_tol=1e-12)
-            if isinstance(a, float) and isinstance(b, float)
-            else a == b
-        )
-        if not close:
+        if not _close(a, b):
             moved[key] = (a, b)
     return moved
 

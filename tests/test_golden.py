@@ -14,6 +14,14 @@ a loose tolerance), so the version each was recorded with is kept (``_versions``
 another version is skipped with both versions named; the project's own solvers are always compared.
 A change that moves a default run must re-record it (``python tests/test_golden.py --record [SOLVER,...]``)
 and say which figures moved and why.  A solver whose dependencies do not import here is skipped.
+
+Another CPU gives other last bits, and a few runs take another path there: the dense and first-order
+backends (``qpsolvers:daqp``, ``proxqp``, ``scs``) on some of the four cases, ``osqp-sqp`` on the two suite
+cases (3e-5 of a figure), and
+``qpsolvers:highs`` on waypoints/0, where HiGHS 1.16's QP solver loops at the warm-up on an AMD EPYC and
+is stopped by the backend's time cap (a fallback).  Such a path is kept as the entry's ``alternates``
+(``python tests/test_golden.py --alternate SOLVER,...`` adds this machine's figures where no recorded
+path matches; the same code, checked at its recording commit, gives them).
 """
 
 from __future__ import annotations
@@ -99,6 +107,20 @@ def test_every_registered_solver_has_a_recording():
     assert not missing, f"record their shipped defaults: python tests/test_golden.py --record {','.join(missing)}"
 
 
+def test_nested_figures_agree_to_the_tolerance_and_a_move_is_seen(assert_reference):
+    want = {"margins": {"stage_T": {"mean": 0.22093382974966264, "max": [0.15, 0.26]}}, "collisions": 0}
+    last_bits = {"margins": {"stage_T": {"mean": 0.22093382974592865, "max": [0.15, 0.26 * (1 + 1e-12)]}}}
+    assert_reference({**last_bits, "collisions": 0}, want, "last bits")
+    for moved in (
+        {"margins": {"stage_T": {"mean": 0.2212, "max": [0.15, 0.26]}}, "collisions": 0},
+        {"margins": {"stage_T": {"mean": 0.22093382974966264, "max": [0.15, 0.27]}}, "collisions": 0},
+        {"margins": {"stage_T": {"mean": 0.22093382974966264}}, "collisions": 0},
+        {**last_bits, "collisions": 1},
+    ):
+        with pytest.raises(AssertionError):
+            assert_reference(moved, want, "moved")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", _solvers())
 def test_default_run_is_the_recorded_one(solver, assert_reference):
@@ -112,15 +134,33 @@ def test_default_run_is_the_recorded_one(solver, assert_reference):
     recorded = _recorded()
     for key, got in default_summaries(solver).items():
         want = recorded[key]
-        assert_reference({k: got.get(k) for k in want}, want, key)
+        assert_reference({k: got.get(k) for k in want if k != "alternates"}, want, key)
 
 
-if __name__ == "__main__":  # python tests/test_golden.py --record [SOLVER,...]
-    if len(sys.argv) < 2 or sys.argv[1] != "--record":
-        sys.exit("usage: python tests/test_golden.py --record [SOLVER,...]")
+def _record_alternates(chosen: list[str], data: dict[str, dict]) -> None:
+    """Add, to each of ``chosen``'s recorded runs that this machine does not reproduce, this machine's
+    figures where they differ, as one more of the entry's ``alternates``."""
+    from conftest import figures_differ
+
+    for name in chosen:
+        for key, got in default_summaries(name).items():
+            want = data[key]
+            figures = {k: got.get(k) for k in want if k != "alternates"}
+            tries = [figures_differ(figures, {**want, **alt}) for alt in ({}, *want.get("alternates", ()))]
+            if all(tries):
+                want.setdefault("alternates", []).append({k: got[k] for k in tries[0]})
+                print(f"{key}: an alternate path ({', '.join(sorted(tries[0]))})")
+
+
+if __name__ == "__main__":  # python tests/test_golden.py --record | --alternate [SOLVER,...]
+    if len(sys.argv) < 2 or sys.argv[1] not in ("--record", "--alternate"):
+        sys.exit("usage: python tests/test_golden.py --record | --alternate [SOLVER,...]")
     chosen = sys.argv[2].split(",") if len(sys.argv) > 2 else [e.name for e in registry.entries() if e.available]
     data = _recorded() if GOLDEN.exists() else {}
     versions = _versions() if GOLDEN.exists() else {}
+    if sys.argv[1] == "--alternate":
+        _record_alternates(chosen, data)
+        chosen = []
     for name in chosen:
         data = {k: v for k, v in data.items() if k.split("/", 1)[0] != name}
         data.update(default_summaries(name))

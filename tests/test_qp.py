@@ -534,3 +534,45 @@ def test_cvxpy_solver_and_a_bad_option_from_the_command_line(capsys):
     assert main(["run", "--solver", "osqp", "--opt", "sqp_iters=0", "--steps", "3", "--no-plot"]) == 2
     err = capsys.readouterr().err
     assert "osqp: sqp_iters: must be >= 1, got 0" in err and "Traceback" not in err
+
+
+def test_qpsolvers_backends_that_take_a_time_limit_are_capped(scenario):
+    qpsolvers = pytest.importorskip("qpsolvers")
+    from mpc.controllers.budget import BACKEND_SOLVE_CAP_MS
+    from mpc.controllers.qp.backends import QpsolversBackend
+
+    qp = LinearisedQP(scenario, 10)
+    for solver in sorted(set(qpsolvers.available_solvers) & {"highs", "clarabel", "scs", "proxqp", "daqp"}):
+        backend = QpsolversBackend(qp, solver)
+        option = QpsolversBackend.TIME_LIMIT_OPTION.get(solver)
+        assert backend.settings == ({} if option is None else {option: 1e-3 * BACKEND_SOLVE_CAP_MS}), solver
+        if option is not None:  # the user's own limit stands
+            assert QpsolversBackend(qp, solver, {option: 5.0}).settings == {option: 5.0}
+
+
+def test_highs_loop_qp_returns_within_the_cap():
+    """A convex QP of the layout (waypoints/0's warm-up) on which HiGHS 1.16's QP solver loops without end:
+    with the backend's options it returns (failed, or solved by a HiGHS that does not loop), and its answer,
+    where found, is the other solvers' minimum.  Run in a child process, so that a hang fails the test."""
+    pytest.importorskip("highspy")
+    import subprocess
+    import sys
+
+    code = f"""
+import numpy as np, qpsolvers
+from mpc.controllers.qp.backends import QpsolversBackend
+d = np.load({str(Path(__file__).parent / "data" / "highs_loop_qp.npz")!r})
+problem = qpsolvers.Problem(d["P"], d["q"], d["G"], d["h"], d["A"], d["b"], d["lb"], d["ub"])
+from mpc.controllers.qp import LinearisedQP
+from mpc.scenario import Scenario
+options = QpsolversBackend(LinearisedQP(Scenario.default(), 10), "highs").settings
+found = qpsolvers.solve_problem(problem, solver="highs", verbose=False, **options)
+ref = qpsolvers.solve_problem(problem, solver="clarabel", verbose=False)
+f = lambda x: 0.5 * x @ d["P"] @ x + d["q"] @ x
+print(bool(found.found), f(ref.x), f(found.x) if found.found else float("nan"))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    found, ref, got = out.stdout.split()
+    assert float(ref) == pytest.approx(4.20605, abs=1e-3)
+    if found == "True":
+        assert float(got) == pytest.approx(float(ref), abs=1e-4)

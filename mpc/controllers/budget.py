@@ -28,6 +28,11 @@ from dataclasses import dataclass
 DEADLINE_OVERHEAD_MS = 0.5
 
 # ---- the convex CEC (OSQP)
+#: a qpsolvers backend that takes a time limit (HiGHS, Clarabel, SCS, OSQP) stops a solve after this long,
+#: deadline or not: HiGHS 1.16's QP solver can loop without end on a convex QP of the layout that the other
+#: backends solve in a millisecond (tests/test_qp.py keeps one); a stopped solve is a failed one, and the
+#: step falls back
+BACKEND_SOLVE_CAP_MS = 1000.0
 #: the time a QP needs beyond OSQP's own (linearise before, checks after)
 QP_OVERHEAD_MS = 0.06
 #: the least time worth starting a QP with

@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ...errors import OptionError
-from ..budget import Cut
+from ..budget import BACKEND_SOLVE_CAP_MS, Cut
 from .layout import Linearisation, LinearisedQP
 
 
@@ -139,9 +139,20 @@ class OSQPBackend:
 
 
 class QpsolversBackend:
-    """The same QP through :func:`qpsolvers.solve_problem` (rebuilt per solve; primal warm start)."""
+    """The same QP through :func:`qpsolvers.solve_problem` (rebuilt per solve; primal warm start).
+
+    A backend that takes a time limit is given :data:`~mpc.controllers.budget.BACKEND_SOLVE_CAP_MS` (in
+    its option :attr:`TIME_LIMIT_OPTION`, in seconds) unless the settings set that option themselves.
+    """
 
     dual_warm_start = False
+    #: the option by which a qpsolvers backend takes a time limit in seconds (the others take none)
+    TIME_LIMIT_OPTION = {
+        "highs": "time_limit",
+        "clarabel": "time_limit",
+        "scs": "time_limit_secs",
+        "osqp": "time_limit",
+    }
 
     def __init__(self, qp: LinearisedQP, solver: str, settings: dict[str, Any] | None = None):
         import qpsolvers
@@ -152,6 +163,9 @@ class QpsolversBackend:
                 f"installed: {', '.join(sorted(qpsolvers.available_solvers))}"
             )
         self.qp, self.solver, self.settings = qp, solver, dict(settings or {})
+        option = self.TIME_LIMIT_OPTION.get(solver)
+        if option is not None:
+            self.settings.setdefault(option, 1e-3 * BACKEND_SOLVE_CAP_MS)
         self.dense = solver not in qpsolvers.sparse_solvers
         self._qpsolvers = qpsolvers
         # rows as qpsolvers wants them: equalities, then inequalities G z <= h; bounds on variables
@@ -170,7 +184,8 @@ class QpsolversBackend:
         max_iter: int | None = None,
         time_limit_ms: float | None = None,
     ) -> QPSolution:
-        """One solve (the limits are OSQP's: ignored here; the controller does not honour deadlines)."""
+        """One solve (``max_iter`` and ``time_limit_ms`` are OSQP's: ignored here, the controller does not
+        honour deadlines; the backend's own cap stands)."""
         qp, qps = self.qp, self._qpsolvers
         P, q, A, l, u = qp.matrices()
         A = A.tocsr()
