@@ -11,10 +11,9 @@ validation:
   unrecognized_links: warn
   anchors: warn
 
-# the results page's run outputs (results/compare/ and results/suite/ tables): not pages of the site
+# the results page's run outputs (the tables its runs write beside their figures): not pages of the site
 exclude_docs: |
-  compare/
-  suite/
+  /results/*/*.md
 
 theme:
   name: material

@@ -38,17 +38,29 @@ def test_nav_names_pages_that_exist():
     assert len(pages) == len(set(pages)), "a page is named twice in the nav"
 
 
+def excluded_docs() -> list[str]:
+    """The patterns of mkdocs.yml's ``exclude_docs`` block (gitignore style, relative to docs/)."""
+    block = re.search(r"^exclude_docs: \|\n((?:  .*\n)+)", CONFIG.read_text(), re.MULTILINE)
+    return [line.strip() for line in block.group(1).splitlines()] if block else []
+
+
 def test_every_page_is_in_the_nav():
     pages = set(nav_pages())
-    # the results page's run outputs (its compare/ and suite/ tables), excluded from the site by mkdocs.yml's
-    # exclude_docs, which matches those folders at any depth
-    excluded = {"compare", "suite"}
+    # the results page's run outputs (the tables its runs write beside their figures), excluded from the site
+    assert excluded_docs() == ["/results/*/*.md"], "the check below reads this one pattern"
     stray = [
         str(p.relative_to(DOCS))
         for p in DOCS.rglob("*.md")
-        if str(p.relative_to(DOCS)) not in pages and not excluded & set(p.relative_to(DOCS).parts[:-1])
+        if str(p.relative_to(DOCS)) not in pages and not p.relative_to(DOCS).match("results/*/*.md")
     ]
     assert not stray, f"pages outside the nav (add them to mkdocs.yml's nav or exclude_docs): {stray}"
+
+
+def test_the_results_figures_are_in_the_site():
+    pathspec = pytest.importorskip("pathspec")  # what mkdocs reads exclude_docs with (the docs extra)
+    spec = pathspec.GitIgnoreSpec.from_lines(excluded_docs())
+    figures = [str(p.relative_to(DOCS)) for p in DOCS.rglob("*.png")]
+    assert figures and not [f for f in figures if spec.match_file(f)]
 
 
 def test_snippets_name_files_that_exist():
