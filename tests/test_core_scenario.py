@@ -153,6 +153,18 @@ def test_cli_subprocess_exit_code_and_no_traceback(tmp_path):
     assert p.returncode == 2 and "ipopt" in p.stderr and "Traceback" not in p.stderr
 
 
+def test_cli_output_to_a_closed_pipe_stops_quietly():
+    """``mpc-track solvers | head -1``: the reader leaves after one line; no traceback, the shell's 141."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "mpc", "solvers"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0
+    )
+    assert p.stdout is not None and p.stderr is not None
+    p.stdout.read(1)
+    p.stdout.close()  # before the listing is written out: its next write meets a closed pipe
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) in (0, 141) and "Traceback" not in err, err
+
+
 @pytest.mark.parametrize(
     "argv,word",
     [
