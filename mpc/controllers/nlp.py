@@ -579,11 +579,12 @@ class NonlinearMPC(Controller):
         E_inc = None if warm is None or near is None else P.unpack(warm[0])[0]
         blocked = near is not None and E_inc is not None and H.stalled(E_inc, window, near)
         near = H.for_step(near, blocked)
-        # under a deadline only IPOPT's candidates are solved, in what is left of the step (its watch stops them)
+        # under a deadline only IPOPT's candidates are solved, in what is left of the step (its watch stops them),
+        # and none after the deadline cut the incumbent's solve (or left no time to start it)
         if (
             near is not None
             and self._warm is not None
-            and (self._deadline is None or self._watch is not None and self._solve_fits())
+            and (self._deadline is None or self._watch is not None and cut_by is None and self._solve_fits())
         ):
             incumbent = warm
             warm, iters, choice, chosen = self._candidates(k, x, e0, window, near, warm, E_inc, blocked, iters)
