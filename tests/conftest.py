@@ -44,13 +44,21 @@ def figures_differ(got: dict, want: dict) -> dict:
     return moved
 
 
+def paths_differ(got: dict, want: dict) -> list[dict]:
+    """``got``'s recorded figures (the keys ``want`` holds) against each path ``want`` records: its own
+    figures, then each of its ``alternates`` (the figures of another recorded path) in their place; one
+    :func:`figures_differ` a path, empty where that path is matched."""
+    figures = {k: got.get(k) for k in want if k != "alternates"}
+    return [figures_differ(figures, {**want, **alt}) for alt in ({}, *want.get("alternates", ()))]
+
+
 @pytest.fixture(scope="session")
 def assert_reference():
-    """``assert_reference(got, want, label)``: ``got`` matches ``want``, or ``want`` with one of its
-    ``alternates`` (the figures of another recorded path) in place of its own."""
+    """``assert_reference(got, want, label)``: ``got``'s figures under ``want``'s keys match ``want``, or
+    ``want`` with one of its ``alternates`` in place of its own (:func:`paths_differ`)."""
 
     def check(got: dict, want: dict, label: str) -> None:
-        tries = [figures_differ(got, {**want, **alt}) for alt in ({}, *want.get("alternates", ()))]
+        tries = paths_differ(got, want)
         assert any(not moved for moved in tries), f"{label}: (now, recorded) {tries[0]}"
 
     return check

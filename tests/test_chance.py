@@ -348,7 +348,7 @@ def _reference_runs(solvers):
 def test_risk_off_reproduces_reference_figures_quick(assert_reference):
     for key, figures in _reference_runs(["osqp"]):
         want = REFERENCE[key]
-        assert_reference({k: figures.get(k) for k in want if k != "alternates"}, want, key)
+        assert_reference(figures, want, key)
 
 
 # every other solver with risk off: tests/test_reference.py, with the options it pins

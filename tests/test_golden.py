@@ -134,19 +134,18 @@ def test_default_run_is_the_recorded_one(solver, assert_reference):
     recorded = _recorded()
     for key, got in default_summaries(solver).items():
         want = recorded[key]
-        assert_reference({k: got.get(k) for k in want if k != "alternates"}, want, key)
+        assert_reference(got, want, key)
 
 
 def _record_alternates(chosen: list[str], data: dict[str, dict]) -> None:
     """Add, to each of ``chosen``'s recorded runs that this machine does not reproduce, this machine's
     figures where they differ, as one more of the entry's ``alternates``."""
-    from conftest import figures_differ
+    from conftest import paths_differ
 
     for name in chosen:
         for key, got in default_summaries(name).items():
             want = data[key]
-            figures = {k: got.get(k) for k in want if k != "alternates"}
-            tries = [figures_differ(figures, {**want, **alt}) for alt in ({}, *want.get("alternates", ()))]
+            tries = paths_differ(got, want)
             if all(tries):
                 want.setdefault("alternates", []).append({k: got[k] for k in tries[0]})
                 print(f"{key}: an alternate path ({', '.join(sorted(tries[0]))})")

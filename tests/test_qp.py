@@ -560,11 +560,11 @@ def test_highs_loop_qp_returns_within_the_cap():
 
     code = f"""
 import numpy as np, qpsolvers
+from mpc.controllers.qp import LinearisedQP
 from mpc.controllers.qp.backends import QpsolversBackend
+from mpc.scenario import Scenario
 d = np.load({str(Path(__file__).parent / "data" / "highs_loop_qp.npz")!r})
 problem = qpsolvers.Problem(d["P"], d["q"], d["G"], d["h"], d["A"], d["b"], d["lb"], d["ub"])
-from mpc.controllers.qp import LinearisedQP
-from mpc.scenario import Scenario
 options = QpsolversBackend(LinearisedQP(Scenario.default(), 10), "highs").settings
 found = qpsolvers.solve_problem(problem, solver="highs", verbose=False, **options)
 ref = qpsolvers.solve_problem(problem, solver="clarabel", verbose=False)

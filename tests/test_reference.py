@@ -77,7 +77,7 @@ def test_summary_is_the_recorded_one(default_scenario, solver, assert_reference)
             summary.pop(key)
         got = json.loads(to_json(summary))  # as summary.json holds it
         want = REFERENCE[f"{solver}/{seed}"]
-        assert_reference({k: got.get(k) for k in want if k != "alternates"}, want, f"{solver}, seed {seed}")
+        assert_reference(got, want, f"{solver}, seed {seed}")
 
 
 _WITHOUT_CASADI = """
