@@ -35,11 +35,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from mpc.controllers.base import Controller, Decision
+from mpc.controllers.shield import ShieldOptions
 from mpc.errors import GridError, OptionError, PolicyFileError
 from mpc.geometry import wrap_angle
 from mpc.options import option
 from mpc.scenario import Scenario
-from mpc.shield import ShieldOptions
 
 from ._blas import single_threaded_blas
 from .collision import CollisionField

@@ -6,7 +6,7 @@
 * the ``guide`` provider ``gpi``: the GPI policy's own ``T``-step plan from the measured state
   (:class:`dp.rollout.PolicyRollout`), for an MPC to linearise around (:mod:`mpc.controllers.guide`);
 * the ``shield`` provider ``dp``: the failure probability on the GPI grid (:class:`dp.safety.GridRisk`), which
-  the safety shield of every controller filters by (:mod:`mpc.shield`);
+  the safety shield of every controller filters by (:mod:`mpc.controllers.shield`);
 
 each from the same policy ``--solver gpi`` uses (the same cache and fingerprint rules, one solve per
 scenario and noise), or from the ``policy`` file given; and the results parts ``gpi`` (:mod:`dp.results`:

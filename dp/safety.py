@@ -61,7 +61,7 @@ float32 and saved with the policy (:class:`dp.policy.RiskTable`).
 
 At a continuous state
 ---------------------
-The shield (:mod:`mpc.shield`) asks ``Q_F(x, u)`` at the robot's state, as the GPI controller's look-ahead
+The shield (:mod:`mpc.controllers.shield`) asks ``Q_F(x, u)`` at the robot's state, as the GPI controller's look-ahead
 does for its value: ``e = Scenario.error(x, k)``, ``(t, t') = GPIController.stages(k)``, ``m`` from the
 continuous ``e`` (:func:`dp.model.next_mean`),
 
@@ -90,11 +90,11 @@ from typing import Any
 
 import numpy as np
 
+from mpc.controllers.shield import DEFAULT_HORIZON
 from mpc.dynamics import unicycle_step
 from mpc.errors import GridError, OptionError, PolicyFileError
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
-from mpc.shield import DEFAULT_HORIZON
 
 from ._blas import single_threaded_blas
 from .collision import CollisionField
@@ -362,7 +362,8 @@ def _safest_batch(X, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0
 
 
 class GridRisk:
-    """The risk model of ``shield=dp`` (:class:`mpc.shield.RiskModel`): ``Q_F`` on a solved :class:`RiskTable`.
+    """The risk model of ``shield=dp`` (:class:`mpc.controllers.shield.RiskModel`): ``Q_F`` on a solved
+    :class:`RiskTable`.
 
     Parameters
     ----------

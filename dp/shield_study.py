@@ -163,8 +163,9 @@ def summarize(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 
 def decide_overhead(scenario: Scenario, seeds: Sequence[int], solver: str = "osqp", **shield: Any) -> dict[str, float]:
-    """The shield's own time per step, in this process: the filter (:meth:`mpc.shield.Shield.decide`) timed at
-    every step of shielded runs of ``solver``, on the controller's own proposals.
+    """The shield's own time per step, in this process: the filter
+    (:meth:`mpc.controllers.shield.Shield.decide`) timed at every step of shielded runs of ``solver``, on the
+    controller's own proposals.
 
     Returns
     -------
@@ -463,10 +464,10 @@ def run_shield(ctx: Context) -> PartOutput:
         The tables, their readings and the figures.
     """
     from mpc import make_controller, simulate
+    from mpc.controllers.shield import DEFAULT_HORIZON
     from mpc.plots import plot_risk_map
     from mpc.results.core import block, seeds_text, table
     from mpc.results.core_parts import QUICK_STEPS, scenario_file
-    from mpc.shield import DEFAULT_HORIZON
     from mpc.suite.runner import run_suite
 
     from .safety import risk_model

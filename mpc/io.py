@@ -1,4 +1,5 @@
-"""Writing a run's outputs: ``summary.json``, ``trajectory.csv`` and the figure, each atomically.
+"""A run's outputs: ``summary.json``, ``trajectory.csv`` and the figure, each written atomically; and the
+reader of a ``trajectory.csv`` (:func:`read_trajectory`).
 
 Every file is written to a temporary name in the same folder and then renamed
 over its target, so an interrupted run never leaves a truncated file behind.
@@ -40,6 +41,9 @@ TRAJECTORY_COLUMNS = [
     "failure",
     "cut_by",
 ]
+#: columns renamed since an earlier release: old name -> new; :func:`read_trajectory` reads a file written by that
+#: release under the new names (``homotopy_class`` until 0.2.0)
+RENAMED_COLUMNS = {"homotopy_class": "candidate_class"}
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
@@ -196,3 +200,22 @@ def _cell(value: Any) -> Any:
     if isinstance(value, (float, np.floating)):
         return f"{value:.6f}"
     return value
+
+
+def read_trajectory(path: str | Path) -> dict[str, list[str]]:
+    """A ``trajectory.csv`` as columns of text cells, by name (:data:`RENAMED_COLUMNS` under their new names).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file :func:`write_run` wrote.
+
+    Returns
+    -------
+    dict of str to list of str
+        Column name -> its cells, one per row (``k = 0..N``; the last row's control and step cells empty).
+    """
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header = [RENAMED_COLUMNS.get(name, name) for name in rows[0]]
+    return {name: [row[i] for row in rows[1:]] for i, name in enumerate(header)}

@@ -70,7 +70,8 @@ def draw_run(ax, result: RunResult, color=None, label: str | None = None, headin
     bad = ~result.ok
     if bad.any():
         ax.plot(X[:-1][bad, 0], X[:-1][bad, 1], "x", color="k", ms=5, label=f"{result.solver}: fallback")
-    shielded = result.column("shielded", 0.0) > 0  # a safety shield replaced the proposed control (mpc.shield)
+    # a safety shield replaced the proposed control (mpc.controllers.shield)
+    shielded = result.column("shielded", 0.0) > 0
     if shielded.any():
         ax.plot(
             X[:-1][shielded, 0],
@@ -98,8 +99,8 @@ def draw_run(ax, result: RunResult, color=None, label: str | None = None, headin
 
 
 def class_switches(result: RunResult) -> np.ndarray:
-    """Steps at which the candidate plans' chosen class changed (``homotopy_class`` in the step extras)."""
-    classes = result.step_extras.get("homotopy_class") or []
+    """Steps at which the candidate plans' chosen class changed (``candidate_class`` in the step extras)."""
+    classes = result.step_extras.get("candidate_class") or []
     last, out = "", []
     for k, c in enumerate(classes):
         if c != "" and last != "" and c != last:

@@ -37,7 +37,7 @@ GROUP = "mpc_track.plugins"
 KINDS = {
     "terminal": "a mpc.controllers.terminal.TerminalValue (the MPCs' terminal cost)",
     "guide": "a mpc.controllers.guide.Guide (a plan for the MPCs to linearise around)",
-    "shield": "a mpc.shield.RiskModel (the failure probability a shield filters controls by)",
+    "shield": "a mpc.controllers.shield.RiskModel (the failure probability a shield filters controls by)",
 }
 
 _loaded: dict[str, str | None] | None = None  # plugin module -> None, or why it failed to import

@@ -16,10 +16,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from .controllers.shield import shield_controller
 from .errors import UnknownSolverError
 from .plugins import load_plugins
 from .scenario import Scenario
-from .shield import shield_controller
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class SolverEntry:
 
     def build(self, scenario: Scenario, **options: Any):
         """The entry's controller for ``scenario``; wrapped in its safety shield where its options ask for one
-        (``shield != "none"``, :mod:`mpc.shield`)."""
+        (``shield != "none"``, :mod:`mpc.controllers.shield`)."""
         controller = self.controller_class()(scenario, **{**dict(self.defaults), **options})
         controller.name = self.name  # runs are labelled by the registered name
         return shield_controller(controller)

@@ -147,7 +147,7 @@ def test_the_simulator_knows_no_controllers_extras():
     for entry in registry.entries():
         if entry.available:
             keys |= set(entry.controller_class().recorded_extras)
-    assert {"off_grid", "margin_1", "homotopy_class"} <= keys  # what GPI and the MPCs record
+    assert {"off_grid", "margin_1", "candidate_class"} <= keys  # what GPI and the MPCs record
     assert keys & _strings(ROOT / "mpc" / "simulate.py") == set()
 
 

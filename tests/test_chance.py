@@ -19,7 +19,7 @@ from scipy.stats import norm
 from mpc.cli import main
 from mpc.controllers.chance import ChanceModel, ChanceOptions
 from mpc.controllers.qp import ConvexMPC, LinearisedQP
-from mpc.controllers.qp_cvxpy import solve_linearised_qp
+from mpc.controllers.qp.cvxpy_model import solve_linearised_qp
 from mpc.dynamics import unicycle_jacobians
 from mpc.errors import OptionError
 from mpc.registry import make_controller

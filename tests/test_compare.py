@@ -10,6 +10,7 @@ import pytest
 from mpc.cli import UsageError, main
 from mpc.cli.experiments import parse_grid
 from mpc.controllers.base import Controller
+from mpc.controllers.shield import ShieldOptions
 from mpc.dynamics import unicycle_step
 from mpc.errors import ExperimentError, OptionError
 from mpc.experiments import aggregate, buildable, compare, option_names, resolve_solvers, route_options, runner, sweep
@@ -17,7 +18,6 @@ from mpc.geometry import wrap_angle
 from mpc.options import Options, option
 from mpc.oracle import OracleSettings, solve_oracle
 from mpc.registry import entries
-from mpc.shield import ShieldOptions
 
 METRIC_KEYS = ("final_error", "rms_position_error", "closed_loop_cost", "collisions", "solver_failures")
 

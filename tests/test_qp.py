@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from mpc.controllers.base import Failure
 from mpc.controllers.qp import ConvexMPC, LinearisedQP
 from mpc.controllers.qp.backends import OSQPBackend, QPSolution
-from mpc.controllers.qp_cvxpy import ParametricQP, solve_linearised_qp
+from mpc.controllers.qp.cvxpy_model import ParametricQP, solve_linearised_qp
 from mpc.controllers.warmstart import feedforward_guess, window_error
 from mpc.dynamics import error_step, unicycle_jacobians
 from mpc.geometry import tangent_halfspaces, wrap_angle

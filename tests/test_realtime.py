@@ -221,7 +221,7 @@ def test_a_feasible_iterate_cut_by_the_deadline_is_a_plan_of_the_dynamics(defaul
 
 
 def test_no_candidate_plans_past_the_deadline(default_scenario, monkeypatch):
-    """The candidate solves (homotopy) start only where a capped solve still fits: never after a cut."""
+    """The candidate solves start only where a capped solve still fits: never after a cut."""
     from mpc.controllers.budget import NLP_STEP_RESERVE_MS
     from mpc.controllers.nlp import NonlinearMPC
 
@@ -270,13 +270,15 @@ def test_a_candidate_cut_by_the_deadline_is_chosen_only_if_its_rollout_misses_th
     """IPOPT's candidate solves stopped after 3 iterations by the watch (as a deadline would): the choice sees
     a cut plan only where its controls rolled out stay out of every disc, and the run says which it took."""
     from mpc.controllers import nlp
-    from mpc.controllers.homotopy import HomotopyPlanner
+    from mpc.controllers.budget import AFTER_SOLVE_MS
+    from mpc.controllers.candidates import CandidatePlanner
 
     cut_ids, seen, steps = set(), [], {"cut": 0}
-    watch_eval, solve_from, finish = nlp.DeadlineWatch.eval_buffer, nlp.NonlinearMPC._solve_from, HomotopyPlanner.finish
+    watch_eval, solve_from = nlp.DeadlineWatch.eval_buffer, nlp.NonlinearMPC._solve_from
+    finish = CandidatePlanner.finish
 
     def eval_buffer(self, arg, res):
-        self.calls = 0 if self.after_ms == nlp.AFTER_SOLVE_MS else getattr(self, "calls", 0) + 1
+        self.calls = 0 if self.after_ms == AFTER_SOLVE_MS else getattr(self, "calls", 0) + 1
         watch_eval(self, arg, res)
         if self.calls >= 3:  # a candidate's solve (the watch leaves it room for the choice): stop it now
             np.frombuffer(res[0], dtype=np.float64)[0] = 1.0
@@ -300,7 +302,7 @@ def test_a_candidate_cut_by_the_deadline_is_chosen_only_if_its_rollout_misses_th
     with pytest.MonkeyPatch.context() as m:
         m.setattr(nlp.DeadlineWatch, "eval_buffer", eval_buffer)
         m.setattr(nlp.NonlinearMPC, "_solve_from", solve_from_recorded)
-        m.setattr(HomotopyPlanner, "finish", finish_recorded)
+        m.setattr(CandidatePlanner, "finish", finish_recorded)
         run = simulate(trap, make_controller("ipopt", trap), seed=1, max_step_ms=500.0)
     assert steps["cut"] > 0 and seen  # candidates were cut, and some reached the choice
     assert all((depth == 0.0).all() for depth in seen)

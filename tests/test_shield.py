@@ -1,5 +1,5 @@
-"""mpc.shield: the safety shield on every controller, its filter against brute force, the feedback of the applied
-control, bad values refused, and the pictures (small grids, short runs)."""
+"""mpc.controllers.shield: the safety shield on every controller, its filter against brute force, the feedback of
+the applied control, bad values refused, and the pictures (small grids, short runs)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ import pytest
 
 from mpc import Scenario, make_controller, simulate
 from mpc.cli import main as cli_main
+from mpc.controllers.shield import Shield, ShieldedController, ShieldOptions
 from mpc.dynamics import error_step, unicycle_step
 from mpc.errors import OptionError
 from mpc.io import write_run
 from mpc.plots import draw_run, new_figure
-from mpc.shield import Shield, ShieldedController, ShieldOptions
 
 from dp.grid import preset
 from dp.policy import save_policy, solve_policy

@@ -34,10 +34,10 @@ from dp.model import ModelOptions, check_model
 from dp.policy import load_policy, policy_fingerprint, save_policy, solve_policy
 from dp.solvers import METHODS
 
+from ..controllers.shield import DEFAULT_HORIZON, MAX_HORIZON
 from ..errors import GridError
 from ..io import atomic_write, atomic_write_text
 from ..scenario import load_scenario
-from ..shield import DEFAULT_HORIZON, MAX_HORIZON
 from .options import UsageError
 
 _GRID_OPTS = (

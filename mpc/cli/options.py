@@ -75,7 +75,7 @@ def add_solver_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_shield_option(g: Any) -> None:
-    """``--shield NAME``: every controller's safety shield (:mod:`mpc.shield`)."""
+    """``--shield NAME``: every controller's safety shield (:mod:`mpc.controllers.shield`)."""
     g.add_argument(
         "--shield",
         metavar="NAME",

@@ -14,8 +14,8 @@ import numpy as np
 
 from ..geometry import wrap_angle
 from ..options import option
-from ..shield import ShieldOptions
 from .base import Controller, Decision
+from .shield import ShieldOptions
 
 
 @dataclass(frozen=True)

@@ -386,7 +386,7 @@ def _workspace_diagonal(scenario: Scenario) -> float:
 
 
 def resolve_terminal(owner: str, scenario: Scenario, terminal: Any, source: Any = None) -> TerminalValue | None:
-    """A controller's options ``terminal`` / ``terminal_policy`` read: ``None`` for ``l_T``, else the
+    """A controller's options ``terminal`` and ``policy`` read: ``None`` for ``l_T``, else the
     :class:`TerminalValue` (``source``: a policy file, a ready ``TerminalValue``, or ``None`` for the cache).
 
     ``terminal="gpi"`` asks the ``terminal`` provider of that name (:mod:`mpc.plugins`; the ``dp`` plugin

@@ -13,7 +13,7 @@ convention (``P z + q + A' y = 0``).
   equalities ``A_eq z = b`` and inequalities ``G z <= h``, controls and slacks as variable
   bounds; the objective is scaled by ``10 / slack_penalty`` (a constant factor: the same
   minimiser, duals rescaled back), which some solvers' infeasibility tests need.
-* :class:`CvxpyBackend`: the QP as written in :mod:`mpc.controllers.qp_cvxpy` (cvxpy
+* :class:`CvxpyBackend`: the QP as written in :mod:`mpc.controllers.qp.cvxpy_model` (cvxpy
   Parameters, compiled once), around the same nominal point.
 
 The qpsolvers and cvxpy backends return the duals of the equality rows only (the dynamics),
@@ -214,12 +214,12 @@ class QpsolversBackend:
 
 
 class CvxpyBackend:
-    """The QP as :class:`mpc.controllers.qp_cvxpy.ParametricQP` states it, re-solved each step."""
+    """The QP as :class:`mpc.controllers.qp.cvxpy_model.ParametricQP` states it, re-solved each step."""
 
     dual_warm_start = False
 
     def __init__(self, qp: LinearisedQP, solver: str = "CLARABEL", *, accept_inaccurate: bool = True):
-        from ..qp_cvxpy import ParametricQP
+        from .cvxpy_model import ParametricQP
 
         self.qp = qp
         self.model = ParametricQP(

@@ -37,7 +37,7 @@ finite with controls and slacks within ``bound_tol`` of their bounds; otherwise 
 falls back (:meth:`Controller.fallback <mpc.controllers.base.Controller.fallback>`) and the
 next step starts cold.  Why each choice: docs/design.md.
 
-**Candidate plans** (``homotopy = true``, :mod:`mpc.controllers.homotopy`): where obstacles are
+**Candidate plans** (``candidates = true``, :mod:`mpc.controllers.candidates`): where obstacles are
 near, the step above is the incumbent (its half-spaces on the side its plan passes each disc) and
 every other homotopy class gets ``sqp_iters`` QPs of its own on the same matrices and solver
 (:meth:`ConvexMPC._candidates`); the cheapest rolled-out plan wins, with hysteresis.
@@ -56,18 +56,18 @@ from ...errors import OptionError
 from ...scenario import Scenario
 from ..base import Controller, Decision, Failure
 from ..budget import Cut, StepBudget
+from ..candidates import (
+    CANDIDATE_EXTRAS,
+    CandidatePlanner,
+    Nearby,
+    step_extras,
+)
 from ..chance import (
     MARGIN_EXTRAS,
     ChanceModel,
     margin_summary,
 )
 from ..guide import GUIDE_EXTRAS, GuidePlan, guide_errors, guide_extras, resolve_guide
-from ..homotopy import (
-    CANDIDATE_EXTRAS,
-    HomotopyPlanner,
-    Nearby,
-    step_extras,
-)
 from ..terminal import resolve_terminal
 from ..warmstart import applied_plan, feedforward_guess, reanchor_plan, window_error
 from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
@@ -153,7 +153,7 @@ class ConvexMPC(Controller):
         self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
         self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
         self._US = slice(qp.nE, qp.n)
-        self.homotopy = HomotopyPlanner(scenario, o)
+        self.candidate_plans = CandidatePlanner(scenario, o)
         self.reset()
 
     def _backends(self, o: ConvexOptions) -> tuple[Backend, Backend]:
@@ -215,7 +215,7 @@ class ConvexMPC(Controller):
         E, U = feedforward_guess(self.scenario, e0, w0.ref)
         self.qp.linearise(e0, w0, E, U)
         self.backend, self.accurate_backend = self._backends(self.options)
-        self.homotopy.reset()
+        self.candidate_plans.reset()
 
     def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
         """The start-up step (a cold start, to convergence): unbounded, before the loop."""
@@ -303,7 +303,7 @@ class ConvexMPC(Controller):
         extend = guided is None  # a shifted plan repeats its last state: the first linearisation extends it
         budget = self._budget()
         qp.margins = None  # chance constraints: this step's margins come from its first linearisation
-        H = self.homotopy
+        H = self.candidate_plans
         near = H.observe(k, x, win.ref, z[: qp.nE].reshape(self.T + 1, 3)) if H.options.candidates_active else None
         sided, blocked = None, False  # the half-spaces on the side the shifted plan passes each nearby disc
         if near is not None and shifted:
@@ -393,7 +393,7 @@ class ConvexMPC(Controller):
     def _candidates(
         self, x: np.ndarray, e0: np.ndarray, win: ReferenceWindow, near: Nearby, r: SQPResult, budget: StepBudget
     ) -> tuple[SQPResult, dict]:
-        """The plan of this step's class choice (:mod:`mpc.controllers.homotopy`) and its extras.
+        """The plan of this step's class choice (:mod:`mpc.controllers.candidates`) and its extras.
 
         ``r`` (unless it failed): the incumbent, the step as without candidates (from the shifted
         plan); its class is that of its plan.  Each other class gets ``sqp_iters`` QPs (RTI: one,
@@ -401,7 +401,7 @@ class ConvexMPC(Controller):
         none or that is blocked, with the half-spaces on its side.  The selector picks among them by
         the cost of their controls rolled out; each class's solution is kept for the next step.
         """
-        qp, H, dt = self.qp, self.homotopy, self.scenario.dt
+        qp, H, dt = self.qp, self.candidate_plans, self.scenario.dt
         solved, others = H.begin(near, x, win.ref, None if r.failure else qp.unpack(r.z)[0], (r.z, r.y))
         iters, n_qp = r.iterations, r.qp_solves
         for key in others:  # 1-3 candidates

@@ -206,69 +206,93 @@ class LinearisedQP:
         self.radii = scenario.obstacle_radii + scenario.safety_margin
         self.nE, self.nU, self.nS = nE, nU, nS = 3 * (T + 1), 2 * T, ns * T
         self.n = n = nE + nU + nS
-        t = np.arange(T)
+        self.slices = {"E": slice(0, nE), "U": slice(nE, nE + nU), "S": slice(nE + nU, n)}
+        # the variables' indices by stage
         iE = np.arange(nE).reshape(T + 1, 3)
         iU = nE + np.arange(nU).reshape(T, 2)
         iS = nE + nU + np.arange(nS).reshape(T, ns)
-        self.slices = {"E": slice(0, nE), "U": slice(nE, nE + nU), "S": slice(nE + nU, n)}
+        rows = self._build_constraints(iE, iU, iS)
+        self._build_hessian(iE, iU)
+        self._build_vectors()
+        self._build_views()
+        # warm starts: the variables and rows of stage t + 1 become those of stage t (the last keeps its own)
+        self.shift_x = np.concatenate([shift_plan(iE).ravel(), shift_plan(iU).ravel(), shift_plan(iS).ravel()])
+        self.shift_y = np.concatenate([shift_plan(r).ravel() for r in rows])
 
-        # ---- structural non-zeros of the blocks that change (from the shared Jacobians at random points)
+    def _structure(self) -> dict[str, np.ndarray]:
+        """The structural non-zeros of the blocks that change, from the shared Jacobians at random points:
+        ``A_t`` (3 x 3) and ``B_t`` (3 x 2) as row and column indices, the stage Hessian of ``(e_t, u_t)`` and
+        the terminal one of ``e_T`` as the rows and columns of their upper triangles."""
         rng = np.random.default_rng(0)
         xs, us = rng.normal(size=(8, 3)), rng.uniform(0.1, 1.0, size=(8, 2))
         Aj, Bj = unicycle_jacobians(xs, us, self.dt)
-        A_rows, A_cols = np.nonzero(structural_mask(Aj))  # of A_t (3 x 3)
-        B_rows, B_cols = np.nonzero(structural_mask(Bj))  # of B_t (3 x 2)
         Js = self.cost.stage_residual_jacobian(rng.normal(size=(8, 3)))
         Jt = self.cost.terminal_residual_jacobian(rng.normal(size=(8, 3)))
         HS = structural_mask(np.einsum("bki,bkj->bij", Js, Js)) | np.eye(5, dtype=bool)
         HT = structural_mask(np.einsum("bki,bkj->bij", Jt, Jt)) | np.eye(3, dtype=bool)
-        if terminal_value is not None:  # V's Hessian model is dense in (e_x, e_y, e_theta)
+        if self.terminal_value is not None:  # V's Hessian model is dense in (e_x, e_y, e_theta)
             HT = np.ones((3, 3), dtype=bool)
-        hs_rows, hs_cols = np.nonzero(np.triu(HS))  # stage Hessian (e_t, u_t), upper triangle
-        ht_rows, ht_cols = np.nonzero(np.triu(HT))  # terminal Hessian (e_T)
+        found = {}
+        found["A_rows"], found["A_cols"] = np.nonzero(structural_mask(Aj))
+        found["B_rows"], found["B_cols"] = np.nonzero(structural_mask(Bj))
+        found["hs_rows"], found["hs_cols"] = np.nonzero(np.triu(HS))
+        found["ht_rows"], found["ht_cols"] = np.nonzero(np.triu(HT))
+        return found
 
-        # ---- rows: e_0 = e0 then the dynamics, obstacles, box, u bounds, s >= 0
+    def _build_constraints(self, iE: np.ndarray, iU: np.ndarray, iS: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``A``'s pattern (rows: ``e_0 = e0`` then the dynamics, obstacles, box, u bounds, ``s >= 0``) and the
+        scatters of the values a step rewrites; returns each row group's indices by stage."""
+        T, n_obs, ns, nE = self.T, self.n_obs, self.n_slack, self.nE
+        s = self._structure()
+        self._pattern = s
         self.r_obs = nE
         self.r_box = self.r_obs + T * n_obs
         self.r_u = self.r_box + 4 * T
-        self.r_s = self.r_u + nU
-        self.m = m = self.r_s + nS
-        A = SparsityPattern((m, n))
+        self.r_s = self.r_u + self.nU
+        self.m = self.r_s + self.nS
+        A = SparsityPattern((self.m, self.n))
         dyn_rows = np.arange(nE).reshape(T + 1, 3)
         A.add(dyn_rows, iE, 1.0)  # e_{t+1} (and e_0)
-        ids_A = A.add(dyn_rows[1:][:, A_rows], iE[:-1][:, A_cols])  # -A_t e_t
-        ids_B = A.add(dyn_rows[1:][:, B_rows], iU[:, B_cols])  # -B_t u_t
+        ids_A = A.add(dyn_rows[1:][:, s["A_rows"]], iE[:-1][:, s["A_cols"]])  # -A_t e_t
+        ids_B = A.add(dyn_rows[1:][:, s["B_rows"]], iU[:, s["B_cols"]])  # -B_t u_t
         obs_rows = self.r_obs + np.arange(T * n_obs).reshape(T, n_obs)
         ids_normals = A.add(obs_rows[:, :, None], iE[1:, None, :2])  # a . p~_{t+1}
         A.add(obs_rows, iS[:, :n_obs], 1.0)  # + s_{t,i}
         box_rows = self.r_box + np.arange(4 * T).reshape(T, 4)
         A.add(box_rows, iE[1:][:, [0, 0, 1, 1]], 1.0)
         A.add(box_rows, iS[:, n_obs : n_obs + 1], np.array([1.0, -1.0, 1.0, -1.0]))
-        u_rows = self.r_u + np.arange(nU).reshape(T, 2)
+        u_rows = self.r_u + np.arange(self.nU).reshape(T, 2)
         A.add(u_rows.ravel(), iU.ravel(), 1.0)
-        s_rows = self.r_s + np.arange(nS).reshape(T, ns)
+        s_rows = self.r_s + np.arange(self.nS).reshape(T, ns)
         A.add(s_rows.ravel(), iS.ravel(), 1.0)
         self.A, slot_A = A.build()
+        t = np.arange(T)
         # [A_t B_t] as one (T, 3, 5) batch: the flat positions of its structural entries, and their slots in A.data
         self._dynamics = BlockScatter(
             slots=np.concatenate([slot_A[ids_A], slot_A[ids_B]], axis=1),
             index=np.concatenate(
                 [
-                    t[:, None] * 15 + A_rows[None] * 5 + A_cols[None],
-                    t[:, None] * 15 + B_rows[None] * 5 + 3 + B_cols[None],
+                    t[:, None] * 15 + s["A_rows"][None] * 5 + s["A_cols"][None],
+                    t[:, None] * 15 + s["B_rows"][None] * 5 + 3 + s["B_cols"][None],
                 ],
                 axis=1,
             ),
         )
         self._normal_slots = slot_A[ids_normals]  # A.data slots of the half-spaces' normals a_{t,i}, (T, n_obs, 2)
         self._dynamics_block = np.zeros((T, 3, 5))
+        return dyn_rows, obs_rows, box_rows, u_rows, s_rows
 
-        P = SparsityPattern((n, n))
+    def _build_hessian(self, iE: np.ndarray, iU: np.ndarray) -> None:
+        """``P``'s pattern (upper triangle): the stage blocks of ``(e_t, u_t)`` and the terminal one of ``e_T``,
+        scattered from one ``(T+1, 5, 5)`` batch (the terminal block in its 3x3 corner)."""
+        T, s = self.T, self._pattern
+        hs_rows, hs_cols, ht_rows, ht_cols = s["hs_rows"], s["hs_cols"], s["ht_rows"], s["ht_cols"]
+        P = SparsityPattern((self.n, self.n))
         stage_vars = np.concatenate([iE[:-1], iU], axis=1)  # (T, 5): e_t, u_t (increasing)
         ids_HS = P.add(stage_vars[:, hs_rows], stage_vars[:, hs_cols])
         ids_HT = P.add(iE[T][ht_rows], iE[T][ht_cols])
         self.P, slot_P = P.build()
-        # stage and terminal Hessian blocks live in one (T+1, 5, 5) batch (the terminal one in its 3x3 corner)
+        t = np.arange(T)
         self._hessian = BlockScatter(
             slots=np.concatenate([slot_P[ids_HS].ravel(), slot_P[ids_HT]]),
             index=np.concatenate(
@@ -276,15 +300,18 @@ class LinearisedQP:
             ),
         )
 
-        # ---- vectors: constant parts once
-        self.q = np.zeros(n)
+    def _build_vectors(self) -> None:
+        """``q``, ``l``, ``u`` with their constant parts (slack penalty, control bounds, ``S >= 0``), the box's
+        faces and the weights the per-step fill multiplies by."""
+        sc, T = self.scenario, self.T
+        self.q = np.zeros(self.n)
         self.q[self.slices["S"]] = self.slack_penalty
-        self.l = np.zeros(m)
-        self.u = np.zeros(m)
-        lim = scenario.limits
+        self.l = np.zeros(self.m)
+        self.u = np.zeros(self.m)
+        lim = sc.limits
         self.u[self.r_obs : self.r_box] = INF
         xmin, xmax, ymin, ymax = lim.workspace
-        mg = scenario.safety_margin
+        mg = sc.safety_margin
         self._box_lo = np.array([xmin + mg, ymin + mg])
         self._box_hi = np.array([xmax - mg, ymax - mg])
         self._workspace = (xmin + mg, xmax - mg, ymin + mg, ymax - mg)  # box rows: set per window (linearise)
@@ -293,7 +320,7 @@ class LinearisedQP:
         self.l[self.r_s :] = 0.0
         self.u[self.r_s :] = INF
         self.u_min, self.u_max = lim.u_min, lim.u_max
-        self._two_gamma_t = (2.0 * scenario.cost.gamma ** np.arange(T + 1))[:, None, None]  # t = 0..T
+        self._two_gamma_t = (2.0 * sc.cost.gamma ** np.arange(T + 1))[:, None, None]  # t = 0..T
         self._heading_prox = np.zeros((1, 5, 5))
         self._heading_prox[0, 2, 2] = 2.0 * self.heading_reg
         self.Px, self.Ax = self.P.data, self.A.data  # the arrays a solver is fed (same memory)
@@ -302,7 +329,9 @@ class LinearisedQP:
         self.chance: ChanceModel | None = None
         self.margins: StageMargins | None = None
 
-        # ---- views the hot path writes through
+    def _build_views(self) -> None:
+        """The views of ``q``, ``l``, ``u`` the hot path writes through, and its work arrays."""
+        T, nE, nU, n_obs = self.T, self.nE, self.nU, self.n_obs
         self._q_E = self.q[:nE].reshape(T + 1, 3)
         self._q_U = self.q[nE : nE + nU].reshape(T, 2)
         self._l_dyn = self.l[:nE].reshape(T + 1, 3)
@@ -315,12 +344,6 @@ class LinearisedQP:
         self._nominal = np.zeros((T + 1, 5, 1))  # (e^_t, u^_t), t = 0..T (u^_T = 0)
         self._jacobian = np.zeros((T + 1, 5, 5))  # residual Jacobians, the terminal one in its 3x3 corner
         self._residual = np.zeros((T + 1, 5, 1))
-
-        # ---- warm starts: the variables and rows of stage t + 1 become those of stage t (the last keeps its own)
-        self.shift_x = np.concatenate([shift_plan(iE).ravel(), shift_plan(iU).ravel(), shift_plan(iS).ravel()])
-        self.shift_y = np.concatenate(
-            [shift_plan(rows).ravel() for rows in (dyn_rows, obs_rows, box_rows, u_rows, s_rows)]
-        )
 
     # ------------------------------------------------------------------ layout
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -365,7 +388,7 @@ class LinearisedQP:
         (OSQP's convention), for the gradient correction at stopped stages (see ``v_floor``).
         ``halfspaces``: a callable giving ``(a, b)`` at the nominal positions ``(T, 2)`` in place of
         :func:`mpc.geometry.tangent_halfspaces` (a homotopy class's sided tangents,
-        :mod:`mpc.controllers.homotopy`).  Returns the point it linearised at.
+        :mod:`mpc.controllers.candidates`).  Returns the point it linearised at.
         """
         cost, Px, Ax = self.cost, self.Px, self.Ax
         Et = E[:-1]

@@ -1,7 +1,7 @@
 """The convex CEC's options, by concern: the QP and its strategy, OSQP's settings, the step budget.
 
 :class:`ConvexOptions` is what ``osqp``, ``osqp-sqp``, ``cvxpy`` and ``qpsolvers:*`` take: these groups
-and the candidate plans' (:class:`~mpc.controllers.homotopy.CandidateOptions`), the chance constraints'
+and the candidate plans' (:class:`~mpc.controllers.candidates.CandidateOptions`), the chance constraints'
 (:class:`~mpc.controllers.chance.ChanceOptions`) and the terminal value's
 (:class:`~mpc.controllers.terminal.TerminalOptions`).  Why each default: docs/design.md, "Convex CEC".
 """
@@ -13,10 +13,10 @@ from typing import ClassVar
 
 from ...errors import OptionError
 from ...options import Options, option
-from ...shield import ShieldOptions
+from ..candidates import CandidateOptions
 from ..chance import ChanceOptions
 from ..guide import GuideOptions
-from ..homotopy import CandidateOptions
+from ..shield import ShieldOptions
 from ..terminal import TerminalOptions
 
 

@@ -21,7 +21,7 @@ nominal where it has none.  A plan is *blocked* when it ends just before a nearb
 has passed, covering less than ``stall_ratio`` of the window's path length; a blocked incumbent is
 dropped and every class starts from its fresh nominal.
 
-**Fresh nominal** (:meth:`HomotopyPlanner.nominal`): the reference window with its points abreast of
+**Fresh nominal** (:meth:`CandidatePlanner.nominal`): the reference window with its points abreast of
 disc ``i`` (``a = max(|along| - lead, 0) < R_i' = R_i + push``, ``lead`` half a step at full speed) on
 the wrong side, or nearer the axis than ``sqrt(R_i'^2 - a^2)``, moved out to that offset on the
 class's side; then followed from the measured state through the dynamics by a pursuit law (speed: the
@@ -43,7 +43,7 @@ before the disc can slide along its half-space's boundary, round the disc.
 
 **Unblock** (``unblock``, with ``candidates`` off): the obstacles are looked at every step, but the
 candidates are solved only at a step whose shifted plan is blocked; elsewhere the controller takes its
-usual single step, bit for bit, and the classes' memory is cleared (:meth:`HomotopyPlanner.skip`).
+usual single step, bit for bit, and the classes' memory is cleared (:meth:`CandidatePlanner.skip`).
 
 **Selection** (:class:`ClassSelector`).  A candidate costs its controls rolled out through the dynamics
 from the measured state: the tracking cost plus the slack penalty times the violations of the margin
@@ -93,7 +93,7 @@ class CandidateOptions(Options):
     """The candidate plans' options (one per homotopy class of the nearby discs; the module docstring).
 
     A group of a controller's options: the controller's class inherits it (and may redeclare
-    ``candidates`` or ``skirt`` with its own default); :class:`HomotopyPlanner` reads these fields.
+    ``candidates`` or ``skirt`` with its own default); :class:`CandidatePlanner` reads these fields.
     """
 
     GROUP: ClassVar[str] = "candidate plans"
@@ -293,7 +293,7 @@ class ClassSelector:
         return best
 
 
-class HomotopyPlanner:
+class CandidatePlanner:
     """Per-step geometry of the classes for one scenario, with the memory and the selector."""
 
     def __init__(self, scenario: Scenario, options: CandidateOptions) -> None:
@@ -315,7 +315,7 @@ class HomotopyPlanner:
 
     def observe(self, k: int, x: np.ndarray, window: np.ndarray, E: np.ndarray) -> Nearby | None:
         """Step ``k`` at state ``x``, nominal errors ``E`` against ``window``: the obstacles that define
-        this step's classes (None: one plan, as with homotopy off); feeds the stall guard."""
+        this step's classes (None: one plan, as with candidates off); feeds the stall guard."""
         near = self.nearby(window, E[:, :2] + window[:, :2])
         self.selector.observe(k, x, float(np.hypot(*(window[1, :2] - window[0, :2]))), near)
         if near is None:
@@ -323,7 +323,7 @@ class HomotopyPlanner:
         return near
 
     def for_step(self, near: Nearby | None, blocked: bool) -> Nearby | None:
-        """The obstacles this step solves candidates for: ``near`` with ``homotopy`` on; with ``unblock``
+        """The obstacles this step solves candidates for: ``near`` with ``candidates`` on; with ``unblock``
         alone, ``near`` at a ``blocked`` step, else None (and :meth:`skip`)."""
         if near is None or self.options.candidates or blocked:
             return near
@@ -556,9 +556,9 @@ class HomotopyPlanner:
 
 
 #: the step extras a controller with candidate plans records: the chosen class and how many candidates solved
-CANDIDATE_EXTRAS = ("homotopy_class", "candidates")
+CANDIDATE_EXTRAS = ("candidate_class", "candidates")
 
 
 def step_extras(key: ClassKey | None, n_candidates: int) -> dict[str, Hashable]:
     """What a decision records of the choice (``Decision.extras``; trajectory.csv columns)."""
-    return {"homotopy_class": class_label(key or ()), "candidates": int(n_candidates)}
+    return {"candidate_class": class_label(key or ()), "candidates": int(n_candidates)}

@@ -1,5 +1,5 @@
-"""Candidate plans per homotopy class (mpc.controllers.homotopy): classes found, hysteresis, stall guard,
-and, with no obstacle near, the controllers' plans exactly as without candidates.  With homotopy off,
+"""Candidate plans per homotopy class (mpc.controllers.candidates): classes found, hysteresis, stall guard,
+and, with no obstacle near, the controllers' plans exactly as without candidates.  With candidates off,
 every solver's recorded summaries are checked exactly by tests/test_reference.py."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mpc.controllers.homotopy import COLLISION_COST, CandidateOptions, ClassSelector, HomotopyPlanner, class_label
+from mpc.controllers.candidates import COLLISION_COST, CandidateOptions, CandidatePlanner, ClassSelector, class_label
 from mpc.cost import TrackingCost
 from mpc.dynamics import unicycle_rollout, unicycle_step
 from mpc.errors import OptionError
@@ -40,7 +40,7 @@ def test_no_obstacle_near_means_the_same_plans_as_off(solver):
     sc = load_scenario(ROOT / "scenarios" / "circle.toml").replace(obstacles=(Obstacle((2.6, -2.6), 0.2),), steps=60)
     on = simulate(sc, make_controller(solver, sc, candidates=True), seed=3, record_plans=True)
     off = simulate(sc, make_controller(solver, sc, candidates=False), seed=3, record_plans=True)
-    assert set(on.step_extras["candidates"]) == {1} and set(on.step_extras["homotopy_class"]) == {""}
+    assert set(on.step_extras["candidates"]) == {1} and set(on.step_extras["candidate_class"]) == {""}
     np.testing.assert_array_equal(on.controls, off.controls)
     for a, b in zip(on.plans, off.plans, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -56,9 +56,9 @@ def test_a_disc_on_a_straight_reference_has_two_sides_of_equal_cost(solver, tol,
     c = make_controller(solver, sc, candidates=True)
     for k in range(5):  # on the reference: each class's plan converges over the steps (RTI)
         d = c(k, np.array([-2.4 + 0.3 * k, 0.0, 0.0]))
-    costs = c.homotopy.selector.last_costs
+    costs = c.candidate_plans.selector.last_costs
     assert sorted(class_label(k) for k in costs) == ["0L", "0R"] and d.extras["candidates"] == 2
-    left, right = (c.homotopy.memory.get(((0, s),)) for s in (1, -1))
+    left, right = (c.candidate_plans.memory.get(((0, s),)) for s in (1, -1))
     unpack = c.qp.unpack if solver.startswith("osqp") else c.problem.unpack
     EL, ER = unpack(left[0])[0], unpack(right[0])[0]
     assert EL[1:, 1].max() > 0.2 and ER[1:, 1].min() < -0.2  # left is +y, right is -y
@@ -70,7 +70,7 @@ def test_a_disc_on_a_straight_reference_has_two_sides_of_equal_cost(solver, tol,
 def test_classes_beside_and_behind():
     """A disc the robot is beside has one class; a disc the window has passed none."""
     sc = straight_with_disc()
-    H = HomotopyPlanner(sc, CandidateOptions())
+    H = CandidatePlanner(sc, CandidateOptions())
     window = sc.reference_window(4, sc.cost.horizon + 1)
     near = H.nearby(window, None)
     assert near is not None and list(near.index) == [0]
@@ -83,7 +83,7 @@ def test_candidates_are_chosen_with_the_controllers_terminal_cost():
     """rollout_costs: a terminal cost equal to l_T changes nothing; any other replaces l_T with weight gamma^T
     (terminal=gpi: the candidates are chosen with the cost they were solved for)."""
     sc = straight_with_disc()
-    H, T = HomotopyPlanner(sc, CandidateOptions()), sc.cost.horizon
+    H, T = CandidatePlanner(sc, CandidateOptions()), sc.cost.horizon
     cost = TrackingCost.from_weights(sc.cost)
     window = sc.reference_window(2, T + 1)
     U = np.random.default_rng(0).uniform([0.0, -1.0], [1.0, 1.0], size=(3, T, 2))
@@ -105,7 +105,7 @@ def test_a_rollout_into_an_obstacle_costs_its_depth_times_the_collision_cost():
     """The robot 3 cm inside the margin disc, facing the disc: staying still violates only the margin; driving
     on at full speed goes through the disc and out of the box.  The depths are computed here independently."""
     sc = straight_with_disc()  # disc of radius 0.3 at the origin, box [-3, 3]^2, safety margin 0.15
-    H, T = HomotopyPlanner(sc, CandidateOptions()), sc.cost.horizon
+    H, T = CandidatePlanner(sc, CandidateOptions()), sc.cost.horizon
     cost = TrackingCost.from_weights(sc.cost)
     window = sc.reference_window(6, T + 1)
     x0 = np.array([-0.42, 0.0, 0.0])
@@ -122,7 +122,7 @@ def test_the_choice_drops_cut_plans_whose_rollout_collides_and_keeps_other_colli
     candidate (nor kept for the next step); one outside ``drop`` stays a candidate, however dear; None when
     nothing is left."""
     sc = straight_with_disc()
-    H, T = HomotopyPlanner(sc, CandidateOptions()), sc.cost.horizon
+    H, T = CandidatePlanner(sc, CandidateOptions()), sc.cost.horizon
     cost = TrackingCost.from_weights(sc.cost)
     window = sc.reference_window(6, T + 1)
     x0 = np.array([-0.42, 0.0, 0.0])
@@ -142,7 +142,7 @@ def test_the_choice_drops_cut_plans_whose_rollout_collides_and_keeps_other_colli
 
 def test_fresh_nominals_pass_on_their_side():
     sc = straight_with_disc()
-    H = HomotopyPlanner(sc, CandidateOptions())
+    H = CandidatePlanner(sc, CandidateOptions())
     window = sc.reference_window(2, sc.cost.horizon + 1)
     near = H.nearby(window, None)
     for side in (1, -1):
@@ -164,7 +164,7 @@ def test_skirting_nominals_turn_before_a_disc_they_face(x0):
     window = sc.reference_window(7, sc.cost.horizon + 1)
     e0 = np.array(x0) - window[0]
     for skirt in (True, False):
-        H = HomotopyPlanner(sc, CandidateOptions(skirt=skirt))
+        H = CandidatePlanner(sc, CandidateOptions(skirt=skirt))
         near = H.nearby(window, None)
         depths = []
         for side in (1, -1):
@@ -182,7 +182,7 @@ def test_clear_speed_is_the_furthest_step_that_stays_out_of_the_obstacles():
     """Against sampling the step's segment: no point of it goes deeper into a disc than its start, and a
     step 1 % longer would."""
     sc = straight_with_disc()
-    H = HomotopyPlanner(sc, CandidateOptions(skirt=True))
+    H = CandidatePlanner(sc, CandidateOptions(skirt=True))
     rng = np.random.default_rng(0)
     limited = 0
     for _ in range(200):
@@ -230,7 +230,7 @@ def test_stall_guard_fires_on_a_constructed_stall():
     the other side of the disc is forced, even though its cost is higher."""
     sc = straight_with_disc()
     opts = CandidateOptions(stall_steps=5)
-    H = HomotopyPlanner(sc, opts)
+    H = CandidatePlanner(sc, opts)
     A, B = ((0, 1),), ((0, -1),)
     held = np.array([-0.5, 0.0, 0.0])
     fired, chosen = [], []
@@ -242,7 +242,7 @@ def test_stall_guard_fires_on_a_constructed_stall():
     assert fired == [False] * 5 + [True] + [False] * 5 and H.selector.stalls == 1
     assert chosen == [A] * 5 + [B] * 6  # forced for stall_steps steps (5..10)
 
-    moving = HomotopyPlanner(sc, opts)  # the same, but moving with the reference
+    moving = CandidatePlanner(sc, opts)  # the same, but moving with the reference
     for k in range(12):
         window = sc.reference_window(k, sc.cost.horizon + 1)
         assert not moving.selector.observe(k, window[0], 0.3, moving.nearby(window, None))
@@ -252,7 +252,7 @@ def test_a_forced_side_is_not_taken_by_a_colliding_candidate():
     """The stall guard forces the other side, but that side's only plan goes into the disc: the choice stays
     with the plan that does not; when every plan collides, the cheapest (the least deep) is taken."""
     sc = straight_with_disc()
-    H = HomotopyPlanner(sc, CandidateOptions(stall_steps=5))
+    H = CandidatePlanner(sc, CandidateOptions(stall_steps=5))
     A, B = ((0, 1),), ((0, -1),)
     H.selector.previous, H.selector.forced = A, (0, -1, 99)
     assert H.selector.choose({A: 10.0, B: 12.0}) == B
@@ -281,8 +281,8 @@ def test_candidate_iters_caps_a_candidates_solve_and_keeps_its_iterate(plugin):
     free = make_controller("ipopt", sc, plugin=plugin)
     k, x = 2, np.array([-1.8, 0.0, 0.0])
     window = sc.reference_window(k, sc.cost.horizon + 1)
-    near = capped.homotopy.nearby(window, None)
-    E, U = capped.homotopy.nominal(((0, -1),), near, x - window[0], window)  # a fresh nominal: no multipliers
+    near = capped.candidate_plans.nearby(window, None)
+    E, U = capped.candidate_plans.nominal(((0, -1),), near, x - window[0], window)  # a fresh nominal: no multipliers
     for c, cap in ((capped, 2), (free, None)):
         p = c._params(k, x - window[0], window, c.chance.at_nominal(E, U, window))
         r = c._solve_from(c.problem.pack(E, U), None, None, p, candidate=True)
@@ -298,7 +298,7 @@ def test_candidate_iters_caps_a_candidates_solve_and_keeps_its_iterate(plugin):
 
 
 def test_unblock_solves_candidates_only_where_the_plan_is_blocked():
-    """osqp with homotopy off and unblock on (a suite case, crossing instance 6, seed 101, where plain osqp
+    """osqp with candidates off and unblock on (a suite case, crossing instance 6, seed 101, where plain osqp
     stops at a disc and collides 4 times): the candidate plans run at the few blocked steps only, the
     controls are plain osqp's up to the first of them, and the run gets past the disc."""
     from mpc.suite import FAMILIES
@@ -346,12 +346,12 @@ def test_bad_options_are_refused(bad):
 
 def test_controllers_declare_the_options_with_their_own_defaults():
     sc = straight_with_disc()
-    assert make_controller("osqp", sc).homotopy.options.candidates is False
-    assert make_controller("osqp", sc, candidates="true").homotopy.options.candidates is True
-    assert make_controller("osqp", sc).homotopy.options.skirt is True
-    assert make_controller("ipopt", sc, skirt=True).homotopy.options.skirt is True
+    assert make_controller("osqp", sc).candidate_plans.options.candidates is False
+    assert make_controller("osqp", sc, candidates="true").candidate_plans.options.candidates is True
+    assert make_controller("osqp", sc).candidate_plans.options.skirt is True
+    assert make_controller("ipopt", sc, skirt=True).candidate_plans.options.skirt is True
     defaults = CandidateOptions()
-    ipopt = make_controller("ipopt", sc).homotopy.options
+    ipopt = make_controller("ipopt", sc).candidate_plans.options
     assert all(getattr(ipopt, name) == getattr(defaults, name) for name, _, _ in CandidateOptions.help())
     with pytest.raises(OptionError, match="cvxpy"):
         make_controller("osqp", sc, backend="cvxpy", candidates=True)
@@ -362,9 +362,24 @@ def test_trajectory_csv_records_the_choice():
     run = simulate(sc, make_controller("osqp", sc, candidates=True), seed=0)
     rows = [r.split(",") for r in trajectory_csv(run).splitlines()]
     header = rows[0]
-    cls, n = header.index("homotopy_class"), header.index("candidates")
+    cls, n = header.index("candidate_class"), header.index("candidates")
     assert {r[cls] for r in rows[1:-1]} & {"0L", "0R"}
     assert max(int(r[n]) for r in rows[1:-1]) == 2
+
+
+def test_a_trajectory_of_an_earlier_release_is_read_under_the_new_column_name(tmp_path):
+    """``homotopy_class`` (0.2.0's name) reads as ``candidate_class``, the file's cells unchanged."""
+    from mpc.io import read_trajectory
+
+    sc = straight_with_disc().replace(steps=6)
+    text = trajectory_csv(simulate(sc, make_controller("osqp", sc, candidates=True), seed=0))
+    old = tmp_path / "old.csv"
+    old.write_text(text.replace("candidate_class", "homotopy_class", 1))
+    new = tmp_path / "new.csv"
+    new.write_text(text)
+    assert read_trajectory(old) == read_trajectory(new)
+    assert "candidate_class" in read_trajectory(old) and "homotopy_class" not in read_trajectory(old)
+    assert len(read_trajectory(new)["k"]) == 7
 
 
 def test_trajectory_figure_marks_class_switches_and_tightened_discs(tmp_path):
@@ -375,7 +390,7 @@ def test_trajectory_figure_marks_class_switches_and_tightened_discs(tmp_path):
 
     sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "circle_trap.toml").replace(steps=40)
     run = simulate(sc, make_controller("osqp", sc, candidates=True, risk=0.01), seed=10)
-    classes = [c for c in run.step_extras["homotopy_class"] if c != ""]
+    classes = [c for c in run.step_extras["candidate_class"] if c != ""]
     expected = sum(1 for a, b in zip(classes, classes[1:], strict=False) if a != b)
     assert len(class_switches(run)) == expected
     assert np.isfinite(run.column("margin_T")).any()

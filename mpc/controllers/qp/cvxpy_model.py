@@ -38,11 +38,11 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from ..cost import TrackingCost
-from ..dynamics import error_step, unicycle_jacobians
-from ..geometry import tangent_halfspaces
-from ..scenario import Scenario
-from .chance import StageMargins
+from ...cost import TrackingCost
+from ...dynamics import error_step, unicycle_jacobians
+from ...geometry import tangent_halfspaces
+from ...scenario import Scenario
+from ..chance import StageMargins
 
 
 def _matrix_parameter(rows: int, cols: int, T: int) -> list[list[cp.Parameter]]:

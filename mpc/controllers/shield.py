@@ -50,10 +50,10 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
-from .controllers.base import Controller, Decision
-from .controllers.terminal import policy_file
-from .options import Options, option
-from .plugins import check_provider, provider
+from ..options import Options, option
+from ..plugins import check_provider, provider
+from .base import Controller, Decision
+from .terminal import policy_file
 
 #: the defaults, chosen on the tuning cases (docs/design.md, "Safety shield")
 DEFAULT_EPS = 0.001
