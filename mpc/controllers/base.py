@@ -157,9 +157,8 @@ class Controller(ABC):
     def applied(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
         """A hook: step ``k``'s control was replaced by ``u`` after this controller proposed another (a safety
         shield, :mod:`mpc.controllers.shield`), from the measured state ``x``.  A controller that warm-starts from
-        its last
-        plan makes it the plan that starts with ``u``, and returns it as world states ``(T+1, 3)``; the default
-        keeps nothing and returns None."""
+        its last plan makes it the plan that starts with ``u``, and returns it as world states ``(T+1, 3)``; the
+        default keeps nothing and returns None."""
         return None
 
     def _forget_warm_start(self) -> None:  # noqa: B027 - a hook: most controllers keep no warm start
