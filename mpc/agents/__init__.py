@@ -1,0 +1,24 @@
+"""Moving discs: scheduled movers whose future is known, and social-force pedestrians whose future is not.
+
+- :mod:`~mpc.agents.spec`: the data (:class:`Mover`, :class:`Crowd`, :class:`Walker`, :class:`SocialForce`),
+  frozen and validated like the rest of a scenario;
+- :mod:`~mpc.agents.world`: one run's moving world (:class:`AgentWorld`): the snapshot a controller is given each
+  step, the motion over a step in substeps, and contact judged on the continuous motion (:func:`closest_approach`).
+"""
+
+from .spec import CROWD_STREAM, Crowd, Mover, SocialForce, Walker, crowd_from, movers_from
+from .world import AgentSnapshot, AgentWorld, StepMotion, closest_approach
+
+__all__ = [
+    "CROWD_STREAM",
+    "AgentSnapshot",
+    "AgentWorld",
+    "Crowd",
+    "Mover",
+    "SocialForce",
+    "StepMotion",
+    "Walker",
+    "closest_approach",
+    "crowd_from",
+    "movers_from",
+]

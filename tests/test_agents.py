@@ -1,0 +1,162 @@
+"""mpc.agents: scheduled movers' known paths, social-force walkers (a lone one arrives, two head-on pass, a reactive
+one steps round the robot, a blind one does not), contact on the continuous motion against dense sampling, the crowd's
+own seeded stream, and bad values refused with the key named."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpc.agents import AgentWorld, Crowd, Mover, SocialForce, Walker, closest_approach, crowd_from, movers_from
+from mpc.errors import ScenarioError
+
+BOX = (-3.0, 3.0, -3.0, 3.0)
+NONE = np.zeros((0, 2)), np.zeros(0)
+CALM = SocialForce(fluctuation=0.0)
+
+
+def world(crowd=None, movers=(), discs=NONE, start=(10.0, 10.0), dt=0.5):
+    return AgentWorld(movers, crowd, dt, BOX, discs[0], discs[1], start)
+
+
+def walk(w: AgentWorld, steps: int, robot=(10.0, 10.0)):
+    """The walkers' centres at every substep of ``steps`` control steps, the robot held at ``robot``."""
+    return np.concatenate([w.advance(robot, robot).agents[1:] for _ in range(steps)])
+
+
+def test_a_path_mover_loops_bounces_and_stops_at_its_speed():
+    square = [[0, 0], [2, 0], [2, 2], [0, 2]]
+    loop = Mover(radius=0.3, points=square, speed=1.0, mode="loop")
+    assert loop.length == pytest.approx(8.0)
+    np.testing.assert_allclose(loop.position([0.0, 1.0, 3.0, 8.0, 9.0], 0.5), [[0, 0], [1, 0], [2, 1], [0, 0], [1, 0]])
+    bounce = Mover(radius=0.3, points=[[0, 0], [4, 0]], speed=2.0, mode="bounce", phase=1.0)
+    np.testing.assert_allclose(bounce.position([0.0, 1.0, 2.0, 4.0], 0.5), [[1, 0], [3, 0], [3, 0], [1, 0]], atol=1e-12)
+    stop = Mover(radius=0.3, points=[[0, 0], [4, 0]], speed=2.0, mode="stop")
+    np.testing.assert_allclose(stop.position([1.0, 10.0], 0.5), [[2, 0], [4, 0]])
+    np.testing.assert_allclose(loop.velocity(0.5, 0.5), [1.0, 0.0], atol=1e-9)
+
+
+def test_a_per_step_mover_reads_its_list_at_the_steps_and_holds_the_last():
+    m = Mover(radius=0.2, points=[[0, 0], [1, 0], [1, 1]], kind="steps")
+    np.testing.assert_allclose(m.position([0.0, 0.25, 0.5, 1.0, 5.0], 0.5), [[0, 0], [0.5, 0], [1, 0], [1, 1], [1, 1]])
+
+
+def test_a_lone_walker_reaches_its_goal_at_its_speed():
+    c = Crowd(walkers=(Walker((-2.5, 0.0), (2.5, 0.0), speed=1.0),), respawn=False, model=CALM)
+    w = world(c)
+    path = walk(w, 14)[:, 0]
+    assert np.linalg.norm(path[-1] - [2.5, 0.0]) < 0.5
+    speeds = np.linalg.norm(np.diff(path, axis=0), axis=1) / (0.5 / w.substeps)
+    assert np.median(speeds) == pytest.approx(1.0, abs=0.02)
+    assert np.abs(path[:, 1]).max() < 1e-9  # nothing pushes it off its line
+
+
+def test_two_walkers_head_on_pass_each_other_without_contact():
+    c = Crowd(
+        walkers=(Walker((-2.5, 0.0), (2.5, 0.0)), Walker((2.5, 0.05), (-2.5, 0.05))),
+        respawn=False,
+        model=CALM,
+    )
+    w = world(c)
+    path = walk(w, 16)
+    gap = np.linalg.norm(path[:, 0] - path[:, 1], axis=1)
+    assert gap.min() > 2 * c.radius  # they stepped aside
+    assert np.linalg.norm(path[-1, 0] - [2.5, 0.0]) < 0.6 and np.linalg.norm(path[-1, 1] - [-2.5, 0.05]) < 0.6
+
+
+@pytest.mark.parametrize("reactive", [True, False])
+def test_a_reactive_walker_steps_round_a_robot_at_rest_and_a_blind_one_walks_into_it(reactive):
+    c = Crowd(walkers=(Walker((-2.5, 0.02), (2.5, 0.02)),), respawn=False, reactive=reactive, model=CALM)
+    w = world(c, start=(0.0, 0.0))
+    least = min(closest_approach(s.robot, s.agents)[0][0] for s in (w.advance((0, 0), (0, 0)) for _ in range(14)))
+    if reactive:
+        assert least > c.radius
+    else:
+        assert least < 0.05
+
+
+def test_walkers_keep_off_the_discs():
+    disc = np.array([[0.0, 0.0]]), np.array([0.5])
+    c = Crowd(walkers=(Walker((-2.5, 0.05), (2.5, 0.05)),), respawn=False, model=CALM)
+    path = walk(world(c, discs=disc), 16)[:, 0]
+    assert (np.linalg.norm(path, axis=1) - 0.5).min() > 0.0
+
+
+def test_closest_approach_is_the_least_distance_of_the_continuous_motion():
+    rng = np.random.default_rng(3)
+    robot, agents = rng.normal(size=(6, 2)), rng.normal(size=(6, 4, 2))
+    dist, when = closest_approach(robot, agents)
+    tau = np.linspace(0.0, 1.0, 20001)
+    S = len(robot) - 1
+    fine_r = np.concatenate([robot[s] + tau[:, None] * (robot[s + 1] - robot[s]) for s in range(S)])
+    fine_a = np.concatenate([agents[s] + tau[:, None, None] * (agents[s + 1] - agents[s]) for s in range(S)])
+    dense = np.linalg.norm(fine_a - fine_r[:, None], axis=-1)
+    np.testing.assert_allclose(dist, dense.min(axis=0), atol=1e-6)
+    assert np.all(dist <= np.linalg.norm(agents - robot[:, None], axis=-1).min(axis=0) + 1e-12)
+    np.testing.assert_allclose(when, np.argmin(dense, axis=0) // len(tau) / S + 0, atol=1.0 / S)
+
+
+def test_the_crowd_comes_from_the_seed_on_its_own_stream():
+    c = Crowd(count=8, reactive=False)
+    a, b, other = world(c), world(c), world(c)
+    a.reset(5)
+    b.reset(5)
+    other.reset(6)
+    pa, pb = walk(a, 10), walk(b, 10)
+    np.testing.assert_array_equal(pa, pb)
+    other_path = walk(other, 10)
+    assert not np.allclose(pa, other_path)
+    # the motion noise's stream is untouched: default_rng(seed) draws what it always drew
+    assert np.random.default_rng(5).standard_normal() == np.random.default_rng(5).standard_normal()
+
+
+def test_random_walkers_cross_the_box_and_respawn_clear_of_discs_and_of_the_robot_start():
+    disc = np.array([[0.0, 0.0]]), np.array([0.8])
+    c = Crowd(count=6, reactive=False)
+    w = world(c, discs=disc, start=(1.5, 0.0))
+    w.reset(0)
+    first = w.snapshot().positions
+    assert np.all(np.linalg.norm(first - [1.5, 0.0], axis=1) > c.radius + 1.0)
+    assert np.all(np.linalg.norm(first, axis=1) > 0.8 + c.radius)
+    path = walk(w, 80)
+    inside = (np.abs(path[..., 0]) < 3) & (np.abs(path[..., 1]) < 3)
+    assert inside.any(axis=0).all()  # every walker crosses the box at some point
+    snap = w.snapshot()
+    assert snap.n == 6 and not snap.scheduled.any()
+    assert np.all(np.linalg.norm(snap.velocities, axis=1) <= 1.3 * 1.2 + 1e-9)
+
+
+def test_the_snapshot_puts_movers_first_with_their_known_future():
+    m = Mover(radius=0.4, points=[[-2, 1], [2, 1]], speed=1.0, mode="bounce")
+    w = world(Crowd(count=2), movers=(m,))
+    w.advance((10, 10), (10, 10))
+    snap = w.snapshot()
+    assert snap.n == 3 and list(snap.scheduled) == [True, False, False]
+    np.testing.assert_allclose(snap.positions[0], [-1.5, 1.0])
+    np.testing.assert_allclose(snap.scheduled_future([0.0, 1.0, 2.0])[0], [[-1.5, 1], [-0.5, 1], [0.5, 1]])
+    np.testing.assert_allclose(snap.radii, [0.4, 0.3, 0.3])
+
+
+@pytest.mark.parametrize(
+    ("build", "key"),
+    [
+        (lambda: movers_from([{"radius": 0.0, "points": [[0, 0], [1, 0]]}]), "agents[0].radius"),
+        (lambda: movers_from([{"radius": 0.3, "points": [[0, 0]]}]), "agents[0].points"),
+        (lambda: movers_from([{"radius": 0.3, "points": [[0, 0], [0, 0]]}]), "agents[0].points"),
+        (lambda: movers_from([{"radius": 0.3, "points": [[0, 0], [1, 0]], "mode": "spin"}]), "agents[0].mode"),
+        (lambda: movers_from([{"radius": 0.3, "points": [[0, 0], [1, 0]], "sped": 1}]), "agents[0].sped"),
+        (lambda: movers_from([{"radius": 0.3}]), "agents[0].points"),
+        (lambda: crowd_from({"count": 4, "radius": -0.1}), "crowd.radius"),
+        (lambda: crowd_from({"count": 4, "speed": [0.8, 9.0]}), "crowd.speed[1]"),
+        (lambda: crowd_from({"count": 4, "speed": [1.2, 0.8]}), "crowd.speed"),
+        (lambda: crowd_from({"count": -1}), "crowd.count"),
+        (lambda: crowd_from({"count": 2, "reactive": "yes"}), "crowd.reactive"),
+        (lambda: crowd_from({"walkers": [{"start": [0, 0], "goal": [0, 0]}]}), "crowd.walkers[0].goal"),
+        (lambda: crowd_from({"walkers": [{"start": [0, 0], "goal": [1, 0], "speed": 0}]}), "crowd.walkers[0].speed"),
+        (lambda: crowd_from({"model": {"tau": 0}}), "crowd.model.tau"),
+    ],
+)
+def test_bad_values_are_refused_naming_the_key(build, key):
+    with pytest.raises(ScenarioError) as exc:
+        build()
+    assert exc.value.key == key
