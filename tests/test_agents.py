@@ -160,3 +160,27 @@ def test_bad_values_are_refused_naming_the_key(build, key):
     with pytest.raises(ScenarioError) as exc:
         build()
     assert exc.value.key == key
+
+
+def test_the_predictors_give_stages_midpoints_and_the_movers_known_future():
+    from mpc.agents.predict import ConstantVelocity, Frozen, Known, half_steps
+
+    m = Mover(radius=0.4, points=[[-2, 1], [2, 1], [2, -1]], speed=1.0, mode="stop")
+    c = Crowd(walkers=(Walker((-2.5, -2.0), (2.5, -2.0), speed=1.0),), model=CALM)
+    w = world(c, movers=(m,))
+    snap = w.snapshot()
+    T, dt = 8, 0.5
+    tau = half_steps(T, dt)
+    f = ConstantVelocity(std0=0.1, drift=0.2, turn=0.0).predict(snap, T, dt)
+    assert f.centers.shape == (2, 2 * T + 1, 2) and f.stages.shape == (2, T + 1, 2) and f.midpoints.shape == (2, T, 2)
+    np.testing.assert_allclose(f.centers[0], m.position(tau, dt))  # the mover's future, corner included
+    assert np.all(f.cov[0] == 0)
+    np.testing.assert_allclose(f.centers[1], snap.positions[1] + tau[:, None] * snap.velocities[1])
+    np.testing.assert_allclose(f.spread()[1], np.sqrt(0.1**2 + (0.2 * tau) ** 2))
+    frozen = Frozen().predict(snap, T, dt)
+    np.testing.assert_allclose(frozen.centers[1], np.repeat(snap.positions[1:2], 2 * T + 1, axis=0))
+    np.testing.assert_allclose(frozen.centers[0], m.position(tau, dt))
+    with pytest.raises(ValueError, match="pedestrians"):
+        Known().predict(snap, T, dt)
+    only_movers = world(None, movers=(m,)).snapshot()
+    np.testing.assert_allclose(Known().predict(only_movers, T, dt).centers[0], m.position(tau, dt))
