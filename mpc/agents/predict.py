@@ -33,8 +33,8 @@ from .world import AgentSnapshot
 
 #: the constant-velocity predictor's defaults (docs/design.md, "Moving agents", says how they were chosen)
 CV_STD0 = 0.05
-CV_DRIFT = 0.15
-CV_TURN = 0.3
+CV_DRIFT = 0.35
+CV_TURN = 0.05
 
 
 @dataclass(frozen=True)
