@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from .agents.spec import Crowd, Mover, crowd_from, movers_from
 from .errors import ScenarioError
 from .geometry import box_distance, disc_distances, wrap_angle
 
@@ -388,6 +389,12 @@ class Scenario:
         The motion noise and the default seed.
     cost
         Cost weights and horizon.
+    agents
+        Scheduled movers (:class:`~mpc.agents.spec.Mover`): discs whose whole motion is given, known to every
+        controller.
+    crowd
+        Pedestrians (:class:`~mpc.agents.spec.Crowd`): social-force walkers whose future no controller knows;
+        ``None``: none.
 
     Raises
     ------
@@ -412,6 +419,8 @@ class Scenario:
     safety_margin: float = DEFAULT_SAFETY_MARGIN
     noise: Noise = field(default_factory=Noise)
     cost: CostWeights = field(default_factory=CostWeights)
+    agents: tuple[Mover, ...] = ()
+    crowd: Crowd | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -427,6 +436,7 @@ class Scenario:
         object.__setattr__(self, "safety_margin", m)
         if isinstance(self.reference, LissajousReference):
             self.reference.check_period(self.dt)
+        self._check_agents()
         d = float(self.clearance(np.array(start[:2])))
         if d < 0:
             raise ScenarioError(
@@ -435,6 +445,39 @@ class Scenario:
                 f"(signed distance {d:.3f} m); move it out of the obstacles "
                 "and inside limits.workspace",
             )
+
+    def _check_agents(self) -> None:
+        """The moving discs' types, and where they are at ``t = 0``: out of the static discs and off the robot."""
+        object.__setattr__(self, "agents", tuple(self.agents))
+        if not all(isinstance(a, Mover) for a in self.agents):
+            raise ScenarioError("agents", "must be a list of movers (mpc.agents.Mover)")
+        if self.crowd is not None and not isinstance(self.crowd, Crowd):
+            raise ScenarioError("crowd", "must be a crowd (mpc.agents.Crowd) or absent")
+        starts = [(f"agents[{i}]", a.position(0.0, self.dt), a.radius) for i, a in enumerate(self.agents)]
+        if self.crowd is not None:
+            starts += [
+                (f"crowd.walkers[{i}].start", np.array(w.start), self.crowd.radius)
+                for i, w in enumerate(self.crowd.walkers)
+            ]
+        for key, centre, radius in starts:
+            if len(self.obstacles):
+                inside = disc_distances(centre, self.obstacle_centers, self.obstacle_radii) < 0
+                if inside.any():
+                    i = int(np.flatnonzero(inside)[0])
+                    raise ScenarioError(
+                        key,
+                        f"({centre[0]:g}, {centre[1]:g}) at t = 0 is inside obstacles[{i}]; start it in the free space",
+                    )
+            if np.linalg.norm(centre - np.asarray(self.start[:2])) < radius:
+                raise ScenarioError(
+                    key,
+                    f"({centre[0]:g}, {centre[1]:g}) at t = 0 covers the robot's start; start it farther from `start`",
+                )
+
+    @property
+    def has_agents(self) -> bool:
+        """Whether anything moves besides the robot (scheduled movers or pedestrians)."""
+        return bool(self.agents) or (self.crowd is not None and self.crowd.size > 0)
 
     # -- the default ----------------------------------------------------------
     @classmethod
@@ -611,7 +654,27 @@ class Scenario:
                 "gamma": self.cost.gamma,
                 "horizon": self.cost.horizon,
             },
+            **self._agents_dict(),
         }
+
+    def _agents_dict(self) -> dict:
+        """``agents`` and ``crowd`` as :meth:`to_dict` writes them, only where the scenario has them (so a scenario
+        without agents has the dictionary, and the fingerprint, it always had)."""
+        out: dict[str, Any] = {}
+        if self.agents:
+            out["agents"] = [
+                {f.name: _plain(getattr(a, f.name)) for f in dataclasses.fields(a) if f.name != "where"}
+                for a in self.agents
+            ]
+        if self.crowd is not None:
+            c = self.crowd
+            crowd = {
+                f.name: _plain(getattr(c, f.name)) for f in dataclasses.fields(c) if f.name not in ("walkers", "model")
+            }
+            crowd["walkers"] = [{"start": list(w.start), "goal": list(w.goal), "speed": w.speed} for w in c.walkers]
+            crowd["model"] = dataclasses.asdict(c.model)
+            out["crowd"] = crowd
+        return out
 
 
 def _plain(v):
@@ -623,7 +686,20 @@ def _plain(v):
 # ----------------------------------------------------------------------------- TOML / dict
 _SECTIONS: dict[str, type] = {"limits": Limits, "noise": Noise, "cost": CostWeights}
 _REFERENCE_KINDS: dict[str, type] = {"lissajous": LissajousReference, "waypoints": WaypointReference}
-_TOP_KEYS = ("name", "dt", "steps", "start", "obstacles", "safety_margin", "reference", "limits", "noise", "cost")
+_TOP_KEYS = (
+    "name",
+    "dt",
+    "steps",
+    "start",
+    "obstacles",
+    "safety_margin",
+    "reference",
+    "limits",
+    "noise",
+    "cost",
+    "agents",
+    "crowd",
+)
 
 
 def _check_keys(where: str, given: Mapping, allowed: Sequence[str]) -> None:
@@ -709,6 +785,10 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
                 key = exc.key.replace("obstacles.", f"obstacles[{i}].")
                 raise ScenarioError(key, str(exc).split(": ", 1)[1]) from None
         changes["obstacles"] = tuple(built)
+    if "agents" in data:
+        changes["agents"] = movers_from(data["agents"])
+    if "crowd" in data:
+        changes["crowd"] = crowd_from(data["crowd"])
     return dataclasses.replace(base, **changes)
 
 

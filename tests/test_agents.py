@@ -184,3 +184,42 @@ def test_the_predictors_give_stages_midpoints_and_the_movers_known_future():
         Known().predict(snap, T, dt)
     only_movers = world(None, movers=(m,)).snapshot()
     np.testing.assert_allclose(Known().predict(only_movers, T, dt).centers[0], m.position(tau, dt))
+
+
+def test_a_scenario_holds_movers_and_a_crowd_and_reads_back_what_it_writes(tmp_path):
+    import tomllib
+
+    from mpc import Scenario, load_scenario, scenario_from_dict
+    from mpc.io import to_toml
+
+    plain = Scenario.default()
+    assert not plain.has_agents and "agents" not in plain.to_dict() and "crowd" not in plain.to_dict()
+    data = {
+        "agents": [{"radius": 0.3, "points": [[-2.5, 0.5], [2.5, 0.5]], "speed": 0.6, "mode": "bounce"}],
+        "crowd": {"count": 4, "reactive": False, "walkers": [{"start": [-2.8, 1.0], "goal": [2.8, 1.0]}]},
+    }
+    sc = scenario_from_dict(data)
+    assert sc.has_agents and sc.crowd is not None and sc.crowd.size == 5 and not sc.crowd.reactive
+    assert sc.fingerprint() != plain.fingerprint()
+    path = tmp_path / "moving.toml"
+    path.write_text(to_toml(sc.to_dict()))
+    assert load_scenario(path) == sc
+    assert tomllib.loads(path.read_text())["agents"][0]["mode"] == "bounce"
+
+
+@pytest.mark.parametrize(
+    ("data", "key"),
+    [
+        ({"crowd": {"walkers": [{"start": [-2.0, -2.0], "goal": [2.8, 1.0]}]}}, "crowd.walkers[0].start"),
+        ({"agents": [{"radius": 0.3, "points": [[1.0, 2.0], [2.0, 2.0]]}]}, "agents[0]"),
+        ({"agents": [{"radius": 0.3, "points": [[1.5, 0.1], [2.0, 2.0]]}]}, "agents[0]"),
+        ({"agents": {"radius": 0.3}}, "agents"),
+        ({"crowd": {"cont": 3}}, "crowd.cont"),
+    ],
+)
+def test_a_scenario_refuses_agents_in_a_disc_or_on_the_robot(data, key):
+    from mpc import scenario_from_dict
+
+    with pytest.raises(ScenarioError) as exc:
+        scenario_from_dict(data)
+    assert exc.value.key == key
