@@ -39,7 +39,7 @@ nav:
       - Simulation and metrics: api/simulation.md
       - Experiments and suite: api/experiments.md
       - Dynamic programming (dp): api/dp.md
-      - Published results: api/results.md
+      - The lab's results framework: api/results.md
       - Plugins: api/plugins.md
   - Changelog: changelog.md
 

@@ -9,8 +9,7 @@
   the safety shield of every controller filters by (:mod:`mpc.controllers.shield`);
 
 each from the same policy ``--solver gpi`` uses (the same cache and fingerprint rules, one solve per
-scenario and noise), or from the ``policy`` file given; and the results parts ``gpi`` (:mod:`dp.results`:
-the solve benchmark against QuantEcon, and the closed loop) and ``shield`` (:mod:`dp.shield_study`).
+scenario and noise), or from the ``policy`` file given.
 
 Importing this module is cheap: the classes are named by import path and built on first use.
 """
@@ -23,7 +22,6 @@ import numpy as np
 
 from mpc.plugins import register_provider
 from mpc.registry import SolverEntry, register
-from mpc.results.core import Context, Part, PartOutput, register_part
 from mpc.scenario import Scenario
 
 
@@ -129,32 +127,3 @@ def shield(scenario: Scenario, owner: str, policy: str | None = None, **options:
 
 
 register_provider("shield", "dp", shield)
-
-
-def _gpi_results(ctx: Context) -> PartOutput:
-    from .results import run_gpi
-
-    return run_gpi(ctx)
-
-
-register_part(
-    Part("gpi", "GPI: the solve benchmark and the closed loop", _gpi_results, "GPI solves against QuantEcon"),
-    after="deadline",
-)
-
-
-def _shield_results(ctx: Context) -> PartOutput:
-    from .shield_study import run_shield
-
-    return run_shield(ctx)
-
-
-register_part(
-    Part(
-        "shield",
-        "The safety shield: the failure probability on the GPI grid, and a least-restrictive filter",
-        _shield_results,
-        "every controller shielded: collisions, cost, overhead, F's solve and its calibration",
-    ),
-    after="traps",
-)

@@ -40,7 +40,7 @@ Backends and variants
 ``backend="numba"`` runs the whole rollout in one compiled kernel (numba ``@njit``); ``"numpy"`` is a
 lean per-stage numpy implementation, ``"auto"`` (default) the first of the two that is installed.  Both
 give the same bits.  For ``T = 10`` on the default scenario and preset they take a median 0.07 ms and
-0.85 ms (one AMD EPYC core; ``python benchmarks/rollout.py``), the controller's ``solve`` stage by stage
+0.85 ms (one AMD EPYC core; ``python -m lab.benchmarks.rollout``), the controller's ``solve`` stage by stage
 5.4 ms.  numba compiles the kernel on its first call (about 3 s) and caches it on disk (loading takes
 0.25 s): in ``$NUMBA_CACHE_DIR`` if set, else in ``__pycache__`` beside this file if that is writable,
 else in numba's user cache directory (``~/.cache/numba``); where none is writable it compiles in every

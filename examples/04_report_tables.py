@@ -1,20 +1,23 @@
 """Reproduce the course report's Tables II-V (effect of T, Q, q, R) with the sweep API, beside its numbers.
 
 The report solved a CasADi Opti problem rebuilt every step; we build the NLP once and warm-start,
-so our step times are not comparable in kind, only in order of magnitude.  The published table is
-``mpc-track results --parts course``.
+so our step times are not comparable in kind, only in order of magnitude.  The report's figures are
+the lab's data (lab/data/course.json); the published table is ``python -m lab results --parts course``.
 
     python examples/04_report_tables.py [--steps N] [--seeds N] [--workers N] [--out DIR]
 """
 
 import argparse
+import json
 import os
+from pathlib import Path
 
 from mpc import Scenario
 from mpc.experiments import sweep
-from mpc.results.core_parts import COURSE_REPORT  # the report's numbers, as the results page prints them
 
-REPORT = COURSE_REPORT  # (Q, q, R, T) -> (report's average step [ms], final error); Q = 30 made IPOPT fail
+#: the report's numbers, as the results page prints them: (Q, q, R, T) -> (average step [ms], final error)
+COURSE = json.loads((Path(__file__).resolve().parents[1] / "lab" / "data" / "course.json").read_text())
+REPORT = {(r["Q"], r["q"], r["R"], r["T"]): (r["avg_step_ms"], r["final_error"]) for r in COURSE["rows"]}
 TABLES = {
     "II (horizon T)": {"horizon": [10, 15, 25]},
     "III (Q)": {"Q": [10, 20, 30]},

@@ -7,7 +7,7 @@ For each noise level, margin and risk: collisions summed over the seeds, runs wi
 the worst clearance of any run, the mean closed-loop cost and RMS error (the same seeds, hence the
 same noise sequences, in every cell).  ``risk none`` is the fixed margin alone; with a risk the
 margin is the chance constraints' floor, ``max(margin, kappa sigma)`` (``--rule sum``:
-``margin + kappa sigma``).  The published margin table is ``mpc-track results --parts margins``.
+``margin + kappa sigma``).  The published margin table is ``python -m lab results --parts margins``.
 """
 
 import argparse

@@ -4,7 +4,8 @@ python examples/09_suite_instance.py [--family on-path] [--instance 1] [--solver
     [--seeds 0,1] [--steps N]
 
 A solver may be a variant with options in brackets, labelled by its text (``ipopt[terminal=gpi]``).
-``benchmarks/suite_cases.py`` runs variants over many instances and seeds (the tuning and held-out cases).
+``python -m lab.benchmarks.suite_cases`` (from a checkout) runs variants over many instances and seeds (the
+tuning and held-out cases).
 """
 
 import argparse

@@ -3,13 +3,12 @@ the disc) and the GPI value as the MPC's terminal cost, against the plain MPC an
 
     python examples/10_two_answers_to_a_trap.py [--solver ipopt|osqp] [--seeds 3] [--steps N]
 
-``benchmarks/trap_layouts.py`` runs the same answers on more layouts; ``mpc-track results --parts traps``
-on the suite's trap families.
+``python -m lab.benchmarks.trap_layouts`` runs the same answers on more layouts; ``python -m lab results
+--parts traps`` on the suite's trap families (both from a checkout).
 """
 
 import argparse
 import os
-from pathlib import Path
 
 from mpc import load_scenario, make_controller, simulate
 
@@ -19,7 +18,7 @@ p.add_argument("--seeds", type=int, default=3)
 p.add_argument("--steps", type=int, default=int(os.environ.get("MPC_EXAMPLE_STEPS", 0)) or None)
 args = p.parse_args()
 
-scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "circle_trap.toml")
+scenario = load_scenario("circle_trap")  # a bundled scenario (mpc-track scenario --list)
 if args.steps:
     scenario = scenario.replace(steps=args.steps)
 variants = {  # label: (registered solver, its options)

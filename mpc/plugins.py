@@ -8,8 +8,7 @@ importing it registers what it adds:
 * **providers**, with :func:`register_provider`: a service an MPC asks for by name, such as the
   terminal value of ``terminal=gpi``, the plan of ``guide=gpi`` or the risk model of ``shield=dp``.
   A provider is a factory ``(scenario, owner, **options) -> object`` of the kind's protocol (see
-  :data:`KINDS`); :func:`provider` finds it;
-* parts of the published results (``mpc.results``), where it has any.
+  :data:`KINDS`); :func:`provider` finds it.
 
 This project's own dynamic-programming package ``dp`` is such a plugin (``dp.plugin``, named in
 pyproject.toml), which is how the layers point one way: ``dp`` builds on ``mpc``, and ``mpc`` reaches

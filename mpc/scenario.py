@@ -718,7 +718,8 @@ def load_scenario(path: str | Path | None) -> Scenario:
     Parameters
     ----------
     path
-        The file; ``None`` gives the default scenario.
+        The file, or the name of a scenario that ships with the toolkit (:mod:`mpc.scenarios`:
+        ``corner``, ``gpi/s_curve``; a file of that name wins); ``None`` gives the default scenario.
 
     Returns
     -------
@@ -731,18 +732,25 @@ def load_scenario(path: str | Path | None) -> Scenario:
         The file cannot be read, is not valid TOML, or does not describe a valid scenario; the
         message names the key and the file.
     """
+    from . import scenarios
+
     if path is None:
         return Scenario.default()
     p = Path(path)
+    bundled = None if p.is_file() else scenarios.find(str(path))
     try:
-        text = p.read_text()
+        text = p.read_text() if bundled is None else bundled.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioError("", f"cannot read scenario file {p}: {exc.strerror}") from None
+        known = ", ".join(scenarios.names())
+        raise ScenarioError(
+            "", f"cannot read scenario file {p}: {exc.strerror}; give a TOML file or a bundled name ({known})"
+        ) from None
+    where = p if bundled is None else f"bundled scenario {path}"
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError("", f"{p}: TOML syntax error: {exc}") from None
+        raise ScenarioError("", f"{where}: TOML syntax error: {exc}") from None
     try:
         return scenario_from_dict(data)
     except ScenarioError as exc:
-        raise ScenarioError(exc.key, f"{str(exc).split(': ', 1)[-1]} (in {p})") from None
+        raise ScenarioError(exc.key, f"{str(exc).split(': ', 1)[-1]} (in {where})") from None

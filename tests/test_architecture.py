@@ -1,5 +1,7 @@
-"""The layout's rules: the layers point one way (mpc's core, then dp, then the CLI), no import cycles in mpc and
-dp, the CLI imported only by itself, the simulator knows no controller's extras, no backend forced."""
+"""The layout's rules: the layers point one way (the product: mpc's core, then dp; its CLI; the lab above them
+all), no import cycles, the CLI imported only by itself and the lab, the installed packages never reach outside
+themselves (no lab import, no path from ``__file__`` out of the package), the simulator knows no controller's
+extras, no backend forced."""
 
 from __future__ import annotations
 
@@ -12,7 +14,9 @@ from pathlib import Path
 from mpc.cli import COMMAND_MODULES
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("mpc", "dp")
+#: the installed packages (pyproject.toml's packages.find) and the lab, which runs from the checkout
+INSTALLED = ("mpc", "dp")
+PACKAGES = (*INSTALLED, "lab")
 
 
 def _modules() -> dict[str, Path]:
@@ -86,7 +90,7 @@ def test_the_graph_sees_absolute_relative_and_lazy_imports():
     assert find_cycle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
 
 
-def test_no_import_cycles_in_mpc_and_dp():
+def test_no_import_cycles():
     graph = import_graph()
     for module in COMMAND_MODULES:  # main imports these by name
         graph["mpc.cli"].add(module)
@@ -94,8 +98,9 @@ def test_no_import_cycles_in_mpc_and_dp():
     assert cycle is None, " -> ".join(cycle or [])
 
 
-#: the layers, lowest first: a module may import its own layer and the ones below it, never one above
-LAYERS = ("mpc", "dp", "mpc.cli")
+#: the layers, lowest first: a module may import its own layer and the ones below it, never one above; the
+#: product is mpc and dp, its command line mpc.cli, and the lab (the published results) builds on all three
+LAYERS = ("mpc", "dp", "mpc.cli", "lab")
 
 
 def layer_of(module: str) -> str:
@@ -108,7 +113,8 @@ def layer_of(module: str) -> str:
 
 def test_layers_point_one_way():
     """Package-level edges as well as module edges: nothing in mpc below mpc.cli imports dp (dp builds on mpc;
-    mpc reaches dp only through the plugin registries, mpc.plugins), and neither imports the CLI."""
+    mpc reaches dp only through the plugin registries, mpc.plugins), neither imports the CLI, and nothing of the
+    product (mpc, dp, mpc.cli) imports the lab."""
     rank = {name: i for i, name in enumerate(LAYERS)}
     upward = sorted(
         f"{module} -> {target}"
@@ -117,7 +123,84 @@ def test_layers_point_one_way():
         if rank[layer_of(target)] > rank[layer_of(module)]
     )
     assert upward == []
-    assert {"dp"} <= {layer_of(t) for t in import_graph()["mpc.cli.gpi"]}  # the check sees a real edge
+    graph = import_graph()
+    assert {"dp"} <= {layer_of(t) for t in graph["mpc.cli.gpi"]}  # the check sees real edges
+    assert {"mpc", "dp", "mpc.cli"} <= {layer_of(t) for m, ts in graph.items() if layer_of(m) == "lab" for t in ts}
+
+
+def test_the_product_names_no_lab_module_even_as_text():
+    """No lazy import of the lab by name from an installed module either."""
+    named = {
+        f"{module}: {text!r}"
+        for module, path in _modules().items()
+        if layer_of(module) != "lab"
+        for text in _strings(path)
+        if text == "lab" or text.startswith(("lab.", "lab:"))
+    }
+    assert named == set()
+
+
+def _climbs(node: ast.AST, parents: dict[ast.AST, ast.AST]) -> int:
+    """How many folders up from the file's own a path built from ``__file__`` (the Name ``node``) reaches:
+    ``Path(__file__).parent`` is 1, ``.parents[N]`` is N + 1, ``os.path.dirname`` 1, each ``".."`` joined 1."""
+    climbs, here = 0, node
+    while here in parents:
+        up = parents[here]
+        if isinstance(up, ast.Attribute) and up.attr == "parent":
+            climbs += 1
+        elif isinstance(up, ast.Attribute) and up.attr == "parents" and isinstance(parents.get(up), ast.Subscript):
+            index = parents[up].slice  # type: ignore[attr-defined]
+            climbs += (index.value if isinstance(index, ast.Constant) and isinstance(index.value, int) else 99) + 1
+            up = parents[up]
+        elif isinstance(up, ast.Call) and any(
+            isinstance(a, ast.Constant) and isinstance(a.value, str) and ".." in a.value.split("/") for a in up.args
+        ):
+            climbs += sum(a.value.split("/").count("..") for a in up.args if isinstance(a, ast.Constant))
+        elif isinstance(up, ast.Call) and getattr(up.func, "attr", getattr(up.func, "id", "")) == "dirname":
+            climbs += 1
+        elif isinstance(up, ast.BinOp) and isinstance(up.right, ast.Constant) and isinstance(up.right.value, str):
+            climbs += up.right.value.split("/").count("..")
+        elif not isinstance(up, (ast.Call, ast.Attribute, ast.BinOp)):
+            break
+        here = up
+    return climbs
+
+
+def escapes(source: str, path_parts: int) -> list[int]:
+    """The lines of ``source`` (a module ``path_parts`` deep in its package: ``mpc/cli/run.py`` is 3) whose path
+    built from ``__file__`` reaches a folder outside the package."""
+    tree = ast.parse(source)
+    parents = {child: node for node in ast.walk(tree) for child in ast.iter_child_nodes(node)}
+    return sorted(
+        n.lineno
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Name) and n.id == "__file__" and _climbs(n, parents) >= path_parts
+    )
+
+
+def test_the_escape_check_sees_the_ways_out():
+    inside = "from pathlib import Path\nA = Path(__file__).resolve().parent / 'data'\nB = Path(__file__).parents[1]\n"
+    assert escapes(inside, 3) == []  # mpc/sub/x.py: its folder, and mpc itself
+    out = (
+        "import os\nfrom pathlib import Path\n"
+        "A = Path(__file__).resolve().parents[2] / 'scenarios'\n"
+        "B = Path(__file__).parent.parent.parent\n"
+        "C = os.path.join(os.path.dirname(__file__), '..', '..')\n"
+        "D = Path(__file__).parent / '../..'\n"
+    )
+    assert escapes(out, 3) == [3, 4, 5, 6]
+
+
+def test_no_installed_module_builds_a_path_out_of_its_package():
+    """From a wheel, a path from ``__file__`` to the checkout (``scenarios/``, the git root) does not exist: package
+    data is read with importlib.resources (mpc.scenarios)."""
+    found = {}
+    for module, path in _modules().items():
+        if module.split(".")[0] in INSTALLED:
+            parts = len(path.relative_to(ROOT).parts)
+            if lines := escapes(path.read_text(), parts):
+                found[module] = lines
+    assert found == {}
 
 
 def _strings(path: Path) -> set[str]:
@@ -151,8 +234,8 @@ def test_the_simulator_knows_no_controllers_extras():
     assert keys & _strings(ROOT / "mpc" / "simulate.py") == set()
 
 
-def test_only_the_cli_imports_the_cli():
-    cli_side = {m for m in _modules() if m == "mpc.cli" or m.startswith("mpc.cli.")} | set(COMMAND_MODULES)
+def test_only_the_cli_and_the_lab_import_the_cli():
+    cli_side = {m for m in _modules() if m == "mpc.cli" or m.startswith(("mpc.cli.", "lab"))} | set(COMMAND_MODULES)
     cli_side.add("mpc.__main__")  # python -m mpc: the entry point, imported by nothing
     offenders = {
         module: sorted(t for t in targets if t == "mpc.cli" or t.startswith("mpc.cli."))

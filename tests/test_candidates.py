@@ -37,7 +37,7 @@ def straight_with_disc(radius: float = 0.3) -> Scenario:
 @pytest.mark.parametrize("solver", ["osqp", "ipopt"])
 def test_no_obstacle_near_means_the_same_plans_as_off(solver):
     """The circle with its one disc moved to a corner of the workspace, far from the path."""
-    sc = load_scenario(ROOT / "scenarios" / "circle.toml").replace(obstacles=(Obstacle((2.6, -2.6), 0.2),), steps=60)
+    sc = load_scenario("circle").replace(obstacles=(Obstacle((2.6, -2.6), 0.2),), steps=60)
     on = simulate(sc, make_controller(solver, sc, candidates=True), seed=3, record_plans=True)
     off = simulate(sc, make_controller(solver, sc, candidates=False), seed=3, record_plans=True)
     assert set(on.step_extras["candidates"]) == {1} and set(on.step_extras["candidate_class"]) == {""}
@@ -388,7 +388,7 @@ def test_trajectory_figure_marks_class_switches_and_tightened_discs(tmp_path):
     from mpc import load_scenario, make_controller, simulate
     from mpc.plots import class_switches, plot_trajectory
 
-    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "circle_trap.toml").replace(steps=40)
+    sc = load_scenario("circle_trap").replace(steps=40)
     run = simulate(sc, make_controller("osqp", sc, candidates=True, risk=0.01), seed=10)
     classes = [c for c in run.step_extras["candidate_class"] if c != ""]
     expected = sum(1 for a, b in zip(classes, classes[1:], strict=False) if a != b)

@@ -194,8 +194,8 @@ def test_fatrop_gives_ipopts_plans(default_scenario, ipopt_run):
 
 
 def test_the_plain_fatrop_ocp_is_the_same_problem(default_scenario, ipopt_run):
-    """The textbook OCP (mpc.results.plain_fatrop: fatrop's speed reference) gives the project's plan, to 1e-6."""
-    from mpc.results.plain_fatrop import PlainFatropOCP
+    """The textbook OCP (lab.references.plain_fatrop: fatrop's speed reference) gives the project's plan, to 1e-6."""
+    from lab.references.plain_fatrop import PlainFatropOCP
 
     sc = default_scenario
     for k in (37, 150):

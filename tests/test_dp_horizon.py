@@ -34,7 +34,7 @@ def test_horizon_of_scenarios():
     assert horizon_of(Scenario.default()) == Horizon(100, periodic=True)
     assert horizon_of(Scenario.default().replace(steps=60)) == Horizon(60, periodic=False)
     assert horizon_of(waypoint_scenario(8)) == Horizon(8, periodic=False)
-    assert horizon_of(load_scenario("scenarios/corner.toml")) == Horizon(60, periodic=False)
+    assert horizon_of(load_scenario("corner")) == Horizon(60, periodic=False)
 
 
 # ----------------------------------------------------------------------------- backward induction
@@ -126,7 +126,7 @@ def test_controller_grid_option_out_of_range_is_one_named_error():
 # ----------------------------------------------------------------------------- controller and policy files
 @pytest.fixture(scope="module")
 def corner():
-    return load_scenario("scenarios/corner.toml")
+    return load_scenario("corner")
 
 
 @pytest.fixture(scope="module")
@@ -166,11 +166,11 @@ def test_policy_file_refusals_name_the_problem(corner, corner_policy, tmp_path):
 
 def test_cli_solve_on_a_waypoint_path_and_refusals(tmp_path, capsys):
     out = tmp_path / "corner.npz"
-    rc = cli_main(["gpi", "solve", "--scenario", "scenarios/corner.toml", "--preset", "small", "--out", str(out)])
+    rc = cli_main(["gpi", "solve", "--scenario", "corner", "--preset", "small", "--out", str(out)])
     assert rc == 0
     info = json.loads(out.with_suffix(".json").read_text())
     assert info["method"] == "backward" and info["converged"] and info["states"] == 61 * 12 * 15 * 15
-    rc = cli_main(["gpi", "info", str(out), "--scenario", "scenarios/far_start.toml"])
+    rc = cli_main(["gpi", "info", str(out), "--scenario", "far_start"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "periodic problem" in err[0]
 

@@ -77,7 +77,7 @@ def test_per_instance_policy_builds_and_solves_under_6s(horizon):
 
 @pytest.mark.robust
 def test_far_start_reaches_the_path_without_collision(controller):
-    sc = load_scenario(ROOT / "scenarios/far_start.toml")
+    sc = load_scenario("far_start")
     for seed in range(5):
         run = simulate(sc, controller, seed=seed)
         err = np.linalg.norm(run.states[:, :2] - run.references[:, :2], axis=1)
@@ -89,7 +89,7 @@ def test_far_start_reaches_the_path_without_collision(controller):
 @pytest.mark.robust
 def test_waypoint_path_against_ipopt(tmp_path, monkeypatch):
     monkeypatch.setenv("MPC_TRACK_CACHE", str(tmp_path))
-    sc = load_scenario(ROOT / "scenarios/corner.toml")
+    sc = load_scenario("corner")
     gpi, ipopt = make_controller("gpi", sc), make_controller("ipopt", sc)
     runs = [(simulate(sc, gpi, seed=s).metrics, simulate(sc, ipopt, seed=s).metrics) for s in range(3)]
     assert sum(g["collisions"] for g, _ in runs) == 0

@@ -1,4 +1,4 @@
-"""Every example runs headless on a short run (MPC_EXAMPLE_STEPS) and exits 0; every benchmark script starts."""
+"""Every example runs headless on a short run (MPC_EXAMPLE_STEPS) and exits 0; every lab benchmark starts."""
 
 import os
 import subprocess
@@ -9,7 +9,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("[0-9][0-9]_*.py"))  # the numbered one-idea examples
-BENCHMARKS = sorted(p for p in (ROOT / "benchmarks").glob("*.py") if not p.name.startswith("_"))
+BENCHMARKS = sorted(p.stem for p in (ROOT / "lab" / "benchmarks").glob("*.py") if p.stem not in ("__init__", "common"))
 # keep the test's own runtime bounded: solvers that may need minutes of set-up (a GPI policy) are left out
 EXTRA_ARGS = {
     "03_compare_solvers.py": ["--solvers", "baseline,ipopt", "--seeds", "2"],
@@ -17,11 +17,11 @@ EXTRA_ARGS = {
     "09_suite_instance.py": ["--solvers", "osqp,ipopt[candidates=false]", "--family", "gate"],
     "10_two_answers_to_a_trap.py": ["--seeds", "1"],
 }
-#: benchmark scripts run for real (tiny) besides ``--help``: those no results part covers
+#: benchmarks run for real (tiny) besides ``--help``: those no results part covers
 BENCHMARK_RUNS = {
-    "benchmark_terminal.py": ["build"],
-    "trap_layouts.py": ["--seeds", "1", "--layouts", "corner-straight", "--solvers", "osqp", "--no-gpi"],
-    "suite_cases.py": ["osqp", "--families", "gate", "--instances", "10", "--seeds", "1"],
+    "terminal": ["build"],
+    "trap_layouts": ["--seeds", "1", "--layouts", "corner-straight", "--solvers", "osqp", "--no-gpi"],
+    "suite_cases": ["osqp", "--families", "gate", "--instances", "10", "--seeds", "1"],
 }
 
 
@@ -46,9 +46,8 @@ def test_examples_exist():
         "09_suite_instance.py",
         "10_two_answers_to_a_trap.py",
     }
-    assert not list((ROOT / "examples").glob("benchmark_*.py")), "the benchmarks live in benchmarks/"
-    names = {p.name for p in BENCHMARKS}
-    assert {"benchmark_qp.py", "benchmark_tail.py", "benchmark_gpi.py", "trap_layouts.py"} <= names
+    assert not list((ROOT / "examples").glob("benchmark_*.py")), "the benchmarks live in the lab (lab/benchmarks)"
+    assert {"qp", "tail", "gpi", "trap_layouts"} <= set(BENCHMARKS)
 
 
 @pytest.mark.parametrize("example", EXAMPLES, ids=[p.stem for p in EXAMPLES])
@@ -65,12 +64,13 @@ def test_example_runs_headless(example, tmp_path):
     assert proc.stdout.strip()
 
 
-@pytest.mark.parametrize("script", BENCHMARKS, ids=[p.stem for p in BENCHMARKS])
-def test_benchmark_starts(script, tmp_path):
-    runs = [["--help"]] + ([BENCHMARK_RUNS[script.name]] if script.name in BENCHMARK_RUNS else [])
+@pytest.mark.parametrize("name", BENCHMARKS)
+def test_benchmark_starts(name, tmp_path):
+    """``python -m lab.benchmarks.NAME`` from another folder, the checkout on the path."""
+    runs = [["--help"]] + ([BENCHMARK_RUNS[name]] if name in BENCHMARK_RUNS else [])
     for args in runs:
         proc = subprocess.run(
-            [sys.executable, str(script), *args],
+            [sys.executable, "-m", f"lab.benchmarks.{name}", *args],
             cwd=tmp_path,
             env=_env(),
             capture_output=True,

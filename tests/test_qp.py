@@ -477,7 +477,7 @@ def test_figure8_rti_does_not_stall_into_the_small_obstacle():
     at v = 0), so RTI and SQP sat behind the small obstacle while the noise pushed them into it."""
     from mpc.scenario import load_scenario
 
-    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "figure8.toml")
+    sc = load_scenario("figure8")
     s = simulate(sc, make_controller("osqp", sc)).summary()
     assert s["collisions"] == 0 and s["solver_failures"] == 0
     assert s["closed_loop_cost"] < 900  # IPOPT's: 780; before: 1127 (and 2365 with 3 collisions)
@@ -499,9 +499,8 @@ def test_rti_and_sqp_are_collision_free_everywhere(scenario):
     # (not the noise_*x files: at 2-3x the noise IPOPT collides too)
     from mpc.scenario import load_scenario
 
-    folder = Path(__file__).resolve().parents[1] / "scenarios"
     names = ("circle", "corner", "far_start", "figure8", "long_horizon", "open_field")
-    cases = [(load_scenario(folder / f"{n}.toml"), None) for n in names]
+    cases = [(load_scenario(n), None) for n in names]
     cases += [(scenario, seed) for seed in range(5)]
     for sc, seed in cases:
         for name in ("osqp", "osqp-sqp"):

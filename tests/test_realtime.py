@@ -6,7 +6,6 @@ limits handed to OSQP), never by wall time; the timing checks are ``@pytest.mark
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
@@ -26,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def trap():
     """A disc centred on a circular reference: RTI steps whose u_0 jumps (converged re-solves) happen here."""
-    return load_scenario(ROOT / "scenarios" / "circle_trap.toml").replace(steps=60)
+    return load_scenario("circle_trap").replace(steps=60)
 
 
 def _decisions(controller):
@@ -319,15 +318,12 @@ def test_the_nlp_meets_its_deadline(default_scenario, solver):
 
 
 def test_benchmark_tail_pools_each_familys_steps(capsys):
-    """benchmarks/benchmark_tail.py (the tails part's code): one row per family and the pooled row, median <= p99
+    """lab.benchmarks.tail (the tails part's code): one row per family and the pooled row, median <= p99
     <= max per cell, the pooled figures those of every run's steps together (counted, not timed)."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import benchmark_tail
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    from mpc.results.core_parts import tail_stats
     from mpc.suite.runner import run_suite
+
+    from lab.benchmarks import tail as benchmark_tail
+    from lab.parts.tails import tail_stats
 
     result = run_suite("osqp,ipopt", "default,waypoints", instances=1, seeds=1, steps=6)
     stats = tail_stats(result)

@@ -19,9 +19,6 @@ from mpc.registry import make_controller
 from mpc.scenario import Scenario, load_scenario
 from mpc.simulate import simulate
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
-
-
 MPC_SOLVERS = ["ipopt", "osqp"]  # runtime dependencies: a failure to import them must fail, not skip
 
 
@@ -68,7 +65,7 @@ HELD_OUT = ["circle", "figure8", "corner", "open_field", "far_start", "long_hori
 @pytest.mark.parametrize("name", HELD_OUT)
 @pytest.mark.parametrize("solver", MPC_SOLVERS)
 def test_held_out_scenarios_collision_free(solver, name):
-    sc = load_scenario(SCENARIOS / f"{name}.toml")
+    sc = load_scenario(name)
     r = simulate(sc, make_controller(solver, sc))
     m = r.metrics
     assert m["collisions"] == 0, (solver, name, m)

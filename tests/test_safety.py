@@ -16,16 +16,16 @@ from dp.policy import load_policy, save_policy, solve_policy
 from dp.safety import (
     GridRisk,
     RiskMDP,
-    chain_runs,
     finite_risk,
     horizon_gamma,
     risk_mdp,
     solve_risk,
     stored_risk,
-    wilson,
 )
-from dp.shield_study import calibration, calibration_states
 from dp.solvers import solve
+
+from lab.studies.montecarlo import chain_runs, wilson
+from lab.studies.shield import calibration, calibration_states
 
 
 def still_scenario(dt: float = 0.05) -> Scenario:

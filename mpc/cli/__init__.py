@@ -19,7 +19,7 @@ from typing import NoReturn
 from ..errors import MpcTrackError
 from .options import UsageError
 
-__all__ = ["COMMAND_MODULES", "EXIT_USAGE", "UsageError", "build_parser", "main"]
+__all__ = ["COMMAND_MODULES", "EXIT_USAGE", "UsageError", "build_parser", "draw_to_files", "main"]
 
 EXIT_USAGE = 2
 PROG = "mpc-track"
@@ -30,7 +30,7 @@ COMMAND_MODULES = (
     "mpc.cli.experiments",  # compare, oracle, sweep
     "mpc.cli.gpi",  # gpi solve, gpi info
     "mpc.cli.suite",  # suite (and the scenario command's --family/--instance/--write)
-    "mpc.cli.results",  # results: every published table, one page
+    "mpc.cli.results",  # results: says where the published results are made (the lab)
 )
 
 
@@ -60,7 +60,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse's own errors (exit 2, one line) and --help (exit 0)
         return int(exc.code or 0)
-    _draw_to_files()
+    draw_to_files()
     try:
         return int(args.command_module.run(args) or 0)
     except MpcTrackError as exc:
@@ -76,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 141
 
 
-def _draw_to_files() -> None:
+def draw_to_files() -> None:
     """The CLI only writes figures to files: a backend without a display (the library never picks one)."""
     if "matplotlib" in sys.modules:
         import matplotlib

@@ -67,7 +67,9 @@ def add_parser(subparsers: Any) -> None:
         help="build and solve the grid MDP, write FILE.npz and FILE.json",
         description="Build and solve the grid MDP; write the policy and a JSON summary.",
     )
-    s.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the default scenario)")
+    s.add_argument(
+        "--scenario", metavar="FILE|NAME", help="scenario TOML or bundled name (default: the default scenario)"
+    )
     s.add_argument(
         "--preset",
         default="default",
@@ -100,7 +102,9 @@ def add_parser(subparsers: Any) -> None:
 
     i = sub.add_parser("info", help="print a policy file's summary as JSON")
     i.add_argument("file", metavar="FILE.npz")
-    i.add_argument("--scenario", metavar="FILE", help="also check the policy against this scenario")
+    i.add_argument(
+        "--scenario", metavar="FILE|NAME", help="also check the policy against this scenario (a file or a bundled name)"
+    )
 
     r = sub.add_parser(
         "risk",
@@ -110,7 +114,9 @@ def add_parser(subparsers: Any) -> None:
     )
     r.add_argument("--step", type=int, required=True, metavar="K", help="the step (its reference heading and stage)")
     r.add_argument("--out", required=True, metavar="FILE.png", help="the image to write")
-    r.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the default scenario)")
+    r.add_argument(
+        "--scenario", metavar="FILE|NAME", help="scenario TOML or bundled name (default: the default scenario)"
+    )
     r.add_argument("--policy", metavar="FILE.npz", help="the GPI policy (default: the cache, solved if needed)")
     r.add_argument(
         "--horizon", type=int, default=DEFAULT_HORIZON, help="the look-ahead H in steps (default: %(default)s)"

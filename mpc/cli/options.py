@@ -24,7 +24,11 @@ class UsageError(MpcTrackError, ValueError):
 def add_scenario_options(p: argparse.ArgumentParser) -> None:
     """Options that pick and override a scenario; :func:`scenario_from_args` reads them."""
     g = p.add_argument_group("scenario")
-    g.add_argument("--scenario", metavar="FILE", help="TOML scenario file (missing keys keep the default)")
+    g.add_argument(
+        "--scenario",
+        metavar="FILE|NAME",
+        help="TOML scenario file, or a bundled one by name (scenario --list); missing keys keep the default",
+    )
     g.add_argument("--seed", type=int, help="noise seed (default: the scenario's, 10)")
     g.add_argument("--steps", type=int, help="number of control steps (default 240)")
     g.add_argument("--no-noise", action="store_true", help="run without motion noise")

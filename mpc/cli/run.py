@@ -45,11 +45,28 @@ def add_parser(subparsers: Any) -> None:
     )
     add_scenario_options(scenario)
     add_scenario_export(scenario)
+    scenario.add_argument(
+        "--list", action="store_true", help="list the bundled scenarios (--scenario NAME reads one), and exit"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    commands = {"run": run_command, "solvers": solvers_command, "scenario": scenario_command}
+    commands = {"run": run_command, "solvers": solvers_command, "scenario": scenario_or_list}
     return commands[args.command](args)
+
+
+def scenario_or_list(args: argparse.Namespace) -> int:
+    """``scenario --list``: the bundled scenarios, one a line with what each is; else the ``scenario`` command."""
+    if not args.list:
+        return scenario_command(args)
+    from .. import scenarios
+
+    names = scenarios.names()
+    width = max(len(n) for n in names)
+    for name in names:
+        print(f"  {name:<{width}}  {scenarios.description(name)}")
+    print("read one with --scenario NAME (a file of that name wins); mpc-track suite --list: the procedural families")
+    return 0
 
 
 def run_command(args: argparse.Namespace) -> int:
