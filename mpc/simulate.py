@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .controllers.base import Controller, Cut, Failure
+from .controllers.base import Controller, Cut, Decision, Failure
 from .dynamics import unicycle_step
 from .geometry import wrap_angle
 from .metrics import compute_metrics, step_time_stats
@@ -189,21 +189,10 @@ def simulate(
     steps = scenario.steps if steps is None else int(steps)
     seed = scenario.noise.seed if seed is None else int(seed)
     w = draw_noise(scenario, seed, steps) if noise else np.zeros((steps, 3))
-    refs = scenario.reference_at(np.arange(steps + 1))
     X = np.empty((steps + 1, 3))
     X[0] = scenario.start
     X[0, 2] = wrap_angle(X[0, 2])
-    U = np.empty((steps, 2))
-    step_ms = np.empty(steps)
-    ok = np.ones(steps, dtype=bool)
-    iters = np.full(steps, -1, dtype=int)
-    status: list[str] = []
-    fallback: list[str | None] = []
-    failure: list[Failure | None] = []
-    cut_by: list[Cut | None] = []
-    plans: list[np.ndarray | None] = []
-    guides: list[np.ndarray | None] = []
-    extras: dict[str, list] = {key: [] for key in controller.recorded_extras}
+    rec = _Record(steps, controller.recorded_extras, record_plans)
     controller.reset()
     controller.warm_up(X[0], max_step_ms)  # step 0's start-up solve, outside the step timing
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
@@ -211,20 +200,8 @@ def simulate(
     for k in range(steps):
         t0 = time.perf_counter()
         d = controller(k, X[k], max_step_ms=max_step_ms)
-        step_ms[k] = 1e3 * (time.perf_counter() - t0)
-        U[k] = d.u
-        ok[k] = d.ok
-        status.append(d.status)
-        fallback.append(None if d.fallback is None else str(d.fallback))
-        failure.append(d.failure)
-        cut_by.append(d.cut_by)
-        iters[k] = -1 if d.iterations is None else d.iterations
-        for key, column in extras.items():
-            column.append(d.extras.get(key, ""))
-        if record_plans:
-            plans.append(None if d.plan is None else np.array(d.plan))
-            guides.append(None if d.guide is None else np.array(d.guide))
-        x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
+        rec.add(k, d, 1e3 * (time.perf_counter() - t0))
+        x_next = unicycle_step(X[k], rec.U[k], scenario.dt) + w[k]
         x_next[2] = wrap_angle(x_next[2])
         X[k + 1] = x_next
         bar.update(1)
@@ -235,18 +212,52 @@ def simulate(
         seed=seed,
         noise=noise,
         states=X,
-        references=refs,
-        controls=U,
-        step_ms=step_ms,
-        ok=ok,
-        status=status,
-        fallback=fallback,
-        iterations=iters,
-        plans=plans,
-        guide_plans=guides,
+        references=scenario.reference_at(np.arange(steps + 1)),
+        controls=rec.U,
+        step_ms=rec.step_ms,
+        ok=rec.ok,
+        status=rec.status,
+        fallback=rec.fallback,
+        iterations=rec.iters,
+        plans=rec.plans,
+        guide_plans=rec.guides,
         total_time_s=time.perf_counter() - t_run,
-        step_extras=extras,
-        failure=failure,
-        cut_by=cut_by,
-        extras_summary=controller.summarize_extras(extras),
+        step_extras=rec.extras,
+        failure=rec.failure,
+        cut_by=rec.cut_by,
+        extras_summary=controller.summarize_extras(rec.extras),
     )
+
+
+class _Record:
+    """What :func:`simulate` keeps of each step's :class:`~mpc.controllers.base.Decision`, column by column."""
+
+    def __init__(self, steps: int, extras: tuple[str, ...], record_plans: bool):
+        self.U = np.empty((steps, 2))
+        self.step_ms = np.empty(steps)
+        self.ok = np.ones(steps, dtype=bool)
+        self.iters = np.full(steps, -1, dtype=int)
+        self.status: list[str] = []
+        self.fallback: list[str | None] = []
+        self.failure: list[Failure | None] = []
+        self.cut_by: list[Cut | None] = []
+        self.plans: list[np.ndarray | None] = []
+        self.guides: list[np.ndarray | None] = []
+        self.extras: dict[str, list] = {key: [] for key in extras}
+        self.record_plans = record_plans
+
+    def add(self, k: int, d: Decision, ms: float) -> None:
+        """Step ``k``'s decision ``d``, which took ``ms`` milliseconds."""
+        self.step_ms[k] = ms
+        self.U[k] = d.u
+        self.ok[k] = d.ok
+        self.status.append(d.status)
+        self.fallback.append(None if d.fallback is None else str(d.fallback))
+        self.failure.append(d.failure)
+        self.cut_by.append(d.cut_by)
+        self.iters[k] = -1 if d.iterations is None else d.iterations
+        for key, column in self.extras.items():
+            column.append(d.extras.get(key, ""))
+        if self.record_plans:
+            self.plans.append(None if d.plan is None else np.array(d.plan))
+            self.guides.append(None if d.guide is None else np.array(d.guide))

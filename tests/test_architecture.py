@@ -268,3 +268,41 @@ print(before, matplotlib.get_backend())
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split() == ["svg", "svg"]
     assert (tmp_path / "run.png").stat().st_size > 0 and (tmp_path / "still.png").stat().st_size > 0
+
+
+#: the longest function and file the code may have (docs/design.md, "Layers and plugins")
+MAX_FUNCTION_LINES, MAX_FILE_LINES = 100, 800
+
+
+def long_functions(source: str) -> list[tuple[str, int]]:
+    """The functions of ``source`` over :data:`MAX_FUNCTION_LINES` (docstring and decorators included) whose
+    docstring does not say why (the words "over 100 lines" and a reason), as ``(name, lines)``."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+            length = (node.end_lineno or node.lineno) - first + 1
+            if length > MAX_FUNCTION_LINES and "over 100 lines" not in (ast.get_docstring(node) or ""):
+                out.append((node.name, length))
+    return out
+
+
+def test_the_size_check_sees_a_long_function():
+    body = "".join(f"    x{i} = {i}\n" for i in range(100))
+    assert long_functions(f"def f():\n{body}") == [("f", 101)]
+    said = '    """Long, and it says why: over 100 lines because one table is built in one place."""\n'
+    assert long_functions(f"def f():\n{said}{body}") == []
+    assert long_functions(f"def f():\n{body[: -len('    x99 = 99') - 1]}") == []
+
+
+def test_no_function_over_100_lines_and_no_file_over_800():
+    """In mpc, dp and the lab: a function longer than 100 lines says why in its docstring; no file is longer than
+    800 lines."""
+    functions, files = {}, {}
+    for module, path in _modules().items():
+        source = path.read_text()
+        if found := long_functions(source):
+            functions[module] = found
+        if (n := len(source.splitlines())) > MAX_FILE_LINES:
+            files[module] = n
+    assert functions == {} and files == {}

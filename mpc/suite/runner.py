@@ -170,23 +170,9 @@ def run_suite(
     UnknownSolverError
         A solver that is not registered or cannot be loaded.
     """
-    specs = {spec.label: spec for spec in solver_specs(solvers)}
-    options = options or {}
-    for name in options:
-        if name not in specs:
-            raise SuiteError(f"options given for '{name}', which is not among the solvers {', '.join(specs)}")
-    specs = {
-        label: SolverSpec(label, spec.solver, variant_options(spec, options.get(label)))
-        for label, spec in specs.items()
-    }
+    specs = _checked_specs(solvers, options or {})
     names = list(specs)
-    for spec in specs.values():
-        registry.get(spec.solver).controller_class()
-    for key, value, low in (("seeds", seeds, 1), ("first_seed", first_seed, 0), ("workers", workers, 1)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise SuiteError(f"{key}: must be an integer >= {low}, got {value!r}")
-    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
-        raise SuiteError(f"steps: must be an integer >= 1, got {steps!r}")
+    _check_counts(seeds=seeds, first_seed=first_seed, workers=workers, steps=steps)
     suite_cases = cases(families, instances, steps)
     verdicts = {(c.family, c.instance, s): applicable(s, c.scenario) for c in suite_cases for s in names}
     settings = RunSettings(noise=True, max_step_ms=max_step_ms)
@@ -220,11 +206,47 @@ def run_suite(
         cases=suite_cases,
         steps=steps,
     )
-    for c in suite_cases:
-        seed_list = seeds_of(c.instance, seeds, first_seed)
-        for s in names:
-            reason = verdicts[c.family, c.instance, s]
-            runs = by_label.get(f"{c.family}/{c.instance}/{s}", [None] * len(seed_list))
-            for seed, run in zip(seed_list, runs, strict=True):
-                result.runs.append(SuiteRun(c.family, c.instance, seed, s, run, reason or ""))
+    result.runs = _suite_runs(result, verdicts, by_label)
     return result
+
+
+def _suite_runs(
+    result: SuiteResult, verdicts: Mapping[tuple[str, int, str], str | None], by_label: Mapping[str, list[RunResult]]
+) -> list[SuiteRun]:
+    """Every (case, seed, solver) of ``result``'s settings in order: its run, or why the solver did not apply."""
+    out = []
+    for c in result.cases:
+        seed_list = seeds_of(c.instance, result.seeds, result.first_seed)
+        for s in result.solvers:
+            reason = verdicts[c.family, c.instance, s]
+            runs: Sequence[RunResult | None] = by_label.get(f"{c.family}/{c.instance}/{s}", [None] * len(seed_list))
+            for seed, run in zip(seed_list, runs, strict=True):
+                out.append(SuiteRun(c.family, c.instance, seed, s, run, reason or ""))
+    return out
+
+
+def _check_counts(**counts: int | None) -> None:
+    """Refuse a count that is not an integer at least its minimum (``first_seed`` 0, the others 1; ``steps`` may
+    be None): one :class:`SuiteError` naming it."""
+    for key, value in counts.items():
+        low = 0 if key == "first_seed" else 1
+        if value is None and key == "steps":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise SuiteError(f"{key}: must be an integer >= {low}, got {value!r}")
+
+
+def _checked_specs(solvers: str | Sequence[str], options: Mapping[str, Mapping[str, Any]]) -> dict[str, SolverSpec]:
+    """The solvers' variants by label, each with its ``options`` merged under its own, every controller loaded
+    (a solver that cannot be built here fails now, before any run)."""
+    specs = {spec.label: spec for spec in solver_specs(solvers)}
+    for name in options:
+        if name not in specs:
+            raise SuiteError(f"options given for '{name}', which is not among the solvers {', '.join(specs)}")
+    specs = {
+        label: SolverSpec(label, spec.solver, variant_options(spec, options.get(label)))
+        for label, spec in specs.items()
+    }
+    for spec in specs.values():
+        registry.get(spec.solver).controller_class()
+    return specs
