@@ -67,6 +67,7 @@ class GPIOptions(ShieldOptions):
     """The gpi controller's options (``--opt KEY=VALUE``)."""
 
     GROUP: ClassVar[str] = "GPI"
+    #: the old name, read with a warning until 0.3.0 (``tol`` is the NLP's nlp_tol too)
     ALIASES: ClassVar[dict[str, str]] = {"tol": "value_tol"}
 
     policy: str | None = option(None, "policy file (.npz) to use; none: solve, or reuse the cache")

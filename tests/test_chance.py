@@ -288,7 +288,7 @@ def test_tightened_qp_matches_cvxpy(scenario, k):
 def test_converged_sqp_and_ipopt_share_margins_and_plan(scenario, k):
     """From the same cold start both CECs fix the same margins and, converged, find the same plan."""
     x = simulate(scenario, make_controller("osqp", scenario), steps=k + 1).states[k]
-    ipopt = make_controller("ipopt", scenario, tol=1e-9, risk=0.01)
+    ipopt = make_controller("ipopt", scenario, nlp_tol=1e-9, risk=0.01)
     sqp = make_controller("osqp-sqp", scenario, sqp_iters=60, sqp_tol=1e-9, cold_iters=0, risk=0.01)
     a, b = ipopt(k, x), sqp(k, x)
     assert a.ok and b.ok, (a.status, b.status)
@@ -301,8 +301,8 @@ def test_converged_sqp_and_ipopt_share_margins_and_plan(scenario, k):
 def test_fatrop_solves_the_chance_constrained_nlp(scenario, k):
     """fatrop's OCP layout with the margins as parameters: the same NLP as IPOPT's, the same plan."""
     x = simulate(scenario, make_controller("osqp", scenario), steps=k + 1).states[k]
-    a = make_controller("ipopt", scenario, tol=1e-9, risk=0.01)(k, x)
-    b = make_controller("fatrop", scenario, tol=1e-9, risk=0.01)(k, x)
+    a = make_controller("ipopt", scenario, nlp_tol=1e-9, risk=0.01)(k, x)
+    b = make_controller("fatrop", scenario, nlp_tol=1e-9, risk=0.01)(k, x)
     assert a.ok and b.ok, (a.status, b.status)
     assert (a.extras["margin_1"], a.extras["margin_T"]) == (b.extras["margin_1"], b.extras["margin_T"])
     np.testing.assert_allclose(b.plan, a.plan, atol=1e-5)

@@ -186,7 +186,7 @@ def test_fatrop_gives_ipopts_plans(default_scenario, ipopt_run):
     for k in (0, 37, 81, 150, 203):
         plans = []
         for plugin in ("ipopt", "fatrop"):
-            ctl = make_controller("ipopt", sc, plugin=plugin, tol=1e-9, candidates=False)
+            ctl = make_controller("ipopt", sc, plugin=plugin, nlp_tol=1e-9, candidates=False)
             d = ctl(k, ipopt_run.states[k])
             assert d.ok, (plugin, d.status)
             plans.append(ctl._plan_u)
@@ -200,7 +200,7 @@ def test_the_plain_fatrop_ocp_is_the_same_problem(default_scenario, ipopt_run):
     sc = default_scenario
     for k in (37, 150):
         plain = PlainFatropOCP(sc, sc.cost.horizon, tol=1e-9)
-        ctl = make_controller("fatrop", sc, tol=1e-9, candidates=False, risk=None)  # the OCP: fixed margin
+        ctl = make_controller("fatrop", sc, nlp_tol=1e-9, candidates=False, risk=None)  # the OCP: fixed margin
         ctl(k, ipopt_run.states[k])
         np.testing.assert_allclose(plain.step(k, ipopt_run.states[k]), ctl._plan_u[0], atol=1e-6)
 

@@ -153,3 +153,89 @@ def test_controllers_refuse_options_that_do_nothing(solver, options, message):
     with pytest.raises(OptionError) as info:
         entry.controller_class().Options.build(solver, {**dict(entry.defaults), **options})
     assert str(info.value).startswith(message)
+
+
+# ----------------------------------------------------------------------------- one name, one meaning
+def _registered_options() -> dict[str, tuple[dict[str, type], dict[str, str]]]:
+    """Per available registered solver: its options (name -> the class that declares it) and its old names."""
+    from mpc.registry import entries
+
+    out = {}
+    for e in entries():
+        if e.available:
+            cls = e.controller_class().Options
+            declared = {
+                name: next(b for b in reversed(cls.__mro__) if name in vars(b).get("__annotations__", {}))
+                for name, _, _ in cls.help()
+            }
+            out[e.name] = (declared, cls.all_aliases())
+    return out
+
+
+#: options of the same name declared by two classes, with one meaning: the GPI policy file (the MPCs' GPI
+#: services read the file the gpi controller writes and reads)
+SAME_MEANING = {"policy"}
+
+
+def test_no_old_name_is_another_solvers_option_and_each_name_has_one_declarer():
+    """An alias (an old name, read until 0.3.0) is never a real option of any registered solver, and a real option
+    shared by several solvers is declared once (the same group class), so it means one thing wherever it is set."""
+    table = _registered_options()
+    real = {name for declared, _ in table.values() for name in declared}
+    clashes = {(s, old) for s, (_, aliases) in table.items() for old in aliases if old in real}
+    assert clashes == set()
+    declarers: dict[str, set[str]] = {}
+    for declared, _ in table.values():
+        for name, cls in declared.items():
+            declarers.setdefault(name, set()).add(cls.__qualname__)
+    assert {n: c for n, c in declarers.items() if len(c) > 1 and n not in SAME_MEANING} == {}
+    assert {"nlp_max_iter", "nlp_tol", "nlp_slack_penalty", "qp_max_iter", "qp_slack_penalty", "value_tol"} <= real
+
+
+@pytest.mark.parametrize("solver", ["osqp", "ipopt", "fatrop", "gpi", "osqp-gpi"])
+def test_the_options_listing_names_no_other_solvers_option_as_renamed(solver, capsys):
+    from mpc.cli import main
+
+    real = {name for declared, _ in _registered_options().values() for name in declared}
+    assert main(["solvers", "--options", solver]) == 0
+    out = capsys.readouterr().out
+    renamed = [line for line in out.splitlines() if "renamed" in line]
+    olds = [pair.split(" -> ")[0].strip() for line in renamed for pair in line.split(": ", 1)[1].split(", ")]
+    assert "until 0.3.0" in "".join(renamed) or not renamed
+    assert not set(olds) & real
+
+
+def test_an_old_name_on_one_solver_sets_its_own_option_with_a_warning_naming_it(default_scenario):
+    from mpc.registry import make_controller
+
+    for solver, old, new, value in (
+        ("ipopt", "max_iter", "nlp_max_iter", 7),
+        ("ipopt", "tol", "nlp_tol", 1e-7),
+        ("osqp", "max_iter", "qp_max_iter", 70),
+        ("osqp", "slack_penalty", "qp_slack_penalty", 2e4),
+        ("ipopt", "slack_penalty", "nlp_slack_penalty", 2e3),
+    ):
+        with pytest.warns(DeprecationWarning, match=f"{solver}: option {old} is now {new}"):
+            c = make_controller(solver, default_scenario, **{old: value})
+        assert getattr(c.options, new) == value
+
+
+def test_opt_over_several_solvers_sets_one_thing_each_or_is_refused_in_one_line(tmp_path, capsys):
+    """``--opt max_iter=50 --solvers osqp,ipopt`` would set OSQP's iterations on one and IPOPT's on the other:
+    refused, naming both; by their own names each sets one option of one solver."""
+    from mpc.cli import main
+    from mpc.experiments import route_options
+
+    out = tmp_path / "cmp"
+    argv = ["compare", "--solvers", "osqp,ipopt", "--seeds", "1", "--steps", "2", "--out", str(out)]
+    assert main([*argv, "--opt", "max_iter=50"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "max_iter" in err and "qp_max_iter on osqp" in err and "nlp_max_iter on ipopt" in err
+    assert not out.exists()
+    with pytest.raises(OptionError, match="value_tol on gpi"):
+        route_options(["ipopt", "gpi"], {"tol": 1e-3})
+    routed = route_options(["osqp", "ipopt"], {"qp_max_iter": 50, "nlp_max_iter": 60, "risk": 0.01})
+    assert routed == {"osqp": {"qp_max_iter": 50, "risk": 0.01}, "ipopt": {"nlp_max_iter": 60, "risk": 0.01}}
+    assert route_options(["osqp", "gpi"], {"max_iter": 50}) == {"osqp": {"max_iter": 50}, "gpi": {}}  # one meaning
+    assert main([*argv, "--opt", "qp_max_iter=50", "--opt", "nlp_max_iter=60"]) == 0

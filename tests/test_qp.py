@@ -230,7 +230,7 @@ def test_cvxpy_duals_follow_osqps_convention(scenario):
 @pytest.mark.parametrize("k", STATES)
 def test_converged_sqp_matches_ipopt(scenario, rti_run, k):
     x = rti_run.states[k]
-    ipopt = make_controller("ipopt", scenario, tol=1e-9)
+    ipopt = make_controller("ipopt", scenario, nlp_tol=1e-9)
     # from IPOPT's own cold start (the feed-forward rollout), not the two-phase one (which may find another
     # local optimum, e.g. at k = 56); k = 56's optimum stops (v = 0): the v_floor model keeps the fixed point
     sqp = make_controller("osqp-sqp", scenario, sqp_iters=60, sqp_tol=1e-9, cold_iters=0)
@@ -414,7 +414,7 @@ def test_cold_start_does_not_take_the_feedforward_side(scenario):
     closed loop ~770 against ~643).  The two-phase cold start finds IPOPT's plan, below the disc."""
     sc = with_horizon(scenario, 20)
     x0 = np.array(sc.start)
-    ipopt = make_controller("ipopt", sc, tol=1e-9)
+    ipopt = make_controller("ipopt", sc, nlp_tol=1e-9)
     a = ipopt(0, x0)
     plain = make_controller("osqp", sc, cold_iters=0)
     p = plain(0, x0)

@@ -109,7 +109,7 @@ def test_ipopt_faults_survived(default_scenario, mode):
 
 def test_ipopt_iteration_limit_counted(default_scenario, tmp_path):
     out = tmp_path / "run"
-    argv = ["run", "--solver", "ipopt", "--steps", "15", "--opt", "max_iter=1", "--out", str(out), "--no-plot"]
+    argv = ["run", "--solver", "ipopt", "--steps", "15", "--opt", "nlp_max_iter=1", "--out", str(out), "--no-plot"]
     assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["solver_failures"] > 0 and s["solver_failure_kinds"] == {"solver": s["solver_failures"]}

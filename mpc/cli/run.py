@@ -146,7 +146,7 @@ def solvers_command(args: argparse.Namespace) -> int:
         aliases = cls.Options.all_aliases()
         if aliases:
             renamed = ", ".join(f"{old} -> {new}" for old, new in sorted(aliases.items()))
-            print(f"\n  renamed (the old names still read, for one release): {renamed}")
+            print(f"\n  renamed (the old names still read, with a warning, until 0.3.0): {renamed}")
         return 0
     entries = registry.entries()
     width = max(len(e.name) for e in entries)

@@ -339,24 +339,46 @@ def resolve_solvers(spec: str | Sequence[str]) -> list[str]:
 
 
 def option_names(solver: str) -> tuple[str, ...]:
-    """The options the solver's controller declares (loading it: a clear error if it cannot be built here).
+    """The options the solver's controller declares, and the old names it still reads (loading it: a clear
+    error if it cannot be built here).
 
     ``solver``: a registered name or a variant label (``ipopt[terminal=gpi]``)."""
+    return tuple(option_meanings(solver))
+
+
+def option_meanings(solver: str) -> dict[str, str]:
+    """Every name the solver's controller reads, mapped to the option it sets: each option to itself, each old
+    name (``Options.ALIASES``) to its new one.
+
+    ``solver``: a registered name or a variant label."""
     cls: type[Controller] = registry.get(solver_spec(solver).solver).controller_class()
-    return tuple(name for name, _, _ in cls.Options.help()) + tuple(cls.Options.all_aliases())
+    return {**{name: name for name, _, _ in cls.Options.help()}, **cls.Options.all_aliases()}
 
 
 def route_options(solvers: Sequence[str], options: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-    """Give each solver (name or variant label) the options its controller declares; an option no solver
-    knows is an error.  A variant's bracketed options are not included: :func:`variant_options` merges them."""
-    known = {s: set(option_names(s)) for s in solvers}
+    """Give each solver (name or variant label) the options its controller reads; an option no solver knows is
+    an error, and so is a name that would set different options on different solvers (an old name such as
+    ``max_iter``: OSQP's ``qp_max_iter`` on the QP, IPOPT's ``nlp_max_iter`` on the NLP), which must be given by
+    each option's own name.  A variant's bracketed options are not included: :func:`variant_options` merges
+    them."""
+    meanings = {s: option_meanings(s) for s in solvers}
     for key in options:
-        if not any(key in k for k in known.values()):
+        if not any(key in m for m in meanings.values()):
             raise OptionError(
                 f"option '{key}' is not an option of {', '.join(solvers)}; known: "
-                + "; ".join(f"{s}: {', '.join(sorted(k)) or 'none'}" for s, k in known.items())
+                + "; ".join(f"{s}: {', '.join(sorted(m)) or 'none'}" for s, m in meanings.items())
             )
-    return {s: {k: v for k, v in options.items() if k in known[s]} for s in solvers}
+        targets: dict[str, list[str]] = {}
+        for s, m in meanings.items():
+            if key in m:
+                targets.setdefault(m[key], []).append(s)
+        if len(targets) > 1:
+            means = ", ".join(f"{target} on {', '.join(names)}" for target, names in targets.items())
+            raise OptionError(
+                f"option '{key}' means a different option on each solver ({means}); give each by its own name, "
+                f"e.g. --opt {next(iter(targets))}=..."
+            )
+    return {s: {k: v for k, v in options.items() if k in meanings[s]} for s in solvers}
 
 
 def variant_options(spec: SolverSpec, options: Mapping[str, Any] | None = None) -> tuple[tuple[str, Any], ...]:

@@ -103,14 +103,14 @@ class NonlinearMPC(Controller):
 
     def _capped_solver(self, max_step_ms: float) -> tuple[Any | None, int]:
         """The solver stopped within ``max_step_ms - NLP_STEP_RESERVE_MS`` (built once per deadline) and
-        its iteration cap (fatrop; IPOPT: the usual ``max_iter``, its wall time is the cap)."""
+        its iteration cap (fatrop; IPOPT: the usual ``nlp_max_iter``, its wall time is the cap)."""
         if self._capped is not None and self._capped[0] == max_step_ms:
             return self._capped[1:]
         cap_ms = max_step_ms - NLP_STEP_RESERVE_MS
         if cap_ms <= 0:  # no solve fits (the CLI refuses such deadlines): every step applies the previous plan
             self._capped = (max_step_ms, None, 0)
             return None, 0
-        max_iter = self.options.max_iter
+        max_iter = self.options.nlp_max_iter
         if self.plugin == "ipopt":
             self._watch = DeadlineWatch(self.time_left_ms, self.problem.x.shape[0], self.problem.g.shape[0])
             # the watch stops it in time; IPOPT's own limit is the backstop
@@ -138,7 +138,7 @@ class NonlinearMPC(Controller):
     def _candidate_cap(self) -> tuple[Any, int] | None:
         """The solver for candidate plans and its iteration cap, or None where they are not capped."""
         cap = self.options.candidate_iters
-        if not cap or cap >= self.options.max_iter:
+        if not cap or cap >= self.options.nlp_max_iter:
             return None
         if self._candidate_solver is None:
             self._candidate_solver = self._solver_variant("cec_candidate", max_iter=cap)

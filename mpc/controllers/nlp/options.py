@@ -18,15 +18,22 @@ class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions,
     """Options of :class:`NonlinearMPC`: the NLP and its solver, and the groups it inherits (candidate plans on)."""
 
     GROUP: ClassVar[str] = "exact CEC"
-    ALIASES: ClassVar[dict[str, str]] = {"slack_penalty": "nlp_slack_penalty"}
+    #: the NLP's own settings carry its prefix (as acados groups its options), so that no name means one thing
+    #: here and another on the QP or GPI (``qp_max_iter``, ``qp_slack_penalty``, ``value_tol``); the old names
+    #: still read, with a warning naming the new one, until 0.3.0
+    ALIASES: ClassVar[dict[str, str]] = {
+        "slack_penalty": "nlp_slack_penalty",
+        "max_iter": "nlp_max_iter",
+        "tol": "nlp_tol",
+    }
 
     plugin: str = option(
         "ipopt",
         "'ipopt' (general sparse KKT, MUMPS) or 'fatrop' (Riccati over the stages)",
         choices=("ipopt", "fatrop"),
     )
-    max_iter: int = option(100, "interior-point iterations allowed per solve", minimum=1)
-    tol: float = option(1e-6, "the interior-point solver's convergence tolerance", minimum=0.0, exclusive=True)
+    nlp_max_iter: int = option(100, "interior-point iterations allowed per solve", minimum=1)
+    nlp_tol: float = option(1e-6, "the interior-point solver's convergence tolerance", minimum=0.0, exclusive=True)
     nlp_slack_penalty: float = option(
         1e3,
         "exact-penalty weight per unit of slack: the disc rows' in squared metres (||p - c||^2 >= R^2), the box "
@@ -36,7 +43,7 @@ class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions,
     )
     candidate_iters: int = option(
         0,
-        "iterations allowed to each class besides the incumbent (0: max_iter); a candidate "
+        "iterations allowed to each class besides the incumbent (0: nlp_max_iter); a candidate "
         "stopped there is judged by its rollout like the others and goes on from its iterate next step",
         minimum=0,
     )

@@ -86,12 +86,12 @@ def solver_outcome(stats: dict) -> tuple[bool, bool]:
 
 def solver_options(options: Any, equality: list[bool]) -> dict[str, Any]:
     """CasADi's ``nlpsol`` settings for ``options.plugin`` (``"ipopt"`` or ``"fatrop"``) with the controller's
-    ``max_iter`` and ``tol``; ``equality``: which constraint rows are equalities (fatrop's structure detection).
+    ``nlp_max_iter`` and ``nlp_tol``; ``equality``: which constraint rows are equalities (fatrop's structure detection).
 
     Parameters
     ----------
     options : NLPOptions
-        The controller's options (``plugin``, ``max_iter``, ``tol``).
+        The controller's options (``plugin``, ``nlp_max_iter``, ``nlp_tol``).
     equality : list of bool
         One flag per constraint row of the NLP (:attr:`TrackingNLP.equality`).
 
@@ -106,15 +106,15 @@ def solver_options(options: Any, equality: list[bool]) -> dict[str, Any]:
             **common,
             "structure_detection": "auto",
             "equality": equality,
-            "fatrop": {"print_level": 0, "max_iter": options.max_iter, "tol": options.tol, "mu_init": 1e-3},
+            "fatrop": {"print_level": 0, "max_iter": options.nlp_max_iter, "tol": options.nlp_tol, "mu_init": 1e-3},
         }
     return {
         **common,
         "ipopt": {
             "print_level": 0,
             "sb": "yes",
-            "max_iter": options.max_iter,
-            "tol": options.tol,
+            "max_iter": options.nlp_max_iter,
+            "tol": options.nlp_tol,
             "acceptable_tol": 1e-4,
             "warm_start_init_point": "yes",
             "warm_start_bound_push": 1e-6,

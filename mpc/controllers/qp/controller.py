@@ -132,7 +132,7 @@ class ConvexMPC(Controller):
         self.qp = qp = LinearisedQP(
             o.planning_scenario(scenario),
             T,
-            slack_penalty=o.slack_penalty,
+            slack_penalty=o.qp_slack_penalty,
             heading_reg=o.heading_reg,
             v_floor=o.v_floor,
             terminal_value=self.terminal_value,

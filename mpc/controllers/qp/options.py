@@ -25,6 +25,7 @@ class OSQPSettings(Options):
     """OSQP's own settings (``backend="osqp"``); the other backends have theirs at their defaults."""
 
     GROUP: ClassVar[str] = "QP solver (OSQP)"
+    #: old names, read with a warning naming the new one until 0.3.0 (``max_iter`` is the NLP's nlp_max_iter too)
     ALIASES: ClassVar[dict[str, str]] = {"max_iter": "qp_max_iter"}
 
     eps_abs: float | None = option(None, "OSQP's absolute tolerance; None: 1e-3 for RTI, 1e-6 for SQP", minimum=0.0)
@@ -70,6 +71,9 @@ class ConvexOptions(
     """Options of :class:`~mpc.controllers.qp.ConvexMPC`: the QP and its strategy, and the groups it inherits."""
 
     GROUP: ClassVar[str] = "convex CEC"
+    #: the old name, read with a warning naming the new one until 0.3.0 (the NLP's is nlp_slack_penalty, per
+    #: squared metre: another weight)
+    ALIASES: ClassVar[dict[str, str]] = {"slack_penalty": "qp_slack_penalty"}
 
     # off for the QP: on, the default scenario cost +2.6 % and 3 collisions in 100 seeds (docs/design.md,
     # "Candidate plans"); on for IPOPT/fatrop
@@ -84,7 +88,7 @@ class ConvexOptions(
     sqp_iters: int = option(1, "QPs per step: 1 is a real-time iteration, more iterate towards convergence", minimum=1)
     sqp_tol: float = option(1e-6, "SQP stops when the damped step's largest entry is below this", minimum=0.0)
     backend: str = option("osqp", "'osqp' (OSQP directly), 'cvxpy' (the cvxpy model), or a qpsolvers solver name")
-    slack_penalty: float = option(
+    qp_slack_penalty: float = option(
         1e4, "exact-penalty weight per metre of obstacle or workspace violation", minimum=0.0, exclusive=True
     )
     heading_reg: float = option(
