@@ -44,12 +44,18 @@ def figures_differ(got: dict, want: dict) -> dict:
     return moved
 
 
+#: what every recorded alternate path says besides its figures
+ALTERNATE_KEYS = ("machine", "reason", "recorded", "figures")
+
+
 def paths_differ(got: dict, want: dict) -> list[dict]:
     """``got``'s recorded figures (the keys ``want`` holds) against each path ``want`` records: its own
-    figures, then each of its ``alternates`` (the figures of another recorded path) in their place; one
-    :func:`figures_differ` a path, empty where that path is matched."""
+    figures, then each of its ``alternates`` in their place (an alternate is another machine's path: the
+    ``machine`` it ran on, the ``reason`` it differs, where it was ``recorded``, and its ``figures``, those that
+    differ); one :func:`figures_differ` a path, empty where that path is matched."""
     figures = {k: got.get(k) for k in want if k != "alternates"}
-    return [figures_differ(figures, {**want, **alt}) for alt in ({}, *want.get("alternates", ()))]
+    paths = [{}, *(alt["figures"] for alt in want.get("alternates", ()))]
+    return [figures_differ(figures, {**want, **alt}) for alt in paths]
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""dp targets (issues 4 and 13): the default preset's closed loop, far starts, waypoint paths, and build +
+"""dp targets: the default preset's closed loop, far starts, waypoint paths, and build +
 solve times (the earlier default, reproduced by options, is tests/test_reference.py's).
 
 Excluded from the default run (``-m robust`` / ``-m benchmark``): they solve the full default grid.
@@ -22,7 +22,7 @@ from dp.solvers import solve
 ROOT = Path(__file__).resolve().parents[1]
 
 IPOPT_SEED10 = {"final_error": 106.76, "rms_position_error": 0.1825}  # measured: ipopt, default scenario, seed 10
-WHOLE_RUN_OPTIMUM = 593.0  # issue 4, 10/10/5, noise-free
+WHOLE_RUN_OPTIMUM = 593.0  # the noise-free whole-run optimum without the safety margin (mpc-track oracle --margin 0)
 
 
 @pytest.fixture(scope="module")

@@ -15,13 +15,14 @@ another version is skipped with both versions named; the project's own solvers a
 A change that moves a default run must re-record it (``python tests/test_golden.py --record [SOLVER,...]``)
 and say which figures moved and why.  A solver whose dependencies do not import here is skipped.
 
-Another CPU gives other last bits, and a few runs take another path there: the dense and first-order
-backends (``qpsolvers:daqp``, ``proxqp``, ``scs``) on some of the four cases, ``osqp-sqp`` on the two suite
-cases (3e-5 of a figure), and
-``qpsolvers:highs`` on waypoints/0, where HiGHS 1.16's QP solver loops at the warm-up on an AMD EPYC and
-is stopped by the backend's time cap (a fallback).  Such a path is kept as the entry's ``alternates``
-(``python tests/test_golden.py --alternate SOLVER,...`` adds this machine's figures where no recorded
-path matches; the same code, checked at its recording commit, gives them).
+Another CPU gives other last bits, and a few runs take another path there.  Such a path is kept as one of
+the entry's ``alternates``, each with the ``machine`` it ran on, the ``reason`` it differs, where it was
+``recorded`` and the ``figures`` that differ (``python tests/test_golden.py --alternate SOLVER,... --machine
+TEXT --reason TEXT`` adds this machine's figures where no recorded path matches; check first that the same
+code at its recording commit gives them).  There are :data:`ALTERNATES` = 11, all from an AMD EPYC: the dense
+and first-order backends (``qpsolvers:daqp`` once, ``proxqp`` three times, ``scs`` four times), ``osqp-sqp`` on
+the two suite cases (3e-5 of a figure), and ``qpsolvers:highs`` on waypoints/0, where HiGHS 1.16's QP solver
+loops at the warm-up and is stopped by the backend's time cap (a fallback).
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ from mpc.simulate import simulate
 from mpc.suite.families import generate
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "golden_defaults.json"
+#: how many alternate paths the recording keeps (the module docstring names them); one more must be argued
+ALTERNATES = 11
 #: (family or "default", instance, seed), run in this order by one controller per scenario
 CASES = (("default", None, 10), ("default", None, 11), ("on-path", 0, 0), ("waypoints", 0, 0))
 TIMINGS = ("step_time_ms", "total_time_s")
@@ -107,6 +110,19 @@ def test_every_registered_solver_has_a_recording():
     assert not missing, f"record their shipped defaults: python tests/test_golden.py --record {','.join(missing)}"
 
 
+def test_every_alternate_says_where_it_ran_and_why():
+    """Each alternate path names its machine and the reason it differs, beside its figures; there are
+    :data:`ALTERNATES` (a new one changes this count and the module docstring, with its reason)."""
+    from conftest import ALTERNATE_KEYS
+
+    alternates = [(key, alt) for key, entry in _recorded().items() for alt in entry.get("alternates", ())]
+    assert len(alternates) == ALTERNATES
+    for key, alt in alternates:
+        assert tuple(sorted(alt)) == tuple(sorted(ALTERNATE_KEYS)), key
+        assert alt["machine"] and len(alt["reason"]) > 20 and alt["figures"], key
+        assert set(alt["figures"]) <= set(_recorded()[key]) - {"alternates"}, key
+
+
 def test_nested_figures_agree_to_the_tolerance_and_a_move_is_seen(assert_reference):
     want = {"margins": {"stage_T": {"mean": 0.22093382974966264, "max": [0.15, 0.26]}}, "collisions": 0}
     last_bits = {"margins": {"stage_T": {"mean": 0.22093382974592865, "max": [0.15, 0.26 * (1 + 1e-12)]}}}
@@ -137,28 +153,41 @@ def test_default_run_is_the_recorded_one(solver, assert_reference):
         assert_reference(got, want, key)
 
 
-def _record_alternates(chosen: list[str], data: dict[str, dict]) -> None:
+def _record_alternates(chosen: list[str], data: dict[str, dict], machine: str, reason: str) -> None:
     """Add, to each of ``chosen``'s recorded runs that this machine does not reproduce, this machine's
-    figures where they differ, as one more of the entry's ``alternates``."""
+    figures where they differ, as one more of the entry's ``alternates`` (with ``machine`` and ``reason``)."""
+    import subprocess
+
     from conftest import paths_differ
 
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     for name in chosen:
         for key, got in default_summaries(name).items():
             want = data[key]
             tries = paths_differ(got, want)
             if all(tries):
-                want.setdefault("alternates", []).append({k: got[k] for k in tries[0]})
-                print(f"{key}: an alternate path ({', '.join(sorted(tries[0]))})")
+                figures = {k: got[k] for k in tries[0]}
+                alt = {"machine": machine, "reason": reason, "recorded": head, "figures": figures}
+                want.setdefault("alternates", []).append(alt)
+                print(f"{key}: an alternate path ({', '.join(sorted(tries[0]))}); update ALTERNATES")
 
 
-if __name__ == "__main__":  # python tests/test_golden.py --record | --alternate [SOLVER,...]
-    if len(sys.argv) < 2 or sys.argv[1] not in ("--record", "--alternate"):
-        sys.exit("usage: python tests/test_golden.py --record | --alternate [SOLVER,...]")
-    chosen = sys.argv[2].split(",") if len(sys.argv) > 2 else [e.name for e in registry.entries() if e.available]
+if __name__ == "__main__":  # python tests/test_golden.py --record | --alternate [SOLVER,...] --machine M --reason R
+    import argparse
+
+    ap = argparse.ArgumentParser(description="record the shipped defaults' runs, or another machine's path")
+    ap.add_argument("mode", choices=("record", "alternate"), help="--record or --alternate")
+    ap.add_argument("solvers", nargs="?", help="comma-separated (default: every available solver)")
+    ap.add_argument("--machine", help="with --alternate: the machine (CPU, cores) the path was seen on")
+    ap.add_argument("--reason", help="with --alternate: why the path differs there")
+    args = ap.parse_args([a[2:] if a in ("--record", "--alternate") else a for a in sys.argv[1:]])
+    chosen = args.solvers.split(",") if args.solvers else [e.name for e in registry.entries() if e.available]
     data = _recorded() if GOLDEN.exists() else {}
     versions = _versions() if GOLDEN.exists() else {}
-    if sys.argv[1] == "--alternate":
-        _record_alternates(chosen, data)
+    if args.mode == "alternate":
+        if not (args.machine and args.reason):
+            sys.exit("--alternate needs --machine and --reason: say where the path ran and why it differs")
+        _record_alternates(chosen, data, args.machine, args.reason)
         chosen = []
     for name in chosen:
         data = {k: v for k, v in data.items() if k.split("/", 1)[0] != name}

@@ -1,4 +1,4 @@
-"""Bounded control steps (issue 14): the start-up solve before the loop, per-step QP/iteration budgets, deadlines.
+"""Bounded control steps: the start-up solve before the loop, per-step QP/iteration budgets, deadlines.
 
 Budgets are checked by counting (QPs per step from ``Decision.extras["qp_solves"]``, OSQP iterations, the
 limits handed to OSQP), never by wall time; the timing checks are ``@pytest.mark.benchmark``.
@@ -51,12 +51,18 @@ def test_warm_up_is_step_0_of_a_fresh_controller(default_scenario):
     r = simulate(sc, c)  # warm_up computes step 0 before the loop
     np.testing.assert_array_equal(r.controls[0], first.u)
     assert r.iterations[0] == first.iterations and r.status[0] == first.status
-    # the warmed-up decision is used once, for that very state: a second call at k = 0 solves again
+    # the warmed-up decision is used once, for that very state: a call at k = 0 elsewhere solves again
+    solves = []
+    solve = c.solve
+    c.solve = lambda k, x: solves.append(k) or solve(k, x)  # type: ignore[method-assign]
     c.reset()
     c.warm_up(np.array(sc.start))
-    assert c._first_step is not None
+    assert solves == [0]
     c(0, np.array(sc.start) + 1e-3)
-    assert c._first_step is None
+    assert solves == [0, 0]
+    c.warm_up(np.array(sc.start))
+    c(0, np.array(sc.start))
+    assert solves == [0, 0, 0]  # the warm-up's solve; the call at its state solves nothing
 
 
 def test_step_qps_bounds_every_step_and_the_rest_carries_over(trap):
@@ -107,7 +113,7 @@ def test_a_deadline_cut_applies_the_previous_plan_and_keeps_it_as_the_nominal(de
     assert r.ok[0] and not r.ok[1:].any()
     assert r.failure[1:] == [Failure.BUDGET] * 7 and r.cut_by[1:] == [Cut.BUDGET] * 7
     assert r.fallback[1:] == [f"previous plan, step +{i}" for i in range(1, 8)]
-    assert c._z is not None  # carried over, never a cold start while the plan lasts
+    assert c.control_plan is not None  # carried over, never a cold start while the plan lasts
 
 
 @pytest.mark.benchmark
@@ -130,14 +136,14 @@ def test_ipopt_is_stopped_by_its_wall_time_and_the_steps_say_so(default_scenario
     c = make_controller("ipopt", sc)
     seen = _decisions(c)
     r = simulate(sc, c, max_step_ms=NLP_STEP_RESERVE_MS + 0.01)
-    assert c._capped is not None and c._capped[0] == NLP_STEP_RESERVE_MS + 0.01  # built in warm_up
+    assert c.capped_for is not None and c.capped_for[0] == NLP_STEP_RESERVE_MS + 0.01  # built in warm_up
     assert r.ok[0] and r.cut_by[1:] == [Cut.DEADLINE] * 7
     for d in seen[2:]:
         if d.ok:  # a feasible iterate: its controls roll out to its plan from the measured error
             assert "feasible iterate" in d.status
         else:
             assert d.failure is Failure.DEADLINE and d.fallback.kind is FallbackKind.PREVIOUS_PLAN
-    assert c._warm is not None
+    assert c.has_warm_start
 
 
 def test_ipopts_deadline_watch_stops_it_before_an_iteration_that_would_not_fit(default_scenario):
@@ -155,14 +161,15 @@ def test_ipopts_deadline_watch_stops_it_before_an_iteration_that_would_not_fit(d
     x = np.array(sc.start, dtype=float)
     for controller in (free, c):
         controller.warm_up(x, None if controller is free else deadline)
-    assert c._watch is not None
-    c._watch._time_left_ms = lambda: math.inf  # the watch's clock only: every solve still starts
+    watch = c.deadline_watch
+    assert watch is not None
+    watch.time_left_ms = lambda: math.inf  # the watch's clock only: every solve still starts
     for k in range(3):
         a, b = free(k, x), c(k, x, max_step_ms=deadline)
         assert a.ok and b.ok and b.status == "Solve_Succeeded"
         np.testing.assert_allclose(b.plan, a.plan, atol=1e-9)
         x = unicycle_step(x, a.u, sc.dt) + np.array([0.05, -0.03, 0.04])  # off the plan: the solves iterate
-    c._watch._time_left_ms = lambda: 0.1  # 0.1 ms left at every iteration: no iteration fits
+    watch.time_left_ms = lambda: 0.1  # 0.1 ms left at every iteration: no iteration fits
     d = c(3, x, max_step_ms=deadline)
     assert d.cut_by is Cut.DEADLINE and d.status.startswith("User_Requested_Stop") and d.iterations <= 1
 
@@ -173,14 +180,17 @@ def _fatrop_capped_at(sc, iterations: int, max_step_ms: float = 3.0):
 
     c = make_controller("fatrop", sc, candidates=False)
     c.warm_up(np.array(sc.start), max_step_ms)
-    measured = c._ms_per_iteration
-    assert measured > 0 and c._capped[2] == min(
-        100, max(1, int((max_step_ms - NLP_STEP_RESERVE_MS) // (FATROP_ITERATION_MARGIN * measured)))
+    measured, capped = c.ms_per_iteration, c.capped_for
+    assert measured is not None and measured > 0 and capped is not None
+    assert capped == (
+        max_step_ms,
+        min(100, max(1, int((max_step_ms - NLP_STEP_RESERVE_MS) // (FATROP_ITERATION_MARGIN * measured)))),
     )
+    # no public way to set the measured rate: a rate that allows ``iterations``, and the capped solver rebuilt
     c._capped = None
     c._ms_per_iteration = (max_step_ms - NLP_STEP_RESERVE_MS) / (FATROP_ITERATION_MARGIN * (iterations + 0.5))
     c._capped_solver(max_step_ms)
-    assert c._capped[2] == iterations
+    assert c.capped_for == (max_step_ms, iterations)
     return c
 
 
@@ -192,7 +202,7 @@ def _noise_free_run(sc, c, steps: int, max_step_ms: float):
     states, out = [np.array(sc.start, dtype=float)], []
     for k in range(steps):
         d = c(k, states[-1], max_step_ms=max_step_ms)
-        out.append((d, None if c._plan_u is None else c._plan_u.copy()))
+        out.append((d, c.control_plan))
         states.append(unicycle_step(states[-1], d.u, sc.dt))
     return states, out
 

@@ -10,7 +10,8 @@ off (the fixed margin), and GPI uses the compact grid, ``gamma = 0.95`` and the 
 Floats are compared to ``REFERENCE_RTOL`` (tests/conftest.py), not to the last bit: another CPU gives other
 last bits, which the closed loop carries to 1e-15 .. 4e-6 of a figure.  One run takes another path there:
 IPOPT's seed 10 (641.638 on the recording machine; 644.128 on an AMD EPYC, where it follows fatrop's run of
-the same NLP to 3e-4 m), recorded as the entry's ``alternates``.
+the same NLP to 3e-4 m), recorded as the entry's one alternate (with its machine and reason, as
+tests/test_golden.py's).
 A solver whose dependencies do not import here is skipped with the reason.  All runs take ~12 s.
 """
 

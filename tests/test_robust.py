@@ -197,27 +197,12 @@ def _refused(tmp_path: Path, text: str, key: str, capsys) -> None:
     assert not out.exists()
 
 
-def _is_valid(section: str, key: str, value: str) -> bool:
-    import tomllib
-
-    from mpc.scenario import ScenarioError, scenario_from_dict
-
-    try:
-        data = tomllib.loads(f"[{section}]\n{key} = {value}\n" if section else f"{key} = {value}\n")
-        scenario_from_dict(data)
-        return True
-    except (ScenarioError, tomllib.TOMLDecodeError):
-        return False
-
-
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(where=st.sampled_from(SCALAR_KEYS + VECTOR_KEYS), value=BAD_VALUES)
-def test_malformed_values_refused(tmp_path, capsys, where, value):
-    section, key = where
-    if _is_valid(section, key, value):  # e.g. steps = 1e300 is no integer, but "-1" for gamma... skip valid ones
-        return
-    text = f"[{section}]\n{key} = {value}\n" if section else f"{key} = {value}\n"
-    _refused(tmp_path, text, f"{section + '.' if section else ''}{key}", capsys)
+#: the (key, value) pairs of SCALAR_KEYS x BAD_VALUES that are valid, written from the problem's definitions, not
+#: by asking the parser: every other pair must be refused.  dt, q and gamma must be positive (gamma at most 1);
+#: steps and horizon integers >= 1; Q and R a positive scalar or a symmetric positive definite 2x2 matrix; the
+#: vectors have their lengths (start 3, limits 2, workspace 4, std 3, amplitude and frequency 2) and finite
+#: entries, std non-negative; so of the values offered only a zero margin and seed 0 are allowed.
+VALID_PAIRS = {(("", "safety_margin"), "0"), (("noise", "seed"), "0")}
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -19,7 +19,8 @@ INSTANCES = 200
 
 
 def _independent_rule_check(sc: Scenario) -> None:
-    """The issue's rules, written out point by point (not through mpc.suite.checks)."""
+    """The suite's validity rules (the start and the reference clear of the discs and the box by the margin, no
+    passage narrower than 2 m + 0.3), written out point by point (not through mpc.suite.checks)."""
     m = sc.safety_margin
     xmin, xmax, ymin, ymax = sc.limits.workspace
     c, r = sc.obstacle_centers, sc.obstacle_radii

@@ -143,6 +143,12 @@ class Controller(ABC):
         self._first_step = None
         self._first_step = (x0, self(0, x0))
 
+    @property
+    def control_plan(self) -> np.ndarray | None:
+        """The last trusted control plan ``(T, 2)`` (a copy; None before the first trusted solve or after
+        :meth:`reset`): what the fallback applies from, stage by stage."""
+        return None if self._plan_u is None else self._plan_u.copy()
+
     def _warm_step(self, k: int, x: np.ndarray) -> Decision | None:
         """The decision :meth:`warm_up` computed, if this is the step it was computed for (once)."""
         first, self._first_step = self._first_step, None

@@ -101,6 +101,28 @@ class NonlinearMPC(Controller):
         if max_step_ms is not None:
             self._capped_solver(max_step_ms)
 
+    @property
+    def capped_for(self) -> tuple[float, int] | None:
+        """The deadline (ms) the capped solver is built for, with its iteration cap (fatrop's from the measured
+        rate; IPOPT's is ``nlp_max_iter``, its wall time the cap); None until a deadline is met (:meth:`warm_up`
+        builds it for the run's deadline)."""
+        return None if self._capped is None else (self._capped[0], self._capped[2])
+
+    @property
+    def ms_per_iteration(self) -> float | None:
+        """fatrop: the least CPU time per iteration measured so far (ms), which sets its iteration cap."""
+        return self._ms_per_iteration
+
+    @property
+    def deadline_watch(self) -> DeadlineWatch | None:
+        """IPOPT's iteration callback under a deadline (None without one, and for fatrop)."""
+        return self._watch
+
+    @property
+    def has_warm_start(self) -> bool:
+        """Whether the next solve starts from the last one's iterate and multipliers (not cold)."""
+        return self._warm is not None
+
     def _capped_solver(self, max_step_ms: float) -> tuple[Any | None, int]:
         """The solver stopped within ``max_step_ms - NLP_STEP_RESERVE_MS`` (built once per deadline) and
         its iteration cap (fatrop; IPOPT: the usual ``nlp_max_iter``, its wall time is the cap)."""

@@ -25,7 +25,7 @@ class DeadlineWatch(ca.Callback):
 
     def __init__(self, time_left_ms: Any, n_x: int, n_g: int):
         ca.Callback.__init__(self)
-        self._time_left_ms, self._n_x, self._n_g = time_left_ms, n_x, n_g
+        self.time_left_ms, self._n_x, self._n_g = time_left_ms, n_x, n_g  # the clock it reads (ms left)
         self.last = 0.0  # now_ms() of the solve's start, then of the last iteration
         self.after_ms = AFTER_SOLVE_MS  # what the step needs after IPOPT stops
         self.construct("deadline_watch", {})
@@ -52,7 +52,7 @@ class DeadlineWatch(ca.Callback):
     def eval_buffer(self, arg, res):
         now = now_ms()
         iteration_ms, self.last = now - self.last, now
-        stop = self._time_left_ms() + DEADLINE_OVERHEAD_MS < ITERATION_MARGIN * iteration_ms + self.after_ms
+        stop = self.time_left_ms() + DEADLINE_OVERHEAD_MS < ITERATION_MARGIN * iteration_ms + self.after_ms
         np.frombuffer(res[0], dtype=np.float64)[0] = float(stop)
         return 0
 
