@@ -194,6 +194,13 @@ def test_replace_snippets_on_a_temp_file(tmp_path):
     again = replace_snippets(path, {"compare": "| a |\n|---|\n| 1 |"})  # idempotent
     assert path.read_text() == text and any("replaced" in n for n in again)
 
+    listed = tmp_path / "list.md"
+    listed.write_text("- an item:\n  <!-- results:compare -->\n  old\n  <!-- /results:compare -->\n  more of it\n")
+    replace_snippets(listed, {"compare": "| a |\n|---|\n| 1 |"})
+    assert listed.read_text() == (
+        "- an item:\n  <!-- results:compare -->\n  | a |\n  |---|\n  | 1 |\n  <!-- /results:compare -->\n  more of it\n"
+    )
+
     plain = tmp_path / "plain.md"
     plain.write_text("no markers here\n")
     before = plain.stat().st_mtime_ns

@@ -172,6 +172,7 @@ def render(data: Data, ctx: Context) -> PartOutput:
             block(t1, r1, "Step-time overhead, default scenario:"),
             block(t2, r2, "Family by family: runs with a collision (collisions), stalls if any · mean cost:"),
         ),
+        snippets={"chance-overhead": r1, "chance-families": r2},
         commands=(
             f"python -m lab.benchmarks.chance --solvers {labels(list(rows))} --first-seed {first} --seeds {n}{sf}",
             f'mpc-track suite --solvers "{labels(list(fam))}" --families all --instances {data["instances"]} '
@@ -180,4 +181,11 @@ def render(data: Data, ctx: Context) -> PartOutput:
     )
 
 
-PART = Part("chance", "The chance constraints: step time and families", compute, render, "overhead and family table")
+PART = Part(
+    "chance",
+    "The chance constraints: step time and families",
+    compute,
+    render,
+    "overhead and family table",
+    ("chance-overhead", "chance-families"),
+)

@@ -120,7 +120,7 @@ def render(data: Data, ctx: Context) -> PartOutput:
             f"{steps_flag(ctx)} --out compare",
         ),
         figures=tuple(ctx.folder / f"{name}.png" for name in FIGURES),
-        snippets={"compare": md},
+        snippets={"compare": md, "compare-reading": reading(data["solvers"])},
     )
 
 
@@ -130,5 +130,5 @@ PART = Part(
     compute,
     render,
     "compare, 20 seeds, four figures",
-    ("compare",),
+    ("compare", "compare-reading"),
 )

@@ -134,6 +134,7 @@ def render(data: Data, ctx: Context) -> PartOutput:
     )
     return PartOutput(
         blocks=(block(t, reading),),
+        snippets={"course": reading},
         commands=(
             f"python examples/04_report_tables.py --seeds 1{steps_flag(ctx)}",
             f"mpc-track sweep --solver {solver} --grid Q=10,20,30 --grid horizon=10,15,25 --seeds 1 "
@@ -148,4 +149,5 @@ PART = Part(
     compute,
     render,
     "ipopt over the report's (Q, q, R, T)",
+    ("course",),
 )

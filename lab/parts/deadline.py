@@ -221,9 +221,15 @@ def render(data: Data, ctx: Context) -> PartOutput:
             ),
         ),
         commands=cmds,
+        snippets={"deadline": reading, "deadline-traps": reading2},
     )
 
 
 PART = Part(
-    "deadline", "Deadline mode", compute, render, "osqp at 1 ms, fatrop and ipopt at 3 ms, ipopt at 8 ms on traps"
+    "deadline",
+    "Deadline mode",
+    compute,
+    render,
+    "osqp at 1 ms, fatrop and ipopt at 3 ms, ipopt at 8 ms on traps",
+    ("deadline", "deadline-traps"),
 )

@@ -190,7 +190,12 @@ def render(data: Data, ctx: Context) -> PartOutput:
         f"(seed {CLOSED_LOOP_SEED}); without noise {f['ratio']:.3f}x the whole-run optimum ({f['oracle_cost']:.2f})."
     )
     sf = f" --steps {QUICK_STEPS}" if ctx.quick else ""
+    peak = default.get("peak_mb")
+    cost = f"{_f(default['states'])} states: {default['build_s'] + default['solve_s']:.1f} s to build and solve" + (
+        "" if peak is None else f", {peak:.0f} MiB at its peak (a process of its own)"
+    )
     return PartOutput(
+        snippets={"gpi-solve": r1, "gpi-cost": cost, "gpi-closed-loop": r2},
         blocks=(
             block(solve_table(course, default, finite, course["grid"]), r1),
             block(t2, r2, "Closed loop (`mpc-track run --solver gpi`):"),
@@ -203,4 +208,11 @@ def render(data: Data, ctx: Context) -> PartOutput:
     )
 
 
-PART = Part("gpi", "GPI: the solve benchmark and the closed loop", compute, render, "GPI solves against QuantEcon")
+PART = Part(
+    "gpi",
+    "GPI: the solve benchmark and the closed loop",
+    compute,
+    render,
+    "GPI solves against QuantEcon",
+    ("gpi-solve", "gpi-cost", "gpi-closed-loop"),
+)

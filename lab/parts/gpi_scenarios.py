@@ -185,7 +185,14 @@ def render(data: Data, ctx: Context) -> PartOutput:
         f"--seeds {len(row['seeds'])} --solvers {labels(solvers)}{steps_flag(ctx)}"
         for name, row in rows.items()
     )
-    return PartOutput(blocks=(block(md, reading),), commands=cmds)
+    return PartOutput(snippets={"gpi-scenarios": reading}, blocks=(block(md, reading),), commands=cmds)
 
 
-PART = Part("gpi-scenarios", "GPI on every scenario, far starts", compute, render, "gpi against ipopt per scenario")
+PART = Part(
+    "gpi-scenarios",
+    "GPI on every scenario, far starts",
+    compute,
+    render,
+    "gpi against ipopt per scenario",
+    ("gpi-scenarios",),
+)

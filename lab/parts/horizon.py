@@ -68,6 +68,11 @@ def render(data: Data, ctx: Context) -> PartOutput:
     common = f"--horizons {' '.join(map(str, horizons))} --steps {steps} --seed {seed}"
     bench = "python -m lab.benchmarks.qp"
     return PartOutput(
+        snippets={
+            "horizon": reading(results),
+            "fatrop-reference": fatrop_reading(fat),
+            "rti-reference": rti_reading(rti),
+        },
         blocks=(
             block(time_table(results), "", f"Median / p95 step (ms), default scenario, seed {seed}, {steps} steps:"),
             block(cost_table(results), reading(results), "Closed-loop cost (collisions) in the same runs:"),
@@ -283,4 +288,11 @@ def rti_reading(rows: Mapping[str, Mapping[str, Any]]) -> str:
     )
 
 
-PART = Part("horizon", "Step time against horizon", compute, render, "T = 5..80, the fatrop and plain-RTI references")
+PART = Part(
+    "horizon",
+    "Step time against horizon",
+    compute,
+    render,
+    "T = 5..80, the fatrop and plain-RTI references",
+    ("horizon", "fatrop-reference", "rti-reference"),
+)

@@ -133,7 +133,9 @@ def render(data: Data, ctx: Context) -> PartOutput:
         f"--seeds {len(seeds)} --seed0 0{steps_flag(ctx)}"
         for m, n in by_margins.items()
     )
-    return PartOutput(blocks=(block(t, reading),), commands=cmds)
+    return PartOutput(snippets={"margins": reading}, blocks=(block(t, reading),), commands=cmds)
 
 
-PART = Part("margins", "The default safety margin", compute, render, "fatrop with the fixed margin, 0-0.25 m")
+PART = Part(
+    "margins", "The default safety margin", compute, render, "fatrop with the fixed margin, 0-0.25 m", ("margins",)
+)

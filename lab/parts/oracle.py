@@ -99,6 +99,7 @@ def render(data: Data, ctx: Context) -> PartOutput:
     )
     sf = steps_flag(ctx)
     return PartOutput(
+        snippets={"oracle": r1, "oracle-ratios": r2},
         blocks=(block(t1, r1), block(t2, r2, "Noise-free closed loop, cost / oracle cost:")),
         commands=(
             f"mpc-track oracle{sf}",
@@ -110,5 +111,10 @@ def render(data: Data, ctx: Context) -> PartOutput:
 
 
 PART = Part(
-    "oracle", "The yardstick: the whole-run optimum", compute, render, "the oracle and noise-free cost / oracle"
+    "oracle",
+    "The yardstick: the whole-run optimum",
+    compute,
+    render,
+    "the oracle and noise-free cost / oracle",
+    ("oracle", "oracle-ratios"),
 )

@@ -92,7 +92,14 @@ def render(data: Data, ctx: Context) -> PartOutput:
         f"{scenario_flag(data['scenarios'][level])}{steps_flag(ctx)}"
         for level, by in rows.items()
     )
-    return PartOutput(blocks=(block(t, reading),), commands=cmds)
+    return PartOutput(snippets={"reliability": reading}, blocks=(block(t, reading),), commands=cmds)
 
 
-PART = Part("reliability", "Reliability: 1x, 2x and 3x the noise", compute, render, "100 seeds per noise level")
+PART = Part(
+    "reliability",
+    "Reliability: 1x, 2x and 3x the noise",
+    compute,
+    render,
+    "100 seeds per noise level",
+    ("reliability",),
+)

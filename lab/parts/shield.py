@@ -357,16 +357,20 @@ def render(data: Data, ctx: Context) -> PartOutput:
         f"python -m lab.benchmarks.shield solve --horizon {data['horizon']}",
         f"mpc-track gpi risk --step {data['risk_map_step']} --out risk_map.png",
     ]
+    suites, noise, over = _suite_blocks(data), _noise_block(data), _overhead_block(data)
+    solve, cal = _solve_block(data, ctx), _calibration_block(data)
+    last = lambda b: b.rsplit("\n\n", 1)[-1]  # noqa: E731 - a block's reading: its last paragraph
     return PartOutput(
-        blocks=(
-            *_suite_blocks(data),
-            _noise_block(data),
-            _overhead_block(data),
-            _solve_block(data, ctx),
-            _calibration_block(data),
-        ),
+        blocks=(*suites, noise, over, solve, cal),
         commands=tuple(cmds),
         figures=(ctx.folder / "calibration.png", ctx.folder / "risk_map.png"),
+        snippets={
+            **({"shield-traps": last(suites[0])} if "traps" in data else {}),
+            "shield-noise": last(noise),
+            "shield-overhead": last(over),
+            "shield-solve": solve.split("\n\n")[1],  # the table: the policy's solve and F's, time and memory
+            "shield-calibration": last(cal),
+        },
     )
 
 
@@ -376,4 +380,5 @@ PART = Part(
     compute,
     render,
     "every controller shielded: collisions, cost, overhead, F's solve and its calibration",
+    ("shield-traps", "shield-noise", "shield-overhead", "shield-solve", "shield-calibration"),
 )

@@ -91,6 +91,7 @@ def render(data: Data, ctx: Context) -> PartOutput:
     ]
     flags = f" --instances {instances} --seeds {seeds}{steps_flag(ctx)}" if ctx.quick else ""
     return PartOutput(
+        snippets={"suite": reading},
         blocks=(
             block(table(["solver", *report.COLUMNS], body), reading, "All families:"),
             block(
@@ -105,4 +106,4 @@ def render(data: Data, ctx: Context) -> PartOutput:
     )
 
 
-PART = Part("suite", "The scenario suite (leaderboard)", compute, render, "nine families, the leaderboard")
+PART = Part("suite", "The scenario suite (leaderboard)", compute, render, "nine families, the leaderboard", ("suite",))

@@ -151,6 +151,7 @@ def render(data: Data, ctx: Context) -> PartOutput:
     fams, solvers, budgeted = data["families"], data["solvers"], data["budgeted"]
     sf = steps_flag(ctx)
     return PartOutput(
+        snippets={"tails": tail_reading(fams, solvers, stats), "tails-budget": tail_reading(fams, budgeted, stats)},
         blocks=(
             block(tail_table(fams, solvers, stats), tail_reading(fams, solvers, stats)),
             block(
@@ -166,4 +167,11 @@ def render(data: Data, ctx: Context) -> PartOutput:
     )
 
 
-PART = Part("tails", "The worst step, per suite family", compute, render, "median / p99 / max step per family")
+PART = Part(
+    "tails",
+    "The worst step, per suite family",
+    compute,
+    render,
+    "median / p99 / max step per family",
+    ("tails", "tails-budget"),
+)

@@ -117,6 +117,7 @@ def render(data: Data, ctx: Context) -> PartOutput:
         f"--workers {ctx.workers}"
     )
     return PartOutput(
+        snippets={"traps": md, "traps-reading": reading, "traps-options": reading2},
         blocks=(
             block(md, reading, "Runs with a collision (collisions), stalls if any, per family; step times pooled:"),
             block(md2, reading2, "An option to know, on the same runs: osqp with the GPI value and two QPs a step:"),
@@ -125,7 +126,6 @@ def render(data: Data, ctx: Context) -> PartOutput:
             f'mpc-track suite --solvers "{labels(list(main))}" {common}',
             f'mpc-track suite --solvers "{labels(list(options))}" {common}',
         ),
-        snippets={"traps": md},
     )
 
 
@@ -180,6 +180,11 @@ def which_controller(data: Mapping[str, Data]) -> str:
 
 
 PART = Part(
-    "traps", "The trap families on more runs", compute, render, "five families x 5 instances x 10 seeds", ("traps",)
+    "traps",
+    "The trap families on more runs",
+    compute,
+    render,
+    "five families x 5 instances x 10 seeds",
+    ("traps", "traps-reading", "traps-options"),
 )
 SNIPPETS = (Snippet("which-controller", ("compare", "traps"), which_controller),)

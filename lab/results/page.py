@@ -367,6 +367,8 @@ def render_page(run: ResultsRun) -> str:
     quick = " --quick" if run.stamp["settings"]["mode"] == "quick" else ""
     for r in run.records:
         lines += [
+            f'<a id="{r.part.name}"></a>',  # a stable anchor: the heading changes when the part is older
+            "",
             f"## {heading(r, run.stamp)}",
             "",
             f"Reproduce: `python -m lab results --parts {r.part.name}{quick} --out OUT` (from a checkout)",
@@ -482,7 +484,8 @@ def check_markdown_file(path: str | Path, flag: str = "--readme") -> Path:
 
 
 def replace_snippets(path: str | Path, offered: Mapping[str, str]) -> list[str]:
-    """Replace the text between each snippet's markers in ``path`` (atomically, only if it changes).
+    """Replace the text between each snippet's markers in ``path`` (atomically, only if it changes); where the
+    opening marker is indented (inside a list item), the snippet's lines and the closing marker are too.
 
     Parameters
     ----------
@@ -508,7 +511,10 @@ def replace_snippets(path: str | Path, offered: Mapping[str, str]) -> list[str]:
         body = snippet.strip()
 
         def fill(m: re.Match[str], body: str = body) -> str:  # the markers kept, the text between replaced
-            return f"{m.group(1)}\n{body}\n{m.group(3)}"
+            line = m.string[m.string.rfind("\n", 0, m.start()) + 1 : m.start()]
+            pad = line if not line.strip() else ""  # a marker indented (in a list item): the body is too
+            text = "\n".join(pad + row if row else row for row in body.splitlines())
+            return f"{m.group(1)}\n{text}\n{pad}{m.group(3)}"
 
         new, count = pattern.subn(fill, new)
         notes.append(f"{p}: results:{name} replaced ({count} place{'s' if count > 1 else ''})")
