@@ -1,4 +1,4 @@
-"""dp targets (issues 4 and 13): the default preset's closed loop, far starts, waypoint paths, and build +
+"""dp targets: the default preset's closed loop, far starts, waypoint paths, and build +
 solve times (the earlier default, reproduced by options, is tests/test_reference.py's).
 
 Excluded from the default run (``-m robust`` / ``-m benchmark``): they solve the full default grid.
@@ -22,7 +22,7 @@ from dp.solvers import solve
 ROOT = Path(__file__).resolve().parents[1]
 
 IPOPT_SEED10 = {"final_error": 106.76, "rms_position_error": 0.1825}  # measured: ipopt, default scenario, seed 10
-WHOLE_RUN_OPTIMUM = 593.0  # issue 4, 10/10/5, noise-free
+WHOLE_RUN_OPTIMUM = 593.0  # the noise-free whole-run optimum without the safety margin (mpc-track oracle --margin 0)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def test_per_instance_policy_builds_and_solves_under_6s(horizon):
 
 @pytest.mark.robust
 def test_far_start_reaches_the_path_without_collision(controller):
-    sc = load_scenario(ROOT / "scenarios/far_start.toml")
+    sc = load_scenario("far_start")
     for seed in range(5):
         run = simulate(sc, controller, seed=seed)
         err = np.linalg.norm(run.states[:, :2] - run.references[:, :2], axis=1)
@@ -89,7 +89,7 @@ def test_far_start_reaches_the_path_without_collision(controller):
 @pytest.mark.robust
 def test_waypoint_path_against_ipopt(tmp_path, monkeypatch):
     monkeypatch.setenv("MPC_TRACK_CACHE", str(tmp_path))
-    sc = load_scenario(ROOT / "scenarios/corner.toml")
+    sc = load_scenario("corner")
     gpi, ipopt = make_controller("gpi", sc), make_controller("ipopt", sc)
     runs = [(simulate(sc, gpi, seed=s).metrics, simulate(sc, ipopt, seed=s).metrics) for s in range(3)]
     assert sum(g["collisions"] for g, _ in runs) == 0

@@ -230,7 +230,7 @@ def test_cvxpy_duals_follow_osqps_convention(scenario):
 @pytest.mark.parametrize("k", STATES)
 def test_converged_sqp_matches_ipopt(scenario, rti_run, k):
     x = rti_run.states[k]
-    ipopt = make_controller("ipopt", scenario, tol=1e-9)
+    ipopt = make_controller("ipopt", scenario, nlp_tol=1e-9)
     # from IPOPT's own cold start (the feed-forward rollout), not the two-phase one (which may find another
     # local optimum, e.g. at k = 56); k = 56's optimum stops (v = 0): the v_floor model keeps the fixed point
     sqp = make_controller("osqp-sqp", scenario, sqp_iters=60, sqp_tol=1e-9, cold_iters=0)
@@ -414,7 +414,7 @@ def test_cold_start_does_not_take_the_feedforward_side(scenario):
     closed loop ~770 against ~643).  The two-phase cold start finds IPOPT's plan, below the disc."""
     sc = with_horizon(scenario, 20)
     x0 = np.array(sc.start)
-    ipopt = make_controller("ipopt", sc, tol=1e-9)
+    ipopt = make_controller("ipopt", sc, nlp_tol=1e-9)
     a = ipopt(0, x0)
     plain = make_controller("osqp", sc, cold_iters=0)
     p = plain(0, x0)
@@ -477,7 +477,7 @@ def test_figure8_rti_does_not_stall_into_the_small_obstacle():
     at v = 0), so RTI and SQP sat behind the small obstacle while the noise pushed them into it."""
     from mpc.scenario import load_scenario
 
-    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "figure8.toml")
+    sc = load_scenario("figure8")
     s = simulate(sc, make_controller("osqp", sc)).summary()
     assert s["collisions"] == 0 and s["solver_failures"] == 0
     assert s["closed_loop_cost"] < 900  # IPOPT's: 780; before: 1127 (and 2365 with 3 collisions)
@@ -499,9 +499,8 @@ def test_rti_and_sqp_are_collision_free_everywhere(scenario):
     # (not the noise_*x files: at 2-3x the noise IPOPT collides too)
     from mpc.scenario import load_scenario
 
-    folder = Path(__file__).resolve().parents[1] / "scenarios"
     names = ("circle", "corner", "far_start", "figure8", "long_horizon", "open_field")
-    cases = [(load_scenario(folder / f"{n}.toml"), None) for n in names]
+    cases = [(load_scenario(n), None) for n in names]
     cases += [(scenario, seed) for seed in range(5)]
     for sc, seed in cases:
         for name in ("osqp", "osqp-sqp"):
