@@ -28,208 +28,23 @@ import numpy as np
 from .agents.spec import Crowd, Mover, crowd_from, movers_from
 from .errors import ScenarioError
 from .geometry import box_distance, disc_distances, wrap_angle
+from .reference import PERIOD_TOL, LissajousReference, Reference, WaypointReference
+from .validate import check_keys, finite, integer, interval, positive, spd, table, vector
 
-PERIOD_TOL = 1e-3
-"""How far (m, and rad of heading) a periodic Lissajous reference may be from its start after ``period_steps``."""
-
-
-# ----------------------------------------------------------------------------- checks
-def _finite(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ScenarioError(key, f"must be a number, got {type(value).__name__} {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ScenarioError(key, f"must be finite, got {v}")
-    return v
-
-
-def _positive(key: str, value: float) -> float:
-    v = _finite(key, value)
-    if v <= 0:
-        raise ScenarioError(key, f"must be > 0, got {v:g}")
-    return v
-
-
-def _int(key: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ScenarioError(key, f"must be an integer, got {type(value).__name__} {value!r}")
-    if value < minimum:
-        raise ScenarioError(key, f"must be >= {minimum}, got {value}")
-    return int(value)
-
-
-def _vector(key: str, value: Any, n: int) -> tuple[float, ...]:
-    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
-        raise ScenarioError(key, f"must be a list of {n} numbers, got {value!r}")
-    if len(value) != n:
-        raise ScenarioError(key, f"must have {n} entries, got {len(value)}")
-    return tuple(_finite(f"{key}[{i}]", v) for i, v in enumerate(value))
-
-
-def _interval(key: str, value: Any) -> tuple[float, float]:
-    lo, hi = _vector(key, value, 2)
-    if not lo < hi:
-        raise ScenarioError(key, f"must be [low, high] with low < high, got [{lo:g}, {hi:g}]")
-    return lo, hi
-
-
-def _spd(key: str, value: Any) -> tuple[tuple[float, float], tuple[float, float]]:
-    """A scalar (that multiple of the identity) or a 2x2 symmetric positive definite matrix."""
-    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
-        s = _finite(key, value)
-        m = ((s, 0.0), (0.0, s))
-    else:
-        if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 2:
-            raise ScenarioError(key, f"must be a number or a 2x2 matrix [[a, b], [b, c]], got {value!r}")
-        (a00, a01), (a10, a11) = (_vector(f"{key}[{i}]", row, 2) for i, row in enumerate(value))
-        m = ((a00, a01), (a10, a11))
-    a = np.array(m)
-    if abs(a[0, 1] - a[1, 0]) > 1e-12 * max(1.0, abs(a).max()):
-        raise ScenarioError(key, f"must be symmetric, got {a.tolist()}")
-    eig = np.linalg.eigvalsh(a)
-    if eig.min() <= 0:
-        raise ScenarioError(
-            key,
-            f"must be positive definite, got eigenvalues {eig.round(6).tolist()}; "
-            "use a positive number or a matrix with positive eigenvalues",
-        )
-    return m
-
-
-# ----------------------------------------------------------------------------- references
-@dataclass(frozen=True)
-class LissajousReference:
-    """A Lissajous curve sampled at the steps: ``r(k) = c + (A sin(a k dt + phi_x), B sin(b k dt + phi_y))``.
-
-    The heading is the tangent's direction,
-    ``alpha(k) = atan2(B b cos(b k dt + phi_y), A a cos(a k dt + phi_x))``, and ``k`` is taken
-    modulo ``period_steps`` (0: not periodic).  The defaults are the problem's curve.
-
-    Parameters
-    ----------
-    amplitude
-        ``(A, B)``, metres.
-    frequency
-        ``(a, b)``, rad/s; by default ``a = 2 pi / 50`` and ``b = 3 a``.
-    phase
-        ``(phi_x, phi_y)``, rad.
-    center
-        ``c``, the curve's centre, metres.
-    period_steps
-        The period in steps: the curve must be back at its start after it (within :data:`PERIOD_TOL`),
-        or the scenario is refused; 0 for a reference that does not wrap.
-
-    Raises
-    ------
-    ScenarioError
-        A value of the wrong form, or a curve that does not move.
-    """
-
-    amplitude: tuple[float, float] = (2.0, 2.0)
-    frequency: tuple[float, float] = (2 * math.pi / 50, 3 * (2 * math.pi / 50))  # a, b = 3a
-    phase: tuple[float, float] = (math.pi / 2, 0.0)
-    center: tuple[float, float] = (0.0, 0.0)
-    period_steps: int = 100
-    kind: str = field(default="lissajous", init=False)
-
-    def __post_init__(self):
-        object.__setattr__(self, "amplitude", _vector("reference.amplitude", self.amplitude, 2))
-        object.__setattr__(self, "frequency", _vector("reference.frequency", self.frequency, 2))
-        object.__setattr__(self, "phase", _vector("reference.phase", self.phase, 2))
-        object.__setattr__(self, "center", _vector("reference.center", self.center, 2))
-        object.__setattr__(self, "period_steps", _int("reference.period_steps", self.period_steps, 0))
-        if all(a == 0 for a in self.amplitude) or all(f == 0 for f in self.frequency):
-            raise ScenarioError(
-                "reference.amplitude", "the curve does not move; give a non-zero amplitude and frequency"
-            )
-
-    def sample(self, k, dt: float) -> np.ndarray:
-        """Reference ``(rx, ry, alpha)`` at integer steps ``k`` (any shape), shape ``k.shape + (3,)``."""
-        k = np.asarray(k)
-        if self.period_steps:
-            k = np.mod(k, self.period_steps)
-        (A, B), (a, b), (px, py), (cx, cy) = self.amplitude, self.frequency, self.phase, self.center
-        t = k * dt
-        rx = cx + A * np.sin(a * t + px)
-        ry = cy + B * np.sin(b * t + py)
-        alpha = np.arctan2(B * b * np.cos(b * t + py), A * a * np.cos(a * t + px))
-        return np.stack([rx, ry, alpha], axis=-1)
-
-    def check_period(self, dt: float) -> None:
-        """Refuse a ``period_steps`` after which the curve is not back at its start (the wrap would jump)."""
-        P = self.period_steps
-        if not P:
-            return
-        ends = dataclasses.replace(self, period_steps=0).sample(np.array([0, P]), dt)
-        gap = float(np.hypot(*(ends[1, :2] - ends[0, :2])))
-        turn = abs(float(wrap_angle(ends[1, 2] - ends[0, 2])))
-        if gap > PERIOD_TOL or turn > PERIOD_TOL:
-            laps = ", ".join(
-                f"{2 * math.pi / (abs(f) * dt):.6g}"
-                for a, f in zip(self.amplitude, self.frequency, strict=True)
-                if a and f
-            )
-            raise ScenarioError(
-                "reference.period_steps",
-                f"after {P} steps of dt = {dt:g} s the curve is {gap:.3g} m and {turn:.3g} rad from its start, so "
-                f"the wrap would jump (one lap per axis takes {laps} steps); set period_steps to a whole number "
-                "of laps of every axis, frequencies 2 pi n / (period_steps dt), or 0 for no wrap",
-            )
-
-
-@dataclass(frozen=True)
-class WaypointReference:
-    """A reference given point by point, one per step; the heading points to the next point.
-
-    After the last point the reference stays there with its last heading, unless
-    ``period_steps > 0``, in which case ``k`` is taken modulo it.  A point equal to the next
-    keeps the heading of the last point that moved.
-
-    Parameters
-    ----------
-    points
-        ``[(x, y), ...]``, at least two, metres.
-    period_steps
-        ``k`` is taken modulo this (0: the reference holds its last point after the end).
-
-    Raises
-    ------
-    ScenarioError
-        Fewer than two points, or a point of the wrong form.
-    """
-
-    points: tuple[tuple[float, float], ...] = ()
-    period_steps: int = 0
-    kind: str = field(default="waypoints", init=False)
-
-    def __post_init__(self):
-        pts = self.points
-        if isinstance(pts, (str, bytes)) or not isinstance(pts, (Sequence, np.ndarray)) or len(pts) < 2:
-            raise ScenarioError("reference.points", "needs at least two waypoints [[x, y], ...]")
-        object.__setattr__(self, "points", tuple(_vector(f"reference.points[{i}]", p, 2) for i, p in enumerate(pts)))
-        object.__setattr__(self, "period_steps", _int("reference.period_steps", self.period_steps, 0))
-
-    @cached_property
-    def _table(self) -> np.ndarray:
-        p = np.array(self.points)
-        nxt = np.roll(p, -1, axis=0) if self.period_steps == len(p) else np.vstack([p[1:], p[-1:]])
-        d = nxt - p
-        moving = np.linalg.norm(d, axis=1) > 1e-12
-        heading = np.arctan2(d[:, 1], d[:, 0])
-        # A point that does not move keeps the heading of the last one that did.
-        idx = np.maximum.accumulate(np.where(moving, np.arange(len(p)), 0))
-        heading = np.where(moving[idx], heading[idx], heading[np.argmax(moving)] if moving.any() else 0.0)
-        return np.column_stack([p, heading])
-
-    def sample(self, k, dt: float) -> np.ndarray:
-        """Reference ``(rx, ry, alpha)`` at integer steps ``k`` (any shape), shape ``k.shape + (3,)``."""
-        k = np.asarray(k)
-        if self.period_steps:
-            k = np.mod(k, self.period_steps)
-        return self._table[np.clip(k, 0, len(self.points) - 1)]
-
-
-Reference = LissajousReference | WaypointReference
+__all__ = [
+    "PERIOD_TOL",
+    "CostWeights",
+    "LissajousReference",
+    "Limits",
+    "Noise",
+    "Obstacle",
+    "Reference",
+    "Scenario",
+    "ScenarioError",
+    "WaypointReference",
+    "load_scenario",
+    "scenario_from_dict",
+]
 
 
 @dataclass(frozen=True)
@@ -251,9 +66,9 @@ class Limits:
     workspace: tuple[float, float, float, float] = (-3.0, 3.0, -3.0, 3.0)
 
     def __post_init__(self):
-        object.__setattr__(self, "v", _interval("limits.v", self.v))
-        object.__setattr__(self, "w", _interval("limits.w", self.w))
-        ws = _vector("limits.workspace", self.workspace, 4)
+        object.__setattr__(self, "v", interval("limits.v", self.v))
+        object.__setattr__(self, "w", interval("limits.w", self.w))
+        ws = vector("limits.workspace", self.workspace, 4)
         if not (ws[0] < ws[1] and ws[2] < ws[3]):
             raise ScenarioError(
                 "limits.workspace", f"must be [xmin, xmax, ymin, ymax] with xmin < xmax and ymin < ymax, got {list(ws)}"
@@ -287,8 +102,8 @@ class Obstacle:
     radius: float
 
     def __post_init__(self):
-        object.__setattr__(self, "center", _vector("obstacles.center", self.center, 2))
-        object.__setattr__(self, "radius", _positive("obstacles.radius", self.radius))
+        object.__setattr__(self, "center", vector("obstacles.center", self.center, 2))
+        object.__setattr__(self, "radius", positive("obstacles.radius", self.radius))
 
 
 @dataclass(frozen=True)
@@ -307,12 +122,12 @@ class Noise:
     seed: int = 10
 
     def __post_init__(self):
-        std = _vector("noise.std", self.std, 3)
+        std = vector("noise.std", self.std, 3)
         for i, s in enumerate(std):
             if s < 0:
                 raise ScenarioError(f"noise.std[{i}]", f"standard deviations must be >= 0, got {s:g}")
         object.__setattr__(self, "std", std)
-        object.__setattr__(self, "seed", _int("noise.seed", self.seed, 0))
+        object.__setattr__(self, "seed", integer("noise.seed", self.seed, 0))
 
 
 @dataclass(frozen=True)
@@ -344,14 +159,14 @@ class CostWeights:
     horizon: int = 10
 
     def __post_init__(self):
-        object.__setattr__(self, "Q", _spd("cost.Q", self.Q))
-        object.__setattr__(self, "R", _spd("cost.R", self.R))
-        object.__setattr__(self, "q", _positive("cost.q", self.q))
-        g = _finite("cost.gamma", self.gamma)
+        object.__setattr__(self, "Q", spd("cost.Q", self.Q))
+        object.__setattr__(self, "R", spd("cost.R", self.R))
+        object.__setattr__(self, "q", positive("cost.q", self.q))
+        g = finite("cost.gamma", self.gamma)
         if not 0 < g <= 1:
             raise ScenarioError("cost.gamma", f"must be in (0, 1], got {g:g}")
         object.__setattr__(self, "gamma", g)
-        object.__setattr__(self, "horizon", _int("cost.horizon", self.horizon, 1))
+        object.__setattr__(self, "horizon", integer("cost.horizon", self.horizon, 1))
 
 
 DEFAULT_OBSTACLES = (Obstacle((-2.0, -2.0), 0.5), Obstacle((1.0, 2.0), 0.5))
@@ -425,12 +240,12 @@ class Scenario:
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
             raise ScenarioError("name", f"must be a non-empty string, got {self.name!r}")
-        object.__setattr__(self, "dt", _positive("dt", self.dt))
-        object.__setattr__(self, "steps", _int("steps", self.steps, 1))
-        start = _vector("start", self.start, 3)
+        object.__setattr__(self, "dt", positive("dt", self.dt))
+        object.__setattr__(self, "steps", integer("steps", self.steps, 1))
+        start = vector("start", self.start, 3)
         object.__setattr__(self, "start", start)
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
-        m = _finite("safety_margin", self.safety_margin)
+        m = finite("safety_margin", self.safety_margin)
         if m < 0:
             raise ScenarioError("safety_margin", f"must be >= 0, got {m:g}")
         object.__setattr__(self, "safety_margin", m)
@@ -702,20 +517,6 @@ _TOP_KEYS = (
 )
 
 
-def _check_keys(where: str, given: Mapping, allowed: Sequence[str]) -> None:
-    for key in given:
-        if key not in allowed:
-            hint = difflib.get_close_matches(str(key), allowed, n=1)
-            fix = f"; did you mean '{hint[0]}'?" if hint else f"; allowed keys: {', '.join(allowed)}"
-            raise ScenarioError(f"{where}{key}", f"unknown key{fix}")
-
-
-def _table(key: str, value: Any) -> Mapping:
-    if not isinstance(value, Mapping):
-        raise ScenarioError(key, f"must be a table of keys, got {type(value).__name__} {value!r}")
-    return value
-
-
 def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
     """Build a scenario from a TOML-shaped mapping; a key it leaves out keeps ``base``'s value.
 
@@ -743,15 +544,15 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
         does not validate.
     """
     base = base or Scenario.default()
-    _check_keys("", _table("scenario", data), _TOP_KEYS)
+    check_keys("", table("scenario", data), _TOP_KEYS)
     changes: dict[str, Any] = {k: data[k] for k in ("name", "dt", "steps", "start", "safety_margin") if k in data}
     for section, cls in _SECTIONS.items():
         if section in data:
-            given = _table(section, data[section])
-            _check_keys(f"{section}.", given, [f.name for f in dataclasses.fields(cls)])
+            given = table(section, data[section])
+            check_keys(f"{section}.", given, [f.name for f in dataclasses.fields(cls)])
             changes[section] = dataclasses.replace(getattr(base, section), **given)
     if "reference" in data:
-        given = dict(_table("reference", data["reference"]))
+        given = dict(table("reference", data["reference"]))
         kind = given.pop("kind", base.reference.kind)
         if kind not in _REFERENCE_KINDS:
             hint = difflib.get_close_matches(str(kind), list(_REFERENCE_KINDS), n=1)
@@ -761,7 +562,7 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
                 + (f" (did you mean '{hint[0]}'?)" if hint else ""),
             )
         cls = _REFERENCE_KINDS[kind]
-        _check_keys("reference.", given, [f.name for f in dataclasses.fields(cls) if f.init])
+        check_keys("reference.", given, [f.name for f in dataclasses.fields(cls) if f.init])
         if kind == base.reference.kind:
             changes["reference"] = dataclasses.replace(base.reference, **given)
         else:
@@ -774,8 +575,8 @@ def scenario_from_dict(data: Mapping, base: Scenario | None = None) -> Scenario:
             )
         built = []
         for i, o in enumerate(obs):
-            o = _table(f"obstacles[{i}]", o)
-            _check_keys(f"obstacles[{i}].", o, ["center", "radius"])
+            o = table(f"obstacles[{i}]", o)
+            check_keys(f"obstacles[{i}].", o, ["center", "radius"])
             for k in ("center", "radius"):
                 if k not in o:
                     raise ScenarioError(f"obstacles[{i}].{k}", "is missing")

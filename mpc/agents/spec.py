@@ -27,13 +27,13 @@ meets the same crowd from the same seed.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
 from ..errors import ScenarioError
+from ..validate import check_keys, table, vector
 
 #: the entropy words a run's crowd draws from beside its seed: ``default_rng([seed, CROWD_STREAM])``, independent
 #: of the motion noise's ``default_rng(seed)``
@@ -57,16 +57,15 @@ def _number(key: str, value: Any, *, low: float | None = None, high: float | Non
     return v
 
 
-def _point(key: str, value: Any) -> tuple[float, float]:
-    if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2:
-        raise ScenarioError(key, f"must be a point [x, y], got {value!r}")
-    return (_number(f"{key}[0]", value[0]), _number(f"{key}[1]", value[1]))
+def _xy(key: str, value: Any) -> tuple[float, float]:
+    x, y = vector(key, value, 2)
+    return x, y
 
 
 def _points(key: str, value: Any, minimum: int) -> tuple[tuple[float, float], ...]:
     if not isinstance(value, (list, tuple)) or len(value) < minimum:
         raise ScenarioError(key, f"must be a list of at least {minimum} points [[x, y], ...], got {value!r}")
-    return tuple(_point(f"{key}[{i}]", p) for i, p in enumerate(value))
+    return tuple(_xy(f"{key}[{i}]", p) for i, p in enumerate(value))
 
 
 def _speed(key: str, value: Any) -> float:
@@ -189,8 +188,8 @@ class Walker:
 
     def __post_init__(self):
         w = self.where
-        object.__setattr__(self, "start", _point(f"{w}.start", self.start))
-        object.__setattr__(self, "goal", _point(f"{w}.goal", self.goal))
+        object.__setattr__(self, "start", _xy(f"{w}.start", self.start))
+        object.__setattr__(self, "goal", _xy(f"{w}.goal", self.goal))
         object.__setattr__(self, "speed", _speed(f"{w}.speed", self.speed))
         if math.dist(self.start, self.goal) < 1e-6:
             raise ScenarioError(f"{w}.goal", "is the walker's start; give a goal apart from it")
@@ -317,52 +316,36 @@ def movers_from(data: Any) -> tuple[Mover, ...]:
     built = []
     for i, item in enumerate(data):
         where = f"agents[{i}]"
-        table = _table(where, item)
-        _known(where, table, names)
+        given = table(where, item)
+        check_keys(f"{where}.", given, names)
         for key in ("radius", "points"):
-            if key not in table:
+            if key not in given:
                 raise ScenarioError(f"{where}.{key}", "is missing")
-        built.append(Mover(**table, where=where))
+        built.append(Mover(**given, where=where))
     return tuple(built)
 
 
 def crowd_from(data: Any) -> Crowd:
     """The scenario file's ``[crowd]`` table as a :class:`Crowd` (``[crowd.model]``: :class:`SocialForce`'s
     fields; ``[[crowd.walkers]]``: :class:`Walker` s)."""
-    table = dict(_table("crowd", data))
-    _known("crowd", table, [f.name for f in fields(Crowd)])
-    if "model" in table:
-        model = _table("crowd.model", table["model"])
-        _known("crowd.model", model, [f.name for f in fields(SocialForce)])
-        table["model"] = SocialForce(**model)
-    if "walkers" in table:
-        given = table["walkers"]
-        if not isinstance(given, (list, tuple)):
+    given = dict(table("crowd", data))
+    check_keys("crowd.", given, [f.name for f in fields(Crowd)])
+    if "model" in given:
+        model = table("crowd.model", given["model"])
+        check_keys("crowd.model.", model, [f.name for f in fields(SocialForce)])
+        given["model"] = SocialForce(**model)
+    if "walkers" in given:
+        listed = given["walkers"]
+        if not isinstance(listed, (list, tuple)):
             raise ScenarioError("crowd.walkers", "must be a list of [[crowd.walkers]] tables (start, goal, speed)")
         walkers = []
-        for i, item in enumerate(given):
+        for i, item in enumerate(listed):
             where = f"crowd.walkers[{i}]"
-            w = _table(where, item)
-            _known(where, w, ["start", "goal", "speed"])
+            w = table(where, item)
+            check_keys(f"{where}.", w, ["start", "goal", "speed"])
             for key in ("start", "goal"):
                 if key not in w:
                     raise ScenarioError(f"{where}.{key}", "is missing")
             walkers.append(Walker(**w, where=where))
-        table["walkers"] = tuple(walkers)
-    return Crowd(**table)
-
-
-def _table(key: str, value: Any) -> Mapping:
-    if not isinstance(value, Mapping):
-        raise ScenarioError(key, f"must be a table of keys, got {type(value).__name__} {value!r}")
-    return value
-
-
-def _known(where: str, given: Mapping, allowed: Sequence[str]) -> None:
-    import difflib
-
-    for key in given:
-        if key not in allowed:
-            hint = difflib.get_close_matches(str(key), allowed, n=1)
-            fix = f"; did you mean '{hint[0]}'?" if hint else f"; allowed keys: {', '.join(allowed)}"
-            raise ScenarioError(f"{where}.{key}", f"unknown key{fix}")
+        given["walkers"] = tuple(walkers)
+    return Crowd(**given)
