@@ -5,6 +5,10 @@ The noise sequence of a run is drawn once, up front, from
 scenario's standard deviations; so every controller run with the same seed
 meets exactly the same disturbances (and doubling the noise doubles the very
 same sequence).
+
+:class:`Plant` is the world a run advances: the robot's state under the scenario's dynamics and that
+noise, step by step.  :func:`simulate` closes the loop on it with a controller; the Gymnasium environment
+(:mod:`mpc.gym`) steps the very same object with an agent's actions, so a change to the world is made once.
 """
 
 from __future__ import annotations
@@ -43,6 +47,95 @@ def draw_noise(scenario: Scenario, seed: int | None = None, steps: int | None = 
     steps = scenario.steps if steps is None else steps
     seed = scenario.noise.seed if seed is None else seed
     return np.random.default_rng(seed).standard_normal((steps, 3)) * np.asarray(scenario.noise.std)
+
+
+class Plant:
+    """The simulated world of one run: the robot's state ``x[k]`` under the scenario's dynamics and seeded noise.
+
+    From ``x[0] = scenario.start`` (heading wrapped), :meth:`step` applies ``x[k+1] = f(x[k], u[k]) + noise[k]``
+    (:func:`mpc.dynamics.unicycle_step`, ``theta`` wrapped to ``[-pi, pi)``) with the noise of
+    :func:`draw_noise`, and records every state and control.  :func:`simulate` and the Gymnasium environment
+    (:mod:`mpc.gym`) both advance a run through it.
+
+    Parameters
+    ----------
+    scenario
+        The problem.
+    seed
+        The noise seed; ``None``: the scenario's (``noise.seed``).
+    noise
+        ``False`` runs without motion noise.
+    steps
+        The run length ``N``; ``None``: the scenario's.
+    """
+
+    def __init__(self, scenario: Scenario, seed: int | None = None, noise: bool = True, steps: int | None = None):
+        self.scenario = scenario
+        self.reset(seed, noise, steps)
+
+    def reset(self, seed: int | None = None, noise: bool = True, steps: int | None = None) -> np.ndarray:
+        """Start a new run (arguments as the constructor's) and return ``x[0]``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(3,)`` the start state (a view of :attr:`states`' first row).
+        """
+        sc = self.scenario
+        self.steps = sc.steps if steps is None else int(steps)
+        self.seed = sc.noise.seed if seed is None else int(seed)
+        self.noise = bool(noise)
+        #: ``(N, 3)`` the noise added to each step's state
+        self.disturbances = draw_noise(sc, self.seed, self.steps) if noise else np.zeros((self.steps, 3))
+        #: ``(N + 1, 3)`` the references ``r[0..N]``
+        self.references = sc.reference_at(np.arange(self.steps + 1))
+        #: ``(N + 1, 3)`` the states; rows after :attr:`k` are not set yet
+        self.states = np.empty((self.steps + 1, 3))
+        self.states[0] = sc.start
+        self.states[0, 2] = wrap_angle(self.states[0, 2])
+        #: ``(N, 2)`` the applied controls; rows from :attr:`k` on are not set yet
+        self.controls = np.empty((self.steps, 2))
+        #: the current step: :attr:`state` is ``x[k]``
+        self.k = 0
+        return self.states[0]
+
+    @property
+    def state(self) -> np.ndarray:
+        """``x[k]``, the current state (a view of :attr:`states`' row ``k``)."""
+        return self.states[self.k]
+
+    @property
+    def done(self) -> bool:
+        """Whether the run has had its ``N`` steps."""
+        return self.k >= self.steps
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Apply ``u`` at step ``k``: record it as ``u[k]``, set ``x[k+1]`` and advance ``k``.
+
+        Parameters
+        ----------
+        u
+            ``(2,)`` the control ``(v, w)``, applied as given (a controller's or an agent's; bounds are theirs).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(3,)`` the new state ``x[k+1]`` (a view of :attr:`states`).
+
+        Raises
+        ------
+        RuntimeError
+            The run has had its ``N`` steps (:meth:`reset` starts another).
+        """
+        k = self.k
+        if k >= self.steps:
+            raise RuntimeError(f"the run has had its {self.steps} steps; reset() starts another")
+        self.controls[k] = u
+        x_next = unicycle_step(self.states[k], self.controls[k], self.scenario.dt) + self.disturbances[k]
+        x_next[2] = wrap_angle(x_next[2])
+        self.states[k + 1] = x_next
+        self.k = k + 1
+        return self.states[k + 1]
 
 
 @dataclass
@@ -186,14 +279,8 @@ def simulate(
     RunResult
         Every state, reference, control, step time and step outcome of the run.
     """
-    steps = scenario.steps if steps is None else int(steps)
-    seed = scenario.noise.seed if seed is None else int(seed)
-    w = draw_noise(scenario, seed, steps) if noise else np.zeros((steps, 3))
-    refs = scenario.reference_at(np.arange(steps + 1))
-    X = np.empty((steps + 1, 3))
-    X[0] = scenario.start
-    X[0, 2] = wrap_angle(X[0, 2])
-    U = np.empty((steps, 2))
+    plant = Plant(scenario, seed, noise, steps)
+    steps, X, U = plant.steps, plant.states, plant.controls
     step_ms = np.empty(steps)
     ok = np.ones(steps, dtype=bool)
     iters = np.full(steps, -1, dtype=int)
@@ -212,7 +299,6 @@ def simulate(
         t0 = time.perf_counter()
         d = controller(k, X[k], max_step_ms=max_step_ms)
         step_ms[k] = 1e3 * (time.perf_counter() - t0)
-        U[k] = d.u
         ok[k] = d.ok
         status.append(d.status)
         fallback.append(None if d.fallback is None else str(d.fallback))
@@ -224,18 +310,16 @@ def simulate(
         if record_plans:
             plans.append(None if d.plan is None else np.array(d.plan))
             guides.append(None if d.guide is None else np.array(d.guide))
-        x_next = unicycle_step(X[k], U[k], scenario.dt) + w[k]
-        x_next[2] = wrap_angle(x_next[2])
-        X[k + 1] = x_next
+        plant.step(d.u)
         bar.update(1)
     bar.close()
     return RunResult(
         scenario=scenario,
         solver=controller.name,
-        seed=seed,
+        seed=plant.seed,
         noise=noise,
         states=X,
-        references=refs,
+        references=plant.references,
         controls=U,
         step_ms=step_ms,
         ok=ok,
