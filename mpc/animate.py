@@ -13,6 +13,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.animation import PillowWriter
@@ -35,11 +36,29 @@ class AnimationSettings:
     robot_size: float = 0.18  # m, length of the robot triangle
 
 
-def _robot_triangle(x: np.ndarray, size: float) -> np.ndarray:
+def robot_triangle(x: np.ndarray, size: float) -> np.ndarray:
     """Vertices of a triangle at ``(px, py)`` pointing along ``theta``."""
     c, s = np.cos(x[2]), np.sin(x[2])
     local = size * np.array([[0.6, 0.0], [-0.4, 0.35], [-0.4, -0.35]])
     return x[:2] + local @ np.array([[c, s], [-s, c]])
+
+
+def pose_artists(ax, x0: np.ndarray, size: float) -> tuple[Polygon, Any]:
+    """The robot's triangle at ``x0`` and the status text in the top-left corner, both animated (blitted per frame)."""
+    robot = Polygon(robot_triangle(x0, size), closed=True, color="tab:blue", animated=True)
+    ax.add_patch(robot)
+    status = ax.text(
+        0.02,
+        0.98,
+        "",
+        transform=ax.transAxes,
+        ha="left",
+        va="top",
+        fontsize=8,
+        animated=True,
+        bbox={"facecolor": "white", "alpha": 0.8, "lw": 0},
+    )
+    return robot, status
 
 
 def animate_run(
@@ -118,19 +137,7 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFi
         [], [], color="tab:orange", lw=1.2, ls="--", animated=True, label="guide's plan" if has_guides else "_"
     )
     (ref_dot,) = ax.plot([], [], "o", color="0.3", ms=5, label="reference now", animated=True)
-    robot = Polygon(_robot_triangle(X[0], settings.robot_size), closed=True, color="tab:blue", animated=True)
-    ax.add_patch(robot)
-    status = ax.text(
-        0.02,
-        0.98,
-        "",
-        transform=ax.transAxes,
-        ha="left",
-        va="top",
-        fontsize=8,
-        animated=True,
-        bbox={"facecolor": "white", "alpha": 0.8, "lw": 0},
-    )
+    robot, status = pose_artists(ax, X[0], settings.robot_size)
     ax.set_title(f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}", fontsize=9)
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
@@ -140,7 +147,7 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFi
 
     def draw(k: int) -> None:
         trail.set_data(X[: k + 1, 0], X[: k + 1, 1])
-        robot.set_xy(_robot_triangle(X[k], settings.robot_size))
+        robot.set_xy(robot_triangle(X[k], settings.robot_size))
         ref_dot.set_data([R[k, 0]], [R[k, 1]])
         plan = plans[k] if k < len(plans) else None
         plan_line.set_data(*(plan[:, :2].T if plan is not None else ([], [])))

@@ -52,6 +52,7 @@ import numpy as np
 
 from ..options import Options, option
 from ..plugins import check_provider, provider
+from ..scenario import Scenario
 from .base import Controller, Decision
 from .terminal import policy_file
 
@@ -268,15 +269,22 @@ def shield_settings(controller: Controller) -> ShieldOptions | None:
     return o if isinstance(o, ShieldOptions) and o.shielded else None
 
 
+def scenario_risk(scenario: Scenario, settings: ShieldOptions, owner: str, policy: str | None = None) -> RiskModel:
+    """The provider's risk model of ``scenario`` for ``settings`` (``shield``, ``shield_horizon``; the policy file
+    ``shield_policy``, else ``policy``, else the provider's own source: the cache for ``dp``); a scenario no policy
+    can be built for is one :class:`~mpc.errors.OptionError` naming ``owner``."""
+    factory = provider("shield", settings.shield, owner)
+    source = settings.shield_policy or policy
+    model: RiskModel = factory(scenario, owner, policy=source, horizon=settings.shield_horizon)
+    return model
+
+
 def risk_model(controller: Controller, settings: ShieldOptions) -> RiskModel:
     """The provider's risk model for the controller's scenario (``shield_policy``, else the controller's own
     ``policy`` option where it has one, as the policy file); a scenario no policy can be built for is one
     :class:`~mpc.errors.OptionError`."""
-    owner = controller.name
-    factory = provider("shield", settings.shield, owner)
-    source = settings.shield_policy or policy_file(getattr(controller.options, "policy", None))
-    model: RiskModel = factory(controller.scenario, owner, policy=source, horizon=settings.shield_horizon)
-    return model
+    own = policy_file(getattr(controller.options, "policy", None))
+    return scenario_risk(controller.scenario, settings, controller.name, own)
 
 
 def shield_controller(controller: Controller, model: RiskModel | None = None) -> Controller:
