@@ -16,6 +16,7 @@ EXTRA_ARGS = {
     "07_margins_and_risk.py": ["--seeds", "2", "--margins", "0,0.15", "--noise", "1,2", "--risks", "none,0.01"],
     "09_suite_instance.py": ["--solvers", "osqp,ipopt[candidates=false]", "--family", "gate"],
     "10_two_answers_to_a_trap.py": ["--seeds", "1"],
+    "11_gymnasium_shield.py": ["--families", "waypoints", "--seeds", "1"],  # one policy to solve (a finite horizon)
 }
 #: benchmark scripts run for real (tiny) besides ``--help``: those no results part covers
 BENCHMARK_RUNS = {
@@ -45,6 +46,7 @@ def test_examples_exist():
         "07_margins_and_risk.py",
         "09_suite_instance.py",
         "10_two_answers_to_a_trap.py",
+        "11_gymnasium_shield.py",
     }
     assert not list((ROOT / "examples").glob("benchmark_*.py")), "the benchmarks live in benchmarks/"
     names = {p.name for p in BENCHMARKS}
