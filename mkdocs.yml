@@ -30,6 +30,7 @@ nav:
   - The problem: problem.md
   - Controllers: controllers.md
   - Safety shield: shield.md
+  - Gymnasium environment: gym.md
   - Results: results/index.md
   - Design record: design.md
   - API reference:
@@ -37,6 +38,7 @@ nav:
       - Scenario and problem data: api/scenario.md
       - Controllers: api/controllers.md
       - Simulation and metrics: api/simulation.md
+      - Gymnasium environment: api/gym.md
       - Experiments and suite: api/experiments.md
       - Dynamic programming (dp): api/dp.md
       - Published results: api/results.md

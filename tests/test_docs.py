@@ -133,6 +133,7 @@ EXTERNAL_DOCS = (
     "github.com/meco-group/fatrop",
     "qpsolvers.github.io",
     "www.mkdocs.org",
+    "gymnasium.farama.org",
     "squidfunk.github.io/mkdocs-material",
     "mkdocstrings.github.io",
     "keepachangelog.com",
