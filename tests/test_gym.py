@@ -5,6 +5,7 @@ checker, the shield as a wrapper against the shielded controllers, and bad input
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -296,3 +297,22 @@ def test_spec_sheet_variants_and_options_reach_the_controller():
     assert agent.controller.options.sqp_iters == 2 and agent.name == solver_spec("osqp").solver
     run_episode(env, agent, seed=0)
     assert agent.decision is not None and agent.decision.ok
+
+
+def test_human_mode_shows_the_frames_in_a_window(monkeypatch):
+    """Where a display exists (faked here: pyplot draws on Agg), every reset and step shows the frame."""
+    import matplotlib.pyplot as plt
+
+    import mpc.gym.render as render
+
+    monkeypatch.setattr(render, "has_display", lambda: True)
+    env = TrackingEnv(render_mode="human", steps=3)
+    assert env.metadata["render_modes"] == ["human", "rgb_array"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # Agg cannot show a window: pyplot says so
+        env.reset(seed=0)
+        env.step(np.array([0.5, 0.0]))
+    window = env._renderer._window[0]
+    assert plt.fignum_exists(window.number)
+    env.close()
+    assert not plt.fignum_exists(window.number)
