@@ -246,11 +246,10 @@ def simulate(
 ) -> RunResult:
     """Run ``controller`` in closed loop on ``scenario`` and record everything.
 
-    From ``x[0] = scenario.start``, each step asks the controller for ``u[k]`` and applies
-    ``x[k+1] = f(x[k], u[k]) + noise[k]`` with ``theta`` wrapped to ``[-pi, pi)``.  The noise is drawn
-    up front (:func:`draw_noise`), so every controller run with the same seed meets the same
-    disturbances.  The controller is reset first, and step 0's start-up solve runs in
-    :meth:`Controller.warm_up`, before the loop: its time is not a step's.
+    From ``x[0] = scenario.start``, each step asks the controller for ``u[k]`` and applies it to the
+    :class:`Plant` (``x[k+1] = f(x[k], u[k]) + noise[k]``, the noise drawn up front by :func:`draw_noise`, so
+    every controller run with the same seed meets the same disturbances).  The controller is reset first, and
+    step 0's start-up solve runs in :meth:`Controller.warm_up`, before the loop: its time is not a step's.
 
     Parameters
     ----------
