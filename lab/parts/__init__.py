@@ -29,6 +29,7 @@ ORDER = (
     "shield",
     "chance",
     "course",
+    "gym",
 )
 
 _PARTS: list[Part] = []
