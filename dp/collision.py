@@ -1,77 +1,430 @@
-r"""The collision penalty of a position, tabulated once per scenario on a raster of the workspace.
+r"""The collision term of the grid MDP, evaluated analytically where the transitions' mean next positions land.
 
 The grid MDP (``collision_model = "next"``) charges a transition for the position it leads to,
-``p = m_xy + r_{t+1}`` (the mean next position in the world frame):
+``p = m_xy + r_{t+1}`` (the mean next position in the world frame), with ``w ~ N(0, diag(s_x^2, s_y^2))`` the
+position noise:
 
-    C_coll    * [clearance(p) < safety_margin]                    the margin, at the mean
-  + C_contact * P( clearance(p + w) < 0 ),   w ~ N(0, diag(sigma_x^2, sigma_y^2))   leaving the free space
+    F(p) = C_coll    * [clearance(p) < safety_margin]                          the margin, at the mean
+         + C_contact * min(1, P_box(p) + sum_i P_i(p))                         leaving the free space
 
-``clearance`` is :meth:`Scenario.clearance`, the signed distance to the free space's boundary.
-The margin is the buffer the scenario asks every controller to keep; like the CECs' constraint
-it applies to the planned (mean) position.  Leaving the free space is what a collision is, and it
-is priced with the noise the policy plans for.  Neither term depends on the error grid: an
-obstacle is as sharp far from the reference, where the grid is coarse, as on the path.
+    P_i(p)   = P( ||p + w - c_i|| < r_i )                                      inside disc i
+    P_box(p) = 1 - (Phi((x_max - p_x)/s_x) - Phi((x_min - p_x)/s_x)) (Phi((y_max - p_y)/s_y) - Phi((y_min - p_y)/s_y))
 
-:class:`CollisionField` evaluates both on a raster (spacing ``h``, default 1 cm, padded by four
-standard deviations): the margin indicator as it is, the contact indicator convolved with the
-separable Gaussian (``scipy.ndimage.gaussian_filter``, nearest-value extension: beyond the raster
-lies the outside of the workspace, where both indicators are 1), and interpolates bilinearly
-(so the margin's step is spread over one raster cell).  Points off the raster take the value at
-its edge, outside the workspace: the full penalty.  Each indicator is sampled as a ramp one
-cell wide across its edge, which places the interpolated step (and its blur) at the edge to
-within the clearance's curvature, instead of up to half a cell off.
+``clearance`` is :meth:`Scenario.clearance`.  The margin is the buffer the scenario asks every controller to keep;
+like the CECs' constraint it applies to the planned (mean) position.  Leaving the free space is what a collision
+is, priced with the noise the policy plans for.  Neither term depends on the error grid: an obstacle is as sharp
+far from the reference, where the grid is coarse, as on the path.
+
+Exactness
+---------
+*The union.*  A collision is the union of the events "inside disc i" and "outside the box".  Where the discs are
+disjoint and inside the box these events are disjoint, and the probability of a union of disjoint events is the
+sum of theirs: the sum is exact.  Where discs overlap (or one crosses the box's edge) the sum counts the overlap
+twice, so it is an upper bound, above by the overlap's probability (and clipped at 1).
+
+*A disc, isotropic noise* (``s_x = s_y = s``): ``(p + w - c) / s`` is a 2-D normal of unit covariance whose mean
+has the norm ``d / s``, ``d = ||p - c||``, so its squared norm is non-central chi-square with 2 degrees of freedom
+and non-centrality ``(d / s)^2``:
+
+    P_i(p) = g_r(d) = ncx2_cdf((r / s)^2; 2, (d / s)^2),
+
+a function of ``d`` alone.  It is tabulated once per distinct radius on ``d`` in ``[max(0, r - K s), r + K s]`` at
+the spacing ``h = s / 256`` (:data:`TABLE_STEPS` a standard deviation) and interpolated linearly; the
+interpolation's error is at most ``h^2 max|g''| / 8 <= 0.242 / (8 * 256^2) = 4.6e-7`` (``g`` is within the disc's
+curvature of the normal tail ``Phi((r - d)/s)``, whose second derivative is at most ``phi(1)/s^2 = 0.242/s^2``).
+Below the table ``g = 1`` to within ``exp(-K^2/2)``, above it ``g = 0``.
+
+*A disc, anisotropic noise*: the exact one-dimensional integral over the disc's chords (``u = c - p``; the chord
+at ``w_x = u_x + r sin(theta)`` has half length ``r cos(theta)``)
+
+    P_i = int phi_x(u_x + r sin th) [Phi((u_y + r cos th)/s_y) - Phi((u_y - r cos th)/s_y)] r cos th dth,
+
+over the ``th`` in ``[-pi/2, pi/2]`` where ``|u_x + r sin th| <= K s_x``, by composite 8-point Gauss-Legendre on
+panels a fraction ``min(s_x, s_y) / r`` wide (the integrand is analytic in ``th``; its error is below 1e-10).  A
+zero standard deviation on one axis leaves the other's normal probability of the chord; no noise at all, the
+indicator ``[d < r]``.
+
+*Truncation.*  Beyond ``K = 8`` standard deviations of a disc's edge ``P_i <= P(||w|| > K s_max) <= exp(-K^2/2) =
+1.3e-14``, taken as 0, and beyond the margin the margin's indicator is 0: disc ``i`` is visited only for points
+within its *reach* ``r_i + max(margin, K s_max)`` of its centre, and the box's term only within
+``max(margin, K s_max)`` of its edges (or outside).
+
+Spatial index
+-------------
+A uniform grid of buckets over the discs' reach squares, its cell side ``max(2 reach_max, sqrt(A / n))`` (``A``
+the area the reach squares span, ``n`` the discs): about ``n`` cells at most whatever the workspace's area.  A
+disc is listed (in increasing index) in each cell its reach square overlaps.  A point visits the discs of its own
+cell; a stage's slab of grid points (a rectangle, one per heading node and speed) the discs of the cells it
+overlaps, each checked against the rectangle.  No raster of the workspace: memory and build time grow with the
+discs (and their distinct radii), and the work of a stage with the discs near the reference then.
+
+The kernels are compiled (numba, :mod:`dp._numba`); the controllers' look-ahead (:mod:`dp.controller`,
+:mod:`dp.rollout`) and the shield (:mod:`dp.safety`) call :func:`penalty_at` with :attr:`CollisionTerm.args`, the
+grid MDP :meth:`CollisionTerm.stage`.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
-from scipy.ndimage import gaussian_filter
+from scipy.special import chndtr
 
 from mpc.scenario import Scenario
 
-RASTER_SPACING = 0.01  # metres
+from ._numba import jit
+
+#: noise standard deviations beyond a disc's edge (or the box's) where the contact probability is taken as 0
+K_SIGMA = 8.0
+#: table points per noise standard deviation (interpolation error <= 4.6e-7)
+TABLE_STEPS = 256
+_SQRT2 = math.sqrt(2.0)
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+# 8-point Gauss-Legendre nodes and weights on [-1, 1]
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
+# the layout of CollisionTerm.params
+P_BOX = 0  # x_min, x_max, y_min, y_max
+P_MARGIN, P_CM, P_CC, P_SX, P_SY, P_BOX_REACH, P_H, P_GX, P_GY, P_CELL, P_NCX, P_NCY, P_MODE = range(4, 17)
+N_PARAMS = 17
+MODE_NONE, MODE_TABLE, MODE_QUADRATURE = 0.0, 1.0, 2.0
+# the columns of CollisionTerm.discs
+D_CX, D_CY, D_R, D_REACH, D_ROW, D_D0 = range(6)
 
 
-def _step(clearance: np.ndarray, level: float, h: float) -> np.ndarray:
-    """``[clearance < level]`` sampled without aliasing: a ramp one raster cell wide across the edge, so
-    that the interpolated (and the blurred) step sits where the edge is, not on the nearest node."""
-    return np.clip(0.5 - (clearance - level) / h, 0.0, 1.0)
+# ----------------------------------------------------------------------------- compiled pieces
+@jit
+def _tail(z):
+    """``P(N(0, 1) > z)``."""
+    return 0.5 * math.erfc(z / _SQRT2)
 
 
-class CollisionField:
-    """``penalty(x, y)``: the module docstring's two terms at world positions ``x``, ``y`` (broadcasting)."""
+@jit
+def _inside(p, lo, hi, s):
+    """``P(lo <= p + w <= hi)`` for ``w ~ N(0, s^2)`` (an indicator when ``s = 0``)."""
+    if s > 0.0:
+        return 1.0 - _tail((hi - p) / s) - _tail((p - lo) / s)
+    return 1.0 if lo <= p <= hi else 0.0
 
-    def __init__(
-        self, scenario: Scenario, margin_penalty: float, contact_penalty: float, spacing: float = RASTER_SPACING
-    ):
+
+@jit
+def _box_out(inx, iny):
+    """``P_box = 1 - P(inside in x) P(inside in y)`` (the module docstring; the noise is independent by axis)."""
+    out = 1.0 - inx * iny
+    return 0.0 if out < 0.0 else out
+
+
+@jit
+def _chord(u, h, s):
+    """``P(w in [u - h, u + h])`` for ``w ~ N(0, s^2)``, ``s > 0``."""
+    return _tail((u - h) / s) - _tail((u + h) / s)
+
+
+@jit
+def _disc_quadrature(ux, uy, r, sx, sy):
+    """``P(w in disc(u, r))`` for ``w ~ N(0, diag(sx^2, sy^2))`` by the chord integral (module docstring)."""
+    if sx == 0.0 and sy == 0.0:
+        return 1.0 if ux * ux + uy * uy < r * r else 0.0
+    if sx == 0.0:
+        return _chord(uy, math.sqrt(r * r - ux * ux), sy) if abs(ux) < r else 0.0
+    if sy == 0.0:
+        return _chord(ux, math.sqrt(r * r - uy * uy), sx) if abs(uy) < r else 0.0
+    lo = max((-K_SIGMA * sx - ux) / r, -1.0)
+    hi = min((K_SIGMA * sx - ux) / r, 1.0)
+    if lo >= hi:
+        return 0.0
+    ta, tb = math.asin(lo), math.asin(hi)
+    n = int(math.ceil((tb - ta) * r / min(sx, sy)))
+    n = 1 if n < 1 else (512 if n > 512 else n)
+    width = (tb - ta) / n
+    total = 0.0
+    for k in range(n):
+        a = ta + k * width
+        for j in range(8):
+            th = a + 0.5 * width * (1.0 + _GL_X[j])
+            wx = ux + r * math.sin(th)
+            half = r * math.cos(th)
+            dens = math.exp(-0.5 * (wx / sx) ** 2) * _INV_SQRT_2PI / sx
+            total += _GL_W[j] * dens * _chord(uy, half, sy) * half
+    return total * 0.5 * width
+
+
+@jit
+def _disc_prob(dx, dy, d, i, P, discs, tables):
+    """``P_i`` at the offset ``(dx, dy) = p - c_i`` (``d`` its norm)."""
+    mode = P[P_MODE]
+    if mode == MODE_TABLE:
+        row = int(discs[i, D_ROW])
+        s = (d - discs[i, D_D0]) / P[P_H]
+        if s <= 0.0:
+            return tables[row, 0]
+        j = int(s)
+        if j >= tables.shape[1] - 1:
+            return 0.0
+        f = s - j
+        return tables[row, j] + f * (tables[row, j + 1] - tables[row, j])
+    if mode == MODE_NONE:
+        return 1.0 if d < discs[i, D_R] else 0.0
+    return _disc_quadrature(-dx, -dy, discs[i, D_R], P[P_SX], P[P_SY])
+
+
+@jit
+def _box_distance(px, py, P):
+    """Signed distance to the box's boundary (positive inside), as the minimum of the two axes' distances."""
+    return min(min(px - P[P_BOX], P[P_BOX + 1] - px), min(py - P[P_BOX + 2], P[P_BOX + 3] - py))
+
+
+@jit
+def _cell_index(v, origin, size, n):
+    c = int(math.floor((v - origin) / size))
+    return 0 if c < 0 else (n - 1 if c > n - 1 else c)
+
+
+@jit
+def penalty_at(px, py, P, discs, tables, cell_start, cell_items):
+    """``F(p)`` at one world position (the module docstring), with the arrays of :attr:`CollisionTerm.args`."""
+    margin = P[P_MARGIN]
+    bd = _box_distance(px, py, P)
+    near = bd < margin
+    contact = 0.0
+    if bd < P[P_BOX_REACH]:
+        inx = _inside(px, P[P_BOX], P[P_BOX + 1], P[P_SX])
+        contact = _box_out(inx, _inside(py, P[P_BOX + 2], P[P_BOX + 3], P[P_SY]))
+    if discs.shape[0] > 0:
+        ncy = int(P[P_NCY])
+        cx = _cell_index(px, P[P_GX], P[P_CELL], int(P[P_NCX]))
+        cy = _cell_index(py, P[P_GY], P[P_CELL], ncy)
+        cell = cx * ncy + cy
+        for k in range(cell_start[cell], cell_start[cell + 1]):
+            i = cell_items[k]
+            dx = px - discs[i, D_CX]
+            dy = py - discs[i, D_CY]
+            d = math.sqrt(dx * dx + dy * dy)
+            if d < discs[i, D_REACH]:
+                if d - discs[i, D_R] < margin:
+                    near = True
+                contact += _disc_prob(dx, dy, d, i, P, discs, tables)
+    if contact > 1.0:
+        contact = 1.0
+    return (P[P_CM] if near else 0.0) + P[P_CC] * contact
+
+
+@jit
+def _penalty_points(X, Y, P, discs, tables, cell_start, cell_items, out):
+    for j in range(X.shape[0]):
+        out[j] = penalty_at(X[j], Y[j], P, discs, tables, cell_start, cell_items)
+
+
+@jit
+def _candidates(x0, x1, y0, y1, P, discs, cell_start, cell_items, mark, stamp, cand):
+    """The discs whose reach meets the rectangle ``[x0, x1] x [y0, y1]``, in increasing index, into ``cand``;
+    returns how many.  ``mark`` (one per disc) remembers the last ``stamp`` that listed it."""
+    ncx, ncy, size = int(P[P_NCX]), int(P[P_NCY]), P[P_CELL]
+    a, b = _cell_index(x0, P[P_GX], size, ncx), _cell_index(x1, P[P_GX], size, ncx)
+    c, e = _cell_index(y0, P[P_GY], size, ncy), _cell_index(y1, P[P_GY], size, ncy)
+    m = 0
+    for gx in range(a, b + 1):
+        for gy in range(c, e + 1):
+            cell = gx * ncy + gy
+            for k in range(cell_start[cell], cell_start[cell + 1]):
+                i = cell_items[k]
+                if mark[i] == stamp:
+                    continue
+                mark[i] = stamp
+                qx = min(max(discs[i, D_CX], x0), x1) - discs[i, D_CX]  # nearest point of the rectangle
+                qy = min(max(discs[i, D_CY], y0), y1) - discs[i, D_CY]
+                if qx * qx + qy * qy < discs[i, D_REACH] ** 2:
+                    cand[m] = i
+                    m += 1
+    cand[:m] = np.sort(cand[:m])
+    return m
+
+
+@jit
+def _slab(xs, ys, sx_, sy_, P, discs, tables, cand, m, contact, near, gx, gy, inx, iny):
+    """The box's and the ``m`` candidate discs' terms on the slab ``(xs + sx_) x (ys + sy_)`` into ``contact``
+    and ``near`` (both set here; ``gx .. iny`` are scratch of the axes' lengths)."""
+    nx, ny = xs.shape[0], ys.shape[0]
+    margin, reach_box = P[P_MARGIN], P[P_BOX_REACH]
+    xmin, xmax, ymin, ymax, sx, sy = P[P_BOX], P[P_BOX + 1], P[P_BOX + 2], P[P_BOX + 3], P[P_SX], P[P_SY]
+    for ix in range(nx):  # the box's distance and P_box separate by axis: once per node
+        px = xs[ix] + sx_
+        gx[ix] = min(px - xmin, xmax - px)
+        inx[ix] = _inside(px, xmin, xmax, sx)
+    for iy in range(ny):
+        py = ys[iy] + sy_
+        gy[iy] = min(py - ymin, ymax - py)
+        iny[iy] = _inside(py, ymin, ymax, sy)
+    for ix in range(nx):
+        c_row, n_row, g, f = contact[ix], near[ix], gx[ix], inx[ix]
+        for iy in range(ny):
+            bd = min(g, gy[iy])
+            n_row[iy] = bd < margin
+            c_row[iy] = _box_out(f, iny[iy]) if bd < reach_box else 0.0
+    for k in range(m):
+        i = cand[k]
+        cx, cy, r, reach = discs[i, D_CX], discs[i, D_CY], discs[i, D_R], discs[i, D_REACH]
+        a, b = np.searchsorted(xs, cx - reach - sx_), np.searchsorted(xs, cx + reach - sx_)
+        c, e = np.searchsorted(ys, cy - reach - sy_), np.searchsorted(ys, cy + reach - sy_)
+        for ix in range(a, b):
+            dx = (xs[ix] + sx_) - cx
+            for iy in range(c, e):
+                dy = (ys[iy] + sy_) - cy
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < reach:
+                    if d - r < margin:
+                        near[ix, iy] = True
+                    contact[ix, iy] += _disc_prob(dx, dy, d, i, P, discs, tables)
+
+
+@jit
+def _stage_penalty(xs, ys, shx, shy, P, discs, tables, cell_start, cell_items, out):
+    """``F`` on every slab ``(xs + shx[a, b]) x (ys + shy[a, b])`` into ``out[a, b]`` (float32)."""
+    n_a, n_b = shx.shape
+    nx, ny = xs.shape[0], ys.shape[0]
+    contact = np.zeros((nx, ny))
+    near = np.zeros((nx, ny), dtype=np.bool_)
+    gx, gy, inx, iny = np.empty(nx), np.empty(ny), np.empty(nx), np.empty(ny)
+    n = discs.shape[0]
+    mark = np.full(n, -1, dtype=np.int64)
+    cand = np.empty(n, dtype=np.int64)
+    cm, cc = P[P_CM], P[P_CC]
+    for a in range(n_a):
+        for b in range(n_b):
+            sx_, sy_ = shx[a, b], shy[a, b]
+            m = 0
+            if n > 0:
+                stamp = a * n_b + b
+                m = _candidates(
+                    xs[0] + sx_, xs[nx - 1] + sx_, ys[0] + sy_, ys[ny - 1] + sy_, P, discs, cell_start, cell_items,
+                    mark, stamp, cand,
+                )  # fmt: skip
+            _slab(xs, ys, sx_, sy_, P, discs, tables, cand, m, contact, near, gx, gy, inx, iny)
+            for ix in range(nx):
+                o, c_row, n_row = out[a, b, ix], contact[ix], near[ix]
+                for iy in range(ny):
+                    c = c_row[iy]
+                    o[iy] = (cm if n_row[iy] else 0.0) + cc * (c if c < 1.0 else 1.0)
+
+
+# ----------------------------------------------------------------------------- the term
+def disc_table(radius: float, sigma: float) -> tuple[float, np.ndarray]:
+    """``(d0, g)``: ``g_r(d) = P(||N(d e_1, sigma^2 I)|| < r)`` on ``d = d0 + j sigma / TABLE_STEPS`` up to
+    ``r + K sigma`` (the non-central chi-square distribution of the module docstring)."""
+    d0 = max(0.0, radius - K_SIGMA * sigma)
+    h = sigma / TABLE_STEPS
+    d = d0 + h * np.arange(int(math.ceil((radius + K_SIGMA * sigma - d0) / h)) + 2)
+    return d0, chndtr((radius / sigma) ** 2, 2.0, (d / sigma) ** 2)
+
+
+class CollisionTerm:
+    """``F(p)`` of the module docstring for one scenario and pair of penalties: the discs, their tables and
+    their spatial index.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its workspace, discs, safety margin and position noise.
+    margin_penalty : float
+        ``C_coll``, charged where the mean position is within the safety margin.
+    contact_penalty : float
+        ``C_contact``, times the probability of leaving the free space.
+    """
+
+    def __init__(self, scenario: Scenario, margin_penalty: float, contact_penalty: float):
         sx, sy = (float(s) for s in scenario.noise.std[:2])
-        xmin, xmax, ymin, ymax = scenario.limits.workspace
-        pad = 4.0 * max(sx, sy) + 2.0 * spacing
-        self.h = float(spacing)
-        self.x0, self.y0 = xmin - pad, ymin - pad
-        nx = int(np.ceil((xmax - xmin + 2 * pad) / spacing)) + 1
-        ny = int(np.ceil((ymax - ymin + 2 * pad) / spacing)) + 1
-        xs = self.x0 + spacing * np.arange(nx)
-        ys = self.y0 + spacing * np.arange(ny)
-        clear = scenario.clearance(np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1))
-        contact = _step(clear, 0.0, spacing)
-        if sx > 0 or sy > 0:
-            contact = gaussian_filter(contact, sigma=(sx / spacing, sy / spacing), mode="nearest", truncate=4.0)
-        table = float(margin_penalty) * _step(clear, scenario.safety_margin, spacing) + float(contact_penalty) * contact
-        self.table = table.astype(np.float32)
+        margin = float(scenario.safety_margin)
+        smax = max(sx, sy)
+        reach_pad = max(margin, K_SIGMA * smax) + 1e-9
+        centres, radii = scenario.obstacle_centers, scenario.obstacle_radii
+        n = len(radii)
+        if smax == 0.0:
+            mode = MODE_NONE
+        elif sx == sy:
+            mode = MODE_TABLE
+        else:
+            mode = MODE_QUADRATURE
+        discs = np.zeros((n, 6))
+        discs[:, D_CX], discs[:, D_CY], discs[:, D_R] = centres[:, 0], centres[:, 1], radii
+        discs[:, D_REACH] = radii + reach_pad
+        tables = np.zeros((1, 2))
+        if mode == MODE_TABLE and n:
+            unique, row = np.unique(radii, return_inverse=True)
+            made = [disc_table(float(r), sx) for r in unique]
+            tables = np.zeros((len(made), max(len(g) for _, g in made)))
+            for j, (_, g) in enumerate(made):
+                tables[j, : len(g)] = g
+            discs[:, D_ROW] = row
+            discs[:, D_D0] = [made[j][0] for j in row]
+        origin, size, shape, cell_start, cell_items = _bucket_index(discs)
+        params = np.zeros(N_PARAMS)
+        params[P_BOX : P_BOX + 4] = scenario.limits.workspace
+        params[[P_MARGIN, P_CM, P_CC, P_SX, P_SY]] = margin, margin_penalty, contact_penalty, sx, sy
+        params[[P_BOX_REACH, P_H, P_GX, P_GY, P_CELL]] = reach_pad, sx / TABLE_STEPS, origin[0], origin[1], size
+        params[[P_NCX, P_NCY, P_MODE]] = shape[0], shape[1], mode
+        self.params, self.discs, self.tables = params, discs, np.ascontiguousarray(tables)
+        self.cell_start, self.cell_items = cell_start, cell_items
+        self.mode = {MODE_NONE: "no noise", MODE_TABLE: "table", MODE_QUADRATURE: "quadrature"}[mode]
+
+    @property
+    def args(self) -> tuple[np.ndarray, ...]:
+        """The arrays :func:`penalty_at` takes after the position: ``(params, discs, tables, cell_start,
+        cell_items)``."""
+        return self.params, self.discs, self.tables, self.cell_start, self.cell_items
 
     def __call__(self, x, y) -> np.ndarray:
-        """The penalty at ``(x, y)`` (arrays that broadcast), float32."""
-        nx, ny = self.table.shape
-        gx = np.clip((np.asarray(x, dtype=float) - self.x0) / self.h, 0.0, nx - 1.000001)
-        gy = np.clip((np.asarray(y, dtype=float) - self.y0) / self.h, 0.0, ny - 1.000001)
-        ix, iy = gx.astype(np.intp), gy.astype(np.intp)
-        fx, fy = (gx - ix).astype(np.float32), (gy - iy).astype(np.float32)
-        T = self.table
-        a = T[ix, iy] + fx * (T[ix + 1, iy] - T[ix, iy])
-        b = T[ix, iy + 1] + fx * (T[ix + 1, iy + 1] - T[ix, iy + 1])
-        return a + fy * (b - a)
+        """``F`` at world positions ``(x, y)`` (arrays that broadcast), float64."""
+        X, Y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        out = np.empty(X.size)
+        _penalty_points(np.ascontiguousarray(X).reshape(-1), np.ascontiguousarray(Y).reshape(-1), *self.args, out)
+        return out.reshape(X.shape)
 
-    def on_grid(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """The penalty on tensor grids: ``px`` ``(..., n_x)`` and ``py`` ``(..., n_y)`` give ``(..., n_x, n_y)``."""
-        return self(px[..., :, None], py[..., None, :])
+    def stage(self, xs: np.ndarray, ys: np.ndarray, shift: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``F`` on the tensor grids ``(xs + shift[..., 0]) x (ys + shift[..., 1])``: ``xs`` ``(n_x,)`` and ``ys``
+        ``(n_y,)`` increasing, ``shift`` ``(a, b, 2)``; returns ``(a, b, n_x, n_y)`` float32 (into ``out``)."""
+        shift = np.asarray(shift, dtype=float)
+        a, b = shift.shape[:2]
+        if out is None:
+            out = np.empty((a, b, len(xs), len(ys)), dtype=np.float32)
+        xs, ys = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(ys, dtype=float)
+        sx, sy = np.ascontiguousarray(shift[..., 0]), np.ascontiguousarray(shift[..., 1])
+        _stage_penalty(xs, ys, sx, sy, *self.args, out)
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        """Sizes: discs, distinct radii (tables), buckets, and the bytes the term holds."""
+        nbytes = sum(a.nbytes for a in self.args)
+        cells = int(self.params[P_NCX] * self.params[P_NCY])
+        return {
+            "discs": len(self.discs),
+            "tables": len(self.tables),
+            "cells": cells,
+            "mode": self.mode,
+            "bytes": nbytes,
+        }
+
+
+def _bucket_index(discs: np.ndarray) -> tuple[np.ndarray, float, tuple[int, int], np.ndarray, np.ndarray]:
+    """``(origin, cell side, (n_x, n_y) cells, cell_start, cell_items)``: each disc listed in the cells its reach
+    square overlaps (CSR over cells ``i_x n_y + i_y``, each list in increasing disc index)."""
+    n = len(discs)
+    if n == 0:
+        return np.zeros(2), 1.0, (1, 1), np.zeros(2, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    c, reach = discs[:, :2], discs[:, D_REACH]
+    lo, hi = (c - reach[:, None]).min(axis=0), (c + reach[:, None]).max(axis=0)
+    area = float(np.prod(hi - lo))
+    size = max(2.0 * float(reach.max()), math.sqrt(area / n))
+    shape = tuple(int(max(1, math.ceil(s / size))) for s in (hi - lo))
+    first = np.clip(np.floor((c - reach[:, None] - lo) / size).astype(np.int64), 0, np.array(shape) - 1)
+    last = np.clip(np.floor((c + reach[:, None] - lo) / size).astype(np.int64), 0, np.array(shape) - 1)
+    cells, items = [], []
+    for i in range(n):  # a loop over the discs (not states), each over the few cells its reach square covers
+        gx, gy = np.meshgrid(np.arange(first[i, 0], last[i, 0] + 1), np.arange(first[i, 1], last[i, 1] + 1))
+        cells.append((gx * shape[1] + gy).ravel())
+        items.append(np.full(gx.size, i))
+    cell, item = np.concatenate(cells), np.concatenate(items)
+    order = np.lexsort((item, cell))
+    cell, item = cell[order], item[order]
+    start = np.zeros(shape[0] * shape[1] + 1, dtype=np.int64)
+    np.add.at(start, cell + 1, 1)
+    return lo, size, (shape[0], shape[1]), np.cumsum(start), item.astype(np.int64)

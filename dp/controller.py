@@ -11,7 +11,8 @@ control set ``U_f`` (``lookahead_v x lookahead_w``, default 21 x 21, uniform ove
 
 with ``m = m(t, e, u)`` from :func:`mpc.dynamics.error_step` at the continuous error: the same
 Bellman right-hand side the solver used (noise kernel ``B``, multilinear interpolation ``I``,
-collision field ``F`` of :mod:`dp.collision` with the default ``collision_model = "next"``);
+collision term ``F`` of :mod:`dp.collision`, analytic at the continuous mean, with the default
+``collision_model = "next"``);
 the control-independent part of the stage cost is dropped.  ``mode="lookup"`` applies the
 stored greedy control of the nearest grid node.  Look-ahead is the default: it is not limited
 to the coarse control grid and does not snap the error to a node.
@@ -42,7 +43,7 @@ from mpc.scenario import Scenario
 from mpc.shield import ShieldOptions
 
 from ._blas import single_threaded_blas
-from .collision import CollisionField
+from .collision import CollisionTerm
 from .grid import GridSpec, control_grid, interpolate, preset
 from .model import (
     COLLISION_MODELS,
@@ -57,6 +58,7 @@ from .model import (
     noise_kernels,
 )
 from .policy import Policy, cached_solve, load_policy
+from .size import check_size
 from .solvers import METHODS
 
 MODES = ("lookahead", "lookup")
@@ -93,7 +95,9 @@ class GPIOptions(ShieldOptions):
     lookahead_v: int = option(21, "speeds in the look-ahead's control set", minimum=2)
     lookahead_w: int = option(21, "turn rates in the look-ahead's control set", minimum=2)
     cache: bool = option(True, "reuse and store solves in the cache ($MPC_TRACK_CACHE)")
-    progress: bool = option(False, "progress bar while solving")
+    progress: bool | None = option(
+        None, "where a solve is needed: its size, then a progress bar (default: when stderr is a terminal)"
+    )
 
     def validate(self) -> None:
         super().validate()
@@ -119,15 +123,18 @@ class GPIOptions(ShieldOptions):
             grid = GridSpec.from_dict({**grid.to_dict(), **over})
         return grid
 
-    def solved_policy(self, scenario: Scenario, owner: str = "gpi") -> tuple[Policy, bool]:
+    def solved_policy(self, scenario: Scenario, owner: str = "gpi", shield: bool = False) -> tuple[Policy, bool]:
         """The policy these options name for ``scenario``: the file ``policy`` (refused if solved for another
         scenario or horizon), else the cached solve (solving once if needed); ``(policy, from_cache)``.
-        Bad grids, files and models raise :class:`~mpc.errors.OptionError` naming ``owner``."""
+        Bad grids, files and models, and a solve (with ``shield``, and the shield's tables) too large for the
+        memory available (:func:`dp.size.check_size`), raise :class:`~mpc.errors.OptionError` naming ``owner``."""
         try:
             if self.policy:
                 return load_policy(self.policy, scenario), False
             grid, model = self.grid_spec(), self.model_options()
-            check_model(scenario, grid, model)
+            horizon = check_model(scenario, grid, model)
+            if shield:
+                check_size(scenario, grid, horizon, shield=True)
             return cached_solve(
                 scenario,
                 grid,
@@ -197,8 +204,8 @@ class GPIController(Controller):
         self.controls = self.grid.controls(self.scenario)
         # W_t = B V_t for every stage, once: the look-ahead interpolates it
         model = policy.model
-        self.collision_field = (
-            CollisionField(self.scenario, model.collision_penalty, model.contact_penalty)
+        self.collision = (
+            CollisionTerm(self.scenario, model.collision_penalty, model.contact_penalty)
             if model.collision_model == "next"
             else None
         )
@@ -236,8 +243,8 @@ class GPIController(Controller):
         exit_cost = self.policy.model.exit_penalty * (ax_x.excess(m[:, 0]) + ax_y.excess(m[:, 1]))
         future = interpolate(self.W[t_next], self.axes, m[:, [2, 0, 1]])
         q = self.fine_control_cost + exit_cost + self.gamma * future
-        if self.collision_field is not None:
+        if self.collision is not None:
             r_next = self.scenario.reference_at(k + 1)
-            q += self.collision_field(m[:, 0] + r_next[0], m[:, 1] + r_next[1])
+            q += self.collision(m[:, 0] + r_next[0], m[:, 1] + r_next[1])
         i = int(np.argmin(q))
         return Decision(u=U[i].copy(), status="lookahead", extras={**extras, "q": float(q[i])})

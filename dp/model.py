@@ -31,14 +31,14 @@ The periodic problem is a fixed point (solved by the iterations of :mod:`dp.solv
 finite one is solved exactly by one backward sweep ``t = N-1, ..., 0`` (backward induction),
 and ``gamma = 1`` is allowed there.
 
-Collisions.  ``F`` (:class:`dp.collision.CollisionField`) charges the transition for where it
+Collisions.  ``F`` (:class:`dp.collision.CollisionTerm`) charges the transition for where it
 leads: ``C_coll`` (``collision_penalty``, 100) if the mean next position is within the safety
 margin, plus ``C_contact`` (``contact_penalty``, 3000) times the probability that the noisy
-next position leaves the free space.  It is evaluated at the continuous mean, so an obstacle is
-as sharp on the coarse outer nodes as near zero error.  The ``node`` model (the earlier one)
-charges grid states within the margin; interpolation then spreads that penalty about one cell
-beyond the margin.  The control-dependent part ``l(0, u) + C_exit (...) + F`` is
-:meth:`GridMDP.add_control_cost`, the one place it is written for every array layout.
+next position leaves the free space, both evaluated analytically at the stage's mean next
+positions (no raster of the workspace; only the discs near the reference at that stage are
+visited).  It is evaluated at the continuous mean, so an obstacle is as sharp on the coarse
+outer nodes as near zero error.  The ``node`` model (the earlier one) charges grid states within
+the margin; interpolation then spreads that penalty about one cell beyond the margin.
 
 Far from the reference.  The default grid's position axes extend to the workspace's size
 (outer nodes, :mod:`dp.grid`), so every error of a robot inside the default workspace is on
@@ -76,10 +76,23 @@ per position axis, applied to a whole ``(n_x, n_y)`` slab: the Bellman backup of
 
     Q[i_th, v, w] = gamma * M_x[i_th, v] (W_theta[i_th, w]) M_y[i_th, v]'  + costs
 
-with ``W_theta[i_th, w]`` the heading-interpolated slab of ``W_{t+1}``: two batched matrix
-products (BLAS) per stage instead of ``states x controls x 8`` gathers, and no transition
-matrix is ever stored.  :meth:`GridMDP.to_sparse` materialises the same rows as a scipy
-sparse matrix (for tests and for QuantEcon) on small grids.
+with ``W_theta[i_th, w]`` the heading-interpolated slab of ``W_{t+1}``.  Each ``M`` has two entries a
+row, so the backup is one compiled kernel (:mod:`dp.kernels`) that applies them as two-point
+stencils and reduces every slab into the running minimum over the controls at once; no
+transition matrix and no ``Q`` block is ever stored.  ``backend="dense"`` keeps the form that
+multiplies the dense ``M`` matrices (BLAS), the reference the kernel is tested against, and
+:meth:`GridMDP.to_sparse` materialises the same rows as a scipy sparse matrix (for tests and for
+QuantEcon) on small grids.
+
+Stages in memory
+----------------
+What a stage's backup reads (:class:`StageData`: the interpolation cells and weights of its mean
+next errors, the exit costs and ``F`` on its slabs, about 1 MB on the default grid) is computed
+from the stage's two references when the stage is visited.  A finite horizon visits each stage
+once, so nothing is kept: its memory is the solve's output (the value and the greedy control of
+every stage) and one stage's arrays, whatever the number of stages.  The periodic problem sweeps
+its cycle many times and keeps every stage's data (:meth:`GridMDP.prepare`) unless that would
+exceed :data:`STAGE_CACHE_BYTES`, when it computes them again at each visit.
 """
 
 from __future__ import annotations
@@ -87,19 +100,19 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from functools import cached_property
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from mpc.cost import TrackingCost
 from mpc.dynamics import error_step
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
 
-from .collision import CollisionField
+from . import kernels
+from .collision import CollisionTerm
 from .grid import GridError, GridSpec
+from .size import check_size
 from .solvers import SparseMDP
 
 DEFAULT_GAMMA = 0.99
@@ -108,7 +121,9 @@ DEFAULT_EXIT_PENALTY = 100.0  # per metre the mean lies outside the position gri
 DEFAULT_NOISE_CUTOFF = 1e-2
 DEFAULT_CONTACT_PENALTY = 3000.0  # expected cost of a step that leaves the free space
 COLLISION_MODELS = ("next", "node")
-MAX_MODEL_BYTES = 8 * 2**30  # refuse grids whose arrays would need more memory than this
+BACKENDS = ("kernel", "dense")
+#: the periodic problem keeps every stage's StageData when they take at most this much memory
+STAGE_CACHE_BYTES = 512 * 2**20
 
 
 @dataclass(frozen=True)
@@ -186,34 +201,47 @@ def horizon_of(scenario: Scenario) -> Horizon:
 
 
 def check_model(scenario: Scenario, grid: GridSpec, options: ModelOptions, horizon: Horizon | None = None) -> Horizon:
-    """Raise :class:`GridError` if this scenario, grid and options cannot make an MDP; return its horizon."""
+    """Raise :class:`GridError` if this scenario, grid and options cannot make an MDP, or if its solve would not
+    fit in this machine's memory (:func:`dp.size.check_size`, before anything is built); return its horizon."""
     horizon = horizon or horizon_of(scenario)
     if horizon.periodic and not options.gamma < 1.0:
         raise GridError(f"gamma must be < 1 for the periodic (infinite-horizon) problem, got {options.gamma:g}")
-    nth, nx, ny = grid.stage_shape
-    # the largest arrays: one stage's Q values (float32 and its float64 temporaries) and the
-    # periodic problem's interpolation operators
-    stage_bytes = 12 * nth * nx * ny * grid.n_controls
-    ops_bytes = 4 * horizon.stages * nth * grid.n_v * (nx * nx + ny * ny) if horizon.periodic else 0
-    if stage_bytes + ops_bytes > MAX_MODEL_BYTES:
-        raise GridError(
-            f"the grid is too large: {nth} x {nx} x {ny} states x {grid.n_controls} controls x "
-            f"{horizon.stages} stages needs about {(stage_bytes + ops_bytes) / 2**30:.1f} GiB; "
-            f"lower n_x, n_y, n_theta, n_far, n_v or n_w"
-        )
+    check_size(scenario, grid, horizon)
     return horizon
 
 
 @dataclass
 class StageCosts:
-    """The parts of ``c(t, e, u)`` (and of ``V(N, .)``); they broadcast to ``(t, n_th, n_v, n_x, n_w, n_y)``."""
+    """The stage-independent parts of ``c(t, e, u)`` and of ``V(N, .)``."""
 
-    state: np.ndarray  # (n_th, n_x, n_y)          l(e, 0)
-    collision: np.ndarray  # (n_values, n_x, n_y)      C_coll where the position is not clear
-    control: np.ndarray  # (n_v, n_w)                l(0, u)
-    exit_x: np.ndarray  # (stages, n_th, n_v, n_x)  C_exit * excess of m_x
-    exit_y: np.ndarray  # (stages, n_th, n_v, n_y)
-    terminal: np.ndarray  # (n_th, n_x, n_y)          l_T(e)
+    state: np.ndarray  # (n_th, n_x, n_y)  l(e, 0)
+    control: np.ndarray  # (n_v, n_w)        l(0, u)
+    terminal: np.ndarray  # (n_th, n_x, n_y)  l_T(e)
+
+
+@dataclass
+class StageData:
+    """What stage ``t``'s backup reads: the cells ``lo`` and weights ``f`` of its mean next errors on each axis
+    (heading ``(n_th, n_w)``, position ``(n_th, n_v, n_x)`` / ``(n_th, n_v, n_y)``), the exit costs, ``F`` on its
+    slabs and the node model's penalty."""
+
+    th_lo: np.ndarray  # (n_th, n_w) int32
+    th_f: np.ndarray  # (n_th, n_w) in the model's dtype
+    x_lo: np.ndarray  # (n_th, n_v, n_x) int32
+    x_f: np.ndarray  # (n_th, n_v, n_x) float64
+    y_lo: np.ndarray  # (n_th, n_v, n_y) int32
+    y_f: np.ndarray  # (n_th, n_v, n_y) float64
+    exit_x: np.ndarray  # (n_th, n_v, n_x) float64: C_exit * excess of m_x
+    exit_y: np.ndarray  # (n_th, n_v, n_y) float64
+    coll: np.ndarray | None  # (n_th, n_v, n_x, n_y) float32: F at m_xy + r_{t+1} ("next" model)
+    node: np.ndarray | None  # (n_x, n_y) float64: C_coll [clearance(p~ + r_t) < margin] ("node" model)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in vars(self).values() if isinstance(a, np.ndarray))
+
+
+_EMPTY = np.zeros((0, 0, 0, 0), dtype=np.float32)
 
 
 class GridMDP:
@@ -223,6 +251,18 @@ class GridMDP:
     ``next_stage(t)``, ``backup(t, V_next)``, ``evaluator(policy)``, ``initial_value()``.
     Value arrays are ``(n_values, n_theta, n_x, n_y)`` (``n_values`` = ``P``, or ``N + 1`` with the
     terminal stage); a policy is ``(n_stages, n_theta, n_x, n_y)`` control indices (``w`` fastest).
+
+    Parameters
+    ----------
+    scenario, grid, options, horizon
+        The problem, its grids, the penalties and discount, and the horizon (default :func:`horizon_of`).
+    dtype
+        The values' floating type (float32 by default; float64 for tests against exact answers).
+    backend
+        ``"kernel"`` (the compiled stencil kernels of :mod:`dp.kernels`) or ``"dense"`` (the dense
+        interpolation matrices with BLAS: the reference).
+    threads
+        Threads a stage's backup is split over (None: :func:`dp.kernels.default_threads`).
     """
 
     def __init__(
@@ -232,82 +272,48 @@ class GridMDP:
         options: ModelOptions | None = None,
         dtype=np.float32,
         horizon: Horizon | None = None,
+        backend: str = "kernel",
+        threads: int | None = None,
     ):
         t0 = time.perf_counter()
-        self.scenario = scenario
-        self.grid = grid
+        if backend not in BACKENDS:
+            raise GridError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.scenario, self.grid, self.backend = scenario, grid, backend
         self.options = options or ModelOptions()
         self.horizon = check_model(scenario, grid, self.options, horizon)
         self.cyclic = self.horizon.periodic
         self.gamma = self.options.gamma
         self.dtype = np.dtype(dtype)
-        S = self.n_stages = self.horizon.stages
+        self.n_stages = self.horizon.stages
         self.n_values = self.horizon.n_values
         self.cost = TrackingCost.from_weights(scenario.cost)
         ax_th, ax_x, ax_y = grid.theta_axis, grid.x_axis, grid.y_axis
         self.axes = (ax_th, ax_x, ax_y)
         self.stage_shape: tuple[int, ...] = grid.stage_shape
         self.controls = grid.controls(scenario)
-        nv, nw = grid.n_v, grid.n_w
-        self.n_controls = nv * nw
+        self.n_controls = grid.n_v * grid.n_w
+        self.refs = scenario.reference_at(np.arange(self.n_stages + 1))  # r_0..r_S (periodic: r_P = r_0)
         th, xs, ys = ax_th.nodes, ax_x.nodes, ax_y.nodes
-        dt = scenario.dt
-        # references r_0..r_S (periodic: r_P = r_0)
-        refs = scenario.reference_at(np.arange(S + 1))
-        self.refs = refs
-
-        # -- mean next error, via the shared error dynamics (batched over (t, theta, v, w)) ----
-        E = np.zeros((1, th.size, 1, 1, 3))
-        E[..., 2] = th[None, :, None, None]
-        U = self.controls.reshape(1, 1, nv, nw, 2)
-        r0 = refs[:S].reshape(S, 1, 1, 1, 3)
-        r1 = refs[1:].reshape(S, 1, 1, 1, 3)
-        m = error_step(E, U, r0, r1, dt)  # (S, n_th, n_v, n_w, 3), e_xy = 0
-        dxy = m[:, :, :, 0, :2]  # (S, n_th, n_v, 2): independent of w
-        mth = wrap_angle(m[:, :, 0, :, 2])  # (S, n_th, n_w):  independent of v
-        if not (
-            np.allclose(m[..., :2], dxy[:, :, :, None, :])
-            and np.allclose(wrap_angle(m[..., 2] - mth[:, :, None, :]), 0.0)
-        ):
-            raise GridError(
-                "the error dynamics do not have the assumed structure (displacement in "
-                "(t, e_theta, v), heading in (t, e_theta, w))"
-            )
-        self.th_lo, self.th_hi, self.th_f = ax_th.locate(mth)  # (S, n_th, n_w)
-        mx = xs[None, None, None, :] + dxy[..., 0, None]  # (S, n_th, n_v, n_x)
-        my = ys[None, None, None, :] + dxy[..., 1, None]
-        self.x_lo, self.x_hi, self.x_f = ax_x.locate(mx)
-        self.y_lo, self.y_hi, self.y_f = ax_y.locate(my)
-
-        # -- costs ----------------------------------------------------------------------------
         Eg = np.zeros(self.stage_shape + (3,))
         Eg[..., 0] = xs[None, :, None]
         Eg[..., 1] = ys[None, None, :]
         Eg[..., 2] = th[:, None, None]
-        state = self.cost.stage(Eg, np.zeros(2))
-        pos = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (n_x, n_y, 2)
-        C = self.options.collision_penalty
-        if self.options.collision_model == "node":
-            clear = scenario.clearance(pos[None] + refs[: self.n_values, None, None, :2])  # (n_values, n_x, n_y)
-            collision = np.where(clear < scenario.safety_margin, C, 0.0)
-            self.collision_field = None
-        else:  # charged on the transition instead: next_collision(t)
-            collision = np.zeros((self.n_values,) + pos.shape[:2])
-            self.collision_field = CollisionField(scenario, C, self.options.contact_penalty)
-            self._next_xy = (dxy + refs[1:, None, None, :2]).astype(np.float32)  # (S, n_th, n_v, 2)
-        control = self.cost.stage(np.zeros(3), self.controls).reshape(nv, nw)
-        ce = self.options.exit_penalty
         self.costs = StageCosts(
-            state=state,
-            collision=collision,
-            control=control,
-            exit_x=ce * ax_x.excess(mx),
-            exit_y=ce * ax_y.excess(my),
+            state=self.cost.stage(Eg, np.zeros(2)),
+            control=self.cost.stage(np.zeros(3), self.controls).reshape(grid.n_v, grid.n_w),
             terminal=self.cost.terminal(Eg),
         )
-
-        # -- noise kernels on the nodes -----------------------------------------------------------
+        self._state32 = self.costs.state.astype(self.dtype)
+        self._pos = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (n_x, n_y, 2)
+        self.collision = (
+            CollisionTerm(scenario, self.options.collision_penalty, self.options.contact_penalty)
+            if self.options.collision_model == "next"
+            else None
+        )
         self.kernels = noise_kernels(scenario, grid, self.options.noise_cutoff)
+        self.threads = kernels.StageThreads(threads)
+        self._stages: list[StageData] | None = None
+        self._last: tuple[int, StageData] | None = None
         self.build_s = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ sizes
@@ -319,277 +325,189 @@ class GridMDP:
     def next_stage(self, t: int) -> int:
         return (t + 1) % self.n_stages if self.cyclic else t + 1
 
+    # ------------------------------------------------------------------ the stages
+    def stage(self, t: int) -> StageData:
+        """Stage ``t``'s :class:`StageData` (kept for every stage after :meth:`prepare`, else computed now)."""
+        if self._stages is not None:
+            return self._stages[t]
+        if self._last is not None and self._last[0] == t:
+            return self._last[1]
+        data = self._stage_data(t)
+        self._last = (t, data)
+        return data
+
+    def _stage_data(self, t: int) -> StageData:
+        ax_th, ax_x, ax_y = self.axes
+        th = ax_th.nodes
+        nv, nw = self.grid.n_v, self.grid.n_w
+        E = np.zeros((th.size, 1, 1, 3))
+        E[..., 2] = th[:, None, None]
+        m = error_step(E, self.controls.reshape(1, nv, nw, 2), self.refs[t], self.refs[t + 1], self.scenario.dt)
+        dxy = m[:, :, 0, :2]  # (n_th, n_v, 2): independent of w
+        mth = wrap_angle(m[:, 0, :, 2])  # (n_th, n_w):  independent of v
+        if not (np.allclose(m[..., :2], dxy[:, :, None, :]) and np.allclose(wrap_angle(m[..., 2] - mth[:, None]), 0)):
+            raise GridError(
+                "the error dynamics do not have the assumed structure (displacement in "
+                "(t, e_theta, v), heading in (t, e_theta, w))"
+            )
+        th_lo, _, th_f = ax_th.locate(mth)
+        mx = ax_x.nodes[None, None, :] + dxy[..., 0, None]  # (n_th, n_v, n_x)
+        my = ax_y.nodes[None, None, :] + dxy[..., 1, None]
+        x_lo, _, x_f = ax_x.locate(mx)
+        y_lo, _, y_f = ax_y.locate(my)
+        ce = self.options.exit_penalty
+        coll = node = None
+        if self.collision is not None:
+            coll = self.collision.stage(ax_x.nodes, ax_y.nodes, dxy + self.refs[t + 1, :2])
+        else:
+            clear = self.scenario.clearance(self._pos + self.refs[t, :2])
+            node = np.where(clear < self.scenario.safety_margin, self.options.collision_penalty, 0.0)
+        i32 = np.int32
+        return StageData(
+            th_lo.astype(i32), th_f.astype(self.dtype), x_lo.astype(i32), x_f, y_lo.astype(i32), y_f,
+            ce * ax_x.excess(mx), ce * ax_y.excess(my), coll, node,
+        )  # fmt: skip
+
+    def prepare(self) -> GridMDP:
+        """Compute and keep every stage's data now, where the stages cycle (the periodic problem sweeps them
+        many times) and they fit in :data:`STAGE_CACHE_BYTES`; a finite horizon computes each at its visit."""
+        if self.cyclic and self._stages is None:
+            first = self._stage_data(0)
+            if first.nbytes * self.n_stages <= STAGE_CACHE_BYTES:
+                self._stages = [first] + [self._stage_data(t) for t in range(1, self.n_stages)]
+        return self
+
+    def node_collision(self, t: int) -> np.ndarray:
+        """The ``node`` model's ``K(t, .)`` ``(n_x, n_y)`` (zeros with the ``next`` model)."""
+        if self.collision is not None:
+            return np.zeros(self.stage_shape[1:])
+        if t == self.n_stages and not self.cyclic:  # the terminal stage has no StageData
+            clear = self.scenario.clearance(self._pos + self.refs[t, :2])
+            return np.where(clear < self.scenario.safety_margin, self.options.collision_penalty, 0.0)
+        node = self.stage(t).node
+        assert node is not None
+        return node
+
+    def next_collision(self, t: int) -> np.ndarray | None:
+        """``F`` of stage ``t`` (:mod:`dp.collision`) at every node and speed, ``(n_th, n_v, n_x, n_y)`` float32;
+        ``None`` with the ``node`` model."""
+        return self.stage(t).coll
+
     def terminal_value(self) -> np.ndarray:
-        """``V(N, .) = l_T + C_coll [not clear]`` of a finite horizon, ``(n_th, n_x, n_y)``."""
-        return (self.costs.terminal + self.costs.collision[self.n_stages][None]).astype(self.dtype)
+        """``V(N, .) = l_T + K(N, .)`` of a finite horizon, ``(n_th, n_x, n_y)``."""
+        return (self.costs.terminal + self.node_collision(self.n_stages)[None]).astype(self.dtype)
 
     def initial_value(self) -> np.ndarray:
         """Periodic: every stage's cheapest immediate cost, as if repeated forever (a starting guess).
         Finite: zeros, with the terminal value at stage ``N`` (one backward sweep makes it exact)."""
-        c = self.costs
+        V = np.zeros((self.n_values,) + self.stage_shape, dtype=self.dtype)
         if not self.cyclic:
-            V = np.zeros((self.n_values,) + self.stage_shape, dtype=self.dtype)
             V[-1] = self.terminal_value()
             return V
-        v0 = (c.state[None] + c.collision[:, None] + c.control.min()) / (1.0 - self.gamma)
-        return v0.astype(self.dtype)
+        base = self.costs.state + self.costs.control.min()
+        for t in range(self.n_stages):  # one stage at a time
+            V[t] = (base + self.node_collision(t)[None]) / (1.0 - self.gamma)
+        return V
 
     # ------------------------------------------------------------------ operators
     def blur(self, V_next: np.ndarray) -> np.ndarray:
         """``W = B V`` for one stage ``(n_th, n_x, n_y)`` (the noise on the nodes)."""
         return apply_kernels(self.kernels, V_next)
 
-    def interpolation(self, stages) -> tuple[np.ndarray, np.ndarray]:
-        """Dense 1-D interpolation matrices of ``stages`` (a slice or index array): ``gamma M_x``
-        ``(., n_th, n_v, x_out, x_in)`` and ``M_y'`` ``(., n_th, n_v, y_in, y_out)``."""
-        nth, nx, ny = self.stage_shape
-        nv, g = self.grid.n_v, self.gamma
-        x_lo, x_hi, x_f = self.x_lo[stages], self.x_hi[stages], self.x_f[stages]
-        y_lo, y_hi, y_f = self.y_lo[stages], self.y_hi[stages], self.y_f[stages]
-        S = x_lo.shape[0]
-        Mx = np.zeros((S, nth, nv, nx, nx), dtype=self.dtype)
-        t, i, v, o = np.ogrid[:S, :nth, :nv, :nx]
-        Mx[t, i, v, o, x_lo] = g * (1.0 - x_f)
-        Mx[t, i, v, o, x_hi] += g * x_f
-        MyT = np.zeros((S, nth, nv, ny, ny), dtype=self.dtype)
-        t, i, v, o = np.ogrid[:S, :nth, :nv, :ny]
-        MyT[t, i, v, y_lo, o] = 1.0 - y_f
-        MyT[t, i, v, y_hi, o] += y_f
-        return Mx, MyT
+    def stage_const(self, t: int) -> np.ndarray:
+        """The control-independent part of ``c``: ``l(e, 0) + K(t, .)``, ``(n_th, n_x, n_y)`` in the model's dtype."""
+        if self.collision is not None:
+            return self._state32
+        return (self.costs.state + self.node_collision(t)[None]).astype(self.dtype)
 
-    @cached_property
-    def _interp(self) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`interpolation` of every stage, built once (the periodic problem sweeps many times;
-        ~100 MB in float32 on the default grid)."""
-        return self.interpolation(slice(None))
+    def weights(self, s: StageData, gamma: float) -> tuple[np.ndarray, ...]:
+        """``(gamma (1 - f_x), gamma f_x, 1 - f_y, f_y)`` of stage data ``s`` in the model's dtype (the entries of
+        the dense ``gamma M_x`` and ``M_y``)."""
+        dt = self.dtype
+        return (
+            (gamma * (1.0 - s.x_f)).astype(dt), (gamma * s.x_f).astype(dt), (1.0 - s.y_f).astype(dt),
+            s.y_f.astype(dt),
+        )  # fmt: skip
 
-    def prepare(self) -> GridMDP:
-        """Build now what the periodic problem keeps for every stage (so a build time counts it)."""
-        if self.cyclic:
-            self._interp  # noqa: B018
-            if self.collision_field is not None:
-                self._next_collision_all  # noqa: B018
-        return self
-
-    def _stage_interp(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        if self.cyclic:
-            Mx, MyT = self._interp
-            return Mx[t], MyT[t]
-        Mx, MyT = self.interpolation(slice(t, t + 1))  # a finite horizon uses each stage once
-        return Mx[0], MyT[0]
-
-    def next_collision(self, t: int) -> np.ndarray | None:
-        """``C_coll P(collision at m + r_{t+1} + w)`` of stage ``t`` (:mod:`dp.collision`), ``(n_th, n_v, n_x, n_y)``
-        float32; ``None`` with the ``node`` model.  Kept for every stage when the stages cycle."""
-        if self.collision_field is None:
-            return None
-        if self.cyclic:
-            return self._next_collision_all[t]
-        return self._next_collision_of(t)
-
-    def _next_collision_of(self, t: int) -> np.ndarray:
-        assert self.collision_field is not None  # only the "next" model asks
-        shift = self._next_xy[t]
-        xs, ys = self.axes[1].nodes, self.axes[2].nodes
-        return self.collision_field.on_grid(xs + shift[..., 0, None], ys + shift[..., 1, None])
-
-    @cached_property
-    def _next_collision_all(self) -> np.ndarray:
-        nth, nx, ny = self.stage_shape
-        out = np.empty((self.n_stages, nth, self.grid.n_v, nx, ny), dtype=np.float32)
-        for t in range(self.n_stages):  # one stage at a time keeps the temporaries small
-            out[t] = self._next_collision_of(t)
-        return out
-
-    def add_control_cost(self, out: np.ndarray, t: int, th, v, w, x, y) -> np.ndarray:
-        """``out += l(0, u) + C_exit (excess_x(m) + excess_y(m)) [+ next_collision]``, the control-dependent
-        part of ``c`` at stage ``t``.
-
-        ``th, v, w, x, y`` are node and control indices that broadcast to ``out``'s shape: open
-        grids (``np.ix_``-style) for a whole stage in any axis order, or full index arrays for one
-        control per state.  Each term is cast to ``out``'s dtype before it is added.
-        """
-        c = self.costs
-        out += (pick(c.control, v, w) + pick(c.exit_x[t], th, v, x)).astype(out.dtype, copy=False)
-        rest = pick(c.exit_y[t], th, v, y).astype(out.dtype, copy=False)
-        nc = self.next_collision(t)
-        if nc is not None:  # summed first: one pass over ``out`` instead of two
-            rest = rest + pick(nc, th, v, x, y).astype(out.dtype, copy=False)
-        out += rest
-        return out
-
-    def q_values(self, t: int, V_next: np.ndarray) -> np.ndarray:
-        """``Q[i_th, v, x, w, y]`` of stage ``t`` given the next stage's values ``(n_th, n_x, n_y)``,
-        without the control-independent part :meth:`stage_cost_const`."""
-        A = self.expected_next(t, V_next)
-        i_th, i_v, i_x, i_w, i_y = self._backup_grid
-        return self.add_control_cost(A, t, i_th, i_v, i_w, i_x, i_y)
-
-    def expected_next(self, t: int, V_next: np.ndarray) -> np.ndarray:
-        """``gamma I[B V_{t+1}](m(t, e, u))`` for every node and control of stage ``t``, laid out
-        ``(n_th, n_v, n_x, n_w, n_y)``: the expectation part of the backup (a new array)."""
-        nth, nx, ny = self.stage_shape
-        nv, nw = self.grid.n_v, self.grid.n_w
-        W = self.blur(np.asarray(V_next, dtype=self.dtype))
-        f = self.th_f[t].astype(self.dtype)[..., None, None]  # (n_th, n_w, 1, 1)
-        Wth = W[self.th_lo[t]]
-        Wth += f * (W[self.th_hi[t]] - Wth)  # (n_th, n_w, n_x, n_y)
-        Mx, MyT = self._stage_interp(t)
-        # x: (n_th, n_v*n_x, n_x) @ (n_th, n_x, n_w*n_y)  ->  (n_th, n_v, n_x, n_w, n_y)
-        A = np.matmul(Mx.reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
-        # y: (n_th, n_v, n_x*n_w, n_y) @ (n_th, n_v, n_y, n_y)
-        return np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT).reshape(nth, nv, nx, nw, ny)
-
-    @cached_property
-    def _backup_grid(self) -> tuple[np.ndarray, ...]:
-        nth, nx, ny = self.stage_shape
-        return open_grid(nth, self.grid.n_v, nx, self.grid.n_w, ny)
-
-    def stage_cost_const(self, t: int) -> np.ndarray:
-        """The control-independent part of ``c``: ``l(e, 0) + C_coll [not clear]``, ``(n_th, n_x, n_y)``."""
-        return self.costs.state + self.costs.collision[t][None]
-
-    def backup(self, t: int, V_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bellman backup of stage ``t``: ``(V_t, greedy control index)``, each ``(n_th, n_x, n_y)``."""
-        nth, nx, ny = self.stage_shape
-        A = self.q_values(t, V_next)  # (th, v, x, w, y)
-        Q = np.ascontiguousarray(A.transpose(0, 2, 4, 1, 3)).reshape(nth, nx, ny, self.n_controls)
-        pol = Q.argmin(axis=-1)
-        val = np.take_along_axis(Q, pol[..., None], axis=-1)[..., 0]
-        return val + self.stage_cost_const(t).astype(self.dtype), pol.astype(np.int32)
-
-    # ------------------------------------------------------------------ fixed-policy rows
-    def policy_rows(self, t: int, pol: np.ndarray):
-        """For policy ``pol`` of stage ``t`` ``(n_th, n_x, n_y)``: the 8 interpolation corners
-        (flat indices into the next stage, weights) ``(n, 8)`` each, and the stage cost ``(n,)``."""
-        nth, nx, ny = self.stage_shape
-        nw = self.grid.n_w
-        iv, iw = np.divmod(pol, nw)
-        TH, X, Y = np.meshgrid(np.arange(nth), np.arange(nx), np.arange(ny), indexing="ij")
-        tl, th_, tf = self.th_lo[t][TH, iw], self.th_hi[t][TH, iw], self.th_f[t][TH, iw]
-        xl, xh, xf = self.x_lo[t][TH, iv, X], self.x_hi[t][TH, iv, X], self.x_f[t][TH, iv, X]
-        yl, yh, yf = self.y_lo[t][TH, iv, Y], self.y_hi[t][TH, iv, Y], self.y_f[t][TH, iv, Y]
-        idx = np.empty(pol.shape + (8,), dtype=np.int64)
-        wts = np.empty(pol.shape + (8,))
-        for c in range(8):  # the 8 corners of a cell
-            a, b, d = (c >> 2) & 1, (c >> 1) & 1, c & 1
-            idx[..., c] = (np.where(a, th_, tl) * nx + np.where(b, xh, xl)) * ny + np.where(d, yh, yl)
-            wts[..., c] = (tf if a else 1 - tf) * (xf if b else 1 - xf) * (yf if d else 1 - yf)
-        cost = self.add_control_cost(self.stage_cost_const(t), t, TH, iv, iw, X, Y)
-        return idx.reshape(-1, 8), wts.reshape(-1, 8), cost.reshape(-1)
+    def backup(self, t: int, V_next: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = None):
+        """Bellman backup of stage ``t``: ``(V_t, greedy control index)``, each ``(n_th, n_x, n_y)`` (into ``out``
+        where given: a value array of the model's dtype and an integer array)."""
+        if self.backend == "dense":
+            return dense_backup(self, t, V_next, out)
+        nth = self.stage_shape[0]
+        s = self.stage(t)
+        W = np.ascontiguousarray(self.blur(np.asarray(V_next, dtype=self.dtype)), dtype=self.dtype)
+        val, pol = out if out is not None else (np.empty(self.stage_shape, self.dtype), np.empty(self.stage_shape, int))
+        a0, a1, b0, b1 = self.weights(s, self.gamma)
+        self.threads.run(
+            kernels.backup, nth, W, s.th_lo, s.th_f, s.x_lo, a0, a1, s.y_lo, b0, b1, self.costs.control, s.exit_x,
+            s.exit_y.astype(self.dtype), _EMPTY if s.coll is None else s.coll, self.stage_const(t), val, pol,
+        )  # fmt: skip
+        return val, pol
 
     def evaluator(self, policy: np.ndarray) -> PolicyEvaluator:
         return PolicyEvaluator(self, policy)
 
-    # ------------------------------------------------------------------ materialised rows
-    def _axis_rows(self):
-        """Per-axis transition weights (interpolation then node kernel), dense over the next nodes."""
-        ax_th, ax_x, ax_y = self.axes
-        Bth, Bx, By = self.kernels
-
-        def rows(ax, lo, hi, f, B):
-            R = np.zeros(lo.shape + (ax.n,))
-            np.put_along_axis(R, lo[..., None], (1.0 - f)[..., None], axis=-1)
-            np.put_along_axis(R, hi[..., None], np.take_along_axis(R, hi[..., None], axis=-1) + f[..., None], axis=-1)
-            return R if B is None else R @ B
-
-        return (
-            rows(ax_th, self.th_lo, self.th_hi, self.th_f, Bth),  # (S, th, w, th')
-            rows(ax_x, self.x_lo, self.x_hi, self.x_f, Bx),  # (S, th, v, x, x')
-            rows(ax_y, self.y_lo, self.y_hi, self.y_f, By),
-        )  # (S, th, v, y, y')
-
     def to_sparse(self, max_nnz: float = 5e8) -> SparseMDP:
-        """The same MDP as explicit state-action rows (QuantEcon's ``s_indices``/``a_indices`` form).
+        """The same MDP as explicit state-action rows (:func:`dp.sparse.to_sparse`; small grids)."""
+        from .sparse import to_sparse
 
-        Rows are ordered state-major (state = ``((t n_th + i_th) n_x + i_x) n_y + i_y``), control
-        fastest; ``P`` is CSR ``(n_states * n_controls, n_states)``.  A finite horizon's terminal
-        stage ``N`` becomes absorbing states that cost ``(1 - gamma) V(N, .)`` a step under every
-        control, so the one-stage tabular MDP's fixed point is the finite-horizon value (``gamma < 1``).
-        """
-        if not self.cyclic and not self.gamma < 1.0:
-            raise GridError(
-                "to_sparse: a finite horizon is exported with an absorbing terminal stage, which needs gamma < 1"
-            )
-        Rth, Rx, Ry = self._axis_rows()
+        return to_sparse(self, max_nnz)
 
-        def compact(R):
-            k = int((R > 0).sum(-1).max())
-            idx = np.argsort(-R, axis=-1, kind="stable")[..., :k]
-            return idx, np.take_along_axis(R, idx, axis=-1)
+    # ------------------------------------------------------------------ the dense reference
+    def interpolation(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Dense 1-D interpolation matrices of stage ``t``: ``gamma M_x`` ``(n_th, n_v, x_out, x_in)`` and ``M_y'``
+        ``(n_th, n_v, y_in, y_out)`` (two entries a row: the weights of :meth:`weights`)."""
+        nth, nx, ny = self.stage_shape
+        s = self.stage(t)
+        a0, a1, b0, b1 = self.weights(s, self.gamma)
+        Mx = np.zeros((nth, self.grid.n_v, nx, nx), dtype=self.dtype)
+        i, v, o = np.ogrid[:nth, : self.grid.n_v, :nx]
+        Mx[i, v, o, s.x_lo] = a0
+        Mx[i, v, o, s.x_lo + 1] += a1
+        MyT = np.zeros((nth, self.grid.n_v, ny, ny), dtype=self.dtype)
+        i, v, o = np.ogrid[:nth, : self.grid.n_v, :ny]
+        MyT[i, v, s.y_lo, o] = b0
+        MyT[i, v, s.y_lo + 1, o] += b1
+        return Mx, MyT
 
-        (jth, pth), (jx, px), (jy, py) = compact(Rth), compact(Rx), compact(Ry)
-        kth, kx, ky = jth.shape[-1], jx.shape[-1], jy.shape[-1]
+    def expected_next(self, t: int, V_next: np.ndarray) -> np.ndarray:
+        """``gamma I[B V_{t+1}](m(t, e, u))`` for every node and control of stage ``t``, laid out
+        ``(n_th, n_v, n_x, n_w, n_y)``, by dense products (the reference for the kernels; a new array)."""
         nth, nx, ny = self.stage_shape
         nv, nw = self.grid.n_v, self.grid.n_w
-        ns = nth * nx * ny
-        K = kth * kx * ky
-        L = self.n_states * self.n_controls
-        if max_nnz < L * K:
-            raise GridError(f"to_sparse: {L:,} rows x {K} entries is too large to materialise; use a smaller grid")
-        S = self.n_stages
-        data = np.zeros((self.n_values, nth, nx, ny, nv, nw, kth, kx, ky))
-        cols = np.zeros(data.shape, dtype=np.int32)
-        costs = np.empty((self.n_values, nth, nx, ny, nv, nw))
-        i_th, i_x, i_y, i_v, i_w = np.ix_(*map(np.arange, (nth, nx, ny, nv, nw)))
-        for t in range(S):  # one stage at a time keeps the temporaries small
-            base = self.next_stage(t) * ns
-            # dims: th, x, y, v, w, kth, kx, ky
-            a_th = pth[t][:, None, None, None, :, :, None, None]  # (th,1,1,1,w,kth,1,1)
-            a_x = px[t].transpose(0, 2, 1, 3)[:, :, None, :, None, None, :, None]  # (th,x,1,v,1,1,kx,1)
-            a_y = py[t].transpose(0, 2, 1, 3)[:, None, :, :, None, None, None, :]  # (th,1,y,v,1,1,1,ky)
-            data[t] = a_th * a_x * a_y
-            j_th = jth[t][:, None, None, None, :, :, None, None]
-            j_x = jx[t].transpose(0, 2, 1, 3)[:, :, None, :, None, None, :, None]
-            j_y = jy[t].transpose(0, 2, 1, 3)[:, None, :, :, None, None, None, :]
-            cols[t] = base + (j_th * nx + j_x) * ny + j_y
-            costs[t] = self.stage_cost_const(t)[..., None, None]
-            self.add_control_cost(costs[t], t, i_th, i_v, i_w, i_x, i_y)
-        if not self.cyclic:  # the terminal stage: each state stays put
-            data[S, ..., 0, 0, 0] = 1.0
-            cols[S] = (S * ns + np.arange(ns)).reshape(nth, nx, ny, 1, 1, 1, 1, 1)
-            costs[S] = (1.0 - self.gamma) * self.terminal_value().astype(float)[..., None, None]
-        indptr = np.arange(0, L * K + 1, K, dtype=np.int64)
-        Pm = sp.csr_matrix((data.reshape(-1), cols.reshape(-1), indptr), shape=(L, self.n_states))
-        Pm.eliminate_zeros()
-        return SparseMDP(
-            costs=costs.reshape(-1), P=Pm, n_states=self.n_states, n_controls=self.n_controls, gamma=self.gamma
-        )
+        s = self.stage(t)
+        W = self.blur(np.asarray(V_next, dtype=self.dtype))
+        f = s.th_f[..., None, None]  # (n_th, n_w, 1, 1)
+        Wth = W[s.th_lo]
+        Wth += f * (W[(s.th_lo + 1) % nth] - Wth)  # (n_th, n_w, n_x, n_y)
+        Mx, MyT = self.interpolation(t)
+        A = np.matmul(Mx.reshape(nth, nv * nx, nx), Wth.transpose(0, 2, 1, 3).reshape(nth, nx, nw * ny))
+        return np.matmul(A.reshape(nth, nv, nx * nw, ny), MyT).reshape(nth, nv, nx, nw, ny)
+
+    def q_values(self, t: int, V_next: np.ndarray) -> np.ndarray:
+        """``Q[i_th, v, x, w, y]`` of stage ``t`` without :meth:`stage_const` (dense, a new array)."""
+        s = self.stage(t)
+        A = self.expected_next(t, V_next)
+        A += (self.costs.control[None, :, None, :, None] + s.exit_x[..., None, None]).astype(self.dtype)
+        rest = s.exit_y.astype(self.dtype)[:, :, None, None, :]
+        if s.coll is not None:
+            rest = rest + s.coll[:, :, :, None, :].astype(self.dtype)
+        A += rest
+        return A
 
 
-class _Arange(np.ndarray):
-    """An index array that is ``arange(n)`` along one axis (made by :func:`open_grid`)."""
-
-
-def open_grid(*sizes: int) -> tuple[np.ndarray, ...]:
-    """``np.ix_`` of ``arange(size)`` for each size, marked so that :func:`pick` can use views."""
-    return tuple(i.view(_Arange) for i in np.ix_(*map(np.arange, sizes)))
-
-
-def pick(a: np.ndarray, *idx: np.ndarray) -> np.ndarray:
-    """``a[idx]`` for index arrays that broadcast together; without copying when they come from
-    :func:`open_grid` and cover ``a``'s axes in increasing output axes (the backup's layout)."""
-    axes: list[int] = []
-    for k, i in enumerate(idx):
-        if not isinstance(i, _Arange) or i.size != a.shape[k]:
-            return a[idx]
-        wide = i.shape.index(i.size) if i.size > 1 else -1
-        if wide < 0 or (axes and wide <= axes[-1]):
-            return a[idx]
-        axes.append(wide)
-    shape = [1] * max(i.ndim for i in idx)
-    for k, d in enumerate(axes):
-        shape[d] = a.shape[k]
-    return a.reshape(shape)
-
-
-def next_mean(scenario: Scenario, k: int, e: np.ndarray, U: np.ndarray) -> np.ndarray:
-    """Mean next error (heading wrapped) from a continuous error ``e`` ``(3,)`` at step ``k`` under
-    controls ``U`` ``(m, 2)``: the ``m`` of the Bellman equation, off the grid."""
-    r = scenario.reference_at(np.array([k, k + 1]))
-    m = error_step(np.asarray(e, float)[None], U, r[0], r[1], scenario.dt)
-    m[:, 2] = wrap_angle(m[:, 2])
-    return m
+def dense_backup(mdp: GridMDP, t: int, V_next: np.ndarray, out=None) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`GridMDP.backup` by the dense products of :meth:`GridMDP.q_values` (the reference backend)."""
+    nth, nx, ny = mdp.stage_shape
+    A = mdp.q_values(t, V_next)  # (th, v, x, w, y)
+    Q = np.ascontiguousarray(A.transpose(0, 2, 4, 1, 3)).reshape(nth, nx, ny, mdp.n_controls)
+    pol = Q.argmin(axis=-1)
+    val = np.take_along_axis(Q, pol[..., None], axis=-1)[..., 0] + mdp.stage_const(t)
+    if out is None:
+        return val, pol
+    out[0][...], out[1][...] = val, pol
+    return out
 
 
 def noise_kernels(scenario: Scenario, grid: GridSpec, cutoff: float = DEFAULT_NOISE_CUTOFF):
@@ -615,19 +533,32 @@ def apply_kernels(kernels, V: np.ndarray) -> np.ndarray:
     return W
 
 
+def next_mean(scenario: Scenario, k: int, e: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Mean next error (heading wrapped) from a continuous error ``e`` ``(3,)`` at step ``k`` under
+    controls ``U`` ``(m, 2)``: the ``m`` of the Bellman equation, off the grid."""
+    r = scenario.reference_at(np.array([k, k + 1]))
+    m = error_step(np.asarray(e, float)[None], U, r[0], r[1], scenario.dt)
+    m[:, 2] = wrap_angle(m[:, 2])
+    return m
+
+
 class PolicyEvaluator:
-    """``V_t = c_pi(t) + gamma * P_pi(t) (B V_{t+1})`` for a fixed policy, one stage at a time."""
+    """``V_t = c_pi(t) + gamma * P_pi(t) (B V_{t+1})`` for a fixed policy, one stage at a time (a compiled kernel
+    over the policy's one control a node: :func:`dp.kernels.evaluate_policy`)."""
 
     def __init__(self, mdp: GridMDP, policy: np.ndarray):
         self.mdp = mdp
-        self.idx, self.wts, self.cost = [], [], []  # per stage: no copy into one large block
-        for t in range(mdp.n_stages):
-            idx, wts, cost = mdp.policy_rows(t, policy[t])
-            self.idx.append(idx.astype(np.int32))  # indices into one stage's states
-            self.wts.append(wts.astype(mdp.dtype) * mdp.gamma)
-            self.cost.append(cost.astype(mdp.dtype))
+        self.policy = np.asarray(policy)
+        self._v, self._w = (a.astype(np.uint16) for a in np.divmod(self.policy, mdp.grid.n_w))
 
     def evaluate(self, t: int, V_next: np.ndarray) -> np.ndarray:
-        W = self.mdp.blur(V_next).reshape(-1)
-        v = self.cost[t] + np.einsum("ij,ij->i", W[self.idx[t]], self.wts[t])
-        return v.reshape(self.mdp.stage_shape)
+        m = self.mdp
+        s = m.stage(t)
+        W = np.ascontiguousarray(m.blur(np.asarray(V_next, dtype=m.dtype)), dtype=m.dtype)
+        out = np.empty(m.stage_shape, dtype=m.dtype)
+        m.threads.run(
+            kernels.evaluate_policy, m.stage_shape[0], W, self._v[t], self._w[t], s.th_lo, s.th_f, s.x_lo,
+            s.x_f, s.y_lo, s.y_f, m.gamma, m.costs.control, s.exit_x, s.exit_y,
+            _EMPTY if s.coll is None else s.coll, m.stage_const(t), out,
+        )  # fmt: skip
+        return out

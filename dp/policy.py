@@ -1,9 +1,9 @@
 """Solved policies: build-and-solve, save/load as ``.npz`` (no pickle), and a cache of solves.
 
-File format (``FORMAT_VERSION`` 2), every entry a plain numpy array (strings as 0-d unicode):
+File format (``FORMAT_VERSION`` 3), every entry a plain numpy array (strings as 0-d unicode):
 
     kind              "mpc-track-gpi-policy"
-    format_version    2
+    format_version    3
     fingerprint       policy_fingerprint() of the scenario (and horizon) it was solved for
     scenario          the scenario as JSON (for information; the fingerprint decides)
     horizon           Horizon as JSON: {"stages": P or N, "periodic": true | false}
@@ -11,15 +11,19 @@ File format (``FORMAT_VERSION`` 2), every entry a plain numpy array (strings as 
     model             ModelOptions as JSON (gamma, penalties, noise cutoff)
     solve             the solve's summary as JSON (method, iterations, residuals, ...)
     value             float32 (P, n_theta, n_x, n_y), or (N + 1, ...) on a finite horizon
-    policy            uint16  (P, n_theta, n_x, n_y), or (N, ...); control index (w fastest)
+    policy            uint8 (up to 256 controls) or uint16 (P, n_theta, n_x, n_y), or (N, ...); control index
+                      (w fastest)
 
 and, optionally, per look-ahead ``H`` the shield's failure probability (:mod:`dp.safety`; a file without
-them is read as before and its ``F`` solved on demand, so the format version stays 2):
+them is read as before and its ``F`` solved on demand):
 
     risk_H            float32, the shape of ``value``: F for look-ahead H, the least failure probability in [0, 1]
     risk_H_info       RiskTable's description as JSON (look-ahead H, discount, tolerance, the solve's summary)
 
-Version 1 (periodic only, no ``horizon``) is refused with a message to solve again.
+Version 3 stores the control in the smallest unsigned integer that holds the control count (version 2: always
+uint16), and its policies were solved with the analytic collision term of :mod:`dp.collision` (version 2's with
+a raster of the workspace).  Versions 1 (periodic only, no ``horizon``) and 2 are refused with a message to
+solve again; the cache's key holds the version, so a cached solve of another version is solved again.
 :func:`load_policy` reads a file with ``allow_pickle=False`` and raises :class:`PolicyFileError`
 for a missing, truncated or foreign file, another format version, arrays that do not match the
 grid and horizon, or, when a scenario is given, another horizon or another scenario's fingerprint.
@@ -40,6 +44,7 @@ import hashlib
 import json
 import os
 import resource
+import sys
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -54,9 +59,10 @@ from mpc.scenario import Scenario
 
 from .grid import GridSpec
 from .model import GridMDP, Horizon, ModelOptions, horizon_of
+from .size import control_dtype, solve_size
 from .solvers import SolveResult, solve
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 KIND = "mpc-track-gpi-policy"
 _KEYS = ("kind", "format_version", "fingerprint", "scenario", "horizon", "grid", "model", "solve", "value", "policy")
 
@@ -150,7 +156,8 @@ def solve_policy(
     tol: float = 1e-2,
     max_iter: int = 200,
     eval_sweeps: int = 5,
-    progress: bool = False,
+    progress: bool | None = False,
+    threads: int | None = None,
 ) -> tuple[Policy, SolveResult]:
     """Build the grid MDP of the scenario's horizon and solve it.
 
@@ -174,13 +181,15 @@ def solve_policy(
     eval_sweeps
         ``gpi``: fixed-policy sweeps per improvement.
     progress
-        Show a progress bar.
+        Show a progress bar (None: when stderr is a terminal).
+    threads
+        Threads a stage's backup is split over (None: :func:`dp.kernels.default_threads`).
 
     Returns
     -------
     tuple[Policy, SolveResult]
-        The policy (value as float32, controls as indices, and the solve's figures in ``info``) and
-        the solver's full result.
+        The policy (value as float32, controls as the smallest unsigned integer that holds them, and the
+        solve's figures in ``info``) and the solver's full result.
 
     Raises
     ------
@@ -189,9 +198,10 @@ def solve_policy(
     """
     model = model or ModelOptions()
     t0 = time.perf_counter()
-    mdp = GridMDP(scenario, grid, model).prepare()
+    mdp = GridMDP(scenario, grid, model, threads=threads).prepare()
     build_s = time.perf_counter() - t0
     res = solve(mdp, method, tol=tol, max_iter=max_iter, eval_sweeps=eval_sweeps, progress=progress)
+    mdp.threads.close()
     info = {
         **res.summary(),
         "states": mdp.n_states,
@@ -204,8 +214,8 @@ def solve_policy(
         fingerprint=policy_fingerprint(scenario, mdp.horizon),
         grid=grid,
         model=model,
-        value=res.value.astype(np.float32),
-        policy=res.policy.astype(np.uint16),
+        value=res.value.astype(np.float32, copy=False),
+        policy=res.policy.astype(control_dtype(grid.n_controls), copy=False),
         horizon=mdp.horizon,
         info=info,
         scenario_json=json.dumps(scenario.to_dict(), sort_keys=True),
@@ -239,17 +249,31 @@ def save_policy(policy: Policy, path: str | Path) -> Path:
         "model": np.array(json.dumps(policy.model.to_dict(), sort_keys=True)),
         "solve": np.array(json.dumps(policy.info, sort_keys=True, default=float)),
         "value": np.asarray(policy.value, dtype=np.float32),
-        "policy": np.asarray(policy.policy, dtype=np.uint16),
+        "policy": np.asarray(policy.policy, dtype=control_dtype(policy.grid.n_controls)),
     }
     for H, table in sorted(policy.risks.items()):
         arrays[f"risk_{int(H)}"] = np.asarray(table.value, dtype=np.float32)
         arrays[f"risk_{int(H)}_info"] = np.array(json.dumps(table.describe(), sort_keys=True, default=float))
 
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+    return atomic_write(path, lambda tmp: write_npz(tmp, arrays))  # makes the folder, a temporary file, renames it
 
-    return atomic_write(path, write)  # makes the folder, writes a temporary file, renames it
+
+#: entries a policy file stores without compression: float32 tables, which deflate to about 85 % at a cost of
+#: 0.2 s a million states (the warehouse's 40 M: 35 s against 1 s stored)
+STORED = ("value", "risk_")
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``numpy.savez`` of ``arrays`` to ``path`` (read back by ``numpy.load``), with each float table stored as it
+    is and every other entry deflated at level 1 (the control indices shrink about fourfold); the arrays are
+    written in chunks, never copied whole."""
+    with zipfile.ZipFile(path, "w", allowZip64=True) as zf:
+        for name, arr in arrays.items():
+            stored = name.startswith(STORED) and not name.endswith("_info")
+            zf.compression = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED  # the next entry's
+            zf.compresslevel = None if stored else 1
+            with zf.open(name + ".npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asarray(arr), allow_pickle=False)
 
 
 def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
@@ -287,7 +311,7 @@ def load_policy(path: str | Path, scenario: Scenario | None = None) -> Policy:
             if version != FORMAT_VERSION:
                 raise PolicyFileError(
                     f"{path} has policy format version {version}; this version reads "
-                    f"{FORMAT_VERSION} (finite horizons, outer grid nodes). Solve it again with "
+                    f"{FORMAT_VERSION} (the analytic collision term, compact controls). Solve it again with "
                     f"'mpc-track gpi solve'"
                 )
             missing = [k for k in _KEYS if k not in z.files]
@@ -383,7 +407,7 @@ def cached_solve(
     *,
     method: str = "gpi",
     tol: float = 1e-2,
-    progress: bool = False,
+    progress: bool | None = False,
     use_cache: bool = True,
 ) -> tuple[Policy, bool]:
     """A solved policy for this scenario and grid, from the cache if it is there, else solved and stored.
@@ -404,7 +428,8 @@ def cached_solve(
     tol
         The value's guaranteed accuracy; part of the cache key.
     progress
-        Show a progress bar while solving.
+        Where a solve is needed, print its size (states, memory) to stderr before it starts and show a progress
+        bar while it runs; None: when stderr is a terminal.
     use_cache
         ``False`` solves without reading or writing the cache.
 
@@ -420,6 +445,10 @@ def cached_solve(
             return load_policy(path, scenario), True
         except PolicyFileError:
             pass  # a broken entry is solved again and replaced
+    if progress or (progress is None and sys.stderr.isatty()):
+        size = solve_size(grid, horizon_of(scenario))
+        where = f"; kept in {path} for the next run" if use_cache else ""
+        print(f"gpi: solving the policy of '{scenario.name}': {size.describe()}{where}", file=sys.stderr, flush=True)
     policy, _ = solve_policy(scenario, grid, model, method=method, tol=tol, progress=progress)
     if use_cache:
         with contextlib.suppress(OSError):  # a read-only cache is not an error; the solve is still used

@@ -15,10 +15,10 @@ with the look-ahead value of a control at step ``j`` and state ``x`` (``e = Scen
     q_j(x, u) = l(0, u) + C_exit (excess_x(m_x) + excess_y(m_y)) + gamma I[W_{s'}](m) + F(m_xy + r_{j+1})
 
 ``l(0, u)`` the control part of the stage cost, ``I`` the trilinear interpolation of
-:func:`dp.grid.interpolate` on ``(theta, x, y)`` and ``F`` the float32 bilinear table of
-:class:`dp.collision.CollisionField` (absent with ``collision_model = "node"``).  The result holds the
-states ``X`` ``(T+1, 3)``, the controls ``U`` ``(T, 2)`` and the value ``q_t`` of each stage's chosen
-control (``q_t = Decision.extras["q"]`` of the controller at ``(k + t, x_t)``).
+:func:`dp.grid.interpolate` on ``(theta, x, y)`` and ``F`` the collision term of
+:class:`dp.collision.CollisionTerm` (:func:`dp.collision.penalty_at`; absent with ``collision_model = "node"``).
+The result holds the states ``X`` ``(T+1, 3)``, the controls ``U`` ``(T, 2)`` and the value ``q_t`` of each
+stage's chosen control (``q_t = Decision.extras["q"]`` of the controller at ``(k + t, x_t)``).
 
 Structure used
 --------------
@@ -41,10 +41,7 @@ Backends and variants
 lean per-stage numpy implementation, ``"auto"`` (default) the first of the two that is installed.  Both
 give the same bits.  For ``T = 10`` on the default scenario and preset they take a median 0.07 ms and
 0.85 ms (one AMD EPYC core; ``python benchmarks/rollout.py``), the controller's ``solve`` stage by stage
-5.4 ms.  numba compiles the kernel on its first call (about 3 s) and caches it on disk (loading takes
-0.25 s): in ``$NUMBA_CACHE_DIR`` if set, else in ``__pycache__`` beside this file if that is writable,
-else in numba's user cache directory (``~/.cache/numba``); where none is writable it compiles in every
-process (a read-only ``__pycache__`` is not read either).
+5.4 ms.  numba compiles the kernel on its first call (about 3 s) and caches it on disk (:mod:`dp._numba`).
 
 ``after`` picks the law after stage 0: ``"fine"`` (the exact plan), ``"coarse"`` (the look-ahead over
 the policy's own control grid ``n_v x n_w``) or ``"lookup"`` (the stored greedy control of the nearest
@@ -54,7 +51,6 @@ the controller applies.
 
 from __future__ import annotations
 
-import importlib
 import math
 from typing import Any, NamedTuple
 
@@ -64,13 +60,12 @@ from mpc.dynamics import unicycle_step
 from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
 
+from ._numba import HAVE_NUMBA, numba
+from ._numba import jit as _jit
+from .collision import CollisionTerm, penalty_at
 from .controller import GPIController
 
-try:  # optional: imported by name, so that type checks pass with and without it installed
-    numba: Any = importlib.import_module("numba")
-except ImportError:  # pragma: no cover - exercised where numba is not installed
-    numba = None
-HAVE_NUMBA = numba is not None
+__all__ = ["HAVE_NUMBA", "PolicyRollout", "RolloutPlan", "numba", "reference_rollout"]
 
 BACKENDS = ("auto", "numba", "numpy")
 AFTER = ("fine", "coarse", "lookup")
@@ -79,17 +74,6 @@ TWO_PI = 2.0 * math.pi
 _LOHI = np.array([[0], [1]])
 _SIGN = np.array([[-1.0], [1.0]])
 _ONE = np.array([[1.0], [0.0]])
-
-
-def _jit(fn):
-    """``numba.njit`` with the on-disk cache where numba can write one (else compiled per process),
-    the plain function without numba."""
-    if numba is None:  # pragma: no cover
-        return fn
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError:  # "no locator available": neither __pycache__ nor numba's user cache is writable
-        return numba.njit(cache=False, nogil=True)(fn)
 
 
 class RolloutPlan(NamedTuple):
@@ -193,7 +177,27 @@ def _nearest(nodes, x, periodic):
 
 @_jit
 def _lookahead(
-    x, r0, r1, t_next, v, w, cost, W, ext_th, ext_x, ext_y, exit_penalty, gamma, dt, coll, cx0, cy0, ch, out_u
+    x,
+    r0,
+    r1,
+    t_next,
+    v,
+    w,
+    cost,
+    W,
+    ext_th,
+    ext_x,
+    ext_y,
+    exit_penalty,
+    gamma,
+    dt,
+    has_coll,
+    P,
+    discs,
+    tables,
+    cs,
+    ci,
+    out_u,
 ):
     """The look-ahead control at state ``x`` (references ``r0`` now, ``r1`` next) over the tensor grid
     ``v x w``: writes it to ``out_u`` and returns its ``q``."""
@@ -215,22 +219,14 @@ def _lookahead(
     fy = np.empty(n_v)
     base = np.empty(n_v)
     pen = np.zeros(n_v)
-    has_coll = coll.shape[0] > 0
     for a in range(n_v):
         mx = (X0 + c * v[a]) - r1[0]
         my = (Y0 + s * v[a]) - r1[1]
         base[a] = exit_penalty * (_excess(mx, x_lo, x_hi) + _excess(my, y_lo, y_hi))
         ix[a], fx[a] = _cell(ext_x, _clip(mx, x_lo, x_hi), n_x - 1)
         iy[a], fy[a] = _cell(ext_y, _clip(my, y_lo, y_hi), n_y - 1)
-        if has_coll:  # CollisionField.__call__, its float32 arithmetic included
-            gx = _clip(((mx + r1[0]) - cx0) / ch, 0.0, coll.shape[0] - 1.000001)
-            gy = _clip(((my + r1[1]) - cy0) / ch, 0.0, coll.shape[1] - 1.000001)
-            jx, jy = int(gx), int(gy)
-            gfx, gfy = np.float32(gx - jx), np.float32(gy - jy)
-            t00, t10, t01, t11 = coll[jx, jy], coll[jx + 1, jy], coll[jx, jy + 1], coll[jx + 1, jy + 1]
-            pa = t00 + gfx * (t10 - t00)
-            pb = t01 + gfx * (t11 - t01)
-            pen[a] = np.float64(pa + gfy * (pb - pa))
+        if has_coll:  # CollisionTerm.__call__
+            pen[a] = penalty_at(mx + r1[0], my + r1[1], P, discs, tables, cs, ci)
     # per turn rate: heading cells (next_mean wraps, Axis.locate wraps again)
     ith = np.empty(n_w, np.int64)
     jth = np.empty(n_w, np.int64)
@@ -287,10 +283,12 @@ def _rollout_kernel(
     exit_penalty,
     gamma,
     dt,
-    coll,
-    cx0,
-    cy0,
-    ch,
+    has_coll,
+    P,
+    discs,
+    tables,
+    cs,
+    ci,
     v0,
     w0,
     cost0,
@@ -325,8 +323,9 @@ def _rollout_kernel(
         if t == 0 or not lookup_after:
             vv, ww, cc = (v0, w0, cost0) if t == 0 else (v1, w1, cost1)
             Q[t] = _lookahead(
-                x, r0, r1, s_next, vv, ww, cc, W, ext_th, ext_x, ext_y, exit_penalty, gamma, dt, coll, cx0, cy0, ch, u
-            )
+                x, r0, r1, s_next, vv, ww, cc, W, ext_th, ext_x, ext_y, exit_penalty, gamma, dt, has_coll, P, discs,
+                tables, cs, ci, u,
+            )  # fmt: skip
         else:  # the stored greedy control of the nearest node
             ex = x[0] - r0[0]
             ey = x[1] - r0[1]
@@ -382,18 +381,9 @@ class PolicyRollout:
         self.nodes = tuple(np.ascontiguousarray(a.nodes, dtype=float) for a in (ax_th, ax_x, ax_y))
         self.exit_penalty = float(c.policy.model.exit_penalty)
         self.gamma = float(c.gamma)
-        field = c.collision_field
-        if field is not None:
-            self.coll = np.ascontiguousarray(field.table, dtype=np.float32)
-            self.coll_origin = (float(field.x0), float(field.y0), float(field.h))
-        else:
-            self.coll = np.zeros((0, 0), np.float32)
-            self.coll_origin = (0.0, 0.0, 1.0)
-        # how many non-zero table entries lie below and left of each (2-D prefix sums), for _collision_near
-        self._coll_count = np.zeros((self.coll.shape[0] + 1, self.coll.shape[1] + 1), np.int64)
-        self._coll_count[1:, 1:] = np.cumsum(np.cumsum(self.coll != 0, axis=0), axis=1)
-        self._coll_count = self._coll_count.tolist()  # rows of Python ints: four look-ups a stage
-        self._coll_top = (self.coll.shape[0] - 1.000001, self.coll.shape[1] - 1.000001)
+        self.collision: CollisionTerm | None = c.collision
+        # the kernel's collision arguments: the term's arrays, or an empty term's where there is none
+        self._coll_args = (c.collision or CollisionTerm(sc.replace(obstacles=()), 0.0, 0.0)).args
         # the numpy look-ahead's constants: axis bounds, corner offsets, and whether Axis.locate's lift of
         # a heading below the first node, or its clamp of the last cell, can act at all
         ext_th, ext_x, ext_y = self.ext
@@ -485,8 +475,8 @@ class PolicyRollout:
             self.exit_penalty,
             self.gamma,
             self.dt,
-            self.coll,
-            *self.coll_origin,
+            self.collision is not None,
+            *self._coll_args,
             f.v,
             f.w,
             f.cost,
@@ -584,43 +574,11 @@ class PolicyRollout:
         wts = (wt[None, :, None, :] * wx[:, None, :, None])[None] * wy[:, None, None, :, None]  # (y, x, th, v, w)
         terms = wts.reshape(8, -1) * self.W[self._stages(j)].reshape(-1).take(idx.reshape(8, -1))
         q = q + self.gamma * np.add.reduce(terms, axis=0).reshape(q.shape)
-        if self.coll.shape[0] and self._collision_near(mxa + r1x, mxb + r1x, mya + r1y, myb + r1y):
-            q += self._collision_numpy(mx + r1x, my + r1y)[:, None]
+        if self.collision is not None:
+            q += self.collision(mx + r1x, my + r1y)[:, None]
         i = int(q.argmin())
         a, b = divmod(i, len(cs.w))
         return float(cs.v[a]), float(cs.w[b]), float(q.flat[i])
-
-    def _collision_near(self, xa: float, xb: float, ya: float, yb: float) -> bool:
-        """Whether the table has a non-zero entry among the cells that the segment from ``(xa, ya)`` to
-        ``(xb, yb)`` interpolates from (else the penalty is exactly +0 all along it)."""
-        x0, y0, h = self.coll_origin
-        gx_max, gy_max = self._coll_top
-        ia = int(min(max((xa - x0) / h, 0.0), gx_max))
-        ib = int(min(max((xb - x0) / h, 0.0), gx_max))
-        ja = int(min(max((ya - y0) / h, 0.0), gy_max))
-        jb = int(min(max((yb - y0) / h, 0.0), gy_max))
-        if ia > ib:
-            ia, ib = ib, ia
-        if ja > jb:
-            ja, jb = jb, ja
-        S = self._coll_count
-        return S[ib + 2][jb + 2] - S[ia][jb + 2] - S[ib + 2][ja] + S[ia][ja] > 0
-
-    def _collision_numpy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """:meth:`dp.collision.CollisionField.__call__`."""
-        T = self.coll
-        x0, y0, h = self.coll_origin
-        nx, ny = T.shape
-        gx = np.clip((x - x0) / h, 0.0, nx - 1.000001)
-        gy = np.clip((y - y0) / h, 0.0, ny - 1.000001)
-        ix, iy = gx.astype(np.intp), gy.astype(np.intp)
-        fx, fy = (gx - ix).astype(np.float32), (gy - iy).astype(np.float32)
-        flat = T.reshape(-1)
-        i00 = ix * ny + iy
-        t00, t10, t01, t11 = flat.take(i00), flat.take(i00 + ny), flat.take(i00 + 1), flat.take(i00 + ny + 1)
-        a = t00 + fx * (t10 - t00)
-        b = t01 + fx * (t11 - t01)
-        return a + fy * (b - a)
 
     def _lookup_numpy(self, j: int, px: float, py: float, th: float) -> tuple[float, float]:
         (r0x, r0y, r0a), _ = self._refs(j)

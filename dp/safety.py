@@ -8,9 +8,10 @@ leaves the workspace: ``Scenario.clearance < 0``, what the metrics count as a co
 
     p_hit(t, e, u) = P( clearance(m_xy + r_{t+1} + w) < 0 ),      w ~ N(0, diag(sigma_x^2, sigma_y^2))
 
-which is :class:`dp.collision.CollisionField` with the margin's penalty 0 and the contact penalty 1 (the
-grid MDP's own contact term, without its price): the grid MDP built with those two penalties
-(:func:`risk_mdp`) holds ``p_hit`` for every stage, node and speed (``GridMDP.next_collision``).
+which is :class:`dp.collision.CollisionTerm` with the margin's penalty 0 and the contact penalty 1 (the
+grid MDP's own contact term, without its price, evaluated analytically at the mean): the grid MDP built
+with those two penalties (:func:`risk_mdp`) holds ``p_hit`` for each stage, node and speed
+(``GridMDP.next_collision``).
 
 The recursion
 -------------
@@ -52,12 +53,13 @@ workspace's size) no error of a robot inside the workspace is off it; on a small
 the robot where its grid reaches, and a state already off it has ``F* = 1`` (every control alike: the
 proposal passes).
 
-*Numerics.*  The backup is the Bellman backup's expectation (:meth:`dp.model.GridMDP.expected_next`: two
-batched matrix products a stage) on ``(gamma / gamma_policy) F_{t+1}``; ``p_hit`` and the off-grid flag do
-not depend on the turn rate, so the minimum over ``w`` is taken first, then ``Q`` formed and minimised over
-``v``.  The fixed point is solved by :func:`dp.solvers.solve` (value iteration, backward sweeps, stopped
-with the guarantee ``||F - F*||_inf <= tol``; a finite horizon by one backward sweep), the table kept in
-float32 and saved with the policy (:class:`dp.policy.RiskTable`).
+*Numerics.*  The backup is the Bellman backup's expectation (the stencils of :mod:`dp.kernels`, one
+compiled kernel a stage: :func:`dp.kernels.risk_backup`); ``p_hit`` and the off-grid flag do not depend on
+the turn rate, so the minimum over ``w`` is taken first, then ``Q`` formed and minimised over ``v``.  The
+grid MDP's dense form (``backend="dense"``, :meth:`dp.model.GridMDP.expected_next`) is the reference.  The
+fixed point is solved by :func:`dp.solvers.solve` (value iteration, backward sweeps, stopped with the
+guarantee ``||F - F*||_inf <= tol``; a finite horizon by one backward sweep), the table kept in float32 and
+saved with the policy (:class:`dp.policy.RiskTable`).
 
 At a continuous state
 ---------------------
@@ -67,9 +69,10 @@ continuous ``e`` (:func:`dp.model.next_mean`),
 
     Q_F(x, u) = p_hit(m_xy + r_{k+1}) + (1 - p_hit) * gamma * I[B F_{t'}](m)        (1 with m off the grid)
 
-``p_hit`` read bilinearly from the collision field's raster, ``I`` trilinear on ``B F`` (kept for every
-stage).  :class:`GridRisk` evaluates it in one compiled kernel (numba, as :mod:`dp.rollout`: a few tens of
-nanoseconds a control), :meth:`GridRisk.q_reference` in plain numpy (the same numbers, for tests).
+``p_hit`` from the collision term at the continuous mean (:func:`dp.collision.penalty_at`), ``I`` trilinear
+on ``B F`` (kept for every stage).  :class:`GridRisk` evaluates it in one compiled kernel (numba, as
+:mod:`dp.rollout`: a few tens of nanoseconds a control), :meth:`GridRisk.q_reference` in plain numpy (the
+same numbers, for tests).
 
 Calibration
 -----------
@@ -84,6 +87,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -96,13 +100,16 @@ from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
 from mpc.shield import DEFAULT_HORIZON
 
+from . import kernels
 from ._blas import single_threaded_blas
-from .collision import CollisionField
+from ._numba import jit
+from .collision import CollisionTerm, penalty_at
 from .grid import GridSpec, control_grid, interpolate
 from .model import DEFAULT_NOISE_CUTOFF, GridMDP, Horizon, ModelOptions, apply_kernels, next_mean, noise_kernels
 from .policy import Policy, RiskTable, cache_path, peak_memory_mb, save_policy
-from .rollout import _cell, _clip, _jit, _wrap
+from .rollout import _cell, _wrap
 from .solvers import SolveResult, optimal_sweep, solve
+from .sparse import axis_rows
 
 #: bumped when the recursion changes: a stored table of another version is solved again
 RISK_VERSION = 3
@@ -153,16 +160,12 @@ class RiskMDP:
         self.gamma = float(gamma)
         self.n_stages = mdp.n_stages
         self.n_values = mdp.n_values
+        self.n_controls = mdp.n_controls
         self.cyclic = mdp.cyclic
         self.stage_shape = mdp.stage_shape
         self.dtype = mdp.dtype
         self._scale = np.asarray(self.gamma / mdp.gamma, dtype=mdp.dtype)  # expected_next has the policy's gamma
         self._nodes = np.ogrid[: self.stage_shape[0], : self.stage_shape[1], : self.stage_shape[2]]
-        self._off_x = mdp.costs.exit_x > 0.0  # (S, n_th, n_v, n_x): the mean leaves the x axis
-        self._off_y = mdp.costs.exit_y > 0.0  # (S, n_th, n_v, n_y)
-        if self.cyclic:  # the model's table of every stage (its own, from risk_mdp) becomes p_fail, in place
-            for t in range(self.n_stages):  # one stage at a time keeps the temporaries small
-                self._to_p_fail(t, self._p_hit(t))
 
     def next_stage(self, t: int) -> int:
         return self.mdp.next_stage(t)
@@ -171,41 +174,52 @@ class RiskMDP:
         """Zeros: no failure yet (and none after a finite horizon's last step)."""
         return np.zeros((self.n_values,) + self.stage_shape, dtype=self.dtype)
 
-    def _p_hit(self, t: int) -> np.ndarray:
-        p = self.mdp.next_collision(t)
-        assert p is not None  # risk_mdp builds the "next" collision model
-        return p
-
-    def _to_p_fail(self, t: int, p: np.ndarray) -> np.ndarray:
-        np.clip(p, 0.0, 1.0, out=p)
-        p[self._off_x[t][..., :, None] | self._off_y[t][..., None, :]] = 1.0
-        return p
-
     def p_fail(self, t: int) -> np.ndarray:
-        """``p_hit`` of stage ``t``, 1 where the mean leaves the grid, ``(n_th, n_v, n_x, n_y)`` float32 (the
-        periodic model's is kept for every stage; do not change it)."""
-        p = self._p_hit(t)
-        return p if self.cyclic else self._to_p_fail(t, p)
+        """``p_hit`` of stage ``t``, 1 where the mean leaves the grid, ``(n_th, n_v, n_x, n_y)`` float32 (the stage's
+        own table of the model, made ``p_fail`` in place: idempotent; do not change it)."""
+        s = self.mdp.stage(t)
+        p = s.coll
+        assert p is not None  # risk_mdp builds the "next" collision model
+        np.clip(p, 0.0, 1.0, out=p)
+        p[(s.exit_x > 0.0)[..., :, None] | (s.exit_y > 0.0)[..., None, :]] = 1.0
+        return p
 
     def q_values(self, t: int, F_next: np.ndarray) -> np.ndarray:
-        """``Q[i_th, v, x, w, y]`` of stage ``t`` (the module docstring's ``Q_t``, every node and control)."""
+        """``Q[i_th, v, x, w, y]`` of stage ``t`` (the module docstring's ``Q_t``, every node and control; dense)."""
         A = self.mdp.expected_next(t, np.asarray(F_next, dtype=self.dtype) * self._scale)
         p = self.p_fail(t)[:, :, :, None, :]
         return p + (1.0 - p) * A
 
-    def backup(self, t: int, F_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(F_t, safest control index)`` of stage ``t``, each ``(n_th, n_x, n_y)``."""
+    def backup(self, t: int, F_next: np.ndarray, out: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(F_t, safest control index)`` of stage ``t``, each ``(n_th, n_x, n_y)`` (into ``out`` where given)."""
+        m = self.mdp
+        p = self.p_fail(t)
+        if m.backend == "dense":
+            return self._dense_backup(t, F_next, p, out)
+        s = m.stage(t)
+        W = np.ascontiguousarray(m.blur(np.asarray(F_next, dtype=self.dtype)), dtype=self.dtype)
+        F, pol = out if out is not None else (np.empty(self.stage_shape, self.dtype), np.empty(self.stage_shape, int))
+        a0, a1, b0, b1 = m.weights(s, self.gamma)
+        m.threads.run(
+            kernels.risk_backup, self.stage_shape[0], W, s.th_lo, s.th_f, s.x_lo, a0, a1, s.y_lo, b0, b1, p, F, pol
+        )
+        return F, pol
+
+    def _dense_backup(self, t, F_next, p, out):
         nw = self.mdp.grid.n_w
         A = self.mdp.expected_next(t, np.asarray(F_next, dtype=self.dtype) * self._scale)  # (th, v, x, w, y)
         Q = A.min(axis=3)  # p_fail does not depend on w: the least future first, (th, v, x, y)
-        p = self.p_fail(t)
         Q *= 1.0 - p
         Q += p
         iv = Q.argmin(axis=1)  # (th, x, y)
         F = np.take_along_axis(Q, iv[:, None], axis=1)[:, 0]
         th, x, y = self._nodes
         iw = A[th, iv, x, :, y].argmin(axis=-1)  # the turn rate of the chosen speed only
-        return np.minimum(F, 1.0).astype(self.dtype), (iv * nw + iw).astype(np.int32)
+        val, pol = np.minimum(F, 1.0).astype(self.dtype), (iv * nw + iw).astype(np.int32)
+        if out is None:
+            return val, pol
+        out[0][...], out[1][...] = val, pol
+        return out
 
     def evaluator(self, policy: np.ndarray) -> Any:
         raise NotImplementedError("the failure probability is solved by value iteration (method 'vi')")
@@ -214,7 +228,7 @@ class RiskMDP:
         """Stage ``t``'s transition rows per axis (interpolation, then the node kernel; dense over the next
         nodes): heading ``(n_th, n_w, n_th')``, x ``(n_th, n_v, n_x, n_x')``, y ``(n_th, n_v, n_y, n_y')``.  The
         row of ``(e, u)`` is their product; for tests and the grid chain's Monte Carlo (small grids)."""
-        Rth, Rx, Ry = self.mdp._axis_rows()
+        Rth, Rx, Ry = axis_rows(self.mdp)
         return Rth[t], Rx[t], Ry[t]
 
 
@@ -233,7 +247,7 @@ def finite_risk(model: RiskMDP, H: int) -> np.ndarray:
 
 
 def solve_risk(
-    scenario: Scenario, policy: Policy, horizon: int, tol: float = RISK_TOL
+    scenario: Scenario, policy: Policy, horizon: int, tol: float = RISK_TOL, progress: bool | None = False
 ) -> tuple[RiskTable, SolveResult]:
     """Solve the failure probability of ``policy``'s grid for the look-ahead ``horizon``.
 
@@ -247,6 +261,8 @@ def solve_risk(
         ``H >= 1``: the discount ``1 - 1/H``.
     tol : float
         The guaranteed accuracy ``||F - F*||_inf``.
+    progress : bool or None
+        Print the table's size to stderr and show a progress bar (None: when stderr is a terminal).
 
     Returns
     -------
@@ -255,6 +271,10 @@ def solve_risk(
         peak memory) and the solver's result (with the safest grid policy).
     """
     gamma = horizon_gamma(horizon)
+    if progress or (progress is None and sys.stderr.isatty()):
+        states = policy.value.size
+        print(f"gpi: solving the shield's failure probability (H = {horizon}) on the policy's {states:,} states",
+              file=sys.stderr, flush=True)  # fmt: skip
     t0 = time.perf_counter()
     mdp = risk_mdp(scenario, policy.grid, policy.horizon, policy.model.noise_cutoff).prepare()
     build_s = time.perf_counter() - t0
@@ -276,7 +296,7 @@ def solve_risk(
             time_s=time.perf_counter() - t1,
         )
     else:
-        res = solve(model, "vi", tol=tol, max_iter=500)
+        res = solve(model, "vi", tol=tol, max_iter=500, progress=progress)
     info = {
         "sweeps": res.iterations,
         "error_bound": res.error_bound,
@@ -299,9 +319,10 @@ def stored_risk(policy: Policy, horizon: int, tol: float = RISK_TOL) -> RiskTabl
 
 
 # ----------------------------------------------------------------------------- the compiled Q_F
-@_jit
-def _risk_q(x, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0, ch, U, out):
-    """``Q_F(x, u)`` for each row of ``U`` into ``out`` (module docstring), with ``BF`` one stage's ``B F``."""
+@jit
+def _risk_q(x, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, U, out):
+    """``Q_F(x, u)`` for each row of ``U`` into ``out`` (module docstring), with ``BF`` one stage's ``B F`` and
+    ``P .. cell_items`` the collision term's arrays (:attr:`dp.collision.CollisionTerm.args`)."""
     n_th, n_x, n_y = BF.shape[0], BF.shape[1], BF.shape[2]
     eth = _wrap(x[2] - r0[2])
     X0 = (x[0] - r0[0]) + r0[0]
@@ -311,7 +332,6 @@ def _risk_q(x, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0, ch, 
     s = dt * np.sin(TH)
     x_lo, x_hi, y_lo, y_hi = ext_x[0], ext_x[n_x - 1], ext_y[0], ext_y[n_y - 1]
     th0 = ext_th[0]
-    top_x, top_y = coll.shape[0] - 1.000001, coll.shape[1] - 1.000001
     for i in range(U.shape[0]):
         v = U[i, 0]
         mx = (X0 + c * v) - r1[0]
@@ -336,29 +356,21 @@ def _risk_q(x, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0, ch, 
         acc += ft * gx0 * fy * BF[jt, ix, iy + 1]
         acc += g0 * fx * fy * BF[it, ix + 1, iy + 1]
         acc += ft * fx * fy * BF[jt, ix + 1, iy + 1]
-        # the collision field's bilinear read, in its float32 arithmetic
-        gx = _clip(((mx + r1[0]) - cx0) / ch, 0.0, top_x)
-        gy = _clip(((my + r1[1]) - cy0) / ch, 0.0, top_y)
-        jx, jy = int(gx), int(gy)
-        hx, hy = np.float32(gx - jx), np.float32(gy - jy)
-        t00, t10, t01, t11 = coll[jx, jy], coll[jx + 1, jy], coll[jx, jy + 1], coll[jx + 1, jy + 1]
-        pa = t00 + hx * (t10 - t00)
-        pb = t01 + hx * (t11 - t01)
-        p = np.float64(pa + hy * (pb - pa))
-        p = _clip(p, 0.0, 1.0)
+        p = penalty_at(mx + r1[0], my + r1[1], P, discs, tables, cell_start, cell_items)
+        p = 0.0 if p < 0.0 else (1.0 if p > 1.0 else p)
         q = p + (1.0 - p) * gamma * acc
         out[i] = q if q < 1.0 else 1.0
 
 
-@_jit
-def _safest_batch(X, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0, ch, U, out_u, out_q):
+@jit
+def _safest_batch(X, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, U, u, q):
     """For each state ``X[j]`` (one step's references ``r0``, ``r1``): the safest control of ``U`` and its ``Q_F``."""
-    q = np.empty(U.shape[0])
+    qs = np.empty(U.shape[0])
     for j in range(X.shape[0]):
-        _risk_q(X[j], r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, coll, cx0, cy0, ch, U, q)
-        i = int(np.argmin(q))
-        out_u[j, 0], out_u[j, 1] = U[i, 0], U[i, 1]
-        out_q[j] = q[i]
+        _risk_q(X[j], r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, U, qs)
+        i = int(np.argmin(qs))
+        u[j, 0], u[j, 1] = U[i, 0], U[i, 1]
+        q[j] = qs[i]
 
 
 class GridRisk:
@@ -393,9 +405,7 @@ class GridRisk:
             self.BF = np.ascontiguousarray(
                 np.stack([apply_kernels(kernels, f.astype(np.float64)) for f in table.value])
             )
-        self.field = CollisionField(scenario, 0.0, 1.0)
-        self.coll = np.ascontiguousarray(self.field.table, dtype=np.float32)
-        self._origin = (float(self.field.x0), float(self.field.y0), float(self.field.h))
+        self.field = CollisionTerm(scenario, 0.0, 1.0)
         period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         self._period = period
         self._refs = scenario.reference_at(np.arange((period or scenario.steps + 1) + 1))
@@ -441,8 +451,7 @@ class GridRisk:
         """The kernels' arguments of step ``k`` between the state and the controls."""
         _, tn = self.stages(k)
         th, xx, yy = self.ext
-        cx0, cy0, ch = self._origin
-        return self._ref(k), self._ref(k + 1), self.BF[tn], th, xx, yy, self.gamma, self.dt, self.coll, cx0, cy0, ch
+        return self._ref(k), self._ref(k + 1), self.BF[tn], th, xx, yy, self.gamma, self.dt, *self.field.args
 
     def q_reference(self, k: int, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """:meth:`q` in plain numpy (the GPI look-ahead's own functions): the same numbers, for tests."""
@@ -454,7 +463,7 @@ class GridRisk:
         off = (ax_x.excess(m[:, 0]) + ax_y.excess(m[:, 1])) > 0.0
         future = interpolate(self.BF[tn], self.axes, m[:, [2, 0, 1]])
         r1 = sc.reference_at(k + 1)
-        p = np.clip(self.field(m[:, 0] + r1[0], m[:, 1] + r1[1]).astype(float), 0.0, 1.0)
+        p = np.clip(self.field(m[:, 0] + r1[0], m[:, 1] + r1[1]), 0.0, 1.0)
         return np.where(off, 1.0, np.minimum(p + (1.0 - p) * self.gamma * future, 1.0))
 
     def least(self, k: int, x: np.ndarray) -> tuple[float, np.ndarray]:
@@ -517,11 +526,11 @@ def risk_model(
         if policy:
             gpi_options["policy"] = str(policy)
         options = GPIOptions.build(where, gpi_options)
-        pol, _ = options.solved_policy(scenario, where)
+        pol, _ = options.solved_policy(scenario, where, shield=True)
     table = stored_risk(pol, horizon, tol)
     if table is None:
         try:
-            table, _ = solve_risk(scenario, pol, horizon, tol)
+            table, _ = solve_risk(scenario, pol, horizon, tol, progress=None if options is None else options.progress)
         except GridError as exc:
             raise OptionError(f"{where}: {exc}") from None
         pol.risks[table.horizon] = table

@@ -16,7 +16,11 @@ Finite horizons
 A model with ``cyclic = False`` has stages ``0..N-1`` leading to ``t + 1`` and a terminal
 stage ``N`` whose value ``model.initial_value()[N]`` is given.  Its Bellman equation is solved
 exactly by one backward sweep ``t = N-1, ..., 0`` (backward induction), whatever the method;
-the result has ``method = "backward"``, ``error_bound = 0`` and a policy of ``N`` stages.
+the result has ``method = "backward"``, ``error_bound = 0`` and a policy of ``N`` stages.  The sweep
+streams: stage ``t``'s backup reads the value of stage ``t + 1`` and writes stage ``t``'s value and
+greedy control straight into the result's arrays (the value in the model's dtype, the control as the
+smallest unsigned integer that holds the control count), so its memory is those arrays and one
+stage's work, however many stages there are.
 
 Sweeps
 ------
@@ -77,7 +81,7 @@ class StagedModel(Protocol):
     gamma: float
 
     def next_stage(self, t: int) -> int: ...
-    def backup(self, t: int, V_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def backup(self, t: int, V_next: np.ndarray, out: Any = None) -> tuple[np.ndarray, np.ndarray]: ...
     def evaluator(self, policy: np.ndarray) -> Any: ...
     def initial_value(self) -> np.ndarray: ...
 
@@ -159,10 +163,14 @@ class SparseMDP:
     def q_values(self, V: np.ndarray) -> np.ndarray:
         return (self.costs + self.gamma * (self.P @ np.ravel(V))).reshape(self.n_states, self.n_controls)
 
-    def backup(self, t: int, V_next: np.ndarray):
+    def backup(self, t: int, V_next: np.ndarray, out: Any = None):
         Q = self.q_values(V_next)
         a = Q.argmin(axis=1)
-        return Q[np.arange(self.n_states), a], a.astype(np.int32)
+        val, pol = Q[np.arange(self.n_states), a], a.astype(np.int32)
+        if out is None:
+            return val, pol
+        out[0][...], out[1][...] = val, pol
+        return out
 
     def evaluator(self, policy: np.ndarray) -> _SparseEvaluator:
         return _SparseEvaluator(self, np.ravel(policy))
@@ -212,9 +220,16 @@ def _sweep(model: StagedModel, V: np.ndarray, order: str, update) -> tuple[np.nd
     return V, d
 
 
+def control_dtype(model: Any) -> np.dtype:
+    """The smallest unsigned integer type that holds the model's control indices (:func:`dp.size.control_dtype`)."""
+    from .size import control_dtype as smallest
+
+    return smallest(int(getattr(model, "n_controls", 2**16)))
+
+
 def optimal_sweep(model: StagedModel, V: np.ndarray, order: str = "backward") -> tuple[np.ndarray, np.ndarray, float]:
     """One sweep of the optimal operator; returns ``(new V, greedy policy, residual d)``."""
-    pol = np.empty(V.shape, dtype=np.int32)
+    pol = np.empty(V.shape, dtype=control_dtype(model))
 
     def update(t, V_next):
         new, pol[t] = model.backup(t, V_next)
@@ -239,7 +254,7 @@ def solve(
     eval_sweeps: int = 5,
     order: str = "backward",
     V0: np.ndarray | None = None,
-    progress: bool = False,
+    progress: bool | None = False,
 ) -> SolveResult:
     """Solve ``model`` so that ``||V - V*||_inf <= tol`` (the module docstring's stopping rule).
 
@@ -266,7 +281,7 @@ def solve(
     V0
         A starting value ``(n_stages, *stage_shape)``; ``None``: the model's initial value.
     progress
-        Show a progress bar with the residual.
+        Show a progress bar with the residual (stages on a finite horizon); None: when stderr is a terminal.
 
     Returns
     -------
@@ -289,18 +304,24 @@ def solve(
     t0 = time.perf_counter()
     with single_threaded_blas():
         if not getattr(model, "cyclic", True):
-            return backward_induction(model, t0)
+            return backward_induction(model, t0, progress=progress)
         return _solve(model, method, tol, int(max_iter), int(eval_sweeps), order, V0, progress, t0)
 
 
-def backward_induction(model: StagedModel, t0: float | None = None) -> SolveResult:
+def backward_induction(model: StagedModel, t0: float | None = None, progress: bool | None = False) -> SolveResult:
     """The exact solution of a finite-horizon model: one optimal sweep ``t = N-1, ..., 0`` from the
-    terminal value (see the module docstring)."""
+    terminal value, streamed into the result's arrays (see the module docstring)."""
     t0 = time.perf_counter() if t0 is None else t0
-    V, pol, _ = optimal_sweep(model, model.initial_value(), "backward")  # leaves the terminal stage as given
+    V = model.initial_value()  # zeros and the terminal stage: the result's value array
+    pol = np.empty((model.n_stages,) + tuple(model.stage_shape), dtype=control_dtype(model))
+    bar = progress_bar(model.n_stages, "gpi solve (backward)", unit="stage", enabled=progress, leave=False)
+    for t in range(model.n_stages - 1, -1, -1):  # a loop over stages, each one compiled backup
+        model.backup(t, V[t + 1], out=(V[t], pol[t]))
+        bar.update(1)
+    bar.close()
     return SolveResult(
         value=V,
-        policy=pol[: model.n_stages],
+        policy=pol,
         method="backward",
         gamma=model.gamma,
         tol=0.0,

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ScenarioError
-from .geometry import box_distance, disc_distances, wrap_angle
+from .geometry import box_distance, wrap_angle
 
 PERIOD_TOL = 1e-3
 """How far (m, and rad of heading) a periodic Lissajous reference may be from its start after ``period_steps``."""
@@ -471,9 +471,9 @@ class Scenario:
             Distances, shape ``points.shape[:-1]``, metres.
         """
         p = np.asarray(points, dtype=float)
-        d = box_distance(p, self.limits.workspace)
-        if len(self.obstacles):
-            d = np.minimum(d, disc_distances(p, self.obstacle_centers, self.obstacle_radii).min(axis=-1))
+        d = np.array(box_distance(p, self.limits.workspace), dtype=float)
+        for c, r in zip(self.obstacle_centers, self.obstacle_radii, strict=True):  # one disc at a time: memory
+            np.minimum(d, np.hypot(p[..., 0] - c[0], p[..., 1] - c[1]) - r, out=d)  # of the points, not x discs
         return d
 
     def reference_at(self, k) -> np.ndarray:

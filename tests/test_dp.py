@@ -201,7 +201,7 @@ def test_grid_solver_matches_a_solve_of_the_exported_mdp(tiny, tiny_sparse):
 
 def test_collision_penalty_where_not_clear(scenario):
     tiny = GridMDP(scenario, TINY, ModelOptions(collision_model="node"))
-    c = tiny.costs.collision
+    c = np.stack([tiny.node_collision(t) for t in range(tiny.n_stages)])
     pos = np.stack(np.meshgrid(TINY.x_axis.nodes, TINY.y_axis.nodes, indexing="ij"), -1)
     clear = scenario.clearance(pos[None] + tiny.refs[: tiny.n_stages, None, None, :2])
     assert np.all((c > 0) == (clear < scenario.safety_margin)) and (c > 0).any()

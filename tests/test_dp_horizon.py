@@ -191,30 +191,9 @@ def test_off_grid_errors_are_reported_not_hidden(corner, corner_policy):
     assert rows[1][col] == "1" and rows[-1][col] == ""
 
 
-# ----------------------------------------------------------------------------- the collision field
-def test_collision_field_against_monte_carlo_and_the_margin():
-    from dp.collision import CollisionField
-
-    sc = Scenario.default()
-    rng = np.random.default_rng(5)
-    # points around the disc at (1, 2), r = 0.5, and the workspace's edge at x = 3
-    ang = rng.uniform(0, 2 * np.pi, 40)
-    rad = 0.5 + rng.uniform(-0.1, 0.2, 40)
-    pts = np.column_stack([1 + rad * np.cos(ang), 2 + rad * np.sin(ang)])
-    pts = np.vstack([pts, np.column_stack([rng.uniform(2.85, 3.05, 10), rng.uniform(-1, 1, 10)])])
-    contact = CollisionField(sc, margin_penalty=0.0, contact_penalty=1.0)(pts[:, 0], pts[:, 1])
-    w = rng.standard_normal((20000, 2)) * np.array(sc.noise.std[:2])
-    mc = (sc.clearance(pts[:, None, :] + w[None]) < 0).mean(axis=1)
-    np.testing.assert_allclose(contact, mc, atol=0.02)  # MC standard error <= 0.0035
-    margin = CollisionField(sc, margin_penalty=1.0, contact_penalty=0.0)(pts[:, 0], pts[:, 1])
-    d = sc.clearance(pts)
-    sure = np.abs(d - sc.safety_margin) > 0.015  # more than a raster cell from the margin's edge
-    np.testing.assert_array_equal(margin[sure], (d < sc.safety_margin)[sure].astype(np.float32))
-    assert CollisionField(sc, 1.0, 1.0)(np.array([9.0]), np.array([0.0]))[0] == pytest.approx(2.0)  # off the raster
-
-
+# ----------------------------------------------------------------------------- the collision term
 def test_next_collision_is_charged_at_the_mean_next_position():
-    """The model's transition penalty at a node equals the field at error_step's mean plus r_{t+1}."""
+    """The model's transition penalty at a node equals the term at error_step's mean plus r_{t+1} (float32)."""
     from mpc.dynamics import error_step
 
     sc = Scenario.default()
@@ -227,5 +206,5 @@ def test_next_collision_is_charged_at_the_mean_next_position():
         u = mdp.controls[v * TINY.n_w]
         r = sc.reference_at(np.array([t, t + 1]))
         m = error_step(e, u, r[0], r[1], sc.dt)
-        expect = mdp.collision_field(np.array(m[0] + r[1, 0]), np.array(m[1] + r[1, 1]))
-        assert mdp.next_collision(t)[i, v, x, y] == pytest.approx(float(expect), rel=1e-5, abs=1e-4)
+        expect = mdp.collision(np.array(m[0] + r[1, 0]), np.array(m[1] + r[1, 1]))
+        assert mdp.next_collision(t)[i, v, x, y] == pytest.approx(float(expect), rel=1e-6, abs=1e-9)

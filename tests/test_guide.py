@@ -129,8 +129,10 @@ def _write(path, text: str):
     return str(path)
 
 
-def test_a_guide_gpi_cannot_serve_is_refused_in_one_line_with_nothing_written(tmp_path, capsys):
-    # a periodic reference whose period makes the GPI grid too large to build (8 GiB of operators)
+def test_a_guide_gpi_cannot_serve_is_refused_in_one_line_with_nothing_written(tmp_path, capsys, monkeypatch):
+    # a periodic reference whose period makes the GPI policy (121 M states, about 1.6 GiB to solve) too large for a
+    # machine with 1 GiB available
+    monkeypatch.setenv("MPC_TRACK_MEMORY", "1G")
     period = 6000
     huge = _write(
         tmp_path / "huge.toml",

@@ -157,7 +157,8 @@ def test_interventions_are_recorded_counted_and_drawn(sc, tmp_path):
 
 # ----------------------------------------------------------------------------- bad values
 def huge_period_scenario(tmp_path):
-    """A reference of period 20000 steps: its grid policy would need tens of GiB, so none can be built."""
+    """A reference of period 20000 steps: its grid policy (403 M states) needs about 5 GiB to solve and 10 GiB of
+    tables with the shield, more than the 4 GiB the test says the machine has (``MPC_TRACK_MEMORY``)."""
     path = tmp_path / "huge.toml"
     f = 2 * math.pi / (20000 * 0.5)
     path.write_text(f"steps = 20000\n[reference]\nperiod_steps = 20000\nfrequency = [{f!r}, {3 * f!r}]\n")
@@ -177,8 +178,9 @@ def huge_period_scenario(tmp_path):
         (["--solver", "baseline", "--shield", "dp", "--scenario", "HUGE"], "too large"),
     ],
 )
-def test_bad_shield_values_are_one_line_and_write_nothing(tmp_path, capsys, argv, msg):
+def test_bad_shield_values_are_one_line_and_write_nothing(tmp_path, capsys, monkeypatch, argv, msg):
     steps = [] if "HUGE" in argv else ["--steps", "5"]  # a shorter run would make the huge period a short horizon
+    monkeypatch.setenv("MPC_TRACK_MEMORY", "4G")
     argv = [huge_period_scenario(tmp_path) if a == "HUGE" else a for a in argv]
     out = tmp_path / "out"
     rc = cli_main(["run", *argv, *steps, "--out", str(out)])

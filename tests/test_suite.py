@@ -45,7 +45,24 @@ def test_every_generated_family_obeys_the_rules_over_200_instances(name):
         assert sc.name == f"{name}-{i}"
         assert violations(sc) == []
         _independent_rule_check(sc)
-        assert 60 <= sc.steps <= 240
+        assert 60 <= sc.steps <= 240 or (not fam.in_all and sc.steps == 2000)
+
+
+def test_the_warehouse_is_the_scale_case_and_all_leaves_it_out():
+    from mpc.suite import select
+    from mpc.suite.families import WAREHOUSE_AISLES
+
+    sc = FAMILIES["warehouse"](0)
+    assert sc.limits.workspace == (0.0, 100.0, 0.0, 100.0) and len(sc.obstacles) == 50 and sc.steps == 2000
+    ref = sc.reference_at(np.arange(sc.steps + 1))
+    step = np.linalg.norm(np.diff(ref[:, :2], axis=0), axis=1)
+    assert step.max() < 0.25 and np.allclose(step, step[0], rtol=1e-3)  # 0.46 m/s, evenly
+    for x in WAREHOUSE_AISLES:  # the tour runs up or down every aisle
+        assert np.ptp(ref[np.abs(ref[:, 0] - x) < 0.01, 1]) > 70
+    on_path = [o for o in sc.obstacles if np.hypot(*(ref[:, :2] - o.center).T).min() < o.radius]
+    assert len(on_path) == 11  # the pallets
+    assert "warehouse" not in {f.name for f in select("all")} and select("warehouse")[0].name == "warehouse"
+    assert FAMILIES["warehouse"](1).obstacles != sc.obstacles
 
 
 def test_the_fixed_layout_families_are_the_problem_and_break_only_its_own_wall_gaps():

@@ -2,7 +2,7 @@
 the safety shield's failure probability.
 
     mpc-track gpi solve [--scenario FILE] [--preset NAME] [grid options] [--method vi|pi|gpi]
-                        [--gamma G] [--tol T] --out FILE.npz
+                        [--gamma G] [--tol T] [--threads N] --out FILE.npz | --dry-run
     mpc-track gpi info FILE.npz [--scenario FILE]
     mpc-track gpi risk --step K --out FILE.png [--scenario FILE] [--policy FILE.npz] [--horizon H]
 
@@ -13,8 +13,12 @@ policy comes from ``--policy`` or the cache (solved once if needed, as ``--solve
 ``solve`` writes the policy (``FILE.npz``, see :mod:`dp.policy`) and ``FILE.json`` with the keys
 ``states``, ``controls``, ``method``, ``gamma``, ``iterations``, ``residual``, ``converged``,
 ``build_s``, ``solve_s``, ``peak_memory_mb`` (and more: the grid, the error bound, the residual
-history, ...).  Grid options override the preset's values.  Exit status: 0 solved to the
-tolerance, 1 stopped at ``--max-iter`` before it (files still written), 2 bad input.
+history, ...).  Grid options override the preset's values.  Before it builds anything it prints the
+solve's size (states, stages, controls, the memory of the solve and of a guided run's tables:
+:func:`dp.size.solve_size`) and refuses, in one line, a solve that would not fit in the memory
+available; ``--dry-run`` prints the size and stops there.  Exit status: 0 solved to the tolerance
+(or, with ``--dry-run``, fits), 1 stopped at ``--max-iter`` before it (files still written), 2 bad
+input or too large.
 """
 
 from __future__ import annotations
@@ -30,8 +34,9 @@ from typing import Any
 import numpy as np
 
 from dp.grid import PRESETS, GridSpec, preset
-from dp.model import ModelOptions, check_model
+from dp.model import ModelOptions, check_model, horizon_of
 from dp.policy import load_policy, policy_fingerprint, save_policy, solve_policy
+from dp.size import available_memory, solve_size
 from dp.solvers import METHODS
 
 from ..errors import GridError
@@ -90,7 +95,18 @@ def add_parser(subparsers: Any) -> None:
     s.add_argument("--collision-penalty", type=float, default=ModelOptions.collision_penalty)
     s.add_argument("--exit-penalty", type=float, default=ModelOptions.exit_penalty)
     s.add_argument("--noise-cutoff", type=float, default=ModelOptions.noise_cutoff)
-    s.add_argument("--out", required=True, metavar="FILE.npz", help="where to write the policy")
+    s.add_argument("--out", metavar="FILE.npz", help="where to write the policy (required unless --dry-run)")
+    s.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the solve's size (states, memory) and whether it fits; solve nothing",
+    )
+    s.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="threads a stage's backup is split over (default: 1, or $MPC_TRACK_DP_THREADS)",
+    )
     s.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
@@ -125,9 +141,13 @@ def run(args: argparse.Namespace) -> int:
 
 def solve_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    out = Path(args.out)
+    if args.out is None and not args.dry_run:
+        raise UsageError("--out FILE.npz is required (or --dry-run to print the solve's size)")
+    out = Path(args.out or "policy.npz")
     if out.suffix != ".npz":
         raise UsageError(f"--out must name a .npz file, got {args.out}")
+    if args.threads is not None and args.threads < 1:
+        raise UsageError(f"--threads must be >= 1, got {args.threads}")
     grid = preset(args.preset)
     over = {name: getattr(args, name) for name, _, _ in _GRID_OPTS if getattr(args, name, None) is not None}
     if over:
@@ -142,7 +162,14 @@ def solve_command(args: argparse.Namespace) -> int:
         raise GridError(f"--tol must be > 0, got {args.tol}")
     if args.max_iter < 1 or args.eval_sweeps < 0:
         raise GridError("--max-iter must be >= 1 and --eval-sweeps >= 0")
-    check_model(scenario, grid, model)
+    horizon = horizon_of(scenario)
+    size = solve_size(grid, horizon)
+    have = available_memory()
+    room = f"{have / 2**30:.1f} GiB available" if have is not None else "the memory available is unknown"
+    print(f"gpi solve: {horizon.describe()}, {size.describe()}; {room}", flush=True)
+    check_model(scenario, grid, model, horizon)  # one line, exit 2, where it does not fit
+    if args.dry_run:
+        return 0
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     t0 = time.perf_counter()
     policy, res = solve_policy(
@@ -154,6 +181,7 @@ def solve_command(args: argparse.Namespace) -> int:
         max_iter=args.max_iter,
         eval_sweeps=args.eval_sweeps,
         progress=progress,
+        threads=args.threads,
     )
     _write(out, lambda: save_policy(policy, out))
     info = policy.info
@@ -172,6 +200,7 @@ def solve_command(args: argparse.Namespace) -> int:
         "solve_s": res.time_s,
         "total_s": time.perf_counter() - t0,
         "peak_memory_mb": info["peak_memory_mb"],
+        "estimate": size.to_dict(),
         "residuals": res.residuals,
         "grid": grid.to_dict(),
         "model": model.to_dict(),

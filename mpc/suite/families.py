@@ -7,9 +7,12 @@ deterministic in ``instance``: its random numbers come from
 that breaks a rule of :mod:`mpc.suite.checks` is redrawn from the same stream
 (so redraws are deterministic too).
 
-Every family keeps the problem's limits (``[-3, 3]^2``, ``0 <= v <= 1``,
-``|w| <= 1``), time step, cost and safety margin (0.15 m, so the narrowest
-passage allowed is 0.6 m); they differ in reference, obstacles, start and noise.
+Every family but ``warehouse`` keeps the problem's limits (``[-3, 3]^2``,
+``0 <= v <= 1``, ``|w| <= 1``), time step, cost and safety margin (0.15 m, so the
+narrowest passage allowed is 0.6 m); they differ in reference, obstacles, start
+and noise.  ``warehouse`` is the scale case: a 100 m x 100 m floor, 50 discs and a
+2,000-step tour (:func:`warehouse_layout`); it keeps the controls, time step, cost,
+margin and noise, and is left out of ``all`` (run it by name).
 
 Periodic references are Lissajous curves ``c + (A sin(a t + phi_x), B sin(b t + phi_y))``
 with ``a = 2 pi n_x / (P dt)``, ``b = 2 pi n_y / (P dt)`` (``P`` steps a lap):
@@ -159,6 +162,7 @@ class Family:
     parameters: str
     draw: Callable[[np.random.Generator, int], Scenario | None]  # one attempt (None: draw again)
     layout_fixed: bool = False  # the problem's own layout, taken as it is (not held to the passage rule)
+    in_all: bool = True  # one of the families ``all`` selects (the scale case is run by name)
 
     def __call__(self, instance: int) -> Scenario:
         """The scenario of ``instance`` (an integer >= 0), valid by :mod:`mpc.suite.checks`."""
@@ -358,6 +362,83 @@ def _far_start(rng, instance):
     return add_discs(rng, sc, int(rng.integers(1, 3)), on_path_disc(rng, sc, period, (0.25, 0.45), offset=0.5))
 
 
+# -- the warehouse: a floor at scale --------------------------------------------
+WAREHOUSE_FLOOR = (0.0, 100.0, 0.0, 100.0)
+WAREHOUSE_AISLES = (18.0, 34.0, 50.0, 66.0, 82.0)  # the aisles' centre lines (x, metres)
+WAREHOUSE_STEPS = 2000
+_AISLE_ENDS = (10.0, 90.0)  # the tour turns between aisles along y = 10 and y = 90
+_SHELF_ENDS = (13.0, 87.0)  # a shelf row's corners (y), 3 m from where the tour turns
+_TURN_RADIUS = 3.0
+
+
+def fillet(points: np.ndarray, radius: float, spacing: float = 0.05) -> np.ndarray:
+    """A polyline of straight legs with each corner replaced by the circular arc of ``radius`` tangent to both legs
+    (the legs must be longer than the arcs take), sampled about every ``spacing`` metres."""
+    out = [points[:1]]
+    for a, b, c in zip(points[:-2], points[1:-1], points[2:], strict=True):
+        u, w = (b - a) / np.linalg.norm(b - a), (c - b) / np.linalg.norm(c - b)
+        turn = math.atan2(u[0] * w[1] - u[1] * w[0], float(u @ w))
+        cut = radius * math.tan(abs(turn) / 2)
+        p, q = b - cut * u, b + cut * w
+        normal = np.array([-u[1], u[0]]) * math.copysign(1.0, turn)
+        centre = p + radius * normal
+        a0 = math.atan2(*(p - centre)[::-1])
+        ts = np.linspace(0.0, turn, max(2, int(abs(turn) * radius / spacing)))
+        arc = centre + radius * np.column_stack([np.cos(a0 + ts), np.sin(a0 + ts)])
+        out += [np.array([out[-1][-1], p]), arc, q[None]]
+    out.append(points[-1:])
+    return np.vstack(out)
+
+
+def warehouse_layout(rng: np.random.Generator) -> tuple[np.ndarray, tuple[Obstacle, ...]]:
+    """The tour's points (one a step) and the 50 discs of a warehouse instance.
+
+    The tour is a serpentine through the five aisles (up the first from y = 6, down the second, ...; corners
+    rounded with 3 m arcs), 2,000 steps at about 0.23 m a step (0.47 m/s).  Discs: the corners of the six shelf
+    rows that flank the aisles (24, r = 0.6 m, at x = aisle -/+ 8 -/+ 1 m, y = 13 and 87: where a robot turning
+    round a shelf clips it), 15 pillars beside the aisles (r = 0.4 m, 2.5 m off the centre line on alternating
+    sides, near y = 30, 50, 70) and 11 pallets on the path (r 0.3-0.45 m, on the aisles' centre lines at
+    random heights between the pillars).
+    """
+    (lo, hi), xs = _AISLE_ENDS, WAREHOUSE_AISLES
+    corners = [(xs[0], 6.0)]
+    for j, x in enumerate(xs):
+        ends = (lo, hi) if j % 2 == 0 else (hi, lo)
+        corners += [(x, ends[1])] if j == 0 else [(x, ends[0]), (x, ends[1])]
+    tour = fillet(np.array(corners), _TURN_RADIUS)
+    seg = np.linalg.norm(np.diff(tour, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.linspace(0.0, s[-1], WAREHOUSE_STEPS + 1)
+    points = np.column_stack([np.interp(t, s, tour[:, 0]), np.interp(t, s, tour[:, 1])])
+    shelves = [x + d for x in (xs[0] - 8.0, *(x + 8.0 for x in xs)) for d in (-1.0, 1.0)]
+    discs = [Obstacle((x, y), 0.6) for x in shelves for y in _SHELF_ENDS]
+    for j, x in enumerate(xs):
+        for k, y in enumerate((30.0, 50.0, 70.0)):
+            side = 1.0 if (j + k) % 2 == 0 else -1.0
+            discs.append(Obstacle((x + 2.5 * side, y + float(rng.uniform(-3, 3))), 0.4))
+    slots = [(x, y0) for x in xs for y0 in (20.0, 40.0, 60.0)]  # between the pillars: 5 m clear of them
+    for i in rng.choice(len(slots), 11, replace=False):
+        x, y0 = slots[int(i)]
+        discs.append(
+            Obstacle(
+                (x + float(rng.uniform(-0.2, 0.2)), y0 + float(rng.uniform(-2.0, 2.0))), float(rng.uniform(0.3, 0.45))
+            )
+        )
+    return points, tuple(discs)
+
+
+def _warehouse(rng, instance):
+    points, discs = warehouse_layout(rng)
+    ref = WaypointReference(points=tuple(map(tuple, points)))
+    return _DEFAULT.replace(
+        reference=ref,
+        start=start_on(ref),
+        obstacles=discs,
+        steps=WAREHOUSE_STEPS,
+        limits={"workspace": WAREHOUSE_FLOOR},
+    )
+
+
 FAMILIES: dict[str, Family] = {
     f.name: f
     for f in (
@@ -426,6 +507,14 @@ FAMILIES: dict[str, Family] = {
             "1-2 discs r 0.25-0.45 up to 0.5 m off the path",
             _far_start,
         ),
+        Family(
+            "warehouse",
+            "the scale case: a 100 m x 100 m floor, 50 discs, a 2,000-step tour through five aisles (not in 'all')",
+            "serpentine through aisles at x = 18, 34, 50, 66, 82 m, 0.23 m a step, 3 m arcs at the turns; 24 shelf "
+            "corners r 0.6, 15 pillars r 0.4 2.5 m beside the aisles, 11 pallets r 0.3-0.45 on the path",
+            _warehouse,
+            in_all=False,
+        ),
     )
 }
 
@@ -448,7 +537,7 @@ def select(spec: str) -> list[Family]:
     if not names:
         raise UnknownFamilyError(f"no family given; families: all, {', '.join(FAMILIES)}")
     if names == ["all"]:
-        return list(FAMILIES.values())
+        return [f for f in FAMILIES.values() if f.in_all]
     return [family(n) for n in dict.fromkeys(names)]
 
 
