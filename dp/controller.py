@@ -157,6 +157,16 @@ class GPIOptions(ShieldOptions):
         )
 
 
+def blurred_stages(kernels, values: np.ndarray) -> np.ndarray:
+    """``W_t = B V_t`` of every stage ``(n_values, n_theta, n_x, n_y)``, in ``values``' float type, filled stage by
+    stage into one array (no per-stage list to stack)."""
+    W = np.empty(values.shape, dtype=values.dtype)
+    with single_threaded_blas():
+        for t in range(len(values)):  # a loop over stages, each three small products
+            W[t] = apply_kernels(kernels, values[t])
+    return W
+
+
 class GPIController(Controller):
     """Generalised policy iteration on a grid of the error state, applied by look-ahead or lookup.
 
@@ -202,7 +212,7 @@ class GPIController(Controller):
         self.gamma = policy.gamma
         self.axes = (self.grid.theta_axis, self.grid.x_axis, self.grid.y_axis)
         self.controls = self.grid.controls(self.scenario)
-        # W_t = B V_t for every stage, once: the look-ahead interpolates it
+        # W_t = B V_t for every stage, once (float32, as V): the look-ahead interpolates it
         model = policy.model
         self.collision = (
             CollisionTerm(self.scenario, model.collision_penalty, model.contact_penalty)
@@ -210,8 +220,7 @@ class GPIController(Controller):
             else None
         )
         kernels = noise_kernels(self.scenario, self.grid, model.noise_cutoff)
-        with single_threaded_blas():
-            self.W = np.stack([apply_kernels(kernels, v.astype(np.float64)) for v in policy.value])
+        self.W = blurred_stages(kernels, policy.value)
 
     def stages(self, k: int) -> tuple[int, int]:
         """``(t, t_next)``: the policy stage of step ``k`` and the value stage after it.  Periodic:

@@ -374,7 +374,7 @@ class PolicyRollout:
         g = c.grid
         self.coarse = _control_set(c.controls, c.cost.stage(np.zeros(3), c.controls), g.n_v, g.n_w, self.dt)
         self.tail = self.coarse if after == "coarse" else self.fine
-        self.W = np.ascontiguousarray(c.W, dtype=float)
+        self.W = np.ascontiguousarray(c.W)  # the controller's own table (no copy)
         ax_th, ax_x, ax_y = c.axes
         self.ext = tuple(np.ascontiguousarray(a._ext, dtype=float) for a in (ax_th, ax_x, ax_y))
         self.spacing = tuple(np.diff(e) for e in self.ext)
@@ -394,7 +394,7 @@ class PolicyRollout:
         self._th_off = np.stack([np.arange(n_th), (np.arange(n_th) + 1) % n_th]) * (n_x * n_y)
         self._lift_heading = bool(ext_th[0] > -math.pi)
         self._clip_heading = not bool(ext_th[-1] > math.pi)
-        self.policy = np.ascontiguousarray(c.policy.policy, dtype=np.int64)
+        self.policy = np.ascontiguousarray(c.policy.policy)  # the stored indices as they are (no copy)
         self.controls = np.ascontiguousarray(c.controls, dtype=float)
         self.n_stages = c.horizon.stages
         self.periodic = bool(c.horizon.periodic)

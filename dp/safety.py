@@ -104,8 +104,9 @@ from . import kernels
 from ._blas import single_threaded_blas
 from ._numba import jit
 from .collision import CollisionTerm, penalty_at
+from .controller import blurred_stages
 from .grid import GridSpec, control_grid, interpolate
-from .model import DEFAULT_NOISE_CUTOFF, GridMDP, Horizon, ModelOptions, apply_kernels, next_mean, noise_kernels
+from .model import DEFAULT_NOISE_CUTOFF, GridMDP, Horizon, ModelOptions, next_mean, noise_kernels
 from .policy import Policy, RiskTable, cache_path, peak_memory_mb, save_policy
 from .rollout import _cell, _wrap
 from .solvers import SolveResult, optimal_sweep, solve
@@ -401,10 +402,7 @@ class GridRisk:
         self.controls = control_grid(scenario, fine_v, fine_w)
         self.dt = float(scenario.dt)
         kernels = noise_kernels(scenario, grid, policy.model.noise_cutoff)
-        with single_threaded_blas():  # B F_t for every stage, once: the look-ahead interpolates it
-            self.BF = np.ascontiguousarray(
-                np.stack([apply_kernels(kernels, f.astype(np.float64)) for f in table.value])
-            )
+        self.BF = blurred_stages(kernels, np.asarray(table.value, dtype=np.float32))  # B F_t of every stage, once
         self.field = CollisionTerm(scenario, 0.0, 1.0)
         period = int(getattr(scenario.reference, "period_steps", 0) or 0)
         self._period = period

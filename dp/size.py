@@ -5,10 +5,10 @@ per decision state, the greedy control as the smallest unsigned integer that hol
 to 256 controls); a finite horizon streams its stages and keeps nothing else that grows with them.  The periodic
 problem keeps two more value arrays (the sweep's copy and its start) and, where they fit, every stage's
 :class:`dp.model.StageData` (``F`` on the slabs dominates: ``4 n_v`` bytes a state).  The controllers read the
-value through the blurred tables ``W = B V`` in float64 (8 bytes a state; the shield's ``B F`` as many, and its
-``F`` in float32).  :class:`SolveSize` adds these up; :func:`check_size` refuses a scenario whose solve or run
-would not fit in the memory this machine has available, before anything is built, with the estimate and what
-to change.
+value through the blurred tables ``W = B V`` in float32 (4 bytes a state, besides the value and the controls
+they load: 9 in all; the shield's ``F`` and ``B F`` 8 more).  :class:`SolveSize` adds these up;
+:func:`check_size` refuses a scenario whose solve or run would not fit in the memory this machine has
+available, before anything is built, with the estimate and what to change.
 
 ``$MPC_TRACK_MEMORY`` (bytes, or with a ``K``, ``M``, ``G`` suffix) sets the memory available instead of the
 machine's ``MemAvailable``.
@@ -66,11 +66,11 @@ class SolveSize:
 
     def describe(self) -> str:
         """One line: states, stages and controls, and the memory of the solve and of a guided run."""
-        kind = "period" if self.periodic else "steps"
+        last = "" if self.periodic else ", the last terminal"
         return (
-            f"{self.states:,} states ({self.n_values:,} stages x {self.nodes:,} nodes, {self.stages:,} {kind}) x "
-            f"{self.controls} controls; solve about {_gib(self.solve_bytes + BASE_MIB * 2**20)}, "
-            f"a guided run's tables {_gib(self.tables_bytes)} (+{_gib(self.shield_bytes)} with shield=dp)"
+            f"{self.states:,} states ({self.n_values:,} stages x {self.nodes:,} nodes{last}) x {self.controls} "
+            f"controls; the solve needs about {_gib(self.solve_bytes + BASE_MIB * 2**20)}, a guided run's tables "
+            f"{_gib(self.tables_bytes)} (+{_gib(self.shield_bytes)} with shield=dp)"
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -106,8 +106,8 @@ def solve_size(grid: GridSpec, horizon: Horizon) -> SolveSize:
         solve = outputs + n_values * nodes * (4 + 4) + S * nodes * pol + cache + work
     else:
         solve = outputs + work
-    tables = n_values * nodes * (4 + 8) + S * nodes * pol
-    return SolveSize(S, n_values, nodes, nc, horizon.periodic, int(solve), int(tables), int(n_values * nodes * 12))
+    tables = n_values * nodes * (4 + 4) + S * nodes * pol
+    return SolveSize(S, n_values, nodes, nc, horizon.periodic, int(solve), int(tables), int(n_values * nodes * 8))
 
 
 def available_memory() -> int | None:

@@ -130,7 +130,7 @@ def _write(path, text: str):
 
 
 def test_a_guide_gpi_cannot_serve_is_refused_in_one_line_with_nothing_written(tmp_path, capsys, monkeypatch):
-    # a periodic reference whose period makes the GPI policy (121 M states, about 1.6 GiB to solve) too large for a
+    # a periodic reference whose period makes the GPI policy (121 M states, about 1.8 GiB to solve) too large for a
     # machine with 1 GiB available
     monkeypatch.setenv("MPC_TRACK_MEMORY", "1G")
     period = 6000

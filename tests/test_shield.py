@@ -157,8 +157,8 @@ def test_interventions_are_recorded_counted_and_drawn(sc, tmp_path):
 
 # ----------------------------------------------------------------------------- bad values
 def huge_period_scenario(tmp_path):
-    """A reference of period 20000 steps: its grid policy (403 M states) needs about 5 GiB to solve and 10 GiB of
-    tables with the shield, more than the 4 GiB the test says the machine has (``MPC_TRACK_MEMORY``)."""
+    """A reference of period 20000 steps: its grid policy (403 M states) needs about 5.5 GiB to solve and 6.4 GiB
+    of tables with the shield, more than the 4 GiB the test says the machine has (``MPC_TRACK_MEMORY``)."""
     path = tmp_path / "huge.toml"
     f = 2 * math.pi / (20000 * 0.5)
     path.write_text(f"steps = 20000\n[reference]\nperiod_steps = 20000\nfrequency = [{f!r}, {3 * f!r}]\n")
