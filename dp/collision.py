@@ -373,15 +373,40 @@ class CollisionTerm:
         return self.params, self.discs, self.tables, self.cell_start, self.cell_items
 
     def __call__(self, x, y) -> np.ndarray:
-        """``F`` at world positions ``(x, y)`` (arrays that broadcast), float64."""
+        """``F`` at world positions (:func:`penalty_at` at each).
+
+        Parameters
+        ----------
+        x, y : array_like
+            Coordinates that broadcast together (metres).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``F``, float64, of the broadcast shape.
+        """
         X, Y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
         out = np.empty(X.size)
         _penalty_points(np.ascontiguousarray(X).reshape(-1), np.ascontiguousarray(Y).reshape(-1), *self.args, out)
         return out.reshape(X.shape)
 
     def stage(self, xs: np.ndarray, ys: np.ndarray, shift: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """``F`` on the tensor grids ``(xs + shift[..., 0]) x (ys + shift[..., 1])``: ``xs`` ``(n_x,)`` and ``ys``
-        ``(n_y,)`` increasing, ``shift`` ``(a, b, 2)``; returns ``(a, b, n_x, n_y)`` float32 (into ``out``)."""
+        """``F`` on the tensor grids ``(xs + shift[i, j, 0]) x (ys + shift[i, j, 1])``: one slab a shift.
+
+        Parameters
+        ----------
+        xs, ys : numpy.ndarray
+            ``(n_x,)`` and ``(n_y,)``, increasing (a stage's position nodes).
+        shift : numpy.ndarray
+            ``(a, b, 2)``: each slab's offset (the mean displacement plus the next reference).
+        out : numpy.ndarray, optional
+            ``(a, b, n_x, n_y)`` float32 to write into.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(a, b, n_x, n_y)`` float32; the same numbers as :meth:`__call__` at the slabs' points, rounded.
+        """
         shift = np.asarray(shift, dtype=float)
         a, b = shift.shape[:2]
         if out is None:

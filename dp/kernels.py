@@ -66,6 +66,17 @@ def _interpolate_slab(Wth_w, x_lo, x_a0, x_a1, y_lo, y_b0, y_b1, Ax, Q):
 
 
 @jit
+def _scratch(W, n_w):
+    """A kernel's working slabs: the heading-interpolated ``W`` of every turn rate, the running minimum and its
+    control, the ``x``-interpolated slab and the interpolated one (``n_x n_y`` each)."""
+    n_th, nx, ny = W.shape
+    Wth = np.empty((n_w, nx, ny), dtype=W.dtype)
+    best = np.empty((nx, ny), dtype=W.dtype)
+    arg = np.zeros((nx, ny), dtype=np.int32)
+    return Wth, best, arg, np.empty((nx, ny), dtype=W.dtype), np.empty((nx, ny), dtype=W.dtype)
+
+
+@jit
 def backup(i0, i1, W, th_lo, th_f, x_lo, x_a0, x_a1, y_lo, y_b0, y_b1, ctrl, exit_x, exit_y, coll, const, out_v, out_a):
     """The Bellman backup (module docstring) of heading nodes ``[i0, i1)`` into ``out_v`` and ``out_a``.
 
@@ -77,12 +88,8 @@ def backup(i0, i1, W, th_lo, th_f, x_lo, x_a0, x_a1, y_lo, y_b0, y_b1, ctrl, exi
     n_th, nx, ny = W.shape
     n_v, n_w = x_lo.shape[1], th_lo.shape[1]
     has_coll = coll.shape[0] > 0
-    Wth = np.empty((n_w, nx, ny), dtype=W.dtype)
-    best = np.empty((nx, ny), dtype=W.dtype)
-    arg = np.zeros((nx, ny), dtype=np.int32)
+    Wth, best, arg, Ax, Q = _scratch(W, n_w)
     cy = np.empty((nx, ny), dtype=W.dtype)
-    Ax = np.empty((nx, ny), dtype=W.dtype)
-    Q = np.empty((nx, ny), dtype=W.dtype)
     cxs = np.empty(nx, dtype=W.dtype)
     for i in range(i0, i1):
         _heading_slab(W, th_lo, th_f, i, Wth)
@@ -123,13 +130,9 @@ def risk_backup(i0, i1, W, th_lo, th_f, x_lo, x_a0, x_a1, y_lo, y_b0, y_b1, p_fa
     ``v n_w + w`` (the turn rate of the least ``A`` at the chosen speed)."""
     n_th, nx, ny = W.shape
     n_v, n_w = x_lo.shape[1], th_lo.shape[1]
-    Wth = np.empty((n_w, nx, ny), dtype=W.dtype)
-    best = np.empty((nx, ny), dtype=W.dtype)
-    arg = np.zeros((nx, ny), dtype=np.int32)
+    Wth, best, arg, Ax, Q = _scratch(W, n_w)
     amin = np.empty((nx, ny), dtype=W.dtype)
     iw = np.zeros((nx, ny), dtype=np.int32)
-    Ax = np.empty((nx, ny), dtype=W.dtype)
-    Q = np.empty((nx, ny), dtype=W.dtype)
     for i in range(i0, i1):
         _heading_slab(W, th_lo, th_f, i, Wth)
         best[:, :] = np.inf

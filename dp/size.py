@@ -20,7 +20,7 @@ import math
 import os
 import re
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -30,7 +30,20 @@ if TYPE_CHECKING:
     from mpc.scenario import Scenario
 
     from .grid import GridSpec
-    from .model import Horizon
+
+
+class Horizon(Protocol):
+    """What the estimate reads of a :class:`dp.model.Horizon` (which imports this module)."""
+
+    @property
+    def stages(self) -> int: ...
+
+    @property
+    def periodic(self) -> bool: ...
+
+    @property
+    def n_values(self) -> int: ...
+
 
 #: what a process holds before a solve (numpy, scipy, numba, the compiled kernels), MiB: measured 150-190
 BASE_MIB = 200.0
@@ -91,7 +104,20 @@ def _gib(b: float) -> str:
 
 
 def solve_size(grid: GridSpec, horizon: Horizon) -> SolveSize:
-    """The :class:`SolveSize` of a grid and horizon (the module docstring's accounting)."""
+    """The :class:`SolveSize` of a grid and horizon (the module docstring's accounting).
+
+    Parameters
+    ----------
+    grid : GridSpec
+        The state and control grids.
+    horizon : Horizon
+        The stages (:func:`dp.model.horizon_of` of the scenario).
+
+    Returns
+    -------
+    SolveSize
+        States, stages and controls, and the bytes of the solve, of a guided run's tables and of the shield's.
+    """
     nth, nx, ny = grid.stage_shape
     nodes = nth * nx * ny
     nv, nc = grid.n_v, grid.n_controls
@@ -134,8 +160,32 @@ def available_memory() -> int | None:
 
 
 def check_size(scenario: Scenario, grid: GridSpec, horizon: Horizon, shield: bool = False) -> SolveSize:
-    """The solve's :class:`SolveSize`; raises :class:`GridError` (one line: the estimate and what to change) where
-    the solve and a guided run's tables (with ``shield``, the shield's too) exceed the memory available."""
+    """The solve's :class:`SolveSize`, refused where it does not fit.
+
+    The need is the larger of the solve's peak and a guided run's tables (with ``shield``, and the shield's),
+    each with the process's base (:data:`BASE_MIB`); it is compared with :func:`available_memory`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The problem (its name is in the message).
+    grid : GridSpec
+        The grids.
+    horizon : Horizon
+        The stages.
+    shield : bool
+        Count the shield's tables too.
+
+    Returns
+    -------
+    SolveSize
+        The estimate, where it fits.
+
+    Raises
+    ------
+    GridError
+        One line: the estimate, the memory available, and what to change (a shorter run, a coarser grid).
+    """
     size = solve_size(grid, horizon)
     need = size.solve_bytes + BASE_MIB * 2**20
     need = max(need, size.tables_bytes + (size.shield_bytes if shield else 0) + BASE_MIB * 2**20)
@@ -146,8 +196,8 @@ def check_size(scenario: Scenario, grid: GridSpec, horizon: Horizon, shield: boo
             fit = max(1, math.floor(horizon.stages * (have - BASE_MIB * 2**20) / max(need - BASE_MIB * 2**20, 1)))
             shorter = f"shorten the run (steps, about {fit:,} would fit), "
         raise GridError(
-            f"this scenario's GPI policy is too large for this machine: {size.describe()}, but {_gib(have)} is "
-            f"available; {shorter}use a coarser grid (preset=compact or smaller n_x, n_y, n_theta, n_far), "
-            f"or a machine with more memory"
+            f"the GPI policy of '{scenario.name}' is too large for this machine: {size.describe()}, but "
+            f"{_gib(have)} is available; {shorter}use a coarser grid (preset=compact or smaller n_x, n_y, "
+            f"n_theta, n_far), or a machine with more memory"
         )
     return size

@@ -6,7 +6,7 @@ once (the solvers never build them).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -14,8 +14,7 @@ import scipy.sparse as sp
 from .grid import GridError
 from .solvers import SparseMDP
 
-if TYPE_CHECKING:
-    from .model import GridMDP
+GridMDP = Any  # dp.model.GridMDP, which imports this module (no import back: the layers test forbids the cycle)
 
 
 def axis_rows(mdp: GridMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
