@@ -21,6 +21,7 @@ ORDER = (
     "tails",
     "deadline",
     "gpi",
+    "warehouse",
     "gpi_scenarios",
     "reliability",
     "margins",
