@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from .agents.spec import Crowd, Mover, crowd_from, movers_from
+from .agents.world import AgentWorld
 from .errors import ScenarioError
 from .geometry import box_distance, disc_distances, wrap_angle
 from .reference import PERIOD_TOL, LissajousReference, Reference, WaypointReference
@@ -293,6 +294,20 @@ class Scenario:
     def has_agents(self) -> bool:
         """Whether anything moves besides the robot (scheduled movers or pedestrians)."""
         return bool(self.agents) or (self.crowd is not None and self.crowd.size > 0)
+
+    def agent_world(self) -> AgentWorld | None:
+        """A run's moving world (:class:`~mpc.agents.world.AgentWorld`), or None where nothing moves."""
+        if not self.has_agents:
+            return None
+        return AgentWorld(
+            self.agents,
+            self.crowd,
+            self.dt,
+            self.limits.workspace,
+            self.obstacle_centers,
+            self.obstacle_radii,
+            self.start,
+        )
 
     # -- the default ----------------------------------------------------------
     @classmethod

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from .agents.track import AgentTrack
+from .agents.world import AgentSnapshot
 from .controllers.base import Controller, Cut, Decision, Failure
 from .dynamics import unicycle_step
 from .geometry import wrap_angle
@@ -54,8 +56,10 @@ class Plant:
 
     From ``x[0] = scenario.start`` (heading wrapped), :meth:`step` applies ``x[k+1] = f(x[k], u[k]) + noise[k]``
     (:func:`mpc.dynamics.unicycle_step`, ``theta`` wrapped to ``[-pi, pi)``) with the noise of
-    :func:`draw_noise`, and records every state and control.  :func:`simulate` and the Gymnasium environment
-    (:mod:`mpc.gym`) both advance a run through it.
+    :func:`draw_noise`, and records every state and control.  Where the scenario has moving discs, their world
+    (:meth:`mpc.scenario.Scenario.agent_world`, the crowd from the run's seed on its own stream) moves with each
+    step, the robot on its straight segment, and :attr:`agent_track` records them.  :func:`simulate` and the
+    Gymnasium environment (:mod:`mpc.gym`) both advance a run through it.
 
     Parameters
     ----------
@@ -71,6 +75,8 @@ class Plant:
 
     def __init__(self, scenario: Scenario, seed: int | None = None, noise: bool = True, steps: int | None = None):
         self.scenario = scenario
+        #: the moving discs (:class:`~mpc.agents.world.AgentWorld`), None where nothing moves
+        self.world = scenario.agent_world()
         self.reset(seed, noise, steps)
 
     def reset(self, seed: int | None = None, noise: bool = True, steps: int | None = None) -> np.ndarray:
@@ -97,7 +103,16 @@ class Plant:
         self.controls = np.empty((self.steps, 2))
         #: the current step: :attr:`state` is ``x[k]``
         self.k = 0
+        #: what the run records of its moving discs, None where nothing moves
+        self.agent_track: AgentTrack | None = None
+        if self.world is not None:
+            self.world.reset(self.seed)
+            self.agent_track = AgentTrack.empty(self.steps, self.world.radii, self.world.scheduled)
         return self.states[0]
+
+    def snapshot(self) -> AgentSnapshot | None:
+        """The moving discs as measured at ``t_k`` (what a controller is told), or None where nothing moves."""
+        return None if self.world is None else self.world.snapshot()
 
     @property
     def state(self) -> np.ndarray:
@@ -134,6 +149,8 @@ class Plant:
         x_next = unicycle_step(self.states[k], self.controls[k], self.scenario.dt) + self.disturbances[k]
         x_next[2] = wrap_angle(x_next[2])
         self.states[k + 1] = x_next
+        if self.world is not None and self.agent_track is not None:  # the world moves with the robot's segment
+            self.agent_track.record(k, self.world.advance(self.states[k, :2], x_next[:2]))
         self.k = k + 1
         return self.states[k + 1]
 
@@ -168,6 +185,8 @@ class RunResult:
     cut_by: list[Cut | None] = field(default_factory=list)  #: (N,) what cut a step's solve short
     #: what the controller adds to the summary from its step extras (``Controller.summarize_extras``)
     extras_summary: dict[str, Any] = field(default_factory=dict)
+    #: the moving discs' record (positions, each step's gap to each), None where nothing moves
+    agents: AgentTrack | None = None
 
     @property
     def steps(self) -> int:
@@ -183,8 +202,12 @@ class RunResult:
 
     @property
     def metrics(self) -> dict[str, Any]:
-        """The tracking metrics of the run (:func:`mpc.metrics.compute_metrics`)."""
-        return compute_metrics(self.scenario, self.states, self.references, self.controls)
+        """The tracking metrics of the run (:func:`mpc.metrics.compute_metrics`), and the moving discs'
+        (:meth:`mpc.agents.track.AgentTrack.metrics`) where there are any."""
+        m = compute_metrics(self.scenario, self.states, self.references, self.controls)
+        if self.agents is not None:
+            m.update(self.agents.metrics(self.controls))
+        return m
 
     def summary(self) -> dict[str, Any]:
         """The run's record, the ``summary.json`` object.
@@ -282,10 +305,12 @@ def simulate(
     steps, X = plant.steps, plant.states
     rec = _Record(steps, controller.recorded_extras, record_plans)
     controller.reset()
+    controller.observe_agents(plant.snapshot())
     controller.warm_up(X[0], max_step_ms)  # step 0's start-up solve, outside the step timing
     bar = progress_bar(steps, controller.name, unit="step", enabled=progress, leave=False)
     t_run = time.perf_counter()
     for k in range(steps):
+        controller.observe_agents(plant.snapshot())  # the world as measured now, outside the step's timing
         t0 = time.perf_counter()
         d = controller(k, X[k], max_step_ms=max_step_ms)
         rec.add(k, d, 1e3 * (time.perf_counter() - t0))
@@ -312,6 +337,7 @@ def simulate(
         failure=rec.failure,
         cut_by=rec.cut_by,
         extras_summary=controller.summarize_extras(rec.extras),
+        agents=plant.agent_track,
     )
 
 

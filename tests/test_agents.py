@@ -223,3 +223,38 @@ def test_a_scenario_refuses_agents_in_a_disc_or_on_the_robot(data, key):
     with pytest.raises(ScenarioError) as exc:
         scenario_from_dict(data)
     assert exc.value.key == key
+
+
+def test_a_run_among_moving_discs_records_them_and_measures_contact_on_the_continuous_motion():
+    from mpc import Scenario, make_controller, simulate
+    from mpc.agents.track import MOVING_SPEED
+
+    # a blind walker down the default path's first stretch, and a mover across it
+    sc = Scenario.default().replace(
+        steps=30,
+        crowd=Crowd(walkers=(Walker((1.5, 2.8), (1.5, -2.8), speed=1.0),), reactive=False, respawn=False),
+        agents=(Mover(radius=0.3, points=((-2.8, 0.5), (2.8, 0.5)), speed=0.8, mode="bounce"),),
+    )
+    run = simulate(sc, make_controller("baseline", sc), seed=3)
+    track = run.agents
+    assert track is not None and track.positions.shape == (31, 2, 2) and track.gap.shape == (30, 2)
+    assert not np.isnan(track.positions).any() and not np.isnan(track.gap).any()
+    np.testing.assert_allclose(track.positions[:, 0], sc.agents[0].position(0.5 * np.arange(31), 0.5))
+    m = run.metrics
+    assert m["agent_collisions"] == int((track.gap < 0).any(axis=1).sum())
+    assert m["agent_contacts"] >= m["agent_contacts_moving"] >= 0
+    assert m["min_agent_distance"] == pytest.approx(float(track.gap.min()))
+    # the gap is the continuous least distance: never above the samples' own
+    sampled = np.linalg.norm(track.positions[:-1] - run.states[:-1, None, :2], axis=-1) - track.radii
+    assert np.all(track.gap <= sampled + 1e-12)
+    assert m["agent_contacts_moving"] == sum(
+        1
+        for i in range(2)
+        for k in range(30)
+        if track.gap[k, i] < 0 and (k == 0 or track.gap[k - 1, i] >= 0) and run.controls[k, 0] > MOVING_SPEED
+    )
+    # the same seed, the same crowd, for another controller (the walker is blind)
+    again = simulate(sc, make_controller("osqp", sc), seed=3)
+    np.testing.assert_array_equal(again.agents.positions, track.positions)
+    # a scenario without agents records none
+    assert simulate(Scenario.default().replace(steps=3), make_controller("baseline", Scenario.default())).agents is None

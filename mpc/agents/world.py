@@ -232,7 +232,7 @@ class AgentWorld:
         )
 
     # ------------------------------------------------------------------ motion
-    def advance(self, robot_from: Sequence[float], robot_to: Sequence[float]) -> StepMotion:
+    def advance(self, robot_from: Sequence[float] | np.ndarray, robot_to: Sequence[float] | np.ndarray) -> StepMotion:
         """Move the world from ``t_k`` to ``t_{k+1}`` with the robot on the straight segment between its positions.
 
         Parameters

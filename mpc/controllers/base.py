@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..agents.world import AgentSnapshot
 from ..cost import TrackingCost
 from ..options import Options as BaseOptions
 from ..scenario import Scenario
@@ -126,6 +127,8 @@ class Controller(ABC):
         self._plan_age = 0
         self._deadline: Deadline | None = None  # this step's deadline, while it runs
         self._first_step: tuple[np.ndarray, Decision] | None = None  # from warm_up
+        #: the moving discs as measured at the step being decided (:meth:`observe_agents`), None where none move
+        self.agents: AgentSnapshot | None = None
 
     # ------------------------------------------------------------------ interface
     def reset(self) -> None:
@@ -133,6 +136,18 @@ class Controller(ABC):
         self._plan_u = None
         self._plan_age = 0
         self._first_step = None
+        self.agents = None
+
+    def observe_agents(self, snapshot: AgentSnapshot | None) -> None:
+        """The moving discs as measured now (their positions and velocities, never a pedestrian's future), for the
+        step about to be decided: the simulator tells every controller before :meth:`warm_up` and before each step.
+
+        Parameters
+        ----------
+        snapshot : AgentSnapshot or None
+            :meth:`mpc.agents.world.AgentWorld.snapshot`; None where nothing moves.
+        """
+        self.agents = snapshot
 
     def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
         """Compute step 0's decision for the initial state ``x0`` now, without a deadline (after

@@ -223,6 +223,12 @@ class ShieldedController(Controller):
 
     def reset(self) -> None:
         self.inner.reset()
+        self.agents = None
+
+    def observe_agents(self, snapshot: Any) -> None:
+        """The moving discs now, for the inner controller and the shield alike."""
+        self.agents = snapshot
+        self.inner.observe_agents(snapshot)
 
     def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
         self.inner.warm_up(x0, max_step_ms)

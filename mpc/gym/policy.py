@@ -70,12 +70,14 @@ class ControllerPolicy:
         if self._episode != env.episode:
             c.reset()
             if k == 0:
+                c.observe_agents(plant.snapshot())
                 c.warm_up(plant.state, self.max_step_ms)
             self._episode = env.episode
         elif self._proposed is not None and k == self._k + 1:
             applied = plant.controls[self._k]
             if not np.array_equal(applied, self._proposed):
                 c.applied(self._k, plant.states[self._k], applied.copy())
+        c.observe_agents(plant.snapshot())
         d = c(k, plant.state, max_step_ms=self.max_step_ms)
         self.decision, self._k, self._proposed = d, k, np.array(d.u, dtype=float)
         return self._proposed.copy()
