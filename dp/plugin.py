@@ -49,7 +49,8 @@ def terminal_value(scenario: Scenario, owner: str, policy: str | None = None, **
 
 
 class GPIGuide:
-    """The ``guide=gpi`` guide: :meth:`plan` is the GPI look-ahead policy rolled out through the mean dynamics."""
+    """The ``guide=gpi`` guide: :meth:`plan` is the GPI look-ahead policy rolled out through the mean dynamics,
+    :meth:`value` the policy's value (the cost-to-go the guided MPCs' check takes from where the reference stops)."""
 
     def __init__(self, rollout: Any):
         self.rollout = rollout
@@ -59,6 +60,10 @@ class GPIGuide:
 
         X, U, _ = self.rollout.plan(k, x, T)
         return GuidePlan(X, U)
+
+    def value(self, k: int, E) -> np.ndarray:
+        """``V_k`` at errors ``E`` ``(n, 3)`` (:meth:`dp.rollout.PolicyRollout.value`)."""
+        return self.rollout.value(k, E)
 
 
 def guide(scenario: Scenario, owner: str, policy: str | None = None, **gpi_options: Any) -> GPIGuide:
@@ -76,7 +81,8 @@ def guide(scenario: Scenario, owner: str, policy: str | None = None, **gpi_optio
     except OptionError as exc:
         raise OptionError(f"{owner}: guide=gpi: {str(exc).removeprefix('gpi: ')}") from None
     made = GPIGuide(PolicyRollout(gpi))
-    made.plan(0, np.asarray(scenario.start, dtype=float), 1)  # compiles (or loads) the kernel now, not in a step
+    made.plan(0, np.asarray(scenario.start, dtype=float), 1)  # compiles (or loads) the kernels now, not in a step
+    made.value(0, np.zeros((1, 3)))
     return made
 
 

@@ -192,6 +192,26 @@ def _nearest(nodes, x, periodic):
 
 
 @_jit
+def _value_kernel(V, ext_th, ext_x, ext_y, E, out):
+    """:func:`dp.grid.interpolate` of one stage's values ``V`` ``(n_th, n_x, n_y)`` at errors ``E`` ``(n, 3)``
+    (heading wrapped, positions clamped onto the axes), into ``out`` ``(n,)``."""
+    n_th, n_x, n_y = V.shape
+    for i in range(E.shape[0]):
+        th = _wrap(E[i, 2])
+        if th < ext_th[0]:
+            th += 2.0 * np.pi
+        a, fa = _cell(ext_th, th, n_th)
+        b, fb = _cell(ext_x, _clip(E[i, 0], ext_x[0], ext_x[-1]), n_x - 1)
+        c, fc = _cell(ext_y, _clip(E[i, 1], ext_y[0], ext_y[-1]), n_y - 1)
+        a1 = (a + 1) % n_th
+        s = 0.0
+        for ia, wa in ((a, 1.0 - fa), (a1, fa)):
+            for ib, wb in ((b, 1.0 - fb), (b + 1, fb)):
+                s += wa * wb * ((1.0 - fc) * V[ia, ib, c] + fc * V[ia, ib, c + 1])
+        out[i] = s
+
+
+@_jit
 def _lookahead(
     x, r0, r1, t_next, v, w, cost, W, ext_th, ext_x, ext_y, exit_penalty, gamma, dt, coll, cx0, cy0, ch, out_u
 ):
@@ -405,6 +425,7 @@ class PolicyRollout:
         self._lift_heading = bool(ext_th[0] > -math.pi)
         self._clip_heading = not bool(ext_th[-1] > math.pi)
         self.policy = np.ascontiguousarray(c.policy.policy, dtype=np.int64)
+        self.V = np.ascontiguousarray(c.policy.value)  # V_t itself (not W_t = B V_t), for value()
         self.controls = np.ascontiguousarray(c.controls, dtype=float)
         self.n_stages = c.horizon.stages
         self.periodic = bool(c.horizon.periodic)
@@ -445,6 +466,16 @@ class PolicyRollout:
         if self.periodic:
             return (k + 1) % self.n_stages
         return min(k, self.n_stages - 1) + 1
+
+    def value(self, k: int, E) -> np.ndarray:
+        """GPI's value ``V`` at errors ``E`` ``(n, 3)`` of step ``k`` (the stage ``k mod P``, or ``min(k, N)`` on a
+        finite horizon): the policy's cost-to-go, read between the nodes as :func:`dp.grid.interpolate` does."""
+        E = np.ascontiguousarray(np.atleast_2d(np.asarray(E, dtype=float)))
+        t = int(k) % self.n_stages if self.periodic else min(int(k), self.n_stages)
+        out = np.empty(len(E))
+        ext_th, ext_x, ext_y = self.ext
+        _value_kernel(self.V[t], ext_th, ext_x, ext_y, E, out)
+        return out
 
     # -- the rollout
     def rollout(self, k: int, x: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,10 @@ from .symbolic import components, math_for
 
 
 def _quad(M, a, b):
-    """``(a, b) M (a, b)'`` for a symmetric 2x2 ``M``, elementwise over batches."""
+    """``(a, b) M (a, b)'`` for a symmetric 2x2 ``M``, elementwise over batches (a zero cross term skipped: the
+    same value for finite ``a, b``, three array operations fewer on the hot paths)."""
+    if M[0][1] == 0:
+        return M[0][0] * a * a + M[1][1] * b * b
     return M[0][0] * a * a + 2.0 * M[0][1] * a * b + M[1][1] * b * b
 
 

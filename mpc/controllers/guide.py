@@ -17,9 +17,30 @@ The plan in the MPC's error coordinates (:func:`guide_errors`) is ``e^_t = x^_t 
 difference wrapped and then made continuous along the plan from the measured ``e_0`` (the window's
 heading is unwrapped), so ``E^[0] = e_0`` exactly.
 
+The first step, and the first after a failure, start from the guide's plan too (the MPC's cold start
+converged from it, without the obstacle-free first phase that lets the cost pick the side of each disc
+where the guess is the reference's own rollout): the side is the guide's.
+
+**The check** (:class:`GuideCheck`, ``guide_check = true``).  Each step, the refined plan's controls
+``U_r`` and the guide's ``U^`` are judged by one yardstick, their cost under the MPC's model rolled out
+from the measured state through the dynamics,
+
+    J_h(U) = sum_{t<h} gamma^t l(e_t, u_t) + gamma^h C_h(e_h) + rho * (margin violations of stages 1..h)
+             + COLLISION_COST * (depth into the discs and out of the box)
+
+over the steps ``h`` before the reference window stops (``r_{h+1} = r_h``; ``h = T`` where it moves
+throughout, at least 1), with ``C_T`` the MPC's own terminal cost (``l_T``, or ``V`` with ``terminal=gpi``)
+and, where the reference stops within the window (``h < T``), ``C_h = V_guide(k + h, .)``: the guide's own
+cost-to-go from the stop (GPI's value; a guide without one, ``l_T``).  Past a stop the MPC's noise-free
+plan is no model of the cost (a robot that cannot reverse pays for every overshoot the noise brings), and
+the guide's value, solved with the noise, is.  The guide's control ``u^_0`` is applied where
+``J_h(U^) <= J_h(U_r)`` (the refinement did not improve on it), else the refined ``u_0``; the step records
+which (``applied``, an :class:`Applied`) and both costs (``check_refined``, ``check_guide``).
+
 What a guide did is recorded per step (:data:`GUIDE_EXTRAS`): the guide plan's cost under the MPC's own
-cost (``guide_cost``, its terminal term included) and whether the applied plan passes some disc on the
-other side than the guide's plan (``left_guide``: a disc centre lies between the two, :func:`guide_extras`).
+cost (``guide_cost``, its terminal term included), whether the applied plan passes some disc on the
+other side than the guide's plan (``left_guide``: a disc centre lies between the two, :func:`guide_extras`),
+and the check's verdict.
 A guide is found by name among the plugins' ``guide`` providers (:mod:`mpc.plugins`); where it cannot
 serve a scenario (no policy can be built for it) the controller is not built: one
 :class:`~mpc.errors.OptionError`, never a silent unguided run.
@@ -27,6 +48,7 @@ serve a scenario (no policy can be built for it) the controller is not built: on
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple, Protocol
@@ -34,15 +56,27 @@ from typing import Any, ClassVar, NamedTuple, Protocol
 import numpy as np
 
 from ..cost import TrackingCost
+from ..dynamics import unicycle_rollout
 from ..errors import OptionError
 from ..geometry import discs_between, wrap_angle
 from ..options import option
 from ..plugins import check_provider, provider
 from ..scenario import Scenario
+from .candidates import COLLISION_COST
 from .terminal import PolicySourceOptions, policy_file
 
-#: the step extras a guided MPC records: the guide plan's cost and whether the applied plan left its class
-GUIDE_EXTRAS = ("guide_cost", "left_guide")
+#: the step extras a guided MPC records: the guide plan's cost, whether the applied plan left its class, and the
+#: check's verdict (which plan's control was applied) with the two plans' costs by its yardstick
+GUIDE_EXTRAS = ("guide_cost", "left_guide", "applied", "check_refined", "check_guide")
+#: the check's weight per metre a rollout goes into the safety margins (the convex CEC's ``slack_penalty``)
+CHECK_PENALTY = 1e4
+
+
+class Applied(enum.StrEnum):
+    """Whose control a guided step applied (:class:`GuideCheck`)."""
+
+    REFINED = "refined"  #: the MPC's refined plan: it costs less than the guide's by the check's yardstick
+    GUIDE = "guide"  #: the guide's plan: the refinement did not improve on it
 
 
 class GuidePlan(NamedTuple):
@@ -53,10 +87,13 @@ class GuidePlan(NamedTuple):
 
 
 class Guide(Protocol):
-    """What an MPC asks a guide (a ``guide`` provider's factory returns one)."""
+    """What an MPC asks a guide (a ``guide`` provider's factory returns one).
 
-    def plan(self, k: int, x: np.ndarray, T: int) -> GuidePlan:
-        """The plan from state ``x`` at step ``k`` over ``T`` steps."""
+    A guide may also have ``value(k, E) -> (n,)``: its cost-to-go from errors ``E`` ``(n, 3)`` at step ``k``
+    (GPI's ``V_k``), which :class:`GuideCheck` uses where the reference stops."""
+
+    def plan(self, k: int, x: np.ndarray, T: int) -> GuidePlan | None:
+        """The plan from state ``x`` at step ``k`` over ``T`` steps (None: no plan here, the MPC's own step)."""
         ...
 
 
@@ -71,6 +108,11 @@ class GuideOptions(PolicySourceOptions):
         "where each step's nominal comes from: 'none' (the MPC's own plan, shifted) or a guide provider: 'gpi' "
         "(the scenario's GPI policy rolled out T steps from the measured state); from Python, a ready Guide",
     )
+    guide_check: bool = option(
+        True,
+        "with a guide: apply the guide's control wherever the refined plan does not cost less than the guide's, "
+        "both rolled out under the MPC's cost (GPI's value from where the reference stops)",
+    )
 
     @property
     def guided(self) -> bool:
@@ -82,6 +124,7 @@ class GuideOptions(PolicySourceOptions):
             check_provider("guide", self.guide, "guide")
         elif not callable(getattr(self.guide, "plan", None)):
             raise OptionError(f"guide: must be a guide's name or an object with plan(k, x, T), got {self.guide!r}")
+        self.inert("guide_check", self.guided, "without a guide", "set a guide")
 
 
 def resolve_guide(owner: str, scenario: Scenario, guide: Any, source: Any = None) -> Guide | None:
@@ -115,9 +158,119 @@ def guide_extras(
     plan_X: np.ndarray,
     centers: np.ndarray,
     terminal: Callable[[np.ndarray], Any] | None = None,
+    verdict: GuideVerdict | None = None,
 ) -> dict[str, Any]:
     """A guided step's :data:`GUIDE_EXTRAS`: the guide plan's cost (errors ``E``, controls ``U``; ``terminal``: the
-    MPC's terminal cost where it is not ``l_T``) and whether a disc centre lies between the guide's states
-    ``guide_X`` and the applied plan's ``plan_X`` (:func:`mpc.geometry.discs_between`: they left its class)."""
+    MPC's terminal cost where it is not ``l_T``), whether a disc centre lies between the guide's states
+    ``guide_X`` and the applied plan's ``plan_X`` (:func:`mpc.geometry.discs_between`: they left its class) and
+    the check's ``verdict`` (which has the guide plan's cost already), where it was made."""
     left = bool(len(centers)) and bool(discs_between(guide_X[:, :2], plan_X[:, :2], centers).any())
-    return {"guide_cost": float(cost.plan_cost(E, U, terminal)), "left_guide": left}
+    if verdict is None:
+        return {"guide_cost": float(cost.plan_cost(E, U, terminal)), "left_guide": left}
+    return {"guide_cost": verdict.guide_cost, "left_guide": left, **verdict.extras()}
+
+
+@dataclass(frozen=True, slots=True)
+class GuideVerdict:
+    """What :class:`GuideCheck` decided at a step: whose control to apply, the two plans' costs by its
+    yardstick over ``horizon`` steps, and the guide plan's cost under the MPC's own cost (``guide_cost``,
+    :data:`GUIDE_EXTRAS`)."""
+
+    applied: Applied
+    refined: float
+    guide: float
+    horizon: int
+    guide_cost: float
+
+    def extras(self) -> dict[str, Any]:
+        return {"applied": self.applied, "check_refined": self.refined, "check_guide": self.guide}
+
+
+def moving_steps(window: np.ndarray) -> int:
+    """How many steps the reference window ``(T+1, 3)`` moves before it first stops (``r_{t+1} = r_t``):
+    ``T`` where it moves throughout."""
+    xy = window[:, :2]
+    still = (xy[1:] == xy[:-1]).all(axis=1)
+    return int(still.argmax()) if still.any() else len(window) - 1
+
+
+class GuideCheck:
+    """The guided MPCs' guarantee (the module docstring's yardstick), shared by the QP and the NLP.
+
+    The refined plan is rolled out from the measured state through the dynamics; the guide's plan is its
+    states ``X`` (the guide's own rollout of its controls from the same state).  The margin violations are
+    those of the candidate plans' choice (:meth:`mpc.controllers.candidates.CandidatePlanner.rollout_costs`):
+    the safety margins' discs and box at ``CHECK_PENALTY`` per metre, the discs and the box themselves at
+    :data:`~mpc.controllers.candidates.COLLISION_COST`.
+
+    Parameters
+    ----------
+    scenario
+        The problem (time step, discs, box, margin).
+    cost
+        The MPC's tracking cost.
+    guide
+        The controller's guide; its ``value(k, E)``, where it has one, is the cost-to-go from a stop.
+    """
+
+    def __init__(self, scenario: Scenario, cost: TrackingCost, guide: Guide):
+        self.value: Callable[[int, np.ndarray], Any] | None = getattr(guide, "value", None)
+        self.cost, self.dt, self.margin = cost, scenario.dt, scenario.safety_margin
+        m = scenario.safety_margin
+        xmin, xmax, ymin, ymax = scenario.limits.workspace
+        # the box less its margin as a centre and half-widths: a point is max(|p - c| - half) outside it
+        self.box_center = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2])
+        self.box_half = np.array([(xmax - xmin) / 2 - m, (ymax - ymin) / 2 - m])
+        self.centers = scenario.obstacle_centers
+        self.radii = scenario.obstacle_radii + m
+        self.radii2 = self.radii**2
+        T = scenario.cost.horizon
+        self.discount = cost.gamma ** np.arange(T + 1)
+        self._X = np.empty((2, T + 1, 3))
+        self._U = np.empty((2, T, 2))
+        self._moving: dict[int, int] = {}  # moving_steps of step k's window (a window is the step's)
+
+    def __call__(
+        self,
+        k: int,
+        x: np.ndarray,
+        window: np.ndarray,
+        U: np.ndarray,
+        plan: GuidePlan,
+        terminal: Callable[[np.ndarray], Any] | None = None,
+    ) -> GuideVerdict:
+        """The verdict at step ``k``, state ``x``, reference ``window`` ``(T+1, 3)``: refined controls ``U``
+        ``(T, 2)`` (within their bounds) against the guide's ``plan``; ``terminal``: the MPC's terminal cost
+        where it is not ``l_T`` (``terminal=gpi``)."""
+        T = len(U)
+        X, both = self._X, self._U
+        X[0] = unicycle_rollout(x, U, self.dt)
+        X[1] = plan.X
+        both[0], both[1] = U, plan.U
+        E = X - window  # headings unwrapped: the cost is periodic in them, V wraps them
+        disc = self.discount
+        stage = self.cost.stage(E[:, :T], both) * disc[:T]
+        lT = self.cost.terminal(E[:, T]) if terminal is None else terminal(E[:, T])
+        total = stage.sum(axis=1) + disc[T] * lT  # the MPC's own cost of each plan
+        h = self._moving.get(k)
+        if h is None:
+            h = self._moving[k] = max(moving_steps(window), 1)
+        if h < T:  # from the stop on, the guide's cost-to-go (without one, l_T)
+            eh = E[:, h]
+            tail = self.cost.terminal(eh) if self.value is None else self.value(k + h, eh)
+            judged = stage[:, :h].sum(axis=1) + disc[h] * tail
+        else:
+            judged = total
+        p = X[:, 1 : h + 1, :2]
+        out = np.abs(p - self.box_center) - self.box_half  # > 0 on an axis: into the box's margin
+        rel = p[:, :, None, :] - self.centers if len(self.centers) else None
+        if (out > 0.0).any() or (rel is not None and ((rel * rel).sum(axis=3) < self.radii2).any()):
+            into = out.max(axis=2)  # the margins' penalty, and the collisions' beyond them
+            if rel is not None:
+                discs = self.radii - np.sqrt((rel * rel).sum(axis=3))
+                into = np.concatenate([into, discs.reshape(2, -1)], axis=1)
+            judged = judged + CHECK_PENALTY * np.maximum(into, 0.0).sum(axis=1)
+            judged = judged + COLLISION_COST * np.maximum(into - self.margin, 0.0).sum(axis=1)
+        refined, guide = judged
+        applied = Applied.GUIDE if guide <= refined else Applied.REFINED
+        return GuideVerdict(applied, float(refined), float(guide), h, float(total[1]))

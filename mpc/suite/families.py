@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpc.errors import MpcTrackError
-from mpc.geometry import wrap_angle
+from mpc.geometry import box_distance, wrap_angle
 from mpc.scenario import LissajousReference, Obstacle, Scenario, ScenarioError, WaypointReference
 
 from .checks import violations
@@ -322,6 +322,68 @@ def _waypoints(rng, instance):
     return sc if sc.obstacles else None
 
 
+# -- held ends --------------------------------------------------------------------
+HELD_ENDS = ("wall", "disc", "mid-box")
+
+
+def _leg_path(end: np.ndarray, heading: float, legs: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    """The polyline that ends at ``end`` with final ``heading``, built backwards: the last leg first, each
+    earlier leg turned by ``-turns[i]`` from the one after it (legs ``(n,)``, turns ``(n - 1,)``)."""
+    pts, h = [np.asarray(end, dtype=float)], heading
+    for i, length in enumerate(legs[::-1]):
+        pts.append(pts[-1] - length * np.array([math.cos(h), math.sin(h)]))
+        if i < len(turns):
+            h -= turns[::-1][i]
+    return np.array(pts[::-1])
+
+
+def _held(rng, instance):
+    shape = HELD_ENDS[instance % len(HELD_ENDS)]
+    xmin, xmax, ymin, ymax = _BOX
+    m = _DEFAULT.safety_margin
+    spacing, hold = rng.uniform(0.25, 0.35), int(rng.integers(25, 36))
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    if shape == "wall":  # an L whose second leg runs at a face of the box and stops 0.35-0.6 m from it
+        face = int(rng.integers(4))
+        heading = (0.0, math.pi / 2, math.pi, -math.pi / 2)[face] + rng.uniform(-0.3, 0.3)
+        depth, along = rng.uniform(0.35, 0.6), rng.uniform(-1.5, 1.5)
+        end = {0: (xmax - depth, along), 1: (along, ymax - depth), 2: (xmin + depth, along), 3: (along, ymin + depth)}
+        line = _leg_path(np.array(end[face]), heading, rng.uniform(2.0, 3.5, 2), np.array([sign * math.pi / 2]))
+    elif shape == "disc":  # an L that stops 0.05-0.25 m short of a disc's margin on its way
+        heading = rng.uniform(-math.pi, math.pi)
+        end = rng.uniform(-1.5, 1.5, 2)
+        line = _leg_path(end, heading, rng.uniform(2.0, 3.5, 2), np.array([sign * math.pi / 2]))
+    else:  # a U held in the middle of the box
+        heading = rng.uniform(-math.pi, math.pi)
+        end = rng.uniform(-1.0, 1.0, 2)
+        legs = np.array([rng.uniform(1.5, 2.5), rng.uniform(1.2, 2.0), rng.uniform(1.5, 2.5)])
+        line = _leg_path(end, heading, legs, np.array([sign * math.pi / 2, sign * math.pi / 2]))
+    pts = resample(line, spacing)
+    pts += line[-1] - pts[-1]  # the held point where it was drawn (the samples stop short of it by < spacing)
+    if np.any(box_distance(pts, _BOX) < 0.3):
+        return None
+    ref = WaypointReference(points=tuple(map(tuple, pts)))
+    r0 = ref.sample(0, _DEFAULT.dt)
+    off = rng.uniform(0.2, 0.4) * (1.0 if rng.random() < 0.5 else -1.0)
+    start = (
+        float(r0[0] - off * math.sin(r0[2])),
+        float(r0[1] + off * math.cos(r0[2])),
+        float(wrap_angle(r0[2] + rng.uniform(-0.3, 0.3))),
+    )
+    sc = _DEFAULT.replace(reference=ref, start=start, obstacles=(), steps=max(len(pts) + hold, 60))
+    if shape == "disc":
+        radius = rng.uniform(0.3, 0.45)
+        c = pts[-1] + (radius + m + rng.uniform(0.05, 0.25)) * np.array([math.cos(heading), math.sin(heading)])
+        sc = add_discs(rng, sc, 1, lambda: (c, radius), tries=1)
+        if not sc.obstacles:
+            return None
+    straight = straight_points(pts, spacing)
+    straight = straight[straight < len(pts) - int(math.ceil(1.5 / spacing))]  # none near the held end
+    if len(straight) and (shape != "disc" or rng.random() < 0.5):
+        sc = add_discs(rng, sc, 1, lambda: (pts[int(rng.choice(straight))], rng.uniform(0.25, 0.4)))
+    return sc
+
+
 def _noise(rng, instance):
     factor = 2.0 if instance % 2 == 0 else 3.0
     return _DEFAULT.replace(noise={"std": tuple(factor * s for s in _DEFAULT.noise.std)})
@@ -404,6 +466,16 @@ FAMILIES: dict[str, Family] = {
             "60-200 steps (the reference holds its last point); 1-2 discs r 0.25-0.45 on straight "
             "stretches, 1 m of path or more from either end",
             _waypoints,
+        ),
+        Family(
+            "held",
+            "waypoint paths whose reference stops and holds near a wall, a disc or in mid-box, started off the path",
+            "shape = instance mod 3: an L (legs 2-3.5 m) stopping 0.35-0.6 m from the face of the box it runs at, "
+            "an L stopping 0.05-0.25 m short of a disc's margin (r 0.3-0.45), or a U held in the middle of the box; "
+            "0.25-0.35 m per step, the end held 25-35 steps (longer where the run would be under 60); start 0.2-0.4 m "
+            "beside the path, heading within 0.3 rad of it; one more disc r 0.25-0.4 on a straight stretch 1.5 m or "
+            "more of path from the end (in half the disc cases)",
+            _held,
         ),
         Family(
             "noise",

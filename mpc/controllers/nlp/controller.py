@@ -23,7 +23,7 @@ from ..budget import (
 )
 from ..candidates import CANDIDATE_EXTRAS, CandidatePlanner, Nearby, step_extras
 from ..chance import MARGIN_EXTRAS, ChanceModel, StageMargins, margin_summary
-from ..guide import GUIDE_EXTRAS, GuidePlan, guide_errors, guide_extras, resolve_guide
+from ..guide import GUIDE_EXTRAS, Applied, GuideCheck, GuidePlan, guide_errors, guide_extras, resolve_guide
 from ..terminal import resolve_terminal
 from ..warmstart import applied_plan, feedforward_guess, reanchor_plan, shift_plan, window_error
 from .options import NLPOptions
@@ -87,6 +87,7 @@ class NonlinearMPC(Controller):
         self._quadratic_solver: Any = None  # terminal=gpi: the same NLP with l_T, built on the first failed solve
         self._ms_per_iteration: float | None = None  # fatrop: the least CPU ms per iteration measured
         self.candidate_plans = CandidatePlanner(scenario, o)
+        self.check = GuideCheck(scenario, self.cost, self.guide) if self.guide is not None and o.guide_check else None
         self.reset()
 
     def reset(self) -> None:
@@ -165,11 +166,14 @@ class NonlinearMPC(Controller):
         """Primal guess and multipliers: the last solution (``warm``, default the controller's) shifted by
         one step, else the feed-forward rollout; and that guess's ``E, U`` (the chance constraints' nominal).
         ``guided``: a guide's plan, which replaces the shifted errors and controls (the slacks and multipliers
-        stay the shifted solution's)."""
+        stay the shifted solution's), or the feed-forward rollout of a cold start."""
         P = self.problem
         warm = self._warm if warm is None else warm
         if warm is None:
-            E, U = feedforward_guess(self.scenario, e0, window)
+            if guided is not None:
+                E, U = guide_errors(guided, window, e0), np.array(guided.U, dtype=float)
+            else:
+                E, U = feedforward_guess(self.scenario, e0, window)
             return P.pack(E, U), None, None, E, U
         x, lam_x, lam_g = warm
         E, U, S = (shift_plan(a) for a in P.unpack(x))
@@ -184,7 +188,7 @@ class NonlinearMPC(Controller):
         P = self.problem
         window = self.scenario.reference_window(k, self.T + 1)
         e0 = window_error(x, window)
-        guided = None if self.guide is None or self._warm is None else self.guide.plan(k, x, self.T)
+        guided = None if self.guide is None else self.guide.plan(k, x, self.T)
         x0, lam_x, lam_g, E0, U0 = self._initial_guess(e0, window, guided=guided)
         # a deadline cut goes on from here
         self._carry = None if lam_x is None or lam_g is None else (x0, lam_x, lam_g)
@@ -226,17 +230,30 @@ class NonlinearMPC(Controller):
             )
         self._warm = warm
         E, U, S = P.unpack(warm[0])
-        self.remember_plan(U)
+        plan = E + window
         extras = {"slack": float(S.sum()), "objective": objective, **choice}
         if guided is not None:
             tv = self.terminal_value
             terminal = None if tv is None else tv.at_stage(tv.stage(k))
+            U = np.clip(U, self.u_min, self.u_max)
+            verdict = None if self.check is None else self.check(k, x, window, U, guided, terminal)
             extras.update(
-                guide_extras(self.cost, E0, U0, guided.X, E + window, self.scenario.obstacle_centers, terminal)
+                guide_extras(self.cost, E0, U0, guided.X, plan, self.scenario.obstacle_centers, terminal, verdict)
             )
+            if verdict is not None and verdict.applied is Applied.GUIDE:  # the refinement did not improve on it
+                U, plan = np.clip(guided.U, self.u_min, self.u_max), np.asarray(guided.X, dtype=float)
+        self.remember_plan(U)
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
-        return Decision(u=U[0].copy(), status=status, cut_by=cut_by, iterations=iters, plan=E + window, extras=extras)
+        return Decision(
+            u=U[0].copy(),
+            status=status,
+            cut_by=cut_by,
+            iterations=iters,
+            plan=plan,
+            guide=None if guided is None else guided.X,
+            extras=extras,
+        )
 
     def applied(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
         """A shield applied ``u`` instead of this step's ``u_0``: the warm start becomes the plan that starts with

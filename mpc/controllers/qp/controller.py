@@ -67,7 +67,7 @@ from ..chance import (
     ChanceModel,
     margin_summary,
 )
-from ..guide import GUIDE_EXTRAS, GuidePlan, guide_errors, guide_extras, resolve_guide
+from ..guide import GUIDE_EXTRAS, Applied, GuideCheck, GuidePlan, guide_errors, guide_extras, resolve_guide
 from ..terminal import resolve_terminal
 from ..warmstart import applied_plan, feedforward_guess, reanchor_plan, window_error
 from .backends import CvxpyBackend, OSQPBackend, QpsolversBackend
@@ -154,6 +154,7 @@ class ConvexMPC(Controller):
         self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
         self._US = slice(qp.nE, qp.n)
         self.candidate_plans = CandidatePlanner(scenario, o)
+        self.check = GuideCheck(scenario, self.cost, self.guide) if self.guide is not None and o.guide_check else None
         self.reset()
 
     def _backends(self, o: ConvexOptions) -> tuple[Backend, Backend]:
@@ -255,22 +256,23 @@ class ConvexMPC(Controller):
         self, k: int, x: np.ndarray, e0: np.ndarray, win: ReferenceWindow
     ) -> tuple[np.ndarray, np.ndarray | None, bool, GuidePlan | None]:
         """Nominal primal/dual and whether it is a warm start: the guide's plan with the shifted duals (a guided
-        step), else the shifted previous solution; a feed-forward rollout where there is no solution to go on
-        from (a cold start); and the guide's plan where it gave the nominal."""
+        step), else the shifted previous solution; where there is no solution to go on from (a cold start),
+        the guide's plan, else a feed-forward rollout; and the guide's plan where it gave the nominal."""
         qp = self.qp
+        plan = None if self.guide is None else self.guide.plan(k, x, self.T)
+        cold = self._z is None or self._y is None
         if self._z is None or self._y is None:
-            E, U = feedforward_guess(self.scenario, e0, win.ref)
-            return qp.pack(E, U), None, False, None
-        z, y = self._z[qp.shift_x], self._y[qp.shift_y]
+            z, y = qp.pack(*feedforward_guess(self.scenario, e0, win.ref)), None
+        else:
+            z, y = self._z[qp.shift_x], self._y[qp.shift_y]
         E, U, _ = qp.unpack(z)
-        if self.guide is not None:  # the guide's errors and controls; the slacks stay the shifted solution's
-            plan = self.guide.plan(k, x, self.T)
+        if plan is not None:  # the guide's errors and controls; the slacks stay the shifted solution's
             E[:] = guide_errors(plan, win.ref, e0)
             U[:] = plan.U
             self._guided = (E.copy(), U.copy())  # the guide's plan as errors (a solve may change the nominal)
-            return z, y, True, plan
-        reanchor_plan(E, e0)
-        return z, y, True, None
+        elif not cold:
+            reanchor_plan(E, e0)
+        return z, y, not cold, plan
 
     def _usable(self, z: np.ndarray, y: np.ndarray) -> bool:
         """A QP iterate may be used (and warm-start the next) only if finite and within bounds."""
@@ -332,7 +334,7 @@ class ConvexMPC(Controller):
                 best = c if c.failure is None else r  # should converging fail, the RTI answer stands
                 r = SQPResult(best.z, best.y, best.status, r.iterations + c.iterations, r.qp_solves + c.qp_solves, None)
         else:
-            r = self._cold_start(e0, win, z, budget)
+            r = self._cold_start(e0, win, z, budget, free=guided is None)
         margins = qp.margins  # the incumbent's (each candidate fixes its own at its own nominal)
         choice = step_extras(None, 1)
         if near is not None and shifted:
@@ -358,20 +360,25 @@ class ConvexMPC(Controller):
         extras = {"slack": float(S.sum()), "qp_solves": r.qp_solves, **choice}
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
+        plan = E + win.ref
         if guided is not None:
             tv = self.terminal_value
             terminal = None if tv is None else tv.at_stage(qp.terminal_stage)
             Eg, Ug = self._guided
+            verdict = None if self.check is None else self.check(k, x, win.ref, U, guided, terminal)
             extras.update(
-                guide_extras(self.cost, Eg, Ug, guided.X, E + win.ref, self.scenario.obstacle_centers, terminal)
+                guide_extras(self.cost, Eg, Ug, guided.X, plan, self.scenario.obstacle_centers, terminal, verdict)
             )
+            if verdict is not None and verdict.applied is Applied.GUIDE:  # the refinement did not improve on it
+                U = np.clip(Ug, self.u_min, self.u_max)
+                self._plan_u, plan = U, np.asarray(guided.X, dtype=float)
         status = r.status if budget.cut is None else f"{r.status}; {budget.cut}: carried over"
         return Decision(
             u=U[0].copy(),
             status=status,
             cut_by=budget.cut,
             iterations=r.iterations,
-            plan=E + win.ref,
+            plan=plan,
             guide=None if guided is None else guided.X,
             extras=extras,
         )
@@ -524,12 +531,15 @@ class ConvexMPC(Controller):
                 break
         return SQPResult(z, y, status, total_iters, it + 1, None)
 
-    def _cold_start(self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, budget: StepBudget) -> SQPResult:
-        """The first step, or the first after a failure: SQP from the feed-forward rollout, in two phases.
+    def _cold_start(
+        self, e0: np.ndarray, win: ReferenceWindow, z: np.ndarray, budget: StepBudget, free: bool = True
+    ) -> SQPResult:
+        """The first step, or the first after a failure: SQP from the guess ``z``, in two phases.
 
-        (1) SQP on the QP without its obstacle rows, so that the cost, not the guess, decides
-        where the plan goes; (2) SQP with the half-spaces at that plan, to convergence even in
-        RTI mode.  Each phase stops at ``cold_tol`` or after ``cold_iters`` QPs, solved by the
+        (1) SQP on the QP without its obstacle rows, so that the cost, not the guess (the feed-forward
+        rollout), decides where the plan goes; (2) SQP with the half-spaces at that plan, to convergence
+        even in RTI mode.  ``free = False`` (the guess is a guide's plan, which has chosen the side of each
+        disc) skips (1).  Each phase stops at ``cold_tol`` or after ``cold_iters`` QPs, solved by the
         accurate backend (its ``rho`` restarted, so a cold start does not depend on what ran
         before).  Should phase 2 give nothing, the plain QP at the rollout is the answer, as
         with ``cold_iters = 0``.  Inside the loop (after a failure) all of it is within the step's
@@ -539,12 +549,12 @@ class ConvexMPC(Controller):
             backend.restart()
         if self.cold_iters:
             zc, yc, iters, n_qp = z, None, 0, 0
-            if self.qp.n_obs:
-                free = self._converge(e0, win, z, None, False, budget.half(), obstacles=False)
+            if self.qp.n_obs and free:
+                phase = self._converge(e0, win, z, None, False, budget.half(), obstacles=False)
                 budget.absorb()
-                iters, n_qp = free.iterations, free.qp_solves
-                if free.failure is None:
-                    zc, yc = free.z, free.y
+                iters, n_qp = phase.iterations, phase.qp_solves
+                if phase.failure is None:
+                    zc, yc = phase.z, phase.y
             full = self._converge(e0, win, zc, yc, False, budget)
             if full.failure is None:
                 return SQPResult(full.z, full.y, full.status, iters + full.iterations, n_qp + full.qp_solves, None)
