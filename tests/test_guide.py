@@ -1,38 +1,53 @@
 """Guides (mpc.controllers.guide): an MPC linearised around another plan; the GPI guide and its presets.
 
 Checked against independent behaviour: a guide that proposes the unguided controller's own shifted plan
-reproduces its run; on a disc near a straight path the guided MPC passes on the side GPI itself takes,
-mirrored with the layout; a scenario GPI cannot serve refuses the guided controller (one line, exit 2,
-nothing written).  The rollout itself is checked against the GPI controller in tests/test_rollout.py.
+(and no plan at a cold start) reproduces its run; on a disc near a straight path the guided MPC passes on
+the side GPI itself takes, mirrored with the layout; the check's two costs recomputed step by step from
+the plans it was given (a rollout by unicycle_step, TrackingCost.plan_cost, GPI's value by
+dp.grid.interpolate, the margins point by point), and the control applied is the cheaper plan's; on
+scenarios/held_corner.toml the guided presets stay within 1.10x of GPI's cost where without the check they
+turn in place at the held point; a scenario GPI cannot serve refuses the guided controller (one line, exit
+2, nothing written).  The rollout itself is checked against the GPI controller in tests/test_rollout.py.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mpc.cli import main
-from mpc.controllers.guide import GuidePlan, guide_errors
+from mpc.controllers.candidates import COLLISION_COST
+from mpc.controllers.guide import CHECK_PENALTY, Applied, GuidePlan, guide_errors, moving_steps
 from mpc.controllers.warmstart import reanchor_plan, shift_plan, window_error
-from mpc.dynamics import error_step
+from mpc.cost import TrackingCost
+from mpc.dynamics import error_step, unicycle_step
 from mpc.errors import OptionError
+from mpc.geometry import wrap_angle
 from mpc.registry import get, make_controller
-from mpc.scenario import Obstacle, Scenario, WaypointReference
+from mpc.scenario import Obstacle, Scenario, WaypointReference, load_scenario
 from mpc.simulate import simulate
+
+from dp.grid import interpolate
+
+HELD_CORNER = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "held_corner.toml")
 
 
 class OwnShiftedPlan:
     """A guide that proposes what the unguided step would linearise around: the controller's own last solution
-    shifted by a step, re-anchored at the measured error and its last state extended by one nonlinear step."""
+    shifted by a step, re-anchored at the measured error and its last state extended by one nonlinear step;
+    no plan where the controller has no solution to go on from (its cold start)."""
 
     def __init__(self) -> None:
         self.controller = None
 
-    def plan(self, k: int, x: np.ndarray, T: int) -> GuidePlan:
+    def plan(self, k: int, x: np.ndarray, T: int) -> GuidePlan | None:
         c = self.controller
+        if getattr(c, "_z", None) is None and getattr(c, "_warm", None) is None:
+            return None
         sc = c.scenario
         window = sc.reference_window(k, T + 1)
         e0 = window_error(x, window)
@@ -51,7 +66,7 @@ def test_a_guide_proposing_the_own_shifted_plan_reproduces_the_unguided_run(defa
     options = {"candidates": False} if solver == "ipopt" else {}
     plain = simulate(sc, make_controller(solver, sc, **options), seed=3, record_plans=True)
     own = OwnShiftedPlan()
-    guided_controller = make_controller(solver, sc, guide=own, **options)
+    guided_controller = make_controller(solver, sc, guide=own, guide_check=False, **options)
     own.controller = guided_controller
     guided = simulate(sc, guided_controller, seed=3, record_plans=True)
     np.testing.assert_allclose(guided.controls, plain.controls, atol=1e-8)
@@ -119,9 +134,95 @@ def test_a_guided_run_records_what_the_guide_did(default_scenario, tmp_path):
     assert main(["run", "--solver", "osqp", "--guide", "gpi", "--steps", "12", "--out", str(out), "--no-plot"]) == 0
     with (out / "trajectory.csv").open() as f:
         rows = list(csv.DictReader(f))[:12]
-    costs = [float(r["guide_cost"]) for r in rows[1:]]  # step 0 is the cold start, before any guide
-    assert all(math.isfinite(c) and c > 0 for c in costs) and rows[0]["guide_cost"] == ""
-    assert {r["left_guide"] for r in rows[1:]} <= {"0", "1"}
+    # every step has the guide's plan, the cold start at step 0 too (it starts from it)
+    for key in ("guide_cost", "check_refined", "check_guide"):
+        values = [float(r[key]) for r in rows]
+        assert all(math.isfinite(c) and c > 0 for c in values), key
+    assert {r["left_guide"] for r in rows} <= {"0", "1"}
+    assert {r["applied"] for r in rows} <= {"refined", "guide"}
+    for r in rows:  # the one applied is the one that costs less (the guide's on a tie)
+        assert (r["applied"] == "guide") == (float(r["check_guide"]) <= float(r["check_refined"]))
+
+
+def test_the_check_is_an_option_of_a_guided_mpc_only():
+    with pytest.raises(OptionError, match="guide_check: has no effect without a guide"):
+        make_controller("osqp", Scenario.default(), guide_check=False)
+    assert make_controller("osqp-gpi", HELD_CORNER, guide_check=False).check is None
+
+
+class CheckSpy:
+    """Wraps a controller's check: what it was given and what it decided, step by step."""
+
+    def __init__(self, check) -> None:
+        self.check, self.calls = check, []
+
+    def __call__(self, k, x, window, U, plan, terminal=None):
+        verdict = self.check(k, x, window, U, plan, terminal)
+        self.calls.append((k, np.array(x), np.array(window), np.array(U), plan, verdict))
+        return verdict
+
+
+def _independent_cost(sc: Scenario, x, window, U, h: int, value) -> float:
+    """A plan's cost by the check's yardstick, written out: the controls stepped through unicycle_step from
+    ``x`` for ``h`` steps, TrackingCost.plan_cost with ``value`` (or l_T) at step ``h``, and the margins
+    point by point (each disc and each face of the box), at CHECK_PENALTY and COLLISION_COST per metre."""
+    cost = TrackingCost.from_weights(sc.cost)
+    X = [np.asarray(x, dtype=float)]
+    for t in range(h):
+        X.append(unicycle_step(X[-1], U[t], sc.dt))
+    X = np.array(X)
+    E = X - window[: h + 1]
+    E[:, 2] = wrap_angle(E[:, 2])
+    total = cost.plan_cost(E, U[:h], value)
+    m = sc.safety_margin
+    xmin, xmax, ymin, ymax = sc.limits.workspace
+    for px, py, _ in X[1:]:
+        into = [max(xmin + m - px, px - xmax + m, ymin + m - py, py - ymax + m)]
+        into += [o.radius + m - math.dist((px, py), o.center) for o in sc.obstacles]
+        total += sum(CHECK_PENALTY * max(d, 0.0) + COLLISION_COST * max(d - m, 0.0) for d in into)
+    return total
+
+
+@pytest.mark.parametrize("solver", ["osqp-gpi", "ipopt-gpi"])
+def test_the_check_compares_the_plans_by_their_cost_and_applies_the_cheaper(solver):
+    sc = HELD_CORNER
+    controller = make_controller(solver, sc)
+    spy = controller.check = CheckSpy(controller.check)
+    run = simulate(sc, controller, seed=48)
+    gpi = make_controller("gpi", sc)
+    S = gpi.horizon.stages
+    applied = set()
+    for k, x, window, U, plan, verdict in spy.calls:
+        h = max(moving_steps(window), 1)
+        value = None
+        if h < len(U):  # the reference stops in the window: GPI's value from the stop, read independently
+            V = np.asarray(gpi.policy.value[min(k + h, S)], dtype=float)
+            value = lambda e, V=V: float(interpolate(V, gpi.axes, np.asarray(e)[[2, 0, 1]][None])[0])  # noqa: E731
+        refined = _independent_cost(sc, x, window, U, h, value)
+        guide = _independent_cost(sc, x, window, np.asarray(plan.U), h, value)
+        assert verdict.horizon == h
+        np.testing.assert_allclose([verdict.refined, verdict.guide], [refined, guide], rtol=1e-9, atol=1e-9)
+        assert verdict.applied is (Applied.GUIDE if guide <= refined else Applied.REFINED)
+        want = plan.U[0] if verdict.applied is Applied.GUIDE else U[0]
+        np.testing.assert_allclose(run.controls[k], want, atol=1e-12)
+        applied.add(verdict.applied)
+    assert applied == {Applied.GUIDE, Applied.REFINED}  # both happen on this run
+    assert [str(a) for a in run.step_extras["applied"]] == [str(c[-1].applied) for c in spy.calls]
+
+
+@pytest.mark.slow
+def test_at_a_held_corner_the_guided_presets_keep_to_gpis_cost():
+    """scenarios/held_corner.toml, seeds where the unchecked refiners turned in place at the held point."""
+    sc = HELD_CORNER
+    gpi = make_controller("gpi", sc)
+    for seed in (42, 44, 48):
+        base = simulate(sc, gpi, seed=seed).metrics["closed_loop_cost"]
+        for solver in ("osqp-gpi", "osqp-sqp-gpi", "ipopt-gpi"):
+            run = simulate(sc, make_controller(solver, sc), seed=seed)
+            assert run.metrics["collisions"] == 0
+            assert run.metrics["closed_loop_cost"] <= 1.10 * base, (solver, seed)
+    unchecked = simulate(sc, make_controller("osqp-gpi", sc, guide_check=False), seed=48)
+    assert unchecked.metrics["closed_loop_cost"] > 1.5 * simulate(sc, gpi, seed=48).metrics["closed_loop_cost"]
 
 
 def _write(path, text: str):

@@ -15,6 +15,7 @@ from mpc import Scenario, make_controller, simulate
 from mpc.suite.families import generate
 
 from dp import rollout as rollout_module
+from dp.grid import interpolate
 from dp.policy import save_policy
 from dp.rollout import HAVE_NUMBA, PolicyRollout, reference_rollout
 
@@ -59,6 +60,21 @@ def test_the_rollout_is_the_controllers_plan(small, backend):
     ro = PolicyRollout(small, backend=backend)
     for k, x in random_starts(small, 40):
         assert_same_plan(ro.plan(k, x, 10), reference_rollout(small, k, x, 10))
+
+
+def test_the_value_is_the_policys_value_read_between_the_nodes(small):
+    """PolicyRollout.value: V at step k's stage (k mod P; min(k, N) on a finite horizon, past it too), read as
+    dp.grid.interpolate reads it (heading wrapped, positions clamped onto the axes, here up to 2 m off)."""
+    ro = PolicyRollout(small)
+    rng = np.random.default_rng(3)
+    E = np.column_stack([rng.uniform(-2, 2, 60), rng.uniform(-2, 2, 60), rng.uniform(-7, 7, 60)])
+    steps = small.scenario.steps
+    for k in (0, 7, steps - 1, steps, steps + 9):
+        S = small.horizon.stages
+        t = k % S if small.horizon.periodic else min(k, S)
+        want = interpolate(np.asarray(small.policy.value[t], dtype=float), small.axes, E[:, [2, 0, 1]])
+        np.testing.assert_allclose(ro.value(k, E), want, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(ro.value(k, E[0]), want[:1], rtol=1e-12, atol=1e-9)  # one error
 
 
 def test_the_kernel_logic_as_plain_python(small):

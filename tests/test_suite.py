@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mpc.cli import main
+from mpc.geometry import wrap_angle
 from mpc.io import to_toml
 from mpc.scenario import Scenario, WaypointReference, load_scenario
 from mpc.suite import FAMILIES, violations
@@ -87,6 +88,32 @@ def test_family_specifics():
         pts = np.array(wp.reference.points)
         spacing = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         assert 60 <= wp.steps <= 200 and 0.15 - 1e-9 <= np.median(spacing) <= 0.35 + 1e-9
+        _check_held(FAMILIES["held"](i), i)
+
+
+def _check_held(sc: Scenario, i: int) -> None:
+    """A held end: the reference stops and holds 25 steps or more; the start 0.2-0.4 m beside the path's first
+    point, heading within 0.3 rad of it; the end 0.35-0.6 m from the box (wall), 0.05-0.25 m short of a disc's
+    margin ahead of it (disc), or 1 m or more inside the box with every disc 1.5 m of path or more away (mid-box)."""
+    assert isinstance(sc.reference, WaypointReference) and sc.reference.period_steps == 0
+    pts = np.array(sc.reference.points)
+    assert sc.steps - (len(pts) - 1) >= 25
+    end, first = sc.reference_at(sc.steps), sc.reference_at(0)
+    assert np.array_equal(end, sc.reference_at(len(pts) - 1))
+    assert 0.2 - 1e-9 <= math.dist(sc.start[:2], first[:2]) <= 0.4 + 1e-9
+    assert abs(wrap_angle(sc.start[2] - first[2])) <= 0.3 + 1e-9
+    xmin, xmax, ymin, ymax = sc.limits.workspace
+    to_box = min(end[0] - xmin, xmax - end[0], end[1] - ymin, ymax - end[1])
+    ahead = np.array([math.cos(end[2]), math.sin(end[2])])
+    gaps = [math.dist(o.center, end[:2]) - o.radius - sc.safety_margin for o in sc.obstacles]
+    if i % 3 == 0:
+        assert 0.35 - 1e-9 <= to_box <= 0.6 + 1e-9
+    elif i % 3 == 1:
+        o = sc.obstacles[int(np.argmin(gaps))]
+        assert 0.05 - 1e-9 <= min(gaps) <= 0.25 + 1e-9
+        assert (np.asarray(o.center) - end[:2]) @ ahead > 0  # ahead of the held point
+    else:
+        assert to_box >= 1.0 and all(g > 0.5 for g in gaps)
 
 
 def test_resample_and_straight_stretches():

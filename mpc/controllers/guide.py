@@ -239,9 +239,27 @@ class GuideCheck:
         plan: GuidePlan,
         terminal: Callable[[np.ndarray], Any] | None = None,
     ) -> GuideVerdict:
-        """The verdict at step ``k``, state ``x``, reference ``window`` ``(T+1, 3)``: refined controls ``U``
-        ``(T, 2)`` (within their bounds) against the guide's ``plan``; ``terminal``: the MPC's terminal cost
-        where it is not ``l_T`` (``terminal=gpi``)."""
+        """The verdict at one step.
+
+        Parameters
+        ----------
+        k, x
+            The step and the measured state.
+        window
+            The reference window ``(T+1, 3)`` (heading unwrapped).
+        U
+            The refined plan's controls ``(T, 2)``, within their bounds.
+        plan
+            The guide's plan for this step.
+        terminal
+            The MPC's terminal cost where it is not ``l_T`` (``terminal=gpi``).
+
+        Returns
+        -------
+        GuideVerdict
+            Whose control to apply, the two plans' costs by the yardstick, over how many steps, and the guide
+            plan's cost under the MPC's own cost.
+        """
         T = len(U)
         X, both = self._X, self._U
         X[0] = unicycle_rollout(x, U, self.dt)

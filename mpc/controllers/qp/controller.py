@@ -19,7 +19,10 @@ backtracking line search (``alpha = 1, 1/2, .. 1/64``) on the L1 merit function 
 the loop, and the first after a failure) iterate to convergence in RTI mode too, in two phases
 (:meth:`ConvexMPC._cold_start`): SQP without the obstacle rows
 from the feed-forward rollout, so that the cost, not the guess, decides on which side of a
-disc the plan goes; then SQP with the half-spaces at that plan.  An RTI step whose QP moves
+disc the plan goes; then SQP with the half-spaces at that plan.  With a guide the cold start begins at the guide's
+plan, without the first phase (the guide has chosen each disc's side), and each step's answer goes through the
+guide's check (:class:`~mpc.controllers.guide.GuideCheck`: the guide's control where the refinement does not cost
+less).  An RTI step whose QP moves
 ``u_0`` by more than ``rti_step_limit`` from the nominal (beyond where the linearisation
 holds) is iterated to convergence the same way.  These solves use a second OSQP object on
 the same arrays, set up for accuracy (``cold_eps``); a cold start also restarts OSQP's
