@@ -41,6 +41,8 @@ TRAJECTORY_COLUMNS = [
     "failure",
     "cut_by",
 ]
+#: the columns a run among moving agents adds at the end (:func:`trajectory_csv`)
+AGENT_COLUMNS = ["agent_gap", "agent_contact"]
 #: columns renamed since an earlier release: old name -> new; :func:`read_trajectory` reads a file written by that
 #: release under the new names (``homotopy_class`` until 0.2.0)
 RENAMED_COLUMNS = {"homotopy_class": "candidate_class"}
@@ -95,7 +97,7 @@ def to_toml(data: Mapping[str, Any]) -> str:
     lists of mappings are written as arrays of inline tables, floats as ``repr`` (read back exactly).
     """
 
-    def value(v) -> str:
+    def value(v, inline: bool = False) -> str:  # inline: inside an inline table, which TOML keeps on one line
         if isinstance(v, bool):
             return "true" if v else "false"
         if isinstance(v, (int, np.integer)):
@@ -106,10 +108,10 @@ def to_toml(data: Mapping[str, Any]) -> str:
         if isinstance(v, str):
             return json.dumps(v)  # a JSON string is a TOML basic string
         if isinstance(v, Mapping):
-            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+            return "{ " + ", ".join(f"{k} = {value(x, True)}" for k, x in v.items()) + " }"
         if isinstance(v, (list, tuple, np.ndarray)):
-            items = [value(x) for x in v]
-            if any(isinstance(x, Mapping) for x in v) or sum(map(len, items)) > 80:
+            items = [value(x, inline) for x in v]
+            if not inline and (any(isinstance(x, Mapping) for x in v) or sum(map(len, items)) > 80):
                 return "[\n" + "".join(f"  {x},\n" for x in items) + "]"
             return "[" + ", ".join(items) + "]"
         raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
@@ -124,16 +126,21 @@ def to_toml(data: Mapping[str, Any]) -> str:
 
 
 def trajectory_csv(result: RunResult) -> str:
-    """The ``trajectory.csv`` text: :data:`TRAJECTORY_COLUMNS`, then the controller's recorded extras.
+    """The ``trajectory.csv`` text: :data:`TRAJECTORY_COLUMNS`, then the controller's recorded extras, then, where
+    the scenario has moving agents, :data:`AGENT_COLUMNS`.
 
     One row per step ``k = 0..N``; the last row holds the final state and its clearance, its
-    control and step columns empty.
+    control and step columns empty.  ``agent_gap`` is step ``k``'s least distance from the robot (on its segment
+    to ``x[k+1]``) to the nearest agent's edge over the continuous motion (negative: inside it), ``agent_contact``
+    1 where it is negative (:mod:`mpc.agents.track`).
     """
     sc = result.scenario
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     extras = list(result.step_extras)
-    w.writerow(TRAJECTORY_COLUMNS + extras)
+    agents = result.agents
+    gaps = agents.nearest() if agents is not None else None
+    w.writerow(TRAJECTORY_COLUMNS + extras + (AGENT_COLUMNS if gaps is not None else []))
     clearance = sc.clearance(result.states[:, :2])
     for k in range(result.steps + 1):  # output formatting, once per run
         x, r = result.states[k], result.references[k]
@@ -156,6 +163,8 @@ def trajectory_csv(result: RunResult) -> str:
             row += [_cell(result.step_extras[key][k]) for key in extras]
         else:
             row += [""] * (2 + len(extras))
+        if gaps is not None:
+            row += [f"{gaps[k]:.6f}", int(gaps[k] < 0)] if k < result.steps else ["", ""]
         w.writerow(row)
     return buf.getvalue()
 

@@ -6,7 +6,9 @@ importing it registers what it adds:
 
 * controllers, with :func:`mpc.registry.register` (``mpc-track solvers`` lists them);
 * **providers**, with :func:`register_provider`: a service an MPC asks for by name, such as the
-  terminal value of ``terminal=gpi``, the plan of ``guide=gpi`` or the risk model of ``shield=dp``.
+  terminal value of ``terminal=gpi``, the plan of ``guide=gpi``, the risk model of ``shield=dp`` or the
+  moving agents' forecast of ``predictor=cv`` (``mpc`` registers its own predictors, ``cv``, ``frozen`` and
+  ``known``, in :mod:`mpc.agents.predict`).
   A provider is a factory ``(scenario, owner, **options) -> object`` of the kind's protocol (see
   :data:`KINDS`); :func:`provider` finds it.
 
@@ -37,6 +39,7 @@ KINDS = {
     "terminal": "a mpc.controllers.terminal.TerminalValue (the MPCs' terminal cost)",
     "guide": "a mpc.controllers.guide.Guide (a plan for the MPCs to linearise around)",
     "shield": "a mpc.controllers.shield.RiskModel (the failure probability a shield filters controls by)",
+    "predictor": "a mpc.agents.predict.Predictor (the moving agents' centres and covariances over a horizon)",
 }
 
 _loaded: dict[str, str | None] | None = None  # plugin module -> None, or why it failed to import

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .agents.spec import Crowd, Mover, crowd_from, movers_from
+from .agents.spec import PATH_ONLY, Crowd, Mover, crowd_from, movers_from
 from .agents.world import AgentWorld
 from .errors import ScenarioError
 from .geometry import box_distance, disc_distances, wrap_angle
@@ -270,25 +270,42 @@ class Scenario:
         if self.crowd is not None and not isinstance(self.crowd, Crowd):
             raise ScenarioError("crowd", "must be a crowd (mpc.agents.Crowd) or absent")
         starts = [(f"agents[{i}]", a.position(0.0, self.dt), a.radius) for i, a in enumerate(self.agents)]
+        ends = []
         if self.crowd is not None:
+            self._check_substep(self.crowd.model.substep)
             starts += [
                 (f"crowd.walkers[{i}].start", np.array(w.start), self.crowd.radius)
                 for i, w in enumerate(self.crowd.walkers)
             ]
+            ends = [(f"crowd.walkers[{i}].goal", np.array(w.goal)) for i, w in enumerate(self.crowd.walkers)]
+        for key, centre in ends:  # a goal inside a disc is never reached: the walker would push on it for ever
+            self._check_outside_discs(key, centre, "its goal is never reached; give a goal in the free space")
         for key, centre, radius in starts:
-            if len(self.obstacles):
-                inside = disc_distances(centre, self.obstacle_centers, self.obstacle_radii) < 0
-                if inside.any():
-                    i = int(np.flatnonzero(inside)[0])
-                    raise ScenarioError(
-                        key,
-                        f"({centre[0]:g}, {centre[1]:g}) at t = 0 is inside obstacles[{i}]; start it in the free space",
-                    )
+            self._check_outside_discs(key, centre, "at t = 0; start it in the free space")
             if np.linalg.norm(centre - np.asarray(self.start[:2])) < radius:
                 raise ScenarioError(
                     key,
                     f"({centre[0]:g}, {centre[1]:g}) at t = 0 covers the robot's start; start it farther from `start`",
                 )
+
+    def _check_outside_discs(self, key: str, centre: np.ndarray, fix: str) -> None:
+        """Refuse a moving disc's point ``centre`` inside a static disc (``key`` names it, ``fix`` ends the line)."""
+        if not len(self.obstacles):
+            return
+        inside = disc_distances(centre, self.obstacle_centers, self.obstacle_radii) < 0
+        if inside.any():
+            i = int(np.flatnonzero(inside)[0])
+            raise ScenarioError(key, f"({centre[0]:g}, {centre[1]:g}) is inside obstacles[{i}] {fix}")
+
+    def _check_substep(self, substep: float) -> None:
+        """The walkers' integration step must cut the control step into whole substeps."""
+        n = self.dt / substep
+        if substep > self.dt or abs(n - round(n)) > 1e-9 * max(1.0, n):
+            raise ScenarioError(
+                "crowd.model.substep",
+                f"{substep:g} s does not cut the time step dt = {self.dt:g} s into whole substeps; give dt / n "
+                f"(e.g. {self.dt / max(1, round(n)):g})",
+            )
 
     @property
     def has_agents(self) -> bool:
@@ -493,7 +510,11 @@ class Scenario:
         out: dict[str, Any] = {}
         if self.agents:
             out["agents"] = [
-                {f.name: _plain(getattr(a, f.name)) for f in dataclasses.fields(a) if f.name != "where"}
+                {
+                    f.name: _plain(getattr(a, f.name))
+                    for f in dataclasses.fields(a)
+                    if f.name != "where" and not (a.kind == "steps" and f.name in PATH_ONLY)
+                }
                 for a in self.agents
             ]
         if self.crowd is not None:

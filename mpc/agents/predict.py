@@ -19,7 +19,14 @@ the robot's straight segment is checked too): a centre ``c_j`` and a covariance 
   with pedestrians, whose future no controller knows).
 
 A predictor is a provider of kind ``"predictor"`` (:mod:`mpc.plugins`): a factory
-``(scenario, owner, **options) -> Predictor``; another package adds its own the same way.
+``(scenario, owner, **options) -> Predictor``, found by :func:`make_predictor`.  This module registers the three
+built-ins; another package adds its own the same way::
+
+    from mpc.plugins import register_provider
+    register_provider("predictor", "mine", lambda scenario, owner, **options: MyPredictor(**options))
+
+A forecast is the interface the controllers read (the MPCs' agent constraints, the shield's agent term): per agent
+its centres at the half steps, an isotropic or full covariance, its radius and whether it is a scheduled mover.
 """
 
 from __future__ import annotations
@@ -29,6 +36,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..errors import OptionError
+from ..plugins import provider, register_provider
 from .world import AgentSnapshot
 
 #: the constant-velocity predictor's defaults (docs/design.md, "Moving agents", says how they were chosen)
@@ -157,8 +166,59 @@ class Known:
         return AgentForecast(centers, cov, snapshot.radii.copy(), snapshot.scheduled.copy())
 
 
+BUILTIN = {"cv": ConstantVelocity, "frozen": Frozen, "known": Known}
+
+
 def builtin_predictor(name: str, **options: Any) -> Predictor:
     """The built-in predictor ``name`` (``"cv"``, ``"frozen"``, ``"known"``) with its options."""
-    kinds: dict[str, Any] = {"cv": ConstantVelocity, "frozen": Frozen, "known": Known}
-    made: Predictor = kinds[name](**options)
+    made: Predictor = BUILTIN[name](**options)
     return made
+
+
+def _factory(name: str):
+    def factory(scenario: Any, owner: str, **options: Any) -> Predictor:
+        """The built-in predictor ``name`` for ``scenario`` (``known`` refuses pedestrians, whose future no
+        controller knows); a bad option is one :class:`~mpc.errors.OptionError` naming ``owner``."""
+        crowd = getattr(scenario, "crowd", None)
+        if name == "known" and crowd is not None and crowd.size:
+            raise OptionError(
+                f"{owner}: predictor=known knows only scheduled movers, and this scenario has pedestrians "
+                "([crowd]); use predictor=cv (or frozen)"
+            )
+        try:
+            return builtin_predictor(name, **options)
+        except TypeError as exc:
+            raise OptionError(f"{owner}: predictor={name}: {exc}") from None
+
+    return factory
+
+
+def make_predictor(name: str, scenario: Any, owner: str = "", **options: Any) -> Predictor:
+    """The predictor provider ``name`` (:mod:`mpc.plugins`, kind ``"predictor"``) built for ``scenario``.
+
+    Parameters
+    ----------
+    name : str
+        ``"cv"``, ``"frozen"``, ``"known"`` or a plugin's name.
+    scenario : Scenario
+        The scenario it forecasts for.
+    owner : str
+        The controller asking, for error messages.
+    **options
+        The predictor's own options (``std0``, ``drift``, ``turn`` for ``cv``).
+
+    Returns
+    -------
+    Predictor
+
+    Raises
+    ------
+    OptionError
+        An unknown name (the message lists the known ones), or a predictor that refuses the scenario.
+    """
+    made: Predictor = provider("predictor", name, owner)(scenario, owner, **options)
+    return made
+
+
+for _name in BUILTIN:
+    register_provider("predictor", _name, _factory(_name))

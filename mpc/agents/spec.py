@@ -40,6 +40,8 @@ from ..validate import check_keys, table, vector
 CROWD_STREAM = 0x70ED
 MOVER_KINDS = ("path", "steps")
 MOVER_MODES = ("loop", "bounce", "stop")
+#: the keys only a ``kind = "path"`` mover reads
+PATH_ONLY = ("speed", "mode", "phase")
 #: the speeds (m/s) a walker may be given: from a slow stroll to a brisk walk
 WALKING_SPEEDS = (0.1, 2.5)
 
@@ -321,6 +323,12 @@ def movers_from(data: Any) -> tuple[Mover, ...]:
         for key in ("radius", "points"):
             if key not in given:
                 raise ScenarioError(f"{where}.{key}", "is missing")
+        if given.get("kind", "path") == "steps":
+            for key in PATH_ONLY:
+                if key in given:
+                    raise ScenarioError(
+                        f"{where}.{key}", 'has no effect with kind = "steps" (points are per step); drop it'
+                    )
         built.append(Mover(**given, where=where))
     return tuple(built)
 

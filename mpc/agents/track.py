@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .world import StepMotion, closest_approach
+from .world import AgentSnapshot, StepMotion, closest_approach
 
 #: the robot moves (m/s, its commanded ``v``) when a contact begins: the contact counts as the robot's
 MOVING_SPEED = 0.05
@@ -36,12 +36,15 @@ class AgentTrack:
     gap : numpy.ndarray
         ``(N, n)``: each step's least distance from the robot to the agent's edge over the continuous motion
         (negative: inside it).
+    velocities : numpy.ndarray
+        ``(N+1, n, 2)``: the agents' velocities at the samples (what a controller measured, m/s).
     """
 
     positions: np.ndarray
     radii: np.ndarray
     scheduled: np.ndarray
     gap: np.ndarray
+    velocities: np.ndarray | None = None
 
     @classmethod
     def empty(cls, steps: int, radii: np.ndarray, scheduled: np.ndarray) -> AgentTrack:
@@ -52,6 +55,7 @@ class AgentTrack:
             np.asarray(radii, float),
             np.asarray(scheduled, bool),
             np.full((steps, n), np.nan),
+            np.full((steps + 1, n, 2), np.nan),
         )
 
     @property
@@ -63,6 +67,8 @@ class AgentTrack:
         """Step ``k``'s motion: the samples at both ends and the step's gaps."""
         self.positions[k] = motion.agents[0]
         self.positions[k + 1] = motion.agents[-1]
+        if self.velocities is not None and motion.velocities is not None:
+            self.velocities[k], self.velocities[k + 1] = motion.velocities
         if self.n:
             distance, _ = closest_approach(motion.robot, motion.agents)
             self.gap[k] = distance - self.radii
@@ -73,10 +79,19 @@ class AgentTrack:
         return self.gap < 0
 
     def nearest(self) -> np.ndarray:
-        """``(N,)``: each step's gap to the nearest agent (``inf`` without agents)."""
+        """``(N,)``: each step's gap to the nearest agent (``inf`` without agents; NaN for a step not run)."""
         if not self.n:
             return np.full(len(self.gap), np.inf)
-        return np.nanmin(self.gap, axis=1)
+        out = np.full(len(self.gap), np.nan)
+        run = ~np.isnan(self.gap).all(axis=1)
+        out[run] = np.nanmin(self.gap[run], axis=1)
+        return out
+
+    def snapshot(self, k: int, movers: tuple = (), dt: float = 0.5) -> AgentSnapshot:
+        """The agents as a controller measured them at step ``k`` (:class:`~mpc.agents.world.AgentSnapshot`), from
+        the record: for figures that draw a forecast after the run."""
+        v = self.velocities[k] if self.velocities is not None else np.zeros((self.n, 2))
+        return AgentSnapshot(k * dt, self.positions[k], v, self.radii, self.scheduled, tuple(movers), dt)
 
     def metrics(self, controls: np.ndarray) -> dict[str, Any]:
         """The run's agent metrics (the module docstring's definitions).

@@ -82,6 +82,7 @@ class StepMotion:
     agents: np.ndarray  #: ``(S+1, n, 2)`` the agents' centres
     robot: np.ndarray  #: ``(S+1, 2)`` the robot's position on its segment
     radii: np.ndarray  #: ``(n,)``
+    velocities: np.ndarray | None = None  #: ``(2, n, 2)`` the agents' velocities at ``t_k`` and ``t_{k+1}``
 
 
 def closest_approach(robot: np.ndarray, agents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,13 +254,19 @@ class AgentWorld:
         times = self.k * self.dt + frac * self.dt
         walkers = np.empty((S + 1, len(self.p), 2))
         walkers[0] = self.p
+        v_start = self.v.copy()
         for s in range(S):  # a handful of substeps a step; each is vectorised over the walkers
             self._substep(h, robot[s], robot_v)
             walkers[s + 1] = self.p
         movers = np.stack([mv.position(times, self.dt) for mv in self.movers], axis=1) if self.movers else None
         agents = walkers if movers is None else np.concatenate([movers, walkers], axis=1)
+        velocities = np.stack([v_start, self.v])
+        if self.movers:
+            ends = times[[0, -1]]
+            mv_v = np.stack([mv.velocity(ends, self.dt) for mv in self.movers], axis=1)  # (2, movers, 2)
+            velocities = np.concatenate([mv_v, velocities], axis=1)
         self.k += 1
-        return StepMotion(times=times, agents=agents, robot=robot, radii=self.radii)
+        return StepMotion(times=times, agents=agents, robot=robot, radii=self.radii, velocities=velocities)
 
     def _substep(self, h: float, robot: np.ndarray, robot_v: np.ndarray) -> None:
         """One semi-implicit Euler substep of the walkers (:class:`~mpc.agents.spec.SocialForce`)."""

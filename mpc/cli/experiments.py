@@ -56,6 +56,7 @@ def add_parser(subparsers: Any) -> None:
     add_scenario_options(p)
     add_solver_options(p)
     add_run_options(p, default_workers=1)
+    add_agent_free_option(p)
 
     p = subparsers.add_parser(
         "oracle",
@@ -137,6 +138,17 @@ def add_run_options(p: argparse.ArgumentParser, default_workers: int) -> None:
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def add_agent_free_option(p: argparse.ArgumentParser) -> None:
+    """``--agent-free`` / ``--no-agent-free``: the agent-free twins of every run (compare and suite)."""
+    p.add_argument(
+        "--agent-free",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="among moving agents, also run every solver on the same seeds without them, for the cost's ratio to "
+        "those runs (default: on where the scenario has agents; it doubles the runs)",
+    )
+
+
 def run_options_from_args(
     args: argparse.Namespace, scenario: Scenario
 ) -> tuple[list[int], Path | None, dict[str, Any]]:
@@ -194,7 +206,8 @@ def compare_command(args: argparse.Namespace) -> int:
     sc = scenario_from_args(args)
     seeds, out, keywords = run_options_from_args(args, sc)
     names = resolve_solvers(args.solvers)
-    result = compare(sc, names, seeds, options=route_options(names, controller_options(args)), **keywords)
+    options = route_options(names, controller_options(args))
+    result = compare(sc, names, seeds, options=options, agent_free_runs=args.agent_free, **keywords)
     _finish(result, out, not args.no_plot)
     return 0
 

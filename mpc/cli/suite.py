@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         steps=steps,
         max_step_ms=limit_ms,
         options=options,
+        agent_free_runs=args.agent_free,
     )
     wall = time.perf_counter() - t0
     print(markdown(result), end="")
@@ -130,6 +131,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-plot", action="store_true", help="with --out: skip suite.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="describe the families and their parameters, and exit")
+    from .experiments import add_agent_free_option
+
+    add_agent_free_option(p)
     return p
 
 

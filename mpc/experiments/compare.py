@@ -15,6 +15,12 @@ Aggregates over the ``n`` seeds of a variant: for each of :data:`METRICS` the me
 step time's median and 95th percentile over all steps of all seeds (pooled); the
 worst clearance.  Without noise every seed is the same run, so one is run, and
 ``closed_loop_cost / oracle cost`` is reported (:mod:`mpc.oracle`).
+
+Among moving agents (a scenario with ``[[agents]]`` or ``[crowd]``) each aggregate also holds ``agents``
+(:func:`mpc.experiments.agents.agent_aggregate`: runs with an agent collision, contacts while moving per run, the
+least gap, ...) and, with ``agent_free`` (the default there), every variant runs a second time on the same seeds
+with the agents taken out, so the aggregate has the cost's ratio to the agent-free runs
+(``agents.cost_vs_agent_free``) and each run's record its ``agent_free_cost``.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from ..metrics import step_time_stats
 from ..scenario import Scenario
 from ..simulate import RunResult
 from . import report
+from .agents import AGENT_FREE, agent_aggregate, agent_free, wants_agent_free
 from .runner import (
     DEFAULT_SEEDS,
     RunSettings,
@@ -60,8 +67,12 @@ def _mean_std(values: Sequence[float]) -> dict[str, float]:
     }
 
 
-def aggregate(runs: Sequence[RunResult], oracle_cost: float | None = None) -> dict[str, Any]:
-    """Mean/std over seeds of :data:`METRICS`, pooled step-time median and p95, worst clearance."""
+def aggregate(
+    runs: Sequence[RunResult], oracle_cost: float | None = None, free: Sequence[RunResult] | None = None
+) -> dict[str, Any]:
+    """Mean/std over seeds of :data:`METRICS`, pooled step-time median and p95, worst clearance; among agents their
+    figures (``agents``: :func:`~mpc.experiments.agents.agent_aggregate`, with ``free``, the runs' agent-free
+    twins in the same seed order, the cost's ratio to them)."""
     summaries = [r.summary() for r in runs]
     agg: dict[str, Any] = {"solver": runs[0].solver, "runs": len(runs), "seeds": [r.seed for r in runs]}
     agg.update({key: _mean_std([s[key] for s in summaries]) for key in METRICS})
@@ -70,6 +81,10 @@ def aggregate(runs: Sequence[RunResult], oracle_cost: float | None = None) -> di
     agg["step_time_ms"] = step_time_stats(np.concatenate([r.step_ms for r in runs]))
     agg["min_clearance"] = float(min(s["min_clearance"] for s in summaries))
     agg["oracle_ratio"] = agg["closed_loop_cost"]["mean"] / oracle_cost if oracle_cost else None
+    free_costs = [r.metrics["closed_loop_cost"] for r in free] if free else None
+    agents = agent_aggregate(summaries, free_costs)
+    if agents:
+        agg["agents"] = agents
     return agg
 
 
@@ -91,19 +106,26 @@ class ComparisonResult:
     """The oracle cost each variant's cost is divided by (per label: sweeps change the problem)."""
     kind: str = "compare"
     """The file stem of the written tables (``compare.json``, ...)."""
+    agent_free_runs: dict[str, list[RunResult]] = field(default_factory=dict)
+    """Per label, the runs on the scenario without its agents (the same seeds), where they were run."""
 
     @cached_property
     def solvers(self) -> dict[str, dict[str, Any]]:
         """Aggregate per label (``params`` holds a sweep point's grid values)."""
         out = {}
         for v in self.variants:
-            agg = aggregate(self.runs[v.label], self.oracle_costs.get(v.label))
+            agg = aggregate(self.runs[v.label], self.oracle_costs.get(v.label), self.agent_free_runs.get(v.label))
             out[v.label] = {"label": v.label, **agg, "params": dict(v.params), "options": dict(v.options)}
         return out
 
     def to_dict(self) -> dict[str, Any]:
         """The ``KIND.json`` object."""
-        runs = [{"label": label, **r.summary()} for label, rs in self.runs.items() for r in rs]
+        runs = []
+        for label, rs in self.runs.items():
+            free = self.agent_free_runs.get(label)
+            for i, r in enumerate(rs):
+                extra = {"agent_free_cost": free[i].metrics["closed_loop_cost"]} if free else {}
+                runs.append({"label": label, **r.summary(), **extra})
         d = {
             "kind": self.kind,
             "scenario": self.variants[0].scenario.to_dict(),
@@ -133,6 +155,7 @@ class ComparisonResult:
                 min_clearance=a["min_clearance"],
                 oracle_ratio=a["oracle_ratio"],
             )
+            row.update(a.get("agents", {}))
             rows.append(row)
         return rows
 
@@ -167,6 +190,7 @@ def compare(
     dask: str | None = None,
     progress: bool | None = False,
     oracle: bool | None = None,
+    agent_free_runs: bool | None = None,
 ) -> ComparisonResult:
     """Run ``solvers`` on ``scenario`` for every seed, every solver on the same noise.
 
@@ -198,6 +222,9 @@ def compare(
     oracle
         Solve the noise-free whole-run optimum and divide each cost by it; ``None``: when there is
         no noise.
+    agent_free_runs
+        Also run every variant on the seeds with the scenario's agents taken out, for the cost's ratio to
+        those runs (the module docstring); ``None``: where the scenario has agents.  It doubles the runs.
 
     Returns
     -------
@@ -223,8 +250,13 @@ def compare(
     seed_list = seed_range(scenario, seeds, noise)
     variants = [Variant(sp.label, sp.solver, scenario, variant_options(sp, options.get(sp.label))) for sp in specs]
     settings = RunSettings(noise=noise, max_step_ms=max_step_ms)
-    runs = execute(variants, seed_list, settings, workers=workers, dask=dask, progress=progress, desc="compare")
-    result = ComparisonResult(variants=variants, seeds=seed_list, noise=noise, runs=runs)
+    twins = []
+    if wants_agent_free(scenario, agent_free_runs):
+        free = agent_free(scenario)
+        twins = [Variant(v.label + AGENT_FREE, v.solver, free, v.options) for v in variants]
+    runs = execute(variants + twins, seed_list, settings, workers=workers, dask=dask, progress=progress, desc="compare")
+    free_runs = {v.label: runs.pop(v.label + AGENT_FREE) for v in variants if v.label + AGENT_FREE in runs}
+    result = ComparisonResult(variants=variants, seeds=seed_list, noise=noise, runs=runs, agent_free_runs=free_runs)
     if oracle if oracle is not None else not noise:
         from ..oracle import solve_oracle  # casadi: imported only when an oracle is asked for
 

@@ -51,6 +51,9 @@ def markdown_table(
         + (["cost / oracle"] if ratio else [])
         + ["collisions", "failures", "step median [ms]", "step p95 [ms]"]
     )
+    agents = any("agents" in a for a in solvers.values())
+    if agents:
+        head += AGENT_HEAD
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for a in solvers.values():
         cells = (
@@ -65,6 +68,7 @@ def markdown_table(
                 f"{a['step_time_ms']['median']:.3f}",
                 f"{a['step_time_ms']['p95']:.3f}",
             ]
+            + (agent_cells(a.get("agents", {})) if agents else [])
         )
         lines.append("| " + " | ".join(cells) + " |")
     runs = f"{len(seeds)} seed{'s' if len(seeds) > 1 else ''} ({seed_text(seeds)})"
@@ -73,12 +77,35 @@ def markdown_table(
         f"{'no noise' if not noise else runs}; mean ± std over seeds; collisions and failures "
         f"are totals over all runs; step times pooled over all steps.",
     ]
+    if agents:
+        note.append(
+            "Agents: runs that touched an agent (on the continuous motion), contact episodes begun while the robot "
+            "moved (v > 0.05 m/s) per run, the least gap to an agent's edge, and the closed-loop cost over the "
+            "same seeds' runs without the agents."
+        )
     if oracle is not None:
         note.append(
             f"Oracle (whole-run optimum, IPOPT {oracle.status}): closed-loop cost {oracle.cost:.2f}, "
             f"RMS {oracle.result.metrics['rms_position_error']:.4f} m."
         )
     return "\n".join(lines + note) + "\n"
+
+
+#: the columns a table among moving agents adds (:func:`agent_cells`)
+AGENT_HEAD = ["agent collision (runs)", "moving contacts / run", "least agent gap [m]", "cost / agent-free"]
+
+
+def agent_cells(a: Mapping[str, Any]) -> list[str]:
+    """The :data:`AGENT_HEAD` cells of an aggregate's ``agents`` figures (empty cells where none)."""
+    if not a:
+        return [""] * len(AGENT_HEAD)
+    ratio = a.get("cost_vs_agent_free")
+    return [
+        str(a["runs_with_agent_collision"]),
+        f"{a['agent_contacts_moving_per_run']:.2f}",
+        f"{a['min_agent_distance']:.3f}",
+        f"{ratio:.3f}" if ratio is not None else "",
+    ]
 
 
 def _pm(agg: Mapping[str, Any], key: str, fmt: str) -> str:

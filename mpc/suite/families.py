@@ -7,6 +7,12 @@ deterministic in ``instance``: its random numbers come from
 that breaks a rule of :mod:`mpc.suite.checks` is redrawn from the same stream
 (so redraws are deterministic too).
 
+Three families put moving discs among the static ones (:mod:`mpc.agents`; left out of ``all``, so the static
+leaderboard stays what it was: run them by name): ``crowd`` (social-force pedestrians in the problem's own layout,
+instance ``i``: ``(4, 8, 12)[i mod 3]`` of them, reactive for ``(i div 3)`` even, blind for odd: instances
+0-2 reactive 4 / 8 / 12, 3-5 blind 4 / 8 / 12, then again), ``patrol`` (scheduled movers crossing a random loop)
+and ``head-on`` (a walker coming down a straight path, reactive on even instances, blind on odd).
+
 Every family but ``warehouse`` keeps the problem's limits (``[-3, 3]^2``,
 ``0 <= v <= 1``, ``|w| <= 1``), time step, cost and safety margin (0.15 m, so the
 narrowest passage allowed is 0.6 m); they differ in reference, obstacles, start
@@ -33,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mpc.agents.spec import Crowd, Mover, Walker
 from mpc.errors import MpcTrackError
 from mpc.geometry import wrap_angle
 from mpc.scenario import LissajousReference, Obstacle, Scenario, ScenarioError, WaypointReference
@@ -362,6 +369,118 @@ def _far_start(rng, instance):
     return add_discs(rng, sc, int(rng.integers(1, 3)), on_path_disc(rng, sc, period, (0.25, 0.45), offset=0.5))
 
 
+# -- the moving world: pedestrians and scheduled movers ----------------------------
+CROWD_COUNTS = (4, 8, 12)
+CROWD_STEPS = 120  # a lap and a fifth of the problem's reference (period 100)
+MOVER_SPEEDS = (0.3, 0.7)  # m/s: slower than the robot's top speed, so it can always get out of the way
+MOVER_CLEARANCE = 1.0  # a mover starts at least this beyond its radius from the robot's start (m)
+
+
+def crowd_setting(instance: int) -> tuple[int, bool]:
+    """``(pedestrians, reactive)`` of a ``crowd`` instance: ``(4, 8, 12)[i mod 3]``, reactive for ``i div 3`` even."""
+    return CROWD_COUNTS[instance % len(CROWD_COUNTS)], (instance // len(CROWD_COUNTS)) % 2 == 0
+
+
+def _crowd(rng, instance):
+    count, reactive = crowd_setting(instance)
+    return _DEFAULT.replace(steps=CROWD_STEPS, crowd=Crowd(count=count, reactive=reactive))
+
+
+def _segment_gap(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    """The distance from the point ``c`` to the segment ``ab``."""
+    d = b - a
+    t = float(np.clip((c - a) @ d / (d @ d), 0.0, 1.0))
+    return float(np.linalg.norm(a + t * d - c))
+
+
+def _crossing_segment(rng, scenario: Scenario, period: int, radius: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """A segment across the reference (about normal to it at a random point), inside the box and clear of the
+    discs by ``radius`` + 0.2 m, or None."""
+    p, n = path_normal(scenario, int(rng.integers(15, period - 5)))
+    a = rng.uniform(-0.5, 0.5)
+    d = np.array([n[0] * math.cos(a) - n[1] * math.sin(a), n[0] * math.sin(a) + n[1] * math.cos(a)])
+    c, h = p + d * rng.uniform(-0.3, 0.3), rng.uniform(1.2, 2.0)
+    ends = (c - h * d, c + h * d)
+    inset = radius + 0.2
+    xmin, xmax, ymin, ymax = _BOX
+    if any(not (xmin + inset <= e[0] <= xmax - inset and ymin + inset <= e[1] <= ymax - inset) for e in ends):
+        return None
+    for o in scenario.obstacles:
+        if _segment_gap(*ends, np.asarray(o.center)) < o.radius + inset:
+            return None
+    return ends
+
+
+def _patrol_mover(rng, scenario: Scenario, period: int, kind: str) -> Mover | None:
+    """One mover across the path: ``"periodic"`` (bouncing with the reference's period), ``"free"`` (bouncing or
+    looping at any speed) or ``"steps"`` (crossing once, later, from one end to the other: its per-step list)."""
+    radius = float(rng.uniform(0.25, 0.4))
+    seg = _crossing_segment(rng, scenario, period, radius)
+    if seg is None:
+        return None
+    a, b = seg
+    L = float(np.linalg.norm(b - a))
+    lap = period * scenario.dt
+    if kind == "periodic":  # a bounce takes 2 L / v = lap / m, m whole
+        ms = [m for m in range(1, 20) if MOVER_SPEEDS[0] <= 2 * L * m / lap <= MOVER_SPEEDS[1]]
+        if not ms:
+            return None
+        speed = 2 * L * ms[int(rng.integers(len(ms)))] / lap
+        mover = Mover(radius, (tuple(a), tuple(b)), speed=speed, mode="bounce", phase=float(rng.uniform(0, L)))
+    elif kind == "free":
+        mode = "bounce" if rng.random() < 0.5 else "loop"
+        pts = (tuple(a), tuple(b)) if mode == "bounce" else (tuple(a), tuple(b), tuple(b + 0.4 * (b - a) / L))
+        mover = Mover(radius, pts, speed=float(rng.uniform(*MOVER_SPEEDS)), mode=mode, phase=float(rng.uniform(0, L)))
+    else:
+        wait, speed = int(rng.integers(10, 80)), float(rng.uniform(*MOVER_SPEEDS))
+        n = int(math.ceil(L / (speed * scenario.dt)))
+        line = [tuple(a + (b - a) * min(1.0, j * speed * scenario.dt / L)) for j in range(n + 1)]
+        mover = Mover(radius, tuple([tuple(a)] * wait + line), kind="steps")
+    start = mover.position(0.0, scenario.dt)
+    return mover if np.linalg.norm(start - np.asarray(scenario.start[:2])) >= radius + MOVER_CLEARANCE else None
+
+
+def patrol_kind(instance: int) -> str:
+    """The movers of a ``patrol`` instance: ``periodic`` (i mod 3 = 0), ``free`` (1), or a ``steps`` mover and
+    free ones (2)."""
+    return ("periodic", "free", "steps")[instance % 3]
+
+
+def _patrol(rng, instance):
+    period = int(rng.integers(100, 131))
+    ref = random_loop(rng, period)
+    sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(), steps=LOOP_STEPS)
+    sc = add_discs(rng, sc, 1, on_path_disc(rng, sc, period, (0.25, 0.45), offset=1.0))
+    kind = patrol_kind(instance)
+    kinds = [kind] * int(rng.integers(1, 4)) if kind != "steps" else ["steps", *["free"] * int(rng.integers(0, 2))]
+    movers = [_patrol_mover(rng, sc, period, k) for k in kinds]
+    if any(m is None for m in movers):
+        return None
+    return sc.replace(agents=tuple(m for m in movers if m is not None))
+
+
+def _head_on(rng, instance):
+    angle, length = rng.uniform(-math.pi, math.pi), rng.uniform(4.0, 5.0)
+    d = np.array([math.cos(angle), math.sin(angle)])
+    c = rng.uniform(-0.5, 0.5, 2)
+    line = np.array([c - 0.5 * length * d, c + 0.5 * length * d])
+    if np.any(np.abs(line) > 3.0 - _INSET):
+        return None
+    pts = resample(line, rng.uniform(0.2, 0.3))
+    ref = WaypointReference(points=tuple(map(tuple, pts)))
+    sc = _DEFAULT.replace(reference=ref, start=start_on(ref), obstacles=(), steps=max(60, len(pts) + 30))
+    n = np.array([-d[1], d[0]]) * (1 if rng.random() < 0.5 else -1)
+
+    def beside():
+        return c + d * rng.uniform(-0.5, 0.5) + n * rng.uniform(0.8, 1.1), rng.uniform(0.25, 0.4)
+
+    sc = add_discs(rng, sc, 1, beside)
+    side = n * rng.uniform(-0.15, 0.15)
+    start, goal = line[1] + d * rng.uniform(1.0, 3.0) + side, line[0] - 1.5 * d + side
+    walker = Walker(tuple(start), tuple(goal), speed=float(rng.uniform(0.8, 1.2)))
+    return sc.replace(crowd=Crowd(walkers=(walker,), reactive=instance % 2 == 0, respawn=False))
+
+
 # -- the warehouse: a floor at scale --------------------------------------------
 WAREHOUSE_FLOOR = (0.0, 100.0, 0.0, 100.0)
 WAREHOUSE_AISLES = (18.0, 34.0, 50.0, 66.0, 82.0)  # the aisles' centre lines (x, metres)
@@ -506,6 +625,35 @@ FAMILIES: dict[str, Family] = {
             "random loop as on-path, 160 steps; start 1-2 m from the path, heading uniform; "
             "1-2 discs r 0.25-0.45 up to 0.5 m off the path",
             _far_start,
+        ),
+        Family(
+            "crowd",
+            "social-force pedestrians crossing the problem's own layout (not in 'all')",
+            "instance i: (4, 8, 12)[i mod 3] pedestrians, reactive (they keep away from the robot) for i div 3 even, "
+            f"blind for odd (0-2 reactive 4/8/12, 3-5 blind 4/8/12, then again); {CROWD_STEPS} steps; r 0.3 m, "
+            "0.8-1.2 m/s, edge to edge and respawned, drawn from the run's seed; the default layout",
+            _crowd,
+            layout_fixed=True,
+            in_all=False,
+        ),
+        Family(
+            "patrol",
+            "scheduled movers crossing a random loop, whose whole future every controller knows (not in 'all')",
+            "random loop as on-path, 160 steps, one disc up to 1 m off the path; movers r 0.25-0.4 m at "
+            "0.3-0.7 m/s across the path (2.4-4 m segments): i mod 3 = 0: 1-3 bouncing with the reference's "
+            "period (GPI's periodic horizon), 1: 1-3 bouncing or looping at any speed, 2: one crossing once "
+            "later (a per-step list) and 0-1 free ones (1 and 2: GPI's finite horizon)",
+            _patrol,
+            in_all=False,
+        ),
+        Family(
+            "head-on",
+            "a walker coming down a straight path (not in 'all')",
+            "a 4-5 m straight path through the middle at 0.4-0.6 m/s (60 steps: it holds its end), one disc "
+            "r 0.25-0.4 0.8-1.1 m beside it; a walker at 0.8-1.2 m/s from 1-3 m beyond its end back along it (up to 0.15 m off), once; "
+            "reactive on even instances, blind on odd",
+            _head_on,
+            in_all=False,
         ),
         Family(
             "warehouse",

@@ -11,6 +11,11 @@ label, ``ipopt[terminal=gpi]``), status (``ok`` or ``n/a`` with the reason), eve
   reached on the same (family, instance, seed), so 1 is the best of the field;
 - ``step_ms_p99``: the 99th percentile of its step times.
 
+Among moving agents (the ``crowd``, ``patrol`` and ``head-on`` families) a record also has the agent metrics
+(``summary.json``'s) and, where the agent-free twin ran, ``agent_free_cost`` and ``cost_vs_agent_free`` (the run's
+cost over its twin's); the aggregate then has ``agents``
+(:func:`mpc.experiments.agents.agent_aggregate`), and the tables a column of runs with an agent collision.
+
 Per solver and family (and over all families): runs, runs not applicable,
 runs with a collision, collisions (steps outside the free space, summed),
 stalled runs, solver failures (failed steps, summed, and runs with one), the
@@ -33,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from mpc.experiments.agents import agent_aggregate
+from mpc.experiments.report import AGENT_HEAD, agent_cells
 from mpc.io import atomic_write, atomic_write_text, to_json
 from mpc.metrics import position_errors
 from mpc.simulate import RunResult
@@ -81,6 +88,9 @@ def records(result: SuiteResult) -> list[dict[str, Any]]:
                 cost_ratio=s["closed_loop_cost"] / best[run.family, run.instance, run.seed],
                 step_ms_p99=float(np.percentile(run.outcome.step_ms, 99)),
             )
+            if run.agent_free is not None:
+                free = run.agent_free.metrics["closed_loop_cost"]
+                rec.update(agent_free_cost=free, cost_vs_agent_free=s["closed_loop_cost"] / free if free else None)
         out.append(rec)
     return out
 
@@ -102,6 +112,10 @@ def aggregate(recs: Sequence[dict[str, Any]], runs: Sequence[SuiteRun]) -> dict[
         cost_ratio={"median": float(np.median(ratio)), "p90": float(np.percentile(ratio, 90))},
         step_ms={"median": float(np.median(steps)), "p99": float(np.percentile(steps, 99))},
     )
+    with_agents = [r for r in ok if "agent_collisions" in r]
+    if with_agents:
+        free = [r.get("agent_free_cost") for r in with_agents]
+        agg["agents"] = agent_aggregate(with_agents, None if None in free else free)
     return agg
 
 
@@ -151,8 +165,13 @@ def cells(a: Mapping[str, Any]) -> list[str]:
 
 
 def _table(rows: dict[str, dict[str, Any]]) -> list[str]:
-    lines = ["| solver | " + " | ".join(COLUMNS) + " |", "|" + "---|" * (len(COLUMNS) + 1)]
-    return lines + [f"| {s} | " + " | ".join(cells(a)) + " |" for s, a in rows.items()]
+    agents = any("agents" in a for a in rows.values())
+    head = [*COLUMNS, *(AGENT_HEAD if agents else [])]
+    lines = ["| solver | " + " | ".join(head) + " |", "|" + "---|" * (len(head) + 1)]
+    return lines + [
+        f"| {s} | " + " | ".join(cells(a) + (agent_cells(a.get("agents", {})) if agents else [])) + " |"
+        for s, a in rows.items()
+    ]
 
 
 def markdown(result: SuiteResult, aggs: dict[str, dict[str, dict]] | None = None) -> str:
@@ -180,6 +199,17 @@ def markdown(result: SuiteResult, aggs: dict[str, dict[str, dict]] | None = None
     return "\n".join(lines) + "\n"
 
 
+#: the agent figures suite.csv has where any run had agents
+AGENT_CSV = [
+    "runs_with_agent_collision",
+    "runs_with_moving_contact",
+    "agent_contacts_moving_per_run",
+    "runs_with_mover_collision",
+    "min_agent_distance",
+    "cost_vs_agent_free",
+]
+
+
 def csv_text(aggs: dict[str, dict[str, dict]]) -> str:
     cols = [
         "family",
@@ -196,6 +226,8 @@ def csv_text(aggs: dict[str, dict[str, dict]]) -> str:
         "step_ms_median",
         "step_ms_p99",
     ]
+    if any("agents" in a for by_solver in aggs.values() for a in by_solver.values()):
+        cols += AGENT_CSV
     buf = _io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
@@ -206,6 +238,7 @@ def csv_text(aggs: dict[str, dict[str, dict]]) -> str:
             for key in ("cost_ratio", "step_ms"):
                 for stat, v in a.get(key, {}).items():
                     row[f"{key}_{stat}"] = v
+            row.update({k: v for k, v in a.get("agents", {}).items() if k in AGENT_CSV})
             w.writerow(row)
     return buf.getvalue()
 

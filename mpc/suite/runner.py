@@ -23,6 +23,7 @@ from typing import Any
 
 from mpc import registry
 from mpc.experiments import RunSettings, SolverSpec, Variant, execute, solver_spec, solver_specs, variant_options
+from mpc.experiments.agents import AGENT_FREE, agent_free, wants_agent_free
 from mpc.scenario import Scenario
 from mpc.simulate import RunResult
 
@@ -51,6 +52,8 @@ class SuiteRun:
     solver: str
     result: RunResult | None = None
     reason: str = ""
+    agent_free: RunResult | None = None
+    """Among moving agents, the same seed's run with the agents taken out (where those were run)."""
 
     @property
     def applicable(self) -> bool:
@@ -122,6 +125,7 @@ def run_suite(
     steps: int | None = None,
     max_step_ms: float | None = None,
     options: Mapping[str, Mapping[str, Any]] | None = None,
+    agent_free_runs: bool | None = None,
 ) -> SuiteResult:
     """Run every solver on every case of the suite and every seed of the case.
 
@@ -155,6 +159,9 @@ def run_suite(
     options
         Per label, keyword options for its controller (a variant's own bracketed options win), as
         :func:`mpc.experiments.compare` takes them.
+    agent_free_runs
+        On a case with moving agents, also run every solver on its seeds with the agents taken out (the records'
+        ``cost_vs_agent_free``); ``None``: on for every case with agents (it doubles those runs).
 
     Returns
     -------
@@ -184,6 +191,11 @@ def run_suite(
             if c.instance == i
             for s in names
             if verdicts[c.family, i, s] is None
+        ]
+        variants += [
+            Variant(v.label + AGENT_FREE, v.solver, agent_free(v.scenario), v.options)
+            for v in variants
+            if wants_agent_free(v.scenario, agent_free_runs)
         ]
         if variants:
             by_label.update(
@@ -219,9 +231,11 @@ def _suite_runs(
         seed_list = seeds_of(c.instance, result.seeds, result.first_seed)
         for s in result.solvers:
             reason = verdicts[c.family, c.instance, s]
-            runs: Sequence[RunResult | None] = by_label.get(f"{c.family}/{c.instance}/{s}", [None] * len(seed_list))
-            for seed, run in zip(seed_list, runs, strict=True):
-                out.append(SuiteRun(c.family, c.instance, seed, s, run, reason or ""))
+            label = f"{c.family}/{c.instance}/{s}"
+            runs: Sequence[RunResult | None] = by_label.get(label, [None] * len(seed_list))
+            free: Sequence[RunResult | None] = by_label.get(label + AGENT_FREE, [None] * len(seed_list))
+            for seed, run, twin in zip(seed_list, runs, free, strict=True):
+                out.append(SuiteRun(c.family, c.instance, seed, s, run, reason or "", twin))
     return out
 
 
