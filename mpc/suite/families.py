@@ -650,8 +650,8 @@ FAMILIES: dict[str, Family] = {
             "head-on",
             "a walker coming down a straight path (not in 'all')",
             "a 4-5 m straight path through the middle at 0.4-0.6 m/s (60 steps: it holds its end), one disc "
-            "r 0.25-0.4 0.8-1.1 m beside it; a walker at 0.8-1.2 m/s from 1-3 m beyond its end back along it (up to 0.15 m off), once; "
-            "reactive on even instances, blind on odd",
+            "r 0.25-0.4 0.8-1.1 m beside it; a walker at 0.8-1.2 m/s from 1-3 m beyond its end back along it "
+            "(up to 0.15 m off), once; reactive on even instances, blind on odd",
             _head_on,
             in_all=False,
         ),
