@@ -58,9 +58,26 @@ cell; a stage's slab of grid points (a rectangle, one per heading node and speed
 overlaps, each checked against the rectangle.  No raster of the workspace: memory and build time grow with the
 discs (and their distinct radii), and the work of a stage with the discs near the reference then.
 
+Scheduled movers
+----------------
+A scenario's scheduled movers (:class:`mpc.agents.spec.Mover`: discs whose whole motion is given) are discs of the
+same term that move: for the step from ``t_k`` to ``t_{k+1}`` the mean next position ``p`` is charged against each
+mover's centre at ``t_{k+1}``, and the robot's mean midpoint ``q = (p_k + p) / 2`` against its centre at
+``t_{k+1/2}`` (contact between the samples: a mover crossing the robot's segment), each with the margin's indicator
+and the contact probability of a disc (the tables above, its radius among them):
+
+    F_movers(p, q, k) = C_coll [min_j ||p - c_j(t_{k+1})|| - r_j < margin  or  the same of q at t_{k+1/2}]
+                      + C_contact min(1, sum_j P_j(p; c_j(t_{k+1})) + P_j(q; c_j(t_{k+1/2})))
+
+added to ``F`` (an upper bound of the union, as the discs' sum).  The movers' centres are tabled once at every
+half step (:attr:`CollisionTerm.movers`, ``(H, n_movers, 6)`` rows of the discs' layout): over one period of ``2 P``
+half steps where every mover repeats with the reference's period ``P`` (:func:`mover_period`; the GPI policy is
+then periodic), else over four runs' length and more, and held at the table's end past it.  A mover is few discs
+and has no index: each is checked at every point (its reach first).
+
 The kernels are compiled (numba, :mod:`dp._numba`); the controllers' look-ahead (:mod:`dp.controller`,
-:mod:`dp.rollout`) and the shield (:mod:`dp.safety`) call :func:`penalty_at` with :attr:`CollisionTerm.args`, the
-grid MDP :meth:`CollisionTerm.stage`.
+:mod:`dp.rollout`) and the shield (:mod:`dp.safety`) call :func:`penalty_at` with :attr:`CollisionTerm.args` (and
+:func:`mover_penalty` with :attr:`CollisionTerm.mover_args`), the grid MDP :meth:`CollisionTerm.stage`.
 """
 
 from __future__ import annotations
@@ -85,8 +102,10 @@ _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 # the layout of CollisionTerm.params
 P_BOX = 0  # x_min, x_max, y_min, y_max
-P_MARGIN, P_CM, P_CC, P_SX, P_SY, P_BOX_REACH, P_H, P_GX, P_GY, P_CELL, P_NCX, P_NCY, P_MODE = range(4, 17)
-N_PARAMS = 17
+P_MARGIN, P_CM, P_CC, P_SX, P_SY, P_BOX_REACH, P_H, P_GX, P_GY, P_CELL, P_NCX, P_NCY, P_MODE, P_MPERIOD = range(4, 18)
+N_PARAMS = 18
+#: a finite mover table covers this many runs' length (and MOVER_PAD steps more) before it holds its last row
+MOVER_RUNS, MOVER_PAD = 4, 256
 MODE_NONE, MODE_TABLE, MODE_QUADRATURE = 0.0, 1.0, 2.0
 # the columns of CollisionTerm.discs
 D_CX, D_CY, D_R, D_REACH, D_ROW, D_D0 = range(6)
@@ -210,6 +229,98 @@ def penalty_at(px, py, P, discs, tables, cell_start, cell_items):
 
 
 @jit
+def _mover_row(h, P, n_h):
+    """The mover table's row of half step ``h``: modulo its period, else held at its last row."""
+    per = int(P[P_MPERIOD])
+    if per > 0:
+        return h % per
+    return h if h < n_h else n_h - 1
+
+
+@jit
+def mover_penalty(px, py, qx, qy, k, P, MV, tables):
+    """``F_movers`` of the step ``k -> k+1`` (module docstring): the mean next position ``(px, py)`` against the
+    movers at ``t_{k+1}``, the midpoint ``(qx, qy)`` at ``t_{k+1/2}``; ``MV`` is :attr:`CollisionTerm.movers`."""
+    m = MV.shape[1]
+    if m == 0:
+        return 0.0
+    n_h = MV.shape[0]
+    E = MV[_mover_row(2 * k + 2, P, n_h)]
+    M = MV[_mover_row(2 * k + 1, P, n_h)]
+    margin = P[P_MARGIN]
+    near = False
+    contact = 0.0
+    for i in range(m):
+        for j in range(2):
+            D = E if j == 0 else M
+            dx = (px if j == 0 else qx) - D[i, D_CX]
+            dy = (py if j == 0 else qy) - D[i, D_CY]
+            d = math.sqrt(dx * dx + dy * dy)
+            if d < D[i, D_REACH]:
+                if d - D[i, D_R] < margin:
+                    near = True
+                contact += _disc_prob(dx, dy, d, i, P, D, tables)
+    if contact > 1.0:
+        contact = 1.0
+    return (P[P_CM] if near else 0.0) + P[P_CC] * contact
+
+
+@jit
+def _mover_points(PX, PY, QX, QY, k, P, MV, tables, out):
+    for j in range(PX.shape[0]):
+        out[j] = mover_penalty(PX[j], PY[j], QX[j], QY[j], k, P, MV, tables)
+
+
+@jit
+def _mover_slab(xs, ys, ox, oy, D, P, tables, contact, near, box):
+    """Every mover of ``D`` on the slab ``(xs + ox) x (ys + oy)``: its terms added into ``contact`` and ``near``, the
+    rectangle of nodes touched widened in ``box`` (``[ix0, ix1, iy0, iy1]``)."""
+    margin = P[P_MARGIN]
+    for i in range(D.shape[0]):
+        cx, cy, r, reach = D[i, D_CX], D[i, D_CY], D[i, D_R], D[i, D_REACH]
+        a, b = np.searchsorted(xs, cx - reach - ox), np.searchsorted(xs, cx + reach - ox)
+        c, e = np.searchsorted(ys, cy - reach - oy), np.searchsorted(ys, cy + reach - oy)
+        if a >= b or c >= e:
+            continue
+        box[0], box[1], box[2], box[3] = min(box[0], a), max(box[1], b), min(box[2], c), max(box[3], e)
+        for ix in range(a, b):
+            dx = (xs[ix] + ox) - cx
+            for iy in range(c, e):
+                dy = (ys[iy] + oy) - cy
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < reach:
+                    if d - r < margin:
+                        near[ix, iy] = True
+                    contact[ix, iy] += _disc_prob(dx, dy, d, i, P, D, tables)
+
+
+@jit
+def _mover_stage(xs, ys, shx, shy, mhx, mhy, k, P, MV, tables, out):
+    """``F_movers`` of step ``k`` added into every slab ``out[a, b]`` (end offsets ``sh``, midpoint offsets ``mh``)."""
+    n_a, n_b = shx.shape
+    nx, ny = xs.shape[0], ys.shape[0]
+    n_h = MV.shape[0]
+    E = MV[_mover_row(2 * k + 2, P, n_h)]
+    M = MV[_mover_row(2 * k + 1, P, n_h)]
+    contact = np.zeros((nx, ny))
+    near = np.zeros((nx, ny), dtype=np.bool_)
+    box = np.empty(4, dtype=np.int64)
+    cm, cc = P[P_CM], P[P_CC]
+    for a in range(n_a):
+        for b in range(n_b):
+            box[0], box[1], box[2], box[3] = nx, 0, ny, 0
+            _mover_slab(xs, ys, shx[a, b], shy[a, b], E, P, tables, contact, near, box)
+            _mover_slab(xs, ys, mhx[a, b], mhy[a, b], M, P, tables, contact, near, box)
+            for ix in range(box[0], box[1]):
+                o, c_row, n_row = out[a, b, ix], contact[ix], near[ix]
+                for iy in range(box[2], box[3]):
+                    c = c_row[iy]
+                    o[iy] += (cm if n_row[iy] else 0.0) + cc * (c if c < 1.0 else 1.0)
+                    c_row[iy] = 0.0
+                    n_row[iy] = False
+
+
+@jit
 def _penalty_points(X, Y, P, discs, tables, cell_start, cell_items, out):
     for j in range(X.shape[0]):
         out[j] = penalty_at(X[j], Y[j], P, discs, tables, cell_start, cell_items)
@@ -308,6 +419,21 @@ def _stage_penalty(xs, ys, shx, shy, P, discs, tables, cell_start, cell_items, o
 
 
 # ----------------------------------------------------------------------------- the term
+def mover_period(scenario: Scenario) -> int:
+    """``P`` where the reference repeats every ``P`` steps and every scheduled mover repeats with it (its centre at
+    each half step of one period is its centre a period later), else 0; the reference's period (0: none) where
+    the scenario has no movers."""
+    P = int(getattr(scenario.reference, "period_steps", 0) or 0)
+    if not P or not scenario.agents:
+        return P
+    t = 0.5 * scenario.dt * np.arange(2 * P + 1)
+    for mover in scenario.agents:
+        a, b = mover.position(t, scenario.dt), mover.position(t + P * scenario.dt, scenario.dt)
+        if not np.allclose(a, b, rtol=0.0, atol=1e-9):
+            return 0
+    return P
+
+
 def disc_table(radius: float, sigma: float) -> tuple[float, np.ndarray]:
     """``(d0, g)``: ``g_r(d) = P(||N(d e_1, sigma^2 I)|| < r)`` on ``d = d0 + j sigma / TABLE_STEPS`` up to
     ``r + K sigma`` (the non-central chi-square distribution of the module docstring)."""
@@ -338,6 +464,7 @@ class CollisionTerm:
         reach_pad = max(margin, K_SIGMA * smax) + 1e-9
         centres, radii = scenario.obstacle_centers, scenario.obstacle_radii
         n = len(radii)
+        mover_radii = np.array([a.radius for a in scenario.agents], dtype=float)
         if smax == 0.0:
             mode = MODE_NONE
         elif sx == sy:
@@ -348,14 +475,17 @@ class CollisionTerm:
         discs[:, D_CX], discs[:, D_CY], discs[:, D_R] = centres[:, 0], centres[:, 1], radii
         discs[:, D_REACH] = radii + reach_pad
         tables = np.zeros((1, 2))
-        if mode == MODE_TABLE and n:
-            unique, row = np.unique(radii, return_inverse=True)
+        movers = np.zeros((len(mover_radii), 6))
+        movers[:, D_R], movers[:, D_REACH] = mover_radii, mover_radii + reach_pad
+        if mode == MODE_TABLE and n + len(mover_radii):
+            unique, row = np.unique(np.concatenate([radii, mover_radii]), return_inverse=True)
             made = [disc_table(float(r), sx) for r in unique]
             tables = np.zeros((len(made), max(len(g) for _, g in made)))
             for j, (_, g) in enumerate(made):
                 tables[j, : len(g)] = g
-            discs[:, D_ROW] = row
-            discs[:, D_D0] = [made[j][0] for j in row]
+            for rows, which in ((discs, row[:n]), (movers, row[n:])):
+                rows[:, D_ROW] = which
+                rows[:, D_D0] = [made[int(i)][0] for i in which]
         origin, size, shape, cell_start, cell_items = _bucket_index(discs)
         params = np.zeros(N_PARAMS)
         params[P_BOX : P_BOX + 4] = scenario.limits.workspace
@@ -363,8 +493,62 @@ class CollisionTerm:
         params[[P_BOX_REACH, P_H, P_GX, P_GY, P_CELL]] = reach_pad, sx / TABLE_STEPS, origin[0], origin[1], size
         params[[P_NCX, P_NCY, P_MODE]] = shape[0], shape[1], mode
         self.params, self.discs, self.tables = params, discs, np.ascontiguousarray(tables)
+        self.n_movers = len(mover_radii)
+        self.movers = self._mover_table(scenario, movers)
         self.cell_start, self.cell_items = cell_start, cell_items
         self.mode = {MODE_NONE: "no noise", MODE_TABLE: "table", MODE_QUADRATURE: "quadrature"}[mode]
+
+    def _mover_table(self, scenario: Scenario, rows: np.ndarray) -> np.ndarray:
+        """The movers' rows at every half step (module docstring), ``(H, n_movers, 6)``; sets the period."""
+        if not len(rows):
+            return np.zeros((1, 0, 6))
+        period = mover_period(scenario)
+        self.params[P_MPERIOD] = 2 * period
+        H = 2 * period if period else 2 * (MOVER_RUNS * scenario.steps + MOVER_PAD) + 2
+        times = 0.5 * scenario.dt * np.arange(H)
+        table = np.repeat(rows[None], H, axis=0)
+        table[..., :2] = np.stack([m.position(times, scenario.dt) for m in scenario.agents], axis=1)
+        return np.ascontiguousarray(table)
+
+    @property
+    def mover_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The arrays :func:`mover_penalty` takes after the step: ``(params, movers, tables)``."""
+        return self.params, self.movers, self.tables
+
+    def movers_at(self, k: int, end_x, end_y, mid_x, mid_y) -> np.ndarray:
+        """``F_movers`` of the step ``k -> k+1`` at mean next positions and midpoints (:func:`mover_penalty` at each;
+        zeros without movers).
+
+        Parameters
+        ----------
+        k : int
+            The step.
+        end_x, end_y, mid_x, mid_y : array_like
+            The mean next positions and the segments' midpoints (metres), broadcasting together.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``F_movers``, float64, of the broadcast shape.
+        """
+        arrays = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (end_x, end_y, mid_x, mid_y)))
+        out = np.zeros(arrays[0].size)
+        if self.n_movers:
+            flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
+            _mover_points(*flat, int(k), *self.mover_args, out)
+        return out.reshape(arrays[0].shape)
+
+    def mover_stage(
+        self, k: int, xs: np.ndarray, ys: np.ndarray, end: np.ndarray, mid: np.ndarray, out: np.ndarray
+    ) -> np.ndarray:
+        """``F_movers`` of step ``k`` added into :meth:`stage`'s ``out`` (``end``, ``mid``: ``(a, b, 2)`` the slabs'
+        offsets of the mean next position and of the midpoint); ``out`` unchanged without movers."""
+        if self.n_movers:
+            xs, ys = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(ys, dtype=float)
+            e, m = np.asarray(end, dtype=float), np.asarray(mid, dtype=float)
+            parts = [np.ascontiguousarray(a[..., i]) for a in (e, m) for i in (0, 1)]
+            _mover_stage(xs, ys, *parts, int(k), *self.mover_args, out)
+        return out
 
     @property
     def args(self) -> tuple[np.ndarray, ...]:

@@ -12,7 +12,7 @@ control set ``U_f`` (``lookahead_v x lookahead_w``, default 21 x 21, uniform ove
 with ``m = m(t, e, u)`` from :func:`mpc.dynamics.error_step` at the continuous error: the same
 Bellman right-hand side the solver used (noise kernel ``B``, multilinear interpolation ``I``,
 collision term ``F`` of :mod:`dp.collision`, analytic at the continuous mean, with the default
-``collision_model = "next"``);
+``collision_model = "next"``, the scheduled movers at ``t_{k+1}`` and ``t_{k+1/2}`` in it);
 the control-independent part of the stage cost is dropped.  ``mode="lookup"`` applies the
 stored greedy control of the nearest grid node.  Look-ahead is the default: it is not limited
 to the coarse control grid and does not snap the error to a node.
@@ -255,6 +255,9 @@ class GPIController(Controller):
         q = self.fine_control_cost + exit_cost + self.gamma * future
         if self.collision is not None:
             r_next = self.scenario.reference_at(k + 1)
-            q += self.collision(m[:, 0] + r_next[0], m[:, 1] + r_next[1])
+            px, py = m[:, 0] + r_next[0], m[:, 1] + r_next[1]
+            q += self.collision(px, py)
+            if self.collision.n_movers:  # the scheduled movers at t_{k+1}, and at t_{k+1/2} against the midpoint
+                q += self.collision.movers_at(k, px, py, 0.5 * (x[0] + px), 0.5 * (x[1] + py))
         i = int(np.argmin(q))
         return Decision(u=U[i].copy(), status="lookahead", extras={**extras, "q": float(q[i])})

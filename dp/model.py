@@ -8,8 +8,12 @@ A state is ``(t, e)``: a stage ``t`` and the error ``e = (e_x, e_y, e_theta)`` o
 - *periodic* (the reference repeats every ``P = period_steps`` steps and the run lasts at least
   one period): ``t = k mod P`` and stage ``t`` leads to ``t + 1 mod P``, a cycle of ``P`` stages;
   the discounted infinite-horizon problem (``gamma < 1``).
-- *finite* (``period_steps = 0``, or a run of ``N < P`` steps): ``t = k``, stages ``0..N`` with
-  ``N`` the run's length, decisions at ``0..N-1`` and the terminal cost at ``N``.
+- *finite* (``period_steps = 0``, a run of ``N < P`` steps, or scheduled movers that do not repeat with
+  the reference): ``t = k``, stages ``0..N`` with ``N`` the run's length, decisions at ``0..N-1`` and the
+  terminal cost at ``N``.
+
+Scheduled movers (:class:`mpc.agents.spec.Mover`) are part of the collision term stage by stage (their centres at
+each stage's times, :mod:`dp.collision`); pedestrians are not: a policy solved in advance cannot know them.
 
 Bellman equation
 ----------------
@@ -110,7 +114,7 @@ from mpc.geometry import wrap_angle
 from mpc.scenario import Scenario
 
 from . import kernels
-from .collision import CollisionTerm
+from .collision import CollisionTerm, mover_period
 from .grid import GridError, GridSpec
 from .size import STAGE_CACHE_BYTES, check_size
 from .solvers import SparseMDP
@@ -191,17 +195,31 @@ class Horizon:
 
 
 def horizon_of(scenario: Scenario) -> Horizon:
-    """Periodic if the reference repeats and the run lasts at least one period, else the run's finite horizon."""
-    P = int(getattr(scenario.reference, "period_steps", 0) or 0)
+    """Periodic if the reference repeats, the run lasts at least one period and every scheduled mover repeats with
+    the reference (:func:`dp.collision.mover_period`), else the run's finite horizon."""
+    P = mover_period(scenario)
     if P > 0 and scenario.steps >= P:
         return Horizon(P, periodic=True)
     return Horizon(scenario.steps, periodic=False)
+
+
+def horizon_reason(scenario: Scenario) -> str:
+    """Why the scenario's horizon is finite although its reference repeats (its movers), or ``""``."""
+    P = int(getattr(scenario.reference, "period_steps", 0) or 0)
+    if P and scenario.steps >= P and not mover_period(scenario):
+        return f" (its scheduled movers do not repeat with the reference's period of {P} steps)"
+    return ""
 
 
 def check_model(scenario: Scenario, grid: GridSpec, options: ModelOptions, horizon: Horizon | None = None) -> Horizon:
     """Raise :class:`GridError` if this scenario, grid and options cannot make an MDP, or if its solve would not
     fit in this machine's memory (:func:`dp.size.check_size`, before anything is built); return its horizon."""
     horizon = horizon or horizon_of(scenario)
+    if scenario.agents and options.collision_model != "next":
+        raise GridError(
+            f"collision_model={options.collision_model} does not see the scenario's scheduled movers; "
+            "use collision_model=next"
+        )
     if horizon.periodic and not options.gamma < 1.0:
         raise GridError(f"gamma must be < 1 for the periodic (infinite-horizon) problem, got {options.gamma:g}")
     check_size(scenario, grid, horizon)
@@ -357,6 +375,9 @@ class GridMDP:
         coll = node = None
         if self.collision is not None:
             coll = self.collision.stage(ax_x.nodes, ax_y.nodes, dxy + self.refs[t + 1, :2])
+            if self.collision.n_movers:  # the end against the movers at t+1, the midpoint at t+1/2
+                mid = 0.5 * (dxy + self.refs[t, :2] + self.refs[t + 1, :2])
+                self.collision.mover_stage(t, ax_x.nodes, ax_y.nodes, dxy + self.refs[t + 1, :2], mid, coll)
         else:
             clear = self.scenario.clearance(self._pos + self.refs[t, :2])
             node = np.where(clear < self.scenario.safety_margin, self.options.collision_penalty, 0.0)

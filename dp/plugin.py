@@ -82,7 +82,8 @@ register(
     SolverEntry(
         "gpi",
         "dp.controller:GPIController",
-        "generalised policy iteration on a grid of the error state (stochastic, infinite horizon)",
+        "generalised policy iteration on a grid of the error state (stochastic, infinite horizon); sees the "
+        "discs and the scheduled movers, not the pedestrians (a policy solved in advance cannot know them)",
         requires=("scipy",),
     )
 )

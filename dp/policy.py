@@ -57,8 +57,9 @@ from mpc.errors import PolicyFileError
 from mpc.io import atomic_write
 from mpc.scenario import Scenario
 
+from .collision import mover_period
 from .grid import GridSpec
-from .model import GridMDP, Horizon, ModelOptions, horizon_of
+from .model import GridMDP, Horizon, ModelOptions, horizon_of, horizon_reason
 from .size import control_dtype, solve_size
 from .solvers import SolveResult, solve
 
@@ -67,10 +68,11 @@ KIND = "mpc-track-gpi-policy"
 _KEYS = ("kind", "format_version", "fingerprint", "scenario", "horizon", "grid", "model", "solve", "value", "policy")
 
 
-#: scenario keys a grid policy does not depend on (the run's start and name, and the MPC's
-#: horizon and discount: GPI has its own gamma in ModelOptions); the run's length matters only
-#: through the horizon, which the fingerprint adds
-POLICY_INDEPENDENT_KEYS = ("name", "steps", "start", "cost.horizon", "cost.gamma")
+#: scenario keys a grid policy does not depend on (the run's start and name, the MPC's horizon and
+#: discount: GPI has its own gamma in ModelOptions, and the pedestrians, which no policy solved in advance
+#: can know); the run's length matters only through the horizon, which the fingerprint adds (the
+#: scheduled movers are part of the problem: they are in the fingerprint)
+POLICY_INDEPENDENT_KEYS = ("name", "steps", "start", "cost.horizon", "cost.gamma", "crowd")
 
 
 def policy_fingerprint(scenario: Scenario, horizon: Horizon | None = None) -> str:
@@ -126,11 +128,12 @@ class Policy:
         policy); a finite-horizon policy serves runs of exactly its ``N`` steps.
         """
         needed = horizon_of(scenario)
-        period = int(getattr(scenario.reference, "period_steps", 0) or 0)
+        period = mover_period(scenario)  # the reference's, where every mover repeats with it
         if needed != self.horizon and not (self.horizon.periodic and period == self.horizon.stages):
             raise PolicyFileError(
                 f"{source} was solved for {self.horizon.describe()}, but this scenario "
-                f"({scenario.steps} steps) needs {needed.describe()}; solve it for this scenario "
+                f"({scenario.steps} steps) needs {needed.describe()}{horizon_reason(scenario)}; solve it for this "
+                "scenario "
                 f"with 'mpc-track gpi solve --scenario ... --out FILE.npz'"
             )
         fp = policy_fingerprint(scenario, self.horizon)

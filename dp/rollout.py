@@ -13,6 +13,7 @@ with the look-ahead value of a control at step ``j`` and state ``x`` (``e = Scen
 ``j``, :meth:`~dp.controller.GPIController.stages`)
 
     q_j(x, u) = l(0, u) + C_exit (excess_x(m_x) + excess_y(m_y)) + gamma I[W_{s'}](m) + F(m_xy + r_{j+1})
+              [+ F_movers(m_xy + r_{j+1}, midpoint, j): the scheduled movers, where the scenario has them]
 
 ``l(0, u)`` the control part of the stage cost, ``I`` the trilinear interpolation of
 :func:`dp.grid.interpolate` on ``(theta, x, y)`` and ``F`` the collision term of
@@ -62,7 +63,7 @@ from mpc.scenario import Scenario
 
 from ._numba import HAVE_NUMBA, numba
 from ._numba import jit as _jit
-from .collision import CollisionTerm, penalty_at
+from .collision import CollisionTerm, mover_penalty, penalty_at
 from .controller import GPIController
 
 __all__ = ["HAVE_NUMBA", "PolicyRollout", "RolloutPlan", "numba", "reference_rollout"]
@@ -197,10 +198,12 @@ def _lookahead(
     tables,
     cs,
     ci,
+    k,
+    MV,
     out_u,
 ):
-    """The look-ahead control at state ``x`` (references ``r0`` now, ``r1`` next) over the tensor grid
-    ``v x w``: writes it to ``out_u`` and returns its ``q``."""
+    """The look-ahead control at step ``k`` and state ``x`` (references ``r0`` now, ``r1`` next) over the tensor
+    grid ``v x w``: writes it to ``out_u`` and returns its ``q`` (``MV``: the movers' table, :func:`mover_penalty`)."""
     n_v, n_w = v.shape[0], w.shape[0]
     n_th, n_x, n_y = W.shape[1], W.shape[2], W.shape[3]
     ex = x[0] - r0[0]
@@ -225,8 +228,11 @@ def _lookahead(
         base[a] = exit_penalty * (_excess(mx, x_lo, x_hi) + _excess(my, y_lo, y_hi))
         ix[a], fx[a] = _cell(ext_x, _clip(mx, x_lo, x_hi), n_x - 1)
         iy[a], fy[a] = _cell(ext_y, _clip(my, y_lo, y_hi), n_y - 1)
-        if has_coll:  # CollisionTerm.__call__
+        if has_coll:  # CollisionTerm.__call__, and CollisionTerm.movers_at where there are movers
             pen[a] = penalty_at(mx + r1[0], my + r1[1], P, discs, tables, cs, ci)
+            if MV.shape[1] > 0:
+                px, py = mx + r1[0], my + r1[1]
+                pen[a] += mover_penalty(px, py, 0.5 * (x[0] + px), 0.5 * (x[1] + py), k, P, MV, tables)
     # per turn rate: heading cells (next_mean wraps, Axis.locate wraps again)
     ith = np.empty(n_w, np.int64)
     jth = np.empty(n_w, np.int64)
@@ -289,6 +295,7 @@ def _rollout_kernel(
     tables,
     cs,
     ci,
+    MV,
     v0,
     w0,
     cost0,
@@ -324,7 +331,7 @@ def _rollout_kernel(
             vv, ww, cc = (v0, w0, cost0) if t == 0 else (v1, w1, cost1)
             Q[t] = _lookahead(
                 x, r0, r1, s_next, vv, ww, cc, W, ext_th, ext_x, ext_y, exit_penalty, gamma, dt, has_coll, P, discs,
-                tables, cs, ci, u,
+                tables, cs, ci, k, MV, u,
             )  # fmt: skip
         else:  # the stored greedy control of the nearest node
             ex = x[0] - r0[0]
@@ -383,7 +390,9 @@ class PolicyRollout:
         self.gamma = float(c.gamma)
         self.collision: CollisionTerm | None = c.collision
         # the kernel's collision arguments: the term's arrays, or an empty term's where there is none
-        self._coll_args = (c.collision or CollisionTerm(sc.replace(obstacles=()), 0.0, 0.0)).args
+        term = c.collision or CollisionTerm(sc.replace(obstacles=(), agents=()), 0.0, 0.0)
+        self._coll_args = term.args
+        self._movers = term.movers
         # the numpy look-ahead's constants: axis bounds, corner offsets, and whether Axis.locate's lift of
         # a heading below the first node, or its clamp of the last cell, can act at all
         ext_th, ext_x, ext_y = self.ext
@@ -477,6 +486,7 @@ class PolicyRollout:
             self.dt,
             self.collision is not None,
             *self._coll_args,
+            self._movers,
             f.v,
             f.w,
             f.cost,
@@ -576,6 +586,9 @@ class PolicyRollout:
         q = q + self.gamma * np.add.reduce(terms, axis=0).reshape(q.shape)
         if self.collision is not None:
             q += self.collision(mx + r1x, my + r1y)[:, None]
+            if self.collision.n_movers:
+                ex, ey = mx + r1x, my + r1y
+                q += self.collision.movers_at(j, ex, ey, 0.5 * (px + ex), 0.5 * (py + ey))[:, None]
         i = int(q.argmin())
         a, b = divmod(i, len(cs.w))
         return float(cs.v[a]), float(cs.w[b]), float(q.flat[i])

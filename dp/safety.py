@@ -69,6 +69,8 @@ continuous ``e`` (:func:`dp.model.next_mean`),
 
     Q_F(x, u) = p_hit(m_xy + r_{k+1}) + (1 - p_hit) * gamma * I[B F_{t'}](m)        (1 with m off the grid)
 
+(``p_hit`` with the scheduled movers of step ``k`` in it, as in the table: :mod:`dp.collision`.)
+
 ``p_hit`` from the collision term at the continuous mean (:func:`dp.collision.penalty_at`), ``I`` trilinear
 on ``B F`` (kept for every stage).  :class:`GridRisk` evaluates it in one compiled kernel (numba, as
 :mod:`dp.rollout`: a few tens of nanoseconds a control), :meth:`GridRisk.q_reference` in plain numpy (the
@@ -99,7 +101,7 @@ from mpc.scenario import Scenario
 from . import kernels
 from ._blas import single_threaded_blas
 from ._numba import jit
-from .collision import CollisionTerm, penalty_at
+from .collision import CollisionTerm, mover_penalty, penalty_at
 from .controller import blurred_stages
 from .grid import GridSpec, control_grid, interpolate
 from .model import DEFAULT_NOISE_CUTOFF, GridMDP, Horizon, ModelOptions, next_mean, noise_kernels
@@ -317,9 +319,10 @@ def stored_risk(policy: Policy, horizon: int, tol: float = RISK_TOL) -> RiskTabl
 
 # ----------------------------------------------------------------------------- the compiled Q_F
 @jit
-def _risk_q(x, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, U, out):
-    """``Q_F(x, u)`` for each row of ``U`` into ``out`` (module docstring), with ``BF`` one stage's ``B F`` and
-    ``P .. cell_items`` the collision term's arrays (:attr:`dp.collision.CollisionTerm.args`)."""
+def _risk_q(x, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, k, MV, U, out):
+    """``Q_F(x, u)`` for each row of ``U`` into ``out`` (module docstring), with ``BF`` one stage's ``B F``,
+    ``P .. cell_items`` the collision term's arrays (:attr:`dp.collision.CollisionTerm.args`) and ``MV`` its movers'
+    table (step ``k``'s movers, :func:`dp.collision.mover_penalty`)."""
     n_th, n_x, n_y = BF.shape[0], BF.shape[1], BF.shape[2]
     eth = _wrap(x[2] - r0[2])
     X0 = (x[0] - r0[0]) + r0[0]
@@ -354,17 +357,24 @@ def _risk_q(x, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, ce
         acc += g0 * fx * fy * BF[it, ix + 1, iy + 1]
         acc += ft * fx * fy * BF[jt, ix + 1, iy + 1]
         p = penalty_at(mx + r1[0], my + r1[1], P, discs, tables, cell_start, cell_items)
+        if MV.shape[1] > 0:
+            px, py = mx + r1[0], my + r1[1]
+            p += mover_penalty(px, py, 0.5 * (x[0] + px), 0.5 * (x[1] + py), k, P, MV, tables)
         p = 0.0 if p < 0.0 else (1.0 if p > 1.0 else p)
         q = p + (1.0 - p) * gamma * acc
         out[i] = q if q < 1.0 else 1.0
 
 
 @jit
-def _safest_batch(X, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, U, u, q):
+def _safest_batch(
+    X, r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, k, MV, U, u, q
+):
     """For each state ``X[j]`` (one step's references ``r0``, ``r1``): the safest control of ``U`` and its ``Q_F``."""
     qs = np.empty(U.shape[0])
     for j in range(X.shape[0]):
-        _risk_q(X[j], r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, U, qs)
+        _risk_q(
+            X[j], r0, r1, BF, ext_th, ext_x, ext_y, gamma, dt, P, discs, tables, cell_start, cell_items, k, MV, U, qs
+        )
         i = int(np.argmin(qs))
         u[j, 0], u[j, 1] = U[i, 0], U[i, 1]
         q[j] = qs[i]
@@ -446,7 +456,8 @@ class GridRisk:
         """The kernels' arguments of step ``k`` between the state and the controls."""
         _, tn = self.stages(k)
         th, xx, yy = self.ext
-        return self._ref(k), self._ref(k + 1), self.BF[tn], th, xx, yy, self.gamma, self.dt, *self.field.args
+        args = (self._ref(k), self._ref(k + 1), self.BF[tn], th, xx, yy, self.gamma, self.dt, *self.field.args)
+        return (*args, int(k), self.field.movers)
 
     def q_reference(self, k: int, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """:meth:`q` in plain numpy (the GPI look-ahead's own functions): the same numbers, for tests."""
@@ -458,7 +469,9 @@ class GridRisk:
         off = (ax_x.excess(m[:, 0]) + ax_y.excess(m[:, 1])) > 0.0
         future = interpolate(self.BF[tn], self.axes, m[:, [2, 0, 1]])
         r1 = sc.reference_at(k + 1)
-        p = np.clip(self.field(m[:, 0] + r1[0], m[:, 1] + r1[1]), 0.0, 1.0)
+        px, py = m[:, 0] + r1[0], m[:, 1] + r1[1]
+        p = self.field(px, py) + self.field.movers_at(k, px, py, 0.5 * (x[0] + px), 0.5 * (x[1] + py))
+        p = np.clip(p, 0.0, 1.0)
         return np.where(off, 1.0, np.minimum(p + (1.0 - p) * self.gamma * future, 1.0))
 
     def least(self, k: int, x: np.ndarray) -> tuple[float, np.ndarray]:

@@ -115,7 +115,8 @@ def aggregate(recs: Sequence[dict[str, Any]], runs: Sequence[SuiteRun]) -> dict[
     with_agents = [r for r in ok if "agent_collisions" in r]
     if with_agents:
         free = [r.get("agent_free_cost") for r in with_agents]
-        agg["agents"] = agent_aggregate(with_agents, None if None in free else free)
+        costs = [float(c) for c in free if c is not None]
+        agg["agents"] = agent_aggregate(with_agents, costs if len(costs) == len(free) else None)
     return agg
 
 
