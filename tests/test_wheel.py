@@ -2,7 +2,7 @@
 from another folder, tracks, imports, reads its bundled scenarios, and holds none of the lab.
 
 The wheel is built without build isolation and installed without its dependencies, so nothing is downloaded:
-the fresh environment sees the dependencies of the one running the tests (a ``.pth`` line naming its
+the fresh environment sees the dependencies of the one running the tests (``.pth`` lines naming its
 site-packages, whose own ``.pth`` files, such as an editable install's, are not run) and the wheel's packages
 in its own site-packages.  About 20 s.
 """
@@ -63,9 +63,12 @@ def installed(tmp_path_factory):
     paths = subprocess.run(
         [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], capture_output=True, text=True
     )
-    Path(paths.stdout.strip(), "_deps_of_the_test_env.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    deps = [sysconfig.get_paths()["purelib"], *(p for p in sys.path if "site-packages" in p and Path(p).is_dir())]
+    Path(paths.stdout.strip(), "_deps_of_the_test_env.pth").write_text("\n".join(dict.fromkeys(deps)) + "\n")
     install = subprocess.run(
-        [*pip, "--python", str(python), "install", "--no-deps", "--no-index", str(wheel)],
+        # --ignore-installed: the test env's own install of the toolkit (a regular one in CI) is seen through the
+        # .pth line, and pip would otherwise call the wheel installed already and leave the fresh env without it
+        [*pip, "--python", str(python), "install", "--no-deps", "--no-index", "--ignore-installed", str(wheel)],
         capture_output=True,
         text=True,
         timeout=300,
