@@ -4,7 +4,8 @@ Checked against independent behaviour: a guide that proposes the unguided contro
 (and no plan at a cold start) reproduces its run; on a disc near a straight path the guided MPC passes on
 the side GPI itself takes, mirrored with the layout; the check's two costs recomputed step by step from
 the plans it was given (a rollout by unicycle_step, TrackingCost.plan_cost, GPI's value by
-dp.grid.interpolate, the margins point by point), and the control applied is the cheaper plan's; on
+dp.grid.interpolate, the margins point by point), and the control applied is the cheaper plan's; the check's
+compiled gate against the margins' test written in numpy, on the margins' edges too; on
 held_corner the guided presets stay within 1.10x of GPI's cost where without the check they
 turn in place at the held point; a scenario GPI cannot serve refuses the guided controller (one line, exit
 2, nothing written).  The rollout itself is checked against the GPI controller in tests/test_rollout.py.
@@ -20,7 +21,16 @@ import pytest
 
 from mpc.cli import main
 from mpc.controllers.candidates import COLLISION_COST
-from mpc.controllers.guide import CHECK_PENALTY, Applied, GuidePlan, guide_errors, moving_steps
+from mpc.controllers.guide import (
+    CHECK_PENALTY,
+    Applied,
+    GuideCheck,
+    GuidePlan,
+    compiled,
+    enters_margins,
+    guide_errors,
+    moving_steps,
+)
 from mpc.controllers.warmstart import reanchor_plan, shift_plan, window_error
 from mpc.cost import TrackingCost
 from mpc.dynamics import error_step, unicycle_step
@@ -207,6 +217,40 @@ def test_the_check_compares_the_plans_by_their_cost_and_applies_the_cheaper(solv
         applied.add(verdict.applied)
     assert applied == {Applied.GUIDE, Applied.REFINED}  # both happen on this run
     assert [str(a) for a in run.step_extras["applied"]] == [str(c[-1].applied) for c in spy.calls]
+
+
+def test_the_checks_gate_is_the_margin_test_in_numpy_compiled_or_not():
+    """The compiled gate and its plain-Python loop against the margins written in numpy (``|p - c| - half > 0``
+    on an axis of the box, ``sum((p - c)**2) < r**2`` for a disc), on random plans and on points put exactly on
+    the box's margin, a float either side, and on a disc's margin circle."""
+    check = GuideCheck(HELD_CORNER, TrackingCost.from_weights(HELD_CORNER.cost), make_controller("gpi", HELD_CORNER))
+    args = (check.box_center, check.box_half, check.centers, check.radii2)
+    rng = np.random.default_rng(0)
+    xmin, xmax, ymin, ymax = HELD_CORNER.limits.workspace
+    on_edge = check.box_center[0] + check.box_half[0]
+    edge = [np.nextafter(on_edge, -np.inf), on_edge, np.nextafter(on_edge, np.inf)]
+    c, r = check.centers[0], math.sqrt(check.radii2[0])
+    seen = set()
+    for trial in range(400):
+        X = np.zeros((2, 11, 3))
+        X[..., 0] = rng.uniform(xmin, xmax, (2, 11))
+        X[..., 1] = rng.uniform(ymin, ymax, (2, 11))
+        if trial % 4 == 1:
+            X[1, 3, 0] = edge[trial % 3]
+        elif trial % 4 == 2:  # on the disc's margin circle, to rounding
+            a = rng.uniform(0.0, 2.0 * math.pi)
+            X[0, 5, :2] = c + r * np.array([math.cos(a), math.sin(a)])
+        h = int(rng.integers(1, 11))
+        p = X[:, 1 : h + 1, :2]
+        rel = p[:, :, None, :] - check.centers
+        want = bool(
+            ((np.abs(p - check.box_center) - check.box_half) > 0).any()
+            or ((rel * rel).sum(axis=3) < check.radii2).any()
+        )
+        assert compiled(enters_margins)(X, h, *args) is want
+        assert enters_margins(X, h, *args) is want
+        seen.add(want)
+    assert seen == {True, False}
 
 
 @pytest.mark.slow

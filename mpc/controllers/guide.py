@@ -49,6 +49,8 @@ serve a scenario (no policy can be built for it) the controller is not built: on
 from __future__ import annotations
 
 import enum
+import functools
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple, Protocol
@@ -203,6 +205,10 @@ class GuideCheck:
     the safety margins' discs and box at ``CHECK_PENALTY`` per metre, the discs and the box themselves at
     :data:`~mpc.controllers.candidates.COLLISION_COST`.
 
+    A step's work is one batch of two plans in preallocated arrays: one rollout (the refined plan's), one call
+    each of the cost's stage and terminal terms, and the margins' penalties only where a state enters a margin
+    (:func:`enters_margins`, compiled, decides; numpy computes them as the yardstick sums them).
+
     Parameters
     ----------
     scenario
@@ -221,13 +227,19 @@ class GuideCheck:
         # the box less its margin as a centre and half-widths: a point is max(|p - c| - half) outside it
         self.box_center = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2])
         self.box_half = np.array([(xmax - xmin) / 2 - m, (ymax - ymin) / 2 - m])
-        self.centers = scenario.obstacle_centers
+        self.centers = np.ascontiguousarray(scenario.obstacle_centers)
         self.radii = scenario.obstacle_radii + m
         self.radii2 = self.radii**2
         T = scenario.cost.horizon
         self.discount = cost.gamma ** np.arange(T + 1)
+        # the step's work arrays, both plans as one batch of two (refined, guide): states, controls, errors
         self._X = np.empty((2, T + 1, 3))
         self._U = np.empty((2, T, 2))
+        self._E = np.empty((2, T + 1, 3))
+        self._stage_discount = self.discount[:T].copy()
+        self._final_discount = float(self.discount[T])
+        self._gate = compiled(enters_margins)  # compiled (or loaded from numba's cache) here, not in a step:
+        self._gate(self._X, 0, self.box_center, self.box_half, self.centers, self.radii2)
         self._moving: dict[int, int] = {}  # moving_steps of step k's window (a window is the step's)
 
     def __call__(
@@ -261,34 +273,77 @@ class GuideCheck:
             plan's cost under the MPC's own cost.
         """
         T = len(U)
-        X, both = self._X, self._U
+        X, both, E = self._X, self._U, self._E
         X[0] = unicycle_rollout(x, U, self.dt)
         X[1] = plan.X
-        both[0], both[1] = U, plan.U
-        E = X - window  # headings unwrapped: the cost is periodic in them, V wraps them
-        disc = self.discount
-        stage = self.cost.stage(E[:, :T], both) * disc[:T]
+        both[0] = U
+        both[1] = plan.U
+        np.subtract(X, window, out=E)  # headings unwrapped: the cost is periodic in them, V wraps them
+        stage = self.cost.stage(E[:, :T], both)
+        stage *= self._stage_discount
         lT = self.cost.terminal(E[:, T]) if terminal is None else terminal(E[:, T])
-        total = stage.sum(axis=1) + disc[T] * lT  # the MPC's own cost of each plan
+        total = np.add.reduce(stage, axis=1) + self._final_discount * lT  # the MPC's own cost of each plan
         h = self._moving.get(k)
         if h is None:
             h = self._moving[k] = max(moving_steps(window), 1)
         if h < T:  # from the stop on, the guide's cost-to-go (without one, l_T)
             eh = E[:, h]
             tail = self.cost.terminal(eh) if self.value is None else self.value(k + h, eh)
-            judged = stage[:, :h].sum(axis=1) + disc[h] * tail
+            judged = np.add.reduce(stage[:, :h], axis=1) + self.discount[h] * tail
         else:
             judged = total
-        p = X[:, 1 : h + 1, :2]
-        out = np.abs(p - self.box_center) - self.box_half  # > 0 on an axis: into the box's margin
-        rel = p[:, :, None, :] - self.centers if len(self.centers) else None
-        if (out > 0.0).any() or (rel is not None and ((rel * rel).sum(axis=3) < self.radii2).any()):
-            into = out.max(axis=2)  # the margins' penalty, and the collisions' beyond them
-            if rel is not None:
-                discs = self.radii - np.sqrt((rel * rel).sum(axis=3))
-                into = np.concatenate([into, discs.reshape(2, -1)], axis=1)
-            judged = judged + CHECK_PENALTY * np.maximum(into, 0.0).sum(axis=1)
-            judged = judged + COLLISION_COST * np.maximum(into - self.margin, 0.0).sum(axis=1)
-        refined, guide = judged
+        if self._gate(X, h, self.box_center, self.box_half, self.centers, self.radii2):
+            judged = self._with_margins(judged, X[:, 1 : h + 1, :2])
+        refined, guide = judged.tolist()
         applied = Applied.GUIDE if guide <= refined else Applied.REFINED
-        return GuideVerdict(applied, float(refined), float(guide), h, float(total[1]))
+        return GuideVerdict(applied, refined, guide, h, total.item(1))
+
+    def _with_margins(self, judged: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``judged`` plus each plan's margin penalty and collision cost over its points ``p`` ``(2, h, 2)``."""
+        into = (np.abs(p - self.box_center) - self.box_half).max(axis=2)  # > 0: into the box's margin
+        if len(self.centers):
+            rel = p[:, :, None, :] - self.centers
+            discs = self.radii - np.sqrt((rel * rel).sum(axis=3))
+            into = np.concatenate([into, discs.reshape(2, -1)], axis=1)
+        judged = judged + CHECK_PENALTY * np.maximum(into, 0.0).sum(axis=1)
+        return judged + COLLISION_COST * np.maximum(into - self.margin, 0.0).sum(axis=1)
+
+
+def enters_margins(
+    X: np.ndarray, h: int, box_center: np.ndarray, box_half: np.ndarray, centers: np.ndarray, radii2: np.ndarray
+) -> bool:
+    """Whether a state ``X[j, t]`` of the plans ``X`` ``(n, T+1, 3)``, ``t = 1..h``, lies in a safety margin:
+    beyond the box's (``|p - c| > half`` on an axis, which is ``|p - c| - half > 0`` exactly) or within a disc's
+    (the squared distance ``dx dx + dy dy``, summed as numpy sums it, below the radius squared ``radii2``).
+
+    :class:`GuideCheck`'s gate: only where it holds are the margins' penalties computed (in numpy, as the
+    yardstick sums them).  A loop with an early exit, compiled by :func:`compiled`; its arithmetic is the
+    numpy test's, operation for operation, so the gate is the same (tests/test_guide.py checks it).
+    """
+    for j in range(X.shape[0]):
+        for t in range(1, h + 1):
+            px = X[j, t, 0]
+            py = X[j, t, 1]
+            if abs(px - box_center[0]) > box_half[0] or abs(py - box_center[1]) > box_half[1]:
+                return True
+            for i in range(centers.shape[0]):
+                dx = px - centers[i, 0]
+                dy = py - centers[i, 1]
+                if dx * dx + dy * dy < radii2[i]:
+                    return True
+    return False
+
+
+@functools.cache
+def compiled(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` compiled by numba (``njit``, cached on disk where numba can write a cache, else compiled once per
+    process), or ``fn`` itself where numba is not installed.  Built on first use: the guided MPCs import numba
+    with their guide's rollout anyway, a plain MPC never does."""
+    try:
+        numba = importlib.import_module("numba")
+    except ImportError:  # pragma: no cover - numba is a dependency; without it the loop runs as Python
+        return fn
+    try:
+        return numba.njit(cache=True)(fn)
+    except RuntimeError:  # "no locator available": no writable cache directory
+        return numba.njit(cache=False)(fn)
