@@ -27,6 +27,7 @@ ORDER = (
     "margins",
     "suite",
     "traps",
+    "refiner",
     "shield",
     "chance",
     "course",
