@@ -1,19 +1,20 @@
 """The ``refiner`` part: the guided refiners checked against their guide (``GuideCheck``) on the cases that
-undid them, on a third set named before it ran, and the check's step time.  The study is
+undid them, on the held-out cases and a third set named before it ran, and the check's step time.  The study is
 :mod:`lab.studies.refiner`.
 
 ``compute(ctx)`` runs the bundled ``held_corner`` at seeds 40-49 (``gpi``, the three guided presets, and each
-with ``guide_check=false``), the third set of docs/design.md (instances 14-19 x seeds 2000-2002 of the trap
-families and ``held``: ``gpi`` and the presets), and the presets' step times with and without the check side by
-side in one process.  ``render(data, ctx)`` writes the three tables, each with a reading generated from its
-numbers.  ``ctx.quick``: held_corner at seed 48 alone, one ``held`` instance, the default scenario cut short.
+with ``guide_check=false``), the held-out cases and the third set of docs/design.md (instances 5-7 x seeds 100-101
+and 14-19 x seeds 2000-2002 of the trap families and ``held``: ``gpi`` and the presets), and the presets' step
+times with and without the check side by side in one process.  ``render(data, ctx)`` writes the four tables, each
+with a reading generated from its numbers.  ``ctx.quick``: held_corner at seed 48 alone, one ``held`` instance of
+each set, the default scenario cut short.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from ..results.core import Context, Data, Part, PartOutput, block, quote, ratio, seeds_text, table
+from ..results.core import Context, Data, Part, PartOutput, block, quote, seeds_text, table
 from ..studies.refiner import (
     ABOVE,
     FAMILIES,
@@ -23,7 +24,6 @@ from ..studies.refiner import (
     TIMING_CASES,
     TIMING_SEEDS,
     run_cases,
-    set_cases,
     share_text,
     step_times,
     summarize,
@@ -37,10 +37,14 @@ HELD_SEEDS = tuple(range(40, 50))
 #: the seed the design record follows step by step (it turned in place at the held point without the check)
 FOCUS = 48
 HELD_VARIANTS = ("gpi", *GUIDED, *(unchecked(g) for g in GUIDED))
-THIRD_VARIANTS = ("gpi", *GUIDED)
+SET_VARIANTS = ("gpi", *GUIDED)
 LOOPS = ("on-path", "field", "gate", "crossing")
-QUICK: dict[str, Any] = {"held_seeds": (FOCUS,), "families": ("held",), "instances": (14,), "seeds": (2000,),
-                         "timing_cases": ("default:0",), "timing_seeds": (0,), "timing_steps": 40}  # fmt: skip
+#: the named sets run per family: the held-out cases (checked on) and the third set (reported on)
+SET_NAMES = ("held-out", "third")
+#: the quick version: held_corner at the focus seed, one ``held`` instance and seed of each set, a short default run
+QUICK: dict[str, Any] = {"held_seeds": (FOCUS,), "families": ("held",), "held-out": ((5,), (100,)),
+                         "third": ((14,), (2000,)), "timing_cases": ("default:0",), "timing_seeds": (0,),
+                         "timing_steps": 40}  # fmt: skip
 
 
 def compute(ctx: Context) -> Data:
@@ -54,20 +58,23 @@ def compute(ctx: Context) -> Data:
     Returns
     -------
     dict
-        ``held`` (held_corner's seeds and its summary per variant, and the focus seed's runs), ``third`` (the
-        set's families, instances, seeds and summary per family and variant), ``timing`` (its cases, seeds,
-        steps and rows per preset): JSON-able.
+        ``held`` (held_corner's seeds and its summary per variant, and the focus seed's runs), ``sets`` (per
+        named set of :data:`SET_NAMES`: its families, instances, seeds and summary per family and variant),
+        ``timing`` (its cases, seeds, steps and rows per preset): JSON-able.
     """
     held_seeds = ctx.pick(HELD_SEEDS, QUICK["held_seeds"])
     held_rows = run_cases([HELD], held_seeds, HELD_VARIANTS, ctx.workers)
     families = ctx.pick(FAMILIES, QUICK["families"])
-    if ctx.quick:
-        instances, seeds = QUICK["instances"], QUICK["seeds"]
+    sets = {}
+    for name in SET_NAMES:
+        instances, seeds = ctx.pick(SETS[name], QUICK[name])
         cases = [f"{f}:{i}" for f in families for i in instances]
-    else:
-        instances, seeds = SETS["third"]
-        cases, seeds = set_cases("third", families)
-    third_rows = run_cases(cases, seeds, THIRD_VARIANTS, ctx.workers)
+        sets[name] = {
+            "families": list(families),
+            "instances": list(instances),
+            "seeds": list(seeds),
+            "summary": summarize(run_cases(cases, seeds, SET_VARIANTS, ctx.workers), SET_VARIANTS),
+        }
     timing_cases = ctx.pick(TIMING_CASES, QUICK["timing_cases"])
     timing_seeds = ctx.pick(TIMING_SEEDS, QUICK["timing_seeds"])
     timing_steps = ctx.pick(None, QUICK["timing_steps"])
@@ -79,12 +86,7 @@ def compute(ctx: Context) -> Data:
             "summary": summarize(held_rows, HELD_VARIANTS, by_family=False),
             "focus_runs": [r for r in held_rows if r["seed"] == FOCUS],
         },
-        "third": {
-            "families": list(families),
-            "instances": list(instances),
-            "seeds": list(seeds),
-            "summary": summarize(third_rows, THIRD_VARIANTS),
-        },
+        "sets": sets,
         "timing": {
             "cases": list(timing_cases),
             "seeds": list(timing_seeds),
@@ -157,9 +159,9 @@ def _focus_reading(d: Data) -> str:
     )
 
 
-def _third_block(d: Data) -> tuple[str, str]:
-    """The third set's table (per family: each preset's mean cost over gpi's and its share of the guide's
-    control) and reading."""
+def _set_block(d: Data, named_before: bool) -> tuple[str, str]:
+    """A named set's table (per family: each preset's mean cost over gpi's and its share of the guide's control)
+    and reading (``named_before``: the set was named before it ran)."""
     rows = d["summary"]
     by = {(s["family"], s["variant"]): s for s in rows}
     fams = list(dict.fromkeys(s["family"] for s in rows))
@@ -185,13 +187,24 @@ def _third_block(d: Data) -> tuple[str, str]:
 
     groups = [("the loop families", LOOPS), ("waypoints", ("waypoints",)), ("held", ("held",))]
     applied = "; ".join(f"{name} {shares(g)}" for name, g in groups if any(f in fams for f in g))
+    named = ", named before they ran" if named_before else ""
     reading = (
-        f"Instances {seeds_text(d['instances'])} x {_seeds(d['seeds'])}, named before they ran. "
+        f"Instance{'s' if len(d['instances']) > 1 else ''} {seeds_text(d['instances'])} x {_seeds(d['seeds'])}{named}. "
         f"Mean cost over gpi's above 1.000 in a family: {', '.join(above) if above else 'none'}; the largest single "
         f"run over gpi's: {largest}; colliding runs of all four controllers: {collided}. The guide's control was "
         f"applied on {applied} of the steps."
     )
     return table(head, cells), reading
+
+
+def _set_command(name: str, d: Data, workers: int) -> str:
+    """The command that runs a named set as the part ran it (the whole set, or the quick version's cases)."""
+    if (tuple(d["instances"]), tuple(d["seeds"])) == SETS[name]:
+        return (
+            f"python -m lab.benchmarks.refiner --sets {name} --families {','.join(d['families'])} --workers {workers}"
+        )
+    cases = ",".join(f"{f}:{i}" for f in d["families"] for i in d["instances"])
+    return f"python -m lab.benchmarks.refiner --cases {cases} --seeds {seeds_text(d['seeds'])} --workers {workers}"
 
 
 def render(data: Data, ctx: Context) -> PartOutput:
@@ -210,42 +223,40 @@ def render(data: Data, ctx: Context) -> PartOutput:
     """
     held_table, held_reading = _held_block(data["held"])
     focus = _focus_reading(data["held"])
-    third_table, third_reading = _third_block(data["third"])
     t = data["timing"]
     timing_md, timing_text = timing_table(t["rows"]), timing_reading(t["rows"])
     steps = f", {t['steps']} steps" if t["steps"] else ""
-    third = data["third"]
-    blocks = (
+    w = ctx.workers
+    sets = {name: _set_block(d, name == "third") for name, d in data["sets"].items()}
+    titles = {"held-out": "The held-out cases", "third": "The third set"}
+    blocks = [
         block(held_table, f"{held_reading}\n\n{focus}", f"The bundled {HELD} (a held end, a start off the path), "
               f"{_seeds(data['held']['seeds'])}, every variant on the same noise:"),
-        block(third_table, third_reading, f"The third set, per family ({', '.join(third['families'])}), "
-              f"each preset's mean cost over gpi's on the same runs and the share of steps on which its check applied "
-              f"the guide's control:"),
-        block(timing_md, timing_text, f"Step time, each preset with and without the check in one process (cases "
-              f"{', '.join(t['cases'])}, {_seeds(t['seeds'])}{steps}, alternated seed by seed):"),
-    )  # fmt: skip
-    w = ctx.workers
+        *(block(md, reading, f"{titles.get(name, name)}, per family ({', '.join(data['sets'][name]['families'])}), "
+                "each preset's mean cost over gpi's on the same runs and the share of steps on which its check "
+                "applied the guide's control:") for name, (md, reading) in sets.items()),
+        block(timing_md, timing_text, f"Step time, each preset with and without the check in one process, the two "
+              f"asked every step from the same state, in turn first (cases {', '.join(t['cases'])}, "
+              f"{_seeds(t['seeds'])}{steps}; each follows the other's call, so both run with colder caches than "
+              "alone):"),
+    ]  # fmt: skip
     quick = " --quick" if ctx.quick else ""
     held_variants = ",".join(HELD_VARIANTS)
     commands = (
         f"python -m lab results --parts refiner --workers {w}{quick}",
         f"python -m lab.benchmarks.refiner --cases {HELD} --seeds {seeds_text(data['held']['seeds'])} "
         f"--variants {quote(held_variants)} --workers {w}",
-        f"python -m lab.benchmarks.refiner --sets third --families {','.join(third['families'])} --workers {w}",
+        *(_set_command(name, d, w) for name, d in data["sets"].items()),
         f"python -m lab.benchmarks.refiner --timing --cases {','.join(t['cases'])} --seeds "
         f"{seeds_text(t['seeds'])}" + (f" --steps {t['steps']}" if t["steps"] else ""),
     )
     snippets = {
         "refiner-held-corner": f"{held_table}\n\n{held_reading}",
         "refiner-held-point": focus,
-        "refiner-third": f"{third_table}\n\n{third_reading}",
+        **{f"refiner-{name}": f"{md}\n\n{reading}" for name, (md, reading) in sets.items()},
         "refiner-step": f"{timing_md}\n\n{timing_text}",
-        "refiner-step-reading": timing_text,
-        "refiner-ratio": ", ".join(
-            f"{r['preset']} {ratio(r['with']['wall']['median'], r['without']['wall']['median'], 3)}" for r in t["rows"]
-        ),
     }
-    return PartOutput(blocks=blocks, commands=commands, snippets=snippets)
+    return PartOutput(blocks=tuple(blocks), commands=commands, snippets=snippets)
 
 
 PART = Part(
@@ -253,14 +264,13 @@ PART = Part(
     title="The guided refiners checked against their guide",
     compute=compute,
     render=render,
-    summary="held_corner seeds 40-49 with and without the check, the third set per family over GPI's, the "
-    "check's step time",
+    summary="held_corner seeds 40-49 with and without the check, the held-out and third sets per family over "
+    "GPI's, the check's step time",
     offers=(
         "refiner-held-corner",
         "refiner-held-point",
+        "refiner-held-out",
         "refiner-third",
         "refiner-step",
-        "refiner-step-reading",
-        "refiner-ratio",
     ),
 )

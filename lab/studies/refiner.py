@@ -13,9 +13,10 @@ Cases: the named sets of docs/design.md, "How to read the figures" (:data:`SETS`
 seeds 1000-1002, ``held-out`` 5-7 x 100-101, ``third`` 14-19 x 2000-2002) of :data:`FAMILIES` (the trap families
 and ``held``); or ``FAMILY:INSTANCE`` and scenario files (a bundled one by name, e.g. ``held_corner``) with seeds.
 
-Step time (:func:`step_times`): each guided preset with and without the check, each controller built once per
-case, the seeds alternated (the order reversed every other seed), in one process: wall and CPU time per step (the
-controller's thread time, less moved by other processes) and the check's own time per step (a timer around it).
+Step time (:func:`step_times`): each guided preset with and without the check, in one process, both asked every step
+from the same measured state (in turn first; each drives every other seed), so a machine shared with other work slows
+both alike: wall and CPU time per step (the controller's thread time, less moved by other processes), the median of
+the steps' own ratios, and the check's own time per step (a timer around it).
 """
 
 from __future__ import annotations
@@ -200,32 +201,53 @@ def summary_rows(summary: Sequence[dict[str, Any]]) -> list[list[Any]]:
 
 
 # ----------------------------------------------------------------------------- step time
-class _Timed:
-    """A controller whose calls' thread time (ms) is appended to ``log`` (everything else passes through)."""
+class _Paired:
+    """Two controllers stepped on the same measured states: ``primary`` drives the run, ``other`` is asked the same
+    step from the same state (its decision dropped), the two in turn first, step by step; each call's thread time
+    (ms) and wall time (ms) is appended to its ``logs[label]``.  Machines shared with other work slow both alike."""
 
-    def __init__(self, controller: Any, log: list[float]) -> None:
-        self._controller, self._log = controller, log
+    def __init__(self, primary: tuple[str, Any], other: tuple[str, Any], logs: dict[str, dict[str, list]]) -> None:
+        self._pair, self._logs = (primary, other), logs
+        self._primary = primary[1]
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(self._controller, name)
+        return getattr(self._primary, name)
+
+    def reset(self) -> None:
+        for _, c in self._pair:
+            c.reset()
+
+    def observe_agents(self, snapshot: Any) -> None:
+        for _, c in self._pair:
+            c.observe_agents(snapshot)
+
+    def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
+        for _, c in self._pair:
+            c.warm_up(np.array(x0), max_step_ms)
 
     def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Any:
-        t0 = time.thread_time()
-        decision = self._controller(k, x, max_step_ms)
-        self._log.append(1e3 * (time.thread_time() - t0))
+        decision = None
+        for label, c in self._pair if k % 2 == 0 else self._pair[::-1]:
+            t0, w0 = time.thread_time(), time.perf_counter()
+            d = c(k, np.array(x), max_step_ms)
+            self._logs[label]["cpu"].append(1e3 * (time.thread_time() - t0))
+            self._logs[label]["wall"].append(1e3 * (time.perf_counter() - w0))
+            if c is self._primary:
+                decision = d
         return decision
 
 
 class _TimedCheck:
-    """A guided MPC's check whose calls' wall time (us) is appended to ``log``."""
+    """A guided MPC's check whose calls' thread time (us) is appended to ``log`` (not wall time: on a shared
+    machine a call's wall time takes in the scheduler's time slices given to others)."""
 
     def __init__(self, check: Any, log: list[float]) -> None:
         self._check, self._log = check, log
 
     def __call__(self, *args: Any) -> Any:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         verdict = self._check(*args)
-        self._log.append(1e6 * (time.perf_counter() - t0))
+        self._log.append(1e6 * (time.thread_time() - t0))
         return verdict
 
 
@@ -240,37 +262,41 @@ def step_times(
     presets: Sequence[str] = GUIDED,
     steps: int | None = None,
 ) -> list[dict[str, Any]]:
-    """Each preset with and without its check on every case and seed, in this process: per preset, the wall and
-    CPU step times with (``with``) and without (``without``) the check and the check's own time (``check_us``),
-    each ``{median, p99, steps}``, pooled over the cases and seeds."""
+    """Each preset with and without its check on every case and seed, in this process, the two asked every step
+    from the same state (:class:`_Paired`; each drives every other seed): per preset the wall and CPU times of a step
+    with (``with``) and without (``without``) the check, and the check's own time (``check_us``), each
+    ``{median, p99, steps}``, pooled over the cases and seeds, and the median of the steps' own ratios
+    (``paired_ratio``: with over without, CPU time)."""
     from mpc import make_controller, simulate
     from mpc.experiments import solver_spec
 
-    labels = [v for p in presets for v in (p, unchecked(p))]
-    wall: dict[str, list[float]] = {v: [] for v in labels}
-    cpu: dict[str, list[float]] = {v: [] for v in labels}
-    check: dict[str, list[float]] = {p: [] for p in presets}
-    for case in cases:
-        _, sc = scenario(case)
-        controllers: dict[str, Any] = {}
-        for label in labels:
-            spec = solver_spec(label)
-            c = make_controller(spec.solver, sc, **dict(spec.options))
-            if label in check:
-                c.check = _TimedCheck(c.check, check[label])
-            controllers[label] = _Timed(c, cpu[label])
-        for i, seed in enumerate(seeds):
-            for label in labels if i % 2 == 0 else labels[::-1]:
-                wall[label].extend(simulate(sc, controllers[label], seed=seed, steps=steps).step_ms.tolist())
-    return [
-        {
-            "preset": p,
-            "with": {"wall": _stats(wall[p]), "cpu": _stats(cpu[p])},
-            "without": {"wall": _stats(wall[unchecked(p)]), "cpu": _stats(cpu[unchecked(p)])},
-            "check_us": _stats(check[p]),
-        }
-        for p in presets
-    ]
+    out = []
+    for preset in presets:
+        labels = (preset, unchecked(preset))
+        logs: dict[str, dict[str, list]] = {v: {"cpu": [], "wall": []} for v in labels}
+        check: list[float] = []
+        for case in cases:
+            _, sc = scenario(case)
+            built = {}
+            for label in labels:
+                spec = solver_spec(label)
+                built[label] = make_controller(spec.solver, sc, **dict(spec.options))
+            built[preset].check = _TimedCheck(built[preset].check, check)
+            for i, seed in enumerate(seeds):
+                first, second = labels if i % 2 == 0 else labels[::-1]
+                paired: Any = _Paired((first, built[first]), (second, built[second]), logs)
+                simulate(sc, paired, seed=seed, steps=steps)
+        w, wo = logs[preset], logs[unchecked(preset)]
+        out.append(
+            {
+                "preset": preset,
+                "with": {"wall": _stats(w["wall"]), "cpu": _stats(w["cpu"])},
+                "without": {"wall": _stats(wo["wall"]), "cpu": _stats(wo["cpu"])},
+                "paired_ratio": float(np.median(np.array(w["cpu"]) / np.array(wo["cpu"]))),
+                "check_us": _stats(check),
+            }
+        )
+    return out
 
 
 TIMING_HEAD = [
@@ -279,14 +305,16 @@ TIMING_HEAD = [
     "ratio",
     "CPU median with / without [ms]",
     "ratio (CPU)",
-    "p99 with / without [ms]",
-    "the check alone, median / p99 [ms]",
+    "steps' own ratio, median",
+    "CPU p99 with / without [ms]",
+    "the check alone (CPU), median / p99 [ms]",
 ]
 
 
 def timing_rows(rows: Sequence[dict[str, Any]]) -> list[list[Any]]:
     """:func:`step_times`' rows as table cells (:data:`TIMING_HEAD`)."""
     from ..results.core import ratio  # here, not at the top: a worker process imports this module first
+
     out = []
     for r in rows:
         w, wo, c = r["with"], r["without"], r["check_us"]
@@ -297,7 +325,8 @@ def timing_rows(rows: Sequence[dict[str, Any]]) -> list[list[Any]]:
                 ratio(w["wall"]["median"], wo["wall"]["median"], 3),
                 f"{w['cpu']['median']:.3f} / {wo['cpu']['median']:.3f}",
                 ratio(w["cpu"]["median"], wo["cpu"]["median"], 3),
-                f"{w['wall']['p99']:.2f} / {wo['wall']['p99']:.2f}",
+                f"{r['paired_ratio']:.3f}x",
+                f"{w['cpu']['p99']:.2f} / {wo['cpu']['p99']:.2f}",
                 f"{c['median'] / 1e3:.3f} / {c['p99'] / 1e3:.3f}",
             ]
         )
@@ -306,21 +335,25 @@ def timing_rows(rows: Sequence[dict[str, Any]]) -> list[list[Any]]:
 
 def timing_reading(rows: Sequence[dict[str, Any]]) -> str:
     """What the step times say, generated from :func:`step_times`' rows."""
-    from ..results.core import pct, ratio
-    parts = [
-        f"{r['preset']} {ratio(r['with']['wall']['median'], r['without']['wall']['median'], 3)} "
-        f"({pct(r['with']['cpu']['median'], r['without']['cpu']['median'])} in CPU time)"
-        for r in rows
-    ]
-    alone = ", ".join(f"{r['preset']} {r['check_us']['median']:.0f} us" for r in rows)
+    from ..results.core import ratio
+
+    own = ", ".join(f"{r['preset']} {r['paired_ratio']:.3f}x" for r in rows)
+    medians = ", ".join(
+        f"{r['preset']} {ratio(r['with']['wall']['median'], r['without']['wall']['median'], 3)}" for r in rows
+    )
+    alone = []
+    for r in rows:
+        us, base = r["check_us"]["median"], r["without"]["cpu"]["median"]
+        alone.append(f"{r['preset']} {us:.0f} us ({us / 10.0 / base:.0f} % of its unchecked step's CPU median)")
     return (
-        "The check's step median over the unchecked one's, side by side: "
-        + ", ".join(parts)
-        + f". The check alone takes a median {alone} a step (within the step, caches as the solver left them)."
+        "With the check over without, the two asked every step from the same state: the median of the steps' own "
+        f"ratios (CPU time) {own}; the ratio of the step medians (wall time) {medians}. The check alone takes a median "
+        f"{', '.join(alone)} of CPU time (within the step, caches as the solver left them)."
     )
 
 
 def timing_table(rows: Sequence[dict[str, Any]]) -> str:
     """The step time's table."""
     from ..results.core import table
+
     return table(TIMING_HEAD, timing_rows(rows))
