@@ -76,6 +76,12 @@ on ``B F`` (kept for every stage).  :class:`GridRisk` evaluates it in one compil
 :mod:`dp.rollout`: a few tens of nanoseconds a control), :meth:`GridRisk.q_reference` in plain numpy (the
 same numbers, for tests).
 
+Moving agents
+-------------
+The scheduled movers are in ``p_hit`` and so in ``F`` (:mod:`dp.collision`: the policy's stages carry them).  The
+pedestrians cannot be: :meth:`GridRisk.agent_q` gives the shield the probability that a control meets an agent
+under the agents' forecast (:mod:`dp.agent_risk`), which the shield combines with ``Q_F``.
+
 Calibration
 -----------
 ``F*`` is a probability a Monte Carlo checks: the safest policy (``argmin_u Q_F`` over the fine set at every
@@ -94,6 +100,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc.agents.predict import AgentForecast
 from mpc.controllers.shield import DEFAULT_HORIZON
 from mpc.errors import GridError, OptionError, PolicyFileError
 from mpc.scenario import Scenario
@@ -101,6 +108,7 @@ from mpc.scenario import Scenario
 from . import kernels
 from ._blas import single_threaded_blas
 from ._numba import jit
+from .agent_risk import AgentTerm
 from .collision import CollisionTerm, mover_penalty, penalty_at
 from .controller import blurred_stages
 from .grid import GridSpec, control_grid, interpolate
@@ -415,7 +423,39 @@ class GridRisk:
         self._period = period
         self._refs = scenario.reference_at(np.arange((period or scenario.steps + 1) + 1))
         self._q = np.empty(len(self.controls) + 1)
+        self._agents: dict[int, AgentTerm] = {}
         self.q(0, np.asarray(scenario.start, dtype=float), self.controls[:1])  # compiles (or loads) the kernel now
+
+    #: the table and Q_F hold the scheduled movers (dp.collision): the shield's agent term leaves them out
+    sees_movers = True
+
+    def agent_q(self, k: int, x: np.ndarray, U: np.ndarray, forecast: AgentForecast | None) -> np.ndarray:
+        """The agent term ``P_agents`` (:mod:`dp.agent_risk`) of each row of ``U`` at state ``x`` under
+        ``forecast``, its look-ahead the forecast's length (``T`` steps: ``2T + 1`` half steps).
+
+        Parameters
+        ----------
+        k : int
+            The step (unused: the forecast is of this step).
+        x : ndarray
+            ``(3,)`` the state.
+        U : ndarray
+            ``(m, 2)`` controls.
+        forecast : AgentForecast or None
+            The agents' forecast.
+
+        Returns
+        -------
+        ndarray
+            ``(m,)`` probabilities in ``[0, 1]``.
+        """
+        if forecast is None or not forecast.n:
+            return np.zeros(len(U))
+        steps = (forecast.centers.shape[1] - 1) // 2
+        term = self._agents.get(steps)
+        if term is None:
+            term = self._agents[steps] = AgentTerm(self.scenario, steps)
+        return term.q(x, U, forecast)
 
     def stages(self, k: int) -> tuple[int, int]:
         """``(t, t')``: the stage of step ``k`` and the value stage after it (as :meth:`GPIController.stages`)."""

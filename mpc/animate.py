@@ -3,7 +3,9 @@
 Each frame shows the scene (workspace, obstacles with their safety margin, the
 reference path), the robot's trail and pose, the current reference point and,
 for MPC solvers (runs simulated with ``record_plans=True``), the predicted plan, and for a guided MPC
-the guide's plan beside it (dashed).
+the guide's plan beside it (dashed).  Among moving agents it shows each agent's disc where it is (scheduled movers
+orange, pedestrians purple) and, where plans are recorded, their forecast's centres at the plan's stages (the
+default ``cv`` predictor on the agents as measured at that step; a scheduled mover's known future).
 :func:`still_frame` writes one such frame as a PNG.
 """
 
@@ -18,11 +20,11 @@ from typing import Any
 import numpy as np
 from matplotlib.animation import PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.patches import Polygon
+from matplotlib.patches import Circle, Polygon
 from PIL import Image
 
 from .io import atomic_write
-from .plots import AggFigure, draw_scene, new_figure
+from .plots import MOVER_COLOR, PEDESTRIAN_COLOR, AggFigure, draw_scene, new_figure
 from .simulate import RunResult
 
 MAX_FRAMES = 120
@@ -59,6 +61,47 @@ def pose_artists(ax, x0: np.ndarray, size: float) -> tuple[Polygon, Any]:
         bbox={"facecolor": "white", "alpha": 0.8, "lw": 0},
     )
     return robot, status
+
+
+def agent_artists(ax, radii: np.ndarray, scheduled: np.ndarray) -> list[Circle]:
+    """One animated disc per agent (movers orange, pedestrians purple), placed off the axes until a frame moves it."""
+    out = []
+    for i, (r, mover) in enumerate(zip(radii, scheduled, strict=True)):
+        color = MOVER_COLOR if mover else PEDESTRIAN_COLOR
+        first = i == 0 or (mover != scheduled[i - 1])
+        label = ("scheduled mover" if mover else "pedestrian") if first else "_"
+        patch = Circle((1e9, 1e9), float(r), color=color, alpha=0.45, lw=0, animated=True, label=label)
+        ax.add_patch(patch)
+        out.append(patch)
+    return out
+
+
+def agent_forecasts(result: RunResult) -> list[np.ndarray | None]:
+    """Per step, the agents' forecast centres at the plan's stages ``(n, T+1, 2)`` (``cv`` on the recorded snapshot),
+    where the step recorded a plan; else None."""
+    from .agents.predict import ConstantVelocity
+
+    track, sc = result.agents, result.scenario
+    plans = result.plans if len(result.plans) == result.steps else []
+    if track is None or not track.n:
+        return [None] * result.steps
+    cv = ConstantVelocity()
+    out: list[np.ndarray | None] = []
+    for k in range(result.steps):
+        plan = plans[k] if k < len(plans) else None
+        if plan is None:
+            out.append(None)
+            continue
+        snap = track.snapshot(k, sc.agents, sc.dt)
+        out.append(cv.predict(snap, len(plan) - 1, sc.dt).stages)
+    return out
+
+
+def _joined(paths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Polylines ``(n, m, 2)`` as one line's ``x, y`` with NaN between them."""
+    gap = np.full((len(paths), 1, 2), np.nan)
+    xy = np.concatenate([paths, gap], axis=1).reshape(-1, 2)
+    return xy[:, 0], xy[:, 1]
 
 
 def animate_run(
@@ -137,15 +180,29 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFi
         [], [], color="tab:orange", lw=1.2, ls="--", animated=True, label="guide's plan" if has_guides else "_"
     )
     (ref_dot,) = ax.plot([], [], "o", color="0.3", ms=5, label="reference now", animated=True)
+    track = result.agents
+    discs = agent_artists(ax, track.radii, track.scheduled) if track is not None else []
+    forecasts = agent_forecasts(result) if discs else []
+    has_forecasts = any(f is not None for f in forecasts)
+    (forecast_line,) = ax.plot(
+        [], [], color=PEDESTRIAN_COLOR, lw=0.8, ls=":", marker=".", ms=2, animated=True,
+        label="agents' forecast (cv)" if has_forecasts else "_",
+    )  # fmt: skip
     robot, status = pose_artists(ax, X[0], settings.robot_size)
     ax.set_title(f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}", fontsize=9)
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.canvas.draw()
     background = fig.canvas.copy_from_bbox(fig.bbox)
-    moving = (trail, guide_line, plan_line, ref_dot, robot, status)
+    moving = (trail, guide_line, plan_line, ref_dot, forecast_line, *discs, robot, status)
 
     def draw(k: int) -> None:
+        if track is not None:
+            for patch, centre in zip(discs, track.positions[k], strict=True):
+                patch.set_center(centre)
+            ahead = forecasts[k] if k < len(forecasts) else None
+            fx, fy = _joined(ahead) if ahead is not None else (np.zeros(0), np.zeros(0))
+            forecast_line.set_data(fx, fy)
         trail.set_data(X[: k + 1, 0], X[: k + 1, 1])
         robot.set_xy(robot_triangle(X[k], settings.robot_size))
         ref_dot.set_data([R[k, 0]], [R[k, 1]])
@@ -154,9 +211,11 @@ def _frame_drawer(result: RunResult, settings: AnimationSettings) -> tuple[AggFi
         guided = guides[k] if k < len(guides) else None
         guide_line.set_data(*(guided[:, :2].T if guided is not None else ([], [])))
         bad = k < result.steps and not result.ok[k]
+        touch = track is not None and 0 < k <= result.steps and bool(track.contact[k - 1].any())
         status.set_text(
             f"t = {k * sc.dt:5.1f} s, ||p - r|| = {np.linalg.norm(X[k, :2] - R[k, :2]):.3f} m"
             + ("  [fallback]" if bad else "")
+            + ("  [agent contact]" if touch else "")
         )
         fig.canvas.restore_region(background)
         for artist in moving:

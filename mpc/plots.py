@@ -98,6 +98,38 @@ def draw_run(ax, result: RunResult, color=None, label: str | None = None, headin
         )
 
 
+#: the colours of the moving agents: scheduled movers, pedestrians
+MOVER_COLOR, PEDESTRIAN_COLOR = "tab:orange", "tab:purple"
+#: a step longer than this (metres) in an agent's record is a respawn, not a walk: its path is broken there
+RESPAWN_JUMP = 1.5
+
+
+def draw_agents(ax, result: RunResult) -> None:
+    """The moving agents of a run: each one's path (scheduled movers orange, pedestrians purple, broken where a
+    pedestrian respawned), its disc where it was at each contact's first step, and the robot's position on the
+    steps that touched an agent (purple crosses)."""
+    track = result.agents
+    if track is None or not track.n:
+        return
+    P = track.positions.copy()
+    jump = np.linalg.norm(np.diff(P, axis=0), axis=-1) > RESPAWN_JUMP  # (N, n)
+    P[1:][jump] = np.nan
+    for kind, mask, color in (("scheduled mover", track.scheduled, MOVER_COLOR), ("pedestrian", ~track.scheduled,
+                                                                                  PEDESTRIAN_COLOR)):  # fmt: skip
+        for j, i in enumerate(np.flatnonzero(mask)):
+            ax.plot(P[:, i, 0], P[:, i, 1], color=color, lw=0.7, alpha=0.5, label=f"{kind} path" if j == 0 else "_")
+    c = track.contact
+    onset = c & ~np.vstack([np.zeros((1, track.n), dtype=bool), c[:-1]])
+    for k, i in zip(*np.nonzero(onset), strict=True):
+        color = MOVER_COLOR if track.scheduled[i] else PEDESTRIAN_COLOR
+        ax.add_patch(Circle(track.positions[k, i], track.radii[i], fill=False, ec=color, lw=1.0, alpha=0.8))
+    hits = c.any(axis=1)
+    if hits.any():
+        X = result.states
+        label = f"{result.solver}: agent contact ({int(onset.sum())})"
+        ax.plot(X[:-1][hits, 0], X[:-1][hits, 1], "x", color=PEDESTRIAN_COLOR, ms=6, label=label)
+
+
 def class_switches(result: RunResult) -> np.ndarray:
     """Steps at which the candidate plans' chosen class changed (``candidate_class`` in the step extras)."""
     classes = result.step_extras.get("candidate_class") or []
@@ -137,12 +169,14 @@ def plot_trajectory(result: RunResult, path: str | Path, format: str | None = No
     ax = fig.subplots()
     draw_scene(ax, result.scenario, result.steps)
     draw_tightened_discs(ax, result)
+    draw_agents(ax, result)
     draw_run(ax, result)
     m = result.metrics
+    agents = f", agent contacts {m['agent_contacts']} ({m['agent_contacts_moving']} moving)" if result.agents else ""
     ax.set_title(
         f"{result.solver}, seed {result.seed}{'' if result.noise else ' (no noise)'}: "
         f"final_error {m['final_error']:.1f}, RMS {m['rms_position_error']:.3f} m, "
-        f"collisions {m['collisions']}",
+        f"collisions {m['collisions']}{agents}",
         fontsize=9,
     )
     ax.legend(loc="upper right", fontsize=7)

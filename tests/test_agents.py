@@ -4,6 +4,8 @@ own seeded stream, and bad values refused with the key named."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -258,3 +260,57 @@ def test_a_run_among_moving_discs_records_them_and_measures_contact_on_the_conti
     np.testing.assert_array_equal(again.agents.positions, track.positions)
     # a scenario without agents records none
     assert simulate(Scenario.default().replace(steps=3), make_controller("baseline", Scenario.default())).agents is None
+
+
+def test_a_respawn_is_a_jump_not_a_motion_through_the_robot():
+    """A walker that arrives is put back at a new start: the substep of the jump is not a path it walked, so no
+    contact is judged along it (the robot stands where the jump's segment would cross)."""
+    robot = np.zeros((3, 2))
+    agents = np.array([[[2.0, 0.0]], [[-2.0, 0.0]], [[-2.1, 0.0]]])
+    assert closest_approach(robot, agents)[0][0] == 0.0  # taken as motion, the jump runs through the robot
+    jumps = np.array([[True], [False]])
+    np.testing.assert_allclose(closest_approach(robot, agents, jumps)[0], [2.0])
+    w = world(Crowd(count=3, reactive=False, spawn_margin=0.2), start=(10.0, 10.0))
+    w.reset(3)
+    seen = 0
+    for _ in range(200):
+        m = w.advance((10.0, 10.0), (10.0, 10.0))
+        step = np.linalg.norm(np.diff(m.agents, axis=0), axis=-1)  # (S, n) substep displacements
+        assert m.jumps is not None and np.all(step[~m.jumps] < 0.2)  # walking: at most 1.56 m/s
+        seen += int(m.jumps.sum())
+    assert seen >= 3
+
+
+def test_a_run_among_agents_writes_its_gaps_and_draws_the_agents_and_their_forecast(tmp_path):
+    import csv
+
+    from mpc import make_controller, simulate
+    from mpc.animate import agent_forecasts, still_frame
+    from mpc.io import write_run
+    from mpc.scenario import Scenario
+
+    sc = Scenario.default().replace(
+        steps=14,
+        crowd=Crowd(count=3, reactive=False),
+        agents=(Mover(radius=0.3, points=((-2.8, 0.5), (2.8, 0.5)), speed=0.8, mode="bounce"),),
+    )
+    run = simulate(sc, make_controller("osqp", sc), seed=2, record_plans=True)
+    files = write_run(run, tmp_path / "run")
+    with files["trajectory"].open() as f:
+        rows = list(csv.DictReader(f))
+    gaps = np.array([float(r["agent_gap"]) for r in rows[:-1]])
+    np.testing.assert_allclose(gaps, run.agents.gap.min(axis=1), atol=1e-6)
+    assert rows[-1]["agent_gap"] == "" and {r["agent_contact"] for r in rows[:-1]} <= {"0", "1"}
+    s = json.loads(files["summary"].read_text())
+    assert s["min_agent_distance"] == pytest.approx(gaps.min(), abs=1e-6) and "agent_contacts_moving" in s
+    forecasts = agent_forecasts(run)
+    T = sc.cost.horizon
+    assert all(f is not None and f.shape == (4, T + 1, 2) for f in forecasts)
+    # the mover's forecast is its schedule; a pedestrian's is its constant velocity
+    np.testing.assert_allclose(forecasts[5][0], sc.agents[0].position((5 + np.arange(T + 1)) * sc.dt, sc.dt))
+    p, v = run.agents.positions[5, 1], run.agents.velocities[5, 1]
+    np.testing.assert_allclose(forecasts[5][1], p + sc.dt * np.arange(T + 1)[:, None] * v)
+    assert still_frame(run, tmp_path / "still.png", step=7).stat().st_size > 0
+    plain = simulate(Scenario.default().replace(steps=3), make_controller("baseline", Scenario.default()))
+    with (write_run(plain, tmp_path / "plain", plot=False)["trajectory"]).open() as f:
+        assert "agent_gap" not in f.readline()

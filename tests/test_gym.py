@@ -316,3 +316,37 @@ def test_human_mode_shows_the_frames_in_a_window(monkeypatch):
     assert plt.fignum_exists(window.number)
     env.close()
     assert not plt.fignum_exists(window.number)
+
+
+def test_the_agents_slots_hold_the_nearest_agents_in_the_robot_frame_and_runs_stay_simulates():
+    from gymnasium.utils.env_checker import check_env
+
+    env = _env("crowd", 2, agent_slots=3, steps=20)  # 12 reactive pedestrians
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env.unwrapped)
+    obs, _ = env.reset(seed=7)
+    for _ in range(6):
+        obs, *_ = env.step(np.array([0.5, 0.2]))
+    assert env.observation_space.contains(obs)
+    base = env.unwrapped
+    x, snap = base.plant.state, base.plant.snapshot()
+    rows = obs["agents"]
+    assert rows[:, 0].tolist() == [1.0] * 3
+    c, s = math.cos(x[2]), math.sin(x[2])
+    R = np.array([[c, s], [-s, c]])
+    centres = x[:2] + rows[:, 1:3] @ R
+    gaps = np.linalg.norm(snap.positions - x[:2], axis=1) - snap.radii
+    order = np.argsort(gaps)[:3]
+    np.testing.assert_allclose(centres, snap.positions[order], atol=1e-12)
+    np.testing.assert_allclose(rows[:, 3:5] @ R, snap.velocities[order], atol=1e-12)
+    assert np.all(rows[:, 5] == 0.3) and np.all(np.diff(gaps[order]) >= 0)
+    # a controller through the environment among the crowd is simulate's run, to the bit
+    sc = base.scenario
+    e = _env("crowd", 2, steps=20, terminate_on_collision=False)
+    ep = run_episode(e, policy("osqp", e), seed=3)
+    run = simulate(sc, make_controller("osqp", sc), seed=3, steps=20)
+    np.testing.assert_array_equal(ep.states, run.states)
+    frame = TrackingEnv(family="crowd", instance=2, steps=5, render_mode="rgb_array")
+    frame.reset(seed=0)
+    assert frame.render().shape[2] == 3

@@ -70,7 +70,7 @@ class AgentTrack:
         if self.velocities is not None and motion.velocities is not None:
             self.velocities[k], self.velocities[k + 1] = motion.velocities
         if self.n:
-            distance, _ = closest_approach(motion.robot, motion.agents)
+            distance, _ = closest_approach(motion.robot, motion.agents, motion.jumps)
             self.gap[k] = distance - self.radii
 
     @property

@@ -83,13 +83,18 @@ class StepMotion:
     robot: np.ndarray  #: ``(S+1, 2)`` the robot's position on its segment
     radii: np.ndarray  #: ``(n,)``
     velocities: np.ndarray | None = None  #: ``(2, n, 2)`` the agents' velocities at ``t_k`` and ``t_{k+1}``
+    #: ``(S, n)``: the agent respawned within substep ``s`` (a jump, not a motion: no contact is judged on it)
+    jumps: np.ndarray | None = None
 
 
-def closest_approach(robot: np.ndarray, agents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def closest_approach(
+    robot: np.ndarray, agents: np.ndarray, jumps: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The least distance between the robot and each agent over a piecewise-linear motion, and when.
 
     Between substeps ``s`` and ``s + 1`` the offset ``d(tau) = d_s + tau (d_{s+1} - d_s)``, ``tau in [0, 1]``, is
-    linear, so ``||d||`` is least at ``tau* = clip(-d_s . D / ||D||^2, 0, 1)`` with ``D = d_{s+1} - d_s``.
+    linear, so ``||d||`` is least at ``tau* = clip(-d_s . D / ||D||^2, 0, 1)`` with ``D = d_{s+1} - d_s``.  A substep
+    in which an agent respawned (``jumps``) is no motion: only its two ends count.
 
     Parameters
     ----------
@@ -97,6 +102,8 @@ def closest_approach(robot: np.ndarray, agents: np.ndarray) -> tuple[np.ndarray,
         ``(S+1, 2)`` the robot's positions at the substeps.
     agents : numpy.ndarray
         ``(S+1, n, 2)`` the agents' centres at the same substeps.
+    jumps : numpy.ndarray, optional
+        ``(S, n)`` booleans: agent ``i`` jumped (respawned) within substep ``s``.
 
     Returns
     -------
@@ -111,6 +118,8 @@ def closest_approach(robot: np.ndarray, agents: np.ndarray) -> tuple[np.ndarray,
     d0, D = d[:-1], np.diff(d, axis=0)  # (S, n, 2)
     DD = (D * D).sum(-1)
     tau = np.clip(-(d0 * D).sum(-1) / np.where(DD > 0, DD, 1.0), 0.0, 1.0)
+    if jumps is not None and jumps.any():  # a jump's segment is not travelled: its nearer end stands for it
+        tau = np.where(jumps, (np.linalg.norm(d[1:], axis=-1) < np.linalg.norm(d0, axis=-1)).astype(float), tau)
     dist = np.linalg.norm(d0 + tau[..., None] * D, axis=-1)  # (S, n)
     s = np.argmin(dist, axis=0)
     n = np.arange(d.shape[1])
@@ -177,6 +186,7 @@ class AgentWorld:
         self.goal, self.origin = np.zeros((m, 2)), np.zeros((m, 2))
         self.v0 = np.zeros(m)
         self.parked = np.zeros(m, dtype=bool)
+        self.respawned = np.zeros(m, dtype=bool)
         if c is None:
             return
         for j, w in enumerate(c.walkers):
@@ -255,9 +265,12 @@ class AgentWorld:
         walkers = np.empty((S + 1, len(self.p), 2))
         walkers[0] = self.p
         v_start = self.v.copy()
+        jumps = np.zeros((S, self.n), dtype=bool)
+        first = len(self.movers)
         for s in range(S):  # a handful of substeps a step; each is vectorised over the walkers
             self._substep(h, robot[s], robot_v)
             walkers[s + 1] = self.p
+            jumps[s, first:] = self.respawned
         movers = np.stack([mv.position(times, self.dt) for mv in self.movers], axis=1) if self.movers else None
         agents = walkers if movers is None else np.concatenate([movers, walkers], axis=1)
         velocities = np.stack([v_start, self.v])
@@ -266,11 +279,12 @@ class AgentWorld:
             mv_v = np.stack([mv.velocity(ends, self.dt) for mv in self.movers], axis=1)  # (2, movers, 2)
             velocities = np.concatenate([mv_v, velocities], axis=1)
         self.k += 1
-        return StepMotion(times=times, agents=agents, robot=robot, radii=self.radii, velocities=velocities)
+        return StepMotion(times, agents, robot, self.radii, velocities, jumps)
 
     def _substep(self, h: float, robot: np.ndarray, robot_v: np.ndarray) -> None:
         """One semi-implicit Euler substep of the walkers (:class:`~mpc.agents.spec.SocialForce`)."""
         if not len(self.p):
+            self.respawned = np.zeros(0, dtype=bool)
             return
         c, m = self.crowd, self.model
         assert c is not None
@@ -308,6 +322,8 @@ class AgentWorld:
         c = self.crowd
         assert c is not None
         arrived = (np.linalg.norm(self.goal - self.p, axis=1) < ARRIVAL_RADIUS) & ~self.parked
+        #: the walkers that respawned in the last substep
+        self.respawned = arrived & c.respawn
         for j in np.flatnonzero(arrived):
             if not c.respawn:
                 self.parked[j] = True

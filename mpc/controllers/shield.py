@@ -33,6 +33,27 @@ the candidates ``C`` the fine set and :data:`SEGMENT_POINTS` points of the segme
 least it can (in ``R``'s norm) among the candidates.  ``shield_eps = 1`` lets every control through
 (``Q_F <= 1``): the run is the unshielded one, bit for bit.
 
+Moving agents
+-------------
+Among moving agents (``shield_agents``, on by default) a control also has its agent term ``P_agents(x, u)``, the
+risk model's (:meth:`RiskModel.agent_q`; ``dp``'s: :mod:`dp.agent_risk`): the probability, under the agents'
+forecast (``shield_predictor``, ``cv`` by default: :mod:`mpc.agents.predict`, the robot's own noise added), that
+the control held for ``shield_agent_steps`` steps, then the stop (the safest continuation against the contacts the
+robot makes), meets an agent.  The rule has a second budget, ``shield_agent_eps`` (a chance per step that a
+contact is one the robot makes), and a control passes when both hold:
+
+    Q_F(x, u) <= tau = max(eps, F*(x) + slack)   and   P_agents(x, u) <= tau_a = max(eps_a, P*_a(x) + slack)
+
+(``P*_a``: the least agent term over the fine set, 0 wherever stopping is among it: a stopped robot meets no one by
+its own motion).  A rejected proposal is replaced, as above, by the nearest candidate in ``R``'s norm that passes
+both, the candidates the fine set and the segment to the safest control ``u_s = argmin max(Q_F / tau, P_agents /
+tau_a)``, which slows, turns away or stops; where no candidate passes both, ``u_s`` itself.  The two risks are
+kept apart, not combined as ``1 - (1 - Q_F)(1 - P_agents)``: one budget would tie the agents' to the discs'
+(``eps = 0.001``, chosen for discs), under which the robot stops for every walker within a metre; docs/design.md
+("Moving agents") has the figures.  Without agents ``P_agents = 0`` and the rule is the one above, bit for bit.
+A risk model that holds the scheduled movers itself (``sees_movers``: ``dp``'s, whose policy's stages carry them)
+is given the pedestrians' forecast only.  Each step then also records ``risk_agents`` (``P_agents(x, u_p)``).
+
 Feeding back
 ------------
 After a replacement the shield calls the controller's :meth:`~mpc.controllers.base.Controller.applied`
@@ -50,6 +71,9 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
+from ..agents.predict import AgentForecast, Predictor, make_predictor
+from ..agents.world import AgentSnapshot
+from ..errors import OptionError
 from ..options import Options, option
 from ..plugins import check_provider, provider
 from ..scenario import Scenario
@@ -64,8 +88,13 @@ DEFAULT_HORIZON = 20
 MAX_HORIZON = 200
 #: candidate points on the segment from the proposal to the safest control (the last is the safest)
 SEGMENT_POINTS = 32
-#: the step extras a shielded controller records, after its own
+#: the step extras a shielded controller records, after its own (and ``risk_agents`` among moving agents)
 SHIELD_EXTRAS = ("risk", "risk_proposed", "shielded")
+#: the agent term's default look-ahead (steps a control is held before the stop; docs/design.md, "Moving agents")
+DEFAULT_AGENT_STEPS = 1
+DEFAULT_AGENT_EPS = 0.1
+#: the most agent look-ahead steps
+MAX_AGENT_STEPS = 20
 
 
 @dataclass(frozen=True)
@@ -100,6 +129,22 @@ class ShieldOptions(Options):
         "the GPI policy file the shield's provider uses; None: the controller's own 'policy' option where it has "
         "one, else the cache (as --solver gpi)",
     )
+    shield_agents: bool = option(
+        True, "among moving agents, add the probability of meeting one under their forecast (false: discs only)"
+    )
+    shield_agent_eps: float = option(
+        DEFAULT_AGENT_EPS,
+        "the agent term's budget in [0, 1]: a control whose chance of meeting an agent is at most this passes",
+        minimum=0.0,
+        maximum=1.0,
+    )
+    shield_agent_steps: int = option(
+        DEFAULT_AGENT_STEPS,
+        "the agent term's look-ahead: steps the control is held before the robot stops",
+        minimum=1,
+        maximum=MAX_AGENT_STEPS,
+    )
+    shield_predictor: str = option("cv", "the predictor provider of the agent term's forecast (cv, frozen, known)")
 
     @property
     def shielded(self) -> bool:
@@ -109,11 +154,18 @@ class ShieldOptions(Options):
         super().validate()
         check_provider("shield", self.shield, "shield")
         self.inert(
-            ("shield_eps", "shield_slack", "shield_horizon", "shield_policy"),
+            (
+                "shield_eps", "shield_slack", "shield_horizon", "shield_policy", "shield_agents",
+                "shield_agent_eps", "shield_agent_steps", "shield_predictor",
+            ),
             self.shielded,
             "without a shield",
             "set shield=dp",
-        )
+        )  # fmt: skip
+        if self.shielded:
+            check_provider("predictor", self.shield_predictor, "shield_predictor", none="")
+            self.inert(("shield_agent_eps", "shield_agent_steps", "shield_predictor"), self.shield_agents,
+                       "with shield_agents=false", "drop them")  # fmt: skip
 
 
 class RiskModel(Protocol):
@@ -128,17 +180,22 @@ class RiskModel(Protocol):
         """``Q_F(x, u)`` at step ``k`` for each row of ``U`` ``(m, 2)``: ``(m,)`` probabilities in ``[0, 1]``."""
         ...
 
+    # Among moving agents a risk model may also have (both are optional):
+    #   sees_movers: bool  -- Q_F holds the scheduled movers (the agent term is given the pedestrians only)
+    #   agent_q(k, x, U, forecast) -> (m,)  -- P_agents of each control under an AgentForecast
+
 
 @dataclass(frozen=True, slots=True)
 class ShieldChoice:
-    """One step's verdict: the control to apply, whether it replaced the proposal, ``F*(x)``, ``Q_F(x, u_p)``
-    and ``Q_F(x, u)``."""
+    """One step's verdict: the control to apply, whether it replaced the proposal, ``F*(x)``, ``Q(x, u_p)``
+    and ``Q(x, u)`` (``Q = Q_F`` without agents), and the agent term of the proposal ``P_agents(x, u_p)``."""
 
     u: np.ndarray
     shielded: bool
     risk: float
     risk_proposed: float
     risk_applied: float
+    risk_agents: float = 0.0
 
 
 class Shield:
@@ -152,17 +209,26 @@ class Shield:
         The budget and the slack of the rule ``Q_F(x, u_p) <= max(eps, F*(x) + slack)``.
     R : array_like
         ``(2, 2)`` the weight of the distance to the proposal.
+    agent_eps : float
+        The agent term's budget (the rule's second half, module docstring).
     """
 
-    def __init__(self, model: RiskModel, eps: float, slack: float, R: Any):
+    def __init__(self, model: RiskModel, eps: float, slack: float, R: Any, agent_eps: float = 0.0):
         self.model = model
-        self.eps, self.slack = float(eps), float(slack)
+        self.eps, self.slack, self.agent_eps = float(eps), float(slack), float(agent_eps)
         self.R = np.asarray(R, dtype=float)
         fine = np.asarray(model.controls, dtype=float)
         self._stack = np.vstack([np.zeros((1, 2)), fine])  # row 0: the proposal, then U_f
         self._s = np.arange(1, SEGMENT_POINTS + 1)[:, None] / SEGMENT_POINTS  # (0, 1]: the last is u_s
 
-    def decide(self, k: int, x: np.ndarray, u_p: np.ndarray) -> ShieldChoice:
+    def risk(self, k: int, x: np.ndarray, U: np.ndarray, forecast: AgentForecast | None) -> tuple[np.ndarray, ...]:
+        """``(Q_F, P_agents)`` of each row of ``U`` (the agent term under ``forecast``; zeros without one)."""
+        q = self.model.q(k, x, U)
+        if forecast is None or not forecast.n:
+            return q, np.zeros(len(U))
+        return q, self.model.agent_q(k, x, U, forecast)  # type: ignore[attr-defined]
+
+    def decide(self, k: int, x: np.ndarray, u_p: np.ndarray, forecast: AgentForecast | None = None) -> ShieldChoice:
         """The control to apply at step ``k`` and state ``x`` for the proposal ``u_p``.
 
         Parameters
@@ -173,6 +239,8 @@ class Shield:
             ``(3,)`` the measured state.
         u_p : ndarray
             ``(2,)`` the proposed control.
+        forecast : AgentForecast, optional
+            The moving agents' forecast over the agent term's look-ahead (None: the static risk alone).
 
         Returns
         -------
@@ -181,21 +249,25 @@ class Shield:
         """
         U = self._stack
         U[0] = u_p
-        q = self.model.q(k, x, U)
-        q_p, q_f = float(q[0]), q[1:]
-        i = int(np.argmin(q_f))
-        least = float(q_f[i])
+        q, pa = self.risk(k, x, U, forecast)
+        q_p, q_f, pa_f = float(q[0]), q[1:], pa[1:]
+        least = float(q_f.min())
         tau = max(self.eps, least + self.slack)
-        if q_p <= tau:
-            return ShieldChoice(u_p, False, least, q_p, q_p)
+        tau_a = max(self.agent_eps, float(pa_f.min()) + self.slack, 1e-12)
+        if q_p <= tau and pa[0] <= tau_a:
+            return ShieldChoice(u_p, False, least, q_p, q_p, float(pa[0]))
+        i = int(np.argmin(np.maximum(q_f / tau, pa_f / tau_a)))  # the safest: Q_F alone without agents
         u_s = U[1 + i]
         segment = u_p + self._s * (u_s - u_p)
-        q_seg = self.model.q(k, x, segment)
-        candidates = np.vstack([U[1:][q_f <= tau], segment[q_seg <= tau]])
-        risks = np.concatenate([q_f[q_f <= tau], q_seg[q_seg <= tau]])
+        q_seg, pa_seg = self.risk(k, x, segment, forecast)
+        ok_f, ok_seg = (q_f <= tau) & (pa_f <= tau_a), (q_seg <= tau) & (pa_seg <= tau_a)
+        if not (ok_f.any() or ok_seg.any()):  # nothing within both budgets: the safest control
+            return ShieldChoice(u_s.copy(), True, least, q_p, float(q_f[i]), float(pa[0]))
+        candidates = np.vstack([U[1:][ok_f], segment[ok_seg]])
+        risks = np.concatenate([q_f[ok_f], q_seg[ok_seg]])
         d = candidates - u_p
         j = int(np.argmin(np.einsum("ij,jk,ik->i", d, self.R, d)))
-        return ShieldChoice(candidates[j].copy(), True, least, q_p, float(risks[j]))
+        return ShieldChoice(candidates[j].copy(), True, least, q_p, float(risks[j]), float(pa[0]))
 
 
 class ShieldedController(Controller):
@@ -207,19 +279,21 @@ class ShieldedController(Controller):
     part of the step's time; a deadline (``max_step_ms``) is the inner controller's, the filter comes on top.
     """
 
-    def __init__(self, inner: Controller, shield: Shield, settings: ShieldOptions):
+    def __init__(self, inner: Controller, shield: Shield, settings: ShieldOptions, predictor: Predictor | None = None):
         # not Controller.__init__: the options, scenario and cost are the inner controller's
         self.inner = inner
         self.shield = shield
         self.settings = settings
+        self.predictor = predictor
         self.name = inner.name  # type: ignore[misc]  # runs are labelled by the registered name
         self.options = inner.options
         self.scenario = inner.scenario
         self.cost = inner.cost
         self.u_min, self.u_max = inner.u_min, inner.u_max
         self.honours_deadline = inner.honours_deadline
-        self.recorded_extras = (*inner.recorded_extras, *SHIELD_EXTRAS)
+        self.recorded_extras = (*inner.recorded_extras, *SHIELD_EXTRAS, *(("risk_agents",) if predictor else ()))
         self._plan_u, self._plan_age, self._deadline, self._first_step = None, 0, None, None
+        self._pedestrians_only = bool(getattr(shield.model, "sees_movers", False))
 
     def reset(self) -> None:
         self.inner.reset()
@@ -236,11 +310,19 @@ class ShieldedController(Controller):
     def solve(self, k: int, x: np.ndarray) -> Decision:
         return self(k, x)
 
+    def forecast(self) -> AgentForecast | None:
+        """The agents' forecast over the agent term's look-ahead from the step's snapshot, or None
+        (:func:`agent_forecast`)."""
+        steps, dt = self.settings.shield_agent_steps, self.scenario.dt
+        return agent_forecast(self.predictor, self.agents, steps, dt, self._pedestrians_only)
+
     def __call__(self, k: int, x: np.ndarray, max_step_ms: float | None = None) -> Decision:
         d = self.inner(k, x, max_step_ms)
         x = np.asarray(x, dtype=float)
-        c = self.shield.decide(k, x, d.u)
+        c = self.shield.decide(k, x, d.u, self.forecast())
         d.extras["risk"], d.extras["risk_proposed"], d.extras["shielded"] = c.risk, c.risk_proposed, c.shielded
+        if self.predictor is not None:
+            d.extras["risk_agents"] = c.risk_agents
         if c.shielded:
             d.u = c.u
             d.status = f"{d.status}; shielded (risk {c.risk_proposed:.3g} > {c.risk_applied:.3g})"
@@ -254,19 +336,24 @@ class ShieldedController(Controller):
         flags = [bool(v) for v in extras.get("shielded", []) if v != ""]
         risk = [float(v) for v in extras.get("risk", []) if v != ""]
         s = self.settings
-        return {
-            **self.inner.summarize_extras(extras),
-            "shield_interventions": int(sum(flags)),
-            "shield": {
-                "provider": s.shield,
-                "eps": s.shield_eps,
-                "slack": s.shield_slack,
-                "horizon": s.shield_horizon,
-                "interventions": int(sum(flags)),
-                "max_risk": max(risk) if risk else None,
-                "mean_risk": float(np.mean(risk)) if risk else None,
-            },
+        out = {
+            "provider": s.shield,
+            "eps": s.shield_eps,
+            "slack": s.shield_slack,
+            "horizon": s.shield_horizon,
+            "interventions": int(sum(flags)),
+            "max_risk": max(risk) if risk else None,
+            "mean_risk": float(np.mean(risk)) if risk else None,
         }
+        if self.predictor is not None:
+            agents = [float(v) for v in extras.get("risk_agents", []) if v != ""]
+            out.update(
+                agent_eps=s.shield_agent_eps,
+                agent_steps=s.shield_agent_steps,
+                predictor=s.shield_predictor,
+                max_risk_agents=max(agents) if agents else None,
+            )
+        return {**self.inner.summarize_extras(extras), "shield_interventions": int(sum(flags)), "shield": out}
 
 
 def shield_settings(controller: Controller) -> ShieldOptions | None:
@@ -314,4 +401,40 @@ def shield_controller(controller: Controller, model: RiskModel | None = None) ->
         return controller
     model = model if model is not None else risk_model(controller, settings)
     R = controller.cost.R
-    return ShieldedController(controller, Shield(model, settings.shield_eps, settings.shield_slack, R), settings)
+    shield = Shield(model, settings.shield_eps, settings.shield_slack, R, settings.shield_agent_eps)
+    return ShieldedController(controller, shield, settings, agent_predictor(controller.scenario, settings, model))
+
+
+def agent_forecast(
+    predictor: Predictor | None, snapshot: AgentSnapshot | None, steps: int, dt: float, pedestrians_only: bool
+) -> AgentForecast | None:
+    """``predictor``'s forecast of ``snapshot`` over ``steps`` steps (the pedestrians only with ``pedestrians_only``:
+    a risk model that holds the movers), or None where there is no predictor or nothing to forecast."""
+    if predictor is None or snapshot is None:
+        return None
+    snap = snapshot
+    if pedestrians_only and snap.scheduled.any():
+        keep = ~snap.scheduled
+        snap = AgentSnapshot(
+            snap.t, snap.positions[keep], snap.velocities[keep], snap.radii[keep], snap.scheduled[keep], (), snap.dt
+        )
+    return predictor.predict(snap, steps, dt) if snap.n else None
+
+
+def agent_predictor(
+    scenario: Scenario, settings: ShieldOptions, model: RiskModel, owner: str = "shield"
+) -> Predictor | None:
+    """The predictor of the shield's agent term (``shield_predictor``), or None where it has none to do (no agents,
+    ``shield_agents=false``, or only movers that the risk model holds itself); a risk model without an agent
+    term is one :class:`~mpc.errors.OptionError` where pedestrians need it."""
+    if not settings.shield_agents or not scenario.has_agents:
+        return None
+    pedestrians = scenario.crowd is not None and scenario.crowd.size > 0
+    if not pedestrians and getattr(model, "sees_movers", False):
+        return None
+    if not callable(getattr(model, "agent_q", None)):
+        raise OptionError(
+            f"{owner}: shield={settings.shield} has no agent term for the scenario's moving agents; "
+            "set shield_agents=false (the discs only) or use shield=dp"
+        )
+    return make_predictor(settings.shield_predictor, scenario, owner)

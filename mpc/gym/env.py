@@ -21,12 +21,13 @@ frame" is ``R(-theta) (q - p)`` for a world point ``q``, headings relative to ``
 | ``discs`` | ``(D, 5)`` | the ``D`` nearest discs (nearest first): ``(present, dx, dy, radius, clearance)`` |
 | ``walls`` | ``(4,)`` | the distances to the workspace's sides ``(x - xmin, xmax - x, y - ymin, ymax - y)`` |
 | ``time`` | ``(1,)`` | ``k / N``, the run's elapsed fraction |
-| ``agents`` | ``(A, 6)`` | moving agents: ``(present, dx, dy, vx, vy, radius)`` (zeros while scenarios hold none) |
+| ``agents`` | ``(A, 6)`` | the ``A`` nearest moving agents (by edge): ``(present, dx, dy, vx, vy, radius)`` |
 
 ``T`` is ``reference_points`` (default: the scenario's MPC horizon), ``D`` ``disc_slots``, ``A``
-``agent_slots`` (0 leaves ``agents`` out); discs and agents are in the robot frame; the shapes depend on these
-options only, never on the scenario (rows past its discs are zeros), so one agent runs on every scenario of the
-suite.
+``agent_slots`` (0 leaves ``agents`` out); discs and agents are in the robot frame (an agent's velocity ``(vx, vy)``
+too, as measured: :meth:`mpc.agents.world.AgentWorld.snapshot`, what a controller is told); the shapes depend on
+these options only, never on the scenario (rows past its discs and agents are zeros), so one agent runs on every
+scenario of the suite.
 
 Reward and episode end
 ----------------------
@@ -87,8 +88,9 @@ class EnvOptions(Options):
     )
     disc_slots: int = option(4, "the nearest discs observed (rows past the scenario's discs are zeros)", minimum=1)
     agent_slots: int = option(
-        4, "moving agents observed (zeros while scenarios hold none; 0 leaves the entry out)", minimum=0
-    )
+        4, "the nearest moving agents observed (rows past the scenario's agents are zeros; 0 leaves the entry out)",
+        minimum=0,
+    )  # fmt: skip
     collision_penalty: float = option(100.0, "the reward's penalty for a step that ends in a collision", minimum=0.0)
     terminate_on_collision: bool = option(True, "end the episode (terminated) at the first collision")
 
@@ -352,8 +354,26 @@ class TrackingEnv(gymnasium.Env):
             "time": np.array([min(k / plant.steps, 1.0)]),
         }
         if self.settings.agent_slots:
-            obs["agents"] = np.zeros((self.settings.agent_slots, len(AGENT_FIELDS)))
+            obs["agents"] = self._agents(x)
         return obs
+
+    def _agents(self, x: np.ndarray) -> np.ndarray:
+        """The ``agents`` entry: the nearest agents by the gap to their edge, robot frame, zero rows after them."""
+        out = np.zeros((self.settings.agent_slots, len(AGENT_FIELDS)))
+        snap = self.plant.snapshot()
+        if snap is None or not snap.n:
+            return out
+        gap = np.linalg.norm(snap.positions - x[:2], axis=1) - snap.radii
+        order = np.argsort(gap, kind="stable")[: len(out)]
+        n = len(order)
+        c, s = math.cos(x[2]), math.sin(x[2])
+        v = snap.velocities[order]
+        out[:n, 0] = 1.0
+        out[:n, 1:3] = to_robot_frame(x, snap.positions[order])
+        out[:n, 3] = c * v[:, 0] + s * v[:, 1]
+        out[:n, 4] = -s * v[:, 0] + c * v[:, 1]
+        out[:n, 5] = snap.radii[order]
+        return out
 
     def _discs(self, x: np.ndarray) -> np.ndarray:
         """The ``discs`` entry: the nearest discs by clearance, robot frame, zero rows after them."""

@@ -1,4 +1,5 @@
-"""The environment's frames: the scene of :mod:`mpc.plots` with the robot, its trail and the reference's next points.
+"""The environment's frames: the scene of :mod:`mpc.plots` with the robot, its trail, the reference's next points and
+the moving agents (their discs where they are now).
 
 The static scene (workspace, discs with their margin, the reference path) is drawn once on an Agg canvas; each
 frame blits the moving artists into it and reads the pixels (``rgb_array``).  ``human`` shows the same frames
@@ -13,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..animate import pose_artists, robot_triangle
+from ..animate import agent_artists, pose_artists, robot_triangle
 from ..errors import OptionError
 from ..plots import draw_scene, new_figure
 from ..scenario import Scenario
@@ -70,6 +71,8 @@ class Renderer:
         (self._ahead,) = ax.plot([], [], ".", color="tab:green", ms=4, label="next reference points", animated=True)
         (self._ref,) = ax.plot([], [], "o", color="0.3", ms=5, label="reference now", animated=True)
         self._robot, self._status = pose_artists(ax, plant.state, ROBOT_SIZE)
+        world = plant.world
+        self._agents = agent_artists(ax, world.radii, world.scheduled) if world is not None else []
         ax.set_title(scenario.name, fontsize=9)
         ax.legend(loc="upper right", fontsize=7)
         fig.tight_layout()
@@ -94,9 +97,13 @@ class Renderer:
             f"t = {k * sc.dt:5.1f} s, ||p - r|| = {np.linalg.norm(X[-1, :2] - r[:2]):.3f} m"
             + ("  [collision]" if hit else "")
         )
+        snap = p.snapshot()
+        if snap is not None:
+            for patch, centre in zip(self._agents, snap.positions, strict=True):
+                patch.set_center(centre)
         canvas = self.fig.canvas
         canvas.restore_region(self._background)
-        for artist in (self._trail, self._ahead, self._ref, self._robot, self._status):
+        for artist in (self._trail, self._ahead, self._ref, *self._agents, self._robot, self._status):
             self.ax.draw_artist(artist)
         image = np.asarray(canvas.buffer_rgba())[..., :3].copy()
         if self.human:

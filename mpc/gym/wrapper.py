@@ -28,7 +28,16 @@ from typing import Any, SupportsFloat
 import gymnasium
 import numpy as np
 
-from ..controllers.shield import DEFAULT_HORIZON, RiskModel, Shield, ShieldOptions, scenario_risk
+from ..controllers.shield import (
+    DEFAULT_AGENT_EPS,
+    DEFAULT_HORIZON,
+    RiskModel,
+    Shield,
+    ShieldOptions,
+    agent_forecast,
+    agent_predictor,
+    scenario_risk,
+)
 from ..errors import OptionError
 from ..plugins import provider_names
 from .policy import tracking_env
@@ -72,6 +81,9 @@ class ShieldWrapper(gymnasium.Wrapper):
         The GPI policy file the provider reads (default: the provider's cache, as ``--shield dp``).
     model : RiskModel, optional
         A ready risk model instead of the provider's.
+    agent_eps : float
+        Among moving agents, the agent term's budget (the controllers' ``shield_agent_eps``,
+        :mod:`mpc.controllers.shield`): an action whose chance of meeting an agent is at most this passes.
 
     Raises
     ------
@@ -88,6 +100,7 @@ class ShieldWrapper(gymnasium.Wrapper):
         provider: str | None = None,
         policy: str | None = None,
         model: RiskModel | None = None,
+        agent_eps: float = DEFAULT_AGENT_EPS,
     ):
         super().__init__(env)
         self.tracking = tracking_env(env)
@@ -99,12 +112,15 @@ class ShieldWrapper(gymnasium.Wrapper):
                 "shield_slack": slack,
                 "shield_horizon": horizon,
                 "shield_policy": policy,
+                "shield_agent_eps": agent_eps,
             },
         )
         self.settings = settings
         scenario = self.tracking.scenario
         model = model if model is not None else scenario_risk(scenario, settings, OWNER)
-        self.shield = Shield(model, settings.shield_eps, settings.shield_slack, self.tracking.cost.R)
+        self.shield = Shield(model, settings.shield_eps, settings.shield_slack, self.tracking.cost.R, agent_eps)
+        self.predictor = agent_predictor(scenario, settings, model, OWNER)
+        self._pedestrians_only = bool(getattr(model, "sees_movers", False))
         R = np.asarray(self.tracking.cost.R, dtype=float)
         self._R = ((float(R[0, 0]), float(R[0, 1])), (float(R[1, 0]), float(R[1, 1])))
         self._episode = _EpisodeFigures()
@@ -128,7 +144,9 @@ class ShieldWrapper(gymnasium.Wrapper):
         base.check_running()
         u_p = base.clip_action(action)
         plant = base.plant
-        c = self.shield.decide(plant.k, plant.state, u_p)
+        steps = self.settings.shield_agent_steps
+        forecast = agent_forecast(self.predictor, plant.snapshot(), steps, plant.scenario.dt, self._pedestrians_only)
+        c = self.shield.decide(plant.k, plant.state, u_p, forecast)
         correction = 0.0
         if c.shielded:
             (r00, r01), (r10, r11) = self._R
