@@ -74,16 +74,19 @@ class DiscLaw:
         """The probability at distances ``d`` ``(..., G)`` for the groups' radii ``r`` and spreads ``s`` ``(G,)``."""
         d = np.asarray(d, dtype=float)
         out = np.zeros(d.shape)
-        for g, (rg, sg) in enumerate(zip(r, s, strict=True)):
-            col = d[..., g]
+        groups: dict[tuple[float, float], list[int]] = {}
+        for g, key in enumerate(zip(np.asarray(r).tolist(), np.asarray(s).tolist(), strict=True)):
+            groups.setdefault(key, []).append(g)
+        for (rg, sg), cols in groups.items():  # the groups of one (radius, spread): a few per step
+            col = d[..., cols]
             if sg <= 0.0:  # no spread at all: the indicator
-                out[..., g] = col < rg
+                out[..., cols] = col < rg
                 continue
             d0, h, table = self.table(rg, sg)
             f = np.clip((col - d0) / h, 0.0, len(table) - 1.0)
             i = np.minimum(f.astype(np.int64), len(table) - 2)
             t = f - i
-            out[..., g] = np.where(col > rg + K_SIGMA * sg, 0.0, (1.0 - t) * table[i] + t * table[i + 1])
+            out[..., cols] = np.where(col > rg + K_SIGMA * sg, 0.0, (1.0 - t) * table[i] + t * table[i + 1])
         return out
 
 

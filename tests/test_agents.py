@@ -314,3 +314,26 @@ def test_a_run_among_agents_writes_its_gaps_and_draws_the_agents_and_their_forec
     plain = simulate(Scenario.default().replace(steps=3), make_controller("baseline", Scenario.default()))
     with (write_run(plain, tmp_path / "plain", plot=False)["trajectory"]).open() as f:
         assert "agent_gap" not in f.readline()
+
+
+def test_the_compiled_forces_are_the_reference_functions():
+    from mpc.agents._forces import forces
+    from mpc.agents.world import disc_repulsion, fov_weight, social_repulsion
+
+    rng = np.random.default_rng(9)
+    m = SocialForce()
+    p, e = rng.uniform(-3, 3, (7, 2)), rng.normal(size=(7, 2))
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    P = np.vstack([p, rng.uniform(-3, 3, (3, 2))])
+    V = rng.normal(0, 1, (10, 2))
+    V[2] = 0.0  # a walker at rest
+    reach = 0.3 + rng.uniform(0, 0.4, 10)
+    centers, radii = rng.uniform(-3, 3, (2, 2)), np.array([0.5, 0.3])
+    want = sum(
+        (fov_weight(e, f, m) * f).sum(axis=1)
+        for f in (social_repulsion(p, P, V, reach, m, exclude_self=True), disc_repulsion(p, centers, radii, m))
+    )
+    got = np.zeros((7, 2))
+    prm = np.array([m.V0, m.sigma, m.step, m.U0, m.R, np.cos(np.radians(m.fov) / 2), m.c])
+    forces(p, e, P, V, reach, centers, radii, prm, got)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)

@@ -31,6 +31,7 @@ ORDER = (
     "chance",
     "course",
     "gym",
+    "crowd",
 )
 
 _PARTS: list[Part] = []

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._forces import forces
 from .spec import CROWD_STREAM, Crowd, Mover, SocialForce
 
 #: a walker within this of its goal has arrived (metres)
@@ -164,6 +165,8 @@ class AgentWorld:
         self.robot_start = np.asarray(robot_start[:2], dtype=float)
         model = self.crowd.model if self.crowd is not None else SocialForce()
         self.model = model
+        m = model
+        self._prm = np.array([m.V0, m.sigma, m.step, m.U0, m.R, np.cos(np.radians(m.fov) / 2), m.c])
         self.substeps = max(1, int(round(self.dt / model.substep)))
         walker_radii = [] if self.crowd is None else [self.crowd.radius] * self.crowd.size
         self.radii = np.array([mv.radius for mv in self.movers] + walker_radii, dtype=float)
@@ -302,11 +305,7 @@ class AgentWorld:
             others_v.append(robot_v[None])
             others_r.append(np.zeros(1))
         P, V, reach = np.vstack(others_p), np.vstack(others_v), c.radius + np.concatenate(others_r)
-        for f in (
-            social_repulsion(self.p, P, V, reach, m, exclude_self=True),
-            disc_repulsion(self.p, self.centers, self.disc_radii, m),
-        ):
-            acc += (fov_weight(e, f, m) * f).sum(axis=1)
+        forces(self.p, e, P, V, reach, self.centers, self.disc_radii, self._prm, acc)  # the functions below, compiled
         if m.fluctuation > 0:
             acc += m.fluctuation / np.sqrt(h) * self.rng.standard_normal(self.p.shape)
         v = self.v + h * acc
