@@ -54,7 +54,7 @@ CALIBRATION_TAUS = (0.5, 1.0, 2.0, 5.0)
 #: the quick version: reactive and blind 8, two seeds, short runs; one patrol instance
 QUICK: dict[str, Any] = {"settings": (1, 4), "seeds": (0, 1), "steps": 30, "patrol": (0,), "patrol_seeds": 1}
 #: seeds a worker's job runs (one controller built per job)
-CHUNK = 25
+CHUNK = 50
 #: the figure's episode: blind 8, this seed, unshielded and shielded
 FIGURE_CASE = (4, 3)
 
