@@ -276,3 +276,21 @@ def test_animation_writes_a_gif(short, tmp_path):
     with Image.open(still_frame(run, tmp_path / "frame.png", step=12)) as im:
         assert im.format == "PNG"
     assert not list(tmp_path.glob(".*"))
+
+
+def test_among_agents_compare_runs_agent_free_twins_and_aggregates_the_agent_figures():
+    from mpc.agents import Crowd
+    from mpc.experiments import compare as run_compare
+    from mpc.scenario import Scenario
+
+    sc = Scenario.default().replace(steps=10, crowd=Crowd(count=4, reactive=False))
+    res = run_compare(sc, "baseline", [0, 1])
+    a = res.solvers["baseline"]["agents"]
+    assert a["cost_vs_agent_free"] > 0 and a["runs_with_agent_collision"] <= 2
+    free = res.agent_free_runs["baseline"]
+    assert [r.seed for r in free] == [0, 1] and all(r.agents is None for r in free)
+    np.testing.assert_array_equal(free[0].states[0], res.runs["baseline"][0].states[0])
+    assert "agent_free_cost" in res.to_dict()["runs"][0] and "cost / agent-free" in res.markdown()
+    off = run_compare(sc, "baseline", [0], agent_free_runs=False)
+    assert "cost_vs_agent_free" not in off.solvers["baseline"]["agents"] and not off.agent_free_runs
+    assert "agents" not in run_compare(Scenario.default().replace(steps=3), "baseline", [0]).solvers["baseline"]

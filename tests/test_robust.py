@@ -239,3 +239,25 @@ def test_malformed_cli_values_exit_2(capsys, flag, value):
         return
     assert code == 2, (flag, value, err)
     assert "Traceback" not in err and err.strip()
+
+
+AGENT_BAD = [
+    ("[[agents]]\nradius = 0.0\npoints = [[-2.5, 0.5], [2.5, 0.5]]\n", "agents[0].radius"),
+    ("[[agents]]\nradius = 0.3\npoints = [[-2.0, -2.0], [2.5, 0.5]]\n", "agents[0]"),  # starts inside a disc
+    ("[[agents]]\nkind = 'steps'\nradius = 0.3\npoints = [[-2.5, 0.5]]\nspeed = 1.0\n", "agents[0].speed"),
+    ("[crowd]\ncount = 4\nspeed = [0.8, 9.0]\n", "crowd.speed[1]"),
+    ("[crowd]\ncount = 4\nradius = -0.3\n", "crowd.radius"),
+    ("[crowd]\n[[crowd.walkers]]\nstart = [-2.0, -2.0]\ngoal = [2.8, 1.0]\n", "crowd.walkers[0].start"),
+    ("[crowd]\n[[crowd.walkers]]\nstart = [-2.8, 1.0]\ngoal = [1.0, 2.0]\n", "crowd.walkers[0].goal"),
+    ("[crowd]\ncount = 2\n[crowd.model]\nsubstep = 0.3\n", "crowd.model.substep"),
+    ("[crowd]\ncount = 2\nreactive = 'yes'\n", "crowd.reactive"),
+]
+
+
+@pytest.mark.parametrize("text, key", AGENT_BAD)
+def test_bad_agent_values_exit_2_in_one_line(tmp_path, capsys, text, key):
+    _refused(tmp_path, text, key, capsys)
+    f = tmp_path / "bad.toml"
+    assert main(["scenario", "--scenario", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and key in err

@@ -291,3 +291,43 @@ def test_cli_suite_writes_files_and_marks_gpi_na(tmp_path, capsys, monkeypatch):
     d = json.loads((out / "suite.json").read_text())
     assert [r["status"] for r in d["records"]] == ["ok", "n/a"]
     assert d["aggregates"]["waypoints"]["gpi"] == {"runs": 0, "not_applicable": 1}
+
+
+def test_the_moving_families_encode_their_settings_and_carry_the_agent_figures(tmp_path):
+    from mpc.suite.families import CROWD_COUNTS, crowd_setting, patrol_kind
+
+    for i in range(12):
+        sc = FAMILIES["crowd"](i)
+        n, reactive = crowd_setting(i)
+        assert sc.crowd is not None and (sc.crowd.count, sc.crowd.reactive) == (n, reactive)
+        assert n == CROWD_COUNTS[i % 3] and reactive == ((i // 3) % 2 == 0)
+        assert sc.replace(crowd=None, steps=240, name="default") == Scenario.default()
+    for i in range(30):
+        patrol = FAMILIES["patrol"](i)
+        assert 1 <= len(patrol.agents) <= 3 and patrol.crowd is None
+        assert all(0.3 - 1e-9 <= a.speed <= 0.7 + 1e-9 for a in patrol.agents if a.kind == "path")
+        assert any(a.kind == "steps" for a in patrol.agents) == (patrol_kind(i) == "steps")
+        head = FAMILIES["head-on"](i)
+        assert head.crowd is not None and len(head.crowd.walkers) == 1 and head.crowd.reactive == (i % 2 == 0)
+        ref = np.array(head.reference.points)
+        w = head.crowd.walkers[0]
+        d = (ref[-1] - ref[0]) / np.linalg.norm(ref[-1] - ref[0])
+        assert np.dot(np.subtract(w.goal, w.start), d) < 0  # it walks down the path, towards the robot
+    text = main_list()
+    assert "crowd" in text and "(4, 8, 12)[i mod 3]" in text and "reactive" in text and "head-on" in text
+    result = run_suite("baseline", "crowd,patrol,head-on", 1, 1, steps=8)
+    recs = records(result)
+    assert all("agent_contacts_moving" in r and r["cost_vs_agent_free"] > 0 for r in recs)
+    aggs = aggregates(result, recs)
+    assert set(aggs["crowd"]["baseline"]["agents"]) >= {"runs_with_agent_collision", "cost_vs_agent_free"}
+    from mpc.suite.report import markdown
+
+    assert "agent collision (runs)" in markdown(result, aggs)
+    plain = run_suite("baseline", "crowd", 1, 1, steps=8, agent_free_runs=False)
+    assert "cost_vs_agent_free" not in records(plain)[0]
+
+
+def main_list() -> str:
+    from mpc.cli.suite import list_families
+
+    return list_families()

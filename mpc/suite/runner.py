@@ -185,18 +185,7 @@ def run_suite(
     settings = RunSettings(noise=True, max_step_ms=max_step_ms)
     by_label: dict[str, list[RunResult]] = {}
     for i in range(instances):
-        variants = [
-            Variant(f"{c.family}/{c.instance}/{s}", specs[s].solver, c.scenario, specs[s].options)
-            for c in suite_cases
-            if c.instance == i
-            for s in names
-            if verdicts[c.family, i, s] is None
-        ]
-        variants += [
-            Variant(v.label + AGENT_FREE, v.solver, agent_free(v.scenario), v.options)
-            for v in variants
-            if wants_agent_free(v.scenario, agent_free_runs)
-        ]
+        variants = _variants(suite_cases, i, names, specs, verdicts, agent_free_runs)
         if variants:
             by_label.update(
                 execute(
@@ -220,6 +209,30 @@ def run_suite(
     )
     result.runs = _suite_runs(result, verdicts, by_label)
     return result
+
+
+def _variants(
+    suite_cases: Sequence[Case],
+    i: int,
+    names: Sequence[str],
+    specs: Mapping[str, SolverSpec],
+    verdicts: Mapping[tuple[str, int, str], str | None],
+    agent_free_runs: bool | None,
+) -> list[Variant]:
+    """The variants of instance index ``i``: every applicable solver on every family's case, and among agents (as
+    ``agent_free_runs`` asks) each one's agent-free twin (its label ending in ``@agent-free``)."""
+    variants = [
+        Variant(f"{c.family}/{c.instance}/{s}", specs[s].solver, c.scenario, specs[s].options)
+        for c in suite_cases
+        if c.instance == i
+        for s in names
+        if verdicts[c.family, i, s] is None
+    ]
+    return variants + [
+        Variant(v.label + AGENT_FREE, v.solver, agent_free(v.scenario), v.options)
+        for v in variants
+        if wants_agent_free(v.scenario, agent_free_runs)
+    ]
 
 
 def _suite_runs(
