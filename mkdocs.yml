@@ -36,6 +36,7 @@ nav:
   - API reference:
       - api/index.md
       - Scenario and problem data: api/scenario.md
+      - Moving agents: api/agents.md
       - Controllers: api/controllers.md
       - Simulation and metrics: api/simulation.md
       - Gymnasium environment: api/gym.md

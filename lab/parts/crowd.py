@@ -117,9 +117,7 @@ def shield_reading(proto: Mapping[str, Any], counts: Mapping[str, Any]) -> str:
         cut = 100.0 * (1.0 - got / fewest[0]) if fewest[0] > 0 else float("nan")
         parts.append(f"{_name(counts, i)}: {got:.2f} against {fewest[0]:.2f} ({fewest[1]}, {cut:.0f} % fewer)")
     reactive = [i for i in proto if counts[i][1]]
-    clean = [
-        s for s in next(iter(proto.values())) if all(proto[i][s]["runs_with_moving_contact"] == 0 for i in reactive)
-    ]
+    solvers = list(next(iter(proto.values())))
     text = (
         "Contacts while moving per run, with the shield's agent term against the fewest of any unshielded solver, on "
         "the blind crowds: " + "; ".join(parts) + "."
@@ -127,9 +125,14 @@ def shield_reading(proto: Mapping[str, Any], counts: Mapping[str, Any]) -> str:
         else ""
     )
     if reactive:
+        runs = sum(proto[i][solvers[0]]["runs"] for i in reactive)
+        hit = {s: sum(proto[i][s]["runs_with_moving_contact"] for i in reactive) for s in solvers}
+        clean = [s for s, n in hit.items() if n == 0]
         text += (
-            f" Reactive crowds: no run with a contact while moving for {', '.join(clean) or 'none of the solvers'} "
-            "(reactive pedestrians step aside; the MPCs' constraints hold the static discs only)."
+            f" Reactive crowds, runs with a contact while moving (of {runs}): "
+            + ", ".join(f"{s} {n}" for s, n in hit.items())
+            + (f" (none for {', '.join(clean)})" if clean else "")
+            + "; reactive pedestrians step aside, and the MPCs' constraints hold the static discs only."
         )
     return text.strip()
 
