@@ -247,6 +247,8 @@ class Shield:
         ShieldChoice
             ``u`` is ``u_p`` itself (the same object) when it passes.
         """
+        if forecast is None or not forecast.n:
+            return self._decide_static(k, x, u_p)
         U = self._stack
         U[0] = u_p
         q, pa = self.risk(k, x, U, forecast)
@@ -268,6 +270,26 @@ class Shield:
         d = candidates - u_p
         j = int(np.argmin(np.einsum("ij,jk,ik->i", d, self.R, d)))
         return ShieldChoice(candidates[j].copy(), True, least, q_p, float(risks[j]), float(pa[0]))
+
+    def _decide_static(self, k: int, x: np.ndarray, u_p: np.ndarray) -> ShieldChoice:
+        """:meth:`decide` without agents: the rule on ``Q_F`` alone (the agent term is 0 and its budget always met)."""
+        U = self._stack
+        U[0] = u_p
+        q = self.model.q(k, x, U)
+        q_p, q_f = float(q[0]), q[1:]
+        i = int(np.argmin(q_f))
+        least = float(q_f[i])
+        tau = max(self.eps, least + self.slack)
+        if q_p <= tau:
+            return ShieldChoice(u_p, False, least, q_p, q_p)
+        u_s = U[1 + i]
+        segment = u_p + self._s * (u_s - u_p)
+        q_seg = self.model.q(k, x, segment)
+        candidates = np.vstack([U[1:][q_f <= tau], segment[q_seg <= tau]])
+        risks = np.concatenate([q_f[q_f <= tau], q_seg[q_seg <= tau]])
+        d = candidates - u_p
+        j = int(np.argmin(np.einsum("ij,jk,ik->i", d, self.R, d)))
+        return ShieldChoice(candidates[j].copy(), True, least, q_p, float(risks[j]))
 
 
 class ShieldedController(Controller):
