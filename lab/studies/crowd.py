@@ -244,14 +244,14 @@ def calibration(seeds: Sequence[int] = CALIBRATION_SEEDS, count: int = 8, steps:
         world = sc.agent_world()
         assert world is not None
         world.reset(int(seed))
-        P, V = [world.snapshot().positions], [world.snapshot().velocities]
+        ps, vs = [world.snapshot().positions], [world.snapshot().velocities]
         jumped = []
         for _ in range(steps):
             m = world.advance((10.0, 10.0), (10.0, 10.0))  # the robot far outside: the walkers are blind anyway
-            P.append(m.agents[-1])
-            V.append(m.velocities[-1] if m.velocities is not None else V[-1])
+            ps.append(m.agents[-1])
+            vs.append(m.velocities[-1] if m.velocities is not None else vs[-1])
             jumped.append(m.jumps.any(axis=0) if m.jumps is not None else np.zeros(world.n, bool))
-        P, V, J = np.array(P), np.array(V), np.array(jumped)
+        P, V, J = np.array(ps), np.array(vs), np.array(jumped)
         for h in lags:
             for k in range(steps - h):
                 ok = ~J[k : k + h].any(axis=0)
