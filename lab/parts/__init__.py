@@ -32,6 +32,7 @@ ORDER = (
     "chance",
     "course",
     "gym",
+    "crowd",
 )
 
 _PARTS: list[Part] = []
