@@ -275,23 +275,30 @@ def _mover_points(PX, PY, QX, QY, k, P, MV, tables, out):
 def _mover_slab(xs, ys, ox, oy, D, P, tables, contact, near, box):
     """Every mover of ``D`` on the slab ``(xs + ox) x (ys + oy)``: its terms added into ``contact`` and ``near``, the
     rectangle of nodes touched widened in ``box`` (``[ix0, ix1, iy0, iy1]``)."""
-    margin = P[P_MARGIN]
     for i in range(D.shape[0]):
-        cx, cy, r, reach = D[i, D_CX], D[i, D_CY], D[i, D_R], D[i, D_REACH]
-        a, b = np.searchsorted(xs, cx - reach - ox), np.searchsorted(xs, cx + reach - ox)
-        c, e = np.searchsorted(ys, cy - reach - oy), np.searchsorted(ys, cy + reach - oy)
-        if a >= b or c >= e:
-            continue
-        box[0], box[1], box[2], box[3] = min(box[0], a), max(box[1], b), min(box[2], c), max(box[3], e)
-        for ix in range(a, b):
-            dx = (xs[ix] + ox) - cx
-            for iy in range(c, e):
-                dy = (ys[iy] + oy) - cy
-                d = math.sqrt(dx * dx + dy * dy)
-                if d < reach:
-                    if d - r < margin:
-                        near[ix, iy] = True
-                    contact[ix, iy] += _disc_prob(dx, dy, d, i, P, D, tables)
+        a, b, c, e = _disc_on_slab(xs, ys, ox, oy, i, D, P, tables, contact, near)
+        if a < b and c < e:
+            box[0], box[1], box[2], box[3] = min(box[0], a), max(box[1], b), min(box[2], c), max(box[3], e)
+
+
+@jit
+def _disc_on_slab(xs, ys, ox, oy, i, D, P, tables, contact, near):
+    """Disc ``D[i]``'s term on the slab ``(xs + ox) x (ys + oy)`` added into ``contact`` and ``near`` within its
+    reach; returns the index rectangle ``(ix0, ix1, iy0, iy1)`` it spans (empty where it misses the slab)."""
+    margin = P[P_MARGIN]
+    cx, cy, r, reach = D[i, D_CX], D[i, D_CY], D[i, D_R], D[i, D_REACH]
+    a, b = np.searchsorted(xs, cx - reach - ox), np.searchsorted(xs, cx + reach - ox)
+    c, e = np.searchsorted(ys, cy - reach - oy), np.searchsorted(ys, cy + reach - oy)
+    for ix in range(a, b):
+        dx = (xs[ix] + ox) - cx
+        for iy in range(c, e):
+            dy = (ys[iy] + oy) - cy
+            d = math.sqrt(dx * dx + dy * dy)
+            if d < reach:
+                if d - r < margin:
+                    near[ix, iy] = True
+                contact[ix, iy] += _disc_prob(dx, dy, d, i, P, D, tables)
+    return a, b, c, e
 
 
 @jit
@@ -373,19 +380,7 @@ def _slab(xs, ys, sx_, sy_, P, discs, tables, cand, m, contact, near, gx, gy, in
             n_row[iy] = bd < margin
             c_row[iy] = _box_out(f, iny[iy]) if bd < reach_box else 0.0
     for k in range(m):
-        i = cand[k]
-        cx, cy, r, reach = discs[i, D_CX], discs[i, D_CY], discs[i, D_R], discs[i, D_REACH]
-        a, b = np.searchsorted(xs, cx - reach - sx_), np.searchsorted(xs, cx + reach - sx_)
-        c, e = np.searchsorted(ys, cy - reach - sy_), np.searchsorted(ys, cy + reach - sy_)
-        for ix in range(a, b):
-            dx = (xs[ix] + sx_) - cx
-            for iy in range(c, e):
-                dy = (ys[iy] + sy_) - cy
-                d = math.sqrt(dx * dx + dy * dy)
-                if d < reach:
-                    if d - r < margin:
-                        near[ix, iy] = True
-                    contact[ix, iy] += _disc_prob(dx, dy, d, i, P, discs, tables)
+        _disc_on_slab(xs, ys, sx_, sy_, cand[k], discs, P, tables, contact, near)
 
 
 @jit
