@@ -184,7 +184,8 @@ def stored_records(out: Path, wanted: Sequence[Part], mode: str | None = None) -
             error=None if ok else entry.get("error") or "no numbers stored",
             stamp=stamp,
         )
-        ctx = _context(out, stamp.get("settings", settings).get("mode", "full"), settings.get("workers", 1), part.name)
+        ran = stamp.get("settings", settings)  # the part rendered as it ran: its own mode and workers
+        ctx = _context(out, ran.get("mode", "full"), ran.get("workers", settings.get("workers", 1)), part.name)
         records[part.name] = render_record(record, ctx)
     return records
 

@@ -170,9 +170,9 @@ def overhead(families: Sequence[str], seeds: Sequence[int], steps: int | None = 
         timed = mpc.gym.ShieldWrapper(env, model=wrapped.shield.model)
         decide = timed.shield.decide
 
-        def timed_decide(k: int, x: np.ndarray, u: np.ndarray, decide: Any = decide) -> Any:
+        def timed_decide(k: int, x: np.ndarray, u: np.ndarray, forecast: Any = None, decide: Any = decide) -> Any:
             t0 = time.perf_counter()
-            choice = decide(k, x, u)
+            choice = decide(k, x, u, forecast)
             times["filter"].append(1e3 * (time.perf_counter() - t0))
             return choice
 

@@ -180,9 +180,9 @@ def decide_overhead(scenario: Scenario, seeds: Sequence[int], solver: str = "osq
     times: list[float] = []
     hit: list[bool] = []
 
-    def timed(k: int, x: np.ndarray, u: np.ndarray) -> Any:
+    def timed(k: int, x: np.ndarray, u: np.ndarray, forecast: Any = None) -> Any:
         t0 = time.perf_counter()
-        choice = decide(k, x, u)
+        choice = decide(k, x, u, forecast)
         times.append(time.perf_counter() - t0)
         hit.append(choice.shielded)
         return choice
