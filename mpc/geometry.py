@@ -11,6 +11,8 @@ boundary, positive in free space:
 the half-space tangent to each (inflated) disc at the projection of a nominal
 point onto its circle.  Because a disc lies entirely on one side of any of its
 tangent lines, every point of the half-space is outside the disc.
+:func:`stage_halfspaces` does the same for discs that move (a centre per point),
+and :func:`nearest_slots` picks the discs a fixed number of rows per point keeps.
 """
 
 from __future__ import annotations
@@ -68,6 +70,44 @@ def tangent_halfspaces(
     a = np.where(degenerate, fallback, d / np.where(degenerate, 1.0, norm))
     b = np.einsum("nok,ok->no", a, centers) + radii[None, :]
     return a, b
+
+
+def stage_halfspaces(
+    points: np.ndarray, centers: np.ndarray, radii: np.ndarray, fallback_directions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Half-spaces ``a . p >= b`` tangent to discs that move: point ``t`` against its own discs.
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        ``(N, 2)`` the nominal points.
+    centers : numpy.ndarray
+        ``(N, K, 2)`` the discs' centres at each point's time.
+    radii : numpy.ndarray
+        ``(N, K)`` their radii.
+    fallback_directions : numpy.ndarray
+        ``(N, 2)`` unit normals where a point sits at (numerically at) a centre.
+
+    Returns
+    -------
+    a : numpy.ndarray
+        ``(N, K, 2)`` unit outward normals ``(p_t - c_tj) / ||p_t - c_tj||``.
+    b : numpy.ndarray
+        ``(N, K)`` ``a . c + R``: every point of the half-space is outside the disc.
+    """
+    d = np.asarray(points, dtype=float)[:, None, :] - centers
+    norm = np.sqrt((d * d).sum(axis=-1, keepdims=True))
+    degenerate = norm < 1e-9
+    a = d / np.where(degenerate, 1.0, norm)
+    if degenerate.any():
+        a = np.where(degenerate, np.broadcast_to(fallback_directions[:, None, :], d.shape), a)
+    return a, (a * centers).sum(axis=-1) + radii
+
+
+def nearest_slots(gaps: np.ndarray, k: int) -> np.ndarray:
+    """The ``k`` smallest entries of each row of ``gaps`` ``(N, n)`` (``k < n``), as column indices ``(N, k)``
+    in increasing order (so a row's slots are in a canonical order, whoever picks them)."""
+    return np.sort(np.argpartition(gaps, k - 1, axis=1)[:, :k], axis=1)
 
 
 def discs_between(path_a: np.ndarray, path_b: np.ndarray, centers: np.ndarray) -> np.ndarray:

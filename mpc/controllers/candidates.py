@@ -358,12 +358,13 @@ class CandidatePlanner:
         penalty: float,
         terminal: Callable[[np.ndarray], np.ndarray] | None = None,
         drop: frozenset = frozenset(),
+        extra: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> ClassKey | None:
         """Choose among the ``solved`` classes (controls ``U`` ``(n, T, 2)`` in their order) and keep
-        every class's solution for the next step; returns the chosen class (``terminal``: as in
+        every class's solution for the next step; returns the chosen class (``terminal``, ``extra``: as in
         :meth:`rollout_costs`).  The classes in ``drop`` (plans cut short by a deadline) whose rollout enters
         a disc are removed from ``solved`` first; None (and no memory kept) if that leaves none."""
-        values, depth = self.rollout_costs(x, window, U, cost, penalty, terminal)
+        values, depth = self.rollout_costs(x, window, U, cost, penalty, terminal, extra)
         costs, colliding = {}, set()
         for key, value, dep in zip(list(solved), values.tolist(), depth, strict=True):
             if dep > 0.0 and key in drop:
@@ -525,6 +526,7 @@ class CandidatePlanner:
         cost: TrackingCost,
         penalty: float,
         terminal: Callable[[np.ndarray], np.ndarray] | None = None,
+        extra: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(costs, depths)`` of each candidate's controls ``U`` ``(n, T, 2)`` rolled out from ``x0`` through
         the dynamics.  The depth is how far the rollout goes into the obstacles and out of the box, summed over
@@ -532,7 +534,8 @@ class CandidatePlanner:
         violations plus :data:`COLLISION_COST` times the depth.  ``terminal``: the controller's terminal cost
         of the rolled-out terminal errors ``(n, 3)`` in place of ``l_T``, with ``l_T``'s weight ``gamma^T``
         (the GPI value, ``terminal=gpi``), so that the choice is made with the cost each candidate was
-        solved for."""
+        solved for.  ``extra``: a cost of the rolled-out states ``(n, T+1, 3)`` added to each (the moving agents',
+        :meth:`mpc.controllers.agents.AgentStages.plan_cost`)."""
         X = unicycle_rollout(np.broadcast_to(x0, (len(U), 3)), U, self.dt)
         E = X - window
         E[..., 2] = wrap_angle(E[..., 2])
@@ -543,7 +546,8 @@ class CandidatePlanner:
         if len(self.centers):
             viol += np.maximum(-disc_distances(p, self.centers, self.radii), 0.0).sum((-1, -2))
             depth += np.maximum(-disc_distances(p, self.centers, self.obstacle_radii), 0.0).sum((-1, -2))
-        return value + penalty * viol + COLLISION_COST * depth, depth
+        total = value + penalty * viol + COLLISION_COST * depth
+        return (total if extra is None else total + extra(X)), depth
 
     def halfspaces(self, key: ClassKey, near: Nearby, directions: np.ndarray):
         """The ``halfspaces`` callable :meth:`LinearisedQP.linearise` takes, for this class."""

@@ -238,6 +238,7 @@ class GuideCheck:
         U: np.ndarray,
         plan: GuidePlan,
         terminal: Callable[[np.ndarray], Any] | None = None,
+        extra: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> GuideVerdict:
         """The verdict at one step.
 
@@ -253,6 +254,10 @@ class GuideCheck:
             The guide's plan for this step.
         terminal
             The MPC's terminal cost where it is not ``l_T`` (``terminal=gpi``).
+        extra
+            A cost both plans are charged besides, of their states ``(2, T+1, 3)`` (refined, guide) to ``(2,)``:
+            the moving agents' (:meth:`mpc.controllers.agents.AgentStages.plan_cost`), so that the check never
+            prefers a plan that walks into a predicted pedestrian.
 
         Returns
         -------
@@ -289,6 +294,8 @@ class GuideCheck:
                 into = np.concatenate([into, discs.reshape(2, -1)], axis=1)
             judged = judged + CHECK_PENALTY * np.maximum(into, 0.0).sum(axis=1)
             judged = judged + COLLISION_COST * np.maximum(into - self.margin, 0.0).sum(axis=1)
+        if extra is not None:
+            judged = judged + extra(X)
         refined, guide = judged
         applied = Applied.GUIDE if guide <= refined else Applied.REFINED
         return GuideVerdict(applied, float(refined), float(guide), h, float(total[1]))

@@ -11,6 +11,7 @@ import numpy as np
 
 from ...dynamics import error_step
 from ...scenario import Scenario
+from ..agents import AgentPlanner, AgentStages, parked
 from ..base import Controller, Decision, Failure
 from ..budget import (
     AFTER_SOLVE_MS,
@@ -70,6 +71,7 @@ class NonlinearMPC(Controller):
         self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.policy)
         self.guide = resolve_guide(self.name, scenario, o.guide, o.policy)
         self.chance = ChanceModel(scenario, self.T, o) if o.chance_on else None
+        self.agent_plans = AgentPlanner(scenario, self.T, o, self.name)
         self.problem = TrackingNLP(
             o.planning_scenario(scenario),
             self.T,
@@ -78,6 +80,10 @@ class NonlinearMPC(Controller):
             terminal_value=self.terminal_value,
             derivative_functions=self.plugin == "ipopt",
             stage_margins=o.chance_on,
+            agent_slots=self.agent_plans.slots,
+            agent_stages=o.agent_stages,
+            agent_midpoints=o.agent_midpoints,
+            agent_penalty=o.agent_penalty_ratio * o.nlp_slack_penalty,
         )
         self._solver_options = solver_options(o, self.problem.equality)
         self.solver = self._solver_variant("cec")
@@ -95,6 +101,8 @@ class NonlinearMPC(Controller):
         self.candidate_plans.reset()
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # x, lam_x, lam_g
         self._carry: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # a cut solve's last iterate
+        self._agents: AgentStages | None = None  # this step's agent slots
+        self._agent_params: np.ndarray | None = None  # and the NLP's parameters of them
 
     def warm_up(self, x0: np.ndarray, max_step_ms: float | None = None) -> None:
         """The start-up solve (uncapped); with a deadline, the solver capped for it is built here too."""
@@ -217,6 +225,10 @@ class NonlinearMPC(Controller):
         H = self.candidate_plans
         near = H.observe(k, x, window, E0) if H.options.candidates_active else None
         margins = None if self.chance is None else self.chance.at_nominal(E0, U0, window)
+        if self.agent_plans.on:  # the agents' slots of this step, about its initial guess
+            self._agents = self.agent_plans.stages(self.agents, E0 + window)
+            plans = self.agent_plans
+            self._agent_params = parked(self._agents, plans.reach, plans.slots, x, plans.midpoints)
         first = self._solve_from(x0, lam_x, lam_g, self._params(k, e0, window, margins))
         status, iters, warm, objective = first.status, first.iterations, first.solution, first.objective
         cut_by = first.cut
@@ -258,13 +270,19 @@ class NonlinearMPC(Controller):
             tv = self.terminal_value
             terminal = None if tv is None else tv.at_stage(tv.stage(k))
             U = np.clip(U, self.u_min, self.u_max)
-            verdict = None if self.check is None else self.check(k, x, window, U, guided, terminal)
+            verdict = None if self.check is None else self.check(k, x, window, U, guided, terminal, self._agent_cost())
             extras.update(
                 guide_extras(self.cost, E0, U0, guided.X, plan, self.scenario.obstacle_centers, terminal, verdict)
             )
             if verdict is not None and verdict.applied is Applied.GUIDE:  # the refinement did not improve on it
                 U, plan = np.clip(guided.U, self.u_min, self.u_max), np.asarray(guided.X, dtype=float)
         self.remember_plan(U)
+        ag = self._agents
+        if ag is not None and self.agent_plans.yields and ag.intrudes(x, U[0], self.scenario.dt):
+            stopped = np.array([self.u_min[0], U[0, 1]])  # the first step drives into a predicted agent: stop
+            plan = self.applied(k, x, stopped)
+            U = self._plan_u if self._plan_u is not None else U
+            extras["yielded"] = True
         if margins is not None:
             extras["margin_1"], extras["margin_T"] = margins.first_last()
         return Decision(
@@ -309,9 +327,20 @@ class NonlinearMPC(Controller):
         return self.time_left_ms() >= need
 
     def _params(self, k: int, e0: np.ndarray, window: np.ndarray, margins: StageMargins | None) -> np.ndarray:
-        """The NLP's parameters at step ``k``: error, window, the chance margins and the terminal value's stage."""
+        """The NLP's parameters at step ``k``: error, window, the chance margins, the agents' slots (this step's)
+        and the terminal value's stage."""
         stage = None if self.terminal_value is None else self.terminal_value.stage(k)
-        return self.problem.params(e0, window, margins, stage)
+        return self.problem.params(e0, window, margins, stage, self._agent_params)
+
+    def _agent_cost(self):
+        """The agents' cost of rolled-out plans (:meth:`AgentStages.plan_cost
+        <mpc.controllers.agents.AgentStages.plan_cost>`) at this step's forecast, per metre at the agents' share of
+        the candidate choice's penalty; None without agents."""
+        ag = self._agents
+        if ag is None:
+            return None
+        penalty = self.options.agent_penalty_ratio * self.problem.slack_penalty
+        return lambda X: ag.plan_cost(X, penalty)
 
     def _solve_from(
         self,
@@ -419,7 +448,9 @@ class NonlinearMPC(Controller):
         early = frozenset(key for key, r in cut.items() if r.cut is not None)
         if solved:
             U_all = np.stack([P.unpack(sol[0])[1] for sol in solved.values()])
-            key = H.finish(x, window, solved, U_all, self.cost, P.slack_penalty, terminal, drop=early)
+            key = H.finish(
+                x, window, solved, U_all, self.cost, P.slack_penalty, terminal, drop=early, extra=self._agent_cost()
+            )
             if key is not None:
                 return solved[key], iters, step_extras(key, len(solved)), cut.get(key)
         H.memory.clear()

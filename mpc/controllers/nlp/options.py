@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from ...options import option
+from ..agents import AgentOptions
 from ..candidates import CandidateOptions
 from ..chance import ChanceOptions
 from ..guide import GuideOptions
@@ -14,7 +15,7 @@ from ..terminal import TerminalOptions
 
 
 @dataclass(frozen=True)
-class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions, ShieldOptions):
+class NLPOptions(TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions, AgentOptions, ShieldOptions):
     """Options of :class:`NonlinearMPC`: the NLP and its solver, and the groups it inherits (candidate plans on)."""
 
     GROUP: ClassVar[str] = "exact CEC"

@@ -27,6 +27,12 @@ class TrackingNLP:
     terminal_value: Any = None  # a TerminalValue: V(stage, e_T) replaces l_T (the stage is the last parameter)
     stage_margins: bool = False  # chance constraints: per-stage margins beyond safety_margin as parameters
     derivative_functions: bool = False  # with terminal_value: the solver takes grad_f and hess_lag functions
+    #: moving agents (:mod:`mpc.controllers.agents`): slots per stage (0: none), the stages that have them (0: all),
+    #: the steps' midpoints too, and their slacks' penalty per squared metre
+    agent_slots: int = 0
+    agent_stages: int = 0
+    agent_midpoints: bool = True
+    agent_penalty: float = 100.0
     #: the solver's options this NLP needs (its derivative functions), empty for the plain NLP
     solver_functions: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -34,7 +40,11 @@ class TrackingNLP:
         sc, T = self.scenario, self.T
         cost = TrackingCost.from_weights(sc.cost)
         n_obs = len(sc.obstacles)
-        ns = self.n_slack = n_obs + 1  # one per obstacle plus one for the box, per step t = 1..T
+        K = self.agent_slots
+        reach = min(self.agent_stages or T, T) if K else 0  # the stages with agent rows
+        mids = self.agent_midpoints and K > 0
+        # one per obstacle plus one for the box, per step t = 1..T; with agents one per stage row and midpoint row
+        ns = self.n_slack = n_obs + 1 + K * (2 if mids else 1)
         X = [ca.SX.sym(f"x{t}", 3) for t in range(T + 1)]
         if self.ocp_layout:  # v_0 = u_0, v_t = (u_t, s_t), and the last stage's slacks s_T after x_T
             V = [ca.SX.sym("v0", 2)] + [ca.SX.sym(f"v{t}", 2 + ns) for t in range(1, T)]
@@ -45,6 +55,9 @@ class TrackingNLP:
         Rw = ca.SX.sym("R", 3, T + 1)
         # chance constraints: per stage t = 1..T, each disc's and each axis's margin beyond the floor
         Md, Mb = ca.SX.sym("Md", n_obs, T), ca.SX.sym("Mb", 2, T)
+        # the agents' slots: (c_x, c_y, R) per slot, stages t = 1..reach (column t - 1), steps t = 0..reach-1's
+        # midpoints (column t)
+        Ag, Am = ca.SX.sym("Ag", 3 * K, reach), ca.SX.sym("Am", 3 * K, reach)
         m = sc.safety_margin
         xmin, xmax, ymin, ymax = sc.limits.workspace
         g, lbg, ubg, equality = [], [], [], []
@@ -79,12 +92,32 @@ class TrackingNLP:
                 lo_x, hi_x, lo_y, hi_y = xmin + m, xmax - m, ymin + m, ymax - m
             sb = sig[n_obs]
             box = [px - lo_x + sb, hi_x - px + sb, py - lo_y + sb, hi_y - py + sb]
-            rows(ca.vertcat(*obs, *box), 0.0, np.inf)
+            rows(ca.vertcat(*obs, *box, *(agent_rows(t, px, py, sig) if t <= reach else ())), 0.0, np.inf)
+
+        def outside(qx, qy, A, col, j, s):  # ||q - c_j||^2 - R_j^2 + s >= 0, slot j of column col of A
+            return (qx - A[3 * j, col]) ** 2 + (qy - A[3 * j + 1, col]) ** 2 - A[3 * j + 2, col] ** 2 + s
+
+        def agent_rows(t, px, py, sig):  # stage t's agent rows, each on stage t's own variables (fatrop's layout)
+            a = n_obs + 1
+            out = [outside(px, py, Ag, t - 1, j, sig[a + j]) for j in range(K)]
+            if mids and t < T and t < reach:  # step t's midpoint p_t + dt/2 v_t (cos th_t, sin th_t), the dynamics'
+                th, v = X[t][2] + Rw[2, t], V[t][0]
+                mx, my = px + 0.5 * sc.dt * v * ca.cos(th), py + 0.5 * sc.dt * v * ca.sin(th)
+                out += [outside(mx, my, Am, t, j, sig[a + K + j]) for j in range(K)]
+            if mids and t == 1:  # step 0's midpoint (p_0 + p_1) / 2, p_0 measured: sharing stage 1's slacks
+                mx, my = 0.5 * (e0[0] + Rw[0, 0] + px), 0.5 * (e0[1] + Rw[1, 0] + py)
+                out += [outside(mx, my, Am, 0, j, sig[a + j]) for j in range(K)]
+            return out
 
         J = 0
         for t in range(T):  # graph construction, once per build: not a hot path
             e, u = X[t], V[t][:2]
-            J += sc.cost.gamma**t * cost.stage(e, u) + self.slack_penalty * ca.sum1(slack(t + 1))
+            if K:  # the agents' slacks at their own penalty
+                sig = slack(t + 1)
+                soft = self.slack_penalty * ca.sum1(sig[: n_obs + 1]) + self.agent_penalty * ca.sum1(sig[n_obs + 1 :])
+                J += sc.cost.gamma**t * cost.stage(e, u) + soft
+            else:
+                J += sc.cost.gamma**t * cost.stage(e, u) + self.slack_penalty * ca.sum1(slack(t + 1))
             rows(X[t + 1] - error_step(e, u, Rw[:, t], Rw[:, t + 1], sc.dt), 0.0, 0.0)
             if t == 0:
                 rows(e - e0, 0.0, 0.0)
@@ -95,7 +128,8 @@ class TrackingNLP:
             J += sc.cost.gamma**T * cost.terminal(X[T])
         self.x = ca.vertcat(*[z for t in range(T) for z in (X[t], V[t])], X[T], *([S_T] if self.ocp_layout else []))
         self._iT = self.x.shape[0] - (ns if self.ocp_layout else 0) - 3  # where e_T starts
-        self.p = ca.vertcat(e0, ca.vec(Rw), *((ca.vec(Md), ca.vec(Mb)) if self.stage_margins else ()))
+        agent_params = (ca.vec(Ag), *((ca.vec(Am),) if mids else ())) if K else ()
+        self.p = ca.vertcat(e0, ca.vec(Rw), *((ca.vec(Md), ca.vec(Mb)) if self.stage_margins else ()), *agent_params)
         self.f = J
         self.g = ca.vertcat(*g)
         self.expand = True
@@ -175,14 +209,21 @@ class TrackingNLP:
 
     @staticmethod
     def params(
-        e0: np.ndarray, window: np.ndarray, margins: StageMargins | None = None, stage: int | None = None
+        e0: np.ndarray,
+        window: np.ndarray,
+        margins: StageMargins | None = None,
+        stage: int | None = None,
+        agents: np.ndarray | None = None,
     ) -> np.ndarray:
         """The parameter vector: ``margins`` (chance constraints) exactly when built with ``stage_margins``;
-        ``stage``, the terminal value's stage, exactly when built with ``terminal_value`` (it comes last)."""
+        ``agents`` (:func:`mpc.controllers.agents.parked`) exactly when built with ``agent_slots``; ``stage``, the
+        terminal value's stage, exactly when built with ``terminal_value`` (it comes last)."""
         parts = [e0, np.ravel(window)]
         if margins is not None:
             # casadi's vec is column-major: Md (n_obs, T) and Mb (2, T) are margins.discs and .box, (T, .) row-major
             parts += [margins.discs.ravel(), margins.box.ravel()]
+        if agents is not None:
+            parts.append(agents)
         if stage is not None:
             parts.append(np.array([float(stage)]))
         return np.concatenate(parts)

@@ -174,7 +174,7 @@ class QpsolversBackend:
         self.lb = np.full(qp.n, -np.inf)  # variable bounds: controls and slacks (constant)
         self.ub = np.full(qp.n, np.inf)
         self.lb[qp.slices["U"]], self.ub[qp.slices["U"]] = np.tile(qp.u_min, qp.T), np.tile(qp.u_max, qp.T)
-        self.lb[qp.slices["S"]] = 0.0
+        self.lb[qp.slices["S"]] = self.lb[qp.slices["A"]] = 0.0
 
     def solve(
         self,
@@ -190,7 +190,7 @@ class QpsolversBackend:
         P, q, A, l, u = qp.matrices()
         A = A.tocsr()
         # the rows' finite sides only (which are finite changes: a cold start's first phase drops the obstacles)
-        rows = np.arange(qp.r_obs, qp.r_u)
+        rows = np.concatenate([np.arange(qp.r_obs, qp.r_u), np.arange(qp.r_agents, qp.m)])
         lower, upper = rows[np.isfinite(l[rows])], rows[np.isfinite(u[rows])]
         G = sp.vstack([-A[lower], A[upper]]).tocsc()
         h = np.concatenate([-l[lower], u[upper]])
@@ -223,7 +223,16 @@ class CvxpyBackend:
 
         self.qp = qp
         self.model = ParametricQP(
-            qp.scenario, qp.T, slack_penalty=qp.slack_penalty, heading_reg=qp.heading_reg, v_floor=qp.v_floor
+            qp.scenario,
+            qp.T,
+            slack_penalty=qp.slack_penalty,
+            heading_reg=qp.heading_reg,
+            v_floor=qp.v_floor,
+            disc_slots=qp.n_rows if qp.slotted else 0,
+            agent_slots=qp.n_agents,
+            agent_stages=qp.agent_stages,
+            agent_midpoints=qp.agent_midpoints,
+            agent_penalty=qp.agent_penalty,
         )
         self.solver = solver
         self.trusted = {"optimal", "optimal_inaccurate"} if accept_inaccurate else {"optimal"}
@@ -241,7 +250,9 @@ class CvxpyBackend:
 
         qp = self.qp
         model = self.model
-        model.set_nominal(point.e0, point.window.ref, point.E, point.U, y=point.y, margins=point.margins)
+        model.set_nominal(
+            point.e0, point.window.ref, point.E, point.U, y=point.y, margins=point.margins, agents=point.agents
+        )
         try:
             status, iterations = model.solve(self.solver, obstacles=point.obstacles)
         except cp.error.SolverError as exc:
@@ -249,6 +260,8 @@ class CvxpyBackend:
         if status not in ("optimal", "optimal_inaccurate"):
             return QPSolution(status, False, np.full(qp.n, np.nan), np.zeros(qp.m), iterations)
         z = qp.pack(*model.solution())
+        if qp.nA:
+            qp.agent_slacks(z)[:] = model.agent_slack_values()
         y = np.zeros(qp.m)
         y[: qp.nE] = model.dynamics_duals()
         return QPSolution(status, status in self.trusted, z, y, iterations)

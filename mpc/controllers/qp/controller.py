@@ -57,6 +57,7 @@ import numpy as np
 from ...dynamics import error_step
 from ...errors import OptionError
 from ...scenario import Scenario
+from ..agents import AgentPlanner
 from ..base import Controller, Decision, Failure
 from ..budget import Cut, StepBudget
 from ..candidates import (
@@ -132,6 +133,7 @@ class ConvexMPC(Controller):
         self.sqp_tol = o.sqp_tol
         self.terminal_value = resolve_terminal(self.name, scenario, o.terminal, o.policy)
         self.guide = resolve_guide(self.name, scenario, o.guide, o.policy)
+        self.agent_plans = AgentPlanner(scenario, T, o, self.name)
         self.qp = qp = LinearisedQP(
             o.planning_scenario(scenario),
             T,
@@ -139,6 +141,11 @@ class ConvexMPC(Controller):
             heading_reg=o.heading_reg,
             v_floor=o.v_floor,
             terminal_value=self.terminal_value,
+            disc_slots=o.disc_slots,
+            agent_slots=self.agent_plans.slots,
+            agent_stages=o.agent_stages,
+            agent_midpoints=o.agent_midpoints,
+            agent_penalty=o.agent_penalty_ratio * o.qp_slack_penalty,
         )
         if o.chance_on:
             qp.chance = ChanceModel(scenario, T, o, heading_reg=o.heading_reg, v_floor=o.v_floor)
@@ -153,8 +160,9 @@ class ConvexMPC(Controller):
         self._bounded = True  # False while warm_up computes the start-up step
         self.honours_deadline = o.backend == "osqp"  # OSQP takes a time limit; the others cannot be stopped
         tol = o.bound_tol
-        self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(qp.nS)]) - tol
-        self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(qp.nS, np.inf)]) + tol
+        slacks = qp.nS + qp.nA  # the static rows' and the agents'
+        self._bound_lo = np.concatenate([np.tile(self.u_min, T), np.zeros(slacks)]) - tol
+        self._bound_hi = np.concatenate([np.tile(self.u_max, T), np.full(slacks, np.inf)]) + tol
         self._US = slice(qp.nE, qp.n)
         self.candidate_plans = CandidatePlanner(scenario, o)
         self.check = GuideCheck(scenario, self.cost, self.guide) if self.guide is not None and o.guide_check else None
@@ -209,6 +217,7 @@ class ConvexMPC(Controller):
         repeats a new one's run to the bit (OSQP keeps state across solves that a restart of ``rho``
         alone does not clear; two set-ups cost ~1 ms a run)."""
         super().reset()
+        self.qp.agents = None  # the agents' rows inactive until a step measures them
         self._z: np.ndarray | None = None  # last trusted primal solution (the next nominal, shifted)
         self._y: np.ndarray | None = None  # and its duals
         # a first linearisation, so the solver is set up with realistic values (the pattern is fixed anyway)
@@ -308,6 +317,8 @@ class ConvexMPC(Controller):
         extend = guided is None  # a shifted plan repeats its last state: the first linearisation extends it
         budget = self._budget()
         qp.margins = None  # chance constraints: this step's margins come from its first linearisation
+        if self.agent_plans.on:  # the agents' slots of this step, about its nominal plan
+            qp.agents = self.agent_plans.stages(self.agents, z[: qp.nE].reshape(self.T + 1, 3) + win.ref)
         H = self.candidate_plans
         near = H.observe(k, x, win.ref, z[: qp.nE].reshape(self.T + 1, 3)) if H.options.candidates_active else None
         sided, blocked = None, False  # the half-spaces on the side the shifted plan passes each nearby disc
@@ -368,13 +379,18 @@ class ConvexMPC(Controller):
             tv = self.terminal_value
             terminal = None if tv is None else tv.at_stage(qp.terminal_stage)
             Eg, Ug = self._guided
-            verdict = None if self.check is None else self.check(k, x, win.ref, U, guided, terminal)
+            verdict = None if self.check is None else self.check(k, x, win.ref, U, guided, terminal, self._agent_cost())
             extras.update(
                 guide_extras(self.cost, Eg, Ug, guided.X, plan, self.scenario.obstacle_centers, terminal, verdict)
             )
             if verdict is not None and verdict.applied is Applied.GUIDE:  # the refinement did not improve on it
                 U = np.clip(Ug, self.u_min, self.u_max)
                 self._plan_u, plan = U, np.asarray(guided.X, dtype=float)
+        if self._yields(x, U[0]):  # the first step drives into a predicted agent: stop instead
+            U = U.copy()
+            U[0, 0] = self.u_min[0]
+            plan = self.applied(k, x, U[0])
+            extras["yielded"] = True
         status = r.status if budget.cut is None else f"{r.status}; {budget.cut}: carried over"
         return Decision(
             u=U[0].copy(),
@@ -385,6 +401,22 @@ class ConvexMPC(Controller):
             guide=None if guided is None else guided.X,
             extras=extras,
         )
+
+    def _yields(self, x: np.ndarray, u: np.ndarray) -> bool:
+        """Whether this step yields to an agent (``agent_yield``, :meth:`AgentStages.intrudes
+        <mpc.controllers.agents.AgentStages.intrudes>`)."""
+        ag = self.qp.agents
+        return ag is not None and self.agent_plans.yields and ag.intrudes(x, u, self.scenario.dt)
+
+    def _agent_cost(self):
+        """The agents' cost of rolled-out plans (:meth:`AgentStages.plan_cost
+        <mpc.controllers.agents.AgentStages.plan_cost>`) at this step's forecast, for the guide's check and the
+        candidates' choice; None without agents."""
+        ag = self.qp.agents
+        if ag is None:
+            return None
+        penalty = self.qp.agent_penalty
+        return lambda X: ag.plan_cost(X, penalty)
 
     def applied(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray | None:
         """A shield applied ``u`` instead of this step's ``u_0``: the stored solution (the next step's nominal,
@@ -448,7 +480,7 @@ class ConvexMPC(Controller):
         U_all = np.stack([np.clip(qp.unpack(zs)[1], self.u_min, self.u_max) for zs, _ in solved.values()])
         tv = self.terminal_value
         terminal = None if tv is None else tv.at_stage(qp.terminal_stage)
-        key = H.finish(x, win.ref, solved, U_all, self.cost, qp.slack_penalty, terminal)
+        key = H.finish(x, win.ref, solved, U_all, self.cost, qp.slack_penalty, terminal, extra=self._agent_cost())
         z, y = solved[key]
         return SQPResult(z, y, r.status, iters, n_qp, None), step_extras(key, len(solved))
 
@@ -519,6 +551,9 @@ class ConvexMPC(Controller):
             d = sol.z - z
             mu = max(mu, 2.0 * float(np.abs(sol.y[: qp.nE]).max()))
             nu = min(qp.slack_penalty, max(nu, 2.0 * float(np.abs(sol.y[qp.nE : qp.r_u]).max())))
+            if qp.agents is not None:  # the agents' violations weigh agent_penalty / slack_penalty of nu
+                y_agents = float(np.abs(sol.y[qp.r_agents :]).max())
+                nu = min(qp.slack_penalty, max(nu, 2.0 * y_agents * qp.slack_penalty / qp.agent_penalty))
             phi0 = merit_value(parts if parts is not None else qp.merit_parts(e0, win, z, obstacles), mu, nu)
             alpha, parts = 1.0, None  # parts: the accepted plan's merit parts, the next iteration's phi0
             while alpha > 1.0 / 64:

@@ -1,8 +1,9 @@
 """The convex CEC's QP: its fixed sparsity pattern, the per-step fill of its values, its merit function.
 
 Variables, in three blocks ``z = (E, U, S)``: errors ``E = (e_0..e_T)``, controls
-``U = (u_0..u_{T-1})`` and slacks ``S = (s_1..s_T)`` (one per obstacle plus one for the
-box, per step, as in :mod:`mpc.controllers.nlp`).  The QP, in OSQP's form::
+``U = (u_0..u_{T-1})`` and slacks ``S = (s_1..s_T)`` (one per obstacle row plus one for the
+box, per step, as in :mod:`mpc.controllers.nlp`, and one per moving agents' row where there
+are any).  The QP, in OSQP's form::
 
     min  1/2 z' P z + q' z     s.t.  l <= A z <= u
 
@@ -29,7 +30,20 @@ is the tracking problem linearised around a nominal plan ``(E^, U^)``:
       a_{t,i} . (p~_t + r_t) + s_{t,i} >= a_{t,i} . c_i + R_i            t = 1..T
 
   the linearisation of ``||p - c_i|| >= R_i`` at the nominal point; every point of the
-  half-space is outside the disc.
+  half-space is outside the disc.  With more discs than ``disc_slots`` each stage has
+  ``disc_slots`` such rows, for the discs nearest its nominal point (the smallest
+  ``||p^_t - c_i|| - R_i``, :func:`mpc.geometry.nearest_slots`), chosen at each linearisation.
+* moving agents (:mod:`mpc.controllers.agents`, where the scenario has them): per stage
+  ``agent_slots`` half-spaces tangent to the slots' kept-out discs (centre ``c_tj``, radius
+  ``R_tj`` at stage ``t``) at the nominal point, and per step as many at the nominal segment's
+  midpoint against the agents at the half step::
+
+      a_tj . (p~_t + r_t) + sigma_tj >= a_tj . c_tj + R_tj                         t = 1..T
+      a'_tj . ((p~_t + p~_{t+1}) + (r_t + r_{t+1})) / 2 + sigma'_tj >= a'_tj . c'_tj + R'_tj   t = 0..T-1
+
+  (:func:`mpc.geometry.stage_halfspaces`), each row softened by a slack of its own at
+  ``agent_penalty`` per metre (below ``slack_penalty``: static discs stay harder); a slot with
+  no agent has its row inactive (normal 0, lower bound ``-inf``): the same pattern every step.
 * the workspace shrunk by the margin, one slack per step for its four faces; control
   bounds; ``S >= 0``; ``slack_penalty * sum S`` in the cost (an exact L1 penalty: the QP
   is always feasible).
@@ -50,7 +64,9 @@ is the tracking problem linearised around a nominal plan ``(E^, U^)``:
   heading proximal term, in a full 3x3 pattern; the merit takes ``V`` in place of ``l_T``.
 
 Rows of ``A``, in order: ``e_0`` and the dynamics (``3 (T+1)``, equalities), the
-half-spaces (``T n_obs``), the box faces (``4 T``), the control bounds (``2 T``), ``S >= 0``.
+half-spaces (``T n_rows``, ``n_rows = min(n_obs, disc_slots)``), the box faces (``4 T``), the control
+bounds (``2 T``), ``S >= 0``, then the agents' stage rows and midpoint rows (``T agent_slots`` each).
+Without agents, and with no more discs than ``disc_slots``, the QP is exactly the one without either.
 
 ``P`` (upper triangle) and ``A`` are CSC matrices whose pattern is fixed when the layout is
 built; a step rewrites their ``data`` (``Px``, ``Ax``) and ``q, l, u`` in place through index
@@ -61,6 +77,7 @@ The merit of a plan (SQP line search, :meth:`LinearisedQP.merit`) is the L1 exac
 function of the nonlinear problem::
 
     phi(z) = plan cost + nu * (distance and box violations) + mu * ||dynamics defects||_1
+             + nu_a * (agent violations)
 """
 
 from __future__ import annotations
@@ -73,8 +90,9 @@ import scipy.sparse as sp
 
 from ...cost import TrackingCost
 from ...dynamics import error_step, unicycle_jacobians
-from ...geometry import box_distance, disc_distances, tangent_halfspaces
+from ...geometry import box_distance, disc_distances, nearest_slots, stage_halfspaces, tangent_halfspaces
 from ...scenario import Scenario
+from ..agents import AgentStages
 from ..chance import ChanceModel, StageMargins
 from ..terminal import TerminalValue
 from ..warmstart import shift_plan
@@ -135,7 +153,7 @@ class BlockScatter:
 class ReferenceWindow:
     """A reference window ``r_0..r_T`` (heading unwrapped) and what the QP derives from it alone."""
 
-    __slots__ = ("box_l", "box_u", "directions", "next", "next_xy", "next_xy_col", "now", "ref")
+    __slots__ = ("box_l", "box_u", "directions", "mid_xy", "next", "next_xy", "next_xy_col", "now", "ref")
 
     def __init__(self, ref: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray):
         ref = np.array(ref, dtype=float)
@@ -145,6 +163,7 @@ class ReferenceWindow:
         self.next_xy_col = self.next_xy[:, :, None]
         # where a nominal point sits at an obstacle centre, its half-space faces along the reference
         self.directions = np.column_stack([np.cos(ref[1:, 2]), np.sin(ref[1:, 2])])
+        self.mid_xy = 0.5 * (ref[:-1, :2] + ref[1:, :2])  # the steps' midpoints, for the agents' midpoint rows
         T = len(ref) - 1
         box_l = np.empty((T, 4))
         box_u = np.empty((T, 4))
@@ -168,6 +187,7 @@ class Linearisation:
     y: np.ndarray | None  # the dual estimate, OSQP's convention (stopped-stage correction)
     obstacles: bool  # False: the obstacle rows are left out (a cold start's first phase)
     margins: StageMargins | None = None  # chance constraints: the step's margins beyond the floor
+    agents: AgentStages | None = None  # the moving agents' slots of the step (None: their rows inactive)
 
 
 class LinearisedQP:
@@ -186,7 +206,16 @@ class LinearisedQP:
         heading_reg: float = 1e-3,
         v_floor: float = 0.05,
         terminal_value: TerminalValue | None = None,
+        disc_slots: int = 0,
+        agent_slots: int = 0,
+        agent_stages: int = 0,
+        agent_midpoints: bool = True,
+        agent_penalty: float = 1e3,
     ):
+        """``disc_slots``: half-space rows per stage for the static discs where there are more discs (0: one per
+        disc); ``agent_slots``: rows per stage for the moving agents (0: none, as without agents) at the first
+        ``agent_stages`` stages (0: all), with ``agent_midpoints`` as many per step at its midpoint, each softened
+        by a slack of its own at ``agent_penalty`` per metre."""
         self.scenario, self.T = scenario, T
         # with a terminal value, the terminal block is V's convex quadratic model at the nominal e_T,
         # at stage terminal_stage (the controller sets it each step)
@@ -200,23 +229,44 @@ class LinearisedQP:
             raise ValueError("v_floor must be >= 0")
         if self.heading_reg <= 0:
             raise ValueError("heading_reg must be > 0 (it makes P positive definite in the headings)")
-        self.n_obs = n_obs = len(scenario.obstacles)
-        self.n_slack = ns = n_obs + 1
+        self.n_obs = len(scenario.obstacles)
+        #: half-space rows per stage for the static discs, and whether they are fewer than the discs
+        self.n_rows = n_rows = min(self.n_obs, disc_slots) if disc_slots else self.n_obs
+        self.slotted = n_rows < self.n_obs
+        self.disc_index: np.ndarray | None = None  # slotted: each stage's rows' discs (T, n_rows), per linearisation
+        #: the moving agents' slots per stage (and per step's midpoint), the stages that have them, their slacks'
+        #: penalty per metre
+        self.n_agents = K = int(agent_slots)
+        self.agent_stages = min(int(agent_stages) or T, T) if K else 0
+        self.agent_midpoints = bool(agent_midpoints) and K > 0
+        self.agent_penalty = float(agent_penalty)
+        self.n_agent_rows = K * (2 if self.agent_midpoints else 1)  # per agent stage, one slack each
+        #: this control step's agent slots (the controller sets it; None: the agents' rows inactive)
+        self.agents: AgentStages | None = None
+        self.n_slack = ns = n_rows + 1
         self.centers = scenario.obstacle_centers
         self.radii = scenario.obstacle_radii + scenario.safety_margin
         self.nE, self.nU, self.nS = nE, nU, nS = 3 * (T + 1), 2 * T, ns * T
-        self.n = n = nE + nU + nS
-        self.slices = {"E": slice(0, nE), "U": slice(nE, nE + nU), "S": slice(nE + nU, n)}
+        self.nA = nA = self.agent_stages * self.n_agent_rows  # the agents' slacks
+        self.n = n = nE + nU + nS + nA
+        self.slices = {
+            "E": slice(0, nE),
+            "U": slice(nE, nE + nU),
+            "S": slice(nE + nU, nE + nU + nS),
+            "A": slice(nE + nU + nS, n),
+        }
         # the variables' indices by stage
         iE = np.arange(nE).reshape(T + 1, 3)
         iU = nE + np.arange(nU).reshape(T, 2)
         iS = nE + nU + np.arange(nS).reshape(T, ns)
-        rows = self._build_constraints(iE, iU, iS)
+        iA = nE + nU + nS + np.arange(nA).reshape(self.agent_stages, self.n_agent_rows)
+        rows = self._build_constraints(iE, iU, iS, iA)
         self._build_hessian(iE, iU)
         self._build_vectors()
         self._build_views()
         # warm starts: the variables and rows of stage t + 1 become those of stage t (the last keeps its own)
-        self.shift_x = np.concatenate([shift_plan(iE).ravel(), shift_plan(iU).ravel(), shift_plan(iS).ravel()])
+        shifted = [shift_plan(iE), shift_plan(iU), shift_plan(iS), *([shift_plan(iA)] if nA else [])]
+        self.shift_x = np.concatenate([i.ravel() for i in shifted])
         self.shift_y = np.concatenate([shift_plan(r).ravel() for r in rows])
 
     def _structure(self) -> dict[str, np.ndarray]:
@@ -239,17 +289,22 @@ class LinearisedQP:
         found["ht_rows"], found["ht_cols"] = np.nonzero(np.triu(HT))
         return found
 
-    def _build_constraints(self, iE: np.ndarray, iU: np.ndarray, iS: np.ndarray) -> tuple[np.ndarray, ...]:
-        """``A``'s pattern (rows: ``e_0 = e0`` then the dynamics, obstacles, box, u bounds, ``s >= 0``) and the
-        scatters of the values a step rewrites; returns each row group's indices by stage."""
-        T, n_obs, ns, nE = self.T, self.n_obs, self.n_slack, self.nE
+    def _build_constraints(
+        self, iE: np.ndarray, iU: np.ndarray, iS: np.ndarray, iA: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
+        """``A``'s pattern (rows: ``e_0 = e0`` then the dynamics, obstacles, box, u bounds, ``s >= 0``, the agents'
+        slacks ``>= 0``, the agents' rows) and the scatters of the values a step rewrites; returns each row group's
+        indices by stage."""
+        T, n_obs, ns, nE = self.T, self.n_rows, self.n_slack, self.nE
         s = self._structure()
         self._pattern = s
         self.r_obs = nE
         self.r_box = self.r_obs + T * n_obs
         self.r_u = self.r_box + 4 * T
         self.r_s = self.r_u + self.nU
-        self.m = self.r_s + self.nS
+        self.r_agents = self.r_s + self.nS + self.nA  # after the slacks' bounds, the agents' own
+        K, Ra = self.n_agents, self.agent_stages
+        self.m = self.r_agents + self.nA
         A = SparsityPattern((self.m, self.n))
         dyn_rows = np.arange(nE).reshape(T + 1, 3)
         A.add(dyn_rows, iE, 1.0)  # e_{t+1} (and e_0)
@@ -265,7 +320,23 @@ class LinearisedQP:
         A.add(u_rows.ravel(), iU.ravel(), 1.0)
         s_rows = self.r_s + np.arange(self.nS).reshape(T, ns)
         A.add(s_rows.ravel(), iS.ravel(), 1.0)
+        groups = [dyn_rows, obs_rows, box_rows, u_rows, s_rows]
+        ids_agents = []
+        if K:  # sigma >= 0; stage rows a . p~_{t+1} + sigma_tj, midpoint rows a/2 . (p~_t + p~_{t+1}) + sigma'_tj
+            sa_rows = self.r_s + self.nS + np.arange(self.nA).reshape(Ra, self.n_agent_rows)
+            A.add(sa_rows.ravel(), iA.ravel(), 1.0)
+            stage_rows = self.r_agents + np.arange(Ra * K).reshape(Ra, K)
+            ids_agents.append(A.add(stage_rows[:, :, None], iE[1 : Ra + 1, None, :2]))
+            A.add(stage_rows, iA[:, :K], 1.0)
+            groups += [sa_rows, stage_rows]
+            if self.agent_midpoints:
+                mid_rows = stage_rows + Ra * K
+                ids_agents.append(A.add(mid_rows[:, :, None], iE[:Ra, None, :2]))
+                ids_agents.append(A.add(mid_rows[:, :, None], iE[1 : Ra + 1, None, :2]))
+                A.add(mid_rows, iA[:, K:], 1.0)
+                groups.append(mid_rows)
         self.A, slot_A = A.build()
+        self._agent_slots = [slot_A[ids] for ids in ids_agents]  # A.data slots of the agents' normals
         t = np.arange(T)
         # [A_t B_t] as one (T, 3, 5) batch: the flat positions of its structural entries, and their slots in A.data
         self._dynamics = BlockScatter(
@@ -280,7 +351,7 @@ class LinearisedQP:
         )
         self._normal_slots = slot_A[ids_normals]  # A.data slots of the half-spaces' normals a_{t,i}, (T, n_obs, 2)
         self._dynamics_block = np.zeros((T, 3, 5))
-        return dyn_rows, obs_rows, box_rows, u_rows, s_rows
+        return tuple(groups)
 
     def _build_hessian(self, iE: np.ndarray, iU: np.ndarray) -> None:
         """``P``'s pattern (upper triangle): the stage blocks of ``(e_t, u_t)`` and the terminal one of ``e_T``,
@@ -306,8 +377,11 @@ class LinearisedQP:
         sc, T = self.scenario, self.T
         self.q = np.zeros(self.n)
         self.q[self.slices["S"]] = self.slack_penalty
+        self.q[self.slices["A"]] = self.agent_penalty
         self.l = np.zeros(self.m)
         self.u = np.zeros(self.m)
+        self.l[self.r_agents :] = -INF  # the agents' rows: inactive until a step fills them
+        self.u[self.r_s : self.r_agents] = INF  # every slack >= 0
         lim = sc.limits
         self.u[self.r_obs : self.r_box] = INF
         xmin, xmax, ymin, ymax = lim.workspace
@@ -317,8 +391,7 @@ class LinearisedQP:
         self._workspace = (xmin + mg, xmax - mg, ymin + mg, ymax - mg)  # box rows: set per window (linearise)
         self.l[self.r_u : self.r_s] = np.tile(lim.u_min, T)
         self.u[self.r_u : self.r_s] = np.tile(lim.u_max, T)
-        self.l[self.r_s :] = 0.0
-        self.u[self.r_s :] = INF
+        self.u[self.r_agents :] = INF
         self.u_min, self.u_max = lim.u_min, lim.u_max
         self._two_gamma_t = (2.0 * sc.cost.gamma ** np.arange(T + 1))[:, None, None]  # t = 0..T
         self._heading_prox = np.zeros((1, 5, 5))
@@ -331,7 +404,7 @@ class LinearisedQP:
 
     def _build_views(self) -> None:
         """The views of ``q``, ``l``, ``u`` the hot path writes through, and its work arrays."""
-        T, nE, nU, n_obs = self.T, self.nE, self.nU, self.n_obs
+        T, nE, nU, n_obs, K = self.T, self.nE, self.nU, self.n_rows, self.n_agents
         self._q_E = self.q[:nE].reshape(T + 1, 3)
         self._q_U = self.q[nE : nE + nU].reshape(T, 2)
         self._l_dyn = self.l[:nE].reshape(T + 1, 3)
@@ -341,18 +414,26 @@ class LinearisedQP:
         self._u_box = self.u[self.r_box : self.r_u]
         self._l_box_faces = self._l_box.reshape(T, 4)[:, 0::2]  # (T, 2): the lower x and y faces' rows
         self._u_box_faces = self._u_box.reshape(T, 4)[:, 1::2]  # (T, 2): the upper ones
+        # (1 or 2, agent_stages, K): the agents' stage rows' lower bounds, then their midpoint rows'
+        self._l_agents = self.l[self.r_agents :].reshape(-1, self.agent_stages, K) if K else np.zeros((0, 0, 0))
         self._nominal = np.zeros((T + 1, 5, 1))  # (e^_t, u^_t), t = 0..T (u^_T = 0)
         self._jacobian = np.zeros((T + 1, 5, 5))  # residual Jacobians, the terminal one in its 3x3 corner
         self._residual = np.zeros((T + 1, 5, 1))
 
     # ------------------------------------------------------------------ layout
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Views ``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` of a decision vector."""
+        """Views ``E (T+1, 3)``, ``U (T, 2)``, ``S (T, n_slack)`` of a decision vector (the agents' slacks:
+        :meth:`agent_slacks`)."""
         return (
             z[: self.nE].reshape(self.T + 1, 3),
             z[self.nE : self.nE + self.nU].reshape(self.T, 2),
-            z[self.nE + self.nU :].reshape(self.T, self.n_slack),
+            z[self.slices["S"]].reshape(self.T, self.n_slack),
         )
+
+    def agent_slacks(self, z: np.ndarray) -> np.ndarray:
+        """The view ``(agent_stages, K or 2 K)`` of a decision vector's agent slacks: stage rows, then midpoint
+        rows."""
+        return z[self.slices["A"]].reshape(self.agent_stages, self.n_agent_rows)
 
     def pack(self, E: np.ndarray, U: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
         """The decision vector of ``E``, ``U`` and ``S`` (zero slacks if ``None``)."""
@@ -443,7 +524,7 @@ class LinearisedQP:
             y_dyn = y[3 : self.nE].reshape(self.T, 3)
             self._q_E[:-1, 2] += lift[0] * y_dyn[:, 0] + lift[1] * y_dyn[:, 1]
         # obstacles: tangent half-spaces at the nominal positions p^_t = e^_t + r_t, t = 1..T
-        a = None
+        a = None  # the half-spaces' normals of every disc (the chance constraints' margins are per disc)
         if self.n_obs:
             if obstacles:
                 points = E[1:, :2] + win.next_xy
@@ -452,16 +533,43 @@ class LinearisedQP:
                     if halfspaces is None
                     else halfspaces(points)
                 )
-                Ax[self._normal_slots] = a
-                np.subtract(b, (a @ win.next_xy_col)[:, :, 0], out=self._l_obs)
+                rows_a = a
+                if self.slotted:  # each stage's rows hold its nearest discs
+                    idx = self.disc_index = nearest_slots(disc_distances(points, self.centers, self.radii), self.n_rows)
+                    rows_a, b = np.take_along_axis(a, idx[..., None], axis=1), np.take_along_axis(b, idx, axis=1)
+                Ax[self._normal_slots] = rows_a
+                np.subtract(b, (rows_a @ win.next_xy_col)[:, :, 0], out=self._l_obs)
             else:
                 self._l_obs[:] = -INF
+        if self.n_agents:
+            self._agent_rows(win, E, obstacles)
         # workspace (shrunk by the margin) around the reference: depends on the window only
         self._l_box[:] = win.box_l
         self._u_box[:] = win.box_u
         if self.chance is not None:
             self._tighten(win, E, Aj, Bj, a, obstacles)
-        return Linearisation(e0, win, E, U, y, obstacles, self.margins)
+        return Linearisation(e0, win, E, U, y, obstacles, self.margins, self.agents if obstacles else None)
+
+    def _agent_rows(self, win: ReferenceWindow, E: np.ndarray, active: bool) -> None:
+        """The agents' rows at the nominal errors ``E``: each slot's half-space tangent to its kept-out disc at the
+        nominal point (stage rows) and at the nominal segment's midpoint (midpoint rows); an unused slot, every
+        slot without this step's :attr:`agents` or with ``active`` False (a cold start's first phase), inactive."""
+        ag, Ax, la = self.agents, self.Ax, self._l_agents
+        if ag is None or not active:
+            la[:] = -INF
+            return
+        Ra = self.agent_stages
+        p = E[: Ra + 1, :2] + win.ref[: Ra + 1, :2]
+        points = (p[1:], win.next_xy[:Ra]), (0.5 * (p[:-1] + p[1:]), win.mid_xy[:Ra])  # nominal, reference
+        for g, ((centers, radii, used), (nominal, ref_xy)) in enumerate(zip(ag.groups(), points, strict=False)):
+            a, b = stage_halfspaces(nominal, centers, radii, win.directions[:Ra])
+            a[~used] = 0.0
+            np.subtract(b, (a * ref_xy[:, None, :]).sum(-1), out=la[g])
+            la[g][~used] = -INF
+            if g == 0:
+                Ax[self._agent_slots[0]] = a
+            else:
+                Ax[self._agent_slots[1]] = Ax[self._agent_slots[2]] = 0.5 * a
 
     def _tighten(
         self,
@@ -484,7 +592,9 @@ class LinearisedQP:
             points = E[1:, :2] + win.next_xy if normals is None else None  # normals at the nominal, if not given
             m = self.margins = chance.stage_margins(Aj, Bj, normals, points, win.directions)
         if self.n_obs and obstacles:
-            self._l_obs += m.discs
+            idx = self.disc_index
+            discs = m.discs if idx is None or not self.slotted else np.take_along_axis(m.discs, idx, axis=1)
+            self._l_obs += discs
         self._l_box_faces += m.box
         self._u_box_faces -= m.box
 
@@ -523,9 +633,25 @@ class LinearisedQP:
         if self.n_obs and obstacles:
             d = disc_distances(p, self.centers, self.radii)
             viol += np.maximum(-(d if m is None else d - m.discs), 0.0).sum()
+        if self.agents is not None and obstacles:  # the agents' slacks, at their penalty's share of nu
+            viol += self.agent_penalty / self.slack_penalty * self.agent_violation(E[:, :2] + win.ref[:, :2])
         tv = self.terminal_value  # V in place of l_T, same weight gamma^T
         cost = self.cost.plan_cost(E, U, None if tv is None else tv.at_stage(self.terminal_stage))
         return cost, viol, defect
+
+    def agent_violation(self, p: np.ndarray) -> float:
+        """How far the positions ``p`` ``(T+1, 2)`` go into this step's slots' kept-out discs, summed over the
+        stage rows and the midpoint rows (each its own slack)."""
+        ag, Ra = self.agents, self.agent_stages
+        if ag is None:
+            return 0.0
+        p = p[: Ra + 1]
+        points = p[1:, None], 0.5 * (p[:-1] + p[1:])[:, None]
+        depth = [
+            np.where(used, radii - np.linalg.norm(q - centers, axis=-1), 0.0)
+            for (centers, radii, used), q in zip(ag.groups(), points, strict=False)
+        ]
+        return float(sum(np.maximum(d, 0.0).sum() for d in depth))
 
 
 def merit_value(parts: tuple[float, float, float], mu: float, nu: float) -> float:

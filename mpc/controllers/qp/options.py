@@ -2,8 +2,9 @@
 
 :class:`ConvexOptions` is what ``osqp``, ``osqp-sqp``, ``cvxpy`` and ``qpsolvers:*`` take: these groups
 and the candidate plans' (:class:`~mpc.controllers.candidates.CandidateOptions`), the chance constraints'
-(:class:`~mpc.controllers.chance.ChanceOptions`) and the terminal value's
-(:class:`~mpc.controllers.terminal.TerminalOptions`).  Why each default: docs/design.md, "Convex CEC".
+(:class:`~mpc.controllers.chance.ChanceOptions`), the terminal value's
+(:class:`~mpc.controllers.terminal.TerminalOptions`) and the moving agents'
+(:class:`~mpc.controllers.agents.AgentOptions`).  Why each default: docs/design.md, "Convex CEC".
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import ClassVar
 
 from ...errors import OptionError
 from ...options import Options, option
+from ..agents import AgentOptions
 from ..candidates import CandidateOptions
 from ..chance import ChanceOptions
 from ..guide import GuideOptions
@@ -66,7 +68,14 @@ class StepBudgetOptions(Options):
 
 @dataclass(frozen=True)
 class ConvexOptions(
-    StepBudgetOptions, OSQPSettings, TerminalOptions, ChanceOptions, CandidateOptions, GuideOptions, ShieldOptions
+    StepBudgetOptions,
+    OSQPSettings,
+    TerminalOptions,
+    ChanceOptions,
+    CandidateOptions,
+    GuideOptions,
+    AgentOptions,
+    ShieldOptions,
 ):
     """Options of :class:`~mpc.controllers.qp.ConvexMPC`: the QP and its strategy, and the groups it inherits."""
 
@@ -104,6 +113,14 @@ class ConvexOptions(
     )
     cold_tol: float = option(
         1e-4, "cold starts and converged RTI steps stop when the damped step's largest entry is below this", minimum=0.0
+    )
+    # 8: every disc of every static suite family has a row of its own at every stage (the most, field's, is 8); the
+    # warehouse's 50 get 8 each (docs/design.md, "Moving agents")
+    disc_slots: int = option(
+        8,
+        "half-space rows per stage for the static discs: where a scenario has more, each stage's are its "
+        "nearest discs (0: every disc at every stage)",
+        minimum=0,
     )
     rti_step_limit: float = option(
         0.4,
