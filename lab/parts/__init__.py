@@ -27,10 +27,12 @@ ORDER = (
     "margins",
     "suite",
     "traps",
+    "refiner",
     "shield",
     "chance",
     "course",
     "gym",
+    "crowd",
 )
 
 _PARTS: list[Part] = []
