@@ -203,19 +203,16 @@ class AgentStages:
         return inside, body
 
     def intrudes(self, x: np.ndarray, u: np.ndarray, dt: float) -> bool:
-        """Whether the first step of control ``u`` from state ``x`` drives into a predicted agent (see
-        :func:`first_step_gaps`)."""
+        """Whether the first step of control ``u`` from state ``x`` drives into a predicted agent: its straight
+        segment comes within ``r_i + agent_margin`` of an agent's forecast over the step (after the step's start)
+        and closer by more than :data:`YIELD_TOL` than staying put would (:func:`first_step_gaps`)."""
         f = self.forecast
         if not f.n:
             return False
-        import os
-        qy = float(os.environ.get("YQ", "0"))
         gap, tau = first_step_gaps(x, u, dt, f)
-        R = f.radii + self.margin + qy * np.interp(tau, [0, 0.5, 1], [0, 1, 0]) * 0  # placeholder
-        sig = spread(f)[:, :3]
-        s_tau = np.where(tau <= 0.5, sig[:, 0] + (sig[:, 1] - sig[:, 0]) * tau * 2, sig[:, 1] + (sig[:, 2] - sig[:, 1]) * (tau - 0.5) * 2)
-        R = f.radii + self.margin + qy * s_tau
-        return bool(np.any((tau > 0) & (gap < R - YIELD_TOL)))
+        stay, _ = first_step_gaps(x, np.zeros(2), dt, f)
+        clear = f.radii + self.margin
+        return bool(np.any((tau > 0) & (gap < clear) & (gap < stay - YIELD_TOL)))
 
     def plan_cost(self, X: np.ndarray, penalty: float) -> np.ndarray:
         """``(n_plans,)``: the agents' cost of plans with states ``X`` ``(n_plans, T+1, >=2)``: ``penalty`` per metre
