@@ -3,6 +3,10 @@
 python -m lab.benchmarks.crowd --cases tuning --solvers "osqp-gpi[shield=dp,shield_agent_eps=0.05]" --workers 2
 python -m lab.benchmarks.crowd --cases report --workers 2
 python -m lab.benchmarks.crowd --calibration --cases held-out
+python -m lab.benchmarks.crowd --timing --cases tuning --solvers osqp-gpi,ipopt
+
+``--timing``: the step time against the number of pedestrians (blind crowds of 0 / 4 / 8 / 12, every solver in one
+process, side by side) on the cases' seeds.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from collections.abc import Sequence
 from mpc.experiments import split_top
 
 from ..results.core import table
-from ..studies.crowd import CASES, SETTINGS, SOLVERS, calibration, protocol, protocol_table
+from ..studies.crowd import CASES, SETTINGS, SOLVERS, TIMING_COUNTS, calibration, protocol, protocol_table, timing
 from .common import parser
 
 
@@ -26,8 +30,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, help="shorten every run")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--calibration", action="store_true", help="the cv predictor's check on the cases' seeds instead")
+    ap.add_argument("--timing", action="store_true", help="the step time against the number of pedestrians instead")
     args = ap.parse_args(argv)
     seeds = CASES[args.cases]
+    if args.timing:
+        tm = timing(split_top(args.solvers), seeds, args.steps)
+        first, last = str(TIMING_COUNTS[0]), str(TIMING_COUNTS[-1])
+        rows = [[s, *(f"{v[str(n)]['median']:.3f} / {v[str(n)]['p99']:.3f}" for n in TIMING_COUNTS),
+                 f"{v[last]['median'] / v[first]['median']:.2f}x"] for s, v in tm.items()]  # fmt: skip
+        head = ["solver", *(f"{n} pedestrians: median / p99 [ms]" for n in TIMING_COUNTS), f"median, {last} / {first}"]
+        print(table(head, rows))
+        return 0
     if args.calibration:
         c = calibration(seeds)
         rows = [[t, *(f"{v[k]:.3f}" for k in ("p90_m", "rms_axis_m", "predicted_std_m", "inside_1sigma",

@@ -25,9 +25,16 @@ midpoint) has ``agent_slots`` of them: per stage the agents nearest the nominal 
 the QP leaves its row inactive (lower bound ``-inf``), the NLP parks it far away (:data:`PARK_DISTANCE` from the
 robot, radius 0).  A :class:`AgentStages` is one step's slots.
 
-**Softening.**  Every agent row is softened by one slack per stage (shared by the stage's rows and the midpoint
-rows of the step that ends there) at ``agent_penalty_ratio`` times the static discs' penalty: where dodging a
-walker and keeping off a disc cannot both be had, the plan gives way on the walker, never on the disc.
+**Softening.**  Every agent row is softened by a slack of its own (the NLP's rows for step 0's midpoint share
+stage 1's slacks: that step starts at the measured state) at ``agent_penalty_ratio`` times the static discs'
+penalty: where dodging a walker and keeping off a disc cannot both be had, the plan gives way on the walker, never
+on the disc.  The QP's rows are the tangent half-spaces ``a . p + sigma >= a . c + R`` with ``a`` the unit normal
+from the centre to the nominal point (the linearisation of ``||p - c|| >= R``, conservative as for a disc); the NLP's
+are ``||p - c||^2 - R^2 + sigma >= 0``.
+
+**Yield** (``agent_yield``, :meth:`AgentStages.intrudes`): the MPC stops (``v = 0``, the turn kept) where its first
+step's straight segment comes within ``r_i + agent_margin`` of an agent's forecast over the step (piecewise linear
+through its centres at ``0, dt/2, dt``) and closer, by more than :data:`YIELD_TOL`, than staying put.
 
 **The agents' cost of a plan** (:meth:`AgentStages.plan_cost`): what the guided MPCs' check
 (:class:`~mpc.controllers.guide.GuideCheck`) and the candidate plans' choice add to a rolled-out plan's cost:
