@@ -92,22 +92,8 @@ class TrackingNLP:
                 lo_x, hi_x, lo_y, hi_y = xmin + m, xmax - m, ymin + m, ymax - m
             sb = sig[n_obs]
             box = [px - lo_x + sb, hi_x - px + sb, py - lo_y + sb, hi_y - py + sb]
-            rows(ca.vertcat(*obs, *box, *(agent_rows(t, px, py, sig) if t <= reach else ())), 0.0, np.inf)
-
-        def outside(qx, qy, A, col, j, s):  # ||q - c_j||^2 - R_j^2 + s >= 0, slot j of column col of A
-            return (qx - A[3 * j, col]) ** 2 + (qy - A[3 * j + 1, col]) ** 2 - A[3 * j + 2, col] ** 2 + s
-
-        def agent_rows(t, px, py, sig):  # stage t's agent rows, each on stage t's own variables (fatrop's layout)
-            a = n_obs + 1
-            out = [outside(px, py, Ag, t - 1, j, sig[a + j]) for j in range(K)]
-            if mids and t < T and t < reach:  # step t's midpoint p_t + dt/2 v_t (cos th_t, sin th_t), the dynamics'
-                th, v = X[t][2] + Rw[2, t], V[t][0]
-                mx, my = px + 0.5 * sc.dt * v * ca.cos(th), py + 0.5 * sc.dt * v * ca.sin(th)
-                out += [outside(mx, my, Am, t, j, sig[a + K + j]) for j in range(K)]
-            if mids and t == 1:  # step 0's midpoint (p_0 + p_1) / 2, p_0 measured: sharing stage 1's slacks
-                mx, my = 0.5 * (e0[0] + Rw[0, 0] + px), 0.5 * (e0[1] + Rw[1, 0] + py)
-                out += [outside(mx, my, Am, 0, j, sig[a + j]) for j in range(K)]
-            return out
+            agents = _agent_rows(t, (px, py), sig[n_obs + 1 :], (Ag, Am), (X, V, Rw, e0), (K, reach, mids), sc.dt)
+            rows(ca.vertcat(*obs, *box, *agents), 0.0, np.inf)
 
         J = 0
         for t in range(T):  # graph construction, once per build: not a hot path
@@ -227,3 +213,32 @@ class TrackingNLP:
         if stage is not None:
             parts.append(np.array([float(stage)]))
         return np.concatenate(parts)
+
+
+def _outside(qx, qy, A, col: int, j: int, s):
+    """``||q - c_j||^2 - R_j^2 + s``: a point ``q`` outside slot ``j`` of column ``col`` of the parameters ``A``."""
+    return (qx - A[3 * j, col]) ** 2 + (qy - A[3 * j + 1, col]) ** 2 - A[3 * j + 2, col] ** 2 + s
+
+
+def _agent_rows(t: int, p, sig, params, graph, shape, dt: float) -> list:
+    """Stage ``t``'s agent rows (none beyond ``reach``), each on stage ``t``'s own variables (fatrop's layout).
+
+    ``p``: the stage's position, ``sig``: its agent slacks (the stage rows' ``K``, then the midpoint rows' ``K``),
+    ``params``: ``(Ag, Am)`` the slots' ``(c_x, c_y, R)`` at the stages and the steps' midpoints, ``graph``:
+    ``(X, V, Rw, e0)``, ``shape``: ``(K, reach, midpoints)``.  Step ``t``'s midpoint is
+    ``p_t + dt/2 v_t (cos th_t, sin th_t)`` (the dynamics' straight segment); step 0's, ``(p_0 + p_1) / 2`` with
+    ``p_0`` measured, is on stage 1's variables and shares its stage rows' slacks.
+    """
+    (Ag, Am), (X, V, Rw, e0), (K, reach, mids) = params, graph, shape
+    if t > reach:
+        return []
+    px, py = p
+    out = [_outside(px, py, Ag, t - 1, j, sig[j]) for j in range(K)]
+    if mids and t < reach:
+        th, v = X[t][2] + Rw[2, t], V[t][0]
+        mx, my = px + 0.5 * dt * v * ca.cos(th), py + 0.5 * dt * v * ca.sin(th)
+        out += [_outside(mx, my, Am, t, j, sig[K + j]) for j in range(K)]
+    if mids and t == 1:
+        mx, my = 0.5 * (e0[0] + Rw[0, 0] + px), 0.5 * (e0[1] + Rw[1, 0] + py)
+        out += [_outside(mx, my, Am, 0, j, sig[j]) for j in range(K)]
+    return out
