@@ -132,7 +132,7 @@ def shield_reading(proto: Mapping[str, Any], counts: Mapping[str, Any]) -> str:
             f" Reactive crowds, runs with a contact while moving (of {runs}): "
             + ", ".join(f"{s} {n}" for s, n in hit.items())
             + (f" (none for {', '.join(clean)})" if clean else "")
-            + "; reactive pedestrians step aside, and the MPCs keep out of their forecast."
+            + "; reactive pedestrians step aside, and the MPCs' constraints hold the static discs only."
         )
     return text.strip()
 
@@ -147,8 +147,8 @@ def cost_reading(proto: Mapping[str, Any], counts: Mapping[str, Any]) -> str:
     static = sum(proto[i][s]["runs_with_static_collision"] for i in proto for s in proto[i] if s != "baseline")
     return (
         f"The shield's agent term costs {', '.join(bits)} of the pedestrian-free run (it stops, slows or turns away "
-        "rather than meet a pedestrian); the MPCs keep out of the pedestrians' forecast and gpi and the baseline do "
-        f"not see them. Runs touching a static disc, every solver but the obstacle-blind baseline: {static}."
+        "rather than meet a pedestrian); the unshielded controllers, which do not avoid the pedestrians, run at the "
+        f"pedestrian-free cost. Runs touching a static disc, every solver but the obstacle-blind baseline: {static}."
     )
 
 
@@ -169,7 +169,7 @@ def patrol_block(data: Data) -> tuple[str, str]:
     reading = (
         f"Scheduled movers (patrol instances {kinds}): no run touching a mover for {', '.join(clear) or 'none'}. "
         "gpi and the guides of the guided presets see the movers (the DP's collision term, stage by stage); the "
-        "MPCs keep out of them through their agent rows, at the movers' known future."
+        "MPCs' own constraints hold the static discs only, so their runs show what the guide alone does not prevent."
     )
     return block(t, reading, "The patrol family (scheduled movers crossing the path, every controller knows them):"), (
         f"{t}\n\n{reading}"

@@ -270,7 +270,9 @@ class NonlinearMPC(Controller):
             tv = self.terminal_value
             terminal = None if tv is None else tv.at_stage(tv.stage(k))
             U = np.clip(U, self.u_min, self.u_max)
-            verdict = None if self.check is None else self.check(k, x, window, U, guided, terminal, self._agent_cost())
+            extra = self._agent_cost()  # the agents' cost of both plans, where there are agents
+            agents = {} if extra is None else {"extra": extra}
+            verdict = None if self.check is None else self.check(k, x, window, U, guided, terminal, **agents)
             extras.update(
                 guide_extras(self.cost, E0, U0, guided.X, plan, self.scenario.obstacle_centers, terminal, verdict)
             )

@@ -379,7 +379,9 @@ class ConvexMPC(Controller):
             tv = self.terminal_value
             terminal = None if tv is None else tv.at_stage(qp.terminal_stage)
             Eg, Ug = self._guided
-            verdict = None if self.check is None else self.check(k, x, win.ref, U, guided, terminal, self._agent_cost())
+            extra = self._agent_cost()  # the agents' cost of both plans, where there are agents
+            agents = {} if extra is None else {"extra": extra}
+            verdict = None if self.check is None else self.check(k, x, win.ref, U, guided, terminal, **agents)
             extras.update(
                 guide_extras(self.cost, Eg, Ug, guided.X, plan, self.scenario.obstacle_centers, terminal, verdict)
             )
