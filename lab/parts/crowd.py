@@ -32,7 +32,7 @@ def compute(ctx: Context) -> Data:
     """
     q = study.QUICK
     settings = ctx.pick(study.SETTINGS, q["settings"])
-    seeds = ctx.pick(study.REPORT_SEEDS, q["seeds"])
+    seeds = ctx.pick(study.PART_SEEDS, q["seeds"])
     steps = ctx.pick(None, q["steps"])
     runs = study.protocol(settings, seeds, steps=steps, workers=ctx.workers)
     patrol = study.patrol(
@@ -132,7 +132,7 @@ def shield_reading(proto: Mapping[str, Any], counts: Mapping[str, Any]) -> str:
             f" Reactive crowds, runs with a contact while moving (of {runs}): "
             + ", ".join(f"{s} {n}" for s, n in hit.items())
             + (f" (none for {', '.join(clean)})" if clean else "")
-            + "; reactive pedestrians step aside, and the MPCs' constraints hold the static discs only."
+            + "; reactive pedestrians step aside too, and the MPCs keep their plans out of the predicted ones."
         )
     return text.strip()
 
@@ -144,11 +144,25 @@ def cost_reading(proto: Mapping[str, Any], counts: Mapping[str, Any]) -> str:
         row = proto[i]
         if SHIELDED in row and "cost_vs_agent_free" in row[SHIELDED]:
             bits.append(f"{_name(counts, i)} {row[SHIELDED]['cost_vs_agent_free']:.2f}x")
-    static = sum(proto[i][s]["runs_with_static_collision"] for i in proto for s in proto[i] if s != "baseline")
+    static = {
+        s: sum(proto[i][s]["runs_with_static_collision"] for i in proto)
+        for s in next(iter(proto.values()))
+        if s != "baseline"
+    }
+    unshielded = []
+    for s in (s for s in UNSHIELDED if s in static):
+        ratios = [proto[i][s].get("cost_vs_agent_free") for i in proto]
+        if all(r is not None for r in ratios):
+            unshielded.append(f"{s} {min(ratios):.2f}-{max(ratios):.2f}x")
+    touched = [f"{s} {n}" for s, n in static.items() if n]
     return (
         f"The shield's agent term costs {', '.join(bits)} of the pedestrian-free run (it stops, slows or turns away "
-        "rather than meet a pedestrian); the unshielded controllers, which do not avoid the pedestrians, run at the "
-        f"pedestrian-free cost. Runs touching a static disc, every solver but the obstacle-blind baseline: {static}."
+        "rather than meet a pedestrian). Without it, over the settings: "
+        + ", ".join(unshielded)
+        + " (the MPCs plan round the predicted pedestrians and stop where a step would meet one; gpi does not see "
+        "them). Runs touching a static disc, every solver but the obstacle-blind baseline: "
+        + (", ".join(touched) if touched else "0")
+        + "."
     )
 
 
@@ -169,7 +183,7 @@ def patrol_block(data: Data) -> tuple[str, str]:
     reading = (
         f"Scheduled movers (patrol instances {kinds}): no run touching a mover for {', '.join(clear) or 'none'}. "
         "gpi and the guides of the guided presets see the movers (the DP's collision term, stage by stage); the "
-        "MPCs' own constraints hold the static discs only, so their runs show what the guide alone does not prevent."
+        "MPCs keep their plans out of the movers' known futures (every predictor gives them exactly)."
     )
     return block(t, reading, "The patrol family (scheduled movers crossing the path, every controller knows them):"), (
         f"{t}\n\n{reading}"

@@ -35,8 +35,11 @@ import numpy as np
 SOLVERS = ("osqp-gpi", "osqp-gpi[shield=dp]", "ipopt", "osqp", "gpi", "baseline")
 #: the crowd family's settings: instance -> (pedestrians, reactive)
 SETTINGS = (0, 1, 2, 3, 4, 5)
-#: the part's episodes per setting (the same seeds for every setting and solver): 200, T-MPC++'s count
+#: the report set's episodes per setting (the same seeds for every setting and solver): 200, T-MPC++'s count
 REPORT_SEEDS = tuple(range(200))
+#: the results part's episodes: the report set's first 100, what fits the part's budget (about 45 min on 2 cores
+#: with every MPC planning round the pedestrians); ``--cases report`` runs all 200
+PART_SEEDS = REPORT_SEEDS[:100]
 CASES: dict[str, tuple[int, ...]] = {
     "report": REPORT_SEEDS,
     "held-out": tuple(range(2000, 2010)),
