@@ -250,6 +250,7 @@ class GuideCheck:
         U: np.ndarray,
         plan: GuidePlan,
         terminal: Callable[[np.ndarray], Any] | None = None,
+        extra: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> GuideVerdict:
         """The verdict at one step.
 
@@ -265,6 +266,10 @@ class GuideCheck:
             The guide's plan for this step.
         terminal
             The MPC's terminal cost where it is not ``l_T`` (``terminal=gpi``).
+        extra
+            A cost both plans are charged besides, of their states ``(2, T+1, 3)`` (refined, guide) to ``(2,)``:
+            the moving agents' (:meth:`mpc.controllers.agents.AgentStages.plan_cost`), so that the check never
+            prefers a plan that walks into a predicted pedestrian.
 
         Returns
         -------
@@ -294,6 +299,8 @@ class GuideCheck:
             judged = total
         if self._gate(X, h, self.box_center, self.box_half, self.centers, self.radii2):
             judged = self._with_margins(judged, X[:, 1 : h + 1, :2])
+        if extra is not None:
+            judged = judged + extra(X)
         refined, guide = judged.tolist()
         applied = Applied.GUIDE if guide <= refined else Applied.REFINED
         return GuideVerdict(applied, refined, guide, h, total.item(1))
