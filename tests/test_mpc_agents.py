@@ -194,3 +194,15 @@ def test_a_scenario_without_agents_is_untouched_by_the_agent_options():
     a = simulate(sc, make_controller("osqp", sc), seed=0)
     b = simulate(sc, make_controller("osqp", sc, agent_quantile=3.0, agent_margin=1.0), seed=0)
     np.testing.assert_array_equal(a.states, b.states)
+
+
+def test_run_prints_the_agent_contacts_among_agents_and_nothing_new_without(tmp_path, capsys):
+    from mpc.cli import main
+
+    scenario = tmp_path / "lobby.toml"
+    scenario.write_text("steps = 20\n[crowd]\ncount = 4\nreactive = false\n", encoding="utf-8")
+    assert main(["run", "--scenario", str(scenario), "--solver", "osqp", "--no-plot"]) == 0
+    out = capsys.readouterr().out
+    assert "agent_contacts" in out and "while moving" in out and "min_agent_distance" in out
+    assert main(["run", "--solver", "osqp", "--steps", "3", "--no-plot"]) == 0
+    assert "agent" not in capsys.readouterr().out

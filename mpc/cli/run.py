@@ -104,6 +104,7 @@ def run_command(args: argparse.Namespace) -> int:
             ("closed_loop_cost", f"{s['closed_loop_cost']:.2f}"),
             ("min_clearance", f"{s['min_clearance']:.4f} m"),
             ("collisions", f"{s['collisions']}"),
+            *_agent_rows(s),
             ("step time", f"median {t['median']:.3f} ms, p95 {t['p95']:.3f} ms, max {t['max']:.3f} ms"),
             ("solver_failures", failures),
             ("total_time", f"{s['total_time_s']:.2f} s"),
@@ -154,3 +155,17 @@ def solvers_command(args: argparse.Namespace) -> int:
         state = "available" if e.available else f"missing {', '.join(e.missing())}"
         print(f"  {e.name:<{width}}  {state:<10}  {e.description}")
     return 0
+
+
+def _agent_rows(s: dict) -> list[tuple[str, str]]:
+    """The summary's moving-agent rows (none for a run without agents): contacts, those begun while the robot
+    moved, the steps in contact and the least gap to an agent's edge."""
+    if "agent_contacts" not in s:
+        return []
+    return [
+        (
+            "agent_contacts",
+            f"{s['agent_contacts']} ({s['agent_contacts_moving']} while moving; {s['agent_collisions']} steps)",
+        ),
+        ("min_agent_distance", f"{s['min_agent_distance']:.4f} m"),
+    ]
