@@ -137,10 +137,13 @@ def _runs_block(runs: dict[str, Any]) -> str:
     plain, shielded = "osqp-gpi", "osqp-gpi[shield=dp]"
     if plain in medians and shielded in medians:
         extra = {n: medians[shielded][n] - medians[plain][n] for n in medians[plain]}
+        from mpc.controllers.qp.options import ConvexOptions
+
+        slots = ConvexOptions().disc_slots
         reading += (
-            f". The shield adds {extra['warehouse']:.2f} ms a step on the tour ({extra['default']:.2f} ms on the "
-            "default scenario); the QP, which carries a row and a slack for each of the 50 discs at every stage of "
-            "its horizon (2 on the default scenario), takes the rest"
+            f". With the shield the step differs by {extra['warehouse']:+.2f} ms on the tour ({extra['default']:+.2f} "
+            f"ms on the default scenario); the QP holds {slots} disc rows a stage on the tour, each stage's nearest "
+            "of the 50 discs (both discs on the default scenario), and takes the rest"
         )
     reading += "."
     return block(t, reading, "The guided controllers on the tour and on the default scenario (seeds alternately):")
