@@ -14,6 +14,8 @@ FIGURE = "crowd_blind8.png"
 BLIND, REACTIVE = ("3", "4", "5"), ("0", "1", "2")
 UNSHIELDED = ("osqp-gpi", "ipopt", "osqp", "gpi", "baseline")
 SHIELDED = "osqp-gpi[shield=dp]"
+#: the shield's agent term alone (the MPC's agent rows off)
+SHIELD_ALONE = "osqp-gpi[shield=dp,agent_slots=0]"
 
 
 def compute(ctx: Context) -> Data:
@@ -115,7 +117,8 @@ def shield_reading(proto: Mapping[str, Any], counts: Mapping[str, Any]) -> str:
         fewest = min((row[s]["moving_contacts_per_run"], s) for s in UNSHIELDED if s in row)
         got = row[SHIELDED]["moving_contacts_per_run"]
         cut = 100.0 * (1.0 - got / fewest[0]) if fewest[0] > 0 else float("nan")
-        parts.append(f"{_name(counts, i)}: {got:.2f} against {fewest[0]:.2f} ({fewest[1]}, {cut:.0f} % fewer)")
+        alone = f"; the shield alone {row[SHIELD_ALONE]['moving_contacts_per_run']:.2f}" if SHIELD_ALONE in row else ""
+        parts.append(f"{_name(counts, i)}: {got:.2f} against {fewest[0]:.2f} ({fewest[1]}, {cut:.0f} % fewer{alone})")
     reactive = [i for i in proto if counts[i][1]]
     solvers = list(next(iter(proto.values())))
     text = (
@@ -154,10 +157,17 @@ def cost_reading(proto: Mapping[str, Any], counts: Mapping[str, Any]) -> str:
         ratios = [proto[i][s].get("cost_vs_agent_free") for i in proto]
         if all(r is not None for r in ratios):
             unshielded.append(f"{s} {min(ratios):.2f}-{max(ratios):.2f}x")
+    alone = [
+        f"{_name(counts, i)} {proto[i][SHIELD_ALONE]['cost_vs_agent_free']:.2f}x"
+        for i in proto
+        if "cost_vs_agent_free" in proto[i].get(SHIELD_ALONE, {})
+    ]
     touched = [f"{s} {n}" for s, n in static.items() if n]
     return (
         f"The shield's agent term costs {', '.join(bits)} of the pedestrian-free run (it stops, slows or turns away "
-        "rather than meet a pedestrian). Without it, over the settings: "
+        "rather than meet a pedestrian)"
+        + (f"; the shield alone, without the MPC's agent rows ({SHIELD_ALONE}), {', '.join(alone)}" if alone else "")
+        + ". Without the shield, over the settings: "
         + ", ".join(unshielded)
         + " (the MPCs plan round the predicted pedestrians and stop where a step would meet one; gpi does not see "
         "them). Runs touching a static disc, every solver but the obstacle-blind baseline: "

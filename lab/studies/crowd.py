@@ -31,14 +31,15 @@ from typing import Any
 
 import numpy as np
 
-#: the solvers of the protocol, in table order
-SOLVERS = ("osqp-gpi", "osqp-gpi[shield=dp]", "ipopt", "osqp", "gpi", "baseline")
+#: the solvers of the protocol, in table order; ``agent_slots=0`` with the shield: the shield's agent term alone holds
+#: the pedestrians (the MPC's own agent rows off), the variant the held-out seeds pointed to (docs/design.md)
+SOLVERS = ("osqp-gpi", "osqp-gpi[shield=dp]", "osqp-gpi[shield=dp,agent_slots=0]", "ipopt", "osqp", "gpi", "baseline")
 #: the crowd family's settings: instance -> (pedestrians, reactive)
 SETTINGS = (0, 1, 2, 3, 4, 5)
 #: the report set's episodes per setting (the same seeds for every setting and solver): 200, T-MPC++'s count
 REPORT_SEEDS = tuple(range(200))
-#: the results part's episodes: the report set's first 100, what fits the part's budget (about 45 min on 2 cores
-#: with every MPC planning round the pedestrians); ``--cases report`` runs all 200
+#: the results part's episodes: the report set's first 100, what fits the part's budget (about 35 min on 2 cores
+#: with every MPC planning round the pedestrians; the 200 about an hour); ``--cases report`` runs all 200
 PART_SEEDS = REPORT_SEEDS[:100]
 CASES: dict[str, tuple[int, ...]] = {
     "report": REPORT_SEEDS,
