@@ -215,17 +215,24 @@ def penalty_at(px, py, P, discs, tables, cell_start, cell_items):
         cy = _cell_index(py, P[P_GY], P[P_CELL], ncy)
         cell = cx * ncy + cy
         for k in range(cell_start[cell], cell_start[cell + 1]):
-            i = cell_items[k]
-            dx = px - discs[i, D_CX]
-            dy = py - discs[i, D_CY]
-            d = math.sqrt(dx * dx + dy * dy)
-            if d < discs[i, D_REACH]:
-                if d - discs[i, D_R] < margin:
-                    near = True
-                contact += _disc_prob(dx, dy, d, i, P, discs, tables)
+            hit, p = _point_disc(px, py, cell_items[k], P, discs, tables, margin)
+            near = near or hit
+            contact += p
     if contact > 1.0:
         contact = 1.0
     return (P[P_CM] if near else 0.0) + P[P_CC] * contact
+
+
+@jit
+def _point_disc(px, py, i, P, D, tables, margin):
+    """Disc ``D[i]`` against the point ``(px, py)``: whether the point is within ``margin`` of its edge (inside its
+    reach), and its contact probability there (0 beyond its reach)."""
+    dx = px - D[i, D_CX]
+    dy = py - D[i, D_CY]
+    d = math.sqrt(dx * dx + dy * dy)
+    if d < D[i, D_REACH]:
+        return d - D[i, D_R] < margin, _disc_prob(dx, dy, d, i, P, D, tables)
+    return False, 0.0
 
 
 @jit
@@ -252,14 +259,9 @@ def mover_penalty(px, py, qx, qy, k, P, MV, tables):
     contact = 0.0
     for i in range(m):
         for j in range(2):
-            D = E if j == 0 else M
-            dx = (px if j == 0 else qx) - D[i, D_CX]
-            dy = (py if j == 0 else qy) - D[i, D_CY]
-            d = math.sqrt(dx * dx + dy * dy)
-            if d < D[i, D_REACH]:
-                if d - D[i, D_R] < margin:
-                    near = True
-                contact += _disc_prob(dx, dy, d, i, P, D, tables)
+            hit, p = _point_disc(px if j == 0 else qx, py if j == 0 else qy, i, P, E if j == 0 else M, tables, margin)
+            near = near or hit
+            contact += p
     if contact > 1.0:
         contact = 1.0
     return (P[P_CM] if near else 0.0) + P[P_CC] * contact
